@@ -1,0 +1,1 @@
+"""Sub-commands of the ``probscap`` command, one module each (see :mod:`probscap.cli`)."""

@@ -1,0 +1,193 @@
+"""Typed, validated records from plain mappings (TOML tables, keyword arguments).
+
+A section of the config, or a plugin's parameters, is a frozen dataclass
+whose fields carry their meaning in ``metadata["help"]``. :func:`build`
+turns a mapping into such a dataclass, checking every key and type, and
+:func:`describe` lists every key with its type, default and meaning. Errors
+are :class:`~probscap.errors.ConfigError` naming the file, the key, the
+value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from typing import Any, Literal, Union, get_args, get_origin
+
+from probscap.errors import ConfigError
+
+__all__ = ["option", "build", "describe", "to_mapping", "type_name"]
+
+_MISSING = dataclasses.MISSING
+
+
+def option(default=_MISSING, *, help: str, check=None, default_factory=_MISSING):  # noqa: A002
+    """A dataclass field with its meaning (``help``) and an optional ``check``.
+
+    ``check(value)`` returns an error text (or ``None`` when the value is fine).
+    """
+    meta = {"help": help, "check": check}
+    if default_factory is not _MISSING:
+        return dataclasses.field(default_factory=default_factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def type_name(tp) -> str:
+    """Readable name of a type annotation, as shown by ``probscap config schema``."""
+    origin = get_origin(tp)
+    if origin is Literal:
+        return " | ".join(repr(a) for a in get_args(tp))
+    if origin in (Union, types.UnionType):
+        return " | ".join("none" if a is type(None) else type_name(a) for a in get_args(tp))
+    if origin in (list, tuple):
+        args = [a for a in get_args(tp) if a is not Ellipsis]
+        return f"list of {type_name(args[0])}" if args else "list"
+    if origin is dict:
+        k, v = get_args(tp)
+        return f"table of {type_name(v)}"
+    if dataclasses.is_dataclass(tp):
+        return "table"
+    return {bool: "bool", int: "int", float: "float", str: "str", Any: "any"}.get(tp, getattr(tp, "__name__", str(tp)))
+
+
+def _convert(value, tp, where: str, file):
+    origin = get_origin(tp)
+    if tp is Any:
+        return value
+    if origin in (Union, types.UnionType):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _convert(value, arg, where, file)
+            except ConfigError as exc:
+                errors.append(exc)
+        raise ConfigError(f"`{where}` = {value!r} is not a {type_name(tp)}", file=file)
+    if origin is Literal:
+        allowed = get_args(tp)
+        if value not in allowed:
+            raise ConfigError(f"`{where}` = {value!r} is not allowed; choose one of {', '.join(map(repr, allowed))}", file=file)
+        return value
+    if origin in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"`{where}` = {value!r} must be a {type_name(tp)}", file=file)
+        (item_tp, *_) = [a for a in get_args(tp) if a is not Ellipsis] or [Any]
+        return tuple(_convert(v, item_tp, f"{where}[{i}]", file) for i, v in enumerate(value))
+    if origin is dict:
+        _, val_tp = get_args(tp)
+        if not isinstance(value, dict):
+            raise ConfigError(f"`{where}` = {value!r} must be a table", file=file)
+        return {str(k): _convert(v, val_tp, f"{where}.{k}", file) for k, v in value.items()}
+    if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, dict):
+            raise ConfigError(f"`{where}` must be a table, got {value!r}", file=file)
+        return build(tp, value, file=file, where=where)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"`{where}` = {value!r} must be true or false", file=file)
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"`{where}` = {value!r} must be an integer", file=file)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"`{where}` = {value!r} must be a number", file=file)
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"`{where}` = {value!r} must be a string", file=file)
+        return value
+    return value
+
+
+def build(cls, mapping: dict | None, *, file=None, where: str = ""):
+    """Make dataclass ``cls`` from ``mapping``, validating keys, types and checks.
+
+    Parameters
+    ----------
+    cls : dataclass type
+        The record to build.
+    mapping : dict or None
+        Keys and values, as read from TOML or given as keyword arguments.
+    file : str or path, optional
+        The file the mapping came from, named in errors.
+    where : str
+        The dotted key of this table, named in errors.
+    """
+    mapping = dict(mapping or {})
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    prefix = f"{where}." if where else ""
+    unknown = sorted(set(mapping) - set(fields))
+    if unknown:
+        allowed = ", ".join(fields) or "(none)"
+        raise ConfigError(
+            f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(f'`{prefix}{k}`' for k in unknown)}; "
+            f"allowed keys{' in [' + where + ']' if where else ''}: {allowed}",
+            file=file,
+        )
+    kwargs = {}
+    for name, f in fields.items():
+        key = prefix + name
+        if name not in mapping:
+            if f.default is _MISSING and f.default_factory is _MISSING:
+                raise ConfigError(f"missing required key `{key}` ({f.metadata.get('help', '')})", file=file)
+            continue
+        value = _convert(mapping[name], hints[name], key, file)
+        check = f.metadata.get("check")
+        if check is not None:
+            problem = check(value)
+            if problem:
+                raise ConfigError(f"`{key}` = {mapping[name]!r}: {problem}", file=file)
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+def _default_of(f) -> Any:
+    if f.default is not _MISSING:
+        return f.default
+    if f.default_factory is not _MISSING:
+        return f.default_factory()
+    return _MISSING
+
+
+def describe(cls, where: str = "") -> list[tuple[str, str, Any, str]]:
+    """Every key of ``cls`` as ``(dotted key, type name, default, meaning)``.
+
+    Nested dataclass fields are expanded. A required key has default ``MISSING``.
+    """
+    hints = typing.get_type_hints(cls)
+    rows = []
+    prefix = f"{where}." if where else ""
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            rows.extend(describe(tp, prefix + f.name))
+            continue
+        rows.append((prefix + f.name, type_name(tp), _default_of(f), f.metadata.get("help", "")))
+    return rows
+
+
+def to_mapping(obj) -> dict:
+    """A dataclass as a plain mapping of TOML-writable values (tuples become lists, None dropped)."""
+    out = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            value = to_mapping(value)
+        elif isinstance(value, tuple):
+            value = [to_mapping(v) if dataclasses.is_dataclass(v) else v for v in value]
+        if value is None:
+            continue
+        out[f.name] = value
+    return out

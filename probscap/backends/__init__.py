@@ -1,0 +1,1 @@
+"""DRR renderers (the probscap.renderers group): numpy, opencl and mesh."""

@@ -1,0 +1,72 @@
+"""The ``probscap`` command.
+
+Each sub-command lives in its own module under :mod:`probscap._cli`, which
+defines ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args)``
+returning the exit status. Those modules import nothing heavy at import
+time, so ``probscap --help`` stays fast.
+
+Errors print one line, ``probscap: error: ...``, and exit with status 2
+(bad input or config) or 1 (anything else); ``--debug`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+__all__ = ["main", "COMMANDS"]
+
+#: Sub-command name -> module implementing it, in the order --help lists them.
+COMMANDS: dict[str, str] = {
+    "plugins": "probscap._cli.plugins",
+    "config": "probscap._cli.config",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from probscap import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="probscap",
+        description="3D scapula reconstruction from bi-planar X-rays with a posterior shape distribution.",
+    )
+    parser.add_argument("--version", action="version", version=f"probscap {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the full traceback on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module_name in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=module.HELP, description=getattr(module, "DESCRIPTION", module.HELP))
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show the full traceback on errors")
+        module.add_arguments(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    from probscap.errors import InputError, ProbscapError
+
+    try:
+        return int(args._module.run(args) or 0)
+    except KeyboardInterrupt:
+        print("probscap: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - one clear line unless --debug
+        if getattr(args, "debug", False):
+            raise
+        if isinstance(exc, ProbscapError):
+            message = str(exc)
+        else:
+            message = f"{type(exc).__name__}: {exc} (rerun with --debug for the traceback)"
+        print(f"probscap: error: {message}", file=sys.stderr)
+        return 2 if isinstance(exc, (InputError, ValueError)) else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
