@@ -30,6 +30,7 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None):
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp" + ext, dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
+    os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
     try:
         yield tmp_path
         with open(tmp_path, "rb+") as fh:
@@ -39,6 +40,12 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None):
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> Path:

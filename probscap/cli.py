@@ -21,6 +21,8 @@ __all__ = ["main", "COMMANDS"]
 COMMANDS: dict[str, str] = {
     "plugins": "probscap._cli.plugins",
     "config": "probscap._cli.config",
+    "mesh-check": "probscap._cli.mesh_check",
+    "landmark-reliability": "probscap._cli.landmark_reliability",
 }
 
 
