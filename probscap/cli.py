@@ -21,6 +21,7 @@ __all__ = ["main", "COMMANDS"]
 COMMANDS: dict[str, str] = {
     "plugins": "probscap._cli.plugins",
     "config": "probscap._cli.config",
+    "calibration-report": "probscap._cli.calibration_report",
     "mesh-check": "probscap._cli.mesh_check",
     "landmark-reliability": "probscap._cli.landmark_reliability",
 }

@@ -1,5 +1,48 @@
 """Projective geometry of bi-planar X-rays: views, calibration, triangulation, epipolar geometry."""
 
-from probscap.core.geometry.view import View, load_views, rotation_about_superior, save_views
+from probscap.core.geometry.calibration import CalibrationResult, dlt_calibrate
+from probscap.core.geometry.checks import IllConditionedWarning
+from probscap.core.geometry.epipolar import (
+    epipolar_distances,
+    epipolar_lines,
+    epipoles,
+    fundamental_8point,
+    fundamental_affine,
+    fundamental_from_views,
+    is_affine_fundamental,
+    point_line_distance,
+)
+from probscap.core.geometry.frames import DEFAULT_BOX_SIZE, CalibrationFrame, box_corners
+from probscap.core.geometry.report import CalibrationReport, calibration_report, reconstruction_errors
+from probscap.core.geometry.triangulation import Triangulation, point_covariance, projection_jacobians, reprojection_errors, triangulate
+from probscap.core.geometry.view import View, as_view, load_views, rotation_about_superior, save_views
 
-__all__ = ["View", "load_views", "save_views", "rotation_about_superior"]
+__all__ = [
+    "View",
+    "as_view",
+    "load_views",
+    "save_views",
+    "rotation_about_superior",
+    "CalibrationResult",
+    "dlt_calibrate",
+    "CalibrationFrame",
+    "box_corners",
+    "DEFAULT_BOX_SIZE",
+    "Triangulation",
+    "triangulate",
+    "reprojection_errors",
+    "point_covariance",
+    "projection_jacobians",
+    "fundamental_from_views",
+    "fundamental_8point",
+    "fundamental_affine",
+    "is_affine_fundamental",
+    "epipolar_lines",
+    "point_line_distance",
+    "epipolar_distances",
+    "epipoles",
+    "CalibrationReport",
+    "calibration_report",
+    "reconstruction_errors",
+    "IllConditionedWarning",
+]

@@ -43,7 +43,11 @@ class View:
     ----------
     P : ndarray of shape (3, 4), float64
         Pixels from homogeneous millimetres. Parallel views have last row
-        ``(0, 0, 0, s)``; perspective views a full-rank left 3x3 block.
+        ``(0, 0, 0, s)`` (stored divided by ``s``); perspective views a
+        full-rank left 3x3 block, with the sign that gives points in front
+        of the source a positive ``w = P[2] @ (X, 1)`` (``P`` and ``-P``
+        are the same projection but face opposite ways; the sign is kept
+        as given).
     kind : {"parallel", "perspective"}
     image_shape : tuple of int
         ``(rows, cols)`` of the detector, pixels.
@@ -74,13 +78,15 @@ class View:
             if not np.allclose(P[2, :3], 0.0, atol=1e-12 * max(1.0, np.abs(P).max())) or P[2, 3] == 0:
                 raise InputError("a parallel view's P must have last row (0, 0, 0, s) with s != 0; use kind='perspective' for this matrix")
             P = P / P[2, 3]
+            P[2, :3] = 0.0
             if np.linalg.matrix_rank(P[:2, :3]) < 2:
                 raise DegenerateGeometryError("the rows of P[:2, :3] are parallel: this parallel view collapses the image to a line")
         else:
-            if abs(np.linalg.det(P[:, :3])) < 1e-300 or np.linalg.cond(P[:, :3]) > 1e15:
+            if not np.linalg.cond(P[:, :3]) < 1e15:
                 raise DegenerateGeometryError("P[:, :3] is singular: not a perspective camera; use kind='parallel' for an affine projection")
-            if np.linalg.det(P[:, :3]) < 0:
-                P = -P  # points in front of the source get positive depth
+            # The sign of P is kept as given: points in front of the source have
+            # w = P[2] @ (X, 1) > 0 (from_pose and dlt_calibrate make it so). A
+            # det(P[:, :3]) rule would reject mirrored detectors and near-affine fits.
         P.setflags(write=False)
         object.__setattr__(self, "P", P)
         shape = tuple(int(x) for x in self.image_shape)
@@ -200,12 +206,9 @@ class View:
 
     @property
     def direction(self) -> np.ndarray:
-        """Unit beam direction (3,) of a parallel view, or along the principal ray of a perspective one."""
+        """Unit beam direction (3,) of a parallel view (``u x v`` of the image axes), or along the principal ray of a perspective one (towards ``w > 0``)."""
         M = self.P[:, :3]
-        if self.kind == "parallel":
-            d = np.cross(M[0], M[1])
-        else:
-            d = M[2] * np.sign(np.linalg.det(M))
+        d = np.cross(M[0], M[1]) if self.kind == "parallel" else M[2]
         return d / np.linalg.norm(d)
 
     @property
@@ -290,17 +293,55 @@ class View:
 
     # ------------------------------------------------------------------ DLT parameters
     def dlt_parameters(self) -> np.ndarray:
-        """The 11 DLT parameters L1..L11 (P scaled so that P[2, 3] = 1, row-major, last entry dropped)."""
+        """The 11 DLT parameters L1..L11 of the dissertation's equation (3.4).
+
+        ``P`` scaled so that ``P[2, 3] = 1``, row-major, the last entry
+        dropped: ``u = (L1 X + L2 Y + L3 Z + L4) / (L9 X + L10 Y + L11 Z + 1)``
+        and ``v = (L5 X + ... + L8) / (...)``. A parallel view has
+        ``L9 = L10 = L11 = 0``.
+
+        Returns
+        -------
+        ndarray of shape (11,), float64
+        """
         if abs(self.P[2, 3]) < 1e-12 * np.abs(self.P).max():
-            raise DegenerateGeometryError("P[2, 3] is zero: the world origin lies in the source plane, so the 11-parameter form does not exist; move the origin")
+            raise DegenerateGeometryError(
+                f"view {self.name!r}: P[2, 3] is zero: the world origin lies in the source plane, "
+                "so the 11-parameter form does not exist; move the world origin into the imaged volume"
+            )
         return (self.P / self.P[2, 3]).ravel()[:11].copy()
 
     @classmethod
-    def from_dlt_parameters(cls, L, *, image_shape=(256, 256), name="view", pixel_spacing=1.0) -> "View":
-        """A view from the 11 DLT parameters (L9 = L10 = L11 = 0 means parallel)."""
+    def from_dlt_parameters(
+        cls,
+        L,
+        *,
+        kind: Kind | None = None,
+        image_shape=(256, 256),
+        name="view",
+        pixel_spacing=1.0,
+        origin_in_front: bool = True,
+    ) -> "View":
+        """A view from the 11 DLT parameters.
+
+        Parameters
+        ----------
+        L : array_like of shape (11,)
+            L1..L11 as returned by :meth:`dlt_parameters`.
+        kind : {"parallel", "perspective"}, optional
+            Defaults to parallel when ``L9 = L10 = L11 = 0`` (to 1e-12 of the
+            largest of L1..L8) and perspective otherwise.
+        origin_in_front : bool, default True
+            The 11-parameter form loses the sign of ``P``: it assumes the world
+            origin lies in front of the source (true for a calibration frame
+            around the origin). Pass False when the origin is behind it.
+        """
         L = as_array(L, "L", shape=(11,))
         P = np.append(L, 1.0).reshape(3, 4)
-        kind = "parallel" if np.allclose(P[2, :3], 0.0, atol=1e-12) else "perspective"
+        if kind is None:
+            kind = "parallel" if np.all(np.abs(P[2, :3]) <= 1e-12 * np.abs(L[:8]).max()) else "perspective"
+        if not origin_in_front:
+            P = -P
         return cls(P, kind, image_shape, name, pixel_spacing)
 
     # ------------------------------------------------------------------ I/O
@@ -381,4 +422,17 @@ def load_views(path) -> list[View]:
     return [View.from_dict(d, source=str(path)) for d in items]
 
 
-__all__ += ["save_views", "load_views"]
+def as_view(value, name: str = "view") -> View:
+    """Return ``value`` as a :class:`View`: a View as it is, a (3, 4) matrix as a view of its kind.
+
+    A matrix whose last row is ``(0, 0, 0, s)`` becomes a parallel view,
+    any other a perspective one.
+    """
+    if isinstance(value, View):
+        return value
+    P = as_array(value, name, shape=(3, 4))
+    affine = np.all(np.abs(P[2, :3]) <= 1e-12 * max(1.0, np.abs(P).max()))
+    return View(P, "parallel" if affine else "perspective", name=name)
+
+
+__all__ += ["save_views", "load_views", "as_view"]
