@@ -16,6 +16,8 @@ _LAZY = {
     "load_config": "probscap.config:load_config",
     "Config": "probscap.config:Config",
     "View": "probscap.core.geometry:View",
+    "load_model": "probscap.plugins.models:load_model",
+    "LowRankGP": "probscap.core.shape:LowRankGP",
 }
 
 __all__ = ["__version__", *_LAZY]

@@ -1,0 +1,93 @@
+"""The probscap.models group, load_model, and the default scapula model (built once per session)."""
+
+import json
+
+import numpy as np
+import pytest
+
+import probscap
+from _shape_models import mixed_model
+from probscap.errors import InputError, PluginNotFoundError
+from probscap.plugins import registry
+from probscap.plugins.models import ScapulaModel, load_model
+
+
+@pytest.fixture(scope="session")
+def scapula():
+    return probscap.load_model("scapula")
+
+
+def test_scapula_is_registered():
+    assert "scapula" in registry.names("models")
+    assert registry.load("models", "scapula") is ScapulaModel
+    assert ScapulaModel.Params().rank == 100
+
+
+def test_load_model_reads_a_statismo_file_and_truncates(tmp_path):
+    m = mixed_model()
+    path = m.save(tmp_path / "model.h5")
+    got = load_model(path)
+    assert np.array_equal(got.basis, m.basis)
+    assert load_model(str(path), rank=5).rank == 5
+    with pytest.raises(InputError, match="rank <= 40"):
+        load_model(path, rank=41)
+    with pytest.raises(InputError, match="no such statismo file"):
+        load_model(tmp_path / "absent.h5")
+    with pytest.raises(PluginNotFoundError, match="scapula"):
+        load_model("femur")
+
+
+def test_landmarks_from_a_scalismo_json_attach_to_the_nearest_vertex(tmp_path):
+    m = mixed_model()
+    path = m.save(tmp_path / "model.h5")
+    lm = tmp_path / "lm.json"
+    lm.write_text(json.dumps([{"id": "tip", "coordinates": (m.reference.vertices[17] + 0.01).tolist()}]))
+    got = load_model(path, landmarks=lm)
+    assert got.landmark_ids["tip"] == 17 and got.landmark_ids["A"] == 0
+    far = tmp_path / "far.json"
+    far.write_text(json.dumps([{"id": "tip", "coordinates": [1e4, 0, 0]}]))
+    with pytest.raises(InputError, match="far.json.*from the model's reference"):
+        load_model(path, landmarks=far)
+    bad = tmp_path / "bad.json"
+    bad.write_text("[{]")
+    with pytest.raises(InputError, match="bad.json"):
+        load_model(path, landmarks=bad)
+
+
+def test_done_when(scapula):
+    """The issue's check: rank >= 50, 4,000 <= N <= 10,000, landmarks A to F."""
+    assert scapula.rank >= 50
+    assert 4000 <= scapula.reference.vertices.shape[0] <= 10000
+    assert sorted(scapula.landmark_ids) == ["A", "B", "C", "D", "E", "F"]
+    assert load_model("scapula") is scapula  # built once per process
+
+
+def test_default_model_variability_is_plausible_for_adult_scapulae(scapula):
+    from probscap.core.shape.scapula_model import size_sd
+
+    assert 0.05 <= size_sd(scapula) <= 0.08  # whole-bone size SD of 5-8 %
+    std = scapula.vertex_std()
+    assert 2.0 < np.median(std) < 8.0 and std.max() < 12.0  # a few mm per vertex
+    assert scapula.approximation.retained_variance > 0.95
+    assert scapula.approximation.heldout_retained_variance > 0.95
+    B = scapula.basis
+    assert np.abs(B.T @ B - np.eye(scapula.rank)).max() < 1e-10
+
+
+def test_default_model_is_deterministic(scapula):
+    from probscap.core.shape.scapula_model import build_scapula_model
+
+    again = build_scapula_model(rank=scapula.rank)  # not the cached one: built again from scratch
+    assert again is not scapula
+    assert np.array_equal(again.basis, scapula.basis) and np.array_equal(again.eigenvalues, scapula.eigenvalues)
+
+
+def test_default_model_conditions_on_its_landmarks(scapula):
+    rng = np.random.default_rng(0)
+    truth = scapula.sample(rng)
+    ids = sorted(scapula.landmark_ids)
+    post = scapula.posterior(ids, truth.vertices[[scapula.landmark_ids[k] for k in ids]], 1.0)
+    err_prior = np.linalg.norm(scapula.mean - truth.vertices, axis=1).mean()
+    err_post = np.linalg.norm(post.mean - truth.vertices, axis=1).mean()
+    assert err_post < err_prior
+    assert np.all(post.vertex_std([scapula.landmark_ids[k] for k in ids]) < 1.8)  # √3 · 1 mm noise at most
