@@ -19,6 +19,7 @@ __all__ = ["main", "COMMANDS"]
 
 #: Sub-command name -> module implementing it, in the order --help lists them.
 COMMANDS: dict[str, str] = {
+    "demo": "probscap._cli.demo",
     "plugins": "probscap._cli.plugins",
     "config": "probscap._cli.config",
     "calibration-report": "probscap._cli.calibration_report",
