@@ -228,6 +228,15 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
     return mesh
 
 
+def _check_colors(colors, n: int):
+    if colors is None:
+        return None
+    c = np.asarray(colors)
+    if c.shape not in ((n, 3), (n, 4)):
+        raise InputError(f"parameter `colors` must have shape ({n}, 3) or ({n}, 4), got {c.shape}")
+    return c.astype(np.uint8)
+
+
 def _weld_exact(mesh: Mesh) -> Mesh:
     uniq, inverse = np.unique(mesh.vertices, axis=0, return_inverse=True)
     return Mesh(uniq, inverse.reshape(-1)[mesh.faces])
@@ -260,16 +269,14 @@ def write_mesh(mesh: Mesh, path: str | os.PathLike, *, colors=None, scalars: dic
             from probscap.core.mesh._vtk import write_vtk
 
             write_vtk(mesh, tmp, scalars=scalars)
-        elif suffix == ".ply" and scalars:
+        elif suffix == ".ply":  # our own writer: float64 coordinates (trimesh stores float32)
             from probscap.core.mesh._ply import write_ply
 
-            write_ply(mesh, tmp, colors=colors, scalars=scalars)
+            write_ply(mesh, tmp, colors=_check_colors(colors, mesh.n_vertices), scalars=scalars)
         else:
             tm = mesh.to_trimesh()
-            if colors is not None:
-                c = np.asarray(colors)
-                if c.shape not in ((mesh.n_vertices, 3), (mesh.n_vertices, 4)):
-                    raise InputError(f"parameter `colors` must have shape ({mesh.n_vertices}, 3) or ({mesh.n_vertices}, 4), got {c.shape}")
+            c = _check_colors(colors, mesh.n_vertices)
+            if c is not None:
                 tm.visual.vertex_colors = c
             data = tm.export(file_type=suffix[1:])
             tmp.write_bytes(data if isinstance(data, bytes) else data.encode())
