@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "demo": "probscap._cli.demo",
     "plugins": "probscap._cli.plugins",
     "config": "probscap._cli.config",
+    "simulate": "probscap._cli.simulate",
     "calibration-report": "probscap._cli.calibration_report",
     "mesh-check": "probscap._cli.mesh_check",
     "landmark-reliability": "probscap._cli.landmark_reliability",

@@ -1,0 +1,273 @@
+"""The ``opencl`` renderer: the ``numpy`` backend's ray walk as a pyopencl kernel.
+
+One work item per detector pixel builds its ray from the view's affine ray
+parameters (:class:`~probscap.backends.base.RayGrid`), clips it to the
+region where the trilinear interpolant can be non-zero, and sums samples
+where it crosses the slices of the view's dominant axis (once per slice by
+default, Joseph's method; ``m`` times per slice for a given ``step``), the
+rule of :mod:`probscap.backends._walk`. On a slice the trilinear sample is
+a bilinear one: four loads. With several samples per slice (a small
+``step``) the positions are recomputed from the plane index and the sum is
+compensated (Kahan), so thousands of float32 samples add up like float64. Work items run along the detector axis that
+moves through the volume's fastest memory axis, so neighbours read
+neighbouring voxels. Arithmetic is float32 (one sample per slice: a few
+hundred samples, relative rounding about 1e-6). The volume is uploaded
+zero-padded, so the kernel needs no bounds tests.
+
+The OpenCL context, queue and compiled program are built once per process
+and device and cached; the uploaded volume is cached while the same
+:class:`~probscap.core.scene.volume.Volume` object is rendered again (the
+views of one sample). On this project's CI it runs on the pocl CPU driver;
+on a machine with a GPU OpenCL driver ``device = "auto"`` picks the GPU.
+"""
+
+from __future__ import annotations
+
+import threading
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+
+from probscap._schema import option
+from probscap.backends._walk import dominant_axis
+from probscap.backends.base import Renderer, ray_grid
+from probscap.errors import InputError, MissingDependencyError
+
+__all__ = ["OpenCLRenderer", "OpenCLParams", "KERNEL_SOURCE"]
+
+KERNEL_SOURCE = r"""
+// geo (33 floats): o0 ou ov e0 eu ev f0 fu fv (3 each, index space of the volume), lo (3), hi (3)
+// The walk axis a and the other two axes (c, b) are given by the strides sa, sc, sb of the padded
+// volume and by ax (0, 1, 2) for a, axc for c and axb for b.
+// c, b: padded coordinates, inside [0, p - 2] up to rounding (the ray was clipped to the support),
+// so truncation is floor there and maps a rounding error below 0 to 0: no read outside the buffer
+inline float bilinear(__global const float* restrict vol, const int base, const float c, const float b,
+                      const int sc, const int sb)
+{
+    const int ic = (int)c, ib = (int)b;
+    const float fc = c - (float)ic, fb = b - (float)ib;
+    const int i = base + ic * sc + ib * sb;
+    const float v00 = vol[i], v01 = vol[i + sb], v10 = vol[i + sc], v11 = vol[i + sc + sb];
+    const float v0 = mad(fb, v01 - v00, v00), v1 = mad(fb, v11 - v10, v10);
+    return mad(fc, v1 - v0, v0);
+}
+
+__kernel void walk(__global const float* restrict vol,
+                   const int sa, const int sc, const int sb,       // strides of the walk axis and the other two
+                   const int pa, const int pc, const int pb,       // padded sizes along them
+                   const int ax, const int axc, const int axb,     // which volume axis each is
+                   __constant const float* geo,
+                   const int rows, const int cols, const int parallel,
+                   const float step, const int u_fast,
+                   __global float* restrict out)
+{
+    const int g0 = get_global_id(0), g1 = get_global_id(1);
+    const int u = u_fast ? g0 : g1;
+    const int v = u_fast ? g1 : g0;
+    if (u >= cols || v >= rows) return;
+    const float fu_ = (float)u, fv_ = (float)v;
+    float o[3], e[3];
+    float fn = 0.0f;
+    for (int k = 0; k < 3; ++k) {
+        o[k] = geo[k] + fu_ * geo[3 + k] + fv_ * geo[6 + k];
+        e[k] = geo[9 + k] + fu_ * geo[12 + k] + fv_ * geo[15 + k];
+        const float f = geo[18 + k] + fu_ * geo[21 + k] + fv_ * geo[24 + k];
+        fn += f * f;
+    }
+    const float inv_norm = rsqrt(fn);
+    float t0 = -INFINITY, t1 = INFINITY;
+    for (int k = 0; k < 3; ++k) {
+        e[k] *= inv_norm;
+        const float lo = geo[27 + k], hi = geo[30 + k];
+        if (e[k] == 0.0f) {
+            if (o[k] < lo || o[k] > hi) { t0 = INFINITY; }
+        } else {
+            const float ta = (lo - o[k]) / e[k];
+            const float tb = (hi - o[k]) / e[k];
+            t0 = fmax(t0, fmin(ta, tb));
+            t1 = fmin(t1, fmax(ta, tb));
+        }
+    }
+    if (!parallel) t0 = fmax(t0, 0.0f);
+    float acc = 0.0f;
+    const float ea = e[ax];
+    if (t1 > t0 && ea != 0.0f) {
+        const float w = 1.0f / fabs(ea);                  // world mm between two slices
+        const int m = step > 0.0f ? max(1, (int)ceil(w / step - 1e-6f)) : 1;
+        const float sA = o[ax] + t0 * ea, sB = o[ax] + t1 * ea;
+        const int j0 = (int)ceil(fmin(sA, sB) * (float)m);
+        const int j1 = (int)floor(fmax(sA, sB) * (float)m);
+        const float rc = e[axc] / ea, rb = e[axb] / ea;
+        // padded coordinates (+1) of the first sample; the slice coordinate is exact
+        const float ds = 1.0f / (float)m;
+        const float s_first = (float)j0 * ds;
+        float c = o[axc] + rc * (s_first - o[ax]) + 1.0f;
+        float b = o[axb] + rb * (s_first - o[ax]) + 1.0f;
+        const float dc = rc * ds, db = rb * ds;
+        if (m == 1) {
+            for (int j = j0; j <= j1; ++j) {
+                acc += bilinear(vol, (j + 1) * sa, c, b, sc, sb);
+                c += dc; b += db;
+            }
+        } else {
+            // many samples per ray: compensated (Kahan) summation keeps the float32 sum accurate
+            float comp = 0.0f;
+            for (int j = j0; j <= j1; ++j) {
+                const float s = (float)j * ds + 1.0f;
+                const int kf = (int)s;
+                const float fa = s - (float)kf;
+                const int base = kf * sa;
+                const float lo_ = bilinear(vol, base, c, b, sc, sb);
+                const float hi_ = bilinear(vol, base + sa, c, b, sc, sb);
+                const float y = mad(fa, hi_ - lo_, lo_) - comp;
+                const float t = acc + y;
+                comp = (t - acc) - y;
+                acc = t;
+                c = o[axc] + rc * ((float)(j + 1) * ds - o[ax]) + 1.0f;
+                b = o[axb] + rb * ((float)(j + 1) * ds - o[ax]) + 1.0f;
+            }
+        }
+        acc *= w * ds;
+    }
+    out[v * cols + u] = acc;
+}
+"""
+
+
+def _positive_or_none(v):
+    return None if v is None or v > 0 else "must be > 0 (mm), or absent for one sample per slice"
+
+
+@dataclass(frozen=True)
+class OpenCLParams:
+    step: float | None = option(None, help="largest distance between samples along a ray, mm (default: one sample per slice of the dominant axis, Joseph's method)", check=_positive_or_none)
+    device: str = option("auto", help="'auto' (a GPU when one is present, else the CPU), 'gpu' or 'cpu'", check=lambda v: None if v in ("auto", "gpu", "cpu") else "choose 'auto', 'gpu' or 'cpu'")
+    work_group: tuple[int, ...] = option((), help="local work size along (fast, slow) pixel axes, e.g. [64, 1]; empty lets the driver choose", check=lambda v: None if len(v) in (0, 2) and all(x > 0 for x in v) else "give two positive integers or none")
+
+
+class _Device:
+    """Context, queue and compiled program of one OpenCL device (built once)."""
+
+    def __init__(self, cl, device):
+        self.cl = cl
+        self.device = device
+        self.context = cl.Context([device])
+        self.queue = cl.CommandQueue(self.context)
+        self.program = cl.Program(self.context, KERNEL_SOURCE).build(options=["-cl-mad-enable"])  # no fast-relaxed-math: it would undo the Kahan sum
+        self.kernel = cl.Kernel(self.program, "walk")
+        self.volume_ref = None
+        self.volume_buf = None
+        self.padded_shape = None
+        self.lock = threading.Lock()
+
+
+_DEVICES: dict[str, _Device] = {}
+#: Work-group size on CPU devices (64 pixels of one detector line): pocl's own choice ran slower here.
+_DEFAULT_LOCAL = (64, 1)
+_DEVICES_LOCK = threading.Lock()
+
+
+def _import_cl():
+    try:
+        import pyopencl as cl
+    except ImportError as exc:  # pragma: no cover - pyopencl is a dependency
+        raise MissingDependencyError("the `opencl` renderer needs pyopencl; install it with: pip install 'pyopencl[pocl]'") from exc
+    return cl
+
+
+def _get_device(kind: str) -> _Device:
+    with _DEVICES_LOCK:
+        if kind in _DEVICES:
+            return _DEVICES[kind]
+        cl = _import_cl()
+        try:
+            platforms = cl.get_platforms()
+        except cl.Error as exc:
+            raise MissingDependencyError(f"no OpenCL platform is installed ({exc}); install a driver, e.g. pip install 'pyopencl[pocl]'") from exc
+        found = {"gpu": [], "cpu": []}
+        for p in platforms:
+            for d in p.get_devices():
+                if d.type & cl.device_type.GPU:
+                    found["gpu"].append(d)
+                elif d.type & cl.device_type.CPU:
+                    found["cpu"].append(d)
+        order = {"auto": ["gpu", "cpu"], "gpu": ["gpu"], "cpu": ["cpu"]}[kind]
+        for k in order:
+            if found[k]:
+                dev = _Device(cl, found[k][0])
+                _DEVICES[kind] = dev
+                return dev
+        have = ", ".join(f"{k}: {len(v)}" for k, v in found.items())
+        raise InputError(f"the `opencl` renderer found no {kind} OpenCL device ({have}); set device = 'auto' or install a driver (pocl for CPUs)")
+
+
+class OpenCLRenderer(Renderer):
+    name = "opencl"
+    description = "the numpy ray walk through voxel volumes as a pyopencl kernel (pocl on CPUs, any GPU driver)"
+    url = "docs/scenes.md#renderers"
+    requires = ("pyopencl",)
+    install = "'pyopencl[pocl]'"
+    accepts = ("volume",)
+    Params = OpenCLParams
+
+    @property
+    def device_name(self) -> str:
+        """Name of the OpenCL device this renderer runs on."""
+        return _get_device(self.params.device).device.name
+
+    def _upload(self, dev: _Device, volume):
+        if dev.volume_ref is not None and dev.volume_ref() is volume:
+            return dev.volume_buf, dev.padded_shape
+        cl = dev.cl
+        padded = np.zeros(tuple(s + 3 for s in volume.shape), dtype=np.float32)
+        padded[1:-2, 1:-2, 1:-2] = volume.data
+        buf = cl.Buffer(dev.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=padded)
+        dev.volume_ref = weakref.ref(volume)
+        dev.volume_buf = buf
+        dev.padded_shape = padded.shape
+        return buf, padded.shape
+
+    def _render_volume(self, volume, view):
+        dev = _get_device(self.params.device)
+        cl = dev.cl
+        rows, cols = view.image_shape
+        grid = ray_grid(view, volume)
+        ax = dominant_axis(grid, rows, cols)
+        others = [k for k in range(3) if k != ax]
+        # the detector axis that moves fastest through memory (C order: the last volume axis) runs along work items
+        move_u = np.abs(grid.ou) + np.abs(grid.eu)
+        move_v = np.abs(grid.ov) + np.abs(grid.ev)
+        fastest = 2 if ax != 2 else 1
+        u_fast = bool(move_u[fastest] >= move_v[fastest])
+        n = np.array(volume.shape, dtype=float)
+        geo = np.concatenate(
+            [grid.o0, grid.ou, grid.ov, grid.e0, grid.eu, grid.ev, grid.f0, grid.fu, grid.fv, -np.ones(3), n]
+        ).astype(np.float32)
+        step = np.float32(self.params.step if self.params.step is not None else 0.0)
+        with dev.lock:
+            vol_buf, pshape = self._upload(dev, volume)
+            strides = (pshape[1] * pshape[2], pshape[2], 1)
+            # the in-slice axes: b is the one with the smaller stride (the fastest), c the other
+            c_ax, b_ax = sorted(others, key=lambda k: -strides[k])
+            geo_buf = cl.Buffer(dev.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=geo)
+            out = np.empty(rows * cols, dtype=np.float32)
+            out_buf = cl.Buffer(dev.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
+            gsize = (cols, rows) if u_fast else (rows, cols)
+            local = tuple(self.params.work_group) or (_DEFAULT_LOCAL if dev.device.type & cl.device_type.CPU else None)
+            if local is not None:
+                gsize = tuple(int(np.ceil(g / l) * l) for g, l in zip(gsize, local))
+            dev.kernel.set_args(
+                vol_buf,
+                np.int32(strides[ax]), np.int32(strides[c_ax]), np.int32(strides[b_ax]),
+                np.int32(pshape[ax]), np.int32(pshape[c_ax]), np.int32(pshape[b_ax]),
+                np.int32(ax), np.int32(c_ax), np.int32(b_ax),
+                geo_buf,
+                np.int32(rows), np.int32(cols), np.int32(1 if grid.parallel else 0),
+                step, np.int32(1 if u_fast else 0),
+                out_buf,
+            )
+            cl.enqueue_nd_range_kernel(dev.queue, dev.kernel, gsize, local)
+            cl.enqueue_copy(dev.queue, out, out_buf)
+            dev.queue.finish()
+        return out.reshape(rows, cols).astype(np.float64)

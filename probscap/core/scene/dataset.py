@@ -1,0 +1,732 @@
+"""Simulated data sets: ``probscap simulate`` writes them, :func:`open_dataset` reads them.
+
+Layout of a data set folder ``OUT``::
+
+    OUT/manifest.json          config, versions, seeds, per-sample status and quality check
+    OUT/scene.toml             the config used (effective, defaults filled in)
+    OUT/calibration.json       the common box, its 8 corners (calibration frame) and their
+                               exact projections in every view
+    OUT/samples/000000/
+        mesh.ply               the sampled mesh (mm, LPS)
+        landmarks.json         3D landmarks (Scalismo JSON)
+        coefficients.npy       shape coefficients (float64, (rank,))
+        views.json             the views ({"views": [...]})
+        NAME.png               16-bit image of view NAME (0..65535 <- 0..png_max)
+        NAME.npy               the float32 image (-ln I/I0, or the 0/1 silhouette)
+        NAME_mask.png          8-bit 0/255 silhouette of the target object alone (exact)
+        NAME_landmarks.json    2D landmarks, (u, v) pixels (Scalismo JSON with 2 coordinates)
+        volume.nii.gz          the HU volume on the common grid (only with [simulate] write_volume)
+        sample.json            written last: status, seeds, attempts, quality, PNG scale
+
+Every file is written atomically (temporary file, then rename), and a
+sample counts as finished only when its ``sample.json`` exists and every
+file it lists is there: a rerun skips finished samples and redoes the
+others, so a killed run (even ``kill -9``) resumes without corrupt files.
+
+Sample ``i`` draws its shape from ``SeedSequence([seed, i]).spawn(2)[0]``
+and its noise from ``[1]``: any sample can be made again alone and comes
+out byte-identical, whichever executor (in-process, process pool, dask)
+made it.
+
+Faulty shapes: every sampled mesh goes through
+:func:`probscap.core.mesh.quality.check_mesh`. By ``[simulate]
+on_faulty``: ``reject`` draws again (up to ``max_attempts``), ``repair``
+smooths the faulty region (Laplacian smoothing of the vertices of the
+failing faces and two rings around them, topology and vertex ids kept, so
+vertex correspondence survives; the sample's coefficients then describe the
+shape before smoothing) and checks again, drawing anew if it still fails,
+and ``keep`` keeps it, flagged. Each rejected draw and its reasons are
+recorded in ``sample.json`` and summarised in the manifest, so no faulty
+mesh enters a data set silently. (Remeshing would fix more, but it destroys
+the vertex correspondence the shape model needs, so it is not done.)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from probscap._atomic import atomic_path, write_json, write_text
+from probscap.errors import ConfigError, InputError
+
+__all__ = [
+    "simulate",
+    "make_sample",
+    "sample_seeds",
+    "open_dataset",
+    "Dataset",
+    "Sample",
+    "SimulationSummary",
+    "smooth_faulty_region",
+    "SAMPLE_DIGITS",
+]
+
+#: Sample folders are named by their index with this many digits.
+SAMPLE_DIGITS = 6
+
+
+# ---------------------------------------------------------------- seeds and context
+def sample_seeds(seed: int, index: int) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
+    """Seed sequences (shape, noise) of sample ``index`` of a data set with base ``seed``."""
+    shape, noise = np.random.SeedSequence([int(seed), int(index)]).spawn(2)
+    return shape, noise
+
+
+@dataclass
+class _Context:
+    """What every sample of one data set shares: built once per worker process."""
+
+    config: object
+    model: object
+    scene: object
+    renderer: object
+    target: str
+
+
+_CONTEXTS: dict[str, _Context] = {}
+#: Shape models handed to pool workers by the main process (config key -> model), so workers skip building them.
+_PRELOADED_MODELS: dict[str, object] = {}
+
+
+def _init_worker(key: str, model_bytes: bytes) -> None:
+    """Process-pool initializer: receive the main process's shape model (pickled) instead of building it again."""
+    import pickle
+
+    _PRELOADED_MODELS.clear()
+    _PRELOADED_MODELS[key] = pickle.loads(model_bytes)
+
+
+def _config_key(mapping: dict, base_dir: str | None) -> str:
+    return hashlib.sha256(json.dumps([mapping, base_dir], sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _context(mapping: dict, base_dir: str | None) -> _Context:
+    key = _config_key(mapping, base_dir)
+    ctx = _CONTEXTS.get(key)
+    if ctx is not None:
+        return ctx
+    from probscap.config import load_config
+    from probscap.core.scene.scene import Scene
+    from probscap.plugins.models import load_model
+
+    cfg = load_config(mapping)
+    specs = [s for s in cfg.scene.objects if s.source == "model"]
+    if len(specs) != 1:
+        raise ConfigError(
+            f"probscap simulate samples one shape-model object per image; the [scene] lists {len(specs)} objects with source = 'model'",
+            key="scene.objects",
+        )
+    model = _PRELOADED_MODELS.get(key)
+    if model is None:
+        model = load_model(cfg.model.name, rank=cfg.model.rank)
+    scene = Scene.from_settings(cfg.scene, model=model, base_dir=base_dir)
+    renderer = cfg.renderer.create()
+    ctx = _Context(cfg, model, scene, renderer, specs[0].name)
+    _CONTEXTS.clear()  # one data set per process at a time
+    _CONTEXTS[key] = ctx
+    return ctx
+
+
+# ---------------------------------------------------------------- faulty meshes
+def smooth_faulty_region(mesh, faces, *, rings: int = 2, passes: int = 5, weight: float = 0.5):
+    """Laplacian smoothing of the vertices of ``faces`` and ``rings`` rings around them; topology unchanged.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    faces : ndarray of int
+        Faulty faces (from the quality report).
+    rings : int
+        Neighbourhood grown around them, in edges.
+    passes : int
+        Smoothing passes.
+    weight : float
+        Step towards the neighbours' mean per pass (0..1).
+
+    Returns
+    -------
+    Mesh
+        Same faces and vertex count; only the region's vertices move.
+    """
+    from scipy.sparse import coo_matrix
+
+    faces = np.unique(np.asarray(faces, dtype=np.int64))
+    V = np.array(mesh.vertices)
+    if len(faces) == 0:
+        return mesh
+    e = mesh.edges()
+    n = mesh.n_vertices
+    A = coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
+    region = np.zeros(n, dtype=bool)
+    region[mesh.faces[faces].reshape(-1)] = True
+    for _ in range(int(rings)):
+        region |= (A @ region.astype(np.float64)) > 0
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    deg[deg == 0] = 1.0
+    for _ in range(int(passes)):
+        mean = (A @ V) / deg[:, None]
+        V[region] += weight * (mean[region] - V[region])
+    return mesh.copy(vertices=V)
+
+
+def _faulty_faces(report) -> np.ndarray:
+    parts = [report.bad_aspect_faces, report.degenerate_faces, report.duplicate_faces]
+    if report.intersecting_faces is not None:
+        parts.append(report.intersecting_faces)
+    return np.unique(np.concatenate([np.asarray(p, dtype=np.int64).ravel() for p in parts])) if parts else np.zeros(0, np.int64)
+
+
+def _draw_shape(ctx: _Context, rng: np.random.Generator):
+    """A checked mesh: (mesh, coefficients, status, final report, rejected draws)."""
+    from probscap.core.mesh.quality import check_mesh
+
+    sim = ctx.config.simulate
+    rejected = []
+    for attempt in range(sim.max_attempts):
+        c = ctx.model.sample_coefficients(rng, 1)[0] * sim.coefficient_sd
+        mesh = ctx.model.instance(c)
+        report = check_mesh(mesh, thresholds=sim.quality)
+        if report.passed:
+            return mesh, c, "ok", report, rejected, attempt + 1
+        if sim.on_faulty == "keep":
+            return mesh, c, "faulty", report, rejected, attempt + 1
+        if sim.on_faulty == "repair":
+            fixed = mesh
+            for _ in range(sim.repair_iterations):
+                fixed = smooth_faulty_region(fixed, _faulty_faces(report))
+                report = check_mesh(fixed, thresholds=sim.quality)
+                if report.passed:
+                    shift = float(np.linalg.norm(fixed.vertices - mesh.vertices, axis=1).max())
+                    return fixed, c, "repaired", report, rejected + [{"attempt": attempt + 1, "repaired_max_shift_mm": shift}], attempt + 1
+        rejected.append({"attempt": attempt + 1, "reasons": list(report.reasons)})
+    return None, None, "failed", report, rejected, sim.max_attempts
+
+
+# ---------------------------------------------------------------- one sample
+def sample_dir(out, index: int) -> Path:
+    """Folder of sample ``index`` under data set ``out``."""
+    return Path(out) / "samples" / f"{int(index):0{SAMPLE_DIGITS}d}"
+
+
+def _write_npy(path: Path, array: np.ndarray) -> None:
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, array, allow_pickle=False)
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    import cv2
+
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), image):
+            raise InputError(f"{path}: OpenCV could not write the PNG")
+
+
+def _to_uint16(image: np.ndarray, top: float) -> np.ndarray:
+    if not top > 0:
+        return np.zeros(image.shape, dtype=np.uint16)
+    return np.clip(np.rint(image / top * 65535.0), 0, 65535).astype(np.uint16)
+
+
+def _clean_partial(folder: Path) -> None:
+    """Remove temporary files a killed run left behind."""
+    if folder.is_dir():
+        for p in folder.iterdir():
+            if p.name.startswith(".") and ".tmp" in p.name:
+                p.unlink(missing_ok=True)
+
+
+def _is_finished(folder: Path) -> bool:
+    record = folder / "sample.json"
+    if not record.is_file():
+        return False
+    try:
+        data = json.loads(record.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return False
+    return all((folder / f).is_file() for f in data.get("files", []))
+
+
+def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> dict:
+    """Make (or remake) sample ``index`` of the data set in ``out``; returns its ``sample.json`` record.
+
+    ``mapping`` is the effective config (``Config.to_mapping()``). Safe to
+    call in any process: the shared context is built once per process.
+    """
+    from probscap.core.geometry.view import save_views
+    from probscap.core.landmarks.io import Landmark, write_landmarks
+    from probscap.core.mesh.mesh import write_mesh
+
+    t0 = time.perf_counter()
+    ctx = _context(mapping, base_dir)
+    seed = ctx.config.simulate.seed
+    folder = sample_dir(out, index)
+    folder.mkdir(parents=True, exist_ok=True)
+    _clean_partial(folder)
+    shape_ss, noise_ss = sample_seeds(seed, index)
+    mesh, coeffs, status, report, rejected, attempts = _draw_shape(ctx, np.random.default_rng(shape_ss))
+    record = {
+        "index": int(index),
+        "status": status,
+        "seed": [int(seed), int(index)],
+        "attempts": int(attempts),
+        "rejected": rejected,
+        "quality": report.to_dict() if report is not None else None,
+        "files": [],
+    }
+    if mesh is None:
+        write_json(folder / "sample.json", record)
+        return record
+    ids = ctx.model.landmark_ids
+    lm3d = {k: mesh.vertices[int(v)] for k, v in ids.items()}
+    scene = ctx.scene.with_mesh(ctx.target, mesh)
+    rendered = scene.render(ctx.renderer, rng=np.random.default_rng(noise_ss), landmarks=lm3d)
+    files = ["mesh.ply", "landmarks.json", "coefficients.npy", "views.json"]
+    write_mesh(mesh, folder / "mesh.ply")
+    write_landmarks(folder / "landmarks.json", [Landmark(k, p) for k, p in lm3d.items()])
+    _write_npy(folder / "coefficients.npy", np.asarray(coeffs, dtype=np.float64))
+    save_views(folder / "views.json", [rv.view for rv in rendered.values()])
+    png_scale = {}
+    png_max = ctx.config.simulate.png_max
+    for name, rv in rendered.items():
+        img = rv.image.astype(np.float32)
+        _write_npy(folder / f"{name}.npy", img)
+        top = float(png_max) if png_max is not None else float(max(img.max(), 0.0))
+        png_scale[name] = top
+        _write_png(folder / f"{name}.png", _to_uint16(img, top))
+        mask = rv.masks.get(ctx.target)
+        if mask is not None:
+            _write_png(folder / f"{name}_mask.png", (mask.astype(np.uint8) * 255))
+            files.append(f"{name}_mask.png")
+        write_landmarks(folder / f"{name}_landmarks.json", [Landmark(k, p) for k, p in rv.landmarks.items()])
+        files += [f"{name}.npy", f"{name}.png", f"{name}_landmarks.json"]
+    if ctx.config.simulate.write_volume:
+        files.append(_write_hu_volume(ctx, mesh, folder))
+    record["files"] = files
+    record["png_max"] = png_scale
+    write_json(folder / "sample.json", record)  # last: marks the sample finished
+    # timing stays out of the files, so a sample made again is byte-identical
+    return {**record, "seconds": round(time.perf_counter() - t0, 4)}
+
+
+def _write_hu_volume(ctx: _Context, mesh, folder: Path) -> str:
+    """The sample's HU volume on the common grid (the dissertation's NIfTI volumes): air outside, the material inside."""
+    from probscap.core.scene.volume_io import write_volume
+    from probscap.core.scene.voxelize import occupancy_to_hu, voxelize_meshes
+
+    scene = ctx.scene
+    target = next(o for o in scene.objects if o.name == ctx.target)
+    occ = voxelize_meshes([mesh], spacing=scene.spacing, box=scene.box, supersample=scene.supersample)
+    hu = occupancy_to_hu(occ, inside_hu=target.material.hu(scene.energy_kev))
+    write_volume(hu, folder / "volume.nii.gz")
+    return "volume.nii.gz"
+
+
+def _run_sample(args) -> dict:
+    """Worker entry point (a top-level function, picklable)."""
+    return make_sample(*args)
+
+
+# ---------------------------------------------------------------- the job
+@dataclass
+class SimulationSummary:
+    """What :func:`simulate` did."""
+
+    out: Path
+    n: int
+    made: int = 0
+    skipped: int = 0
+    failed: int = 0
+    seconds: float = 0.0
+    statuses: dict = field(default_factory=dict)
+
+    @property
+    def samples_per_minute(self) -> float:
+        return 60.0 * self.made / self.seconds if self.seconds > 0 else float("nan")
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for dist in ("probscap", "numpy", "scipy", "open3d", "trimesh", "pyopencl", "opencv-contrib-python-headless", "myo-sim", "nibabel", "dask", "distributed"):
+        try:
+            out[dist] = md.version(dist)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+#: The config tables that decide what a data set holds; a resumed run must agree on these.
+DATASET_TABLES = ("model", "scene", "renderer", "simulate")
+
+
+def _canonical(mapping: dict) -> str:
+    """The tables of :data:`DATASET_TABLES` as canonical JSON (other tables do not change the data)."""
+    return json.dumps({k: mapping.get(k) for k in DATASET_TABLES}, sort_keys=True, default=str)
+
+
+def _prepare(config, out: Path):
+    from probscap.config import Config, load_config, to_toml
+
+    cfg = config if isinstance(config, Config) else load_config(config)
+    mapping = cfg.to_mapping()
+    base_dir = str(Path(cfg.source).resolve().parent) if cfg.source else None
+    manifest_path = out / "manifest.json"
+    if manifest_path.is_file():
+        try:
+            old = json.loads(manifest_path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise InputError(f"{manifest_path}: not a readable manifest ({exc}); remove it or use another --out") from exc
+        if json.loads(_canonical(old.get("config", {}))) != json.loads(_canonical(mapping)):
+            raise InputError(
+                f"{out} holds a data set made with another config (see {out / 'scene.toml'}); "
+                "rerun with that config to resume it, or choose a new --out"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "scene.toml", to_toml(mapping))
+    return cfg, mapping, base_dir
+
+
+def _calibration(ctx: _Context) -> dict:
+    from probscap.core.scene.projection import box_corners, project_points
+
+    corners = box_corners(ctx.scene.box)
+    return {
+        "box_mm": ctx.scene.box.tolist(),
+        "corners_mm": corners.tolist(),
+        "corner_order": "corner k takes max x if k & 1, max y if k & 2, max z if k & 4",
+        "views": {v.name: {"view": v.to_dict(), "corners_px": project_points(v, corners).tolist()} for v in ctx.scene.views},
+    }
+
+
+_REASON_KINDS = (
+    ("intersecting", "self-intersections"),
+    ("aspect ratio", "bad aspect ratio"),
+    ("degenerate", "degenerate faces"),
+    ("duplicate", "duplicate faces"),
+    ("non-manifold", "non-manifold"),
+    ("hole", "holes"),
+    ("opposite winding", "inconsistent orientation"),
+    ("inward normals", "inverted"),
+    ("connected components", "several components"),
+    ("no faces", "no faces"),
+)
+
+
+def _reason_kind(reason: str) -> str:
+    """A quality-check reason's kind (its numbers and examples dropped), for the manifest's tally."""
+    for needle, kind in _REASON_KINDS:
+        if needle in reason:
+            return kind
+    return "".join(ch for ch in reason.split("(")[0] if not ch.isdigit()).strip()
+
+
+def _manifest(out: Path, mapping: dict, n: int, statuses: dict, *, state: str, started: str, executor: str) -> None:
+    counts: dict = {}
+    draws = 0
+    rejected = 0
+    reasons: dict = {}
+    for rec in statuses.values():
+        counts[rec["status"]] = counts.get(rec["status"], 0) + 1
+        draws += rec.get("attempts", 1)
+        for r in rec.get("rejected", []):
+            if "reasons" in r:
+                rejected += 1
+                for reason in r["reasons"]:
+                    key = _reason_kind(reason)
+                    reasons[key] = reasons.get(key, 0) + 1
+    write_json(
+        out / "manifest.json",
+        {
+            "format": "probscap simulated data set, version 1",
+            "state": state,
+            "n": int(n),
+            "started": started,
+            "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "executor": executor,
+            "seeds": {"seed": mapping["simulate"]["seed"], "per_sample": "numpy SeedSequence([seed, index]).spawn(2): shape, noise"},
+            "versions": _versions(),
+            "config": mapping,
+            "counts": counts,
+            "quality": {
+                "draws": int(draws),
+                "rejected_draws": int(rejected),
+                "faulty_rate": (rejected / draws) if draws else None,
+                "reasons": reasons,
+                "policy": mapping["simulate"]["on_faulty"],
+            },
+            "samples": {f"{i:0{SAMPLE_DIGITS}d}": {k: rec.get(k) for k in ("status", "attempts", "rejected")} | {"passed": (rec.get("quality") or {}).get("passed")} for i, rec in sorted(statuses.items())},
+        },
+    )
+
+
+def simulate(
+    config,
+    out,
+    n: int,
+    *,
+    workers: int | None = None,
+    executor: str = "process",
+    scheduler: str | None = None,
+    indices=None,
+    progress: bool = True,
+) -> SimulationSummary:
+    """Make (or resume) a data set of ``n`` samples in ``out``.
+
+    Parameters
+    ----------
+    config : Config, path or mapping
+        With ``[model]``, ``[scene]``, ``[renderer]`` and ``[simulate]``.
+    out : path
+        The data-set folder (see the module text for its layout).
+    n : int
+        Number of samples (indices 0 .. n-1).
+    workers : int, optional
+        Processes of the local pool (default: the CPU count; 1 runs in this process).
+    executor : {"process", "dask"}
+    scheduler : str, optional
+        Address of a dask.distributed scheduler (``executor="dask"``), e.g.
+        ``tcp://10.0.0.5:8786``; the workers must see ``out``.
+    indices : iterable of int, optional
+        Make only these samples (remade even when finished).
+    progress : bool
+        Show a tqdm progress bar.
+
+    Returns
+    -------
+    SimulationSummary
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise InputError(f"parameter `n` must be a positive integer, got {n!r}")
+    if executor not in ("process", "dask"):
+        raise InputError(f"parameter `executor` must be 'process' or 'dask', got {executor!r}")
+    if executor == "dask" and not scheduler:
+        raise InputError("the dask executor needs a scheduler address (--scheduler tcp://HOST:8786)")
+    out = Path(out)
+    cfg, mapping, base_dir = _prepare(config, out)
+    t_start = time.perf_counter()
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    statuses: dict = {}
+    if indices is None:
+        todo = []
+        for i in range(int(n)):
+            folder = sample_dir(out, i)
+            if _is_finished(folder):
+                statuses[i] = json.loads((folder / "sample.json").read_text(encoding="utf-8"))
+            else:
+                todo.append(i)
+    else:
+        todo = sorted({int(i) for i in indices})
+        bad = [i for i in todo if not 0 <= i < n]
+        if bad:
+            raise InputError(f"sample indices {bad} lie outside 0..{n - 1}")
+        for i in range(int(n)):
+            if i not in todo and _is_finished(sample_dir(out, i)):
+                statuses[i] = json.loads((sample_dir(out, i) / "sample.json").read_text(encoding="utf-8"))
+    if todo or not (out / "calibration.json").is_file():
+        # build the shared context here once: fails fast on a bad config, and gives the calibration frame
+        ctx = _context(mapping, base_dir)
+        ctx.scene.check(ctx.renderer)
+        write_json(out / "calibration.json", _calibration(ctx))
+    summary = SimulationSummary(out, int(n), skipped=len(statuses))
+    _manifest(out, mapping, n, statuses, state="running", started=started, executor=executor)
+    jobs = [(mapping, base_dir, str(out), i) for i in todo]
+    key = _config_key(mapping, base_dir)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(n), initial=len(statuses), unit="sample", desc="simulate", dynamic_ncols=True)
+    try:
+        for rec in _execute(jobs, workers=workers, executor=executor, scheduler=scheduler, preload=(key, _CONTEXTS.get(key))):
+            statuses[rec["index"]] = rec
+            summary.made += 1
+            if rec["status"] == "failed":
+                summary.failed += 1
+            if bar is not None:
+                bar.update(1)
+            if summary.made % 50 == 0:
+                _manifest(out, mapping, n, statuses, state="running", started=started, executor=executor)
+    finally:
+        if bar is not None:
+            bar.close()
+    state = "complete" if len(statuses) == n or indices is not None else "partial"
+    _manifest(out, mapping, n, statuses, state=state, started=started, executor=executor)
+    summary.seconds = time.perf_counter() - t_start
+    for rec in statuses.values():
+        summary.statuses[rec["status"]] = summary.statuses.get(rec["status"], 0) + 1
+    return summary
+
+
+def _execute(jobs, *, workers, executor, scheduler, preload=None):
+    """Yield the records of ``jobs`` as they finish, with a bounded number in flight.
+
+    ``preload`` is ``(config key, context)``: the pool workers get the
+    context's shape model pickled at start (milliseconds) instead of
+    building it again (seconds).
+    """
+    if not jobs:
+        return
+    if executor == "dask":
+        yield from _execute_dask(jobs, scheduler)
+        return
+    workers = int(workers or os.cpu_count() or 1)
+    if workers <= 1 or len(jobs) == 1:
+        for job in jobs:
+            yield _run_sample(job)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    ctx = mp.get_context("forkserver") if "forkserver" in mp.get_all_start_methods() else mp.get_context("spawn")
+    pending = list(reversed(jobs))
+    init = {}
+    if preload is not None and preload[1] is not None:
+        import pickle
+
+        init = {"initializer": _init_worker, "initargs": (preload[0], pickle.dumps(preload[1].model, protocol=pickle.HIGHEST_PROTOCOL))}
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, **init) as pool:
+        running = set()
+        while pending or running:
+            while pending and len(running) < 2 * workers:
+                running.add(pool.submit(_run_sample, pending.pop()))
+            done, running = wait(running, return_when=FIRST_COMPLETED)
+            for f in done:
+                yield f.result()
+
+
+def _execute_dask(jobs, scheduler):
+    try:
+        from distributed import Client, as_completed
+    except ImportError as exc:
+        from probscap.errors import MissingDependencyError
+
+        raise MissingDependencyError("the dask executor needs dask.distributed; install it with: pip install 'probscap[dask]'") from exc
+    client = scheduler if hasattr(scheduler, "submit") else Client(scheduler)
+    try:
+        n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+        pending = list(reversed(jobs))
+        first = [client.submit(_run_sample, pending.pop(), pure=False) for _ in range(min(len(pending), 2 * n_workers))]
+        ac = as_completed(first)
+        for fut in ac:
+            yield fut.result()
+            fut.release()
+            if pending:
+                ac.add(client.submit(_run_sample, pending.pop(), pure=False))
+    finally:
+        if not hasattr(scheduler, "submit"):
+            client.close()
+
+
+# ---------------------------------------------------------------- reading
+@dataclass(frozen=True)
+class Sample:
+    """One sample of a data set; files load on demand."""
+
+    folder: Path
+    index: int
+    record: dict
+
+    @property
+    def status(self) -> str:
+        return self.record.get("status", "")
+
+    @property
+    def view_names(self) -> list[str]:
+        return [f[: -len(".npy")] for f in self.record.get("files", []) if f.endswith(".npy") and f != "coefficients.npy"]
+
+    def image(self, view: str) -> np.ndarray:
+        """The float32 image (rows, cols) of ``view`` (``-ln I/I0`` or a 0/1 silhouette)."""
+        return np.load(self._file(f"{view}.npy"), allow_pickle=False)
+
+    def png(self, view: str) -> np.ndarray:
+        """The 16-bit PNG (rows, cols) uint16 of ``view``."""
+        import cv2
+
+        return cv2.imread(str(self._file(f"{view}.png")), cv2.IMREAD_UNCHANGED)
+
+    def mask(self, view: str) -> np.ndarray:
+        """The target object's silhouette (rows, cols) bool in ``view``."""
+        import cv2
+
+        return cv2.imread(str(self._file(f"{view}_mask.png")), cv2.IMREAD_UNCHANGED) > 127
+
+    def landmarks_2d(self, view: str) -> dict:
+        """Landmark id -> (u, v) (2,) pixels in ``view``."""
+        from probscap.core.landmarks.io import read_landmarks
+
+        return {lm.id: lm.point for lm in read_landmarks(self._file(f"{view}_landmarks.json"), dim=2)}
+
+    def landmarks_3d(self) -> dict:
+        """Landmark id -> (3,) mm."""
+        from probscap.core.landmarks.io import read_landmarks
+
+        return {lm.id: lm.point for lm in read_landmarks(self._file("landmarks.json"), dim=3)}
+
+    def views(self) -> dict:
+        """View name -> View."""
+        from probscap.core.geometry.view import load_views
+
+        return {v.name: v for v in load_views(self._file("views.json"))}
+
+    def mesh(self):
+        from probscap.core.mesh.mesh import read_mesh
+
+        return read_mesh(self._file("mesh.ply"))
+
+    def coefficients(self) -> np.ndarray:
+        return np.load(self._file("coefficients.npy"), allow_pickle=False)
+
+    def _file(self, name: str) -> Path:
+        p = self.folder / name
+        if not p.is_file():
+            raise InputError(f"{p}: missing in sample {self.index} (status {self.status!r}); it holds {self.record.get('files', [])}")
+        return p
+
+
+class Dataset:
+    """A data set folder written by :func:`simulate`."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        mp = self.path / "manifest.json"
+        if not mp.is_file():
+            raise InputError(f"{self.path}: no manifest.json; not a probscap data set (make one with probscap simulate)")
+        self.manifest = json.loads(mp.read_text(encoding="utf-8"))
+        found = []
+        samples = self.path / "samples"
+        if samples.is_dir():
+            for d in sorted(samples.iterdir()):
+                if d.is_dir() and d.name.isdigit() and _is_finished(d):
+                    found.append(Sample(d, int(d.name), json.loads((d / "sample.json").read_text(encoding="utf-8"))))
+        self.samples = [s for s in found if s.status != "failed"]
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, k: int) -> Sample:
+        return self.samples[k]
+
+    def __iter__(self):
+        return iter(self.samples)
+
+    @property
+    def view_names(self) -> list[str]:
+        return [v["name"] for v in self.manifest["config"]["scene"]["views"]]
+
+    def calibration(self) -> dict:
+        return json.loads((self.path / "calibration.json").read_text(encoding="utf-8"))
+
+
+def open_dataset(path) -> Dataset:
+    """Open a data set made by ``probscap simulate`` (finished, non-failed samples, in index order)."""
+    return Dataset(path)
