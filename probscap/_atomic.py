@@ -42,10 +42,19 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None):
         raise
 
 
-def _umask() -> int:
-    mask = os.umask(0)
+def _read_umask() -> int:
+    mask = os.umask(0o022)
     os.umask(mask)
     return mask
+
+
+#: The process umask, read once at import (os.umask can only be read by setting it,
+#: which would race with threads writing files).
+_UMASK = _read_umask()
+
+
+def _umask() -> int:
+    return _UMASK
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
