@@ -174,8 +174,24 @@ def describe(cls, where: str = "") -> list[tuple[str, str, Any, str]]:
         if dataclasses.is_dataclass(tp):
             rows.extend(describe(tp, prefix + f.name))
             continue
+        item = _table_item_type(tp)
+        if item is not None:  # an array of tables: the array, then each key of one table
+            default = _default_of(f)
+            summary = f"{len(default)} table(s)" if isinstance(default, tuple) else default
+            rows.append((prefix + f.name, f"array of [[{prefix + f.name}]] tables", summary, f.metadata.get("help", "")))
+            rows.extend(describe(item, prefix + f.name + "[]"))
+            continue
         rows.append((prefix + f.name, type_name(tp), _default_of(f), f.metadata.get("help", "")))
     return rows
+
+
+def _table_item_type(tp):
+    """The dataclass of ``tuple[Dataclass, ...]`` / ``list[Dataclass]`` annotations, else None."""
+    if get_origin(tp) in (list, tuple):
+        args = [a for a in get_args(tp) if a is not Ellipsis]
+        if len(args) == 1 and dataclasses.is_dataclass(args[0]):
+            return args[0]
+    return None
 
 
 def to_mapping(obj) -> dict:
