@@ -18,6 +18,8 @@ _LAZY = {
     "View": "probscap.core.geometry:View",
     "load_model": "probscap.plugins.models:load_model",
     "LowRankGP": "probscap.core.shape:LowRankGP",
+    "reconstruct": "probscap.core.pipeline:reconstruct",
+    "Reconstruction": "probscap.core.pipeline:Reconstruction",
 }
 
 __all__ = ["__version__", *_LAZY]

@@ -24,6 +24,8 @@ COMMANDS: dict[str, str] = {
     "config": "probscap._cli.config",
     "simulate": "probscap._cli.simulate",
     "calibration-report": "probscap._cli.calibration_report",
+    "reconstruct": "probscap._cli.reconstruct",
+    "evaluate": "probscap._cli.evaluate",
     "mesh-check": "probscap._cli.mesh_check",
     "landmark-reliability": "probscap._cli.landmark_reliability",
 }

@@ -1,8 +1,15 @@
-"""The demo run behind ``probscap demo``: sample, observe, condition, write, report.
+"""The demo run behind ``probscap demo``: the whole pipeline on a scapula whose truth is known.
 
-It grows with the project: today it conditions the default shape model on the
-six landmarks of a sampled scapula; the reconstruction pipeline replaces the
-landmark observation with rendered X-rays when it lands.
+A scapula is sampled from the default shape model, rendered in AP and LAT
+in the demo's scene (:data:`DEMO_CONFIG`: the default views with the
+dissertation's binary silhouette images, or the scene a config gives), its
+silhouettes are found by the ``[contours]`` plugin,
+matched automatically between the views by the ``[correspondence]``
+plugin (``epipolar`` by default: no landmark, no manual input), and the
+model is posed and conditioned on them. The posterior mean mesh, its
+per-vertex standard deviation (PLY with colours, VTK, PNG with a colour
+bar in mm), the error map against the sample, the contour overlays and a
+report (JSON and markdown) go into the output folder.
 """
 
 from __future__ import annotations
@@ -12,9 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap._validation import as_rng, check_positive
+from probscap._validation import as_rng
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "DEMO_CONFIG"]
+
+#: The demo's config when none is given: the dissertation's silhouette (binary) images of the default
+#: AP and LAT views; every other table at its default (canny contours, epipolar matching).
+DEMO_CONFIG = {"scene": {"effects": ["binary"]}}
 
 
 def _say(progress: bool, text: str) -> None:
@@ -24,7 +35,7 @@ def _say(progress: bool, text: str) -> None:
         print(f"[demo] {text}", file=sys.stderr, flush=True)
 
 
-def run_demo(out: str | Path, *, seed: int = 0, noise_sd: float = 1.0, model: str = "scapula", progress: bool = False) -> dict:
+def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=None, progress: bool = False) -> dict:
     """Run the demo and return its report (also written to ``out/report.json``).
 
     Parameters
@@ -32,75 +43,66 @@ def run_demo(out: str | Path, *, seed: int = 0, noise_sd: float = 1.0, model: st
     out : path
         Output folder; created if missing.
     seed : int
-        Seed of the sampled shape and the landmark noise.
-    noise_sd : float
-        Standard deviation (mm) of the noise added to each landmark coordinate.
+        Seed of the sampled shape (and of the image noise, if the scene has any).
     model : str
-        Registered model name or statismo file.
+        Registered model name or statismo file (overrides the config's ``[model]``).
+    config : Config, path, dict or None
+        ``[scene]``, ``[renderer]``, ``[contours]``, ``[correspondence]``
+        and ``[reconstruct]``; :data:`DEMO_CONFIG` when None.
     """
-    from probscap import __version__
-    from probscap._atomic import write_json
-    from probscap.core.landmarks import Landmark, write_landmarks
-    from probscap.core.mesh import write_mesh
-    from probscap.plugins.models import load_model
-    from probscap.viz import colorize, save_vertex_map
+    import warnings
 
-    noise_sd = check_positive(noise_sd, "noise_sd")
+    from probscap import __version__
+    from probscap._reconstruction_files import write_reconstruction
+    from probscap.config import Config, load_config
+    from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
+    from probscap.core.scene import Scene
+    from probscap.plugins.models import load_model
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    cfg = config if isinstance(config, Config) else load_config(config if config is not None else DEMO_CONFIG)
+    cfg = cfg.replace(model={"name": model})
     rng = as_rng(seed)
     t0 = time.perf_counter()
     _say(progress, f"loading shape model {model!r}")
-    gp = load_model(model)
+    gp = load_model(cfg.model.name, rank=cfg.model.rank)
     t_load = time.perf_counter()
     truth = gp.sample(rng)
-    ids = sorted(gp.landmark_ids)
-    vids = np.array([gp.landmark_ids[k] for k in ids])
-    observed = truth.vertices[vids] + rng.normal(0.0, noise_sd, size=(len(ids), 3))
-    _say(progress, f"conditioning on {len(ids)} landmarks ({', '.join(ids)}) with {noise_sd:g} mm noise")
-    post = gp.posterior(vids, observed, noise_sd)
-    mean = post.instance(np.zeros(post.rank))
-    std = post.vertex_std()
-    prior_std = gp.vertex_std()
-    t_post = time.perf_counter()
-
+    scene = Scene.from_settings(cfg.scene, model=gp).with_mesh(_target(cfg), truth)
+    lm3d = {k: truth.vertices[v] for k, v in gp.landmark_ids.items()}
+    _say(progress, f"rendering {', '.join(v.name for v in scene.views)} ({', '.join(scene.effects) or 'no effects'}) with the {cfg.renderer.method!r} renderer")
+    rendered = scene.render(cfg.renderer.create(), rng=rng, landmarks=lm3d)
+    images = {name: rv.image for name, rv in rendered.items()}
+    views = {name: rv.view for name, rv in rendered.items()}
+    t_render = time.perf_counter()
+    _say(progress, f"reconstructing: contours {cfg.contours.method!r}, correspondence {cfg.correspondence.method!r}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnreliableReconstructionWarning)  # the report says so
+        rec = reconstruct(images, views, cfg, model=gp, progress=progress)
+    t_rec = time.perf_counter()
     _say(progress, f"writing results to {out}")
-    err = np.linalg.norm(mean.vertices - truth.vertices, axis=1)
-    files = {
-        "truth_mesh": write_mesh(truth, out / "sampled_scapula.ply"),
-        "mean_mesh": write_mesh(mean, out / "posterior_mean.ply"),
-        "std_map_ply": write_mesh(mean, out / "posterior_std.ply", colors=colorize(std, vmin=0.0), scalars={"std_mm": std}),
-        "std_map_vtk": write_mesh(mean, out / "posterior_std.vtk", scalars={"std_mm": std, "error_mm": err}),
-        "landmarks_observed": write_landmarks(
-            out / "observed_landmarks.json",
-            [Landmark(k, p, uncertainty_sd=np.full(3, noise_sd)) for k, p in zip(ids, observed)],
-        ),
-    }
-    files["std_map_png"] = save_vertex_map(
-        out / "posterior_std.png", mean, std, label="posterior std (mm)", vmin=0.0,
-        title=f"Posterior std after {len(ids)} landmarks at {noise_sd:g} mm noise (seed {seed})",
-    )
-    files["error_map_png"] = save_vertex_map(
-        out / "error_map.png", mean, err, label="|mean - truth| (mm)", vmin=0.0, cmap="magma",
-        title="Error of the posterior mean against the sampled scapula",
-    )
-    t_end = time.perf_counter()
-    report = {
+    extra = {
         "probscap_version": __version__,
-        "model": {"name": model, "rank": gp.rank, "n_vertices": gp.n_vertices},
         "seed": seed,
-        "observation": {"landmarks": ids, "noise_sd_mm": noise_sd},
-        "errors_mm": {
-            "vertex_mean": float(err.mean()),
-            "vertex_rms": float(np.sqrt((err**2).mean())),
-            "vertex_max": float(err.max()),
-            "landmarks": {k: float(e) for k, e in zip(ids, err[vids])},
-        },
-        "posterior_std_mm": {"mean": float(std.mean()), "max": float(std.max()), "min": float(std.min())},
-        "prior_std_mm": {"mean": float(prior_std.mean()), "max": float(prior_std.max())},
-        "seconds": {"load_model": t_load - t0, "posterior": t_post - t_load, "write": t_end - t_post, "total": t_end - t0},
-        "outputs": {k: str(v) for k, v in files.items()},
+        "model": {"name": model, "rank": gp.rank, "n_vertices": gp.n_vertices},
+        "scene": {"views": [v.name for v in scene.views], "effects": list(scene.effects), "renderer": cfg.renderer.method},
+        "prior_std_mm": {"mean": float(gp.vertex_std().mean()), "max": float(gp.vertex_std().max())},
     }
-    report["outputs"]["report"] = str(out / "report.json")
+    report = write_reconstruction(rec, out, images=images, truth=truth, extra=extra, title=f"probscap demo (seed {seed})")
+    err = np.linalg.norm(gp.mean - truth.vertices, axis=1)
+    report["prior_mean_errors_mm"] = {"vertex_mean": float(err.mean()), "vertex_max": float(err.max())}
+    report["seconds"] = {"load_model": t_load - t0, "render": t_render - t_load, "reconstruct": t_rec - t_render, "write": time.perf_counter() - t_rec, "total": time.perf_counter() - t0}
+    from probscap._atomic import write_json
+
     write_json(out / "report.json", report)
     return report
+
+
+def _target(cfg) -> str:
+    specs = [s for s in cfg.scene.objects if s.source == "model"]
+    if len(specs) != 1:
+        from probscap.errors import ConfigError
+
+        raise ConfigError(f"the demo images one shape-model object; the [scene] lists {len(specs)} with source = 'model'", key="scene.objects")
+    return specs[0].name

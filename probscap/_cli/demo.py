@@ -2,30 +2,37 @@
 
 from __future__ import annotations
 
-HELP = "sample a scapula, reconstruct it and write the mesh, uncertainty map and report"
+HELP = "sample a scapula, render and reconstruct it end to end, and report its errors against the truth"
 DESCRIPTION = (
-    "Sample a scapula from the default shape model, condition the model on its six landmarks "
-    "observed with 1 mm noise, and write the posterior mean mesh, the per-vertex std map "
-    "(PLY with colours, VTK, PNG with a colour bar in mm) and a JSON report of the error against the sample."
+    "Sample a scapula from the default shape model, render it in AP and LAT in the default scene, detect its "
+    "silhouettes, match them automatically between the views, pose and condition the model on them, and write "
+    "the posterior mean mesh, the per-vertex std map (PLY with colours, VTK, PNG with a colour bar in mm), the "
+    "error map, contour overlays and a report (JSON, markdown) of the errors against the sample."
 )
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampled scapula and the noise (default: 0)")
-    parser.add_argument("--noise-sd", type=float, default=1.0, help="landmark noise standard deviation, mm (default: 1)")
+    parser.add_argument("--config", default=None, metavar="FILE", help="TOML config ([scene], [contours], [correspondence], [reconstruct]); defaults when absent")
     parser.add_argument("--model", default="scapula", help="registered model name or statismo .h5 path (default: scapula)")
 
 
 def run(args) -> int:
     from probscap.demo import run_demo
 
-    report = run_demo(args.out, seed=args.seed, noise_sd=args.noise_sd, model=args.model, progress=True)
-    print(f"wrote {report['outputs']['report']}")
+    report = run_demo(args.out, seed=args.seed, model=args.model, config=args.config, progress=True)
+    print(f"wrote {report['files']['report_md']}")
     s = report["errors_mm"]
+    m = s["surface"]
     print(
-        f"posterior mean vs sampled scapula: mean vertex error {s['vertex_mean']:.2f} mm, "
-        f"max {s['vertex_max']:.2f} mm; mean posterior std {report['posterior_std_mm']['mean']:.2f} mm "
-        f"({report['seconds']['total']:.1f} s)"
+        f"posterior mean vs sampled scapula: average surface distance {m['average_surface_distance']:.2f} mm, "
+        f"Hausdorff {m['hausdorff']:.2f} mm, mean vertex error {s['vertex_mean']:.2f} mm; "
+        f"mean posterior std {report['posterior_std_mm']['mean']:.2f} mm ({report['seconds']['total']:.1f} s)"
     )
+    if not report["reliable"]:
+        import sys
+
+        print("probscap: warning: the reconstruction is UNRELIABLE: " + "; ".join(report["reasons"]), file=sys.stderr)
+        return 3
     return 0

@@ -1,0 +1,203 @@
+"""The files of a reconstruction: mean mesh, uncertainty map, contour overlays and the report.
+
+Used by ``probscap reconstruct`` and ``probscap demo``. Every file is
+written atomically. A reconstruction that did not pass its checks still
+gets its files, but its report opens with the verdict and the reasons, and
+``reliable`` is false in the JSON, so no consumer takes it for a confident
+mesh.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_reconstruction", "report_markdown", "truth_errors", "json_safe"]
+
+#: Most matches of one kind marked on an overlay.
+OVERLAY_POINTS = 40
+
+
+def truth_errors(rec, truth) -> dict:
+    """Errors of the mean mesh against a ground-truth mesh in correspondence: surface metrics and vertex distances (mm)."""
+    from probscap.core.mesh import surface_metrics
+
+    m = surface_metrics(rec.mean_mesh, truth)
+    err = np.linalg.norm(rec.mean_mesh.vertices - truth.vertices, axis=1)
+    out = {"surface": m.to_dict(), "vertex_mean": float(err.mean()), "vertex_rms": float(np.sqrt(np.mean(err**2))), "vertex_max": float(err.max())}
+    return out
+
+
+def write_reconstruction(rec, out, *, images: dict | None = None, truth=None, extra: dict | None = None, title: str = "Reconstruction") -> dict:
+    """Write every file of ``rec`` (a Reconstruction) into folder ``out``; returns the report (also in report.json).
+
+    Parameters
+    ----------
+    rec : Reconstruction
+    out : path
+    images : dict of str to ndarray of shape (rows, cols), optional
+        The input images, for the contour overlays.
+    truth : Mesh, optional
+        The ground truth (in correspondence with the model): adds the error
+        map and the errors to the report.
+    extra : dict, optional
+        More report entries (inputs, seeds).
+    """
+    from probscap._atomic import write_json, write_text
+    from probscap.core.mesh import write_mesh
+    from probscap.viz import colorize, save_vertex_map
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    mesh, std = rec.mean_mesh, rec.vertex_std
+    verdict = "" if rec.reliable else " — UNRELIABLE, see report"
+    files = {
+        "mean_mesh_ply": write_mesh(mesh, out / "mean_mesh.ply"),
+        "mean_mesh_stl": write_mesh(mesh, out / "mean_mesh.stl"),
+        "uncertainty_ply": write_mesh(mesh, out / "uncertainty.ply", colors=colorize(std, vmin=0.0), scalars={"std_mm": std}),
+    }
+    scalars = {"std_mm": std}
+    errors = None
+    if truth is not None:
+        errors = truth_errors(rec, truth)
+        err = np.linalg.norm(mesh.vertices - truth.vertices, axis=1)
+        scalars["error_mm"] = err
+        files["truth_mesh"] = write_mesh(truth, out / "truth_mesh.ply")
+    files["uncertainty_vtk"] = write_mesh(mesh, out / "uncertainty.vtk", scalars=scalars)
+    files["uncertainty_png"] = save_vertex_map(
+        out / "uncertainty.png", mesh, std, label="posterior std (mm)", vmin=0.0,
+        title=f"Posterior standard deviation per vertex{verdict}",
+    )
+    if truth is not None:
+        files["error_png"] = save_vertex_map(
+            out / "error_map.png", mesh, scalars["error_mm"], label="|mean - truth| (mm)", vmin=0.0, cmap="magma",
+            title="Distance of the posterior mean from the ground truth (corresponding vertices)",
+        )
+    for name, path in _overlays(rec, images or {}, out).items():
+        files[f"overlay_{name}"] = path
+    report = rec.report()
+    report["title"] = title
+    if errors is not None:
+        report["errors_mm"] = errors
+    report.update(extra or {})
+    report["files"] = {k: str(v) for k, v in files.items()}
+    report["files"]["report_json"] = str(out / "report.json")
+    report["files"]["report_md"] = str(out / "report.md")
+    report = json_safe(report)
+    write_json(out / "report.json", report)
+    write_text(out / "report.md", report_markdown(report))
+    return report
+
+
+def _overlays(rec, images: dict, out: Path) -> dict:
+    from probscap.core._silhouette import silhouette_contours
+    from probscap.viz import save_contour_overlay
+
+    files = {}
+    obs = rec.observations
+    for name, view in rec.views.items():
+        image = images.get(name)
+        if image is None:
+            image = rec.contours[name].mask.astype(float) if name in rec.contours else np.zeros(view.image_shape)
+        lines = {}
+        det = rec.contours.get(name)
+        if det is not None and not det.is_empty:
+            lines[f"detected ({det.method or 'contours'})"] = list(det.polylines)
+        model = silhouette_contours(rec.mean_mesh, view)
+        if not model.is_empty:
+            lines["posterior mean"] = list(model.polylines)
+        points = {}
+        uv = obs.pixels.get(name)
+        if uv is not None:
+            for kind in ("landmark", "frontier", "rim"):
+                sel = np.flatnonzero(np.array([k == kind for k in obs.kinds], dtype=bool) & np.all(np.isfinite(uv), axis=1))
+                if len(sel) > OVERLAY_POINTS:  # a few, spread along the contour, so the contours stay visible
+                    if det is not None and not det.is_empty:
+                        from probscap.plugins.correspondence._rim import spread_subset
+
+                        shown = sel[spread_subset(uv[sel], det.polylines, OVERLAY_POINTS)]
+                    else:
+                        shown = sel[:: int(np.ceil(len(sel) / OVERLAY_POINTS))]
+                    points[f"{kind} ({len(sel)}, {len(shown)} shown)"] = uv[shown]
+                elif len(sel):
+                    points[f"{kind} ({len(sel)})"] = uv[sel]
+        status = "" if rec.reliable else " — UNRELIABLE"
+        files[name] = save_contour_overlay(out / f"overlay_{name}.png", image, lines, points=points, title=f"{name}: contours and matches{status}")
+    return files
+
+
+def json_safe(obj):
+    """``obj`` with numpy scalars and arrays made plain and non-finite floats made ``None`` (JSON has no inf/NaN)."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def _fmt(v, digits: int = 2) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def report_markdown(report: dict) -> str:
+    """The report as a markdown page."""
+    d = report["diagnostics"]
+    lines = [f"# {report.get('title', 'Reconstruction')}", ""]
+    if report["reliable"]:
+        lines += ["**Verdict: reliable** — converged, and the result passed every check.", ""]
+    else:
+        lines += ["**Verdict: UNRELIABLE — do not use this mesh as it is.**", "", "Reasons:", ""]
+        lines += [f"- {r}" for r in report["reasons"]]
+        lines.append("")
+    lines += [
+        "| | |",
+        "|---|---|",
+        f"| contours | `{d.get('contour_method', '?')}` |",
+        f"| correspondence | `{d.get('correspondence_method', '?')}` |",
+        f"| initial pose | {d.get('initial_pose', '?')} |",
+        f"| rounds | {d['iterations']} ({'converged' if d['converged'] else 'not converged'}) |",
+        f"| observations | {', '.join(f'{k}: {v}' for k, v in d['observations'].items())} |",
+        f"| median residual | {_fmt(d['residual_sd']['median'])} noise SDs |",
+        f"| shape probability | {d['shape_probability']:.3g} |",
+        f"| posterior std | mean {_fmt(report['posterior_std_mm']['mean'])} mm, max {_fmt(report['posterior_std_mm']['max'])} mm |",
+        f"| peak memory | {_fmt(report.get('peak_memory_mb'), 1)} MiB |",
+        f"| time | {_fmt(report['timings_s'].get('total'), 1)} s |",
+        "",
+        "## Silhouette fit",
+        "",
+        "| view | RMS px | mean px | 95th percentile px |",
+        "|---|---|---|---|",
+    ]
+    for name, s in d["silhouette_px"].items():
+        lines.append(f"| {name} | {_fmt(s['rms'])} | {_fmt(s['mean'])} | {_fmt(s['p95'])} |")
+    if "errors_mm" in report:
+        e = report["errors_mm"]
+        s = e["surface"]
+        lines += [
+            "",
+            "## Against the ground truth",
+            "",
+            "| Hausdorff | average Hausdorff | average surface distance | mean vertex error | max vertex error |",
+            "|---|---|---|---|---|",
+            f"| {_fmt(s['hausdorff'])} mm | {_fmt(s['average_hausdorff'])} mm | {_fmt(s['average_surface_distance'])} mm | {_fmt(e['vertex_mean'])} mm | {_fmt(e['vertex_max'])} mm |",
+        ]
+    lines += ["", "## Time", "", "| stage | s |", "|---|---|"]
+    lines += [f"| {k} | {_fmt(v, 2)} |" for k, v in report["timings_s"].items()]
+    lines += ["", "## Files", ""]
+    lines += [f"- `{k}`: {Path(v).name}" for k, v in report.get("files", {}).items()]
+    lines += ["", "<details><summary>rounds</summary>", "", "```json", json.dumps(d["history"], indent=1), "```", "</details>", ""]
+    return "\n".join(lines)

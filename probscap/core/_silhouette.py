@@ -1,0 +1,136 @@
+"""Silhouettes of a triangle mesh in a view: rim (contour-generator) vertices, the projected mask, the outer rim.
+
+The rim of a closed mesh seen in a view is where its faces turn from
+facing the source to facing away: the vertices of edges shared by a
+front-facing and a back-facing face. Only those on the *outer* silhouette
+can be matched to a detected outer contour; a rim vertex is outer when the
+point a little outside it along its projected normal is not covered by the
+projected mesh (a rasterised mask of the projected front faces). The
+projected 3D normal of a rim vertex is the 2D outward normal of the
+silhouette there, since the 3D normal is perpendicular to the ray.
+
+Used by the pipeline (silhouette residuals, the initial pose) and the
+``epipolar`` correspondence.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["Topology", "topology", "rim_vertices", "silhouette_mask", "outer_rim", "silhouette_contours"]
+
+
+class Topology:
+    """Edges of a closed triangle mesh with the two faces each one separates."""
+
+    def __init__(self, faces: np.ndarray):
+        f = np.asarray(faces, dtype=np.int64)
+        half = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        face_of = np.repeat(np.arange(len(f)), 3)
+        order = np.lexsort((half[:, 1], half[:, 0]))
+        half, face_of = half[order], face_of[order]
+        same = np.all(half[1:] == half[:-1], axis=1)
+        first = np.flatnonzero(same)  # pairs (first, first + 1) of one interior edge
+        self.edges = half[first]
+        self.faces = np.stack([face_of[first], face_of[first + 1]], axis=1)
+
+
+_TOPOLOGY: dict = {}
+
+
+def topology(faces: np.ndarray) -> Topology:
+    """The :class:`Topology` of a faces array, cached by content (every instance of a model has the same faces)."""
+    import hashlib
+
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    key = (f.shape, hashlib.blake2b(f.tobytes(), digest_size=16).digest())
+    topo = _TOPOLOGY.get(key)
+    if topo is None:
+        if len(_TOPOLOGY) >= 8:
+            _TOPOLOGY.clear()
+        topo = _TOPOLOGY[key] = Topology(f)
+    return topo
+
+
+def _facing(mesh, view) -> np.ndarray:
+    """Whether each face faces the source (its normal points against the ray), (F,) bool."""
+    n = mesh.face_normals()
+    if view.kind == "parallel":
+        d = np.broadcast_to(view.direction, n.shape)
+    else:
+        d = mesh.triangles.mean(axis=1) - view.source
+    return np.einsum("ij,ij->i", n, d) < 0
+
+
+def rim_vertices(mesh, view) -> np.ndarray:
+    """Ids (R,) of the vertices on silhouette edges of ``mesh`` (a closed Mesh) in ``view``."""
+    topo = topology(mesh.faces)
+    front = _facing(mesh, view)
+    sil = front[topo.faces[:, 0]] != front[topo.faces[:, 1]]
+    return np.unique(topo.edges[sil].reshape(-1))
+
+
+def silhouette_mask(mesh, view, *, supersample: int = 2) -> tuple[np.ndarray, int]:
+    """Mask of the projected mesh, at ``supersample`` times the view's resolution, and that factor.
+
+    Pixel ``(r, c)`` of the mask is centred at image ``(u, v) = ((c + 0.5) / s - 0.5, (r + 0.5) / s - 0.5)``.
+    """
+    import cv2
+
+    s = int(supersample)
+    rows, cols = view.image_shape
+    mask = np.zeros((rows * s, cols * s), dtype=np.uint8)
+    front = _facing(mesh, view)
+    tri = mesh.faces[front]
+    uv = view.project(mesh.vertices)
+    q = np.round(((uv + 0.5) * s - 0.5) * 16.0).astype(np.int32)  # 4 bits of sub-pixel precision
+    pts = q[tri]
+    for t in pts:
+        cv2.fillConvexPoly(mask, t, 1, lineType=cv2.LINE_8, shift=4)
+    return mask.astype(bool), s
+
+
+def _covered(mask: np.ndarray, s: int, uv: np.ndarray) -> np.ndarray:
+    c = np.floor((uv[:, 0] + 0.5) * s).astype(np.int64)
+    r = np.floor((uv[:, 1] + 0.5) * s).astype(np.int64)
+    inside = (r >= 0) & (r < mask.shape[0]) & (c >= 0) & (c < mask.shape[1])
+    out = np.zeros(len(uv), dtype=bool)
+    out[inside] = mask[r[inside], c[inside]]
+    return out
+
+
+def outer_rim(mesh, view, *, offset_px: float = 1.5, supersample: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Outer rim vertices of ``mesh`` in ``view``: ids (R,), pixels (R, 2) and outward 2D unit normals (R, 2)."""
+    from probscap.core.geometry.triangulation import projection_jacobians
+
+    ids = rim_vertices(mesh, view)
+    if len(ids) == 0:
+        return ids, np.zeros((0, 2)), np.zeros((0, 2))
+    X = mesh.vertices[ids]
+    uv, J, _ = projection_jacobians([view], X)
+    uv, J = uv[0], J[0]
+    n3 = mesh.vertex_normals()[ids]
+    n2 = np.einsum("kij,kj->ki", J, n3)
+    norm = np.linalg.norm(n2, axis=1)
+    ok = norm > 1e-9 * np.linalg.norm(J, axis=(1, 2))
+    n2 = n2 / np.where(ok, norm, 1.0)[:, None]
+    mask, s = silhouette_mask(mesh, view, supersample=supersample)
+    outer = ok & ~_covered(mask, s, uv + offset_px * n2)
+    return ids[outer], uv[outer], n2[outer]
+
+
+def silhouette_contours(mesh, view, *, supersample: int = 2):
+    """The outer silhouette of the projected mesh as :class:`~probscap.plugins.contours.base.Contours` in view pixels."""
+    from probscap.plugins.contours.base import Contours
+
+    mask, s = silhouette_mask(mesh, view, supersample=supersample)
+    hi = Contours.from_mask(mask)
+    polys = [(p + 0.5) / s - 0.5 for p in hi.polylines]
+    return Contours(tuple(polys), hi.normals, _downsample(mask, s), None, "model")
+
+
+def _downsample(mask: np.ndarray, s: int) -> np.ndarray:
+    if s == 1:
+        return mask
+    r, c = mask.shape[0] // s, mask.shape[1] // s
+    return mask[: r * s, : c * s].reshape(r, s, c, s).mean(axis=(1, 3)) >= 0.5

@@ -1,0 +1,141 @@
+"""Model-guided silhouette matching: rim points of the model matched to a detected contour along their 2D normals.
+
+Each outer rim vertex of the current model (:mod:`probscap.core._silhouette`)
+is matched to the nearest crossing of the line ``p + t n`` with the
+detected contour, ``|t| <= search``, whose contour normal agrees with ``n``
+(within ``max_angle``); matches whose offset ``t`` is far from the others'
+(median ± k·1.4826·MAD) are rejected.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["match_along_normals", "robust_inliers", "contour_anchors", "spread_subset"]
+
+
+def match_along_normals(points, normals, polylines, *, search_px: float, max_angle_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the line through each point along its normal first meets a contour of agreeing normal.
+
+    Parameters
+    ----------
+    points, normals : ndarray of shape (K, 2)
+        (u, v) px and unit 2D normals.
+    polylines : sequence of ndarray of shape (M_i, 2)
+        Closed, positively oriented contours (their outward normal is ``(t_v, -t_u)``).
+    search_px : float
+        Largest ``|t|``, px.
+    max_angle_deg : float
+        Largest angle between ``normals`` and the contour's outward normal.
+
+    Returns
+    -------
+    matched : ndarray of shape (K, 2), px (NaN where none)
+    offset : ndarray of shape (K,), px
+        Signed ``t`` of the match (NaN where none).
+    contour_normal : ndarray of shape (K, 2)
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    n = np.asarray(normals, dtype=float).reshape(-1, 2)
+    K = len(p)
+    matched = np.full((K, 2), np.nan)
+    offset = np.full(K, np.nan)
+    cn = np.full((K, 2), np.nan)
+    segs = [(q, np.roll(q, -1, axis=0)) for q in polylines if len(q) >= 2]
+    if not segs or K == 0:
+        return matched, offset, cn
+    a = np.vstack([s[0] for s in segs])
+    b = np.vstack([s[1] for s in segs])
+    e = b - a
+    elen = np.linalg.norm(e, axis=1)
+    good = elen > 0
+    a, e, elen = a[good], e[good], elen[good]
+    seg_n = np.stack([e[:, 1], -e[:, 0]], axis=1) / elen[:, None]
+    cos_max = np.cos(np.radians(max_angle_deg))
+    best = np.full(K, np.inf)
+    chunk = max(1, 4_000_000 // max(len(a), 1))
+    for lo in range(0, K, chunk):
+        pp, nn = p[lo : lo + chunk], n[lo : lo + chunk]
+        denom = nn[:, None, 0] * e[None, :, 1] - nn[:, None, 1] * e[None, :, 0]  # cross(n, e)
+        ap = a[None] - pp[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (ap[..., 0] * e[None, :, 1] - ap[..., 1] * e[None, :, 0]) / denom
+            sgm = (ap[..., 0] * nn[:, None, 1] - ap[..., 1] * nn[:, None, 0]) / denom
+        agree = (nn @ seg_n.T) >= cos_max
+        valid = (np.abs(denom) > 1e-12) & (sgm >= 0) & (sgm <= 1) & (np.abs(t) <= search_px) & agree
+        tt = np.where(valid, np.abs(t), np.inf)
+        j = np.argmin(tt, axis=1)
+        rows = np.arange(len(pp))
+        hit = np.isfinite(tt[rows, j])
+        idx = np.flatnonzero(hit)
+        best[lo + idx] = tt[idx, j[idx]]
+        offset[lo + idx] = t[idx, j[idx]]
+        matched[lo + idx] = pp[idx] + t[idx, j[idx]][:, None] * nn[idx]
+        cn[lo + idx] = seg_n[j[idx]]
+    return matched, offset, cn
+
+
+def robust_inliers(offset: np.ndarray, *, k: float, floor: float) -> np.ndarray:
+    """Offsets within ``median ± k · max(1.4826 · MAD, floor)``, (K,) bool (NaN offsets are outliers)."""
+    ok = np.isfinite(offset)
+    if ok.sum() < 3:
+        return ok
+    x = offset[ok]
+    med = float(np.median(x))
+    mad = 1.4826 * float(np.median(np.abs(x - med)))
+    scale = max(mad, floor)
+    out = np.zeros(len(offset), dtype=bool)
+    out[ok] = np.abs(x - med) <= k * scale
+    return out
+
+
+def contour_anchors(polylines, n: int) -> np.ndarray:
+    """``n`` points (n, 2) at equal arc-length steps along the closed polylines (together), from the top of the first."""
+    polys = [np.asarray(p, dtype=float) for p in polylines if len(p) >= 2]
+    if not polys or n < 1:
+        return np.zeros((0, 2))
+    first = polys[0]
+    polys[0] = np.roll(first, -int(np.argmin(first[:, 1])), axis=0)  # start at the topmost vertex: a fixed place
+    segs = [(p, np.roll(p, -1, axis=0)) for p in polys]
+    a = np.vstack([s[0] for s in segs])
+    b = np.vstack([s[1] for s in segs])
+    length = np.linalg.norm(b - a, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(length)])
+    at = (np.arange(n) + 0.5) * cum[-1] / n
+    k = np.clip(np.searchsorted(cum, at, side="right") - 1, 0, len(a) - 1)
+    t = np.where(length[k] > 0, (at - cum[k]) / np.where(length[k] > 0, length[k], 1.0), 0.0)
+    return a[k] + t[:, None] * (b[k] - a[k])
+
+
+def spread_subset(matched: np.ndarray, polylines, n: int, *, keep=()) -> np.ndarray:
+    """Indices (sorted) of at most ``n`` of the matches (K, 2) px, one nearest each of ``n`` anchors evenly spaced along the contour.
+
+    The anchors lie on the *detected* contour, which does not change between
+    rounds, so the subset is spread evenly. ``keep`` (indices into
+    ``matched``) are matches chosen before: an anchor served by one of them
+    (the nearest of them lies within half the anchor spacing) keeps it, so
+    the same vertices represent the contour round after round and the
+    iteration does not chase a subset that jumps. An anchor whose nearest
+    match is farther than half the spacing is left out.
+    """
+    K = len(matched)
+    if n >= K:
+        return np.arange(K)
+    anchors = contour_anchors(polylines, int(n))
+    if len(anchors) == 0:
+        return np.arange(0)
+    spacing = float(np.linalg.norm(anchors[1] - anchors[0])) if len(anchors) > 1 else np.inf
+    reach = max(0.5 * spacing, 1.0)
+    d = np.linalg.norm(anchors[:, None, :] - matched[None, :, :], axis=2)
+    keep = np.asarray(keep, dtype=np.int64).reshape(-1)
+    out = []
+    for a in range(len(anchors)):
+        if len(keep):
+            k = keep[np.argmin(d[a, keep])]
+            if d[a, k] <= reach and k not in out:
+                out.append(int(k))
+                continue
+        j = int(np.argmin(d[a]))
+        if d[a, j] <= reach and j not in out:
+            out.append(j)
+    return np.array(sorted(out), dtype=np.int64)

@@ -1,0 +1,257 @@
+"""``epipolar``: automatic contour matching between the views, with no manual input.
+
+A point on the silhouette in one view is generally *not* on the silhouette
+in the other (the contour generators of two views are different curves on
+the bone), so contour points cannot simply be paired along epipolar lines
+the way the dissertation picked its 8 points by hand. Two kinds of
+observation do hold:
+
+(a) Frontier points (:mod:`._frontier`). Where an epipolar plane touches
+    the surface, both rays graze it at the same point ``X``: the epipolar
+    line is tangent to both silhouettes, at the two images of ``X``. The
+    tangencies are the local extrema of the epipolar level along each
+    contour; a maximum in one view and a maximum at the same level in the
+    other (or two minima) are paired, triangulated with the pixel noise
+    (large along the contour, where a tangency is poorly localised), and
+    attached to the model vertex nearest ``X`` whose normal is the plane's
+    normal; the slip between that vertex and the true frontier point adds
+    ``slip_mm²`` in the tangent plane.
+(b) Model-guided silhouette constraints (:mod:`._rim`). The rim vertices of
+    the current model on its outer silhouette in each view are matched to
+    the detected contour along their 2D normals, with outlier rejection.
+    Each match says "this vertex lies on the ray of the matched pixel": a
+    precision ``Jᵀ S⁻¹ J`` with a zero eigenvalue along that ray
+    (:mod:`._rays`), so it constrains only the two coordinates across the
+    ray. ``S`` has ``pixel_sd`` along the contour normal and the larger
+    ``tangent_sd`` along the contour (a silhouette says little about
+    sliding along itself), both inflated by ``correlation_px / spacing``
+    when matches are denser than the contour noise is independent.
+
+The matches depend on the model, so the pipeline iterates projection,
+matching and conditioning (``iterative = True``) with the pose re-estimated
+in between, until the mean stops moving.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from probscap._schema import option
+from probscap.core.mesh import Mesh
+from probscap.core.observations import Observations
+from probscap.errors import InputError, ProbscapError
+from probscap.plugins.correspondence.base import Correspondence, check_contours, check_views, mm_per_pixel
+
+__all__ = ["EpipolarCorrespondence", "EpipolarParams"]
+
+
+def _positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+@dataclass(frozen=True)
+class EpipolarParams:
+    """Parameters of the ``epipolar`` correspondence."""
+
+    frontier: bool = option(True, help="use frontier points (epipolar tangencies paired between views, triangulated)")
+    rim: bool = option(True, help="use model-guided silhouette matches (rim vertices matched along their 2D normals, ray-degenerate precisions)")
+    max_points: int | None = option(None, help="at most this many silhouette matches over all views: per view, the match nearest each of as many anchors evenly spaced along the detected contour (spread, and stable between rounds); all when absent", check=lambda v: None if v is None or v >= 2 else "must be >= 2 (or absent for all)")
+    pixel_sd: float = option(1.0, help="standard deviation of a contour point across the contour, px", check=_positive)
+    tangent_sd: float = option(4.0, help="standard deviation of a silhouette match along the contour, px", check=_positive)
+    correlation_px: float = option(3.0, help="contour noise is independent over this arc length, px; denser matches get their noise inflated accordingly", check=_non_negative)
+    search_px: float = option(12.0, help="farthest a detected contour may lie from a model rim point along its normal, px", check=_positive)
+    max_angle_deg: float = option(50.0, help="largest angle between the model's and the contour's normals for a match, degrees", check=lambda v: None if 0 < v <= 90 else "must lie in (0, 90]")
+    outlier_k: float = option(3.0, help="reject matches whose offset is more than k robust SDs (1.4826 MAD) from the median", check=_positive)
+    min_matches: int = option(8, help="fewest silhouette matches per view before the correspondence gives up (too few to fix pose and shape)", check=lambda v: None if v >= 1 else "must be >= 1")
+    prominence_px: float = option(2.0, help="frontier points: smallest prominence of an epipolar extremum along a contour, px", check=_positive)
+    pairing_px: float = option(2.0, help="frontier points: largest difference of the epipolar levels of a pair, px", check=_positive)
+    window_px: float = option(8.0, help="frontier points: arc length of the polynomial (cubic) fit that locates a tangency, px", check=_positive)
+    max_along_sd_px: float = option(15.0, help="frontier points: cap on the along-contour SD of a flat tangency, px", check=_positive)
+    slip_mm: float = option(1.5, help="frontier points: SD of the offset between the frontier point and its model vertex in the tangent plane, mm", check=_non_negative)
+    max_frontier_distance_mm: float = option(15.0, help="frontier points: farthest a triangulated frontier point may lie from a compatible model vertex, mm", check=_positive)
+
+
+class EpipolarCorrespondence(Correspondence):
+    """Automatic contour matching: frontier points and model-guided silhouette constraints."""
+
+    name = "epipolar"
+    description = "automatic contour matching: frontier points (epipolar tangencies) and model rim matches with ray-degenerate precisions"
+    url = "docs/reconstruction.md#epipolar"
+    requires = ("cv2", "scipy")
+    install = "opencv-contrib-python-headless scipy"
+    Params = EpipolarParams
+
+    def __init__(self, params=None, /, **kwargs):
+        super().__init__(params, **kwargs)
+        if not (self.params.frontier or self.params.rim):
+            raise InputError("epipolar: both `frontier` and `rim` are off, so it would observe nothing; turn one of them on")
+
+    @property
+    def iterative(self) -> bool:
+        return True
+
+    def observe(self, contours, views, model, *, landmarks2d=None, landmarks3d=None, pose=None, state=None) -> Observations:
+        views = check_views(views)
+        check_contours(contours, views, plugin="epipolar")
+        if model.reference.n_faces == 0:
+            raise InputError("epipolar: the model is a point cloud without faces; silhouette matching needs a surface model")
+        mesh = Mesh(np.asarray(model.mean), model.reference.faces)
+        center = mesh.vertices.mean(axis=0)
+        names = list(views)
+        parts, prov = [], {"plugin": self.name, "frontier": {}, "rim": {}}
+        if self.params.frontier and len(names) >= 2:
+            for i in range(len(names)):
+                for j in range(i + 1, len(names)):
+                    obs, info = self._frontier(mesh, center, views[names[i]], views[names[j]], contours[names[i]], contours[names[j]], names)
+                    parts.append(obs)
+                    prov["frontier"][f"{names[i]}-{names[j]}"] = info
+        if self.params.rim:
+            quota = None
+            if self.params.max_points is not None:
+                quota = max(1, int(np.ceil(self.params.max_points / len(names))))
+            for name in names:
+                memory = state.setdefault(f"rim:{name}", {}) if state is not None else {}
+                obs, info = self._rim(mesh, views[name], contours[name], quota, names, memory)
+                parts.append(obs)
+                prov["rim"][name] = info
+        obs = Observations.concatenate(parts, provenance=prov)
+        if obs.is_empty:
+            raise InputError("epipolar: no frontier point and no silhouette match was found in any view; check the contours and the initial pose")
+        return obs
+
+    # ------------------------------------------------------------------ (a) frontier points
+    def _frontier(self, mesh, center, v1, v2, c1, c2, names):
+        from probscap.core.geometry.triangulation import triangulate
+        from probscap.plugins.correspondence._frontier import pair_tangencies, tangencies
+        from probscap.plugins.correspondence._pencil import EpipolarPencil
+        from probscap.plugins.correspondence._rays import pixel_covariance
+
+        p = self.params
+        pencil = EpipolarPencil(v1, v2, center)
+        mm = [mm_per_pixel(v, center) for v in (v1, v2)]
+        found = []
+        for w, (v, c) in enumerate(((v1, c1), (v2, c2))):
+            found.append(
+                tangencies(
+                    c.polylines, c.normals, lambda uv, w=w: pencil.level_of_pixels(w, uv),
+                    prominence_mm=p.prominence_px * mm[w], window_px=p.window_px, level_sd_mm=p.pixel_sd * mm[w],
+                    normal_sd_px=p.pixel_sd, max_sd_px=p.max_along_sd_px,
+                )
+            )
+        X = mesh.vertices
+        n = mesh.vertex_normals()
+        g = pencil.gradient(X)
+        ng = np.einsum("ij,ij->i", n, g)
+        cos_ok = np.cos(np.radians(30.0))
+        compatible = {1: np.flatnonzero(ng > cos_ok), -1: np.flatnonzero(ng < -cos_ok)}
+        cache: dict = {}
+
+        def triangulated(i, j):
+            if (i, j) not in cache:
+                t1, t2 = found[0][i], found[1][j]
+                S = np.stack([
+                    pixel_covariance(t1.normal[None], p.pixel_sd, t1.sd_along),
+                    pixel_covariance(t2.normal[None], p.pixel_sd, t2.sd_along),
+                ])
+                try:
+                    tri = triangulate([v1, v2], [t1.position[None], t2.position[None]], refine=True, pixel_covariance=S)
+                except ProbscapError:  # parallel rays, or behind a source: a pair that cannot be triangulated is no pair
+                    cache[(i, j)] = None
+                    return None
+                pt = tri.points[0]
+                cand = compatible[t1.kind]
+                if len(cand) == 0:
+                    cache[(i, j)] = None
+                    return None
+                d = np.linalg.norm(X[cand] - pt, axis=1)
+                k = int(np.argmin(d))
+                cache[(i, j)] = (pt, tri.covariance[0], int(cand[k]), float(d[k]))
+            return cache[(i, j)]
+
+        tol = p.pairing_px * 0.5 * (mm[0] + mm[1])
+
+        def score(i, j):
+            t = triangulated(i, j)
+            if t is None or t[3] > p.max_frontier_distance_mm:
+                return None
+            return abs(found[0][i].level - found[1][j].level) / tol + t[3] / p.max_frontier_distance_mm
+
+        pairs = pair_tangencies(found[0], found[1], tolerance_mm=tol, score=score)
+        ids, targets, covs, labels = [], [], [], []
+        pix = {name: [] for name in names}
+        for i, j, _ in pairs:
+            pt, cov, vid, _d = triangulated(i, j)
+            gd = pencil.gradient(pt[None])[0]
+            slip = p.slip_mm**2 * (np.eye(3) - np.outer(gd, gd))
+            ids.append(vid)
+            targets.append(pt)
+            covs.append(cov + slip)
+            kind = "max" if found[0][i].kind > 0 else "min"
+            labels.append(f"{v1.name}-{v2.name}:frontier-{kind}")
+            for name in names:
+                pix[name].append(found[0][i].position if name == v1.name else found[1][j].position if name == v2.name else np.full(2, np.nan))
+        K = len(ids)
+        info = {"tangencies": [len(found[0]), len(found[1])], "pairs": K}
+        if K == 0:
+            return Observations.empty(), info
+        obs = Observations.from_covariance(
+            ids, np.stack(targets), np.stack(covs), kinds=("frontier",) * K, labels=tuple(labels),
+            pixels={name: np.stack(v) for name, v in pix.items()},
+        )
+        return obs, info
+
+    # ------------------------------------------------------------------ (b) silhouette constraints
+    def _rim(self, mesh, view, contours, quota, names, memory):
+        from probscap.core._silhouette import outer_rim
+        from probscap.plugins.correspondence._rays import closest_on_rays, pixel_covariance, ray_precision
+        from probscap.plugins.correspondence._rim import match_along_normals, robust_inliers, spread_subset
+
+        p = self.params
+        ids, uv, n2 = outer_rim(mesh, view)
+        matched, offset, _ = match_along_normals(uv, n2, contours.polylines, search_px=p.search_px, max_angle_deg=p.max_angle_deg)
+        inl = robust_inliers(offset, k=p.outlier_k, floor=p.pixel_sd)
+        info = {"rim_vertices": int(len(ids)), "matched": int(np.count_nonzero(np.isfinite(offset))), "inliers": int(inl.sum())}
+        if inl.sum():
+            info["offset_px"] = {"median": float(np.median(offset[inl])), "rms": float(np.sqrt(np.mean(offset[inl] ** 2)))}
+        if quota is not None and inl.sum() > quota:
+            keep = np.flatnonzero(inl)
+            sticky = np.flatnonzero(np.isin(ids[keep], memory.get("ids", ())))  # the vertices chosen last round, if still matched
+            chosen = keep[spread_subset(matched[keep], contours.polylines, quota, keep=sticky)]
+            inl = np.zeros(len(ids), dtype=bool)
+            inl[chosen] = True
+            memory["ids"] = ids[chosen]
+            info["kept"] = int(inl.sum())
+        need = p.min_matches if quota is None else min(p.min_matches, max(3, quota // 2))
+        if inl.sum() < need:
+            raise InputError(
+                f"epipolar: only {int(inl.sum())} of the model's {len(ids)} outer rim points in view {view.name!r} match the detected contour "
+                f"within {p.search_px:g} px (at least {need} are needed to fix the pose and shape): the model is too far from the contour "
+                "or the contour is wrong; give landmarks for the initial pose, raise [correspondence] search_px, or check the contour detection of that view"
+            )
+        ids, q, nrm = ids[inl], matched[inl], n2[inl]
+        K = len(ids)
+        spacing = contour_spacing(q)
+        inflate = max(1.0, p.correlation_px / spacing) if spacing > 0 else 1.0
+        info["noise_inflation"] = float(inflate)
+        targets = closest_on_rays(view, q, mesh.vertices[ids])
+        S = pixel_covariance(nrm, p.pixel_sd * np.sqrt(inflate), p.tangent_sd * np.sqrt(inflate))
+        prec = ray_precision(view, targets, S)
+        pixels = {name: (q if name == view.name else np.full((K, 2), np.nan)) for name in names}
+        obs = Observations.from_precision(ids, targets, prec, kinds=("rim",) * K, labels=(f"{view.name}:rim",) * K, pixels=pixels)
+        return obs, info
+
+
+def contour_spacing(points: np.ndarray) -> float:
+    """Median distance (px) from each of the points (K, 2) to its nearest neighbour."""
+    if len(points) < 2:
+        return 0.0
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(points).query(points, k=2)
+    return float(np.median(d[:, 1]))

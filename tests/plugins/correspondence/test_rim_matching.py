@@ -1,0 +1,96 @@
+"""Ray-degenerate precisions, matching along normals, outlier rejection and stable spread subsets."""
+
+import numpy as np
+import pytest
+
+import _reconstruction_cases as rc
+from probscap.core.observations import Observations
+from probscap.plugins.correspondence._rays import closest_on_rays, pixel_covariance, ray_precision
+from probscap.plugins.correspondence._rim import contour_anchors, match_along_normals, robust_inliers, spread_subset
+
+
+@pytest.mark.parametrize("kind", ["parallel", "perspective"])
+def test_the_ray_is_the_null_space_of_a_silhouette_precision(kind):
+    view = rc.views(kind)["LAT"]
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-30, 30, (20, 3))
+    n = rng.normal(size=(20, 2))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    P = ray_precision(view, X, pixel_covariance(n, 0.5, 2.0))
+    d = np.broadcast_to(view.direction, X.shape) if kind == "parallel" else (X - view.source) / np.linalg.norm(X - view.source, axis=1, keepdims=True)
+    w, V = np.linalg.eigh(P)
+    assert np.all(w[:, 0] <= 1e-12 * w[:, 2])  # rank 2
+    assert np.all(w[:, 1] > 0)
+    assert np.allclose(np.abs(np.einsum("ki,ki->k", V[:, :, 0], d)), 1.0, atol=1e-9)
+    assert np.allclose(np.einsum("kij,kj->ki", P, d), 0.0, atol=1e-12 * np.abs(P).max())
+    obs = Observations.from_precision(np.arange(20), X, P)
+    assert obs.ray_degenerate.all()
+    # across the ray: J^T S^-1 J, so the 2D normal direction carries 1/(0.5 px)^2 per px^2 of motion
+    if kind == "parallel":
+        J = view.P[:2, :3]
+        for k in range(3):
+            move = np.linalg.pinv(J) @ n[k]  # 1 px along the contour normal
+            assert np.isclose(move @ P[k] @ move, 1 / 0.25, rtol=1e-9)
+
+
+def test_targets_lie_on_the_rays_nearest_the_points():
+    view = rc.views("perspective")["AP"]
+    X = np.array([[5.0, -3.0, 7.0], [-20.0, 10.0, 4.0]])
+    uv = view.project(X) + [[1.5, -0.5], [0.0, 2.0]]
+    T = closest_on_rays(view, uv, X)
+    assert np.allclose(view.project(T), uv, atol=1e-9)
+    o, d = view.rays(uv)
+    assert np.allclose(np.einsum("ki,ki->k", T - X, d), 0.0, atol=1e-9)
+
+
+def circle(n=400, r=30.0, c=(64.0, 64.0)):
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.stack([c[0] + r * np.cos(t), c[1] + r * np.sin(t)], axis=1)
+
+
+def test_matches_along_normals_recover_known_offsets():
+    poly = circle()
+    t = np.linspace(0, 2 * np.pi, 50, endpoint=False)
+    n = np.stack([np.cos(t), np.sin(t)], axis=1)
+    offsets = np.random.default_rng(1).uniform(-5, 5, 50)
+    p = np.array([64.0, 64.0]) + (30.0 - offsets)[:, None] * n  # the contour lies `offsets` px outward
+    matched, off, cn = match_along_normals(p, n, [poly], search_px=8.0, max_angle_deg=45.0)
+    assert np.allclose(off, offsets, atol=0.01)  # chord error of a 400-gon of radius 30 px: 30 (1 - cos(pi/400)) = 0.001 px
+    assert np.allclose(np.einsum("ij,ij->i", cn, n), 1.0, atol=1e-3)
+    # beyond the search distance, or with the normal reversed, there is no match
+    _, off, _ = match_along_normals(p, n, [poly], search_px=2.0, max_angle_deg=45.0)
+    assert np.all(np.isnan(off[np.abs(offsets) > 2.0])) and np.all(np.isfinite(off[np.abs(offsets) < 1.9]))
+    _, off, _ = match_along_normals(p, -n, [poly], search_px=8.0, max_angle_deg=45.0)
+    assert np.all(np.isnan(off))
+
+
+def test_robust_inliers_reject_gross_outliers_only():
+    rng = np.random.default_rng(2)
+    off = rng.normal(0.3, 0.5, 200)
+    bad = rng.choice(200, 15, replace=False)
+    off[bad] += rng.choice([-1, 1], 15) * rng.uniform(6, 10, 15)
+    off[:3] = np.nan
+    keep = robust_inliers(off, k=3.0, floor=0.5)
+    assert not keep[:3].any()
+    assert not keep[bad].any()
+    good = np.setdiff1d(np.arange(3, 200), bad)
+    assert keep[good].mean() > 0.97  # 3 SDs of a normal keep 99.7 %
+
+
+def test_subsets_are_spread_along_the_contour_and_stable():
+    poly = circle(720)
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0, 2 * np.pi, 300))
+    matched = np.stack([64 + 30 * np.cos(t), 64 + 30 * np.sin(t)], axis=1)
+    keep = spread_subset(matched, [poly], 12)
+    assert len(keep) == 12 and np.all(np.diff(keep) > 0)
+    ang = np.sort(np.arctan2(matched[keep, 1] - 64, matched[keep, 0] - 64))
+    gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
+    assert np.allclose(gaps, 2 * np.pi / 12, atol=0.1)  # one per anchor: 30 degrees apart, give or take the match spacing
+    # removing candidates that were not chosen leaves the choice as it was (anchors sit on the detected contour)
+    others = np.setdiff1d(np.arange(300), keep)[::2]
+    rest = np.setdiff1d(np.arange(300), others)
+    assert np.array_equal(rest[spread_subset(matched[rest], [poly], 12)], keep)
+    anchors = contour_anchors([poly], 12)
+    assert np.allclose(np.linalg.norm(anchors - 64, axis=1), 30, atol=1e-3)
+    assert np.array_equal(spread_subset(matched[:5], [poly], 12), np.arange(5))
