@@ -24,8 +24,10 @@ COMMANDS: dict[str, str] = {
     "config": "probscap._cli.config",
     "simulate": "probscap._cli.simulate",
     "calibration-report": "probscap._cli.calibration_report",
+    "train": "probscap._cli.train",
     "reconstruct": "probscap._cli.reconstruct",
     "evaluate": "probscap._cli.evaluate",
+    "evaluate-contours": "probscap._cli.evaluate_contours",
     "mesh-check": "probscap._cli.mesh_check",
     "landmark-reliability": "probscap._cli.landmark_reliability",
 }

@@ -59,11 +59,11 @@ def test_automatic_contour_matching_recovers_the_shape():
 
 @pytest.fixture(scope="module")
 def unet_table(tmp_path_factory):
-    """The ``[contours]`` table of the unet detector: the shipped weights, or tiny ones trained here (about 5 s) until they ship."""
-    from probscap.plugins.contours.unet.plugin import shipped_weights
+    """The ``[contours]`` table of a unet detector for these synthetic cases: tiny weights trained here (about 5 s).
 
-    if shipped_weights().is_file():
-        return {"method": "unet"}
+    The shipped weights know scapulae in the default scene family, not the small test shapes of
+    ``_recon_cases``; they are exercised on scapula images in tests/plugins/contours.
+    """
     pytest.importorskip("torch")
     from _contour_dataset import write_dataset
     from probscap.plugins.contours.unet.train import TrainSettings, train

@@ -1,0 +1,256 @@
+"""From an edge map to ordered sub-pixel silhouette contours (shared by ``canny`` and ``sobel``).
+
+The steps, each on the image normalised to [0, 1] by its robust range:
+
+1. Gaussian smoothing (``sigma`` px) and the gradient (3x3 Sobel, divided
+   by 8 so it is the derivative per pixel).
+2. The edge map (the detector's own rule: Canny hysteresis or a Sobel
+   magnitude threshold), with automatic thresholds from image statistics
+   unless given (:func:`auto_thresholds`).
+3. Gaps up to ``close`` px bridged, regions enclosed by edges filled, small
+   regions (< ``min_area`` px²) and regions whose intensity does not differ
+   from their surroundings by ``min_contrast`` noise standard deviations
+   dropped.
+4. Each region's outer boundary (marching squares), then every vertex moved
+   along its normal, within ``search`` px, to the maximum of the gradient
+   magnitude (parabolic sub-sample peak), and the polyline resampled to
+   ``spacing`` px.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from probscap._schema import option
+from probscap.plugins.contours import _polyline
+from probscap.plugins.contours.base import ContourDetector, Contours, normalize_image
+
+__all__ = ["EdgeParams", "EdgeDetector", "gradients", "auto_thresholds", "noise_sd", "contours_from_edges", "prepare"]
+
+
+def _positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def _optional_positive(v):
+    return None if v is None or v > 0 else "must be > 0 (or left out for the automatic threshold)"
+
+
+@dataclass(frozen=True)
+class EdgeParams:
+    """Parameters shared by the edge-based detectors."""
+
+    sigma: float = option(1.0, help="Gaussian smoothing before the gradient, px", check=_non_negative)
+    low_threshold: float | None = option(
+        None, help="lower edge threshold: gradient magnitude of the [0, 1]-normalised image per px (automatic when absent)", check=_optional_positive
+    )
+    high_threshold: float | None = option(None, help="upper edge threshold, same unit (automatic when absent)", check=_optional_positive)
+    close: int = option(1, help="bridge gaps in the edge map up to this many px before filling", check=_non_negative)
+    min_area: float = option(30.0, help="drop regions enclosing fewer px²", check=_non_negative)
+    min_contrast: float = option(4.0, help="keep a region only if inside and outside differ by this many noise SDs", check=_non_negative)
+    search: float = option(2.0, help="sub-pixel refinement: search the gradient maximum this far along each normal, px (0 = off)", check=_non_negative)
+    spacing: float = option(1.0, help="vertex spacing of the returned polylines, px", check=_positive)
+
+
+def gradients(image: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Smoothed image and its derivatives per pixel.
+
+    Parameters
+    ----------
+    image : ndarray of shape (rows, cols), float64
+    sigma : float, px (0 = no smoothing)
+
+    Returns
+    -------
+    smooth, d_u, d_v : ndarray of shape (rows, cols), float64
+        The smoothed image and its derivatives along u (columns) and v (rows).
+    """
+    import cv2
+
+    img = np.ascontiguousarray(image, dtype=np.float64)
+    smooth = cv2.GaussianBlur(img, (0, 0), sigmaX=sigma, borderType=cv2.BORDER_REPLICATE) if sigma > 0 else img
+    du = cv2.Sobel(smooth, cv2.CV_64F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE) / 8.0
+    dv = cv2.Sobel(smooth, cv2.CV_64F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE) / 8.0
+    return smooth, du, dv
+
+
+def noise_sd(image: np.ndarray) -> float:
+    """Robust estimate of white-noise standard deviation, same unit as ``image``.
+
+    The median absolute deviation of horizontal neighbour differences,
+    scaled to a normal SD (1.4826) and divided by sqrt(2): edges and slow
+    shading occupy few differences and barely move the median.
+    """
+    d = np.diff(image, axis=1).ravel()
+    if d.size == 0:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+
+
+def _otsu(values: np.ndarray, bins: int = 256) -> float:
+    hist, edges = np.histogram(values, bins=bins, range=(0.0, 1.0))
+    hist = hist.astype(np.float64)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    w0 = np.cumsum(hist)
+    w1 = w0[-1] - w0
+    m0 = np.cumsum(hist * centres)
+    mt = m0[-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        between = (mt * w0 / w0[-1] - m0) ** 2 / (w0 * w1)
+    between[~np.isfinite(between)] = -1.0
+    return float(centres[int(np.argmax(between))])
+
+
+def auto_thresholds(smooth: np.ndarray, magnitude: np.ndarray, sigma: float, fraction: float) -> tuple[float, float]:
+    """Edge thresholds (low, high) from image statistics.
+
+    The Otsu split of the normalised, smoothed image gives the contrast C
+    between object and background; a step of height C smoothed by a
+    Gaussian of width s = sqrt(sigma² + 0.5²) px has peak gradient
+    C / (s sqrt(2 pi)). The upper threshold is ``fraction`` of that peak
+    (canny 0.1: hysteresis follows faint edges from strong ones; sobel 0.25:
+    without non-maximum suppression a low threshold lets noise into the
+    edge band), but never below three times the median gradient magnitude
+    (the noise and texture floor); the lower one is 40 % of the upper.
+
+    Parameters
+    ----------
+    smooth : ndarray of shape (rows, cols), float64 in [0, 1]
+    magnitude : ndarray of shape (rows, cols), float64, per px
+    sigma : float, px
+    fraction : float
+        Upper threshold as a fraction of the peak gradient of the contrast step.
+
+    Returns
+    -------
+    (low, high) : tuple of float, gradient magnitude per px
+    """
+    t = _otsu(smooth)
+    below, above = smooth[smooth <= t], smooth[smooth > t]
+    contrast = float(above.mean() - below.mean()) if below.size and above.size else 0.0
+    s = float(np.hypot(sigma, 0.5))
+    peak = contrast / (s * np.sqrt(2.0 * np.pi))
+    high = max(fraction * peak, 3.0 * float(np.median(magnitude)), 1e-6)
+    return 0.4 * high, high
+
+
+def _refine(poly: np.ndarray, magnitude: np.ndarray, search: float) -> np.ndarray:
+    """Move each vertex along its normal to the sub-sample maximum of ``magnitude`` within ±search px."""
+    from scipy import ndimage
+
+    normals = _polyline.outward_normals(poly)
+    step = 0.25
+    t = np.arange(-search, search + step / 2, step)
+    pts = poly[:, None, :] + t[None, :, None] * normals[:, None, :]
+    coords = np.stack([pts[..., 1].ravel(), pts[..., 0].ravel()])  # (row, col)
+    prof = ndimage.map_coordinates(magnitude, coords, order=1, mode="nearest").reshape(len(poly), len(t))
+    j = np.argmax(prof, axis=1)
+    inner = (j > 0) & (j < len(t) - 1)
+    rows = np.arange(len(poly))
+    jm, jp = np.clip(j - 1, 0, len(t) - 1), np.clip(j + 1, 0, len(t) - 1)
+    a, b, c = prof[rows, jm], prof[rows, j], prof[rows, jp]
+    denom = a - 2 * b + c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(inner & (denom < 0), 0.5 * (a - c) / denom, 0.0)
+    offset = t[j] + np.clip(frac, -0.5, 0.5) * step
+    # a maximum at the end of the window is no edge inside it: keep the vertex where it was
+    offset = np.where(inner, offset, 0.0)
+    return poly + offset[:, None] * normals
+
+
+def _region_contrast_ok(region: np.ndarray, image: np.ndarray, sigma_noise: float, min_contrast: float) -> bool:
+    from scipy import ndimage
+
+    ring = ndimage.binary_dilation(region, iterations=3) & ~ndimage.binary_dilation(region, iterations=1)
+    core = ndimage.binary_erosion(region, iterations=2)
+    if not core.any():
+        core = region
+    if not ring.any():
+        return False
+    diff = abs(float(np.median(image[core])) - float(np.median(image[ring])))
+    return diff > max(min_contrast * sigma_noise, 1e-3)
+
+
+def contours_from_edges(image: np.ndarray, edges: np.ndarray, magnitude: np.ndarray, params: EdgeParams, *, method: str) -> Contours:
+    """Steps 3 and 4 of the module docstring: filled edge regions to refined contours.
+
+    Parameters
+    ----------
+    image : ndarray of shape (rows, cols), float64 in [0, 1]
+        The normalised image (for the contrast test).
+    edges : ndarray of shape (rows, cols), bool
+        The edge map.
+    magnitude : ndarray of shape (rows, cols), float64
+        Gradient magnitude (for the sub-pixel refinement).
+    params : EdgeParams
+    method : str
+        Name of the detector.
+    """
+    from scipy import ndimage
+
+    shape = image.shape
+    grown = ndimage.binary_dilation(edges, iterations=params.close) if params.close else edges
+    filled = ndimage.binary_fill_holes(grown)
+    if params.close:
+        filled = ndimage.binary_erosion(filled, iterations=params.close, border_value=1)
+    labels, n = ndimage.label(filled, structure=np.ones((3, 3), dtype=bool))
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+    sigma_noise = noise_sd(image)
+    polys = []
+    margin = 5
+    for k, box in enumerate(ndimage.find_objects(labels), start=1):
+        if box is None or sizes[k] < params.min_area:
+            continue
+        # work in the region's bounding box (plus a margin): same result, far less work for small regions
+        r0, c0 = max(box[0].start - margin, 0), max(box[1].start - margin, 0)
+        crop = (slice(r0, min(box[0].stop + margin, shape[0])), slice(c0, min(box[1].stop + margin, shape[1])))
+        region = labels[crop] == k
+        if not _region_contrast_ok(region, image[crop], sigma_noise, params.min_contrast):
+            continue
+        found = Contours.from_mask(region, sigma=0.8)
+        for p in found.polylines:
+            p = p + (c0, r0)
+            if params.search > 0:
+                p = _polyline.resample_closed(p, params.spacing)
+                p = _refine(p, magnitude, params.search)
+            polys.append(p)
+    if not polys:
+        return Contours.empty(shape, method=method)
+    return Contours.from_polylines(polys, shape, spacing=params.spacing, min_area=params.min_area, method=method)
+
+
+def prepare(image: np.ndarray, params: EdgeParams, *, fraction: float):
+    """Normalised image, smoothed image, its derivatives, gradient magnitude and (low, high) thresholds."""
+    norm = normalize_image(image, low=0.0, high=100.0)
+    smooth, du, dv = gradients(norm, params.sigma)
+    magnitude = np.hypot(du, dv)
+    low, high = auto_thresholds(smooth, magnitude, params.sigma, fraction)
+    if params.high_threshold is not None:
+        high = params.high_threshold
+    if params.low_threshold is not None:
+        low = params.low_threshold
+    low = min(low, high)
+    return norm, smooth, du, dv, magnitude, low, high
+
+
+class EdgeDetector(ContourDetector):
+    """Base of the OpenCV edge detectors: subclasses make the edge map in :meth:`_edges`."""
+
+    requires = ("cv2", "skimage")
+    install = "opencv-contrib-python-headless scikit-image"
+    Params = EdgeParams
+    #: Upper automatic threshold as a fraction of the contrast step's peak gradient (see :func:`auto_thresholds`).
+    auto_fraction: float = 0.1
+
+    def _edges(self, du: np.ndarray, dv: np.ndarray, magnitude: np.ndarray, low: float, high: float) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def _detect(self, image: np.ndarray, view) -> Contours:
+        norm, _, du, dv, magnitude, low, high = prepare(image, self.params, fraction=self.auto_fraction)
+        return contours_from_edges(norm, self._edges(du, dv, magnitude, low, high), magnitude, self.params, method=self.name)

@@ -1,0 +1,199 @@
+"""``unet``: the U-Net contour detector (segment an image, or predict one view's mask from the other's).
+
+Weights come from ``probscap train`` (``DIR/model.pt``); with none given the
+shipped ``segment`` weights (``probscap/data/unet_segment.pt``, see
+probscap/data/README.md) are used. The weights file declares its
+architecture and task; expected values given as parameters are checked
+against it, so weights for another architecture or input size fail with
+:class:`~probscap.errors.InputError` before any image is processed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from probscap._schema import option
+from probscap.errors import InputError
+from probscap.plugins.contours.base import ContourDetector, Contours
+
+__all__ = ["UNetContours", "UNetParams", "shipped_weights"]
+
+
+def _positive_or_none(v):
+    return None if v is None or v > 0 else "must be > 0 (or left out to take it from the weights)"
+
+
+def _open_unit(v):
+    return None if 0 < v < 1 else "must lie in (0, 1)"
+
+
+@dataclass(frozen=True)
+class UNetParams:
+    """Parameters of the ``unet`` detector."""
+
+    weights: str | None = option(None, help="weights file written by `probscap train` (DIR/model.pt); the shipped segment weights when absent")
+    task: Literal["segment", "cross_view", "ap2lat", "lat2ap"] | None = option(
+        None, help="expected task of the weights (cross_view = ap2lat or lat2ap); checked when given"
+    )
+    depth: int | None = option(None, help="expected U-Net depth; checked against the weights when given", check=_positive_or_none)
+    base_width: int | None = option(None, help="expected base width (channels of the first level); checked when given", check=_positive_or_none)
+    input_size: int | None = option(None, help="expected network input size, px; checked when given", check=_positive_or_none)
+    threshold: float = option(0.5, help="probability above which a pixel is scapula", check=_open_unit)
+    min_area: float = option(30.0, help="drop predicted regions smaller than this, px²", check=lambda v: None if v >= 0 else "must be >= 0")
+    spacing: float = option(1.0, help="vertex spacing of the returned polylines, px", check=lambda v: None if v > 0 else "must be > 0")
+    device: Literal["cpu", "cuda", "auto"] = option("cpu", help="where the network runs (auto: cuda when available)")
+    threads: int | None = option(
+        None, help="torch CPU threads while the network runs (restored after; default torch's own). 1 is fastest on a busy machine", check=_positive_or_none
+    )
+
+
+def shipped_weights() -> Path:
+    """Path of the shipped ``segment`` weights, probscap/data/unet_segment.pt."""
+    return Path(str(resources.files("probscap") / "data" / "unet_segment.pt"))
+
+
+def resolve_device(device: str) -> str:
+    """``cpu``, ``cuda`` or ``auto`` (cuda when available) as a torch device name."""
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise InputError("device 'cuda' was asked for but torch sees no CUDA GPU; use device = 'cpu' or 'auto'")
+    if device not in ("cpu", "cuda"):
+        raise InputError(f"device must be 'cpu', 'cuda' or 'auto', got {device!r}")
+    return device
+
+
+class UNetContours(ContourDetector):
+    """U-Net (dissertation chapter 5) silhouettes: a probability map, contoured at ``threshold`` with sub-pixel precision.
+
+    ``segment`` weights map an image to the scapula mask of the same view;
+    ``ap2lat`` / ``lat2ap`` (cross-view) weights map the AP mask to the LAT
+    mask or back: pass the source view's mask as ``image`` and the target
+    view as ``view`` (its ``image_shape`` sets the output size).
+    """
+
+    name = "unet"
+    description = "U-Net (torch) segmentation of the scapula silhouette, or cross-view AP<->LAT mask prediction; shipped segment weights"
+    url = "https://arxiv.org/abs/1505.04597"
+    requires = ("torch", "cv2")
+    install = "torch opencv-contrib-python-headless"
+    Params = UNetParams
+
+    def __init__(self, params=None, /, **kwargs):
+        super().__init__(params, **kwargs)
+        self._loaded = None
+
+    # ------------------------------------------------------------------ weights
+    @property
+    def weights_path(self) -> Path:
+        return Path(self.params.weights) if self.params.weights else shipped_weights()
+
+    def _load(self):
+        if self._loaded is not None:
+            return self._loaded
+        from probscap.plugins.contours.unet.model import load_weights
+
+        device = resolve_device(self.params.device)
+        path = self.weights_path
+        if not path.exists() and not self.params.weights:
+            raise InputError(
+                f"the shipped U-Net weights {path} are missing from this installation; "
+                "reinstall probscap or pass weights = 'DIR/model.pt' from `probscap train`"
+            )
+        spec, model, meta = load_weights(path, device=device)
+        p = self.params
+        for key in ("depth", "base_width", "input_size"):
+            want = getattr(p, key)
+            if want is not None and want != getattr(spec, key):
+                raise InputError(
+                    f"U-Net weights {path} are for {key} = {getattr(spec, key)}, but {key} = {want} was asked for; "
+                    f"use weights trained with {key} {want} (`probscap train --{key.replace('_', '-')} {want} ...`) or drop the {key} setting"
+                )
+        if p.task is not None and not (p.task == spec.task or (p.task == "cross_view" and spec.cross_view)):
+            raise InputError(f"U-Net weights {path} were trained for task {spec.task!r}, but task = {p.task!r} was asked for; pass weights for that task")
+        self._loaded = (spec, model, device, meta)
+        return self._loaded
+
+    @property
+    def spec(self):
+        """The :class:`~probscap.plugins.contours.unet.model.UNetSpec` of the loaded weights."""
+        return self._load()[0]
+
+    @property
+    def metrics(self) -> dict:
+        """What the weights file records of its training: ``{"metrics": {...}, "training": {...}}``."""
+        return self._load()[3]
+
+    # ------------------------------------------------------------------ detection
+    @property
+    def same_view(self) -> bool:  # type: ignore[override]
+        return not self.spec.cross_view
+
+    def probability(self, image, view=None) -> np.ndarray:
+        """Per-pixel scapula probability, ndarray of shape (rows, cols), float32 in [0, 1].
+
+        ``(rows, cols)`` is ``view.image_shape`` when a view is given, else the image's shape.
+        """
+        from probscap.plugins.contours.base import check_image, check_view_shape
+
+        img = check_image(image)
+        if not self._load()[0].cross_view:
+            check_view_shape(img, view)
+        return self._probability(img, view)
+
+    def _probability(self, image: np.ndarray, view) -> np.ndarray:
+        from probscap.plugins.contours.unet.data import from_network, network_input
+        from probscap.plugins.contours.unet.model import predict_probability
+
+        spec, model, device, _ = self._load()
+        if spec.cross_view and view is not None and view.name in ("AP", "LAT"):
+            source, target = ("AP", "LAT") if spec.task == "ap2lat" else ("LAT", "AP")
+            if view.name != target:
+                raise InputError(
+                    f"{spec.task} weights predict the {target} mask from the {source} mask; "
+                    f"view {view.name!r} was given: pass the {target} view and the {source} mask as image"
+                )
+        out_shape = tuple(view.image_shape) if view is not None else image.shape
+        x = network_input(image, spec.input_size, cross_view=spec.cross_view)
+        prob = self._run(lambda: predict_probability(model, x[None], device=device)[0])
+        return np.clip(from_network(prob, out_shape), 0.0, 1.0)
+
+    def _run(self, fn):
+        """Call ``fn()`` with ``threads`` torch CPU threads (when set), restoring the previous number."""
+        if not self.params.threads:
+            return fn()
+        import torch
+
+        before = torch.get_num_threads()
+        torch.set_num_threads(self.params.threads)
+        try:
+            return fn()
+        finally:
+            torch.set_num_threads(before)
+
+    def _detect(self, image: np.ndarray, view) -> Contours:
+        from scipy import ndimage
+
+        p = self.params
+        prob = self._probability(image, view)
+        region = prob >= p.threshold
+        labels, n = ndimage.label(region, structure=np.ones((3, 3), dtype=bool))
+        if n:
+            sizes = np.bincount(labels.ravel(), minlength=n + 1)
+            keep = sizes >= max(p.min_area, 1.0)
+            keep[0] = False
+            region = keep[labels]
+        if not region.any():
+            return Contours.empty(prob.shape, method=self.name)
+        # contour the probability only where it belongs to a kept region (small blobs are removed from both)
+        grown = ndimage.binary_dilation(region, iterations=2)
+        field_ = np.where(grown, prob, 0.0)
+        found = Contours.from_mask(field_, level=p.threshold, sigma=0.0, min_area=p.min_area, spacing=p.spacing, binary=False, method=self.name)
+        return Contours(found.polylines, found.normals, region, prob, self.name)

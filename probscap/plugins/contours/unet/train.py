@@ -1,0 +1,409 @@
+"""Training a U-Net: resumable, seeded, with validation Dice every epoch and early stopping.
+
+What lands in the output directory ``OUT``:
+
+- ``checkpoint.pt`` after every epoch (atomic): the network, the Adam
+  state, the epoch, the numpy and torch random states, the settings and
+  the history. A run that is killed (even with ``kill -9``) and started
+  again with the same settings continues after the last finished epoch and
+  ends with the same weights as an uninterrupted run (on the same machine
+  and thread count).
+- ``model.pt`` (atomic), the weights of the epoch with the best validation
+  Dice, in the format :func:`~probscap.plugins.contours.unet.model.load_weights`
+  reads.
+- ``history.json`` (atomic): per epoch the training loss, validation Dice,
+  seconds and peak memory.
+
+The loss is the dissertation's binary cross-entropy (on logits, which is
+the same thing computed stably), plus a soft Dice term unless
+``loss = "bce"``; the optimiser is Adam (learning rate 4e-4 by default, as
+the dissertation).
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from probscap.errors import InputError
+
+__all__ = ["TrainSettings", "train", "dice_scores", "RESUMABLE_CHANGES"]
+
+#: Settings that may differ when a run is resumed (everything else must match the checkpoint).
+RESUMABLE_CHANGES = frozenset({"epochs", "patience"})
+
+CHECKPOINT_FORMAT = "probscap-unet-checkpoint"
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Everything that determines a training run (stored in its checkpoint).
+
+    Parameters
+    ----------
+    task : {"segment", "ap2lat", "lat2ap"}
+    data : tuple of str
+        Data set directories (``probscap simulate`` layout), joined.
+    val_data : tuple of str, optional
+        Separate validation data sets; by default ``val_fraction`` of ``data``.
+    epochs : int
+        Most epochs to run.
+    batch_size : int
+    lr : float
+        Adam learning rate.
+    depth, base_width, input_size : int
+        The architecture (:class:`~probscap.plugins.contours.unet.model.UNetSpec`).
+    batch_norm : bool
+        Batch normalisation after every 3x3 convolution (not in the dissertation; trains faster).
+    patience : int
+        Stop after this many epochs without a validation Dice gain of ``min_delta``.
+    lr_patience : int
+        Halve the learning rate after every ``lr_patience`` epochs without a
+        gain (0: never).
+    min_delta : float
+    val_fraction : float
+    seed : int
+    augment : bool
+        Random augmentation of every training batch (see
+        :func:`~probscap.plugins.contours.unet.data.augment_batch`).
+    loss : {"bce+dice", "bce"}
+    views : tuple of str
+        Views used by the ``segment`` task.
+    limit : int, optional
+        Use only the first ``limit`` samples of ``data``.
+    half : bool
+        Store ``model.pt`` with float16 parameters.
+    """
+
+    task: str
+    data: tuple
+    val_data: tuple | None = None
+    epochs: int = 30
+    batch_size: int = 8
+    lr: float = 4e-4
+    depth: int = 4
+    base_width: int = 16
+    input_size: int = 128
+    batch_norm: bool = False
+    patience: int = 6
+    lr_patience: int = 2
+    min_delta: float = 1e-4
+    val_fraction: float = 0.2
+    seed: int = 0
+    augment: bool = True
+    loss: str = "bce+dice"
+    views: tuple = ("AP", "LAT")
+    limit: int | None = None
+    half: bool = False
+
+    def __post_init__(self):
+        from probscap.plugins.contours.unet.model import TASKS
+
+        if self.task not in TASKS:
+            raise InputError(f"--task must be one of {', '.join(TASKS)}, got {self.task!r}")
+        if not isinstance(self.lr_patience, int) or self.lr_patience < 0:
+            raise InputError(f"--lr-patience must be an integer >= 0, got {self.lr_patience!r}")
+        for name in ("epochs", "batch_size", "patience"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise InputError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
+        if not (self.lr > 0 and np.isfinite(self.lr)):
+            raise InputError(f"--lr must be > 0, got {self.lr!r}")
+        if not 0 < self.val_fraction < 1:
+            raise InputError(f"--val-fraction must lie in (0, 1), got {self.val_fraction!r}")
+        if self.loss not in ("bce+dice", "bce"):
+            raise InputError(f"--loss must be 'bce+dice' or 'bce', got {self.loss!r}")
+        if self.limit is not None and self.limit < 2:
+            raise InputError(f"--limit must be at least 2 (one sample to train on, one to validate), got {self.limit}")
+        object.__setattr__(self, "views", tuple(self.views))
+        for name in ("data", "val_data"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, (str(v),) if isinstance(v, (str, Path)) else tuple(str(x) for x in v))
+        if not self.data:
+            raise InputError("--data needs at least one data set directory")
+        self.spec()  # validates the architecture
+
+    def spec(self):
+        from probscap.plugins.contours.unet.model import UNetSpec
+
+        return UNetSpec(depth=self.depth, base_width=self.base_width, input_size=self.input_size, task=self.task, batch_norm=self.batch_norm)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for name in ("views", "data", "val_data"):
+            if d[name] is not None:
+                d[name] = list(d[name])
+        return d
+
+
+def dice_scores(prob: np.ndarray, target: np.ndarray, *, threshold: float = 0.5) -> np.ndarray:
+    """Dice 2TP / (2TP + FP + FN) per image of a batch (1 where both masks are empty).
+
+    Parameters
+    ----------
+    prob, target : ndarray of shape (B, S, S), float in [0, 1]
+
+    Returns
+    -------
+    ndarray of shape (B,), float64
+    """
+    p = prob >= threshold
+    t = target >= threshold
+    inter = np.count_nonzero(p & t, axis=(1, 2)).astype(np.float64)
+    total = (np.count_nonzero(p, axis=(1, 2)) + np.count_nonzero(t, axis=(1, 2))).astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.where(total > 0, 2 * inter / total, 1.0)
+    return d
+
+
+def _peak_memory_mb(device: str) -> float:
+    if device == "cuda":
+        import torch
+
+        return torch.cuda.max_memory_allocated() / 2**20
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _check_resumable(stored: dict, settings: TrainSettings, ckpt: Path) -> None:
+    new = settings.to_dict()
+    diffs = [k for k in new if k not in RESUMABLE_CHANGES and stored.get(k) != new[k]]
+    if diffs:
+        text = ", ".join(f"{k} = {stored.get(k)!r} there, {new[k]!r} now" for k in diffs)
+        raise InputError(
+            f"{ckpt} belongs to a run with other settings ({text}); rerun with the same settings to resume, "
+            "or pass --restart to start over, or use another --out"
+        )
+
+
+def _validate(model, x: np.ndarray, y: np.ndarray, batch_size: int, device: str) -> np.ndarray:
+    from probscap.plugins.contours.unet.model import predict_probability
+
+    model.eval()
+    scores = []
+    for lo in range(0, len(x), batch_size):
+        prob = predict_probability(model, x[lo : lo + batch_size].astype(np.float32), device=device)
+        scores.append(dice_scores(prob, y[lo : lo + batch_size].astype(np.float32)))
+    return np.concatenate(scores)
+
+
+def _load_data(settings: TrainSettings, progress: bool):
+    from probscap.plugins.contours.unet.data import load_arrays, open_samples, split_indices
+
+    samples = open_samples(settings.data, limit=settings.limit)
+    if settings.val_data:
+        train_s, val_s = samples, open_samples(settings.val_data)
+    else:
+        tr, va = split_indices(len(samples), settings.val_fraction, settings.seed)
+        train_s, val_s = [samples[i] for i in tr], [samples[i] for i in va]
+    xt, yt = load_arrays(train_s, settings.task, settings.input_size, views=settings.views, progress=progress)
+    xv, yv = load_arrays(val_s, settings.task, settings.input_size, views=settings.views, progress=progress)
+    return xt, yt, xv, yv
+
+
+def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | None = None, progress: bool = True, restart: bool = False, log=None) -> dict:
+    """Train (or resume training) a U-Net; see the module docstring for what is written.
+
+    Parameters
+    ----------
+    settings : TrainSettings
+    out : path
+        Output directory; holds the checkpoint a rerun resumes from.
+    device : {"auto", "cpu", "cuda"}
+    threads : int, optional
+        torch CPU threads.
+    progress : bool
+        Show tqdm progress bars (on stderr).
+    restart : bool
+        Ignore an existing checkpoint and start over.
+    log : callable, optional
+        Receives one line per epoch (default: print to stdout).
+
+    Returns
+    -------
+    dict
+        ``best_dice``, ``best_epoch``, ``epochs_run``, ``stopped`` (why it
+        ended), ``train_seconds`` (all sessions), ``model`` (path),
+        ``resumed_from`` (epoch or None).
+    """
+    import torch
+    import torch.nn.functional as F
+    from tqdm import tqdm
+
+    from probscap._atomic import atomic_path, write_json
+    from probscap.plugins.contours.unet.data import augment_batch
+    from probscap.plugins.contours.unet.model import build_unet, count_parameters, save_weights
+    from probscap.plugins.contours.unet.plugin import resolve_device
+
+    say = log or (lambda line: print(line, flush=True))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path, model_path, history_path = out / "checkpoint.pt", out / "model.pt", out / "history.json"
+    device = resolve_device(device)
+    if threads:
+        torch.set_num_threads(int(threads))
+
+    ckpt = None
+    if ckpt_path.exists() and not restart:
+        try:
+            ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # noqa: BLE001
+            raise InputError(f"{ckpt_path} cannot be read ({type(exc).__name__}: {exc}); pass --restart to start over") from exc
+        if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+            raise InputError(f"{ckpt_path} is not a probscap training checkpoint; pass --restart to overwrite it or use another --out")
+        _check_resumable(ckpt["settings"], settings, ckpt_path)
+        done = int(ckpt["epoch"])
+        if done >= settings.epochs or int(ckpt["bad_epochs"]) >= settings.patience:
+            say(f"training in {out} already finished after epoch {done} ({ckpt.get('reason', 'done')}); best val Dice {ckpt['best_dice']:.4f} at epoch {ckpt['best_epoch']}")
+            return _summary(ckpt, model_path, resumed_from=done)
+
+    spec = settings.spec()
+    torch.manual_seed(settings.seed)
+    model = build_unet(spec).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=settings.lr)
+    rng = np.random.default_rng(settings.seed + 1)
+    history: list[dict] = []
+    best_dice, best_epoch, bad_epochs, start = -1.0, 0, 0, 1
+    resumed_from = None
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        rng.bit_generator.state = json.loads(ckpt["numpy_rng"])
+        torch.set_rng_state(ckpt["torch_rng"])
+        if device == "cuda" and ckpt.get("cuda_rng"):
+            torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
+        history = list(ckpt["history"])
+        best_dice, best_epoch, bad_epochs = float(ckpt["best_dice"]), int(ckpt["best_epoch"]), int(ckpt["bad_epochs"])
+        start = resumed_from = int(ckpt["epoch"])
+        start += 1
+        say(f"resuming {out} from the checkpoint of epoch {resumed_from} (best val Dice {best_dice:.4f} at epoch {best_epoch})")
+
+    xt, yt, xv, yv = _load_data(settings, progress)
+    say(
+        f"task {settings.task}: {len(xt)} training and {len(xv)} validation images at {spec.input_size} px; "
+        f"U-Net depth {spec.depth}, base width {spec.base_width}{', batch norm' if spec.batch_norm else ''}, "
+        f"{count_parameters(model):,} parameters; device {device}"
+    )
+    n_batches = int(np.ceil(len(xt) / settings.batch_size))
+    stopped = "epochs"
+    for epoch in range(start, settings.epochs + 1):
+        t0 = time.perf_counter()
+        model.train()
+        order = rng.permutation(len(xt))
+        total, seen = 0.0, 0
+        bar = tqdm(total=n_batches, desc=f"epoch {epoch}/{settings.epochs}", disable=not progress, leave=False, file=sys.stderr, dynamic_ncols=True)
+        for b in range(n_batches):
+            idx = order[b * settings.batch_size : (b + 1) * settings.batch_size]
+            xb, yb = xt[idx].astype(np.float32), yt[idx].astype(np.float32)
+            if settings.augment:
+                xb, yb = augment_batch(xb, yb, rng, task=settings.task)
+            x = torch.from_numpy(xb[:, None]).to(device)
+            y = torch.from_numpy(yb[:, None]).to(device)
+            logits = model(x)
+            loss = F.binary_cross_entropy_with_logits(logits, y)
+            if settings.loss == "bce+dice":
+                p = torch.sigmoid(logits)
+                inter = (p * y).sum(dim=(1, 2, 3))
+                soft = 1.0 - (2.0 * inter + 1.0) / (p.sum(dim=(1, 2, 3)) + y.sum(dim=(1, 2, 3)) + 1.0)
+                loss = loss + soft.mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+            seen += len(idx)
+            bar.update(1)
+            bar.set_postfix(loss=f"{total / seen:.4f}")
+        bar.close()
+        scores = _validate(model, xv, yv, max(settings.batch_size, 8), device)
+        val_dice = float(scores.mean())
+        seconds = time.perf_counter() - t0
+        improved = val_dice > best_dice + settings.min_delta
+        if improved:
+            best_dice, best_epoch, bad_epochs = val_dice, epoch, 0
+        else:
+            bad_epochs += 1
+        history.append(
+            {
+                "epoch": epoch,
+                "train_loss": total / max(seen, 1),
+                "val_dice": val_dice,
+                "val_dice_sd": float(scores.std()),
+                "seconds": seconds,
+                "lr": float(opt.param_groups[0]["lr"]),
+                "peak_memory_mb": _peak_memory_mb(device),
+            }
+        )
+        train_seconds = float(sum(h["seconds"] for h in history))
+        if improved:
+            save_weights(
+                model_path,
+                model,
+                spec,
+                metrics={"val_dice": val_dice, "val_dice_sd": float(scores.std()), "epoch": epoch, "train_seconds": train_seconds},
+                training=settings.to_dict(),
+                half=settings.half,
+            )
+        finished = bad_epochs >= settings.patience or epoch >= settings.epochs
+        say(
+            f"epoch {epoch}/{settings.epochs}: loss {history[-1]['train_loss']:.4f}, val Dice {val_dice:.4f} "
+            f"(best {best_dice:.4f} at epoch {best_epoch}), {seconds:.1f} s"
+        )
+        if not finished and settings.lr_patience and bad_epochs and bad_epochs % settings.lr_patience == 0:
+            for group in opt.param_groups:
+                group["lr"] *= 0.5
+            say(f"no val Dice gain for {bad_epochs} epochs: learning rate halved to {opt.param_groups[0]['lr']:.3g}")
+        if bad_epochs >= settings.patience:
+            stopped = f"early stop: no val Dice gain for {bad_epochs} epochs"
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "settings": settings.to_dict(),
+            "spec": spec.to_dict(),
+            "epoch": epoch,
+            "model": model.state_dict(),
+            "optimizer": opt.state_dict(),
+            "numpy_rng": json.dumps(rng.bit_generator.state),
+            "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state_all() if device == "cuda" else [],
+            "history": history,
+            "best_dice": best_dice,
+            "best_epoch": best_epoch,
+            "bad_epochs": bad_epochs,
+            "finished": finished,
+            "reason": stopped,
+        }
+        with atomic_path(ckpt_path) as tmp:
+            torch.save(state, tmp)
+        write_json(history_path, {"settings": settings.to_dict(), "spec": spec.to_dict(), "history": history})
+        if bad_epochs >= settings.patience:
+            say(stopped)
+            break
+    summary = {
+        "best_dice": best_dice,
+        "best_epoch": best_epoch,
+        "epochs_run": len(history),
+        "stopped": stopped,
+        "train_seconds": float(sum(h["seconds"] for h in history)),
+        "model": str(model_path),
+        "resumed_from": resumed_from,
+    }
+    say(f"best val Dice {best_dice:.4f} at epoch {best_epoch}; {summary['train_seconds']:.0f} s of training; weights: {model_path}")
+    return summary
+
+
+def _summary(ckpt: dict, model_path: Path, *, resumed_from) -> dict:
+    history = ckpt["history"]
+    return {
+        "best_dice": float(ckpt["best_dice"]),
+        "best_epoch": int(ckpt["best_epoch"]),
+        "epochs_run": len(history),
+        "stopped": ckpt.get("reason", "epochs"),
+        "train_seconds": float(sum(h["seconds"] for h in history)),
+        "model": str(model_path),
+        "resumed_from": resumed_from,
+    }

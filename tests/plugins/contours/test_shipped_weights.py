@@ -1,0 +1,63 @@
+"""The shipped U-Net ``segment`` weights on fresh scapulae of their scene family.
+
+Two shapes drawn from the default model (seeds unseen in training: the data
+sets used seeds 0 and 1 of ``probscap simulate``, whose shapes come from
+``SeedSequence([seed, i])``; here the shapes come from ``default_rng(2026)``)
+in the cluttered scene of ``examples/scene_segment_training.toml``
+(anatomy, soft tissue, noise), AP and LAT. On the 60 held-out samples of
+probscap/data/README.md the per-image Dice was never below 0.955 (LAT) and
+0.982 (AP); a per-image floor of 0.94 and a mean of 0.95 leave room for two
+new draws, and fail if the weights, their loading or the pre- and
+post-processing are broken (a wrong normalisation or flipped axes give Dice
+well under 0.9).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("open3d")
+
+from probscap.plugins import registry
+from probscap.plugins.contours.unet.plugin import shipped_weights
+
+EXAMPLE = Path(__file__).resolve().parents[3] / "examples" / "scene_segment_training.toml"
+
+
+def dice(a, b):
+    return 2.0 * np.count_nonzero(a & b) / (np.count_nonzero(a) + np.count_nonzero(b))
+
+
+def test_unet_without_weights_uses_the_shipped_file():
+    assert shipped_weights().is_file(), "probscap/data/unet_segment.pt is missing from the installation"
+    det = registry.select("contours", "unet")
+    assert det.weights_path == shipped_weights()
+    spec = det.spec
+    assert (spec.task, spec.input_size) == ("segment", 128)
+
+
+def test_shipped_weights_find_the_scapula_among_the_anatomy():
+    import tomllib
+
+    from probscap.config import load_config
+    from probscap.core.scene import Scene
+    from probscap.plugins.models import load_model
+
+    table = tomllib.loads(EXAMPLE.read_text())
+    table["scene"]["views"] = [v for v in table["scene"]["views"] if v["name"] in ("AP", "LAT")]
+    cfg = load_config(table)
+    model = load_model("scapula")
+    scene = Scene.from_config(cfg, model=model)
+    det = registry.select("contours", "unet")
+    rng = np.random.default_rng(2026)
+    scores = []
+    for _ in range(2):
+        shape = model.instance(rng.standard_normal(model.rank))
+        rendered = scene.with_mesh("scapula", shape).render("mesh", rng=rng)
+        for name, r in rendered.items():
+            c = det.detect(r.image, r.view)
+            scores.append(dice(c.mask, r.masks["scapula"]))
+            assert scores[-1] >= 0.94, (name, scores)
+    assert np.mean(scores) >= 0.95, scores

@@ -1,0 +1,154 @@
+"""U-Net architecture, weights files and the unet plugin's compatibility checks."""
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import _contour_synthetic as synth  # noqa: E402
+from probscap.core.geometry.view import View  # noqa: E402
+from probscap.errors import InputError  # noqa: E402
+from probscap.plugins import registry  # noqa: E402
+from probscap.plugins.contours.unet.data import from_network, network_input, to_network  # noqa: E402
+from probscap.plugins.contours.unet.model import (  # noqa: E402
+    UNetSpec,
+    build_unet,
+    count_parameters,
+    load_weights,
+    predict_probability,
+    save_weights,
+)
+
+
+def expected_parameters(depth, w):
+    """Parameters of the U-Net from its definition (3x3 convs with bias, 2x2 transposed convs, 1x1 head)."""
+    conv = lambda cin, cout, k: cin * cout * k * k + cout  # noqa: E731
+    widths = [w * 2**i for i in range(depth + 1)]
+    n, cin = 0, 1
+    for c in widths[:-1]:
+        n += conv(cin, c, 3) + conv(c, c, 3)
+        cin = c
+    n += conv(widths[-2], widths[-1], 3) + conv(widths[-1], widths[-1], 3)
+    for i in reversed(range(depth)):
+        n += conv(widths[i + 1], widths[i], 2) + conv(2 * widths[i], widths[i], 3) + conv(widths[i], widths[i], 3)
+    return n + conv(widths[0], 1, 1)
+
+
+@pytest.mark.parametrize("depth, width, size", [(1, 2, 16), (2, 4, 32), (3, 4, 64), (4, 2, 64), (4, 8, 128)])
+def test_forward_shapes_and_parameter_count(depth, width, size):
+    torch.manual_seed(0)
+    model = build_unet(UNetSpec(depth=depth, base_width=width, input_size=size))
+    out = model(torch.zeros(2, 1, size, size))
+    assert out.shape == (2, 1, size, size)
+    assert count_parameters(model) == expected_parameters(depth, width)
+    prob = predict_probability(model, np.zeros((3, size, size), np.float32))
+    assert prob.shape == (3, size, size) and prob.dtype == np.float32 and np.all((prob > 0) & (prob < 1))
+
+
+def test_the_dissertation_network_size():
+    # depth 4, 64 channels at the top: the classic 31 million parameter U-Net (counted, not built)
+    assert expected_parameters(4, 64) == 31_030_593
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"input_size": 100}, "multiple of 2\\*\\*depth"),
+        ({"depth": 0}, "positive integer"),
+        ({"depth": 7, "input_size": 128}, "between 1 and 6"),
+        ({"base_width": 2.5}, "positive integer"),
+        ({"task": "classify"}, "task"),
+    ],
+)
+def test_invalid_specs(kwargs, match):
+    with pytest.raises(InputError, match=match):
+        UNetSpec(**kwargs)
+
+
+def test_to_and_from_network_round_trip_on_a_non_square_image():
+    img = synth.render([synth.blob(0, center=(30, 20), radius=12)], (40, 64))
+    x = to_network(img, 32)
+    assert x.shape == (32, 32) and x.dtype == np.float32
+    back = from_network(to_network(img, 64), img.shape)
+    assert back.shape == img.shape and np.allclose(back, img, atol=1e-6)
+    assert network_input(img * 1000 + 5, 32, cross_view=False).max() <= 1.0
+    assert set(np.unique(network_input((img > 0.5) * 255.0, 64, cross_view=True))) <= {0.0, 1.0}
+
+
+@pytest.fixture
+def tiny_weights(tmp_path):
+    torch.manual_seed(0)
+    spec = UNetSpec(depth=2, base_width=4, input_size=32)
+    model = build_unet(spec)
+    path = tmp_path / "model.pt"
+    save_weights(path, model, spec, metrics={"val_dice": 0.5})
+    return path, spec, model
+
+
+def test_weights_round_trip_and_half_precision(tiny_weights, tmp_path):
+    path, spec, model = tiny_weights
+    spec2, model2, meta = load_weights(path)
+    assert spec2 == spec and meta["metrics"]["val_dice"] == 0.5
+    x = torch.rand(1, 1, 32, 32)
+    assert torch.equal(model(x), model2(x))
+    half = tmp_path / "half.pt"
+    save_weights(half, model, spec, half=True)
+    _, model3, _ = load_weights(half)
+    assert half.stat().st_size < 0.7 * path.stat().st_size
+    assert torch.allclose(model(x), model3(x), atol=1e-2)
+
+
+def test_bad_weights_files_raise_input_error(tiny_weights, tmp_path):
+    with pytest.raises(InputError, match="does not exist"):
+        load_weights(tmp_path / "none.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a torch file")
+    with pytest.raises(InputError, match="not a probscap U-Net weights file"):
+        load_weights(junk)
+    other = tmp_path / "other.pt"
+    torch.save({"state_dict": {}}, other)
+    with pytest.raises(InputError, match="format tag"):
+        load_weights(other)
+    # parameters of one architecture declared as another
+    path, spec, model = tiny_weights
+    payload = torch.load(path, weights_only=True)
+    payload["spec"]["base_width"] = 8
+    lying = tmp_path / "lying.pt"
+    torch.save(payload, lying)
+    with pytest.raises(InputError, match="do not fit the U-Net it declares"):
+        load_weights(lying)
+
+
+def test_plugin_checks_the_expected_architecture_and_task(tiny_weights):
+    path = str(tiny_weights[0])
+    image = synth.render([synth.blob(0, center=(16, 16), radius=8)], (32, 32))
+    for key, value in [("input_size", 256), ("depth", 4), ("base_width", 64)]:
+        det = registry.select("contours", "unet", {"weights": path, key: value})
+        with pytest.raises(InputError, match=f"{key} = {value} was asked for"):
+            det.detect(image)
+    with pytest.raises(InputError, match="trained for task 'segment'"):
+        registry.select("contours", "unet", {"weights": path, "task": "cross_view"}).detect(image)
+    ok = registry.select("contours", "unet", {"weights": path, "input_size": 32, "task": "segment"})
+    prob = ok.probability(image)
+    assert prob.shape == (32, 32) and prob.dtype == np.float32
+
+
+def test_cross_view_plugin_outputs_the_target_view_shape(tmp_path):
+    torch.manual_seed(0)
+    spec = UNetSpec(depth=2, base_width=4, input_size=32, task="ap2lat")
+    path = tmp_path / "ap2lat.pt"
+    save_weights(path, build_unet(spec), spec)
+    det = registry.select("contours", "unet", {"weights": str(path), "task": "cross_view"})
+    ap_mask = synth.render([synth.blob(0, center=(24, 20), radius=10)], (40, 48)) > 0.5
+    lat = View.from_angle(90.0, image_shape=(36, 30))
+    assert det.probability(ap_mask, lat).shape == (36, 30)
+    with pytest.raises(InputError, match="predict the LAT mask from the AP mask"):
+        det.probability(ap_mask, View.from_angle(0.0, image_shape=(40, 48)))
+
+
+def test_missing_cuda_is_a_clear_error(tiny_weights):
+    if torch.cuda.is_available():
+        pytest.skip("a GPU is present")
+    det = registry.select("contours", "unet", {"weights": str(tiny_weights[0]), "device": "cuda"})
+    with pytest.raises(InputError, match="no CUDA GPU"):
+        det.detect(np.random.default_rng(0).random((32, 32)))

@@ -1,0 +1,151 @@
+"""probscap train: learning, determinism, early stopping, resume from checkpoints (also after kill -9)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from _contour_dataset import write_dataset  # noqa: E402
+from probscap.errors import InputError  # noqa: E402
+from probscap.plugins.contours.unet.train import TrainSettings, dice_scores, train  # noqa: E402
+
+TINY = dict(depth=2, base_width=8, input_size=32, batch_size=4, lr=3e-3)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    return write_dataset(tmp_path_factory.mktemp("data"), n=16, size=32, seed=0, clutter=False)
+
+
+def quiet(_line):
+    pass
+
+
+def run(settings, out, **kw):
+    return train(settings, out, device="cpu", threads=1, progress=False, log=quiet, **kw)
+
+
+def checkpoint_state(out):
+    return torch.load(out / "checkpoint.pt", weights_only=True)
+
+
+def test_dice_scores():
+    a = np.zeros((2, 4, 4))
+    a[0, :2] = 1.0  # 8 px
+    b = np.zeros((2, 4, 4))
+    b[0, 1:3] = 1.0  # 8 px, 4 shared
+    assert np.allclose(dice_scores(a, b), [2 * 4 / 16, 1.0])
+
+
+def test_a_tiny_training_run_reduces_the_loss_and_learns(data, tmp_path):
+    summary = run(TrainSettings(task="segment", data=str(data), epochs=10, patience=10, **TINY), tmp_path)
+    hist = json.loads((tmp_path / "history.json").read_text())["history"]
+    assert len(hist) == 10 and summary["epochs_run"] == 10
+    assert hist[-1]["train_loss"] < 0.6 * hist[0]["train_loss"]
+    assert summary["best_dice"] > 0.85
+    assert all(h["seconds"] > 0 and h["peak_memory_mb"] > 0 for h in hist)
+    assert (tmp_path / "model.pt").exists() and not list(tmp_path.glob("*.tmp*"))
+
+
+def test_same_seed_same_weights_and_resume_equals_an_uninterrupted_run(data, tmp_path):
+    s4 = TrainSettings(task="segment", data=str(data), epochs=4, patience=10, **TINY)
+    run(s4, tmp_path / "a")
+    run(TrainSettings(task="segment", data=str(data), epochs=2, patience=10, **TINY), tmp_path / "b")
+    summary = run(s4, tmp_path / "b")  # epochs may grow on resume
+    assert summary["resumed_from"] == 2 and summary["epochs_run"] == 4
+    a, b = checkpoint_state(tmp_path / "a"), checkpoint_state(tmp_path / "b")
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    assert [h["val_dice"] for h in a["history"]] == [h["val_dice"] for h in b["history"]]
+
+
+def test_other_settings_do_not_resume_silently(data, tmp_path):
+    run(TrainSettings(task="segment", data=str(data), epochs=1, **TINY), tmp_path)
+    other = TrainSettings(task="segment", data=str(data), epochs=2, **{**TINY, "lr": 1e-3})
+    with pytest.raises(InputError, match="lr = 0.003 there, 0.001 now"):
+        run(other, tmp_path)
+    assert run(other, tmp_path, restart=True)["resumed_from"] is None
+
+
+def test_early_stopping_and_a_finished_run(data, tmp_path):
+    s = TrainSettings(task="segment", data=str(data), epochs=20, patience=2, **{**TINY, "lr": 1e-12})
+    summary = run(s, tmp_path)
+    assert summary["epochs_run"] == 3 and summary["stopped"].startswith("early stop")
+    lines = []
+    again = train(s, tmp_path, device="cpu", threads=1, progress=False, log=lines.append)
+    assert again["epochs_run"] == 3 and "already finished" in lines[0]
+
+
+def test_cross_view_task_trains(data, tmp_path):
+    summary = run(TrainSettings(task="ap2lat", data=str(data), epochs=2, **TINY), tmp_path)
+    assert summary["epochs_run"] == 2
+    from probscap.plugins.contours.unet.model import load_weights
+
+    spec, _, meta = load_weights(tmp_path / "model.pt")
+    assert spec.task == "ap2lat" and meta["training"]["task"] == "ap2lat"
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [({"task": "lat2lat"}, "--task"), ({"epochs": 0}, "--epochs"), ({"input_size": 30}, "multiple"), ({"loss": "l2"}, "--loss")],
+)
+def test_bad_settings(data, kwargs, match):
+    with pytest.raises(InputError, match=match):
+        TrainSettings(**{"task": "segment", "data": str(data), **kwargs})
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    from probscap.cli import main
+
+    code = main(["train", "--task", "segment", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert err.startswith("probscap: error: ") and "no such data set directory" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
+    data = write_dataset(tmp_path / "data", n=24, size=64, seed=1, clutter=False)
+    out = tmp_path / "run"
+    cmd = [
+        sys.executable, "-m", "probscap.cli", "train", "--task", "segment", "--data", str(data), "--out", str(out),
+        "--epochs", "8", "--patience", "8", "--depth", "2", "--base-width", "8", "--input-size", "64",
+        "--batch-size", "4", "--lr", "3e-3", "--threads", "1", "--device", "cpu", "--quiet",
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    try:
+        while time.time() < deadline:
+            hist = out / "history.json"
+            if hist.exists() and len(json.loads(hist.read_text())["history"]) >= 2:
+                break
+            if proc.poll() is not None:
+                pytest.fail(f"training ended before it could be killed: {proc.communicate()}")
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    killed_at = len(json.loads((out / "history.json").read_text())["history"])
+    assert 2 <= killed_at < 8, "the run was not killed mid-way"
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert f"from the checkpoint of epoch {killed_at}" in res.stdout
+    hist = json.loads((out / "history.json").read_text())["history"]
+    assert [h["epoch"] for h in hist] == list(range(1, 9))
+    assert not list(out.glob(".*.tmp*"))
+    # the same run without the kill ends with the same weights
+    ref = tmp_path / "ref"
+    settings = TrainSettings(
+        task="segment", data=str(data), epochs=8, patience=8, depth=2, base_width=8, input_size=64, batch_size=4, lr=3e-3
+    )
+    run(settings, ref)
+    a, b = checkpoint_state(out), checkpoint_state(ref)
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
