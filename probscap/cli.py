@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "evaluate-contours": "probscap._cli.evaluate_contours",
     "mesh-check": "probscap._cli.mesh_check",
     "landmark-reliability": "probscap._cli.landmark_reliability",
+    "calibrate-uncertainty": "probscap._cli.calibrate_uncertainty",
 }
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from probscap._validation import as_array
 from probscap.errors import InputError
 
-__all__ = ["colorize", "DEFAULT_MAP_ANGLES", "plot_vertex_map", "save_vertex_map", "save_contour_overlay"]
+__all__ = ["colorize", "DEFAULT_MAP_ANGLES", "plot_vertex_map", "save_vertex_map", "save_contour_overlay", "save_figure"]
 
 #: Viewpoints of a map picture: name -> angle about the superior axis, degrees.
 DEFAULT_MAP_ANGLES: dict[str, float] = {"AP": 0.0, "LAT": 90.0, "oblique": 45.0, "posterior": 180.0}
@@ -163,6 +163,20 @@ def save_contour_overlay(path: str | os.PathLike, image, contours: dict, *, titl
     try:
         with atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=120, format="png", bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    return Path(path)
+
+
+def save_figure(fig, path: str | os.PathLike, *, dpi: int = 130, tight: bool = True) -> Path:
+    """Write a matplotlib figure as a PNG atomically, then close it."""
+    import matplotlib.pyplot as plt
+
+    from probscap._atomic import atomic_path
+
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format="png", bbox_inches="tight" if tight else None)
     finally:
         plt.close(fig)
     return Path(path)

@@ -1,0 +1,84 @@
+"""The signed distance (px) of image points from detected contours, as an interpolated field.
+
+Negative inside the contours (pixel centres the closed polylines enclose,
+even-odd), positive outside; its magnitude is the Euclidean distance to the
+nearest polyline, computed exactly on a grid of ``supersample`` points per
+pixel covering the image grown by ``pad`` px (a KD-tree on the polylines
+resampled every 0.05 px), and interpolated bilinearly. A signed field is
+smooth across the contour, so interpolation is accurate there (an unsigned
+one has a kink at zero): the bilinear error is about ``h² |∇²d| / 8`` with
+``h = 1 / supersample`` px, below 0.01 px for contours whose radius of
+curvature exceeds 3 px at the default ``supersample = 2``. Points beyond
+the padded grid take the value at its border.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from probscap.errors import InputError
+
+__all__ = ["SignedDistanceField"]
+
+
+class SignedDistanceField:
+    """Signed distance (px) to closed polylines in (u, v) pixels, evaluated anywhere by bilinear interpolation.
+
+    Parameters
+    ----------
+    polylines : sequence of ndarray of shape (M_i, 2), (u, v) px
+        Closed polylines (the detected contours).
+    image_shape : (rows, cols)
+    pad : int
+        Margin around the image covered by the grid, px.
+    supersample : int
+        Grid points per pixel along each axis.
+    """
+
+    def __init__(self, polylines, image_shape, *, pad: int = 24, supersample: int = 2):
+        from scipy.spatial import cKDTree
+
+        from probscap.plugins.contours import _polyline
+
+        polys = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in polylines if len(p) >= 3]
+        if not polys:
+            raise InputError("the silhouette term needs a detected contour, got none; check the contour detection of this view")
+        rows, cols = (int(s) for s in image_shape)
+        self.pad, self.s = int(pad), int(supersample)
+        # grid node (i, j) sits at (u, v) = (j / s - pad, i / s - pad)
+        self.shape = ((rows - 1 + 2 * self.pad) * self.s + 1, (cols - 1 + 2 * self.pad) * self.s + 1)
+        dense = np.vstack([_polyline.resample_closed(p, 0.05) for p in polys])
+        ii, jj = np.mgrid[0 : self.shape[0], 0 : self.shape[1]]
+        grid = np.stack([jj.ravel() / self.s - self.pad, ii.ravel() / self.s - self.pad], axis=1)
+        dist = cKDTree(dense).query(grid)[0].reshape(self.shape)
+        inside = _polyline.fill_polygons([(p + self.pad) * self.s for p in polys], self.shape)
+        self.values_grid = np.where(inside, -dist, dist)
+        gi, gj = np.gradient(self.values_grid, 1.0 / self.s)
+        self._grids = (self.values_grid.ravel(), gj.ravel(), gi.ravel())
+
+    def _weights(self, uv):
+        p = np.asarray(uv, dtype=np.float64)
+        flat = p.reshape(-1, 2)
+        x = np.clip((flat[:, 0] + self.pad) * self.s, 0.0, self.shape[1] - 1.0)
+        y = np.clip((flat[:, 1] + self.pad) * self.s, 0.0, self.shape[0] - 1.0)
+        x[np.isnan(x)] = 0.0  # non-finite input: any cell (the caller's result is -inf anyway)
+        y[np.isnan(y)] = 0.0
+        j0 = np.minimum(x.astype(np.intp), self.shape[1] - 2)
+        i0 = np.minimum(y.astype(np.intp), self.shape[0] - 2)
+        return p.shape[:-1], i0 * self.shape[1] + j0, x - j0, y - i0
+
+    def _interpolate(self, grid, idx, fx, fy):
+        n = self.shape[1]
+        top = grid[idx] * (1.0 - fx) + grid[idx + 1] * fx
+        bottom = grid[idx + n] * (1.0 - fx) + grid[idx + n + 1] * fx
+        return top * (1.0 - fy) + bottom * fy
+
+    def __call__(self, uv) -> np.ndarray:
+        """Signed distance (...) px at points ``uv`` (..., 2) in (u, v) pixels."""
+        shape, idx, fx, fy = self._weights(uv)
+        return self._interpolate(self._grids[0], idx, fx, fy).reshape(shape)
+
+    def gradient(self, uv) -> np.ndarray:
+        """Gradient (..., 2) of the signed distance at ``uv`` (..., 2): the contour's outward normal near it."""
+        shape, idx, fx, fy = self._weights(uv)
+        return np.stack([self._interpolate(g, idx, fx, fy).reshape(shape) for g in self._grids[1:]], axis=-1)

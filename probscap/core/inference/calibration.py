@@ -1,0 +1,370 @@
+"""Is the uncertainty calibrated? The coverage of the credible bands across simulated cases.
+
+For each case ``i`` (seeds ``(seed, i)``, so any case can be made alone):
+
+1. a shape is drawn from the model's own prior (``α ~ N(0, I)``) and moved
+   by a random rigid pose (rotation SD ``pose_sd_deg`` about its centroid,
+   translation SD ``pose_sd_mm``): the ground truth;
+2. the ``[scene]`` renders it in every view (the dissertation's binary AP
+   and LAT silhouettes by default) and its 2D landmarks are the exact
+   projections plus ``landmark_sd_px`` of Gaussian noise (what the
+   landmark terms assume);
+3. the default pipeline reconstructs it (:func:`probscap.core.pipeline.reconstruct`:
+   contours, epipolar correspondence, the analytic GP posterior at the
+   estimated pose), and the sampler samples pose and shape from there
+   (:func:`~probscap.core.inference.reconstruction.sample_reconstruction`);
+4. for both posteriors, the PIT value of every vertex (the posterior mass of
+   the ball about the mean through the true vertex,
+   :mod:`~probscap.core.inference.samples`) gives the coverage at every
+   nominal level: the fraction of vertices whose true position lies in the band.
+
+Each case is written to ``OUT/cases/NNNN.json`` as soon as it is done (a
+killed study resumes; a case made with other settings is made again); the
+table (``coverage.md``, ``coverage.json``) and the reliability plot
+(``reliability.png``: nominal against observed coverage) summarise them.
+Coverage is pooled over cases with equal weight per case, with the spread
+between cases (10th-90th percentile) beside it: vertices of one case are
+strongly correlated, so the number of cases, not of vertices, sets the
+precision.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from probscap.core.inference.samples import LEVELS
+from probscap.errors import InputError
+
+__all__ = ["calibrate", "simulate_case", "run_case", "summarize", "coverage_markdown", "reliability_plot", "DEFAULT_SCENE", "PIT_BINS"]
+
+#: The scene used when no config is given: the dissertation's binary AP/LAT silhouettes (examples/scene_binary.toml).
+DEFAULT_SCENE = {"effects": ["binary"]}
+#: PIT values are stored as a histogram of this many equal bins (coverage at any level can be read off it).
+PIT_BINS = 200
+METHODS = ("analytic", "emcee")
+
+
+def _config(config):
+    from probscap.config import Config, load_config
+
+    if isinstance(config, Config):
+        return config
+    if config is None:
+        return load_config({"scene": dict(DEFAULT_SCENE)})
+    return load_config(config)
+
+
+def simulate_case(cfg, model, index: int, *, seed: int = 0, pose_sd_deg: float = 2.0, pose_sd_mm: float = 2.0,
+                  landmark_sd_px: float = 1.0) -> dict:
+    """Case ``index``: a prior shape at a random pose, its images, views and noisy 2D landmarks.
+
+    Returns
+    -------
+    dict
+        ``truth`` (Mesh, world), ``coefficients`` (r,), ``pose`` (4, 4),
+        ``images`` and ``views`` by view name, ``landmarks2d`` (view -> id -> (u, v) px).
+    """
+    from probscap.core.inference.parameters import pose_matrix
+    from probscap.core.scene import Scene
+
+    ss = np.random.SeedSequence([int(seed), int(index)])
+    shape_rng, pose_rng, lm_rng = (np.random.default_rng(s) for s in ss.spawn(3))
+    alpha = model.sample_coefficients(shape_rng, 1)[0]
+    shape = model.instance(alpha)
+    T = pose_matrix(pose_rng.normal(0.0, np.deg2rad(pose_sd_deg), 3), pose_rng.normal(0.0, pose_sd_mm, 3), 0.0, shape.centroid())
+    truth = shape.transformed(T)
+    scene = Scene.from_config(cfg, model=model).with_mesh(_model_object(cfg), truth)
+    lms = {k: truth.vertices[v] for k, v in model.landmark_ids.items()}
+    rendered = scene.render(cfg.renderer.create(), landmarks=lms)
+    lm2 = {name: {k: np.asarray(uv) + lm_rng.normal(0.0, landmark_sd_px, 2) for k, uv in r.landmarks.items()} for name, r in rendered.items()}
+    return {"truth": truth, "coefficients": alpha, "pose": T, "images": {n: r.image for n, r in rendered.items()},
+            "views": {n: r.view for n, r in rendered.items()}, "landmarks2d": lm2}
+
+
+def _model_object(cfg) -> str:
+    names = [o.name for o in cfg.scene.objects if o.source == "model"]
+    if not names:
+        raise InputError("the calibration study needs a [[scene.objects]] with source = 'model' (the shape to reconstruct)")
+    return names[0]
+
+
+def _pit_histogram(pit) -> list[int]:
+    return np.histogram(np.clip(pit, 0.0, 1.0), bins=PIT_BINS, range=(0.0, 1.0))[0].astype(int).tolist()
+
+
+def _summary_of(post, truth, levels) -> dict:
+    pit = post.pit(truth)
+    err = post.errors(truth)
+    std = post.vertex_std()
+    return {
+        "coverage": {f"{q:g}": v for q, v in zip(levels, [float(np.mean(pit <= q)) for q in levels])},
+        "pit_histogram": _pit_histogram(pit),
+        "error_mean_mm": float(err.mean()),
+        "error_rms_mm": float(np.sqrt(np.mean(err**2))),
+        "std_mean_mm": float(std.mean()),
+        "band95_mean_mm": float(post.radius(0.95).mean()),
+        "z_rms": float(np.sqrt(np.mean((err / np.maximum(std, 1e-12)) ** 2))),
+    }
+
+
+def run_case(cfg, model, index: int, *, seed: int = 0, methods=METHODS, levels=LEVELS, pose_sd_deg: float = 2.0, pose_sd_mm: float = 2.0,
+             landmark_sd_px: float = 1.0, maps_dir=None) -> dict:
+    """Simulate case ``index``, reconstruct it, sample it, and score both posteriors against the truth (a JSON-able record)."""
+    import warnings
+
+    from probscap.core.inference.reconstruction import sample_reconstruction
+    from probscap.core.inference.samples import GaussianPosterior
+    from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
+
+    t0 = time.perf_counter()
+    case = simulate_case(cfg, model, index, seed=seed, pose_sd_deg=pose_sd_deg, pose_sd_mm=pose_sd_mm, landmark_sd_px=landmark_sd_px)
+    record: dict = {"index": int(index), "seed": int(seed), "simulate_s": time.perf_counter() - t0, "methods": {}}
+    t = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnreliableReconstructionWarning)
+        rec = reconstruct(case["images"], case["views"], cfg, landmarks2d=case["landmarks2d"], model=model)
+    analytic_s = time.perf_counter() - t
+    record["reliable"] = rec.reliable
+    record["reasons"] = list(rec.diagnostics.get("reasons", []))
+    truth = case["truth"]
+    g = res = None
+    if "analytic" in methods:
+        g = GaussianPosterior(rec.posterior, rng=np.random.default_rng([int(seed), int(index), 7]))
+        record["methods"]["analytic"] = {**_summary_of(g, truth, levels), "time_s": analytic_s}
+    if "emcee" in methods:
+        t = time.perf_counter()
+        res = sample_reconstruction(rec, cfg, landmarks2d=case["landmarks2d"])
+        S = res.samples
+        entry = _summary_of(S, truth, levels)
+        entry["time_s"] = analytic_s + (time.perf_counter() - t)
+        entry["sampling_s"] = time.perf_counter() - t
+        d = res.chain.diagnostics
+        entry["chain"] = {"stopped_by": d.stopped_by, "steps": d.steps, "walkers": d.walkers, "tau_max": float(np.max(d.tau)),
+                          "ess_min": float(np.min(d.ess)), "acceptance": d.acceptance_fraction}
+        p = res.parameterization
+        if p.sample_pose:
+            # pose error of the sampled mean pose: not used for coverage, reported
+            entry["pose_sd"] = {n: float(v) for n, v in zip(p.names[: p.n_pose], S.theta[:, : p.n_pose].std(axis=0, ddof=1))}
+        record["methods"]["emcee"] = entry
+    if maps_dir is not None:
+        _write_maps(maps_dir, g, res, truth)
+    record["total_s"] = time.perf_counter() - t0
+    return record
+
+
+def _write_maps(folder, g, res, truth) -> None:
+    """The uncertainty and error maps of both posteriors, on one colour scale so they compare."""
+    from probscap.core.inference.maps import write_uncertainty_maps
+    from probscap.core.inference.reconstruction import write_sampling
+
+    tops = [float(p.vertex_std().max()) for p in (g, None if res is None else res.samples) if p is not None]
+    if g is not None:
+        write_uncertainty_maps(folder, g.mean_mesh(), g.vertex_std(), band=g.radius(0.95), truth=truth, prefix="analytic",
+                               title="analytic GP posterior", vmax=max(tops))
+    if res is not None:
+        write_sampling(res, folder, truth=truth, prefix="sampled", vmax=max(tops))
+
+
+def _key(cfg, settings: dict) -> str:
+    mapping = cfg.to_mapping()
+    mapping.pop("simulate", None)
+    return hashlib.sha256(json.dumps([mapping, settings], sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def calibrate(n: int, out, *, config=None, seed: int = 0, methods=METHODS, levels=LEVELS, pose_sd_deg: float = 2.0, pose_sd_mm: float = 2.0,
+              landmark_sd_px: float = 1.0, maps: int = 1, progress: bool = False, model=None) -> dict:
+    """Run (or resume) the calibration study over cases ``0 .. n-1`` and write its table and plot into ``out``.
+
+    Parameters
+    ----------
+    n : int
+        Number of simulated cases.
+    out : path
+        Output folder: ``cases/NNNN.json``, ``coverage.md``, ``coverage.json``, ``reliability.png``, ``maps/`` (first ``maps`` cases).
+    config : Config, path, dict or None
+        ``[model]``, ``[scene]``, ``[renderer]``, ``[contours]``, ``[correspondence]``,
+        ``[reconstruct]`` and ``[inference]``; the binary AP/LAT scene and defaults when None.
+    seed : int
+    methods : sequence of {"analytic", "emcee"}
+    levels : sequence of float
+        Nominal coverage levels of the table and plot.
+    pose_sd_deg, pose_sd_mm : float
+        SD of the true pose about the model's frame (rotation about the centroid, degrees; translation, mm).
+    landmark_sd_px : float
+        SD of the noise added to the exact 2D landmarks, px.
+    maps : int
+        Write the uncertainty and error maps of the first ``maps`` cases.
+    progress : bool
+        One line per case on stderr.
+    model : LowRankGP, optional
+        The prior (the config's ``[model]`` when absent).
+
+    Returns
+    -------
+    dict
+        The summary (also ``coverage.json``).
+    """
+    import sys
+
+    from probscap._atomic import write_json, write_text
+
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise InputError(f"parameter `n` (number of cases) must be a positive integer, got {n!r}")
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not methods:
+        raise InputError(f"parameter `methods` must name some of {', '.join(METHODS)}, got {list(methods)}")
+    cfg = _config(config)
+    if model is None:
+        from probscap.plugins.models import load_model
+
+        model = load_model(cfg.model.name, rank=cfg.model.rank)
+    out = Path(out)
+    (out / "cases").mkdir(parents=True, exist_ok=True)
+    params = {"seed": int(seed), "methods": list(methods), "levels": [float(q) for q in levels], "pose_sd_deg": float(pose_sd_deg),
+              "pose_sd_mm": float(pose_sd_mm), "landmark_sd_px": float(landmark_sd_px)}
+    key = _key(cfg, params)
+    records = []
+    for i in range(int(n)):
+        path = out / "cases" / f"{i:04d}.json"
+        if path.exists():
+            try:
+                old = json.loads(path.read_text())
+                if old.get("key") == key:
+                    records.append(old)
+                    continue
+            except (OSError, ValueError):
+                pass  # unreadable: made again
+        t = time.perf_counter()
+        try:
+            rec = run_case(cfg, model, i, seed=seed, methods=methods, levels=levels, pose_sd_deg=pose_sd_deg, pose_sd_mm=pose_sd_mm,
+                           landmark_sd_px=landmark_sd_px, maps_dir=(out / "maps" / f"{i:04d}") if i < maps else None)
+        except Exception as exc:  # noqa: BLE001 - a failed case is recorded and reported, the study goes on
+            rec = {"index": i, "seed": int(seed), "failed": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=6)}
+        rec["key"] = key
+        write_json(path, _json(rec))
+        records.append(rec)
+        if progress:
+            line = rec.get("failed") or " ".join(f"{m} {rec['methods'][m]['coverage'].get('0.95', float('nan')):.3f}" for m in rec["methods"])
+            print(f"[calibrate] case {i + 1}/{n} ({time.perf_counter() - t:.1f} s): 95 % coverage {line}", file=sys.stderr, flush=True)
+    summary = summarize(records, levels=levels, methods=methods)
+    summary["parameters"] = {**params, "n": int(n), "config": cfg.to_mapping()}
+    summary["machine"] = {"platform": platform.platform(), "python": platform.python_version(), "processor": platform.machine()}
+    write_json(out / "coverage.json", _json(summary))
+    write_text(out / "coverage.md", coverage_markdown(summary))
+    reliability_plot(summary, out / "reliability.png")
+    return summary
+
+
+def _json(obj):
+    from probscap._reconstruction_files import json_safe
+
+    return json_safe(obj)
+
+
+def summarize(records, *, levels=LEVELS, methods=METHODS) -> dict:
+    """Pooled coverage per method and level (mean over cases), its spread over cases, and error/std/time summaries."""
+    ok = [r for r in records if "failed" not in r]
+    failed = [{"index": r["index"], "failed": r["failed"]} for r in records if "failed" in r]
+    out: dict = {"cases": len(records), "succeeded": len(ok), "failed": failed, "levels": [float(q) for q in levels], "methods": {}}
+    for m in methods:
+        rows = [r["methods"][m] for r in ok if m in r.get("methods", {})]
+        if not rows:
+            continue
+        hist = np.sum([np.asarray(r["pit_histogram"], dtype=float) / max(1, sum(r["pit_histogram"])) for r in rows], axis=0) / len(rows)
+        per_level = {}
+        for q in levels:
+            c = np.array([r["coverage"][f"{q:g}"] for r in rows])
+            per_level[f"{q:g}"] = {"pooled": float(c.mean()), "se": float(c.std(ddof=1) / np.sqrt(len(c))) if len(c) > 1 else None,
+                                   "p10": float(np.percentile(c, 10)), "p90": float(np.percentile(c, 90))}
+        entry = {
+            "n": len(rows),
+            "coverage": per_level,
+            "pit_histogram": hist.tolist(),
+            "error_mean_mm": float(np.mean([r["error_mean_mm"] for r in rows])),
+            "std_mean_mm": float(np.mean([r["std_mean_mm"] for r in rows])),
+            "band95_mean_mm": float(np.mean([r["band95_mean_mm"] for r in rows])),
+            "z_rms": float(np.mean([r["z_rms"] for r in rows])),
+            "time_s_mean": float(np.mean([r["time_s"] for r in rows])),
+        }
+        if m == "emcee":
+            chains = [r["chain"] for r in rows]
+            entry["chain"] = {
+                "converged": int(sum(c["stopped_by"] == "converged" for c in chains)),
+                "stopped_by": {k: int(sum(c["stopped_by"] == k for c in chains)) for k in sorted({c["stopped_by"] for c in chains})},
+                "tau_max_median": float(np.median([c["tau_max"] for c in chains])),
+                "ess_min_median": float(np.median([c["ess_min"] for c in chains])),
+                "acceptance_median": float(np.median([c["acceptance"] for c in chains])),
+            }
+        out["methods"][m] = entry
+    out["unreliable"] = int(sum(not r.get("reliable", True) for r in ok))
+    return out
+
+
+def coverage_markdown(summary: dict) -> str:
+    """The coverage table as markdown."""
+    methods = list(summary["methods"])
+    lines = ["# Coverage of the credible bands", "",
+             f"{summary['succeeded']} of {summary['cases']} simulated cases; a vertex is covered at level q when its true position lies "
+             "within the posterior's ball about the mean that holds a fraction q of that vertex's posterior mass.", ""]
+    head = "| nominal | " + " | ".join(f"{m} (10-90 % of cases)" for m in methods) + " |"
+    lines += [head, "|---:|" + "---:|" * len(methods)]
+    for q in summary["levels"]:
+        cells = []
+        for m in methods:
+            c = summary["methods"][m]["coverage"][f"{q:g}"]
+            cells.append(f"{c['pooled']:.3f} ({c['p10']:.2f}-{c['p90']:.2f})")
+        lines.append(f"| {q:g} | " + " | ".join(cells) + " |")
+    lines += ["", "| | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for key, label, fmt in (("error_mean_mm", "mean vertex error (mm)", "{:.3f}"), ("std_mean_mm", "mean vertex std (mm)", "{:.3f}"),
+                            ("band95_mean_mm", "mean 95 % band radius (mm)", "{:.3f}"), ("z_rms", "RMS error / std", "{:.3f}"),
+                            ("time_s_mean", "time per case (s)", "{:.1f}")):
+        lines.append(f"| {label} | " + " | ".join(fmt.format(summary["methods"][m][key]) for m in methods) + " |")
+    if "emcee" in summary["methods"]:
+        c = summary["methods"]["emcee"]["chain"]
+        lines += ["", f"emcee chains: stopped by {', '.join(f'{k} {v}' for k, v in c['stopped_by'].items())}; median max τ {c['tau_max_median']:.1f} steps, "
+                  f"median min ESS {c['ess_min_median']:.0f}, median acceptance {c['acceptance_median']:.2f}."]
+    if summary["unreliable"]:
+        lines += ["", f"{summary['unreliable']} case(s) were flagged unreliable by the pipeline (kept in the table)."]
+    for f in summary["failed"]:
+        lines.append(f"- case {f['index']} failed: {f['failed']}")
+    return "\n".join(lines) + "\n"
+
+
+def reliability_plot(summary: dict, path) -> Path:
+    """Nominal against observed coverage per method (pooled, with the 10-90 % spread over cases) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from probscap.viz import save_figure
+
+    fig, ax = plt.subplots(figsize=(5.2, 5.0))
+    ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")
+    ax.plot([0.95, 0.95], [0.90, 0.98], "-", lw=7, color="0.75", solid_capstyle="butt", zorder=0, label="target at 95 %: 0.90-0.98")
+    q = np.asarray(summary["levels"])
+    for m, style in zip(summary["methods"], ("o-", "s-", "^-")):
+        e = summary["methods"][m]
+        y = np.array([e["coverage"][f"{v:g}"]["pooled"] for v in q])
+        lo = np.array([e["coverage"][f"{v:g}"]["p10"] for v in q])
+        hi = np.array([e["coverage"][f"{v:g}"]["p90"] for v in q])
+        hist = np.asarray(e["pit_histogram"])
+        grid = np.linspace(0, 1, len(hist) + 1)
+        line, = ax.plot(grid, np.concatenate([[0], np.cumsum(hist)]), "-", lw=0.8, alpha=0.6)
+        ax.errorbar(q, y, yerr=[y - lo, hi - y], fmt=style, color=line.get_color(), ms=4, capsize=2,
+                    label=f"{m} ({e['n']} cases; bars: 10-90 % of cases, line: all levels)")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("nominal coverage")
+    ax.set_ylabel("observed coverage (fraction of vertices in the band)")
+    ax.set_title("Reliability of the per-vertex credible bands", fontsize=10)
+    ax.legend(loc="lower right", fontsize=7)
+    ax.grid(alpha=0.3)
+    return save_figure(fig, path, dpi=130)

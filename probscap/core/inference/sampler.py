@@ -1,0 +1,462 @@
+"""emcee's EnsembleSampler around the pose-and-shape posterior: MAP start, moves, HDF resume, stopping rule.
+
+:func:`run_ensemble` is the generic loop: an :class:`emcee.EnsembleSampler`
+with ``vectorize=True`` (the log-posterior sees all walkers at once), the
+moves given (emcee's own and :class:`~probscap.core.inference.moves.LaplaceMove`),
+an optional :class:`emcee.backends.HDFBackend`, and the stopping rule of
+:mod:`~probscap.core.inference.diagnostics` checked every ``check_every``
+steps: it stops when the chain is long enough relative to the integrated
+autocorrelation time and that time is stable, or at its budget (steps,
+seconds), and says which. emcee's random state is seeded explicitly (never
+numpy's global one) and saved by the backend with every step, so a run
+continued from its file draws what the uninterrupted run would have.
+
+:func:`sample_posterior` is the whole method for a shape model and its
+likelihood terms: rounds of (derive the terms at the base shape ->
+linearise them into the reference Gaussian of all coefficients -> MAP by
+nlopt -> move the base to the MAP), the Laplace approximation at the MAP,
+walkers drawn from it, the chain, and :class:`PosteriorSamples`. With a
+backend file the setup (final base pose, reference Gaussian, rim vertices,
+MAP, Laplace covariance) is stored beside the chain, and a later call with
+the same inputs resumes the chain instead of starting again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from probscap.core.inference.diagnostics import ChainDiagnostics, autocorrelation_time, burn_in_and_thin, converged, effective_sample_size
+from probscap.errors import InputError
+
+__all__ = ["ChainResult", "run_ensemble", "SamplingResult", "sample_posterior", "default_walkers"]
+
+_SETUP = "probscap_setup"
+
+
+@dataclass
+class ChainResult:
+    """A finished (or budget-stopped) chain.
+
+    Attributes
+    ----------
+    chain : ndarray of shape (T, W, D)
+        Every step of every walker (the whole chain, resumed part included).
+    log_prob : ndarray of shape (T, W)
+    diagnostics : ChainDiagnostics
+    """
+
+    chain: np.ndarray
+    log_prob: np.ndarray
+    diagnostics: ChainDiagnostics
+
+    def flat(self, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Samples after burn-in and thinning, flattened over walkers: ``theta (S, D)``, ``log_prob (S,)``.
+
+        With ``n``, at most ``n`` of them: every walker at ``ceil(n / W)``
+        evenly spaced steps (so no walker is left out), trimmed evenly to ``n``.
+        """
+        d = self.diagnostics
+        x, lp = self.chain[d.burn_in :: d.thin], self.log_prob[d.burn_in :: d.thin]
+        T, W = lp.shape
+        if n is not None and T * W > n:
+            steps = np.unique(np.linspace(0, T - 1, min(T, -(-int(n) // W))).round().astype(int))
+            x, lp = x[steps], lp[steps]
+        x, lp = x.reshape(-1, self.chain.shape[2]), lp.reshape(-1)
+        if n is not None and len(x) > n:
+            idx = np.unique(np.linspace(0, len(x) - 1, int(n)).round().astype(int))
+            x, lp = x[idx], lp[idx]
+        return x, lp
+
+
+def default_walkers(dim: int) -> int:
+    """``max(32, 4 D)`` rounded up to an even number."""
+    w = max(32, 4 * int(dim))
+    return w + (w % 2)
+
+
+def _backend(path, walkers: int, dim: int):
+    import emcee
+
+    if path is None:
+        be = emcee.backends.Backend()
+        be.reset(walkers, dim)
+        return be, False
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    be = emcee.backends.HDFBackend(str(p))
+    try:
+        resume = be.initialized and be.iteration > 0
+        if resume and tuple(be.shape) != (walkers, dim):
+            raise InputError(f"{p}: the backend holds {be.shape[0]} walkers x {be.shape[1]} parameters, this run has {walkers} x {dim}; use another file or delete it")
+    except (OSError, KeyError) as exc:
+        raise InputError(f"{p}: the chain file cannot be read ({exc}); it was probably cut short while being written: delete it to start over") from exc
+    if not resume:
+        be.reset(walkers, dim)
+    return be, resume
+
+
+def run_ensemble(log_prob, initial, *, moves=None, seed: int = 0, backend=None, max_steps: int = 4000,
+                 max_seconds: float | None = None, check_every: int = 100, autocorr_factor: float = 50.0,
+                 autocorr_rtol: float = 0.01, names=None, progress: bool = False, blas_threads: int = 1) -> ChainResult:
+    """Run emcee's ensemble sampler until the stopping rule or the budget.
+
+    Parameters
+    ----------
+    log_prob : callable
+        Vectorised log-density ``(W, D) -> (W,)``.
+    initial : ndarray of shape (W, D)
+        Starting walkers (ignored when the backend resumes a chain).
+    moves : list of (Move, float), optional
+        emcee's move schedule (the stretch move when absent).
+    seed : int
+        Seed of emcee's random state (the moves' draws).
+    backend : path, optional
+        HDF5 file: the chain is stored there step by step, and a file that
+        already holds steps of the same shape is continued.
+    max_steps : int
+        Budget in steps per walker, the resumed ones included.
+    max_seconds : float, optional
+        Budget in seconds of this call.
+    check_every : int
+        Steps between autocorrelation checks.
+    autocorr_factor, autocorr_rtol : float
+        The stopping rule (:func:`~probscap.core.inference.diagnostics.converged`).
+    names : sequence of str, optional
+        Parameter names for the diagnostics.
+    progress : bool
+        One line per check on stderr.
+    blas_threads : int
+        BLAS threads while sampling (threadpoolctl; 0 leaves the setting
+        alone): the walkers' matrices are small, and more threads mostly
+        wait on each other.
+
+    Returns
+    -------
+    ChainResult
+    """
+    from probscap.core.pipeline import _blas_threads
+
+    with _blas_threads(blas_threads):
+        return _run_ensemble(log_prob, initial, moves, seed, backend, max_steps, max_seconds, check_every, autocorr_factor,
+                             autocorr_rtol, names, progress)
+
+
+def _run_ensemble(log_prob, initial, moves, seed, backend, max_steps, max_seconds, check_every, autocorr_factor, autocorr_rtol,
+                  names, progress) -> ChainResult:
+    import sys
+
+    import emcee
+
+    x0 = np.asarray(initial, dtype=np.float64)
+    if x0.ndim != 2:
+        raise InputError(f"parameter `initial` must have shape (walkers, parameters), got {x0.shape}")
+    W, D = x0.shape
+    if W < 2 * D or W % 2:
+        raise InputError(f"emcee needs an even number of walkers, at least twice the {D} parameters; got {W} (use {default_walkers(D)})")
+    if max_steps < 1 or check_every < 1:
+        raise InputError("parameters `max_steps` and `check_every` must be >= 1")
+    names = tuple(names) if names is not None else tuple(f"p{i}" for i in range(D))
+    be, resume = _backend(backend, W, D)
+    sampler = emcee.EnsembleSampler(W, D, log_prob, moves=moves, backend=be, vectorize=True)
+    if resume:
+        state = be.get_last_sample()
+        start = int(be.iteration)
+    else:
+        sampler.random_state = np.random.RandomState(int(seed) % 2**32).get_state()
+        state = emcee.State(x0)
+        start = 0
+    t0 = time.perf_counter()
+    history: list[dict] = []
+    it = start
+    tau_prev = None
+    if resume and it >= check_every:
+        last_check = (it // check_every) * check_every
+        tau_prev = autocorrelation_time(be.get_chain()[:last_check])
+    stopped_by, reason = "max_steps", f"reached the budget of {max_steps} steps"
+    done = False
+    while it < max_steps and not done:
+        n = min(check_every - it % check_every, max_steps - it)
+        state = sampler.run_mcmc(state, n, progress=False, skip_initial_state_check=it > 0)
+        it = int(be.iteration)
+        if it % check_every == 0:
+            tau = autocorrelation_time(be.get_chain())
+            ok, reason = converged(it, tau, tau_prev, factor=autocorr_factor, rtol=autocorr_rtol)
+            history.append({"steps": it, "tau_max": float(np.nanmax(tau)), "tau_min": float(np.nanmin(tau))})
+            if progress:
+                print(f"[sample] {it} steps, acceptance {np.mean(be.accepted / it):.2f}, max τ {np.nanmax(tau):.1f}: {reason}", file=sys.stderr, flush=True)
+            tau_prev = tau
+            if ok:
+                stopped_by, done = "converged", True
+                break
+        if max_seconds is not None and time.perf_counter() - t0 > max_seconds and it < max_steps:
+            stopped_by, reason = "max_seconds", f"reached the budget of {max_seconds:g} s after {it} steps ({reason})"
+            break
+    if stopped_by == "max_steps":
+        reason = f"reached the budget of {max_steps} steps ({reason})"
+    chain = be.get_chain()
+    lp = be.get_log_prob()
+    tau = autocorrelation_time(chain)
+    burn, thin = burn_in_and_thin(tau, len(chain))
+    ess = effective_sample_size(chain[burn:], tau)
+    diag = ChainDiagnostics(len(chain), W, names, be.accepted / max(len(chain), 1), tau, ess, stopped_by, reason, burn, thin,
+                            time.perf_counter() - t0, start, history)
+    return ChainResult(chain, lp, diag)
+
+
+# ---------------------------------------------------------------------- the posterior of a model and its terms
+@dataclass
+class SamplingResult:
+    """What :func:`sample_posterior` found.
+
+    Attributes
+    ----------
+    samples : PosteriorSamples
+    chain : ChainResult
+    map : MapResult
+        The last round's MAP (``None`` when resumed from a backend's setup).
+    map_theta : ndarray of shape (D,)
+    laplace_covariance : ndarray of shape (D, D)
+    log_posterior : LogPosterior
+    base_pose : ndarray of shape (4, 4)
+        The world-frame move from the starting base (the model at the given
+        ``pose``) to the sampler's base (the MAP's pose); the samples' poses
+        act on that base.
+    timings : dict of str to float, s
+    settings : InferenceSettings
+    """
+
+    samples: object
+    chain: ChainResult
+    map: object
+    map_theta: np.ndarray
+    laplace_covariance: np.ndarray
+    log_posterior: object
+    base_pose: np.ndarray
+    timings: dict = field(default_factory=dict)
+    settings: object = None
+
+    @property
+    def parameterization(self):
+        return self.samples.parameterization
+
+    def report(self) -> dict:
+        """A JSON-able summary: diagnostics, MAP, timings, terms and the std map's range."""
+        std = self.samples.vertex_std()
+        p = self.parameterization
+        lap_sd = np.sqrt(np.diag(self.laplace_covariance))
+        return {
+            "parameters": list(p.names),
+            "k": p.k,
+            "rest": p.rest.mode,
+            "pose": "sampled" if p.sample_pose else "fixed",
+            "samples": len(self.samples),
+            "chain": self.chain.diagnostics.to_dict(),
+            "map": None if self.map is None else self.map.to_dict(),
+            "laplace_sd": {n: float(s) for n, s in zip(p.names, lap_sd)},
+            "posterior_sd": {n: float(s) for n, s in zip(p.names, self.samples.theta.std(axis=0, ddof=1))},
+            "terms": [t.summary() for t in self.log_posterior.terms],
+            "posterior_std_mm": {"mean": float(std.mean()), "median": float(np.median(std)), "max": float(std.max()), "min": float(std.min())},
+            "timings_s": dict(self.timings),
+        }
+
+
+def _fingerprint(model, pose, coefficients, terms, settings) -> str:
+    from probscap._schema import to_mapping
+
+    h = hashlib.sha256()
+    for a in (model.mean, model.basis, model.eigenvalues, pose, coefficients):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    for t in terms:
+        h.update(t.name.encode())
+        for attr in ("targets", "pixels", "covariance"):
+            if hasattr(t, attr):
+                h.update(np.ascontiguousarray(getattr(t, attr), dtype=np.float64).tobytes())
+        if hasattr(t, "view"):
+            h.update(np.ascontiguousarray(t.view.P).tobytes())
+        if getattr(t, "contours", None) is not None:
+            for poly in t.contours.polylines:
+                h.update(np.ascontiguousarray(poly).tobytes())
+        h.update(repr({k: v for k, v in vars(t).items() if isinstance(v, (int, float, str))}).encode())
+    budget = {"max_steps", "max_seconds", "check_every", "autocorr_factor", "autocorr_rtol", "n_samples", "backend"}
+    conf = {k: v for k, v in to_mapping(settings).items() if k not in budget}
+    h.update(json.dumps(conf, sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def _save_setup(path, fingerprint: str, setup: dict) -> None:
+    import h5py
+
+    with h5py.File(path, "a") as f:
+        if _SETUP in f:
+            del f[_SETUP]
+        g = f.create_group(_SETUP)
+        g.attrs["fingerprint"] = fingerprint
+        for k, v in setup.items():
+            if isinstance(v, (list, tuple)):
+                for i, a in enumerate(v):
+                    g.create_dataset(f"{k}_{i}", data=np.asarray(a))
+                g.attrs[f"{k}_count"] = len(v)
+            elif isinstance(v, str):
+                g.attrs[k] = v
+            else:
+                g.create_dataset(k, data=np.asarray(v))
+
+
+def _load_setup(path, fingerprint: str) -> dict | None:
+    import h5py
+
+    p = Path(path)
+    if not p.exists():
+        return None
+    try:
+        with h5py.File(p, "r") as f:
+            if _SETUP not in f:
+                return None
+            g = f[_SETUP]
+            if g.attrs.get("fingerprint") != fingerprint:
+                raise InputError(
+                    f"{p}: the chain file holds a run of other inputs (model, images, terms or [inference] settings); "
+                    "delete it or choose another backend file"
+                )
+            out: dict = {}
+            listed = set()
+            for k, v in g.attrs.items():
+                if k.endswith("_count"):
+                    name = k[: -len("_count")]
+                    keys = [f"{name}_{i}" for i in range(int(v))]
+                    out[name] = [g[key][()] for key in keys]
+                    listed.update(keys)
+                elif k != "fingerprint":
+                    out[k] = v
+            for k, ds in g.items():
+                if k not in listed:
+                    out[k] = ds[()]
+            return out
+    except OSError as exc:
+        raise InputError(f"{p}: the chain file cannot be read ({exc}); delete it to start over") from exc
+
+
+def _lead_scales(param, factor) -> np.ndarray:
+    """A step per parameter for the MAP search and the Hessian: the reference Gaussian's SDs, within [1e-3, 1] x typical."""
+    sd = np.sqrt(np.einsum("ij,ij->i", factor, factor))[: param.dim]
+    typical = param.typical_scales()
+    return np.clip(sd, 1e-3 * typical, typical)
+
+
+def sample_posterior(model, terms, *, pose=None, coefficients=None, settings=None, progress: bool = False) -> SamplingResult:
+    """Sample the posterior of pose and shape of ``model`` under likelihood ``terms``.
+
+    Parameters
+    ----------
+    model : LowRankGP
+        The shape prior (in any frame; ``pose`` moves it into the world).
+    terms : sequence of Term
+        Likelihood terms in the world frame (not yet derived at a shape).
+    pose : ndarray of shape (4, 4), optional
+        Model frame -> world, the starting pose (identity when absent).
+    coefficients : ndarray of shape (r,), optional
+        Starting shape (the mean when absent), e.g. the analytic posterior mean's.
+    settings : InferenceSettings or mapping, optional
+        The ``[inference]`` table (defaults when absent).
+    progress : bool
+        One line per round and per check on stderr.
+
+    Returns
+    -------
+    SamplingResult
+    """
+    from probscap._schema import build
+    from probscap.core.inference.settings import InferenceSettings
+    from probscap.core.pipeline import _blas_threads
+
+    s = settings if isinstance(settings, InferenceSettings) else build(InferenceSettings, settings or {}, where="inference")
+    with _blas_threads(s.blas_threads):
+        return _sample_posterior(model, terms, pose, coefficients, s, progress)
+
+
+def _sample_posterior(model, terms, pose, coefficients, s, progress) -> SamplingResult:
+    import sys
+
+    from probscap.core.inference.map import find_map, laplace_covariance
+    from probscap.core.inference.moves import make_moves
+    from probscap.core.inference.parameters import Parameterization, RestConditional
+    from probscap.core.inference.posterior import LogPosterior, linearized_reference
+    from probscap.core.inference.samples import PosteriorSamples
+    from probscap.core.mesh import Mesh
+
+    timings: dict[str, float] = {}
+    T_in = np.eye(4) if pose is None else np.asarray(pose, dtype=np.float64).reshape(4, 4)
+    alpha = np.zeros(model.rank) if coefficients is None else np.asarray(coefficients, dtype=np.float64).reshape(model.rank)
+    terms = list(terms)
+    if not terms:
+        raise InputError("no likelihood term: give landmarks (2D or 3D) or contours to the sampler")
+    base = model if np.array_equal(T_in, np.eye(4)) else model.transformed(T_in)
+    k = min(int(s.k), model.rank)
+    common = dict(k=k, sample_pose=s.pose == "sampled", scale=s.scale, rotation_sd=np.deg2rad(s.rotation_sd_deg),
+                  translation_sd=s.translation_sd_mm, log_scale_sd=s.log_scale_sd)
+    param = Parameterization(base, **common)
+    fp = _fingerprint(model, T_in, alpha, terms, s) if s.backend else None
+    setup = _load_setup(s.backend, fp) if s.backend else None
+    map_result = None
+    t = time.perf_counter()
+    if setup is not None:
+        T_total = setup["base_pose"]
+        acc = (setup["acc_R"], setup["acc_t"], float(setup["acc_log_s"]))
+        param = Parameterization(model.transformed(T_total @ T_in), center=setup["center"], _accumulated=acc, **common)
+        rest = RestConditional.from_gaussian(setup["reference_mean"], setup["reference_factor"], param.dim, mode=s.rest)
+        param = param.with_rest(rest.shifted(setup["rest_origin"]))
+        terms = [term.restored(ids, float(dens)) for term, ids, dens in zip(terms, setup["term_ids"], setup["term_density"])]
+        theta_map, cov = setup["theta_map"], setup["laplace_covariance"]
+        lp = LogPosterior(param, terms)
+        timings["setup_from_backend"] = time.perf_counter() - t
+    else:
+        T_total = np.eye(4)
+        ref = None
+        for round_ in range(int(s.relinearize) + 1):
+            mesh = Mesh(param.model.instance_points(alpha), param.model.reference.faces)
+            terms = [term.at(mesh) for term in terms]
+            ref = linearized_reference(param, terms, alpha)
+            param = param.with_rest(RestConditional.from_gaussian(ref[0], ref[1], param.dim, mode=s.rest))
+            lp = LogPosterior(param, terms)
+            scales = _lead_scales(param, ref[1])
+            map_result = find_map(lp, param.theta_for(alpha), scales=scales, max_evaluations=s.map_max_evaluations)
+            rest_origin = np.concatenate([map_result.theta[: param.n_pose], np.zeros(param.k)])
+            param, theta_map, T = param.rebased(map_result.theta)
+            T_total = T @ T_total
+            alpha = param.coefficients(theta_map[None])[0]
+            if progress:
+                print(f"[sample] round {round_ + 1}: MAP log-posterior {map_result.start_log_prob:.1f} -> {map_result.log_prob:.1f} "
+                      f"({map_result.evaluations} evaluations, {map_result.message})", file=sys.stderr, flush=True)
+        lp = LogPosterior(param, terms)
+        timings["map"] = time.perf_counter() - t
+        t = time.perf_counter()
+        cov = laplace_covariance(lp, theta_map, scales=_lead_scales(param, ref[1]), prior_sd=param.prior_sds())
+        timings["laplace"] = time.perf_counter() - t
+        if s.backend:
+            acc = param.accumulated_pose
+            _save_setup(s.backend, fp, {
+                "base_pose": T_total, "acc_R": acc[0], "acc_t": acc[1], "acc_log_s": acc[2], "center": param.center,
+                "reference_mean": ref[0], "reference_factor": ref[1], "rest_origin": rest_origin, "theta_map": theta_map, "laplace_covariance": cov,
+                "term_ids": [term.vertex_ids for term in terms], "term_density": [getattr(term, "density", 1.0) for term in terms],
+            })
+    D = param.dim
+    W = int(s.walkers) or default_walkers(D)
+    rng = np.random.default_rng([int(s.seed), 1])
+    initial = rng.multivariate_normal(theta_map, cov, size=W, method="cholesky")
+    moves = make_moves(s.moves, laplace=(theta_map, cov), df=s.laplace_df)
+    t = time.perf_counter()
+    chain = run_ensemble(lp, initial, moves=moves, seed=s.seed, backend=s.backend, max_steps=s.max_steps, max_seconds=s.max_seconds,
+                         check_every=s.check_every, autocorr_factor=s.autocorr_factor, autocorr_rtol=s.autocorr_rtol,
+                         names=param.names, progress=progress, blas_threads=0)
+    timings["sampling"] = time.perf_counter() - t
+    theta_s, lp_s = chain.flat(s.n_samples)
+    z = np.random.default_rng([int(s.seed), 2]).standard_normal((len(theta_s), param.rest.n_rest))
+    samples = PosteriorSamples(param, theta_s, rest_noise=z, log_prob=lp_s)
+    return SamplingResult(samples, chain, map_result, np.asarray(theta_map), np.asarray(cov), lp, T_total, timings, s)
+

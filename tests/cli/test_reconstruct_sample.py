@@ -1,0 +1,37 @@
+"""``probscap reconstruct --sample``: the sampled maps and report beside the analytic ones."""
+
+import json
+
+import numpy as np
+
+import _reconstruction_cases as rc
+from probscap.cli import main
+from probscap.core.geometry import save_views
+from probscap.core.landmarks.io import Landmark, write_landmarks
+
+
+def test_reconstruct_sample_writes_the_sampled_maps(tmp_path, capsys):
+    model, truth, vs, images, lm2, _ = rc.case(2)
+    model.save(tmp_path / "model.h5")
+    (tmp_path / "c.toml").write_text(
+        f'[model]\nname = "{tmp_path / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = false\n\n'
+        "[inference]\nk = 3\nmax_steps = 100\ncheck_every = 50\nn_samples = 100\nrelinearize = 0\n"
+    )
+    for name, img in images.items():
+        np.save(tmp_path / f"{name}.npy", img)
+        write_landmarks(tmp_path / f"{name}_lm.json", [Landmark(k, p) for k, p in lm2[name].items()])
+    save_views(tmp_path / "views.json", list(vs.values()))
+    out = tmp_path / "out"
+    argv = ["reconstruct", "--config", str(tmp_path / "c.toml"), "--views", str(tmp_path / "views.json"), "--out", str(out), "--quiet", "--sample"]
+    for name in images:
+        argv += ["--image", f"{name}={tmp_path / f'{name}.npy'}", "--landmarks", f"{name}={tmp_path / f'{name}_lm.json'}"]
+    assert main(argv) == 0
+    for name in ("uncertainty.png", "sampled_uncertainty.png", "sampled_uncertainty.ply", "sampled_uncertainty.vtk", "sampled_mean_mesh.ply",
+                 "sampled_samples.npz", "sampled_report.json"):
+        assert (out / name).is_file(), name
+    assert len(list((out / "sampled_samples").glob("sample_*.ply"))) == 5
+    report = json.loads((out / "sampled_report.json").read_text())
+    assert report["chain"]["stopped_by"] == "max_steps" and report["chain"]["steps"] == 100
+    assert {t["name"] for t in report["terms"]} == {"silhouette", "landmarks2d"}
+    assert "band95_mm" in (out / "sampled_uncertainty.vtk").read_text(errors="ignore")
+    assert "emcee: 100 steps" in capsys.readouterr().out
