@@ -16,6 +16,8 @@ _LAZY = {
     "load_config": "probscap.config:load_config",
     "Config": "probscap.config:Config",
     "View": "probscap.core.geometry:View",
+    "Scene": "probscap.core.scene:Scene",
+    "open_dataset": "probscap.core.scene.dataset:open_dataset",
     "load_model": "probscap.plugins.models:load_model",
     "LowRankGP": "probscap.core.shape:LowRankGP",
     "reconstruct": "probscap.core.pipeline:reconstruct",

@@ -29,6 +29,9 @@ from pathlib import Path
 from typing import Any
 
 from probscap._schema import _MISSING, build, describe, option, to_mapping, type_name
+from probscap.core.scene.settings import SceneSettings, SimulateSettings
+from probscap.core.pipeline_settings import ReconstructSettings
+from probscap.core.inference.settings import InferenceSettings
 from probscap.errors import ConfigError, PluginNotFoundError
 
 __all__ = ["Config", "PluginChoice", "ModelSection", "SECTIONS", "load_config", "schema_rows", "schema_markdown", "to_toml"]
@@ -87,6 +90,13 @@ class Section:
 #: Every table a config may have, in the order ``config show`` prints them.
 SECTIONS: dict[str, Section] = {
     "model": Section("the shape model", settings=ModelSection),
+    "contours": Section("the contour detector", group="contours", default_method="canny"),
+    "scene": Section("the imaged scene: objects, views, effects (docs/scenes.md)", settings=SceneSettings),
+    "renderer": Section("the DRR renderer", group="renderers", default_method="mesh"),
+    "simulate": Section("the data-set generator of probscap simulate", settings=SimulateSettings),
+    "correspondence": Section("the correspondence method: contours and landmarks -> observations (docs/reconstruction.md)", group="correspondence", default_method="epipolar"),
+    "reconstruct": Section("the reconstruction pipeline: iterations, pose, reliability checks (docs/reconstruction.md)", settings=ReconstructSettings),
+    "inference": Section("posterior sampling of pose and shape with emcee: terms, sampler, stopping rule (docs/inference.md)", settings=InferenceSettings),
 }
 
 
@@ -218,6 +228,8 @@ def schema_rows() -> list[tuple[str, str, str, str]]:
 
 
 def _default_text(default) -> str:
+    if isinstance(default, str) and default.endswith("table(s)"):
+        return default
     if default is _MISSING:
         return "required"
     if default is None:
@@ -260,17 +272,27 @@ def _toml_value(v) -> str:
 def to_toml(mapping: dict) -> str:
     """Write nested tables of scalars and lists as TOML text."""
 
-    def emit(prefix: str, table: dict, out: list[str]):
-        scalars = {k: v for k, v in table.items() if not isinstance(v, dict)}
+    def is_array_of_tables(v) -> bool:
+        return isinstance(v, (list, tuple)) and len(v) > 0 and all(isinstance(x, dict) for x in v)
+
+    def emit(prefix: str, table: dict, out: list[str], header: str | None = None):
+        scalars = {k: v for k, v in table.items() if not isinstance(v, dict) and not is_array_of_tables(v)}
         subs = {k: v for k, v in table.items() if isinstance(v, dict)}
-        if prefix and (scalars or not subs):
+        arrays = {k: v for k, v in table.items() if is_array_of_tables(v)}
+        if header is not None:
+            out.append(header)
+        elif prefix and (scalars or not (subs or arrays)):
             out.append(f"[{prefix}]")
         for k, v in scalars.items():
             out.append(f"{k} = {_toml_value(v)}")
-        if prefix and (scalars or not subs):
+        if header is not None or (prefix and (scalars or not (subs or arrays))):
             out.append("")
         for k, v in subs.items():
             emit(f"{prefix}.{k}" if prefix else k, v, out)
+        for k, items in arrays.items():  # [[prefix.k]] tables (e.g. [[scene.objects]])
+            name = f"{prefix}.{k}" if prefix else k
+            for item in items:
+                emit(name, item, out, header=f"[[{name}]]")
 
     out: list[str] = []
     emit("", mapping, out)

@@ -23,9 +23,9 @@ from probscap._validation import as_rng
 
 __all__ = ["run_demo", "DEMO_CONFIG"]
 
-#: The demo's config when none is given: the dissertation's silhouette (binary) images of the default
-#: AP and LAT views; every other table at its default (canny contours, epipolar matching).
-DEMO_CONFIG = {"scene": {"effects": ["binary"]}}
+#: The demo's config when none is given: every table at its default, i.e. the default scene (the
+#: dissertation's binary silhouettes of the AP and LAT views), canny contours and epipolar matching.
+DEMO_CONFIG: dict = {}
 
 
 def _say(progress: bool, text: str) -> None:

@@ -16,7 +16,7 @@ def fake_contours(monkeypatch):
 
     eps = [md.EntryPoint("good", "_fakes:GoodPlugin", "probscap.contours")]
     real = registry._iter_entry_points
-    monkeypatch.setattr(registry, "_iter_entry_points", lambda g: eps if g == "probscap.contours" else real(g))
+    monkeypatch.setattr(registry, "_iter_entry_points", lambda g: [*real(g), *eps] if g == "probscap.contours" else real(g))
     monkeypatch.setitem(config.SECTIONS, "fakecontours", config.Section("a test table", group="contours", default_method="good"))
     registry.refresh()
     yield
@@ -67,7 +67,8 @@ def test_plugin_table_validates_name_and_parameters(tmp_path, fake_contours):
     with pytest.raises(ConfigError) as err:
         config.load_config(write(tmp_path, "[fakecontours]\nmethod = 'nope'\n"))
     msg = str(err.value)
-    assert "c.toml" in msg and "`fakecontours.method` = 'nope'" in msg and "installed: good" in msg
+    assert "c.toml" in msg and "`fakecontours.method` = 'nope'" in msg
+    assert "good" in msg.split("installed: ")[1]
     with pytest.raises(ConfigError, match=r"unknown key `fakecontours.sgima`"):
         config.load_config(write(tmp_path, "[fakecontours]\nsgima = 2\n"))
 
@@ -86,10 +87,12 @@ def test_overrides_merge_keys_and_reset_on_method_change(fake_contours):
 
 
 def test_schema_lists_every_key_with_type_default_and_meaning(fake_contours):
-    rows = {r[0]: r for r in config.schema_rows()}
-    assert rows["model.rank"][1:3] == ("int | none", "none")
-    assert rows["fakecontours.method"][2] == "'good'"
-    assert "width of something" in rows["fakecontours.sigma"][3]
+    rows = config.schema_rows()
+    by_key = {r[0]: r for r in rows if "(method = " not in r[3]}
+    assert by_key["model.rank"][1:3] == ("int | none", "none")
+    assert by_key["fakecontours.method"][2] == "'good'"
+    good = [r for r in rows if r[0] == "fakecontours.sigma" and "(method = 'good')" in r[3]]
+    assert len(good) == 1 and good[0][1:3] == ("float", "1.0") and "width of something" in good[0][3]
 
 
 def test_docs_config_md_is_current():

@@ -12,7 +12,7 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--config", required=True, help="TOML config with [model], [scene], [renderer] and [simulate] tables")
+    parser.add_argument("--config", default=None, help="TOML config with [model], [scene], [renderer] and [simulate] tables (default: every table at its default, the default scene)")
     parser.add_argument("--n", type=int, required=True, help="number of samples (indices 0..n-1)")
     parser.add_argument("--out", required=True, help="data-set folder (created; resumed when it holds a run of the same config)")
     parser.add_argument("--workers", type=int, default=None, help="local worker processes (default: the CPU count; 1 runs in this process)")

@@ -161,7 +161,7 @@ class SceneSettings:
 
     objects: tuple[ObjectSpec, ...] = option((ObjectSpec(name="scapula", source="model", material="bone"),), help="imaged objects ([[scene.objects]] tables)", check=lambda v: None if v else "list at least one object")
     views: tuple[ViewSpec, ...] = option(_DEFAULT_VIEWS, help="detectors ([[scene.views]] tables); the dissertation's AP and LAT by default", check=lambda v: None if v and len({x.name for x in v}) == len(v) else "list at least one view, each with its own name")
-    effects: tuple[str, ...] = option((), help="effects to simulate, each off unless listed: " + ", ".join(EFFECTS), check=_effects)
+    effects: tuple[str, ...] = option(("binary",), help="effects to simulate, each off unless listed (default: the dissertation's binary silhouettes; [] for a plain DRR): " + ", ".join(EFFECTS), check=_effects)
     energy_kev: float = option(60.0, help="photon energy of monoenergetic rendering (no 'polyenergetic'), keV (10-150)", check=lambda v: None if 10 <= v <= 150 else "must lie in 10-150 keV")
     box_min: tuple[float, ...] | None = option(None, help="minimum corner of the common bounding box (calibration frame, voxel grid), mm; default from the model's extremes", check=_vector3)
     box_max: tuple[float, ...] | None = option(None, help="maximum corner of the common bounding box, mm", check=_vector3)

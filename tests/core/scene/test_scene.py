@@ -237,6 +237,7 @@ def test_a_nifti_ct_object_renders_like_the_mesh_it_came_from(tmp_path):
     write_volume(frac.with_data(-1000.0 + 2000.0 * frac.data, unit="HU"), tmp_path / "ct.nii.gz")
     box_mesh(lo, hi).write(tmp_path / "block.stl")
     text = (
+        '[scene]\neffects = []\n\n'  # plain line integrals (the [scene] default is the binary silhouette)
         '[[scene.objects]]\nname = "ct"\nsource = "volume"\npath = "ct.nii.gz"\n\n'
         '[[scene.views]]\nname = "OBL"\nangle_deg = 30\nimage_shape = [20, 20]\npixel_spacing = 2.0\n'
     )
