@@ -7,8 +7,9 @@ from probscap.core.scene import anatomy as an
 from probscap.core.scene.repair import is_closed
 
 
-def test_body_chain_matches_mujoco_at_zero_joint_angles():
+def test_body_chain_matches_mujoco_at_zero_joint_angles(tmp_path, monkeypatch):
     mujoco = pytest.importorskip("mujoco")
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT in the working directory
     compose = pytest.importorskip("myo_sim.build.compose")
     import warnings
 
