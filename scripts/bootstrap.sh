@@ -36,19 +36,41 @@ have_libusb() {
     { ldconfig -p 2>/dev/null || /sbin/ldconfig -p 2>/dev/null || true; } | grep -q 'libusb-1.0.so.0'
 }
 
+APT_UPDATED=""
+apt_install() {
+    local sudo=""
+    if [ "$(id -u)" != "0" ]; then sudo="sudo"; fi
+    if ! command -v apt-get >/dev/null 2>&1; then
+        say "apt-get not found: install $* with your system's package manager, then rerun"
+        return 1
+    fi
+    if [ -z "$APT_UPDATED" ]; then
+        $sudo apt-get update -qq
+        APT_UPDATED=1
+    fi
+    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "$@" >/dev/null
+}
+
 ensure_libusb() {
     if have_libusb; then return 0; fi
     say "installing libusb-1.0-0 (needed by open3d)"
-    local sudo=""
-    if [ "$(id -u)" != "0" ]; then sudo="sudo"; fi
-    $sudo apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq libusb-1.0-0 >/dev/null
+    apt_install libusb-1.0-0
+}
+
+ensure_venv_module() {
+    # Debian's python3.11 has no ensurepip until python3.11-venv is installed
+    local py="$1" ver
+    if "$py" -c 'import ensurepip, venv' >/dev/null 2>&1; then return 0; fi
+    ver="$("$py" -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')"
+    say "installing python$ver-venv (the venv module of $py)"
+    apt_install "python$ver-venv"
 }
 
 ensure_venv() {
     local py
     py="$(find_python)"
     if [ ! -x "$VENV/bin/python" ]; then
+        ensure_venv_module "$py"
         say "creating virtual environment $VENV with $py"
         "$py" -m venv "$VENV"
     fi
