@@ -16,6 +16,10 @@ __all__ = [
     "MissingDependencyError",
     "DegenerateGeometryError",
     "ConvergenceError",
+    "ProbscapWarning",
+    "IllConditionedWarning",
+    "NoContourWarning",
+    "UnreliableReconstructionWarning",
 ]
 
 
@@ -60,3 +64,19 @@ class DegenerateGeometryError(ProbscapError, ValueError):
 
 class ConvergenceError(ProbscapError, RuntimeError):
     """An iterative method stopped without reaching its tolerance."""
+
+
+class ProbscapWarning(UserWarning):
+    """Base class of every warning probscap issues on purpose (``warnings.simplefilter("error", ProbscapWarning)`` makes them errors)."""
+
+
+class IllConditionedWarning(ProbscapWarning):
+    """Geometry with an answer that small errors in the input change a lot."""
+
+
+class NoContourWarning(ProbscapWarning):
+    """A detector found no scapula in an image and returned empty contours."""
+
+
+class UnreliableReconstructionWarning(ProbscapWarning):
+    """A reconstruction finished but did not pass its own checks (see its diagnostics)."""

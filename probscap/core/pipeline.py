@@ -39,13 +39,12 @@ import numpy as np
 from probscap.core.geometry.view import View
 from probscap.core.mesh import Mesh
 from probscap.core.observations import Observations
-from probscap.errors import DegenerateGeometryError, InputError, ProbscapError
+from probscap.errors import DegenerateGeometryError, InputError, ProbscapError, UnreliableReconstructionWarning
 
 __all__ = ["Reconstruction", "reconstruct", "UnreliableReconstructionWarning", "check_inputs", "initial_pose", "pose_step"]
 
 
-class UnreliableReconstructionWarning(UserWarning):
-    """A reconstruction finished but did not pass its own checks (see its diagnostics)."""
+# UnreliableReconstructionWarning lives in probscap.errors with the other warnings; it stays importable from here.
 
 
 @dataclass(eq=False)

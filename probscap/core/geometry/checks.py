@@ -15,7 +15,7 @@ import warnings
 import numpy as np
 
 from probscap._validation import as_array
-from probscap.errors import DegenerateGeometryError
+from probscap.errors import DegenerateGeometryError, IllConditionedWarning
 
 __all__ = [
     "IllConditionedWarning",
@@ -30,8 +30,7 @@ __all__ = [
 RANK_RTOL = 1e-9
 
 
-class IllConditionedWarning(UserWarning):
-    """Geometry with an answer that small errors in the input change a lot."""
+# IllConditionedWarning lives in probscap.errors with the other warnings; it stays importable from here.
 
 
 def _rows(index: np.ndarray, most: int = 8) -> str:

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from probscap.errors import InputError
+from probscap.errors import InputError, NoContourWarning
 from probscap.plugins.base import Plugin
 from probscap.plugins.contours import _polyline
 
@@ -30,8 +30,7 @@ __all__ = ["Contours", "ContourDetector", "NoContourWarning", "check_image", "ch
 MIN_SIDE = 8
 
 
-class NoContourWarning(UserWarning):
-    """A detector found no scapula in an image and returned empty contours."""
+# NoContourWarning lives in probscap.errors with the other warnings; it stays importable from here.
 
 
 @dataclass(frozen=True, eq=False)
