@@ -61,3 +61,13 @@ def test_shipped_weights_find_the_scapula_among_the_anatomy():
             scores.append(dice(c.mask, r.masks["scapula"]))
             assert scores[-1] >= 0.94, (name, scores)
     assert np.mean(scores) >= 0.95, scores
+
+
+@pytest.mark.filterwarnings("ignore::probscap.errors.NoContourWarning")  # a blob is not a scapula either
+def test_a_binary_silhouette_given_to_the_segment_weights_warns():
+    from probscap.errors import ProbscapWarning
+
+    img = np.zeros((64, 64))
+    img[16:48, 20:40] = 1.0
+    with pytest.warns(ProbscapWarning, match="binary.*canny"):
+        registry.select("contours", "unet").detect(img)

@@ -182,6 +182,18 @@ class UNetContours(ContourDetector):
         from scipy import ndimage
 
         p = self.params
+        if not self.spec.cross_view and np.unique(image).size <= 2:
+            import warnings
+
+            from probscap.errors import ProbscapWarning
+
+            warnings.warn(
+                f"unet: the image is binary (two values), but the weights {self.weights_path.name} segment radiograph-like "
+                "images (the shipped ones know the cluttered scene family: anatomy, soft tissue, noise) and miss much of a "
+                "silhouette; use [contours] method = 'canny' for binary silhouettes, or weights trained on them",
+                ProbscapWarning,
+                stacklevel=3,
+            )
         prob = self._probability(image, view)
         region = prob >= p.threshold
         labels, n = ndimage.label(region, structure=np.ones((3, 3), dtype=bool))
