@@ -104,6 +104,10 @@ def run_probscap(cfg, size, repeat, fine_step=0.05):
     img = r.render(subject, v)  # warm-up: kernel build, uploads, scene build
     times = []
     for _ in range(repeat):
+        if cfg.get("fresh"):  # a new volume object each image, as for a new sample: upload (and column sums) included
+            from probscap.core.scene.volume import Volume
+
+            subject = Volume(subject.data, subject.spacing, subject.origin, unit=subject.unit)
         t = time.perf_counter()
         img = r.render(subject, v)
         times.append(time.perf_counter() - t)
@@ -175,8 +179,16 @@ def configurations(quick: bool):
         if kind == "parallel" and angle == 0.0:
             cfgs.append({"name": "numpy", "backend": "numpy", "kind": kind, "angle": angle, "params": {"exact_axis_aligned": False}, "step": "slice (walk)"})
         steps = [None] if quick else [None, 2.0, 0.5, 0.25]
+        aligned = kind == "parallel" and angle in (0.0, 90.0)  # the beam runs along a volume axis
         for st in steps:
-            cfgs.append({"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "params": {} if st is None else {"step": st}, "step": "slice" if st is None else f"{st:g} mm"})
+            params = {} if st is None else {"step": st}
+            if aligned and st is None:
+                cfgs.append({"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "params": params, "step": "slice (exact sum)"})
+                cfgs.append({"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "params": params, "fresh": True, "step": "slice (exact sum, new volume each image)"})
+            if aligned:  # the walk itself, as at any other angle (the exact sum gives its numbers for every step)
+                params = {**params, "exact_axis_aligned": False}
+            label = ("slice" if st is None else f"{st:g} mm") + (" (walk)" if aligned else "")
+            cfgs.append({"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "params": params, "step": label})
         if not quick and angle == 30.0:
             cfgs.append({"name": "numpy", "backend": "numpy", "kind": kind, "angle": angle, "params": {"step": 0.25}, "step": "0.25 mm"})
         cfgs.append({"name": "mesh", "backend": "mesh", "kind": kind, "angle": angle, "step": "exact (10k vertices)"})

@@ -28,7 +28,16 @@ import numpy as np
 
 from probscap.backends.base import RayGrid, slab_interval
 
-__all__ = ["dominant_axis", "walk_ranges"]
+__all__ = ["aligned_axis", "dominant_axis", "walk_ranges"]
+
+
+def aligned_axis(e: np.ndarray) -> int | None:
+    """The volume axis a parallel beam runs along (index-space direction ``e`` (3,)), or None when it runs along none."""
+    a = int(np.argmax(np.abs(e)))
+    others = np.delete(np.abs(e), a)
+    if np.all(others <= 1e-12 * abs(e[a])):
+        return a
+    return None
 
 
 def dominant_axis(grid: RayGrid, rows: int, cols: int) -> int:

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from probscap._schema import option
-from probscap.backends._walk import dominant_axis, walk_ranges
+from probscap.backends._walk import aligned_axis, dominant_axis, walk_ranges
 from probscap.backends.base import Renderer, ray_grid
 
 __all__ = ["NumpyRenderer", "NumpyParams"]
@@ -52,7 +52,7 @@ class NumpyRenderer(Renderer):
         rows, cols = view.image_shape
         grid = ray_grid(view, volume)
         if self.params.exact_axis_aligned and grid.parallel:
-            axis = _aligned_axis(grid.e0)
+            axis = aligned_axis(grid.e0)
             if axis is not None:
                 return _axis_sum_image(volume, grid, axis, rows, cols)
         axis = dominant_axis(grid, rows, cols)
@@ -87,15 +87,6 @@ class NumpyRenderer(Renderer):
             sums = np.bincount(ray_of, weights=vals.astype(np.float64), minlength=len(idx))
             out[start + idx] = sums * length
         return out.reshape(rows, cols)
-
-
-def _aligned_axis(e: np.ndarray) -> int | None:
-    """The volume axis a parallel beam runs along (index-space direction ``e``), or None."""
-    a = int(np.argmax(np.abs(e)))
-    others = np.delete(np.abs(e), a)
-    if np.all(others <= 1e-12 * abs(e[a])):
-        return a
-    return None
 
 
 def _axis_sum_image(volume, grid, axis: int, rows: int, cols: int) -> np.ndarray:

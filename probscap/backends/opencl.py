@@ -14,6 +14,14 @@ neighbouring voxels. Arithmetic is float32 (one sample per slice: a few
 hundred samples, relative rounding about 1e-6). The volume is uploaded
 zero-padded, so the kernel needs no bounds tests.
 
+Where the geometry allows it the answer is found faster, as by the
+``numpy`` renderer: for a parallel view whose beam runs along a volume axis
+(AP and LAT of an axis-aligned volume) the ray does not move across the
+slices, so the walk's sum is the bilinear sample of the voxel-column sums; a
+second kernel sums the columns once per volume and axis (cached) and a third
+samples them once per pixel (``exact_axis_aligned = false`` forces the walk;
+both give the same numbers to float32 rounding, tested).
+
 The OpenCL context, queue and compiled program are built once per process
 and device and cached; the uploaded volume is cached while the same
 :class:`~probscap.core.scene.volume.Volume` object is rendered again (the
@@ -30,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from probscap._schema import option
-from probscap.backends._walk import dominant_axis
+from probscap.backends._walk import aligned_axis, dominant_axis
 from probscap.backends.base import Renderer, ray_grid
 from probscap.errors import InputError, MissingDependencyError
 
@@ -132,6 +140,40 @@ __kernel void walk(__global const float* restrict vol,
     }
     out[v * cols + u] = acc;
 }
+
+// Parallel rays along a volume axis: the sum of every padded voxel column along the walk axis a,
+// one work item per column (neighbouring items read neighbouring voxels along the fastest axis b).
+__kernel void axis_sum(__global const float* restrict vol,
+                       const int sa, const int sc, const int sb,
+                       const int pa, const int pc, const int pb,
+                       __global float* restrict out)
+{
+    const int ib = get_global_id(0), ic = get_global_id(1);
+    if (ib >= pb || ic >= pc) return;
+    const int base = ic * sc + ib * sb;
+    float acc = 0.0f;
+    for (int k = 0; k < pa; ++k) acc += vol[base + k * sa];
+    out[ic * pb + ib] = acc;
+}
+
+// ... then one bilinear lookup of the column sums per pixel, times the mm per slice: the walk's
+// sum over every slice, whose in-slice position does not change along such a ray.
+__kernel void sample_columns(__global const float* restrict sums, const int pc, const int pb,
+                             const int axc, const int axb, __constant const float* geo,
+                             const float scale, const int rows, const int cols, const int u_fast,
+                             __global float* restrict out)
+{
+    const int g0 = get_global_id(0), g1 = get_global_id(1);
+    const int u = u_fast ? g0 : g1;
+    const int v = u_fast ? g1 : g0;
+    if (u >= cols || v >= rows) return;
+    const float oc = geo[axc] + (float)u * geo[3 + axc] + (float)v * geo[6 + axc];
+    const float ob = geo[axb] + (float)u * geo[3 + axb] + (float)v * geo[6 + axb];
+    float acc = 0.0f;
+    if (oc >= geo[27 + axc] && oc <= geo[30 + axc] && ob >= geo[27 + axb] && ob <= geo[30 + axb])
+        acc = scale * bilinear(sums, 0, oc + 1.0f, ob + 1.0f, pb, 1);
+    out[v * cols + u] = acc;
+}
 """
 
 
@@ -143,6 +185,7 @@ def _positive_or_none(v):
 class OpenCLParams:
     step: float | None = option(None, help="largest distance between samples along a ray, mm (default: one sample per slice of the dominant axis, Joseph's method)", check=_positive_or_none)
     device: str = option("auto", help="'auto' (a GPU when one is present, else the CPU), 'gpu' or 'cpu'", check=lambda v: None if v in ("auto", "gpu", "cpu") else "choose 'auto', 'gpu' or 'cpu'")
+    exact_axis_aligned: bool = option(True, help="render parallel views whose beam runs along a volume axis (AP and LAT of an axis-aligned volume) as column sums and one bilinear lookup per pixel: the walk's numbers, several times faster")
     work_group: tuple[int, ...] = option((), help="local work size along (fast, slow) pixel axes, e.g. [64, 1]; empty lets the driver choose", check=lambda v: None if len(v) in (0, 2) and all(x > 0 for x in v) else "give two positive integers or none")
 
 
@@ -156,6 +199,9 @@ class _Device:
         self.queue = cl.CommandQueue(self.context)
         self.program = cl.Program(self.context, KERNEL_SOURCE).build(options=["-cl-mad-enable"])  # no fast-relaxed-math: it would undo the Kahan sum
         self.kernel = cl.Kernel(self.program, "walk")
+        self.axis_sum = cl.Kernel(self.program, "axis_sum")
+        self.sample_columns = cl.Kernel(self.program, "sample_columns")
+        self.columns = {}  # walk axis -> buffer of the column sums of the uploaded volume
         self.volume_ref = None
         self.volume_buf = None
         self.padded_shape = None
@@ -225,6 +271,7 @@ class OpenCLRenderer(Renderer):
         buf = cl.Buffer(dev.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=padded)
         dev.volume_ref = weakref.ref(volume)
         dev.volume_buf = buf
+        dev.columns = {}
         dev.padded_shape = padded.shape
         return buf, padded.shape
 
@@ -245,7 +292,10 @@ class OpenCLRenderer(Renderer):
             [grid.o0, grid.ou, grid.ov, grid.e0, grid.eu, grid.ev, grid.f0, grid.fu, grid.fv, -np.ones(3), n]
         ).astype(np.float32)
         step = np.float32(self.params.step if self.params.step is not None else 0.0)
+        aligned = aligned_axis(grid.e0) if (grid.parallel and self.params.exact_axis_aligned) else None
         with dev.lock:
+            if aligned is not None:
+                return self._render_aligned(dev, volume, grid, aligned, geo, rows, cols, u_fast)
             vol_buf, pshape = self._upload(dev, volume)
             strides = (pshape[1] * pshape[2], pshape[2], 1)
             # the in-slice axes: b is the one with the smaller stride (the fastest), c the other
@@ -270,4 +320,42 @@ class OpenCLRenderer(Renderer):
             cl.enqueue_nd_range_kernel(dev.queue, dev.kernel, gsize, local)
             cl.enqueue_copy(dev.queue, out, out_buf)
             dev.queue.finish()
+        return out.reshape(rows, cols).astype(np.float64)
+
+    def _render_aligned(self, dev: _Device, volume, grid, ax: int, geo: np.ndarray, rows: int, cols: int, u_fast: bool) -> np.ndarray:
+        """A parallel view along volume axis ``ax``: column sums (cached per volume and axis), then one lookup per pixel.
+
+        The walk sums the bilinear sample of every slice at the same in-slice
+        position (the ray does not move across the slices), which is the
+        bilinear sample of the column sums; with several samples per slice
+        (``step``) the linear interpolation between slices sums to the same
+        (a partition of unity), so the numbers are the walk's for any step.
+        """
+        cl = dev.cl
+        vol_buf, pshape = self._upload(dev, volume)
+        strides = (pshape[1] * pshape[2], pshape[2], 1)
+        c_ax, b_ax = sorted([k for k in range(3) if k != ax], key=lambda k: -strides[k])
+        pc, pb = pshape[c_ax], pshape[b_ax]
+        sums = dev.columns.get(ax)
+        if sums is None:
+            sums = cl.Buffer(dev.context, cl.mem_flags.READ_WRITE, 4 * pc * pb)
+            dev.axis_sum.set_args(
+                vol_buf, np.int32(strides[ax]), np.int32(strides[c_ax]), np.int32(strides[b_ax]),
+                np.int32(pshape[ax]), np.int32(pc), np.int32(pb), sums,
+            )  # fmt: skip
+            cl.enqueue_nd_range_kernel(dev.queue, dev.axis_sum, (pb, pc), None)
+            dev.columns[ax] = sums
+        e = grid.e0 / np.linalg.norm(grid.f0)
+        scale = np.float32(1.0 / abs(e[ax]))  # world mm per slice
+        geo_buf = cl.Buffer(dev.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=geo)
+        out = np.empty(rows * cols, dtype=np.float32)
+        out_buf = cl.Buffer(dev.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        gsize = (cols, rows) if u_fast else (rows, cols)
+        dev.sample_columns.set_args(
+            sums, np.int32(pc), np.int32(pb), np.int32(c_ax), np.int32(b_ax), geo_buf, scale,
+            np.int32(rows), np.int32(cols), np.int32(1 if u_fast else 0), out_buf,
+        )  # fmt: skip
+        cl.enqueue_nd_range_kernel(dev.queue, dev.sample_columns, gsize, None)
+        cl.enqueue_copy(dev.queue, out, out_buf)
+        dev.queue.finish()
         return out.reshape(rows, cols).astype(np.float64)

@@ -30,6 +30,29 @@ def test_axis_aligned_parallel_view_is_a_sum_along_the_axis(vol):
     assert NumpyRenderer().render(vol, one)[0, 0] == pytest.approx(0.8 * vol.data[7, :, 11].sum(dtype=np.float64), rel=1e-6)
 
 
+@pytest.mark.parametrize("step", [None, 0.3])
+def test_opencl_column_sums_give_the_walk_and_the_numpy_sum(vol, step):
+    """The opencl exact path (column sums, one bilinear lookup) against its own walk and numpy's exact sum.
+
+    Both opencl paths add float32 samples (relative rounding of a few 1e-7 for
+    these 17-29 slices); numpy sums in float64, so 1e-5 of the image's maximum
+    bounds all three. A second view of the same volume along the same axis
+    reuses the cached column sums.
+    """
+    from probscap.backends import opencl
+
+    p = {} if step is None else {"step": step}
+    for angle in (90.0, 270.0):  # along the volume's j axis, both ways
+        view = View.from_angle(angle, image_shape=(40, 36), pixel_spacing=0.7, isocenter=(0.3, 0.1, -0.2))
+        fast = OpenCLRenderer(**p).render(vol, view)
+        walk = OpenCLRenderer(exact_axis_aligned=False, **p).render(vol, view)
+        exact = NumpyRenderer().render(vol, view)
+        assert np.abs(fast).max() > 0
+        assert np.abs(fast - walk).max() < 1e-5 * np.abs(walk).max()
+        assert np.abs(fast - exact).max() < 1e-5 * np.abs(exact).max()
+    assert set(opencl._get_device("auto").columns) == {1}
+
+
 def test_step_error_falls_quadratically():
     v = sphere_volume((0.5, -0.3, 0.2), 12.0, 0.5)
     view = tilted_view("perspective", shape=(24, 24), spacing=1.2, sid=300.0, sdd=450.0)
