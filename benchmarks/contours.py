@@ -43,8 +43,10 @@ def train_at_size(data: Path, test: Path, out: Path, size: int, args) -> dict:
         sys.executable, "-m", "probscap.cli", "train", "--task", "segment", "--data", str(data), "--val-data", str(test),
         "--out", str(run_dir), "--epochs", str(args.epochs), "--patience", str(args.epochs), "--input-size", str(size),
         "--depth", str(args.depth), "--base-width", str(args.base_width), "--batch-size", str(args.batch_size),
-        "--seed", str(args.seed), "--device", args.device, "--quiet",
+        "--seed", str(args.seed), "--device", args.device, "--lr", str(args.lr), "--quiet",
     ]  # fmt: skip
+    if args.batch_norm:
+        cmd += ["--batch-norm"]
     if args.limit:
         cmd += ["--limit", str(args.limit)]
     if args.threads:
@@ -120,6 +122,8 @@ def main(argv=None) -> int:
     p.add_argument("--depth", type=int, default=4)
     p.add_argument("--base-width", type=int, default=8)
     p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3, as the shipped weights)")
+    p.add_argument("--no-batch-norm", dest="batch_norm", action="store_false", help="train without batch normalisation (the shipped weights use it)")
     p.add_argument("--limit", type=int, help="use only the first N training samples")
     p.add_argument("--images", type=int, default=50, help="held-out samples timed per detector")
     p.add_argument("--seed", type=int, default=0)
