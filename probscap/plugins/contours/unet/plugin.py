@@ -182,15 +182,15 @@ class UNetContours(ContourDetector):
         from scipy import ndimage
 
         p = self.params
-        if not self.spec.cross_view and np.unique(image).size <= 2:
+        if not p.weights and not self.spec.cross_view and np.unique(image).size <= 2:
             import warnings
 
             from probscap.errors import ProbscapWarning
 
             warnings.warn(
-                f"unet: the image is binary (two values), but the weights {self.weights_path.name} segment radiograph-like "
-                "images (the shipped ones know the cluttered scene family: anatomy, soft tissue, noise) and miss much of a "
-                "silhouette; use [contours] method = 'canny' for binary silhouettes, or weights trained on them",
+                "unet: the image is binary (two values), but the shipped segment weights know radiograph-like images only "
+                "(the cluttered scene family: anatomy, soft tissue, noise) and miss much of a silhouette; use [contours] "
+                "method = 'canny' for binary silhouettes, or weights trained on them",
                 ProbscapWarning,
                 stacklevel=3,
             )
