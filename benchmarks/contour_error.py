@@ -1,0 +1,91 @@
+"""How far, and how coherently, a contour detector errs: the numbers ``[inference] silhouette_*`` should hold.
+
+For each held-out sample and view of a ``probscap simulate`` data set, the
+exact silhouette (the scapula mask's outer contour) is sampled along its arc
+and each point's signed distance to the detected contour is taken (positive
+where the detected region covers the exact boundary, i.e. where the detector
+dilates). Reported per image and summarised: the RMS signed offset (px), the
+candidate for ``silhouette_sd_px``, and the integrated correlation length of
+the offsets along the contour (px: spacing x (1 + 2 x the sum of the
+autocorrelation up to its first zero)), the candidate for
+``silhouette_correlation_px``.
+
+    python benchmarks/contour_error.py --data data-sets/segment-test --model unet --n 25
+    python benchmarks/contour_error.py --data data-sets/binary-test --model canny --n 25
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+
+def offsets(detected, exact_mask) -> tuple[np.ndarray, float]:
+    """Signed offsets (M,) px of the exact outer contour's points from the detected contour, and their spacing (px)."""
+    from probscap.plugins.contours.base import Contours
+
+    pts = Contours.from_mask(exact_mask).outer
+    d = detected.distance_to(pts)
+    u = np.clip(np.rint(pts[:, 0]).astype(int), 0, exact_mask.shape[1] - 1)
+    v = np.clip(np.rint(pts[:, 1]).astype(int), 0, exact_mask.shape[0] - 1)
+    sign = np.where(detected.mask[v, u], 1.0, -1.0)
+    spacing = float(np.median(np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1)))
+    return sign * d, spacing
+
+
+def correlation_length(r: np.ndarray, spacing: float, max_lag: int = 200) -> float:
+    """Integrated correlation length (px) of a closed sequence of offsets."""
+    r0 = r - r.mean()
+    var = float(np.mean(r0**2))
+    if var == 0.0:
+        return float("nan")
+    ac = np.array([np.mean(r0 * np.roll(r0, lag)) for lag in range(1, min(max_lag, len(r0) // 2))]) / var
+    stop = int(np.argmax(ac <= 0)) if np.any(ac <= 0) else len(ac)
+    return spacing * (1.0 + 2.0 * float(ac[:stop].sum()))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True, help="held-out data set (probscap simulate layout)")
+    ap.add_argument("--model", default="unet", help="contour plugin name (default unet: the shipped weights)")
+    ap.add_argument("--views", default="AP,LAT")
+    ap.add_argument("--n", type=int, default=25, help="samples (default 25)")
+    ap.add_argument("--json", help="also write the per-image numbers here")
+    args = ap.parse_args(argv)
+
+    from probscap.core.scene.dataset import open_dataset
+    from probscap.plugins import registry
+
+    det = registry.select("contours", args.model)
+    rows = []
+    for k, s in enumerate(open_dataset(args.data)):
+        if k >= args.n:
+            break
+        for v in args.views.split(","):
+            c = det.detect(s.image(v), s.views()[v])
+            if c.is_empty:
+                rows.append({"sample": k, "view": v, "empty": True})
+                continue
+            r, spacing = offsets(c, s.mask(v))
+            rows.append({"sample": k, "view": v, "rms_px": float(np.sqrt(np.mean(r**2))), "mean_px": float(r.mean()),
+                         "correlation_px": correlation_length(r, spacing)})
+    ok = [r for r in rows if not r.get("empty")]
+    for v in args.views.split(","):
+        sel = [r for r in ok if r["view"] == v]
+        if sel:
+            print(f"{args.model} {v}: n {len(sel)}, RMS offset median {np.median([r['rms_px'] for r in sel]):.2f} px, "
+                  f"mean offset {np.mean([r['mean_px'] for r in sel]):+.2f} px, correlation length median "
+                  f"{np.nanmedian([r['correlation_px'] for r in sel]):.1f} px")
+    print(f"{args.model} all: RMS offset median {np.median([r['rms_px'] for r in ok]):.2f} px, correlation length median "
+          f"{np.nanmedian([r['correlation_px'] for r in ok]):.1f} px; {len(rows) - len(ok)} images without a contour")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
