@@ -17,7 +17,7 @@ import numpy as np
 
 from probscap.errors import InputError
 
-__all__ = ["build_terms", "sample_reconstruction", "write_sampling", "sample_and_write", "inference_settings"]
+__all__ = ["build_terms", "silhouette_error", "sample_reconstruction", "write_sampling", "sample_and_write", "inference_settings"]
 
 
 def inference_settings(config=None):
@@ -35,6 +35,28 @@ def inference_settings(config=None):
     if tables is not None and "inference" in tables:
         return tables["inference"]
     raise InputError(f"cannot read [inference] settings from {type(config).__name__}; pass a Config, InferenceSettings or a dict")
+
+
+def silhouette_error(method: str, settings) -> tuple[float, float]:
+    """The contour error model (SD px, correlation length px) of the silhouette term for contours of ``method``.
+
+    ``[inference] silhouette_sd_px`` and ``silhouette_correlation_px`` when
+    given; else the contour plugin's own measured ``error_sd_px`` and
+    ``error_correlation_px`` (:class:`~probscap.plugins.contours.base.ContourDetector`),
+    or the generous 0.5 px / 3 px when the method is not an installed plugin.
+    """
+    from probscap.plugins import registry
+    from probscap.plugins.contours.base import ContourDetector
+
+    cls = ContourDetector
+    if method in registry.names("contours"):
+        try:
+            cls = registry.load("contours", method)
+        except Exception:  # a plugin that fails to load keeps the defaults; detection would have failed first
+            cls = ContourDetector
+    sd = settings.silhouette_sd_px if settings.silhouette_sd_px is not None else float(getattr(cls, "error_sd_px", ContourDetector.error_sd_px))
+    corr = settings.silhouette_correlation_px if settings.silhouette_correlation_px is not None else float(getattr(cls, "error_correlation_px", ContourDetector.error_correlation_px))
+    return float(sd), float(corr)
 
 
 def build_terms(model, views, contours=None, *, landmarks2d=None, landmarks3d=None, settings=None) -> list:
@@ -63,8 +85,9 @@ def build_terms(model, views, contours=None, *, landmarks2d=None, landmarks3d=No
         for name, view in views.items():
             c = (contours or {}).get(name)
             if c is not None and not c.is_empty:
-                terms.append(Silhouette(view, c, s.silhouette_sd_px, loss=s.silhouette_loss, df=s.student_df, threshold=s.huber_threshold,
-                                        correlation_px=s.silhouette_correlation_px, weight=weight["silhouette"]))
+                sd, corr = silhouette_error(c.method, s)
+                terms.append(Silhouette(view, c, sd, loss=s.silhouette_loss, df=s.student_df, threshold=s.huber_threshold,
+                                        correlation_px=corr, weight=weight["silhouette"]))
     if "landmarks2d" in s.terms:
         for name, lms in dict(landmarks2d or {}).items():
             if name not in views:

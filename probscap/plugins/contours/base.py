@@ -356,6 +356,12 @@ class ContourDetector(Plugin):
 
     #: Whether ``detect`` requires the image to have ``view.image_shape``.
     same_view: bool = True
+    #: The detector's contour error about the true silhouette, as ``[inference]`` uses it when its
+    #: ``silhouette_sd_px`` / ``silhouette_correlation_px`` are not given: the RMS signed offset (px)
+    #: and the correlation length along the contour (px), measured on held-out simulated images by
+    #: ``benchmarks/contour_error.py`` (docs/inference.md). Generous defaults; subclasses set their own.
+    error_sd_px: float = 0.5
+    error_correlation_px: float = 3.0
 
     def detect(self, image, view=None) -> Contours:
         """Find the outer silhouette of the scapula.

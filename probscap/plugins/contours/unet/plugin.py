@@ -85,6 +85,10 @@ class UNetContours(ContourDetector):
     requires = ("torch", "cv2")
     install = "torch opencv-contrib-python-headless"
     Params = UNetParams
+    #: Measured for the shipped segment weights on held-out cluttered images (RMS 0.78 px, correlation
+    #: 15 px: a U-Net errs smoothly, by whole stretches); measure your own weights the same way.
+    error_sd_px = 0.8
+    error_correlation_px = 15.0
 
     def __init__(self, params=None, /, **kwargs):
         super().__init__(params, **kwargs)
