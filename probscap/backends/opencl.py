@@ -280,8 +280,8 @@ class OpenCLRenderer(Renderer):
         cl = dev.cl
         rows, cols = view.image_shape
         grid = ray_grid(view, volume)
-        ax = dominant_axis(grid, rows, cols)
-        others = [k for k in range(3) if k != ax]
+        aligned = aligned_axis(grid.e0) if (grid.parallel and self.params.exact_axis_aligned) else None
+        ax = aligned if aligned is not None else dominant_axis(grid, rows, cols)
         # the detector axis that moves fastest through memory (C order: the last volume axis) runs along work items
         move_u = np.abs(grid.ou) + np.abs(grid.eu)
         move_v = np.abs(grid.ov) + np.abs(grid.ev)
@@ -291,23 +291,27 @@ class OpenCLRenderer(Renderer):
         geo = np.concatenate(
             [grid.o0, grid.ou, grid.ov, grid.e0, grid.eu, grid.ev, grid.f0, grid.fu, grid.fv, -np.ones(3), n]
         ).astype(np.float32)
-        step = np.float32(self.params.step if self.params.step is not None else 0.0)
-        aligned = aligned_axis(grid.e0) if (grid.parallel and self.params.exact_axis_aligned) else None
+        gsize = (cols, rows) if u_fast else (rows, cols)
         with dev.lock:
-            if aligned is not None:
-                return self._render_aligned(dev, volume, grid, aligned, geo, rows, cols, u_fast)
             vol_buf, pshape = self._upload(dev, volume)
             strides = (pshape[1] * pshape[2], pshape[2], 1)
             # the in-slice axes: b is the one with the smaller stride (the fastest), c the other
-            c_ax, b_ax = sorted(others, key=lambda k: -strides[k])
+            c_ax, b_ax = sorted([k for k in range(3) if k != ax], key=lambda k: -strides[k])
             geo_buf = cl.Buffer(dev.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=geo)
-            out = np.empty(rows * cols, dtype=np.float32)
-            out_buf = cl.Buffer(dev.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
-            gsize = (cols, rows) if u_fast else (rows, cols)
+            if aligned is not None:
+                # the ray does not move across the slices: the walk's sum is the bilinear sample of the
+                # column sums; with several samples per slice (``step``) the linear interpolation between
+                # slices sums to the same (a partition of unity), so these are the walk's numbers for any step
+                sums = self._column_sums(dev, vol_buf, pshape, strides, ax, c_ax, b_ax)
+                scale = np.float32(np.linalg.norm(grid.f0) / abs(grid.e0[ax]))  # world mm per slice
+                args = (sums, np.int32(pshape[c_ax]), np.int32(pshape[b_ax]), np.int32(c_ax), np.int32(b_ax), geo_buf, scale,
+                        np.int32(rows), np.int32(cols), np.int32(1 if u_fast else 0))  # fmt: skip
+                return self._launch(dev, dev.sample_columns, args, gsize, None, rows, cols)
             local = tuple(self.params.work_group) or (_DEFAULT_LOCAL if dev.device.type & cl.device_type.CPU else None)
             if local is not None:
                 gsize = tuple(int(np.ceil(g / l) * l) for g, l in zip(gsize, local))
-            dev.kernel.set_args(
+            step = np.float32(self.params.step if self.params.step is not None else 0.0)
+            args = (
                 vol_buf,
                 np.int32(strides[ax]), np.int32(strides[c_ax]), np.int32(strides[b_ax]),
                 np.int32(pshape[ax]), np.int32(pshape[c_ax]), np.int32(pshape[b_ax]),
@@ -315,29 +319,16 @@ class OpenCLRenderer(Renderer):
                 geo_buf,
                 np.int32(rows), np.int32(cols), np.int32(1 if grid.parallel else 0),
                 step, np.int32(1 if u_fast else 0),
-                out_buf,
-            )
-            cl.enqueue_nd_range_kernel(dev.queue, dev.kernel, gsize, local)
-            cl.enqueue_copy(dev.queue, out, out_buf)
-            dev.queue.finish()
-        return out.reshape(rows, cols).astype(np.float64)
+            )  # fmt: skip
+            return self._launch(dev, dev.kernel, args, gsize, local, rows, cols)
 
-    def _render_aligned(self, dev: _Device, volume, grid, ax: int, geo: np.ndarray, rows: int, cols: int, u_fast: bool) -> np.ndarray:
-        """A parallel view along volume axis ``ax``: column sums (cached per volume and axis), then one lookup per pixel.
-
-        The walk sums the bilinear sample of every slice at the same in-slice
-        position (the ray does not move across the slices), which is the
-        bilinear sample of the column sums; with several samples per slice
-        (``step``) the linear interpolation between slices sums to the same
-        (a partition of unity), so the numbers are the walk's for any step.
-        """
-        cl = dev.cl
-        vol_buf, pshape = self._upload(dev, volume)
-        strides = (pshape[1] * pshape[2], pshape[2], 1)
-        c_ax, b_ax = sorted([k for k in range(3) if k != ax], key=lambda k: -strides[k])
-        pc, pb = pshape[c_ax], pshape[b_ax]
+    @staticmethod
+    def _column_sums(dev: _Device, vol_buf, pshape, strides, ax: int, c_ax: int, b_ax: int):
+        """Buffer of the padded volume's voxel-column sums along ``ax``, (pc, pb) float32; cached per uploaded volume and axis."""
         sums = dev.columns.get(ax)
         if sums is None:
+            cl = dev.cl
+            pc, pb = pshape[c_ax], pshape[b_ax]
             sums = cl.Buffer(dev.context, cl.mem_flags.READ_WRITE, 4 * pc * pb)
             dev.axis_sum.set_args(
                 vol_buf, np.int32(strides[ax]), np.int32(strides[c_ax]), np.int32(strides[b_ax]),
@@ -345,17 +336,16 @@ class OpenCLRenderer(Renderer):
             )  # fmt: skip
             cl.enqueue_nd_range_kernel(dev.queue, dev.axis_sum, (pb, pc), None)
             dev.columns[ax] = sums
-        e = grid.e0 / np.linalg.norm(grid.f0)
-        scale = np.float32(1.0 / abs(e[ax]))  # world mm per slice
-        geo_buf = cl.Buffer(dev.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=geo)
+        return sums
+
+    @staticmethod
+    def _launch(dev: _Device, kernel, args: tuple, gsize, local, rows: int, cols: int) -> np.ndarray:
+        """Run a pixel kernel whose last argument is the (rows * cols) float32 output; the image (rows, cols) float64."""
+        cl = dev.cl
         out = np.empty(rows * cols, dtype=np.float32)
         out_buf = cl.Buffer(dev.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
-        gsize = (cols, rows) if u_fast else (rows, cols)
-        dev.sample_columns.set_args(
-            sums, np.int32(pc), np.int32(pb), np.int32(c_ax), np.int32(b_ax), geo_buf, scale,
-            np.int32(rows), np.int32(cols), np.int32(1 if u_fast else 0), out_buf,
-        )  # fmt: skip
-        cl.enqueue_nd_range_kernel(dev.queue, dev.sample_columns, gsize, None)
+        kernel.set_args(*args, out_buf)
+        cl.enqueue_nd_range_kernel(dev.queue, kernel, gsize, local)
         cl.enqueue_copy(dev.queue, out, out_buf)
         dev.queue.finish()
         return out.reshape(rows, cols).astype(np.float64)
