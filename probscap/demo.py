@@ -1,8 +1,8 @@
 """The demo run behind ``probscap demo``: the whole pipeline on a scapula whose truth is known.
 
 A scapula is sampled from the default shape model, rendered in AP and LAT
-in the demo's scene (:data:`DEMO_CONFIG`: the default views with the
-dissertation's binary silhouette images, or the scene a config gives), its
+in the default scene (the dissertation's binary silhouette images of the
+default views) or the scene a config gives, its
 silhouettes are found by the ``[contours]`` plugin,
 matched automatically between the views by the ``[correspondence]``
 plugin (``epipolar`` by default: no landmark, no manual input), and the
@@ -21,11 +21,8 @@ import numpy as np
 
 from probscap._validation import as_rng
 
-__all__ = ["run_demo", "DEMO_CONFIG"]
+__all__ = ["run_demo"]
 
-#: The demo's config when none is given: every table at its default, i.e. the default scene (the
-#: dissertation's binary silhouettes of the AP and LAT views), canny contours and epipolar matching.
-DEMO_CONFIG: dict = {}
 
 
 def _say(progress: bool, text: str) -> None:
@@ -48,7 +45,8 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
         Registered model name or statismo file (overrides the config's ``[model]``).
     config : Config, path, dict or None
         ``[scene]``, ``[renderer]``, ``[contours]``, ``[correspondence]``
-        and ``[reconstruct]``; :data:`DEMO_CONFIG` when None.
+        and ``[reconstruct]``; every table at its default when None (the default scene:
+        the dissertation's binary AP/LAT silhouettes; canny contours, epipolar matching).
     """
     import warnings
 
@@ -61,7 +59,7 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = config if isinstance(config, Config) else load_config(config if config is not None else DEMO_CONFIG)
+    cfg = config if isinstance(config, Config) else load_config(config)
     cfg = cfg.replace(model={"name": model})
     rng = as_rng(seed)
     t0 = time.perf_counter()

@@ -30,7 +30,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from probscap.config import load_config
-    from probscap.core.inference.calibration import DEFAULT_SCENE, calibrate
+    from probscap.core.inference.calibration import calibrate
     from probscap.errors import InputError
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -39,8 +39,6 @@ def run(args) -> int:
         if args.max_steps < 1:
             raise InputError(f"--max-steps must be >= 1, got {args.max_steps}")
         overrides["inference"] = {"max_steps": args.max_steps}
-    if args.config is None:
-        overrides["scene"] = dict(DEFAULT_SCENE)
     cfg = load_config(args.config, overrides=overrides or None)
     summary = calibrate(args.n, args.out, config=cfg, seed=args.seed, methods=methods, pose_sd_deg=args.pose_sd_deg,
                         pose_sd_mm=args.pose_sd_mm, landmark_sd_px=args.landmark_sd_px, maps=args.maps, progress=not args.quiet)

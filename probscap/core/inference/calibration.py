@@ -42,10 +42,8 @@ import numpy as np
 from probscap.core.inference.samples import LEVELS
 from probscap.errors import InputError
 
-__all__ = ["calibrate", "simulate_case", "run_case", "summarize", "coverage_markdown", "reliability_plot", "DEFAULT_SCENE", "PIT_BINS"]
+__all__ = ["calibrate", "simulate_case", "run_case", "summarize", "coverage_markdown", "reliability_plot", "PIT_BINS"]
 
-#: The scene used when no config is given: the dissertation's binary AP/LAT silhouettes (examples/scene_binary.toml).
-DEFAULT_SCENE = {"effects": ["binary"]}
 #: PIT values are stored as a histogram of this many equal bins (coverage at any level can be read off it).
 PIT_BINS = 200
 METHODS = ("analytic", "emcee")
@@ -56,9 +54,7 @@ def _config(config):
 
     if isinstance(config, Config):
         return config
-    if config is None:
-        return load_config({"scene": dict(DEFAULT_SCENE)})
-    return load_config(config)
+    return load_config(config)  # None: the defaults, whose scene is the binary AP/LAT silhouettes
 
 
 def simulate_case(cfg, model, index: int, *, seed: int = 0, pose_sd_deg: float = 2.0, pose_sd_mm: float = 2.0,

@@ -45,15 +45,14 @@ def silhouette_error(method: str, settings) -> tuple[float, float]:
     ``error_correlation_px`` (:class:`~probscap.plugins.contours.base.ContourDetector`),
     or the generous 0.5 px / 3 px when the method is not an installed plugin.
     """
+    from probscap.errors import ProbscapError
     from probscap.plugins import registry
     from probscap.plugins.contours.base import ContourDetector
 
-    cls = ContourDetector
-    if method in registry.names("contours"):
-        try:
-            cls = registry.load("contours", method)
-        except Exception:  # a plugin that fails to load keeps the defaults; detection would have failed first
-            cls = ContourDetector
+    try:
+        cls = registry.load("contours", method)
+    except ProbscapError:  # not an installed plugin, or one that fails to load: the generous defaults
+        cls = ContourDetector
     sd = settings.silhouette_sd_px if settings.silhouette_sd_px is not None else float(getattr(cls, "error_sd_px", ContourDetector.error_sd_px))
     corr = settings.silhouette_correlation_px if settings.silhouette_correlation_px is not None else float(getattr(cls, "error_correlation_px", ContourDetector.error_correlation_px))
     return float(sd), float(corr)
