@@ -176,7 +176,7 @@ def main(argv=None) -> int:
         except Exception as exc:  # noqa: BLE001
             print(f"skipping {name}: {type(exc).__name__}: {exc}", file=sys.stderr)
     if args.json:
-        from probscap._atomic import write_json
+        from probscap._util.atomic import write_json
 
         write_json(args.json, results)
     print(markdown(results))

@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     if args.quick:
         args.points, args.repeat, args.trials = 2000, 1, 5
 
-    from probscap._atomic import write_json
+    from probscap._util.atomic import write_json
     from probscap.core.geometry import CalibrationFrame, calibration_report, dlt_calibrate, epipolar_distances
     from probscap.core.geometry import fundamental_8point, fundamental_from_views, triangulate
     from probscap.core.geometry.checks import IllConditionedWarning

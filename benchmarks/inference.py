@@ -127,7 +127,7 @@ def main(argv=None) -> int:
     }
     print(markdown(out))
     if args.json:
-        from probscap._atomic import write_json
+        from probscap._util.atomic import write_json
 
         write_json(args.json, out)
     return 0

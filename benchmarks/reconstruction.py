@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args(argv)
 
-    from probscap._atomic import write_json
+    from probscap._util.atomic import write_json
     from probscap._evaluation import CONFIGURATIONS, _with_landmarks, contour_points
     from probscap.config import load_config
     from probscap.core.mesh import surface_metrics

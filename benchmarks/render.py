@@ -245,7 +245,7 @@ def main(argv=None) -> int:
         fine = f"{r['rel_l2_fine']:.1e}" if "rel_l2_fine" in r else "–"
         print(f"| {r['name']} | {v} | {r['step']} | {r['ms']:.1f} | {1000 / r['ms']:.1f} | {r['peak_mb']:.0f} | {r['rel_l2']:.2e} | {fine} |")
     if args.json:
-        from probscap._atomic import write_json
+        from probscap._util.atomic import write_json
 
         write_json(args.json, {"size": args.size, "repeat": args.repeat, "cpus": os.cpu_count(), "platform": platform.platform(), "rows": rows})
     return 0

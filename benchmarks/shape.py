@@ -150,7 +150,7 @@ def main(argv=None) -> int:
           f"load-time bound {pose_check['bound_pose_fraction']:.6f}; retained variance exact {pose_check['exact_retained_variance']:.6f}, "
           f"reported (lower bound) {pose_check['bound_retained_variance']:.6f}.")
     if args.json:
-        from probscap._atomic import write_json
+        from probscap._util.atomic import write_json
 
         write_json(args.json, {"meta": meta, "build": build, "posterior": post, "prior": prior, "pose_check": pose_check})
     return 0

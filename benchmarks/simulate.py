@@ -142,7 +142,7 @@ def main(argv=None) -> int:
             print(f"| {Path(cfg).name} | {n} | {r['startup_s']:.1f} | {r['samples_per_min']:.1f} | {r['samples_per_min_overall']:.1f} | {r['peak_mb']:.0f} | {r['faulty_rate']:.3f} |")
     if args.draws <= 0:
         if args.json:
-            from probscap._atomic import write_json
+            from probscap._util.atomic import write_json
 
             write_json(args.json, results)
         return 0
@@ -154,7 +154,7 @@ def main(argv=None) -> int:
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(r["reasons"].items())) or "–"
         print(f"| {r['sd']:g} | {r['faulty']} / {r['draws']} | {r['rate']:.3f} | {r['ci95'][0]:.3f}-{r['ci95'][1]:.3f} | {reasons} | {r['check_s']:.2f} |")
     if args.json:
-        from probscap._atomic import write_json
+        from probscap._util.atomic import write_json
 
         write_json(args.json, results)
     return 0

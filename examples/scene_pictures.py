@@ -53,7 +53,7 @@ def main() -> int:
             row.append(pic)
         tiles.append(np.hstack(row))
         OUT.mkdir(parents=True, exist_ok=True)
-        from probscap._atomic import atomic_path
+        from probscap._util.atomic import atomic_path
 
         with atomic_path(OUT / f"scene_{name}.png") as tmp:
             cv2.imwrite(str(tmp), np.hstack(row))

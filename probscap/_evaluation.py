@@ -241,7 +241,7 @@ def evaluate(config, out, n: int, *, scenes=("binary", "cluttered"), configurati
         Scene name -> contour method (default: the config's for ``binary``;
         ``unet`` for ``cluttered`` when installed, else the config's).
     """
-    from probscap._atomic import write_json, write_text
+    from probscap._util.atomic import write_json, write_text
     from probscap.config import Config, load_config
     from probscap.core.scene.dataset import open_dataset, simulate
     from probscap.plugins import registry
@@ -317,7 +317,7 @@ def evaluate(config, out, n: int, *, scenes=("binary", "cluttered"), configurati
 
 
 def _json_safe(obj):
-    from probscap._reconstruction_files import json_safe
+    from probscap._util.atomic import json_safe
 
     return json_safe(obj)
 

@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_reconstruction", "report_markdown", "truth_errors", "json_safe"]
+from probscap._util.atomic import json_safe
+
+__all__ = ["write_reconstruction", "report_markdown", "truth_errors"]
 
 #: Most matches of one kind marked on an overlay.
 OVERLAY_POINTS = 40
@@ -45,7 +47,7 @@ def write_reconstruction(rec, out, *, images: dict | None = None, truth=None, ex
     extra : dict, optional
         More report entries (inputs, seeds).
     """
-    from probscap._atomic import write_json, write_text
+    from probscap._util.atomic import write_json, write_text
     from probscap.core.mesh import write_mesh
     from probscap.viz import colorize, save_vertex_map
 
@@ -126,23 +128,6 @@ def _overlays(rec, images: dict, out: Path) -> dict:
         status = "" if rec.reliable else " — UNRELIABLE"
         files[name] = save_contour_overlay(out / f"overlay_{name}.png", image, lines, points=points, title=f"{name}: contours and matches{status}")
     return files
-
-
-def json_safe(obj):
-    """``obj`` with numpy scalars and arrays made plain and non-finite floats made ``None`` (JSON has no inf/NaN)."""
-    if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return json_safe(obj.tolist())
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
 
 def _fmt(v, digits: int = 2) -> str:

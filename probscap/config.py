@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from probscap._schema import _MISSING, build, describe, option, to_mapping, type_name
+from probscap.params import _MISSING, build, describe, option, to_mapping, type_name
 from probscap.core.scene.settings import SceneSettings, SimulateSettings
 from probscap.core.pipeline_settings import ReconstructSettings
 from probscap.core.inference.settings import InferenceSettings

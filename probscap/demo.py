@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap._validation import as_rng
+from probscap._util.validation import as_rng
 
 __all__ = ["run_demo"]
 
@@ -91,7 +91,7 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
     err = np.linalg.norm(gp.mean - truth.vertices, axis=1)
     report["prior_mean_errors_mm"] = {"vertex_mean": float(err.mean()), "vertex_max": float(err.max())}
     report["seconds"] = {"load_model": t_load - t0, "render": t_render - t_load, "reconstruct": t_rec - t_render, "write": time.perf_counter() - t_rec, "total": time.perf_counter() - t0}
-    from probscap._atomic import write_json
+    from probscap._util.atomic import write_json
 
     write_json(out / "report.json", report)
     return report

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap._validation import as_array
+from probscap._util.validation import as_array
 from probscap.errors import InputError
 
 __all__ = ["colorize", "DEFAULT_MAP_ANGLES", "plot_vertex_map", "save_vertex_map", "save_contour_overlay", "save_figure"]
@@ -109,7 +109,7 @@ def save_vertex_map(path: str | os.PathLike, mesh, values, **kwargs) -> Path:
     """Write :func:`plot_vertex_map` as a PNG atomically (150 dpi)."""
     import matplotlib.pyplot as plt
 
-    from probscap._atomic import atomic_path
+    from probscap._util.atomic import atomic_path
 
     fig = plot_vertex_map(mesh, values, **kwargs)
     try:
@@ -137,7 +137,7 @@ def save_contour_overlay(path: str | os.PathLike, image, contours: dict, *, titl
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from probscap._atomic import atomic_path
+    from probscap._util.atomic import atomic_path
 
     img = as_array(image, "image", ndim=2)
     fig, ax = plt.subplots(figsize=(6, 6 * img.shape[0] / max(img.shape[1], 1)))
@@ -172,7 +172,7 @@ def save_figure(fig, path: str | os.PathLike, *, dpi: int = 130, tight: bool = T
     """Write a matplotlib figure as a PNG atomically, then close it."""
     import matplotlib.pyplot as plt
 
-    from probscap._atomic import atomic_path
+    from probscap._util.atomic import atomic_path
 
     try:
         with atomic_path(path) as tmp:

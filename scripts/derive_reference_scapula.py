@@ -59,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap._atomic import atomic_path, write_json
+from probscap._util.atomic import atomic_path, write_json
 from probscap.core.landmarks import SCAPULA_LANDMARKS, Landmark, write_landmarks
 from probscap.core.mesh import Mesh, check_mesh, read_mesh, write_mesh
 from probscap.core.mesh.metrics import point_to_surface_distance, sample_surface

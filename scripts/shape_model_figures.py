@@ -28,7 +28,7 @@ def mode_figure(model, k: int, sd: float, path):
     import matplotlib.pyplot as plt
     from matplotlib.colors import Normalize
 
-    from probscap._atomic import atomic_path
+    from probscap._util.atomic import atomic_path
     from probscap.core.mesh import Mesh
     from probscap.viz import _draw_mesh
 
@@ -77,7 +77,7 @@ def samples_figure(model, n: int, path, seed: int):
     import matplotlib.pyplot as plt
     from matplotlib.colors import Normalize
 
-    from probscap._atomic import atomic_path
+    from probscap._util.atomic import atomic_path
     from probscap.viz import _draw_mesh
 
     rng = np.random.default_rng(seed)

@@ -28,7 +28,7 @@ def write_dataset(root, n=12, size=32, *, seed=0, clutter=True) -> Path:
     """Write ``n`` samples of ``size`` x ``size`` px AP and LAT views under ``root``; return ``root``."""
     import cv2
 
-    from probscap._atomic import write_json
+    from probscap._util.atomic import write_json
     from probscap.core.geometry.view import View, save_views
     from probscap.core.landmarks.io import Landmark, write_landmarks
 

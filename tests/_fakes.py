@@ -2,7 +2,7 @@
 
 from dataclasses import dataclass
 
-from probscap._schema import option
+from probscap.params import option
 from probscap.plugins.base import Plugin
 
 

@@ -35,7 +35,7 @@ def run(args) -> int:
 
     import numpy as np
 
-    from probscap._atomic import write_json, write_text
+    from probscap._util.atomic import write_json, write_text
     from probscap.core.geometry import load_views
     from probscap.core.geometry.frames import CalibrationFrame
     from probscap.core.geometry.report import calibration_report, default_views

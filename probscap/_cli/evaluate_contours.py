@@ -26,7 +26,7 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from pathlib import Path
 
-    from probscap._atomic import write_json
+    from probscap._util.atomic import write_json
     from probscap.errors import InputError
     from probscap.plugins import registry
     from probscap.plugins.contours.unet.evaluate import evaluate, format_report, write_overlays

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap._schema import option
+from probscap.params import option
 from probscap.backends.base import Renderer, WeightedMesh, ray_grid
 from probscap.core.scene.projection import detector_footprint
 from probscap.errors import InputError

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap._schema import option
+from probscap.params import option
 from probscap.backends._walk import aligned_axis, dominant_axis, walk_ranges
 from probscap.backends.base import Renderer, ray_grid
 

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from probscap._util.threads import blas_threads
 from probscap.core.geometry.view import View
 from probscap.core.mesh import Mesh
 from probscap.core.observations import Observations
@@ -355,23 +356,8 @@ def reconstruct(images, views, config=None, *, landmarks2d=None, landmarks3d=Non
     t_start = time.perf_counter()
     cfg = config if isinstance(config, Config) else load_config(config)
     settings = cfg.reconstruct
-    with _blas_threads(settings.blas_threads):
+    with blas_threads(settings.blas_threads):
         return _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, contours, progress, t_start)
-
-
-def _blas_threads(n: int):
-    """A context limiting BLAS to ``n`` threads (no-op for 0 or without threadpoolctl)."""
-    import contextlib
-
-    if n <= 0:
-        return contextlib.nullcontext()
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
-        return contextlib.nullcontext()
-    import scipy.linalg  # noqa: F401 - load scipy's own BLAS now: a library loaded inside the context is not limited
-
-    return threadpool_limits(limits=int(n), user_api="blas")
 
 
 def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, contours, progress, t_start) -> "Reconstruction":

@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from probscap._schema import option
+from probscap.params import option
 
 __all__ = ["ReconstructSettings"]
 

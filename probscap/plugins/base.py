@@ -5,7 +5,7 @@ A plugin is a plain class with a ``name``, a one-line ``description``, the
 is made, so a missing one raises
 :class:`~probscap.errors.MissingDependencyError` saying what to install),
 and a frozen dataclass ``Params`` of its parameters, each made with
-:func:`probscap._schema.option` so ``probscap config schema`` can list it.
+:func:`probscap.params.option` so ``probscap config schema`` can list it.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 from typing import ClassVar
 
-from probscap._schema import build, to_mapping
+from probscap.params import build, to_mapping
 
 __all__ = ["Plugin", "NoParams"]
 

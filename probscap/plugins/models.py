@@ -16,7 +16,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from probscap._schema import option
+from probscap.params import option
 from probscap.errors import InputError
 from probscap.plugins.base import Plugin
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import _reconstruction_cases as rc
-from probscap._reconstruction_files import json_safe
+from probscap._util.atomic import json_safe
 from probscap.config import load_config
 from probscap.core.mesh import surface_metrics
 from probscap.core.observations import Observations

@@ -37,7 +37,7 @@ from typing import Literal
 
 import numpy as np
 
-from probscap._validation import check_in
+from probscap._util.validation import check_in
 from probscap.core.geometry._normalize import apply, hartley_transform, homogeneous
 from probscap.core.geometry.checks import check_condition, check_count, check_distinct, check_spread, finite_points
 from probscap.core.geometry.view import View

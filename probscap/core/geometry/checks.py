@@ -14,7 +14,7 @@ import warnings
 
 import numpy as np
 
-from probscap._validation import as_array
+from probscap._util.validation import as_array
 from probscap.errors import DegenerateGeometryError, IllConditionedWarning
 
 __all__ = [

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from probscap._validation import as_array, check_in
+from probscap._util.validation import as_array, check_in
 from probscap.core.geometry._normalize import apply, hartley_transform, homogeneous
 from probscap.core.geometry.checks import check_condition, check_count, check_distinct, check_spread, finite_points
 from probscap.core.geometry.view import as_view

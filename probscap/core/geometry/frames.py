@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap._validation import as_array, as_rng, check_positive
+from probscap._util.validation import as_array, as_rng, check_positive
 from probscap.core.geometry.calibration import CalibrationResult, dlt_calibrate
 from probscap.errors import DegenerateGeometryError, InputError
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from probscap._validation import as_array, as_rng, check_positive
+from probscap._util.validation import as_array, as_rng, check_positive
 from probscap.core.geometry.frames import DEFAULT_BOX_SIZE, CalibrationFrame
 from probscap.core.geometry.triangulation import triangulate
 from probscap.core.geometry.view import View

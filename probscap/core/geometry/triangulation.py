@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap._validation import as_array, check_positive
+from probscap._util.validation import as_array, check_positive
 from probscap.core.geometry.checks import check_condition, finite_points
 from probscap.core.geometry.view import View, as_view
 from probscap.errors import DegenerateGeometryError, InputError

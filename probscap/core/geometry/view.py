@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from probscap._validation import as_array, check_positive
+from probscap._util.validation import as_array, check_positive
 from probscap.errors import DegenerateGeometryError, InputError
 
 __all__ = ["View", "rotation_about_superior"]
@@ -402,7 +402,7 @@ class View:
 
 def save_views(path, views) -> Path:
     """Write views to a JSON file ``{"views": [...]}`` atomically."""
-    from probscap._atomic import write_json
+    from probscap._util.atomic import write_json
 
     return write_json(path, {"views": [v.to_dict() for v in views]})
 

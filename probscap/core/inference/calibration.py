@@ -209,7 +209,7 @@ def calibrate(n: int, out, *, config=None, seed: int = 0, methods=METHODS, level
     """
     import sys
 
-    from probscap._atomic import write_json, write_text
+    from probscap._util.atomic import write_json, write_text
 
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise InputError(f"parameter `n` (number of cases) must be a positive integer, got {n!r}")
@@ -259,7 +259,7 @@ def calibrate(n: int, out, *, config=None, seed: int = 0, methods=METHODS, level
 
 
 def _json(obj):
-    from probscap._reconstruction_files import json_safe
+    from probscap._util.atomic import json_safe
 
     return json_safe(obj)
 

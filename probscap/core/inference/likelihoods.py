@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from probscap._validation import as_array, check_positive
+from probscap._util.validation import as_array, check_positive
 from probscap.core.observations import Observations
 from probscap.errors import InputError
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap._validation import as_array
+from probscap._util.validation import as_array
 
 __all__ = ["write_uncertainty_maps"]
 

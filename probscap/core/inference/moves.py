@@ -25,7 +25,7 @@ import numpy as np
 
 import emcee
 
-from probscap._validation import as_array, check_positive
+from probscap._util.validation import as_array, check_positive
 from probscap.errors import InputError
 
 __all__ = ["LaplaceMove", "make_moves"]

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap._validation import as_array, check_positive
+from probscap._util.validation import as_array, check_positive
 from probscap.errors import InputError
 
 __all__ = ["Parameterization", "RestConditional", "rotation_matrices", "rotation_vectors", "pose_matrix"]

@@ -22,7 +22,7 @@ __all__ = ["build_terms", "silhouette_error", "sample_reconstruction", "write_sa
 
 def inference_settings(config=None):
     """The ``[inference]`` settings from a Config, an InferenceSettings, a mapping of its keys, or None (defaults)."""
-    from probscap._schema import build
+    from probscap.params import build
     from probscap.core.inference.settings import InferenceSettings
 
     if config is None:
@@ -141,7 +141,7 @@ def write_sampling(result, out, *, truth=None, n_meshes: int = 5, prefix: str = 
     ``{prefix}_samples/sample_NNNN.ply``, ``{prefix}_samples.npz`` and
     ``{prefix}_report.json``. ``vmax`` fixes the top of the colour scale (mm).
     """
-    from probscap._atomic import write_json
+    from probscap._util.atomic import write_json
     from probscap.core.inference.maps import write_uncertainty_maps
     from probscap.core.mesh import write_mesh
 
@@ -161,7 +161,7 @@ def write_sampling(result, out, *, truth=None, n_meshes: int = 5, prefix: str = 
         report["errors_mm"] = {"vertex_mean": float(err.mean()), "vertex_max": float(err.max())}
         report["coverage"] = {str(k): v for k, v in S.coverage(truth).items()}
     report["files"] = {k: str(v) for k, v in files.items()}
-    from probscap._reconstruction_files import json_safe
+    from probscap._util.atomic import json_safe
 
     write_json(out / f"{prefix}_report.json", json_safe(report))
     return report
@@ -174,7 +174,7 @@ def sample_and_write(rec, out, config=None, *, landmarks2d=None, landmarks3d=Non
 
     s = inference_settings(config if config is not None else rec.config)
     if max_seconds is not None:
-        from probscap._validation import check_positive
+        from probscap._util.validation import check_positive
 
         s = dataclasses.replace(s, max_seconds=check_positive(max_seconds, "max_seconds"))
     result = sample_reconstruction(rec, s, landmarks2d=landmarks2d, landmarks3d=landmarks3d, progress=progress)

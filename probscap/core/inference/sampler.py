@@ -140,9 +140,9 @@ def run_ensemble(log_prob, initial, *, moves=None, seed: int = 0, backend=None, 
     -------
     ChainResult
     """
-    from probscap.core.pipeline import _blas_threads
+    from probscap._util.threads import blas_threads as limit_blas
 
-    with _blas_threads(blas_threads):
+    with limit_blas(blas_threads):
         return _run_ensemble(log_prob, initial, moves, seed, backend, max_steps, max_seconds, check_every, autocorr_factor,
                              autocorr_rtol, names, progress)
 
@@ -267,7 +267,7 @@ class SamplingResult:
 
 
 def _fingerprint(model, pose, coefficients, terms, settings) -> str:
-    from probscap._schema import to_mapping
+    from probscap.params import to_mapping
 
     h = hashlib.sha256()
     for a in (model.mean, model.basis, model.eigenvalues, pose, coefficients):
@@ -371,12 +371,12 @@ def sample_posterior(model, terms, *, pose=None, coefficients=None, settings=Non
     -------
     SamplingResult
     """
-    from probscap._schema import build
+    from probscap.params import build
     from probscap.core.inference.settings import InferenceSettings
-    from probscap.core.pipeline import _blas_threads
+    from probscap._util.threads import blas_threads
 
     s = settings if isinstance(settings, InferenceSettings) else build(InferenceSettings, settings or {}, where="inference")
-    with _blas_threads(s.blas_threads):
+    with blas_threads(s.blas_threads):
         return _sample_posterior(model, terms, pose, coefficients, s, progress)
 
 

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap._validation import as_array, as_rng, check_probability
+from probscap._util.validation import as_array, as_rng, check_probability
 from probscap.core.mesh import Mesh
 from probscap.errors import InputError
 
@@ -188,7 +188,7 @@ class PosteriorSamples(_Summary):
         """Write the parameter vectors, rest noise and log-probabilities to a ``.npz`` file (atomically)."""
         import io
 
-        from probscap._atomic import write_bytes
+        from probscap._util.atomic import write_bytes
 
         buf = io.BytesIO()
         arrays = {"theta": self.theta, "rest_noise": self.rest_noise, "names": np.array(self.parameterization.names)}

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap._validation import as_array
+from probscap._util.validation import as_array
 from probscap.errors import InputError
 
 __all__ = ["Landmark", "SCAPULA_LANDMARKS", "read_landmarks", "write_landmarks", "landmarks_to_array"]
@@ -134,7 +134,7 @@ def write_landmarks(path: str | os.PathLike, landmarks) -> Path:
     ----------
     landmarks : list of Landmark, or dict of id -> ndarray of shape (D,)
     """
-    from probscap._atomic import write_json
+    from probscap._util.atomic import write_json
 
     if isinstance(landmarks, dict):
         landmarks = [Landmark(k, v) for k, v in landmarks.items()]

@@ -54,7 +54,7 @@ from typing import Literal
 
 import numpy as np
 
-from probscap._validation import check_in, check_probability
+from probscap._util.validation import check_in, check_probability
 from probscap.core.landmarks.io import Landmark, read_landmarks
 from probscap.errors import InputError
 
@@ -588,7 +588,7 @@ class ReliabilityResult:
 
     def save_figure(self, path: str | os.PathLike, *, dpi: int = 150) -> Path:
         """Write :meth:`figure` as PNG (or any suffix matplotlib knows), atomically."""
-        from probscap._atomic import atomic_path
+        from probscap._util.atomic import atomic_path
 
         path = Path(path)
         fig = self.figure()
@@ -598,7 +598,7 @@ class ReliabilityResult:
 
     def save(self, out_dir: str | os.PathLike, *, stem: str = "landmark_reliability") -> dict[str, Path]:
         """Write ``<stem>.md``, ``<stem>.json`` and ``<stem>.png`` into ``out_dir`` atomically; returns the paths."""
-        from probscap._atomic import write_text
+        from probscap._util.atomic import write_text
 
         out = Path(out_dir)
         paths = {

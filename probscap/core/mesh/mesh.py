@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap._validation import as_array
+from probscap._util.validation import as_array
 from probscap.errors import InputError
 
 __all__ = ["Mesh", "read_mesh", "write_mesh", "MESH_SUFFIXES"]
@@ -254,7 +254,7 @@ def write_mesh(mesh: Mesh, path: str | os.PathLike, *, colors=None, scalars: dic
     scalars : dict of str to ndarray of shape (N,), optional
         Per-vertex scalar fields (VTK point data; PLY vertex properties).
     """
-    from probscap._atomic import atomic_path
+    from probscap._util.atomic import atomic_path
 
     path = Path(path)
     suffix = path.suffix.lower()

@@ -36,7 +36,7 @@ from typing import Literal
 
 import numpy as np
 
-from probscap._validation import as_array, as_rng, check_in
+from probscap._util.validation import as_array, as_rng, check_in
 from probscap.core.mesh.mesh import Mesh
 from probscap.errors import InputError
 

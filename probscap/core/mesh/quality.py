@@ -32,7 +32,7 @@ from typing import Literal
 
 import numpy as np
 
-from probscap._schema import option, to_mapping
+from probscap.params import option, to_mapping
 from probscap.core.mesh.mesh import Mesh
 from probscap.errors import InputError
 

@@ -54,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap._atomic import atomic_path, write_json, write_text
+from probscap._util.atomic import atomic_path, write_json, write_text
 from probscap.errors import ConfigError, InputError
 
 __all__ = [

@@ -192,7 +192,7 @@ def blur(intensity: np.ndarray, params, *, pixel_spacing: float) -> np.ndarray:
 
 def noise(intensity: np.ndarray, params, rng) -> np.ndarray:
     """Quantum (Poisson) plus electronic (Gaussian) noise; relative intensity with at least half a photon per pixel."""
-    from probscap._validation import as_rng
+    from probscap._util.validation import as_rng
 
     rng = as_rng(rng)
     n0 = float(params.photons_per_pixel)

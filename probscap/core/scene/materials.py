@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from probscap._validation import check_positive
+from probscap._util.validation import check_positive
 from probscap.errors import InputError
 
 __all__ = [

@@ -153,7 +153,7 @@ def _effect_params(effects, settings: SceneSettings) -> dict:
         if given is None:
             out[name] = default
         elif isinstance(given, Mapping):
-            from probscap._schema import build
+            from probscap.params import build
 
             out[name] = build(type(default), dict(given), where=f"scene.{name}")
         elif isinstance(given, type(default)):

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from probscap._schema import option
+from probscap.params import option
 from probscap.core.mesh.quality import QualityThresholds
 
 __all__ = [

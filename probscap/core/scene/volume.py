@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from probscap._validation import as_array
+from probscap._util.validation import as_array
 from probscap.errors import InputError
 
 __all__ = ["Volume", "available_memory_bytes", "check_volume_memory", "DEFAULT_MEMORY_FRACTION"]

@@ -97,7 +97,7 @@ def write_volume(volume: Volume, path: str | os.PathLike, *, dtype=np.float32) -
     """
     import nibabel as nib
 
-    from probscap._atomic import atomic_path
+    from probscap._util.atomic import atomic_path
 
     path = Path(path)
     _check_suffix(path)

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from probscap._validation import as_array, check_positive
+from probscap._util.validation import as_array, check_positive
 from probscap.core.mesh.mesh import Mesh
 from probscap.core.scene.volume import Volume, check_volume_memory
 from probscap.errors import InputError

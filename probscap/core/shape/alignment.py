@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from probscap._validation import as_array
+from probscap._util.validation import as_array
 from probscap.errors import ConvergenceError, DegenerateGeometryError, InputError
 
 __all__ = ["rigid_align", "similarity_matrix", "apply_transform", "procrustes", "generalized_procrustes", "pose_basis"]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap._validation import as_array, as_rng, check_positive
+from probscap._util.validation import as_array, as_rng, check_positive
 from probscap.core.mesh import Mesh
 from probscap.errors import InputError
 

@@ -26,7 +26,7 @@ import numbers
 
 import numpy as np
 
-from probscap._validation import as_array, check_positive
+from probscap._util.validation import as_array, check_positive
 from probscap.errors import InputError
 
 __all__ = [

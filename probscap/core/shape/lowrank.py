@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from probscap._validation import as_array, as_rng, check_in, check_probability
+from probscap._util.validation import as_array, as_rng, check_in, check_probability
 from probscap.errors import InputError
 
 __all__ = ["ApproximationReport", "low_rank", "farthest_point_sampling", "orthonormal_factor", "add_factor", "kernel_apply"]

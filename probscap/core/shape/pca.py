@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap._validation import as_array, check_in, check_probability
+from probscap._util.validation import as_array, check_in, check_probability
 from probscap.core.mesh import Mesh
 from probscap.errors import InputError
 

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap._validation import as_array
+from probscap._util.validation import as_array
 from probscap.errors import InputError
 
 __all__ = ["Conditioning", "noise_axes", "condition", "HARD_RTOL", "CONSTRAINT_RCOND"]

@@ -72,7 +72,7 @@ def write_statismo(model, path: str | os.PathLike, *, exact: bool = True) -> Pat
     """
     import h5py
 
-    from probscap._atomic import atomic_path
+    from probscap._util.atomic import atomic_path
 
     path = Path(path)
     ref = model.reference

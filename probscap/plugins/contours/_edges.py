@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap._schema import option
+from probscap.params import option
 from probscap.plugins.contours import _polyline
 from probscap.plugins.contours.base import ContourDetector, Contours, normalize_image
 

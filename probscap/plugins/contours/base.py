@@ -260,14 +260,14 @@ class Contours:
         -------
         ndarray of shape (K,), float64, px (inf for empty contours)
         """
-        from probscap._validation import as_array
+        from probscap._util.validation import as_array
 
         pts = as_array(points, "points", shape=(None, 2))
         return _polyline.distances_to_polylines(pts, self.polylines)
 
     def closest_points(self, points) -> tuple[np.ndarray, np.ndarray]:
         """Nearest contour point (K, 2) and distance (K,) px for each of ``points`` (K, 2) (u, v) px."""
-        from probscap._validation import as_array
+        from probscap._util.validation import as_array
 
         pts = as_array(points, "points", shape=(None, 2))
         return _polyline.closest_points_on_polylines(pts, self.polylines)

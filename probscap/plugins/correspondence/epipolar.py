@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap._schema import option
+from probscap.params import option
 from probscap.core.mesh import Mesh
 from probscap.core.observations import Observations
 from probscap.errors import InputError, ProbscapError

@@ -29,7 +29,7 @@ from typing import Literal
 
 import numpy as np
 
-from probscap._schema import option
+from probscap.params import option
 from probscap.core.observations import Observations
 from probscap.core.landmarks.io import SCAPULA_LANDMARKS
 from probscap.errors import InputError

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from probscap._atomic import write_json
+from probscap._util.atomic import write_json
 from probscap.core.geometry import CalibrationFrame, View, calibration_report, reconstruction_errors
 from probscap.core.geometry.report import default_scene, default_views
 from probscap.errors import DegenerateGeometryError, InputError

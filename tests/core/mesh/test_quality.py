@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 import probscap
-from probscap._schema import build
+from probscap.params import build
 from probscap.core.mesh import Mesh, read_mesh
 from probscap.core.mesh._intersect import candidate_pairs
 from probscap.core.mesh.quality import (

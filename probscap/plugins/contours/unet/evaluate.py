@@ -279,7 +279,7 @@ def write_overlays(detector, evaluations: list[Evaluation], out, *, scale: int =
 
     import cv2
 
-    from probscap._atomic import atomic_path
+    from probscap._util.atomic import atomic_path
     from probscap.plugins.contours.base import NoContourWarning
     from probscap.plugins.contours.unet.data import sample_image
 

@@ -193,7 +193,7 @@ def save_weights(path, model, spec: UNetSpec, *, metrics: dict | None = None, tr
     """
     import torch
 
-    from probscap._atomic import atomic_path
+    from probscap._util.atomic import atomic_path
 
     state = {k: (v.detach().cpu().half() if half and v.is_floating_point() else v.detach().cpu()) for k, v in model.state_dict().items()}
     payload = {

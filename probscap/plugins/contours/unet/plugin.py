@@ -17,7 +17,7 @@ from typing import Literal
 
 import numpy as np
 
-from probscap._schema import option
+from probscap.params import option
 from probscap.errors import InputError
 from probscap.plugins.contours.base import ContourDetector, Contours
 

@@ -236,7 +236,7 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
     import torch.nn.functional as F
     from tqdm import tqdm
 
-    from probscap._atomic import atomic_path, write_json
+    from probscap._util.atomic import atomic_path, write_json
     from probscap.plugins.contours.unet.data import augment_batch
     from probscap.plugins.contours.unet.model import build_unet, count_parameters, save_weights
     from probscap.plugins.contours.unet.plugin import resolve_device
