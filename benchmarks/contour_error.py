@@ -25,7 +25,7 @@ import numpy as np
 
 def offsets(detected, exact_mask) -> tuple[np.ndarray, float]:
     """Signed offsets (M,) px of the exact outer contour's points from the detected contour, and their spacing (px)."""
-    from probscap.plugins.contours.base import Contours
+    from probscap.core.contours import Contours
 
     pts = Contours.from_mask(exact_mask).outer
     d = detected.distance_to(pts)

@@ -70,7 +70,7 @@ def train_at_size(data: Path, test: Path, out: Path, size: int, args) -> dict:
 
 
 def time_detector(name: str, detector, test: Path, n_images: int) -> dict:
-    from probscap.plugins.contours.base import NoContourWarning
+    from probscap.errors import NoContourWarning
     from probscap.plugins.contours.unet.data import open_samples, sample_image
     from probscap.plugins.contours.unet.evaluate import dice
 

@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     from probscap._util.atomic import write_json
     from probscap.core.geometry import CalibrationFrame, calibration_report, dlt_calibrate, epipolar_distances
     from probscap.core.geometry import fundamental_8point, fundamental_from_views, triangulate
-    from probscap.core.geometry.checks import IllConditionedWarning
+    from probscap.errors import IllConditionedWarning
     from probscap.core.geometry.report import default_views
 
     warnings.simplefilter("ignore", IllConditionedWarning)

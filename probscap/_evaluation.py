@@ -117,7 +117,7 @@ def contour_points(model, views, *, n: int = 8, tolerance_px: float = 1.0) -> di
     silhouette in every view (widened step by step until there are ``n``),
     spread by farthest-point sampling in 3D from the highest one.
     """
-    from probscap.core._silhouette import silhouette_contours
+    from probscap.core.geometry.silhouette import silhouette_contours
     from probscap.core.mesh import Mesh
 
     mesh = Mesh(np.asarray(model.mean), model.reference.faces)

@@ -94,7 +94,7 @@ def write_reconstruction(rec, out, *, images: dict | None = None, truth=None, ex
 
 
 def _overlays(rec, images: dict, out: Path) -> dict:
-    from probscap.core._silhouette import silhouette_contours
+    from probscap.core.geometry.silhouette import silhouette_contours
     from probscap.viz import save_contour_overlay
 
     files = {}

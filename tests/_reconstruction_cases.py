@@ -67,7 +67,7 @@ def views(kind: str = "parallel") -> dict[str, View]:
 
 def silhouettes(mesh: Mesh, vs: dict) -> dict[str, np.ndarray]:
     """Binary (0/1 float) silhouette images of ``mesh`` in every view (the projected faces, rasterised)."""
-    from probscap.core._silhouette import silhouette_mask
+    from probscap.core.geometry.silhouette import silhouette_mask
 
     return {name: silhouette_mask(mesh, v, supersample=1)[0].astype(float) for name, v in vs.items()}
 
@@ -89,14 +89,14 @@ def ellipse_polyline(center, M, n: int = 720) -> np.ndarray:
     w, V = np.linalg.eigh(M)
     t = np.linspace(0, 2 * np.pi, n, endpoint=False)
     pts = np.asarray(center) + (np.stack([np.cos(t), np.sin(t)], axis=1) * np.sqrt(w)) @ V.T
-    from probscap.plugins.contours import _polyline
+    from probscap.core.geometry import polyline as _polyline
 
     return _polyline.orient_positive(pts)
 
 
 def analytic_contours(vs: dict, A: np.ndarray, center=np.zeros(3), n: int = 720) -> dict:
     """Exact silhouettes of the ellipsoid {x: (x - c)ᵀ A (x - c) <= 1} in parallel views, as Contours."""
-    from probscap.plugins.contours.base import Contours
+    from probscap.core.contours import Contours
 
     out = {}
     Ainv = np.linalg.inv(A)

@@ -125,7 +125,7 @@ def check_inputs(images: Mapping, views) -> tuple[dict[str, np.ndarray], dict[st
     without an image, fewer than two views, or an image whose shape is not
     its view's ``image_shape``.
     """
-    from probscap.plugins.contours.base import check_image
+    from probscap.core.contours import check_image
     from probscap.plugins.correspondence.base import check_views
 
     views = check_views(views)
@@ -222,7 +222,7 @@ def _landmark_points(model, views, landmarks2d, landmarks3d) -> dict[str, np.nda
 
 
 def _silhouette_pose(model, views, contours, *, scale: bool) -> np.ndarray:
-    from probscap.core._silhouette import silhouette_mask
+    from probscap.core.geometry.silhouette import silhouette_mask
     from probscap.core.geometry.triangulation import projection_jacobians
 
     mesh = Mesh(np.asarray(model.mean), model.reference.faces)
@@ -298,7 +298,7 @@ def _check_pose_information(obs: Observations, where: str) -> None:
 
 # ---------------------------------------------------------------------- diagnostics
 def _silhouette_residuals(mesh, views, contours) -> dict:
-    from probscap.core._silhouette import silhouette_contours
+    from probscap.core.geometry.silhouette import silhouette_contours
 
     out = {}
     for name, view in views.items():
@@ -420,7 +420,8 @@ def _detect(cfg, images, views, *, required: bool) -> tuple[dict, dict]:
     detector that fails (missing weights, say) leaves that view without
     contours instead of stopping the reconstruction.
     """
-    from probscap.plugins.contours.base import Contours, NoContourWarning
+    from probscap.core.contours import Contours
+    from probscap.errors import NoContourWarning
 
     contours, errors = {}, {}
     try:

@@ -118,7 +118,7 @@ def test_the_initial_pose_from_silhouettes_finds_a_translation():
     T_true = np.eye(4)
     T_true[:3, 3] = [6.0, -4.0, 5.0]
     moved = model.transformed(T_true).mean_instance()
-    from probscap.plugins.contours.base import Contours
+    from probscap.core.contours import Contours
 
     contours = {n: Contours.from_mask(img > 0.5) for n, img in rc.silhouettes(moved, vs).items()}
     T, how = initial_pose(model, vs, contours)

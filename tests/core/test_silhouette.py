@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import _reconstruction_cases as rc
-from probscap.core._silhouette import outer_rim, rim_vertices, silhouette_contours, silhouette_mask, topology
+from probscap.core.geometry.silhouette import outer_rim, rim_vertices, silhouette_contours, silhouette_mask, topology
 
 
 @pytest.mark.parametrize("kind", ["parallel", "perspective"])

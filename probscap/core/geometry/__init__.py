@@ -1,7 +1,6 @@
 """Projective geometry of bi-planar X-rays: views, calibration, triangulation, epipolar geometry."""
 
 from probscap.core.geometry.calibration import CalibrationResult, dlt_calibrate
-from probscap.core.geometry.checks import IllConditionedWarning
 from probscap.core.geometry.epipolar import (
     epipolar_distances,
     epipolar_lines,
@@ -44,5 +43,4 @@ __all__ = [
     "CalibrationReport",
     "calibration_report",
     "reconstruction_errors",
-    "IllConditionedWarning",
 ]

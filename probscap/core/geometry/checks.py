@@ -18,7 +18,6 @@ from probscap._util.validation import as_array
 from probscap.errors import DegenerateGeometryError, IllConditionedWarning
 
 __all__ = [
-    "IllConditionedWarning",
     "finite_points",
     "check_count",
     "check_distinct",
@@ -28,9 +27,6 @@ __all__ = [
 
 #: Relative size below which a singular value counts as zero.
 RANK_RTOL = 1e-9
-
-
-# IllConditionedWarning lives in probscap.errors with the other warnings; it stays importable from here.
 
 
 def _rows(index: np.ndarray, most: int = 8) -> str:

@@ -376,7 +376,7 @@ def _pipeline_jacobians(views, frame: CalibrationFrame, test: np.ndarray, fit: s
 
     import warnings
 
-    from probscap.core.geometry.checks import IllConditionedWarning
+    from probscap.errors import IllConditionedWarning
 
     N = len(base)
     Z, _ = np.linalg.qr(np.random.default_rng(2024).standard_normal((N, N)))

@@ -38,7 +38,7 @@ class SignedDistanceField:
     def __init__(self, polylines, image_shape, *, pad: int = 24, supersample: int = 2):
         from scipy.spatial import cKDTree
 
-        from probscap.plugins.contours import _polyline
+        from probscap.core.geometry import polyline as _polyline
 
         polys = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in polylines if len(p) >= 3]
         if not polys:

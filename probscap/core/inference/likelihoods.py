@@ -83,7 +83,7 @@ def project(view, points) -> np.ndarray:
 def outer_boundary_rim(mesh, view, *, offset_px: float = 1.5, closing_px: float = 2.0, envelope_px: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
     """Rim vertices of ``mesh`` on the outer boundary of its projection in ``view``, as a detector sees it: ids (R,), pixels (R, 2).
 
-    :func:`probscap.core._silhouette.outer_rim` keeps rim vertices whose
+    :func:`probscap.core.geometry.silhouette.outer_rim` keeps rim vertices whose
     outward neighbourhood (``offset_px``) is not covered by the projected
     mesh. Two kinds pass that test but are not on the silhouette a detector
     reports, and would be scored against a contour they never reach:
@@ -100,7 +100,7 @@ def outer_boundary_rim(mesh, view, *, offset_px: float = 1.5, closing_px: float 
     """
     from scipy import ndimage
 
-    from probscap.core._silhouette import _covered, outer_rim, silhouette_contours, silhouette_mask
+    from probscap.core.geometry.silhouette import _covered, outer_rim, silhouette_contours, silhouette_mask
 
     ids, uv, n2 = outer_rim(mesh, view, offset_px=offset_px)
     if len(ids) == 0:

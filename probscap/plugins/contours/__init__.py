@@ -1,9 +1,10 @@
 """Contour detectors (entry-point group ``probscap.contours``): ``canny``, ``sobel`` and ``unet``.
 
-Each finds the outer silhouette of the scapula in an X-ray image:
-``detector.detect(image, view) -> Contours``. See :mod:`probscap.plugins.contours.base`.
+Each finds the outer silhouette of the bone in an X-ray image:
+``detector.detect(image, view) -> Contours`` (:class:`probscap.core.contours.Contours`).
+See :mod:`probscap.plugins.contours.base`.
 """
 
-from probscap.plugins.contours.base import ContourDetector, Contours, NoContourWarning, check_image
+from probscap.plugins.contours.base import ContourDetector
 
-__all__ = ["ContourDetector", "Contours", "NoContourWarning", "check_image"]
+__all__ = ["ContourDetector"]

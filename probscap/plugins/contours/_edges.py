@@ -24,8 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from probscap.params import option
-from probscap.plugins.contours import _polyline
-from probscap.plugins.contours.base import ContourDetector, Contours, normalize_image
+from probscap.core.geometry import polyline as _polyline
+from probscap.core.contours import Contours, normalize_image
+from probscap.plugins.contours.base import ContourDetector
 
 __all__ = ["EdgeParams", "EdgeDetector", "gradients", "auto_thresholds", "noise_sd", "contours_from_edges", "prepare"]
 

@@ -1,6 +1,6 @@
 """Model-guided silhouette matching: rim points of the model matched to a detected contour along their 2D normals.
 
-Each outer rim vertex of the current model (:mod:`probscap.core._silhouette`)
+Each outer rim vertex of the current model (:mod:`probscap.core.geometry.silhouette`)
 is matched to the nearest crossing of the line ``p + t n`` with the
 detected contour, ``|t| <= search``, whose contour normal agrees with ``n``
 (within ``max_angle``); matches whose offset ``t`` is far from the others'

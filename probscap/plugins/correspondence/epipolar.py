@@ -208,7 +208,7 @@ class EpipolarCorrespondence(Correspondence):
 
     # ------------------------------------------------------------------ (b) silhouette constraints
     def _rim(self, mesh, view, contours, quota, names, memory):
-        from probscap.core._silhouette import outer_rim
+        from probscap.core.geometry.silhouette import outer_rim
         from probscap.plugins.correspondence._rays import closest_on_rays, pixel_covariance, ray_precision
         from probscap.plugins.correspondence._rim import match_along_normals, robust_inliers, spread_subset
 

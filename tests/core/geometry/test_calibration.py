@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from _geometry_cases import random_points, random_view
 
-from probscap.core.geometry import CalibrationFrame, IllConditionedWarning, View, dlt_calibrate
+from probscap.core.geometry import CalibrationFrame, View, dlt_calibrate
+from probscap.errors import IllConditionedWarning
 from probscap.errors import DegenerateGeometryError, InputError
 
 

@@ -4,17 +4,7 @@ import numpy as np
 import pytest
 from _geometry_cases import random_pair, random_points, random_scene
 
-from probscap.core.geometry import (
-    View,
-    epipolar_distances,
-    epipolar_lines,
-    epipoles,
-    fundamental_8point,
-    fundamental_affine,
-    fundamental_from_views,
-    is_affine_fundamental,
-    point_line_distance,
-)
+from probscap.core.geometry import View, epipolar_distances, epipolar_lines, epipoles, fundamental_8point, fundamental_affine, fundamental_from_views, is_affine_fundamental, point_line_distance
 from probscap.errors import DegenerateGeometryError, InputError
 
 cv2 = pytest.importorskip("cv2")
@@ -207,7 +197,7 @@ def test_bad_fundamental_matrices():
 
 
 def test_nearly_coplanar_scene_points_warn_with_condition_number():
-    from probscap.core.geometry import IllConditionedWarning
+    from probscap.errors import IllConditionedWarning
 
     rng = np.random.default_rng(2)
     a, b = View.from_angle(0, kind="perspective"), View.from_angle(70, kind="perspective")

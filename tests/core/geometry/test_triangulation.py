@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from _geometry_cases import random_pair, random_points, random_scene, random_view
 
-from probscap.core.geometry import IllConditionedWarning, View, point_covariance, projection_jacobians, reprojection_errors, triangulate
+from probscap.core.geometry import View, point_covariance, projection_jacobians, reprojection_errors, triangulate
+from probscap.errors import IllConditionedWarning
 from probscap.errors import DegenerateGeometryError, InputError
 
 cv2 = pytest.importorskip("cv2")

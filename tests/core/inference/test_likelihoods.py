@@ -8,7 +8,7 @@ from _shape_models import mixed_model
 from probscap.core.geometry.view import View
 from probscap.core.inference._distance import SignedDistanceField
 from probscap.core.inference.likelihoods import Landmarks2D, Landmarks3D, Silhouette, project, robust_loss, robust_weight
-from probscap.plugins.contours.base import Contours
+from probscap.core.contours import Contours
 
 
 def circle(c=(50.0, 40.0), radius=20.0, n=2000):
@@ -126,7 +126,7 @@ def test_silhouette_term_needs_a_contour_and_rim_vertices():
 
 
 def test_silhouette_at_a_mesh_scores_its_outer_rim():
-    from probscap.core._silhouette import silhouette_contours
+    from probscap.core.geometry.silhouette import silhouette_contours
     from probscap.core.mesh import Mesh
 
     model = mixed_model()

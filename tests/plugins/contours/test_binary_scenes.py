@@ -16,7 +16,7 @@ import pytest
 
 from probscap.core.geometry.view import View
 from probscap.plugins import registry
-from probscap.plugins.contours import _polyline
+from probscap.core.geometry import polyline as _polyline
 
 pytest.importorskip("manifold3d")
 pytest.importorskip("open3d")

@@ -7,9 +7,9 @@ import pytest
 
 import _contour_synthetic as synth
 from probscap.plugins import registry
-from probscap.plugins.contours import _polyline
+from probscap.core.geometry import polyline as _polyline
 from probscap.plugins.contours._edges import auto_thresholds, gradients, noise_sd
-from probscap.plugins.contours.base import NoContourWarning
+from probscap.errors import NoContourWarning
 
 EDGE = ["canny", "sobel"]
 

@@ -10,8 +10,10 @@ from probscap import config
 from probscap.core.geometry.view import View
 from probscap.errors import ConfigError, InputError
 from probscap.plugins import registry
-from probscap.plugins.contours import _polyline
-from probscap.plugins.contours.base import ContourDetector, Contours, NoContourWarning
+from probscap.core.geometry import polyline as _polyline
+from probscap.core.contours import Contours
+from probscap.errors import NoContourWarning
+from probscap.plugins.contours.base import ContourDetector
 
 NAMES = registry.names("contours")
 

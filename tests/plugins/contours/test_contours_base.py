@@ -6,8 +6,8 @@ import pytest
 import _contour_synthetic as synth
 from probscap.core.geometry.view import View
 from probscap.errors import InputError
-from probscap.plugins.contours import _polyline
-from probscap.plugins.contours.base import Contours, check_image, normalize_image
+from probscap.core.geometry import polyline as _polyline
+from probscap.core.contours import Contours, check_image, normalize_image
 
 
 def circle(cu, cv, r, n=2000):

@@ -8,7 +8,7 @@ import pytest
 
 from _contour_dataset import write_dataset
 from probscap.cli import main
-from probscap.plugins.contours.base import Contours
+from probscap.core.contours import Contours
 from probscap.plugins.contours.unet.evaluate import dice, landmark_errors
 
 

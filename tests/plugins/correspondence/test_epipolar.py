@@ -6,7 +6,7 @@ import pytest
 import _reconstruction_cases as rc
 from probscap.errors import InputError
 from probscap.plugins import registry
-from probscap.plugins.contours.base import Contours
+from probscap.core.contours import Contours
 from probscap.plugins.correspondence.epipolar import EpipolarCorrespondence
 
 

@@ -6,7 +6,7 @@ import pytest
 import _reconstruction_cases as rc
 from probscap.core.geometry import View, triangulate
 from probscap.errors import DegenerateGeometryError
-from probscap.plugins.contours.base import Contours
+from probscap.core.contours import Contours
 from probscap.plugins.correspondence._frontier import closed_peaks, pair_tangencies, tangencies
 from probscap.plugins.correspondence._pencil import EpipolarPencil
 from probscap.plugins.correspondence.epipolar import EpipolarCorrespondence

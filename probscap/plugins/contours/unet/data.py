@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from probscap.errors import InputError
-from probscap.plugins.contours.base import normalize_image
+from probscap.core.contours import normalize_image
 
 __all__ = [
     "open_samples",

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from probscap.errors import InputError
-from probscap.plugins.contours.base import Contours
+from probscap.core.contours import Contours
 
 __all__ = ["dice", "landmark_errors", "Evaluation", "evaluate", "format_report", "overlay", "write_overlays"]
 
@@ -153,7 +153,7 @@ def evaluate(detector, data, *, task: str = "segment", views=("AP", "LAT"), limi
 
     from tqdm import tqdm
 
-    from probscap.plugins.contours.base import NoContourWarning
+    from probscap.errors import NoContourWarning
     from probscap.plugins.contours.unet.data import open_samples, sample_image, task_views
 
     samples = open_samples(data, limit=limit)
@@ -249,7 +249,7 @@ def overlay(image: np.ndarray, predicted: Contours, exact: Contours | None = Non
     """
     import cv2
 
-    from probscap.plugins.contours.base import normalize_image
+    from probscap.core.contours import normalize_image
 
     gray = (normalize_image(np.asarray(image, dtype=np.float64)) * 255).astype(np.uint8)
     big = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
@@ -280,7 +280,7 @@ def write_overlays(detector, evaluations: list[Evaluation], out, *, scale: int =
     import cv2
 
     from probscap._util.atomic import atomic_path
-    from probscap.plugins.contours.base import NoContourWarning
+    from probscap.errors import NoContourWarning
     from probscap.plugins.contours.unet.data import sample_image
 
     out = Path(out)

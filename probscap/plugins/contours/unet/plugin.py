@@ -19,7 +19,8 @@ import numpy as np
 
 from probscap.params import option
 from probscap.errors import InputError
-from probscap.plugins.contours.base import ContourDetector, Contours
+from probscap.core.contours import Contours
+from probscap.plugins.contours.base import ContourDetector
 
 __all__ = ["UNetContours", "UNetParams", "shipped_weights"]
 
@@ -145,7 +146,7 @@ class UNetContours(ContourDetector):
 
         ``(rows, cols)`` is ``view.image_shape`` when a view is given, else the image's shape.
         """
-        from probscap.plugins.contours.base import check_image, check_view_shape
+        from probscap.core.contours import check_image, check_view_shape
 
         img = check_image(image)
         if not self._load()[0].cross_view:

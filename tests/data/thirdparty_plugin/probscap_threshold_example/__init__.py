@@ -9,7 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from probscap.params import option
-from probscap.plugins.contours.base import ContourDetector, Contours, normalize_image
+from probscap.core.contours import Contours, normalize_image
+from probscap.plugins.contours.base import ContourDetector
 
 
 @dataclass(frozen=True)

@@ -121,7 +121,7 @@ def outer_rim(mesh, view, *, offset_px: float = 1.5, supersample: int = 2) -> tu
 
 def silhouette_contours(mesh, view, *, supersample: int = 2):
     """The outer silhouette of the projected mesh as :class:`~probscap.plugins.contours.base.Contours` in view pixels."""
-    from probscap.plugins.contours.base import Contours
+    from probscap.core.contours import Contours
 
     mask, s = silhouette_mask(mesh, view, supersample=supersample)
     hi = Contours.from_mask(mask)
