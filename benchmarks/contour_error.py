@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="also write the per-image numbers here")
     args = ap.parse_args(argv)
 
-    from probscap.core.scene.dataset import open_dataset
+    from probscap.core.dataset import open_dataset
     from probscap.plugins import registry
 
     det = registry.select("contours", args.model)

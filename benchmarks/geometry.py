@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     from probscap.core.geometry import CalibrationFrame, calibration_report, dlt_calibrate, epipolar_distances
     from probscap.core.geometry import fundamental_8point, fundamental_from_views, triangulate
     from probscap.errors import IllConditionedWarning
-    from probscap.core.geometry.report import default_views
+    from probscap.workflows.studies.calibration_report import default_views
 
     warnings.simplefilter("ignore", IllConditionedWarning)
     rng = np.random.default_rng(0)

@@ -49,10 +49,10 @@ def main(argv=None) -> int:
     walkers = [int(w) for w in args.walkers.split(",")]
     steps = [int(s) for s in args.steps.split(",")]
 
-    from probscap.config import load_config
-    from probscap.core.inference.calibration import DEFAULT_SCENE, simulate_case
+    from probscap.workflows.config import load_config
+    from probscap.workflows.studies.uncertainty import DEFAULT_SCENE, simulate_case
     from probscap.core.inference.moves import make_moves
-    from probscap.core.inference.reconstruction import sample_reconstruction
+    from probscap.core.inference.terms import sample_reconstruction
     from probscap.core.inference.samples import GaussianPosterior, PosteriorSamples
     from probscap.core.inference.sampler import run_ensemble
     from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct

@@ -35,8 +35,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     from probscap._util.atomic import write_json
-    from probscap._evaluation import CONFIGURATIONS, _with_landmarks, contour_points
-    from probscap.config import load_config
+    from probscap.workflows.studies.evaluation import CONFIGURATIONS, _with_landmarks, contour_points
+    from probscap.workflows.config import load_config
     from probscap.core.mesh import surface_metrics
     from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
     from probscap.core.scene import Scene

@@ -96,7 +96,7 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 def faulty_rates(draws: int, seed: int) -> list[dict]:
     from probscap.core.mesh.quality import check_mesh
-    from probscap.core.scene.dataset import _reason_kind
+    from probscap.workflows.simulate import _reason_kind
     from probscap.plugins.models import load_model
 
     model = load_model("scapula")

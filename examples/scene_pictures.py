@@ -27,7 +27,7 @@ CASES = {
 def main() -> int:
     import cv2
 
-    from probscap.config import load_config
+    from probscap.workflows.config import load_config
     from probscap.core.scene import Scene
     from probscap.plugins.models import load_model
 

@@ -13,11 +13,11 @@ __version__ = "0.1.0"
 
 #: Public name -> "module:attribute", imported on first access.
 _LAZY = {
-    "load_config": "probscap.config:load_config",
-    "Config": "probscap.config:Config",
+    "load_config": "probscap.workflows.config:load_config",
+    "Config": "probscap.workflows.config:Config",
     "View": "probscap.core.geometry:View",
     "Scene": "probscap.core.scene:Scene",
-    "open_dataset": "probscap.core.scene.dataset:open_dataset",
+    "open_dataset": "probscap.core.dataset:open_dataset",
     "load_model": "probscap.plugins.models:load_model",
     "LowRankGP": "probscap.core.shape:LowRankGP",
     "reconstruct": "probscap.core.pipeline:reconstruct",

@@ -30,7 +30,7 @@ def mode_figure(model, k: int, sd: float, path):
 
     from probscap._util.atomic import atomic_path
     from probscap.core.mesh import Mesh
-    from probscap.viz import _draw_mesh
+    from probscap.workflows.reports.pictures import _draw_mesh
 
     shapes = {}
     for s in (-sd, 0.0, sd):
@@ -78,7 +78,7 @@ def samples_figure(model, n: int, path, seed: int):
     from matplotlib.colors import Normalize
 
     from probscap._util.atomic import atomic_path
-    from probscap.viz import _draw_mesh
+    from probscap.workflows.reports.pictures import _draw_mesh
 
     rng = np.random.default_rng(seed)
     fig, axes = plt.subplots(2, n, figsize=(2.9 * n, 6.2), squeeze=False)
@@ -110,7 +110,7 @@ def main(argv=None) -> int:
 
     from probscap.core.shape.scapula_model import size_sd
     from probscap.plugins.models import load_model
-    from probscap.viz import save_vertex_map
+    from probscap.workflows.reports.pictures import save_vertex_map
 
     out = Path(args.out)
     model = load_model("scapula")

@@ -4,7 +4,7 @@ import tomllib
 
 import pytest
 
-from probscap import config
+from probscap.workflows import config
 from probscap.errors import ConfigError
 from probscap.plugins import registry
 

@@ -23,7 +23,7 @@ def test_import_probscap_loads_no_heavy_module():
 
 def test_core_modules_and_cli_parser_load_no_heavy_module():
     code = (
-        "import probscap, probscap.config, probscap.plugins.registry, probscap.core.geometry\n"
+        "import probscap, probscap.workflows.config, probscap.plugins.registry, probscap.core.geometry\n"
         "[getattr(probscap, n) for n in probscap._LAZY]\n"
         "from probscap.cli import build_parser\nbuild_parser()\n"
         "from probscap.plugins import registry\n"

@@ -29,8 +29,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from probscap.config import load_config
-    from probscap.core.inference.calibration import calibrate
+    from probscap.workflows.config import load_config
+    from probscap.workflows.studies.uncertainty import calibrate
     from probscap.errors import InputError
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]

@@ -38,7 +38,7 @@ def run(args) -> int:
     from probscap._util.atomic import write_json, write_text
     from probscap.core.geometry import load_views
     from probscap.core.geometry.frames import CalibrationFrame
-    from probscap.core.geometry.report import calibration_report, default_views
+    from probscap.workflows.studies.calibration_report import calibration_report, default_views
 
     if args.views:
         views = load_views(args.views)

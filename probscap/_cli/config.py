@@ -14,7 +14,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from probscap import config
+    from probscap.workflows import config
 
     if args.config_command == "show":
         cfg = config.load_config(args.file)

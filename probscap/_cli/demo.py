@@ -19,7 +19,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from probscap.demo import run_demo
+    from probscap.workflows.demo import run_demo
 
     report = run_demo(args.out, seed=args.seed, model=args.model, config=args.config, progress=True)
     print(f"wrote {report['files']['report_md']}")

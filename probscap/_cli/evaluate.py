@@ -13,7 +13,7 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    from probscap._evaluation import CONFIGURATIONS, SCENES
+    from probscap.workflows.studies.evaluation import CONFIGURATIONS, SCENES
 
     parser.add_argument("--config", metavar="FILE", help="TOML config: [model], [renderer], [contours], [correspondence] parameters, [reconstruct]")
     parser.add_argument("--n", type=int, default=30, help="cases per scene (default 30, as the dissertation's tables)")
@@ -43,7 +43,7 @@ def run(args) -> int:
     import tomllib
     from pathlib import Path
 
-    from probscap._evaluation import evaluate
+    from probscap.workflows.studies.evaluation import evaluate
     from probscap.errors import ConfigError
 
     tables = {}

@@ -45,7 +45,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from probscap.core.landmarks.reliability import landmark_reliability
+    from probscap.workflows.studies.landmark_reliability import landmark_reliability, reliability_markdown, save_reliability
     from probscap.errors import InputError
 
     observers = {}
@@ -54,9 +54,9 @@ def run(args) -> int:
             raise InputError(f"observer {name!r} is given twice; use one --observer {name} FILE... with all their files")
         observers[name] = files
     result = landmark_reliability(observers, ddof=args.ddof, inter_from=args.inter_from, confidence=args.confidence)
-    print(result.to_json() if args.json else result.to_markdown(), end="")
+    print(result.to_json() if args.json else reliability_markdown(result), end="")
     if args.out:
-        paths = result.save(args.out)
+        paths = save_reliability(result, args.out)
         if not args.json:
             print("\nwrote " + ", ".join(str(p) for p in paths.values()))
     return 0

@@ -83,8 +83,8 @@ def read_landmarks_2d(path) -> dict:
 def run(args) -> int:
     import sys
 
-    from probscap._reconstruction_files import write_reconstruction
-    from probscap.config import load_config
+    from probscap.workflows.reports.reconstruction import write_reconstruction
+    from probscap.workflows.config import load_config
     from probscap.core.geometry.view import load_views
     from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
     from probscap.errors import InputError
@@ -118,7 +118,7 @@ def run(args) -> int:
     std = report["posterior_std_mm"]
     print(f"{report['diagnostics']['iterations']} rounds, {len(rec.observations)} observations, posterior std mean {std['mean']:.2f} mm, max {std['max']:.2f} mm ({report['timings_s']['total']:.1f} s)")
     if args.sample:
-        from probscap.core.inference.reconstruction import sample_and_write
+        from probscap.workflows.sample import sample_and_write
 
         print(sample_and_write(rec, args.out, cfg, landmarks2d=landmarks2d, progress=not args.quiet, max_seconds=args.sample_seconds)["summary"])
     if not rec.reliable:

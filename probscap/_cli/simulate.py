@@ -46,8 +46,8 @@ def _indices(text: str | None):
 
 
 def run(args) -> int:
-    from probscap.config import load_config
-    from probscap.core.scene.dataset import simulate
+    from probscap.workflows.config import load_config
+    from probscap.workflows.simulate import simulate
 
     overrides = {}
     if args.seed is not None:

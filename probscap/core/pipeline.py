@@ -351,7 +351,7 @@ def reconstruct(images, views, config=None, *, landmarks2d=None, landmarks3d=Non
     -------
     Reconstruction
     """
-    from probscap.config import Config, load_config
+    from probscap.workflows.config import Config, load_config
 
     t_start = time.perf_counter()
     cfg = config if isinstance(config, Config) else load_config(config)

@@ -65,7 +65,7 @@ def test_calibrate_uncertainty_writes_table_plot_and_cases_and_resumes(config, t
     assert "coverage of the 95 % band" in capsys.readouterr().out
 
     # a second run finds every case done: nothing is recomputed
-    import probscap.core.inference.calibration as cal
+    import probscap.workflows.studies.uncertainty as cal
 
     monkeypatch.setattr(cal, "run_case", lambda *a, **k: pytest.fail("a finished case was made again"))
     assert main(argv) == 0

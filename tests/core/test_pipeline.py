@@ -8,7 +8,7 @@ import pytest
 
 import _reconstruction_cases as rc
 from probscap._util.atomic import json_safe
-from probscap.config import load_config
+from probscap.workflows.config import load_config
 from probscap.core.mesh import surface_metrics
 from probscap.core.observations import Observations
 from probscap.core.pipeline import Reconstruction, UnreliableReconstructionWarning, initial_pose, pose_step, reconstruct

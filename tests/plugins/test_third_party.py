@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from probscap.config import load_config
+from probscap.workflows.config import load_config
 from probscap.plugins import registry
 
 DIST = Path(__file__).resolve().parents[1] / "data" / "thirdparty_plugin"

@@ -12,7 +12,6 @@ from probscap.core.geometry.epipolar import (
     point_line_distance,
 )
 from probscap.core.geometry.frames import DEFAULT_BOX_SIZE, CalibrationFrame, box_corners
-from probscap.core.geometry.report import CalibrationReport, calibration_report, reconstruction_errors
 from probscap.core.geometry.triangulation import Triangulation, point_covariance, projection_jacobians, reprojection_errors, triangulate
 from probscap.core.geometry.view import View, as_view, load_views, rotation_about_superior, save_views
 
@@ -40,7 +39,4 @@ __all__ = [
     "point_line_distance",
     "epipolar_distances",
     "epipoles",
-    "CalibrationReport",
-    "calibration_report",
-    "reconstruction_errors",
 ]

@@ -1,4 +1,4 @@
-"""Posterior sampling of pose and shape with emcee, its diagnostics, uncertainty maps and the calibration study.
+"""Posterior sampling of pose and shape with emcee and its diagnostics.
 
 The analytic GP posterior (:meth:`~probscap.core.shape.LowRankGP.posterior`)
 is exact only for a known pose and Gaussian observations in 3D. This
@@ -8,7 +8,7 @@ likelihood terms on the images (2D landmark reprojection, silhouette
 agreement with a robust loss) and in 3D (landmarks); the other coefficients
 follow their Gaussian conditional. See docs/inference.md.
 
-Names are imported on first use, so ``import probscap.config`` (which reads
+Names are imported on first use, so ``import probscap.workflows.config`` (which reads
 :mod:`.settings`) loads neither emcee nor nlopt.
 """
 
@@ -42,12 +42,8 @@ _LAZY = {
     "SamplingResult": "sampler",
     "PosteriorSamples": "samples",
     "GaussianPosterior": "samples",
-    "write_uncertainty_maps": "maps",
-    "sample_reconstruction": "reconstruction",
-    "write_sampling": "reconstruction",
-    "sample_and_write": "reconstruction",
-    "build_terms": "reconstruction",
-    "calibrate": "calibration",
+    "sample_reconstruction": "terms",
+    "build_terms": "terms",
 }
 
 __all__ = sorted(_LAZY)

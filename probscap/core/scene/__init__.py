@@ -1,11 +1,11 @@
-"""What is imaged: objects with materials, views, effects; voxel volumes; the simulated data sets.
+"""What is imaged: objects with materials, views, effects; voxel volumes.
 
-``Scene`` renders through any ``probscap.renderers`` plugin; ``simulate`` and
-``open_dataset`` (in :mod:`probscap.core.scene.dataset`) make and read the
-data sets of ``probscap simulate``.
+``Scene.render(renderer)`` renders with any renderer object (the
+``probscap.renderers`` plugins); ``probscap simulate``
+(:mod:`probscap.workflows.simulate`) makes data sets of scenes and
+:func:`probscap.core.dataset.open_dataset` reads them.
 """
 
-from probscap.core.scene.dataset import open_dataset, simulate
 from probscap.core.scene.materials import MATERIALS, Material, kvp_spectrum
 from probscap.core.scene.scene import RenderedView, Scene, SceneObject, model_box
 from probscap.core.scene.volume import Volume
@@ -25,6 +25,4 @@ __all__ = [
     "write_volume",
     "voxelize_meshes",
     "occupancy_to_hu",
-    "simulate",
-    "open_dataset",
 ]

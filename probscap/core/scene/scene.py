@@ -340,8 +340,8 @@ class Scene:
 
     @classmethod
     def from_config(cls, config, *, model=None, **kwargs) -> "Scene":
-        """A scene from a :class:`~probscap.config.Config`, a TOML path or a mapping; loads the ``[model]`` when an object needs it."""
-        from probscap.config import Config, load_config
+        """A scene from a :class:`~probscap.workflows.config.Config`, a TOML path or a mapping; loads the ``[model]`` when an object needs it."""
+        from probscap.workflows.config import Config, load_config
 
         cfg = config if isinstance(config, Config) else load_config(config)
         settings = cfg.scene

@@ -138,16 +138,15 @@ def test_silhouette_at_a_mesh_scores_its_outer_rim():
     assert np.abs(r).max() * 0.5 < 0.6  # the rim of a coarse mesh lies within half a pixel of its own silhouette
 
 
-def test_the_silhouette_error_model_is_the_detectors_unless_given():
-    """canny/sobel keep the generous 0.5 px / 3 px, the U-Net its measured 0.8 px / 15 px; explicit values win."""
-    from probscap.core.inference.reconstruction import silhouette_error
+def test_the_silhouette_error_model_is_the_contours_own_unless_given():
+    """Contours carry their detector's error model (generous 0.5 px / 3 px by default); explicit [inference] values win."""
     from probscap.core.inference.settings import InferenceSettings
-    from probscap.plugins.contours.unet.plugin import UNetContours
+    from probscap.core.inference.terms import silhouette_error
 
     auto = InferenceSettings()
-    assert silhouette_error("canny", auto) == (0.5, 3.0)
-    assert silhouette_error("sobel", auto) == (0.5, 3.0)
-    assert silhouette_error("unet", auto) == (UNetContours.error_sd_px, UNetContours.error_correlation_px) == (0.8, 15.0)
-    assert silhouette_error("not-a-plugin", auto) == (0.5, 3.0)
+    plain = Contours.empty((16, 16))
+    assert silhouette_error(plain, auto) == (0.5, 3.0)
+    measured = plain.with_error_model(0.8, 15.0)
+    assert silhouette_error(measured, auto) == (0.8, 15.0)
     given = InferenceSettings(silhouette_sd_px=1.2, silhouette_correlation_px=0.0)
-    assert silhouette_error("unet", given) == (1.2, 0.0)
+    assert silhouette_error(measured, given) == (1.2, 0.0)

@@ -5,7 +5,7 @@ import pytest
 from scipy.stats import chi2
 
 from _shape_models import mixed_model
-from probscap.core.inference.maps import write_uncertainty_maps
+from probscap.workflows.reports.maps import write_uncertainty_maps
 from probscap.core.inference.parameters import Parameterization, RestConditional
 from probscap.core.inference.samples import LEVELS, GaussianPosterior, PosteriorSamples, coverage_from_pit
 from probscap.core.mesh import read_mesh

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import _contour_synthetic as synth
-from probscap import config
+from probscap.workflows import config
 from probscap.core.geometry.view import View
 from probscap.errors import ConfigError, InputError
 from probscap.plugins import registry
@@ -37,6 +37,7 @@ def test_detect_returns_well_formed_contours(detector):
     assert isinstance(detector, ContourDetector) and isinstance(c, Contours)
     assert c.mask.shape == (128, 128) and c.mask.dtype == bool
     assert c.method == detector.name
+    assert (c.error_sd_px, c.error_correlation_px) == (detector.error_sd_px, detector.error_correlation_px)
     areas = c.areas
     assert np.all(areas > 0) and np.all(np.diff(areas) <= 0)  # positive orientation, largest first
     for p, n in zip(c.polylines, c.normals):

@@ -41,7 +41,7 @@ def test_unet_without_weights_uses_the_shipped_file():
 def test_shipped_weights_find_the_scapula_among_the_anatomy():
     import tomllib
 
-    from probscap.config import load_config
+    from probscap.workflows.config import load_config
     from probscap.core.scene import Scene
     from probscap.plugins.models import load_model
 

@@ -1,6 +1,6 @@
 """Data sets for the U-Net: samples of ``probscap simulate`` output, network-size arrays, augmentation.
 
-Data sets are read with :func:`probscap.core.scene.dataset.open_dataset`
+Data sets are read with :func:`probscap.core.dataset.open_dataset`
 (layout in that module): per sample and view NAME the float32 image
 ``NAME.npy``, the exact silhouette of the scapula alone ``NAME_mask.png``,
 2D landmarks and the views.
@@ -37,7 +37,7 @@ __all__ = [
 def open_samples(path, *, limit: int | None = None) -> list:
     """The finished samples of one or more data set directories, in order.
 
-    A thin wrapper over :func:`probscap.core.scene.dataset.open_dataset`
+    A thin wrapper over :func:`probscap.core.dataset.open_dataset`
     (whose samples give ``image(view)``, ``mask(view)``,
     ``landmarks_2d(view)``, ``views()`` and ``view_names``).
 
@@ -49,7 +49,7 @@ def open_samples(path, *, limit: int | None = None) -> list:
     limit : int, optional
         Only the first ``limit`` samples (of all of them).
     """
-    from probscap.core.scene.dataset import open_dataset
+    from probscap.core.dataset import open_dataset
 
     paths = [path] if isinstance(path, (str, Path)) else list(path)
     samples = []

@@ -12,9 +12,9 @@ from probscap.core.landmarks.reliability import (
     inter_observer_precision,
     intra_observer_precision,
     intraclass_correlation,
-    landmark_reliability,
     precision_level,
 )
+from probscap.workflows.studies.landmark_reliability import landmark_reliability, reliability_markdown, save_reliability
 from probscap.errors import InputError
 
 # ---------------------------------------------------------------- the hand-worked example
@@ -207,10 +207,10 @@ def test_files_give_the_same_result_and_outputs_are_written(tmp_path):
     d = json.loads(res.to_json())
     assert d["intra_observer"]["landmarks"][1]["landmark"] == "A"
     assert d["icc"]["model"].startswith("ICC(A,k)")
-    md = res.to_markdown()
+    md = reliability_markdown(res)
     assert "| A | 0.17 (0.14) | 0.40 (0.18) | 0.30 (0.39) | 0.53 | 0.60 (0.32) | 1.00 | highly precise |" in md
     assert "**global mean**" in md and "ICC" in md
-    paths = res.save(tmp_path / "out")
+    paths = save_reliability(res, tmp_path / "out")
     assert paths["figure"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads(paths["json"].read_text()) == d
     assert paths["markdown"].read_text() == md
@@ -221,7 +221,7 @@ def test_one_observer_gives_the_intra_table_only(tmp_path):
     files = write_example(tmp_path)
     res = landmark_reliability({"o1": files["o1"]})
     assert res.inter is None and res.icc is None
-    assert "Inter-observer" not in res.to_markdown()
+    assert "Inter-observer" not in reliability_markdown(res)
     json.loads(res.to_json())
 
 

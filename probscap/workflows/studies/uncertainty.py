@@ -12,7 +12,7 @@ For each case ``i`` (seeds ``(seed, i)``, so any case can be made alone):
 3. the default pipeline reconstructs it (:func:`probscap.core.pipeline.reconstruct`:
    contours, epipolar correspondence, the analytic GP posterior at the
    estimated pose), and the sampler samples pose and shape from there
-   (:func:`~probscap.core.inference.reconstruction.sample_reconstruction`);
+   (:func:`~probscap.workflows.sample.sample_reconstruction`);
 4. for both posteriors, the PIT value of every vertex (the posterior mass of
    the ball about the mean through the true vertex,
    :mod:`~probscap.core.inference.samples`) gives the coverage at every
@@ -50,7 +50,7 @@ METHODS = ("analytic", "emcee")
 
 
 def _config(config):
-    from probscap.config import Config, load_config
+    from probscap.workflows.config import Config, load_config
 
     if isinstance(config, Config):
         return config
@@ -115,7 +115,7 @@ def run_case(cfg, model, index: int, *, seed: int = 0, methods=METHODS, levels=L
     """Simulate case ``index``, reconstruct it, sample it, and score both posteriors against the truth (a JSON-able record)."""
     import warnings
 
-    from probscap.core.inference.reconstruction import sample_reconstruction
+    from probscap.core.inference.terms import sample_reconstruction
     from probscap.core.inference.samples import GaussianPosterior
     from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
 
@@ -157,8 +157,8 @@ def run_case(cfg, model, index: int, *, seed: int = 0, methods=METHODS, levels=L
 
 def _write_maps(folder, g, res, truth) -> None:
     """The uncertainty and error maps of both posteriors, on one colour scale so they compare."""
-    from probscap.core.inference.maps import write_uncertainty_maps
-    from probscap.core.inference.reconstruction import write_sampling
+    from probscap.workflows.reports.maps import write_uncertainty_maps
+    from probscap.workflows.sample import write_sampling
 
     tops = [float(p.vertex_std().max()) for p in (g, None if res is None else res.samples) if p is not None]
     if g is not None:
@@ -340,7 +340,7 @@ def reliability_plot(summary: dict, path) -> Path:
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from probscap.viz import save_figure
+    from probscap.workflows.reports.pictures import save_figure
 
     fig, ax = plt.subplots(figsize=(5.2, 5.0))
     ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")

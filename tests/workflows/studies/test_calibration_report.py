@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from probscap._util.atomic import write_json
-from probscap.core.geometry import CalibrationFrame, View, calibration_report, reconstruction_errors
-from probscap.core.geometry.report import default_scene, default_views
+from probscap.core.geometry import CalibrationFrame, View
+from probscap.workflows.studies.calibration_report import calibration_report, reconstruction_errors
+from probscap.workflows.studies.calibration_report import default_scene, default_views
 from probscap.errors import DegenerateGeometryError, InputError
 
 

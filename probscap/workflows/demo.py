@@ -51,8 +51,8 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
     import warnings
 
     from probscap import __version__
-    from probscap._reconstruction_files import write_reconstruction
-    from probscap.config import Config, load_config
+    from probscap.workflows.reports.reconstruction import write_reconstruction
+    from probscap.workflows.config import Config, load_config
     from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
     from probscap.core.scene import Scene
     from probscap.plugins.models import load_model

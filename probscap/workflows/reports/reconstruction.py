@@ -49,7 +49,7 @@ def write_reconstruction(rec, out, *, images: dict | None = None, truth=None, ex
     """
     from probscap._util.atomic import write_json, write_text
     from probscap.core.mesh import write_mesh
-    from probscap.viz import colorize, save_vertex_map
+    from probscap.workflows.reports.pictures import colorize, save_vertex_map
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -95,7 +95,7 @@ def write_reconstruction(rec, out, *, images: dict | None = None, truth=None, ex
 
 def _overlays(rec, images: dict, out: Path) -> dict:
     from probscap.core.geometry.silhouette import silhouette_contours
-    from probscap.viz import save_contour_overlay
+    from probscap.workflows.reports.pictures import save_contour_overlay
 
     files = {}
     obs = rec.observations

@@ -3,7 +3,7 @@
 For each scene (``binary`` silhouettes as in the dissertation, and
 ``cluttered`` radiograph-like images with the myo-sim anatomy, soft tissue
 and quantum noise, see :data:`SCENES`) a data set of ``n`` scapulae sampled from the model is made with
-:func:`probscap.core.scene.dataset.simulate` (resumable, seeded per
+:func:`probscap.workflows.simulate.simulate` (resumable, seeded per
 sample), and every case is reconstructed with every configuration:
 
 ====================  ==========================================================
@@ -173,7 +173,7 @@ def _config_mapping(setup: EvaluationSetup, scene: str, conf: Configuration) -> 
 def _run_case(setup: EvaluationSetup, scene: str, conf: Configuration, sample, truth) -> dict:
     import warnings
 
-    from probscap.config import load_config
+    from probscap.workflows.config import load_config
     from probscap.core.mesh import surface_metrics
     from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
 
@@ -242,8 +242,9 @@ def evaluate(config, out, n: int, *, scenes=("binary", "cluttered"), configurati
         ``unet`` for ``cluttered`` when installed, else the config's).
     """
     from probscap._util.atomic import write_json, write_text
-    from probscap.config import Config, load_config
-    from probscap.core.scene.dataset import open_dataset, simulate
+    from probscap.workflows.config import Config, load_config
+    from probscap.core.dataset import open_dataset
+    from probscap.workflows.simulate import simulate
     from probscap.plugins import registry
     from probscap.plugins.models import load_model
 

@@ -1,22 +1,5 @@
-"""Simulated data sets: ``probscap simulate`` writes them, :func:`open_dataset` reads them.
-
-Layout of a data set folder ``OUT``::
-
-    OUT/manifest.json          config, versions, seeds, per-sample status and quality check
-    OUT/scene.toml             the config used (effective, defaults filled in)
-    OUT/calibration.json       the common box, its 8 corners (calibration frame) and their
-                               exact projections in every view
-    OUT/samples/000000/
-        mesh.ply               the sampled mesh (mm, LPS)
-        landmarks.json         3D landmarks (Scalismo JSON)
-        coefficients.npy       shape coefficients (float64, (rank,))
-        views.json             the views ({"views": [...]})
-        NAME.png               16-bit image of view NAME (0..65535 <- 0..png_max)
-        NAME.npy               the float32 image (-ln I/I0, or the 0/1 silhouette)
-        NAME_mask.png          8-bit 0/255 silhouette of the target object alone (exact)
-        NAME_landmarks.json    2D landmarks, (u, v) pixels (Scalismo JSON with 2 coordinates)
-        volume.nii.gz          the HU volume on the common grid (only with [simulate] write_volume)
-        sample.json            written last: status, seeds, attempts, quality, PNG scale
+"""Simulated data sets: ``probscap simulate`` writes them (layout in :mod:`probscap.core.dataset`, whose
+:func:`~probscap.core.dataset.open_dataset` reads them).
 
 Every file is written atomically (temporary file, then rename), and a
 sample counts as finished only when its ``sample.json`` exists and every
@@ -55,23 +38,17 @@ from pathlib import Path
 import numpy as np
 
 from probscap._util.atomic import atomic_path, write_json, write_text
+from probscap.core.dataset import is_finished as _is_finished
+from probscap.core.dataset import SAMPLE_DIGITS, sample_dir
 from probscap.errors import ConfigError, InputError
 
 __all__ = [
     "simulate",
     "make_sample",
     "sample_seeds",
-    "open_dataset",
-    "Dataset",
-    "Sample",
     "SimulationSummary",
     "smooth_faulty_region",
-    "SAMPLE_DIGITS",
 ]
-
-#: Sample folders are named by their index with this many digits.
-SAMPLE_DIGITS = 6
-
 
 # ---------------------------------------------------------------- seeds and context
 def sample_seeds(seed: int, index: int) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
@@ -113,7 +90,7 @@ def _context(mapping: dict, base_dir: str | None) -> _Context:
     ctx = _CONTEXTS.get(key)
     if ctx is not None:
         return ctx
-    from probscap.config import load_config
+    from probscap.workflows.config import load_config
     from probscap.core.scene.scene import Scene
     from probscap.plugins.models import load_model
 
@@ -211,11 +188,6 @@ def _draw_shape(ctx: _Context, rng: np.random.Generator):
 
 
 # ---------------------------------------------------------------- one sample
-def sample_dir(out, index: int) -> Path:
-    """Folder of sample ``index`` under data set ``out``."""
-    return Path(out) / "samples" / f"{int(index):0{SAMPLE_DIGITS}d}"
-
-
 def _write_npy(path: Path, array: np.ndarray) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
@@ -242,17 +214,6 @@ def _clean_partial(folder: Path) -> None:
         for p in folder.iterdir():
             if p.name.startswith(".") and ".tmp" in p.name:
                 p.unlink(missing_ok=True)
-
-
-def _is_finished(folder: Path) -> bool:
-    record = folder / "sample.json"
-    if not record.is_file():
-        return False
-    try:
-        data = json.loads(record.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
-        return False
-    return all((folder / f).is_file() for f in data.get("files", []))
 
 
 def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> dict:
@@ -375,7 +336,7 @@ def _canonical(mapping: dict) -> str:
 
 
 def _prepare(config, out: Path):
-    from probscap.config import Config, load_config, to_toml
+    from probscap.workflows.config import Config, load_config, to_toml
 
     cfg = config if isinstance(config, Config) else load_config(config)
     mapping = cfg.to_mapping()
@@ -625,108 +586,3 @@ def _execute_dask(jobs, scheduler):
     finally:
         if not hasattr(scheduler, "submit"):
             client.close()
-
-
-# ---------------------------------------------------------------- reading
-@dataclass(frozen=True)
-class Sample:
-    """One sample of a data set; files load on demand."""
-
-    folder: Path
-    index: int
-    record: dict
-
-    @property
-    def status(self) -> str:
-        return self.record.get("status", "")
-
-    @property
-    def view_names(self) -> list[str]:
-        return [f[: -len(".npy")] for f in self.record.get("files", []) if f.endswith(".npy") and f != "coefficients.npy"]
-
-    def image(self, view: str) -> np.ndarray:
-        """The float32 image (rows, cols) of ``view`` (``-ln I/I0`` or a 0/1 silhouette)."""
-        return np.load(self._file(f"{view}.npy"), allow_pickle=False)
-
-    def png(self, view: str) -> np.ndarray:
-        """The 16-bit PNG (rows, cols) uint16 of ``view``."""
-        import cv2
-
-        return cv2.imread(str(self._file(f"{view}.png")), cv2.IMREAD_UNCHANGED)
-
-    def mask(self, view: str) -> np.ndarray:
-        """The target object's silhouette (rows, cols) bool in ``view``."""
-        import cv2
-
-        return cv2.imread(str(self._file(f"{view}_mask.png")), cv2.IMREAD_UNCHANGED) > 127
-
-    def landmarks_2d(self, view: str) -> dict:
-        """Landmark id -> (u, v) (2,) pixels in ``view``."""
-        from probscap.core.landmarks.io import read_landmarks
-
-        return {lm.id: lm.point for lm in read_landmarks(self._file(f"{view}_landmarks.json"), dim=2)}
-
-    def landmarks_3d(self) -> dict:
-        """Landmark id -> (3,) mm."""
-        from probscap.core.landmarks.io import read_landmarks
-
-        return {lm.id: lm.point for lm in read_landmarks(self._file("landmarks.json"), dim=3)}
-
-    def views(self) -> dict:
-        """View name -> View."""
-        from probscap.core.geometry.view import load_views
-
-        return {v.name: v for v in load_views(self._file("views.json"))}
-
-    def mesh(self):
-        from probscap.core.mesh.mesh import read_mesh
-
-        return read_mesh(self._file("mesh.ply"))
-
-    def coefficients(self) -> np.ndarray:
-        return np.load(self._file("coefficients.npy"), allow_pickle=False)
-
-    def _file(self, name: str) -> Path:
-        p = self.folder / name
-        if not p.is_file():
-            raise InputError(f"{p}: missing in sample {self.index} (status {self.status!r}); it holds {self.record.get('files', [])}")
-        return p
-
-
-class Dataset:
-    """A data set folder written by :func:`simulate`."""
-
-    def __init__(self, path):
-        self.path = Path(path)
-        mp = self.path / "manifest.json"
-        if not mp.is_file():
-            raise InputError(f"{self.path}: no manifest.json; not a probscap data set (make one with probscap simulate)")
-        self.manifest = json.loads(mp.read_text(encoding="utf-8"))
-        found = []
-        samples = self.path / "samples"
-        if samples.is_dir():
-            for d in sorted(samples.iterdir()):
-                if d.is_dir() and d.name.isdigit() and _is_finished(d):
-                    found.append(Sample(d, int(d.name), json.loads((d / "sample.json").read_text(encoding="utf-8"))))
-        self.samples = [s for s in found if s.status != "failed"]
-
-    def __len__(self) -> int:
-        return len(self.samples)
-
-    def __getitem__(self, k: int) -> Sample:
-        return self.samples[k]
-
-    def __iter__(self):
-        return iter(self.samples)
-
-    @property
-    def view_names(self) -> list[str]:
-        return [v["name"] for v in self.manifest["config"]["scene"]["views"]]
-
-    def calibration(self) -> dict:
-        return json.loads((self.path / "calibration.json").read_text(encoding="utf-8"))
-
-
-def open_dataset(path) -> Dataset:
-    """Open a data set made by ``probscap simulate`` (finished, non-failed samples, in index order)."""
-    return Dataset(path)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from _scene_helpers import dataset_config
 
-from probscap.core.scene.dataset import make_sample, open_dataset, sample_dir, simulate, smooth_faulty_region
+from probscap.core.dataset import open_dataset, sample_dir
+from probscap.workflows.simulate import make_sample, simulate, smooth_faulty_region
 from probscap.errors import InputError
 
 
@@ -42,7 +43,7 @@ def test_a_small_data_set_reads_back(tmp_path):
 def test_a_sample_made_alone_is_byte_identical(tmp_path):
     cfg = dataset_config(tmp_path, effects=["noise", "blur"])
     simulate(cfg, tmp_path / "a", 3, workers=1, progress=False)
-    from probscap.config import load_config
+    from probscap.workflows.config import load_config
 
     mapping = load_config(cfg).to_mapping()
     make_sample(mapping, str(tmp_path), str(tmp_path / "b"), 2)

@@ -5,7 +5,7 @@ and a ground truth):
 
 - ``{prefix}_uncertainty.png``: the mean mesh from AP, LAT, oblique and
   posterior viewpoints coloured by the SD, with a colour bar in mm
-  (:func:`probscap.viz.save_vertex_map`, headless matplotlib);
+  (:func:`probscap.workflows.reports.pictures.save_vertex_map`, headless matplotlib);
 - ``{prefix}_uncertainty.ply``: the mean mesh with vertex colours (viridis,
   0 to the largest SD) and the scalar fields as vertex properties;
 - ``{prefix}_uncertainty.vtk``: legacy VTK with point-data fields
@@ -48,7 +48,7 @@ def write_uncertainty_maps(out, mesh, std, *, band=None, truth=None, prefix: str
         Top of the colour scale (the largest SD by default), to compare maps.
     """
     from probscap.core.mesh import Mesh, write_mesh
-    from probscap.viz import colorize, save_vertex_map
+    from probscap.workflows.reports.pictures import colorize, save_vertex_map
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

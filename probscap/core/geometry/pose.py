@@ -1,0 +1,246 @@
+"""Pose maths of the reconstruction: the initial model -> world transform and the joint pose-shape step.
+
+- :func:`initial_pose`: Kabsch (Umeyama with scale) of the model's landmarks
+  onto given or triangulated ones, else the translation (and scale) that puts
+  the centroid (and area) of the mean's projected silhouette on the detected
+  one in every view;
+- :func:`pose_step`: one Gauss-Newton step of the rigid (similarity) pose
+  jointly with the GP shape coefficients, the MAP pose increment;
+- :func:`check_pose_information`: whether observations can fix a rigid
+  motion at all (6 dof), with an error that says what to supply.
+
+Poses are 4x4 homogeneous matrices, model frame -> world, mm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from probscap.core.mesh import Mesh
+from probscap.core.observations import Observations
+from probscap.errors import DegenerateGeometryError, InputError
+
+__all__ = [
+    "initial_pose",
+    "landmark_points",
+    "silhouette_pose",
+    "kabsch_transform",
+    "rigid_jacobian",
+    "pose_step",
+    "observation_weights",
+    "check_pose_information",
+    "solve_spd",
+]
+
+
+def kabsch_transform(source, target, *, scale: bool) -> np.ndarray:
+    """The 4x4 rigid (similarity) transform taking points ``source`` (K, 3) onto ``target`` (K, 3), mm."""
+    from probscap.core.shape.alignment import rigid_align, similarity_matrix
+
+    R, t, s = rigid_align(source, target, scale=scale)
+    return similarity_matrix(R, t, s)
+
+
+def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, method: str = "auto", scale: bool = False) -> tuple[np.ndarray, str]:
+    """The initial model -> world transform (4, 4) and how it was found.
+
+    ``landmarks``: Kabsch (Umeyama with ``scale``) of the model mean's
+    landmarks onto landmarks given in 3D or triangulated from two or more
+    views; needs 3 landmarks the model knows. ``silhouettes``: the
+    translation (with ``scale``, also the scale about the model's centroid)
+    that puts the centroid (area) of the mean's projected silhouette on the
+    detected one, least squares over the views. ``auto``: landmarks when
+    there are 3, else silhouettes. ``identity``: none.
+    """
+    if method == "identity":
+        return np.eye(4), "identity"
+    pts = landmark_points(model, views, landmarks2d, landmarks3d)
+    if method in ("auto", "landmarks") and len(pts) >= 3:
+        ids = list(pts)
+        src = model.mean[[model.landmark_ids[i] for i in ids]]
+        dst = np.stack([pts[i] for i in ids])
+        try:
+            return kabsch_transform(src, dst, scale=scale), f"landmarks ({', '.join(ids)})"
+        except DegenerateGeometryError as exc:
+            raise DegenerateGeometryError(
+                f"the landmarks {ids} cannot fix the pose ({exc}); supply at least 3 non-collinear landmarks seen in two views"
+            ) from exc
+    if method == "landmarks":
+        raise DegenerateGeometryError(
+            f"too few landmarks to fix the pose: {len(pts)} usable ({', '.join(pts) or 'none'}); supply at least 3 landmarks "
+            "the model knows, each seen in two views (or set [reconstruct] initial_pose = 'silhouettes')"
+        )
+    return silhouette_pose(model, views, contours, scale=scale), "silhouettes"
+
+
+def landmark_points(model, views, landmarks2d, landmarks3d) -> dict[str, np.ndarray]:
+    from probscap.core.geometry.triangulation import triangulate
+
+    known = model.landmark_ids
+    out = {k: v for k, v in (landmarks3d or {}).items() if k in known}
+    by_id: dict[str, list[str]] = {}
+    for vname, lms in (landmarks2d or {}).items():
+        for lid in lms:
+            if lid in known and lid not in out:
+                by_id.setdefault(lid, []).append(vname)
+    groups: dict[tuple, list[str]] = {}
+    for lid, vs in by_id.items():
+        if len(vs) >= 2:
+            groups.setdefault(tuple(vs), []).append(lid)
+    for vs, lids in groups.items():
+        uv = np.stack([np.stack([landmarks2d[v][i] for i in lids]) for v in vs])
+        tri = triangulate([views[v] for v in vs], uv)
+        out.update({i: p for i, p in zip(lids, tri.points)})
+    return out
+
+
+def silhouette_pose(model, views, contours, *, scale: bool) -> np.ndarray:
+    from probscap.core.geometry.silhouette import silhouette_mask
+    from probscap.core.geometry.triangulation import projection_jacobians
+
+    mesh = Mesh(np.asarray(model.mean), model.reference.faces)
+    c = mesh.vertices.mean(axis=0)
+    rows, rhs, ratios = [], [], []
+    for name, view in views.items():
+        det = contours.get(name)
+        if det is None or det.is_empty or not det.mask.any():
+            continue
+        mask, s = silhouette_mask(mesh, view, supersample=1)
+        if not mask.any():
+            raise InputError(f"the model's mean does not project into view {name!r} at the initial pose; check the view's calibration (isocentre, angle)")
+        m_c, m_a = mask_centroid(mask), float(mask.sum())
+        d_c, d_a = mask_centroid(det.mask), float(det.mask.sum())
+        _, J, _ = projection_jacobians([view], c[None])
+        rows.append(J[0, 0])
+        rhs.append(d_c - m_c)
+        ratios.append(d_a / m_a)
+    if len(rows) < 2:
+        raise InputError(
+            "the initial pose needs the silhouette in two views or 3 landmarks; found a contour in "
+            f"{len(rows)} view(s): supply landmarks, or check the contour detection"
+        )
+    A, b = np.vstack(rows), np.concatenate(rhs)
+    t = np.linalg.lstsq(A, b, rcond=None)[0]
+    T = np.eye(4)
+    if scale:
+        k = float(np.sqrt(np.exp(np.mean(np.log(ratios)))))
+        T[:3, :3] *= k
+        T[:3, 3] = c - k * c
+    T[:3, 3] += t
+    return T
+
+
+def mask_centroid(mask: np.ndarray) -> np.ndarray:
+    v, u = np.nonzero(mask)
+    return np.array([u.mean(), v.mean()])
+
+
+def rigid_jacobian(x: np.ndarray, c: np.ndarray, *, scale: bool = False) -> np.ndarray:
+    """Derivative (K, 3, 6 or 7) of points ``x`` (K, 3) by (translation mm, rotation rad about ``c``[, log-scale])."""
+    xc = x - c
+    J = np.zeros((len(x), 3, 7 if scale else 6))
+    J[:, :, :3] = np.eye(3)
+    # d/dω of ω x (x - c) = -[x - c]_x
+    J[:, 0, 4], J[:, 0, 5] = xc[:, 2], -xc[:, 1]
+    J[:, 1, 3], J[:, 1, 5] = -xc[:, 2], xc[:, 0]
+    J[:, 2, 3], J[:, 2, 4] = xc[:, 1], -xc[:, 0]
+    if scale:
+        J[:, :, 6] = xc
+    return J
+
+
+def observation_weights(obs: Observations) -> np.ndarray:
+    """Inverse variances (K, 3) along the noise axes: 0 where unobserved, exact directions as 1e-6 mm²."""
+    with np.errstate(divide="ignore"):
+        return np.where(np.isinf(obs.variances), 0.0, 1.0 / np.maximum(obs.variances, 1e-6))
+
+
+def check_pose_information(obs: Observations, where: str) -> None:
+    """Raise :class:`DegenerateGeometryError` when the observations cannot fix a rigid motion (6 dof)."""
+    J = rigid_jacobian(obs.targets, obs.targets.mean(axis=0))
+    Jq = np.einsum("kai,kab->kib", obs.axes, J)
+    Fisher = np.einsum("kia,ki,kib->ab", Jq, observation_weights(obs), Jq)
+    ev = np.linalg.eigvalsh(Fisher)
+    if not ev[0] > 1e-10 * max(ev[-1], 1e-300):
+        raise DegenerateGeometryError(
+            f"{where}: too few correspondences to fix the pose ({len(obs)} observation(s): {obs.count()}): "
+            "they leave a rotation or translation undetermined; supply at least 3 non-collinear landmarks in two views, "
+            "or use the epipolar correspondence on both views' contours"
+        )
+
+
+def pose_step(prior, current_mean, obs: Observations, *, scale: bool = False) -> tuple[np.ndarray, float]:
+    """One Gauss-Newton step of the pose, jointly with the shape: the world transform (4, 4) to apply and its size (mm).
+
+    The observations are modelled as ``y_k = mean_k + W_k α + J_k δ + noise``
+    with the prior's rows ``W_k`` (``α ~ N(0, I)``) and ``J_k`` the
+    derivative of vertex ``k``'s current position by a small rigid motion
+    ``δ = (translation mm, rotation rad)`` about the current centroid (and a
+    log-scale with ``scale``), under a flat prior on ``δ``. Solving the
+    joint linear problem gives the MAP pose increment with the shape
+    accounted for: the part of what the observations ask that a rigid
+    motion explains better than a deformation. (Shape models built without
+    rigid modes cannot absorb any of it, so this is how they move.)
+
+    Parameters
+    ----------
+    prior : LowRankGP
+        The prior at the current pose (world frame).
+    current_mean : ndarray of shape (N, 3), mm
+        The current posterior mean (where the rigid Jacobian is taken).
+    obs : Observations
+
+    Returns
+    -------
+    T : ndarray of shape (4, 4)
+        The increment, to compose on the left of the current pose.
+    step : float, mm
+        RMS displacement of the current mean by ``T``.
+    """
+    from scipy.linalg import expm
+
+    ids = obs.point_ids
+    r = prior.rank
+    c = current_mean.mean(axis=0)
+    J = rigid_jacobian(current_mean[ids], c, scale=scale)
+    npose = J.shape[2]
+    W = prior.scaled_basis.reshape(prior.n_vertices, 3, r)[ids]
+    G = np.concatenate([J, W], axis=2)  # (K, 3, npose + r)
+    z = obs.targets - np.asarray(prior.mean)[ids]
+    w = observation_weights(obs)
+    n = G.shape[2]
+    Gq = (np.swapaxes(obs.axes, 1, 2) @ G).reshape(-1, n)  # rows along the noise axes: (3K, npose + r)
+    zq = (np.swapaxes(obs.axes, 1, 2) @ z[:, :, None]).reshape(-1)
+    wq = w.reshape(-1)
+    A = (Gq * wq[:, None]).T @ Gq
+    b = Gq.T @ (wq * zq)
+    A[npose:, npose:] += np.eye(r)
+    A[:npose, :npose] += 1e-9 * max(float(np.trace(A[:npose, :npose])), 1e-300) * np.eye(npose)
+    theta = solve_spd(A, b)
+    d = theta[:npose]
+    if not np.all(np.isfinite(d)):
+        return np.eye(4), 0.0
+    Wx = np.array([[0.0, -d[5], d[4]], [d[5], 0.0, -d[3]], [-d[4], d[3], 0.0]])
+    R = expm(Wx)
+    s = float(np.exp(d[6])) if scale else 1.0
+    T = np.eye(4)
+    T[:3, :3] = s * R
+    T[:3, 3] = c + d[:3] - s * R @ c
+    moved = current_mean @ T[:3, :3].T + T[:3, 3] - current_mean
+    return T, float(np.sqrt(np.mean(np.sum(moved**2, axis=1))))
+
+
+def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve ``A x = b`` for symmetric positive (semi-)definite A: Cholesky, a jitter ladder, then eigenvalues."""
+    from scipy.linalg import cho_factor, cho_solve, eigh
+
+    A = 0.5 * (A + A.T)
+    scale = max(float(np.trace(A)) / len(A), 1e-300)
+    for jitter in (0.0, 1e-12, 1e-10, 1e-8, 1e-6):
+        try:
+            return cho_solve(cho_factor(A + jitter * scale * np.eye(len(A)), check_finite=False), b, check_finite=False)
+        except np.linalg.LinAlgError:
+            continue
+    vals, vecs = eigh(A)
+    keep = vals > 1e-12 * vals.max()
+    return vecs[:, keep] @ ((vecs[:, keep].T @ b) / vals[keep])

@@ -1,0 +1,1 @@
+"""Result folders, uncertainty maps and pictures."""

@@ -1,0 +1,1 @@
+"""Studies: evaluation tables, uncertainty calibration, landmark reliability, calibration reports."""
