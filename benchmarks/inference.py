@@ -55,7 +55,8 @@ def main(argv=None) -> int:
     from probscap.core.inference.terms import sample_reconstruction
     from probscap.core.inference.samples import GaussianPosterior, PosteriorSamples
     from probscap.core.inference.sampler import run_ensemble
-    from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
+    from probscap.errors import UnreliableReconstructionWarning
+    from probscap.workflows.reconstruct import reconstruct
     from probscap.plugins.models import load_model
 
     cfg = load_config({"scene": dict(DEFAULT_SCENE)})

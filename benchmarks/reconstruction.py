@@ -25,6 +25,8 @@ import warnings
 
 import numpy as np
 
+from probscap.plugins import registry
+
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -38,7 +40,8 @@ def main(argv=None) -> int:
     from probscap.workflows.studies.evaluation import CONFIGURATIONS, _with_landmarks, contour_points
     from probscap.workflows.config import load_config
     from probscap.core.mesh import surface_metrics
-    from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
+    from probscap.errors import UnreliableReconstructionWarning
+    from probscap.workflows.reconstruct import reconstruct
     from probscap.core.scene import Scene
     from probscap.plugins.models import load_model
 
@@ -57,7 +60,7 @@ def main(argv=None) -> int:
     for _ in range(n):
         truth = model.sample(rng)
         lm = {k: truth.vertices[v] for k, v in model.landmark_ids.items()}
-        rv = scene.with_mesh("scapula", truth).render("mesh", landmarks=lm)
+        rv = scene.with_mesh("scapula", truth).render(registry.select("renderers", "mesh"), landmarks=lm)
         cases.append((truth, {k: r.image for k, r in rv.items()}, {k: r.view for k, r in rv.items()}, {k: r.landmarks for k, r in rv.items()}, lm))
     rows = []
     for conf in confs:

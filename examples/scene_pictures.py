@@ -37,7 +37,7 @@ def main() -> int:
     tiles = []
     for name, effects in CASES.items():
         cfg = load_config({"scene": {"effects": effects, "views": views, "noise": {"photons_per_pixel": 3e5}}})
-        out = Scene.from_settings(cfg.scene, model=model).render("mesh", rng=0, landmarks=landmarks)
+        out = Scene.from_settings(cfg.scene, model=model).render(registry.select("renderers", "mesh"), rng=0, landmarks=landmarks)
         row = []
         for rv in out.values():
             img = rv.image

@@ -20,7 +20,7 @@ _LAZY = {
     "open_dataset": "probscap.core.dataset:open_dataset",
     "load_model": "probscap.plugins.models:load_model",
     "LowRankGP": "probscap.core.shape:LowRankGP",
-    "reconstruct": "probscap.core.pipeline:reconstruct",
+    "reconstruct": "probscap.workflows.reconstruct:reconstruct",
     "Reconstruction": "probscap.core.pipeline:Reconstruction",
 }
 

@@ -86,7 +86,8 @@ def run(args) -> int:
     from probscap.workflows.reports.reconstruction import write_reconstruction
     from probscap.workflows.config import load_config
     from probscap.core.geometry.view import load_views
-    from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
+    from probscap.errors import UnreliableReconstructionWarning
+    from probscap.workflows.reconstruct import reconstruct
     from probscap.errors import InputError
 
     cfg = load_config(args.config)

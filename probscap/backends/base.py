@@ -1,9 +1,10 @@
 """The renderer contract: line integrals through a volume or through closed meshes, per view.
 
 A renderer is a :class:`~probscap.plugins.base.Plugin` registered in the
-``probscap.renderers`` entry-point group. It says what it can integrate in
+``probscap.renderers`` entry-point group, with the hooks a scene calls
+(:mod:`probscap.core.scene.renderer`). It says what it can integrate in
 ``accepts`` (``"volume"``, ``"mesh"`` or both) and implements
-:meth:`Renderer.render`, which returns for every detector pixel the line
+``_render_volume`` and/or ``_render_meshes``; :meth:`Renderer.render` returns for every detector pixel the line
 integral along the ray through that pixel centre (the rays of
 :meth:`probscap.core.geometry.View.rays`, from the source towards the
 detector for perspective views):
@@ -92,16 +93,31 @@ class Renderer(Plugin):
         if isinstance(subject, Volume):
             if "volume" not in self.accepts:
                 raise InputError(
-                    f"renderer {self.name!r} integrates closed meshes only, not voxel volumes; use the `numpy` or `opencl` renderer for volumes"
+                    f"renderer {self.name!r} integrates closed meshes only, not voxel volumes; use a renderer whose `accepts` "
+                    "lists 'volume' for volumes (`probscap plugins` lists them)"
                 )
             return self._render_volume(subject, view)
         meshes = as_weighted_meshes(subject)
         if "mesh" not in self.accepts:
             raise InputError(
                 f"renderer {self.name!r} integrates voxel volumes only; voxelize the meshes first "
-                "(probscap.core.scene.voxelize.voxelize_meshes) or use the `mesh` renderer"
+                "(probscap.core.scene.voxelize.voxelize_meshes) or use a renderer whose `accepts` lists 'mesh'"
             )
         return self._render_meshes(meshes, view)
+
+    def chords(self, meshes, view: View) -> np.ndarray:
+        """Chord length (M, rows, cols), mm, of every pixel ray through each of ``meshes`` separately (weights ignored).
+
+        The scene uses it for per-material paths and silhouettes; this default
+        renders each mesh alone with weight 1, and renderers that can share
+        work between meshes (``mesh``) override it.
+        """
+        meshes = as_weighted_meshes(meshes)
+        if "mesh" not in self.accepts:
+            raise InputError(f"renderer {self.name!r} integrates voxel volumes only, so it has no chords through meshes")
+        if not isinstance(view, View):
+            raise InputError(f"parameter `view` must be a probscap View, got {type(view).__name__}")
+        return np.stack([self._render_meshes([WeightedMesh(m.mesh, 1.0, m.name)], view) for m in meshes])
 
     def render_views(self, subject, views: Sequence[View]) -> list[np.ndarray]:
         """:meth:`render` for several views of the same subject (renderers may reuse work between them)."""

@@ -74,7 +74,7 @@ def _check_closed(meshes: list[WeightedMesh]) -> None:
         raise InputError(
             f"the `mesh` renderer needs closed meshes, but {label!r} is not closed "
             f"({boundary} boundary edge(s), {nonmanifold} edge(s) shared by more than two faces, or edges not used once each way); "
-            "use the `numpy` or `opencl` renderer, which voxelize it, or repair it first "
+            "use a voxel renderer (one whose `accepts` lists 'volume': the scene voxelizes the mesh for it), or repair it first "
             "(probscap.core.scene.anatomy.close_holes)"
         )
 

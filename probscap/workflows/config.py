@@ -24,9 +24,10 @@ from __future__ import annotations
 import dataclasses
 import os
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from probscap.params import _MISSING, build, describe, option, to_mapping, type_name
 from probscap.core.scene.settings import SceneSettings, SimulateSettings
@@ -34,7 +35,24 @@ from probscap.core.pipeline_settings import ReconstructSettings
 from probscap.core.inference.settings import InferenceSettings
 from probscap.errors import ConfigError, PluginNotFoundError
 
-__all__ = ["Config", "PluginChoice", "ModelSection", "SECTIONS", "load_config", "schema_rows", "schema_markdown", "to_toml"]
+if TYPE_CHECKING:
+    from probscap.core.scene import Scene
+    from probscap.core.shape import LowRankGP
+
+__all__ = [
+    "Config",
+    "PluginChoice",
+    "ModelSection",
+    "SECTIONS",
+    "load_config",
+    "as_config",
+    "model_from_config",
+    "scene_from_config",
+    "scene_renderers",
+    "schema_rows",
+    "schema_markdown",
+    "to_toml",
+]
 
 
 @dataclass(frozen=True)
@@ -297,3 +315,50 @@ def to_toml(mapping: dict) -> str:
     out: list[str] = []
     emit("", mapping, out)
     return "\n".join(out).rstrip() + "\n"
+
+
+def as_config(config: Config | str | os.PathLike | Mapping | None) -> Config:
+    """``config`` as a :class:`Config`: a Config as it is, a TOML path or a mapping read and validated, None the defaults."""
+    if isinstance(config, Config):
+        return config
+    if config is not None and not isinstance(config, (str, os.PathLike, Mapping)):
+        raise ConfigError(f"a config must be a Config, a TOML file path, a mapping of tables or None, got {type(config).__name__}")
+    return load_config(dict(config) if isinstance(config, Mapping) else config)
+
+
+def model_from_config(config: Config | str | os.PathLike | Mapping | None) -> LowRankGP:
+    """The shape model the ``[model]`` table names (a registered model or a statismo file), at its ``rank``."""
+    from probscap.plugins.models import load_model
+
+    cfg = as_config(config)
+    return load_model(cfg.model.name, rank=cfg.model.rank)
+
+
+def scene_from_config(config: Config | str | os.PathLike | Mapping | None, *, model: LowRankGP | None = None, **kwargs) -> Scene:
+    """The :class:`~probscap.core.scene.Scene` of the ``[scene]`` table.
+
+    The ``[model]`` is loaded when an object is an instance of it and no
+    ``model`` is given; relative paths are read from the config file's folder.
+    ``kwargs`` go to :meth:`Scene.from_settings` (``memory_limit_bytes``, ...).
+    """
+    from probscap.core.scene import Scene
+
+    cfg = as_config(config)
+    if model is None and any(s.source == "model" for s in cfg.scene.objects):
+        model = model_from_config(cfg)
+    base = Path(cfg.source).parent if cfg.source else None
+    return Scene.from_settings(cfg.scene, model=model, base_dir=base, **kwargs)
+
+
+def scene_renderers(config: Config | str | os.PathLike | Mapping | None):
+    """The ``[renderer]`` plugin and the renderer of the scene's silhouettes: ``(renderer, mask_renderer)``.
+
+    A renderer that integrates volumes only cannot make the exact mask of a
+    mesh object (its chords > 0), so the ``mesh`` renderer makes them; for
+    any other ``mask_renderer`` is None (the renderer makes them itself).
+    """
+    from probscap.plugins import registry
+
+    renderer = as_config(config).renderer.create()
+    mask = None if "mesh" in renderer.accepts else registry.select("renderers", "mesh")
+    return renderer, mask

@@ -52,8 +52,9 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
 
     from probscap import __version__
     from probscap.workflows.reports.reconstruction import write_reconstruction
-    from probscap.workflows.config import Config, load_config
-    from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
+    from probscap.workflows.config import Config, load_config, scene_renderers
+    from probscap.errors import UnreliableReconstructionWarning
+    from probscap.workflows.reconstruct import reconstruct
     from probscap.core.scene import Scene
     from probscap.plugins.models import load_model
 
@@ -70,7 +71,8 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
     scene = Scene.from_settings(cfg.scene, model=gp).with_mesh(_target(cfg), truth)
     lm3d = {k: truth.vertices[v] for k, v in gp.landmark_ids.items()}
     _say(progress, f"rendering {', '.join(v.name for v in scene.views)} ({', '.join(scene.effects) or 'no effects'}) with the {cfg.renderer.method!r} renderer")
-    rendered = scene.render(cfg.renderer.create(), rng=rng, landmarks=lm3d)
+    renderer, mask_renderer = scene_renderers(cfg)
+    rendered = scene.render(renderer, rng=rng, landmarks=lm3d, mask_renderer=mask_renderer)
     images = {name: rv.image for name, rv in rendered.items()}
     views = {name: rv.view for name, rv in rendered.items()}
     t_render = time.perf_counter()

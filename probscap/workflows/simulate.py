@@ -65,6 +65,7 @@ class _Context:
     model: object
     scene: object
     renderer: object
+    mask_renderer: object
     target: str
 
 
@@ -90,7 +91,7 @@ def _context(mapping: dict, base_dir: str | None) -> _Context:
     ctx = _CONTEXTS.get(key)
     if ctx is not None:
         return ctx
-    from probscap.workflows.config import load_config
+    from probscap.workflows.config import load_config, scene_renderers
     from probscap.core.scene.scene import Scene
     from probscap.plugins.models import load_model
 
@@ -105,8 +106,8 @@ def _context(mapping: dict, base_dir: str | None) -> _Context:
     if model is None:
         model = load_model(cfg.model.name, rank=cfg.model.rank)
     scene = Scene.from_settings(cfg.scene, model=model, base_dir=base_dir)
-    renderer = cfg.renderer.create()
-    ctx = _Context(cfg, model, scene, renderer, specs[0].name)
+    renderer, mask_renderer = scene_renderers(cfg)
+    ctx = _Context(cfg, model, scene, renderer, mask_renderer, specs[0].name)
     _CONTEXTS.clear()  # one data set per process at a time
     _CONTEXTS[key] = ctx
     return ctx
@@ -249,7 +250,7 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
     ids = ctx.model.landmark_ids
     lm3d = {k: mesh.vertices[int(v)] for k, v in ids.items()}
     scene = ctx.scene.with_mesh(ctx.target, mesh)
-    rendered = scene.render(ctx.renderer, rng=np.random.default_rng(noise_ss), landmarks=lm3d)
+    rendered = scene.render(ctx.renderer, rng=np.random.default_rng(noise_ss), landmarks=lm3d, mask_renderer=ctx.mask_renderer)
     files = ["mesh.ply", "landmarks.json", "coefficients.npy", "views.json"]
     write_mesh(mesh, folder / "mesh.ply")
     write_landmarks(folder / "landmarks.json", [Landmark(k, p) for k, p in lm3d.items()])

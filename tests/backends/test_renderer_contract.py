@@ -119,7 +119,7 @@ def test_renderers_agree_on_the_same_scene():
         spacing=0.5,
         supersample=2,
     )
-    images = {n: scene.render(n) for n in RENDERERS}
+    images = {n: scene.render(registry.select("renderers", n)) for n in RENDERERS}
     for i, a in enumerate(RENDERERS):
         for b in RENDERERS[i + 1 :]:
             for view in ("tilted", "persp"):

@@ -11,7 +11,10 @@ from probscap._util.atomic import json_safe
 from probscap.workflows.config import load_config
 from probscap.core.mesh import surface_metrics
 from probscap.core.observations import Observations
-from probscap.core.pipeline import Reconstruction, UnreliableReconstructionWarning, initial_pose, pose_step, reconstruct
+from probscap.core.geometry.pose import initial_pose, pose_step
+from probscap.core.pipeline import Reconstruction
+from probscap.errors import UnreliableReconstructionWarning
+from probscap.workflows.reconstruct import reconstruct
 from probscap.errors import DegenerateGeometryError, InputError
 from probscap.plugins import registry
 
@@ -149,7 +152,7 @@ def test_no_contour_in_a_view_is_an_error_naming_it():
     model, _, vs, images, _, _ = rc.case()
     dot = np.zeros(rc.SHAPE)
     dot[60, 60] = 1.0
-    with pytest.raises(InputError, match=r"no scapula contour was found in view 'LAT'"):
+    with pytest.raises(InputError, match=r"no contour of the bone was found in view 'LAT'"):
         reconstruct({"AP": images["AP"], "LAT": dot}, vs, cfg(), model=model)
 
 
@@ -204,3 +207,22 @@ def test_a_round_that_loses_its_correspondences_keeps_the_last_result_flagged(mo
     with pytest.warns(UnreliableReconstructionWarning, match="round 3 found no usable correspondences"):
         rec = reconstruct(images, vs, cfg(reconstruct={"tolerance_mm": 1e-6, "measure_memory": False}), model=model)
     assert rec.diagnostics["iterations"] == 2 and not rec.reliable
+
+
+def test_fit_takes_objects_and_gives_what_reconstruct_gives_from_their_names():
+    """Core's fit runs on plugin instances; the workflow only turns the config's names into them."""
+    from probscap.core.pipeline import fit
+
+    model, truth, vs, images, _, _ = rc.case(2)
+    config = cfg()
+    by_name = reconstruct(images, vs, config, model=model)
+    detector, correspondence = config.contours.create(), config.correspondence.create()
+    direct = fit(images, vs, model, detector, correspondence, config.reconstruct)
+    assert np.array_equal(direct.posterior.mean, by_name.posterior.mean)
+    assert np.array_equal(direct.vertex_std, by_name.vertex_std)
+    assert direct.diagnostics["contour_method"] == "canny" and direct.diagnostics["correspondence_method"] == "epipolar"
+    assert direct.config is None and by_name.config == config.to_mapping()
+    with pytest.raises(InputError, match="needs contours: give a contour detector"):
+        fit(images, vs, model, None, correspondence, config.reconstruct)
+    with pytest.raises(InputError, match="must be a ReconstructSettings"):
+        fit(images, vs, model, detector, correspondence, {"max_iterations": 3})

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Topology", "topology", "rim_vertices", "silhouette_mask", "outer_rim", "silhouette_contours"]
+__all__ = ["Topology", "topology", "rim_vertices", "silhouette_mask", "projected_mask", "outer_rim", "silhouette_contours"]
 
 
 class Topology:
@@ -134,3 +134,42 @@ def _downsample(mask: np.ndarray, s: int) -> np.ndarray:
         return mask
     r, c = mask.shape[0] // s, mask.shape[1] // s
     return mask[: r * s, : c * s].reshape(r, s, c, s).mean(axis=(1, 3)) >= 0.5
+
+
+def projected_mask(mesh, view, *, chunk: int = 4_000_000) -> np.ndarray:
+    """Pixels (rows, cols) bool whose centre lies inside the projection of closed ``mesh``: exactly the rays that hit it.
+
+    Every pixel centre in the bounding box of a projected front face is
+    tested against the face's three edge functions (ties on an edge count
+    as inside), in chunks of at most ``chunk`` (face, pixel) pairs.
+    """
+    rows, cols = view.image_shape
+    mask = np.zeros((rows, cols), dtype=bool)
+    tri = mesh.faces[_facing(mesh, view)]
+    if len(tri) == 0:
+        return mask
+    uv = view.project(mesh.vertices)[tri]  # (F, 3, 2)
+    lo = np.maximum(np.ceil(uv.min(axis=1)), 0).astype(np.int64)
+    hi = np.minimum(np.floor(uv.max(axis=1)), [cols - 1, rows - 1]).astype(np.int64)
+    w, h = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
+    keep = (w > 0) & (h > 0)
+    uv, lo, w, h = uv[keep], lo[keep], w[keep], h[keep]
+    area = (uv[:, 1, 0] - uv[:, 0, 0]) * (uv[:, 2, 1] - uv[:, 0, 1]) - (uv[:, 1, 1] - uv[:, 0, 1]) * (uv[:, 2, 0] - uv[:, 0, 0])
+    sign = np.where(area < 0, -1.0, 1.0)
+    counts = w * h
+    start = 0
+    while start < len(counts):
+        stop = start + max(1, int(np.searchsorted(np.cumsum(counts[start:]), chunk)))
+        n = counts[start:stop]
+        face = np.repeat(np.arange(start, stop), n)
+        k = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+        pu = lo[face, 0] + k % w[face]
+        pv = lo[face, 1] + k // w[face]
+        inside = np.ones(len(face), dtype=bool)
+        for i in range(3):
+            a, b = uv[face, i], uv[face, (i + 1) % 3]
+            e = (b[:, 0] - a[:, 0]) * (pv - a[:, 1]) - (b[:, 1] - a[:, 1]) * (pu - a[:, 0])
+            inside &= sign[face] * e >= 0
+        mask[pv[inside], pu[inside]] = True
+        start = stop
+    return mask

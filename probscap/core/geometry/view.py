@@ -436,3 +436,25 @@ def as_view(value, name: str = "view") -> View:
 
 
 __all__ += ["save_views", "load_views", "as_view"]
+
+
+def check_views(views) -> dict[str, View]:
+    """Views as a name -> View dict (from a dict or a sequence), validated: View objects with distinct names."""
+    from collections.abc import Mapping
+
+    if isinstance(views, Mapping):
+        items = dict(views)
+    else:
+        try:
+            seq = list(views)
+            items = {v.name: v for v in seq}
+        except (TypeError, AttributeError) as exc:
+            raise InputError("parameter `views` must be a dict of view name -> View or a list of View objects") from exc
+        if len(items) != len(seq):
+            names = [v.name for v in seq]
+            twice = sorted({n for n in names if names.count(n) > 1})
+            raise InputError(f"the views must have distinct names; {', '.join(map(repr, twice))} is used twice")
+    for name, v in items.items():
+        if not isinstance(v, View):
+            raise InputError(f"view {name!r} must be a probscap View (with its calibration P), got {type(v).__name__}")
+    return items

@@ -11,6 +11,7 @@ posterior mean as coefficients of the prior at that pose) and samples
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -28,13 +29,15 @@ __all__ = ["build_terms", "silhouette_error", "sample_reconstruction", "inferenc
 
 
 def inference_settings(config=None) -> InferenceSettings:
-    """The ``[inference]`` settings from a Config, an InferenceSettings, a mapping of its keys, or None (defaults)."""
+    """The ``[inference]`` settings from an InferenceSettings, a mapping of its keys, a mapping of config tables
+    (its ``inference`` table, as :attr:`Reconstruction.config` holds them), a Config, or None (defaults)."""
     if config is None:
         return InferenceSettings()
     if isinstance(config, InferenceSettings):
         return config
-    if isinstance(config, dict):
-        return build(InferenceSettings, config, where="inference")
+    if isinstance(config, Mapping):
+        table = config["inference"] if "inference" in config else config
+        return build(InferenceSettings, dict(table or {}), where="inference")
     tables = getattr(config, "tables", None)
     if tables is not None and "inference" in tables:
         return tables["inference"]

@@ -7,7 +7,8 @@ else is computed: a scene of homogeneous meshes rendered by the ``mesh``
 renderer never voxelizes, no random number is drawn unless ``noise`` is
 listed, and only the views asked for are rendered.
 
-Rendering a view:
+Rendering a view (``scene.render(renderer)``, any object with the hooks of
+:class:`~probscap.core.scene.renderer.Renderer`):
 
 1. line integrals of density per basis material (water, cortical bone, ...)
    through every object, from the renderer: chord lengths of meshes
@@ -21,7 +22,9 @@ Rendering a view:
 6. fiducial markers (if asked) as exact sphere line integrals on top.
 
 Each mesh object can have its silhouette (``mask``) made per view, exact at
-pixel centres (ray casting), whichever renderer makes the image.
+pixel centres: by ray casting with a renderer that accepts meshes (the
+image's own, or ``mask_renderer``), or by testing the pixel centres against
+the projected faces.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from probscap.core.scene import effects as fx
 from probscap.core.scene import voxelize as vox
 from probscap.core.scene.materials import Material, material as named_material
 from probscap.core.scene.projection import check_view_sees, fiducial_line_integrals, project_landmarks
+from probscap.core.scene.renderer import Renderer, check_renderer
 from probscap.core.scene.settings import EFFECTS, SceneSettings, _effects
 from probscap.core.scene.volume import Volume, check_volume_memory
 from probscap.errors import ConfigError, InputError
@@ -338,20 +342,6 @@ class Scene:
             memory_limit_bytes=memory_limit_bytes,
         )
 
-    @classmethod
-    def from_config(cls, config, *, model=None, **kwargs) -> "Scene":
-        """A scene from a :class:`~probscap.workflows.config.Config`, a TOML path or a mapping; loads the ``[model]`` when an object needs it."""
-        from probscap.workflows.config import Config, load_config
-
-        cfg = config if isinstance(config, Config) else load_config(config)
-        settings = cfg.scene
-        if model is None and any(s.source == "model" for s in settings.objects):
-            from probscap.plugins.models import load_model
-
-            model = load_model(cfg.model.name, rank=cfg.model.rank)
-        base = Path(cfg.source).parent if cfg.source else None
-        return cls.from_settings(settings, model=model, base_dir=base, **kwargs)
-
     def with_mesh(self, name: str, mesh: Mesh) -> "Scene":
         """The same scene with object ``name``'s mesh replaced (a new shape-model instance, say); nothing is recomputed."""
         idx = [k for k, o in enumerate(self.objects) if o.name == name]
@@ -379,20 +369,15 @@ class Scene:
         """The objects, then the anatomy structures (when ``anatomy`` is listed)."""
         return self.objects + self._anatomy
 
-    def _renderer(self, renderer):
-        from probscap.plugins import registry
-
-        return registry.select("renderers", renderer) if isinstance(renderer, (str, type)) else renderer
-
     def _mode(self, r) -> str:
         items = self.items
         meshes = [o for o in items if isinstance(o.geometry, Mesh)]
         volumes = [o for o in items if isinstance(o.geometry, Volume)]
-        accepts = getattr(r, "accepts", ())
+        accepts = check_renderer(r)
         if volumes and "volume" not in accepts:
             raise InputError(
                 f"object {volumes[0].name!r} is a voxel volume, which renderer {getattr(r, 'name', r)!r} cannot integrate; "
-                "use the `numpy` or `opencl` renderer"
+                "use a renderer whose `accepts` lists 'volume' (`probscap plugins` lists them)"
             )
         if meshes and "mesh" not in accepts and "volume" not in accepts:
             raise InputError(f"renderer {getattr(r, 'name', r)!r} accepts neither meshes nor volumes")
@@ -410,9 +395,9 @@ class Scene:
             box[1] = np.maximum(box[1], hi + self.spacing)
         return vox.grid_for_box(box, self.spacing)
 
-    def check(self, renderer="mesh") -> None:
+    def check(self, renderer: Renderer) -> None:
         """Fail now, before any work, when ``renderer`` cannot render this scene or its voxel grid would not fit in memory."""
-        r = self._renderer(renderer)
+        r = renderer
         if self._mode(r) == "voxel":
             _, shape, _ = self.voxel_grid()
             bases = len(self._bases()) + 1
@@ -434,25 +419,41 @@ class Scene:
         return out
 
     # ------------------------------------------------------------------ rendering
-    def render(self, renderer="mesh", *, views: Sequence[str] | None = None, rng=None, landmarks: Mapping | None = None) -> dict[str, RenderedView]:
+    def render(
+        self,
+        renderer: Renderer,
+        *,
+        views: Sequence[str] | None = None,
+        rng=None,
+        landmarks: Mapping | None = None,
+        mask_renderer: Renderer | None = None,
+    ) -> dict[str, RenderedView]:
         """Render the views of this scene.
 
         Parameters
         ----------
-        renderer : str, Renderer class or instance
-            A ``probscap.renderers`` plugin (``mesh`` by default).
+        renderer : Renderer
+            A renderer object (a ``probscap.renderers`` plugin instance; see
+            :class:`~probscap.core.scene.renderer.Renderer` for what it must offer).
         views : sequence of str, optional
             Names of the views to render (all by default); the others are not touched.
         rng : numpy.random.Generator, int or None
             Used by the ``noise`` effect only (and never touched otherwise).
         landmarks : dict of str to ndarray of shape (3,), mm, optional
             Projected exactly into every view (and rendered as fiducials when the scene has them).
+        mask_renderer : Renderer, optional
+            Makes the silhouettes of the mask objects (their chords > 0) when
+            ``renderer`` integrates volumes only; without one, a renderer that
+            accepts meshes makes them itself, and beside a volume-only one they
+            are the pixel centres inside the projected front faces
+            (:func:`~probscap.core.geometry.silhouette.projected_mask`), the
+            same rays.
 
         Returns
         -------
         dict of str to RenderedView, in the order of ``views``.
         """
-        r = self._renderer(renderer)
+        r = renderer
         selected = [self.view(n) for n in views] if views is not None else list(self.views)
         mode = self._mode(r)
         self.check(r)
@@ -466,7 +467,7 @@ class Scene:
             if mode == "mesh":
                 paths, occupied, masks = self._mesh_paths(r, view)
             else:
-                paths, occupied, masks = self._voxel_paths(r, view)
+                paths, occupied, masks = self._voxel_paths(r, view, mask_renderer)
             if self._body is not None:
                 tissue = np.clip(fx.soft_tissue_chords(view, self._body) - occupied, 0.0, None)
                 for b, rho in self._body_material.composition.items():
@@ -512,11 +513,7 @@ class Scene:
         occupied = 0.0
         masks = {}
         if mesh_items:
-            meshes = [o.geometry for o in mesh_items]
-            if hasattr(r, "chords"):
-                chords = r.chords(meshes, view)
-            else:
-                chords = np.stack([r.render(m, view) for m in meshes])
+            chords = r.chords([o.geometry for o in mesh_items], view)
             for o, c in zip(mesh_items, chords):
                 for b, rho in o.material.composition.items():
                     paths[b] = paths.get(b, 0.0) + rho * c
@@ -545,7 +542,7 @@ class Scene:
         self._voxel_cache["grid"] = result
         return result
 
-    def _voxel_paths(self, r, view):
+    def _voxel_paths(self, r, view, mask_renderer):
         paths: dict = {}
         occupied = 0.0
         masks = {}
@@ -558,11 +555,7 @@ class Scene:
                 occupied = r.render(occupancy, view)
             mask_items = [o for o in mesh_items if o.mask]
             if mask_items:
-                from probscap.plugins import registry
-
-                exact = registry.select("renderers", "mesh")
-                chords = exact.chords([o.geometry for o in mask_items], view)
-                masks = {o.name: c > 0 for o, c in zip(mask_items, chords)}
+                masks = _masks(mask_items, view, mask_renderer if mask_renderer is not None else r)
         for o in self.items:
             if isinstance(o.geometry, Volume):
                 for b, vol in _hu_bases(o.geometry).items():
@@ -574,6 +567,15 @@ class Scene:
             f"Scene(objects={[o.name for o in self.objects]}, views={[v.name for v in self.views]}, "
             f"effects={list(self.effects)}, energy_kev={self.energy_kev:g})"
         )
+
+
+def _masks(items: list[SceneObject], view: View, r) -> dict[str, np.ndarray]:
+    """Silhouettes (rows, cols) bool of mesh objects: chords > 0 of a renderer that accepts meshes, else projected faces."""
+    if "mesh" in check_renderer(r):
+        return {o.name: c > 0 for o, c in zip(items, r.chords([o.geometry for o in items], view))}
+    from probscap.core.geometry.silhouette import projected_mask
+
+    return {o.name: projected_mask(o.geometry, view) for o in items}
 
 
 def _grid_box(origin, shape, spacing) -> np.ndarray:

@@ -6,6 +6,6 @@ observations of model vertices for the GP posterior:
 See :mod:`probscap.plugins.correspondence.base`.
 """
 
-from probscap.plugins.correspondence.base import Correspondence, check_views
+from probscap.plugins.correspondence.base import Correspondence
 
-__all__ = ["Correspondence", "check_views"]
+__all__ = ["Correspondence"]

@@ -6,7 +6,7 @@ there are some), the views' calibration and the current shape model (the
 posterior so far, already in the world frame) and says which model
 vertices lie where, with what noise: an
 :class:`~probscap.core.observations.Observations`. The pipeline
-(:func:`probscap.core.pipeline.reconstruct`) conditions the prior on them.
+(:func:`probscap.core.pipeline.fit`) conditions the prior on them.
 
 Plugins whose observations depend on the current model (``iterative =
 True``: matching the model's silhouette to the contours) are asked again
@@ -23,7 +23,7 @@ from probscap.core.observations import Observations
 from probscap.errors import InputError
 from probscap.plugins.base import Plugin
 
-__all__ = ["Correspondence", "check_views", "check_contours", "mm_per_pixel"]
+__all__ = ["Correspondence", "check_contours", "mm_per_pixel"]
 
 
 class Correspondence(Plugin):
@@ -91,21 +91,6 @@ class Correspondence(Plugin):
         raise NotImplementedError  # pragma: no cover - abstract
 
 
-def check_views(views) -> dict[str, View]:
-    """Views as a name -> View dict (from a dict or a sequence), validated."""
-    if isinstance(views, Mapping):
-        items = dict(views)
-    else:
-        try:
-            items = {v.name: v for v in views}
-        except (TypeError, AttributeError) as exc:
-            raise InputError("parameter `views` must be a dict of view name -> View or a list of View objects") from exc
-    for name, v in items.items():
-        if not isinstance(v, View):
-            raise InputError(f"view {name!r} must be a probscap View (with its calibration P), got {type(v).__name__}")
-    return items
-
-
 def check_contours(contours: Mapping, views: Mapping, *, plugin: str) -> None:
     """Raise :class:`InputError` unless every view has non-empty contours."""
     for name in views:
@@ -114,7 +99,7 @@ def check_contours(contours: Mapping, views: Mapping, *, plugin: str) -> None:
             raise InputError(f"{plugin}: no contours were given for view {name!r}; detect them first (a [contours] plugin) or drop the view")
         if c.is_empty:
             raise InputError(
-                f"{plugin}: no scapula contour was found in view {name!r}; check the image of that view, "
+                f"{plugin}: no contour of the bone was found in view {name!r}; check the image of that view, "
                 "or choose another [contours] method or its thresholds"
             )
 

@@ -42,7 +42,8 @@ from probscap.params import option
 from probscap.core.mesh import Mesh
 from probscap.core.observations import Observations
 from probscap.errors import InputError, ProbscapError
-from probscap.plugins.correspondence.base import Correspondence, check_contours, check_views, mm_per_pixel
+from probscap.core.geometry.view import check_views
+from probscap.plugins.correspondence.base import Correspondence, check_contours, mm_per_pixel
 
 __all__ = ["EpipolarCorrespondence", "EpipolarParams"]
 

@@ -31,11 +31,13 @@ import numpy as np
 
 from probscap.params import option
 from probscap.core.observations import Observations
+from probscap.core.landmarks.image import landmark_pixels
 from probscap.core.landmarks.io import SCAPULA_LANDMARKS
 from probscap.errors import InputError
-from probscap.plugins.correspondence.base import Correspondence, check_contours, check_views
+from probscap.core.geometry.view import check_views
+from probscap.plugins.correspondence.base import Correspondence, check_contours
 
-__all__ = ["LandmarkCorrespondence", "LandmarkParams", "landmark_pixels", "DEFAULT_IDS", "VISIBLE_IDS"]
+__all__ = ["LandmarkCorrespondence", "LandmarkParams", "DEFAULT_IDS", "VISIBLE_IDS"]
 
 #: The six landmarks of the dissertation.
 DEFAULT_IDS = ("A", "B", "C", "D", "E", "F")
@@ -60,31 +62,6 @@ class LandmarkParams:
     pixel_sd: float = option(1.0, help="standard deviation of each landmark's u and v, px (0: exact)", check=lambda v: None if v >= 0 else "must be >= 0")
     snap_px: float = option(8.0, help="'detected': farthest a contour point may lie from the projected landmark, px", check=lambda v: None if v > 0 else "must be > 0")
     refine: bool = option(True, help="minimise the reprojection error after the linear triangulation (changes perspective views only)")
-
-
-def landmark_pixels(landmarks2d, views, ids) -> dict[str, dict[str, np.ndarray]]:
-    """Validated 2D landmarks: view -> id -> (u, v), only of ``ids``; raises for unknown views or points off the image."""
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for vname, lms in dict(landmarks2d or {}).items():
-        if vname not in views:
-            raise InputError(f"2D landmarks were given for view {vname!r}, which is not among the views ({', '.join(views)}); name them after a view")
-        view = views[vname]
-        got = {}
-        for lid, uv in dict(lms).items():
-            if lid not in ids:
-                continue
-            p = np.asarray(uv, dtype=float).reshape(-1)
-            if p.shape != (2,) or not np.all(np.isfinite(p)):
-                raise InputError(f"landmark {lid!r} in view {vname!r} must be two finite pixel coordinates (u, v), got {uv!r}")
-            if not view.contains(p[None])[0]:
-                rows, cols = view.image_shape
-                raise InputError(
-                    f"landmark {lid!r} in view {vname!r} lies outside the image at (u, v) = ({p[0]:.1f}, {p[1]:.1f}); "
-                    f"the image spans u in [-0.5, {cols - 0.5}] and v in [-0.5, {rows - 0.5}]: check the landmark file of that view"
-                )
-            got[str(lid)] = p
-        out[vname] = got
-    return out
 
 
 class LandmarkCorrespondence(Correspondence):

@@ -175,7 +175,8 @@ def _run_case(setup: EvaluationSetup, scene: str, conf: Configuration, sample, t
 
     from probscap.workflows.config import load_config
     from probscap.core.mesh import surface_metrics
-    from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
+    from probscap.errors import UnreliableReconstructionWarning
+    from probscap.workflows.reconstruct import reconstruct
 
     views = sample.views()
     images = {name: sample.image(name) for name in views}

@@ -9,7 +9,7 @@ For each case ``i`` (seeds ``(seed, i)``, so any case can be made alone):
    and LAT silhouettes by default) and its 2D landmarks are the exact
    projections plus ``landmark_sd_px`` of Gaussian noise (what the
    landmark terms assume);
-3. the default pipeline reconstructs it (:func:`probscap.core.pipeline.reconstruct`:
+3. the default pipeline reconstructs it (:func:`probscap.workflows.reconstruct.reconstruct`:
    contours, epipolar correspondence, the analytic GP posterior at the
    estimated pose), and the sampler samples pose and shape from there
    (:func:`~probscap.workflows.sample.sample_reconstruction`);
@@ -68,7 +68,7 @@ def simulate_case(cfg, model, index: int, *, seed: int = 0, pose_sd_deg: float =
         ``images`` and ``views`` by view name, ``landmarks2d`` (view -> id -> (u, v) px).
     """
     from probscap.core.inference.parameters import pose_matrix
-    from probscap.core.scene import Scene
+    from probscap.workflows.config import scene_from_config, scene_renderers
 
     ss = np.random.SeedSequence([int(seed), int(index)])
     shape_rng, pose_rng, lm_rng = (np.random.default_rng(s) for s in ss.spawn(3))
@@ -76,9 +76,10 @@ def simulate_case(cfg, model, index: int, *, seed: int = 0, pose_sd_deg: float =
     shape = model.instance(alpha)
     T = pose_matrix(pose_rng.normal(0.0, np.deg2rad(pose_sd_deg), 3), pose_rng.normal(0.0, pose_sd_mm, 3), 0.0, shape.centroid())
     truth = shape.transformed(T)
-    scene = Scene.from_config(cfg, model=model).with_mesh(_model_object(cfg), truth)
+    scene = scene_from_config(cfg, model=model).with_mesh(_model_object(cfg), truth)
     lms = {k: truth.vertices[v] for k, v in model.landmark_ids.items()}
-    rendered = scene.render(cfg.renderer.create(), landmarks=lms)
+    renderer, mask_renderer = scene_renderers(cfg)
+    rendered = scene.render(renderer, landmarks=lms, mask_renderer=mask_renderer)
     lm2 = {name: {k: np.asarray(uv) + lm_rng.normal(0.0, landmark_sd_px, 2) for k, uv in r.landmarks.items()} for name, r in rendered.items()}
     return {"truth": truth, "coefficients": alpha, "pose": T, "images": {n: r.image for n, r in rendered.items()},
             "views": {n: r.view for n, r in rendered.items()}, "landmarks2d": lm2}
@@ -117,7 +118,8 @@ def run_case(cfg, model, index: int, *, seed: int = 0, methods=METHODS, levels=L
 
     from probscap.core.inference.terms import sample_reconstruction
     from probscap.core.inference.samples import GaussianPosterior
-    from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
+    from probscap.errors import UnreliableReconstructionWarning
+    from probscap.workflows.reconstruct import reconstruct
 
     t0 = time.perf_counter()
     case = simulate_case(cfg, model, index, seed=seed, pose_sd_deg=pose_sd_deg, pose_sd_mm=pose_sd_mm, landmark_sd_px=landmark_sd_px)

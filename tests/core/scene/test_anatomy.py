@@ -5,6 +5,7 @@ import pytest
 
 from probscap.core.scene import anatomy as an
 from probscap.core.scene.repair import is_closed
+from _renderers import renderer
 
 
 def test_body_chain_matches_mujoco_at_zero_joint_angles(tmp_path, monkeypatch):
@@ -101,7 +102,7 @@ def test_anatomy_effect_adds_the_structures_only_when_listed():
 
     views = [View.from_angle(0, image_shape=(60, 60), pixel_spacing=5.0, isocenter=(60, -40, -60))]
     obj = [SceneObject("scapula", reference_scapula(), MATERIALS["bone"], mask=True)]
-    plain = Scene(obj, views).render("mesh")["AP"]
-    with_anatomy = Scene(obj, views, effects=["anatomy"]).render("mesh")["AP"]
+    plain = Scene(obj, views).render(renderer("mesh"))["AP"]
+    with_anatomy = Scene(obj, views, effects=["anatomy"]).render(renderer("mesh"))["AP"]
     assert np.all(with_anatomy.image >= plain.image - 1e-5)  # float32 hit distances and with_anatomy.image.sum() > 3 * plain.image.sum()
     assert np.array_equal(with_anatomy.masks["scapula"], plain.masks["scapula"])  # the mask is the scapula alone

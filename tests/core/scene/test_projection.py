@@ -15,6 +15,7 @@ from probscap.core.scene.projection import (
     project_landmarks,
 )
 from probscap.errors import InputError
+from _renderers import renderer
 
 LANDMARKS = {
     "A": np.array([3.3, 1.0, -42.7]),
@@ -38,7 +39,7 @@ def test_detected_fiducials_agree_with_the_exact_projections(view):
     """Markers rendered over a bone get found where the landmarks project, to a tenth of a pixel."""
     bone = SceneObject("bone", sphere_mesh((0, 0, 0), 45.0, subdivisions=4), MATERIALS["bone"])
     scene = Scene([bone], [view], fiducials=True, fiducial_radius_mm=2.5)
-    out = scene.render("mesh", landmarks=LANDMARKS)[view.name]
+    out = scene.render(renderer("mesh"), landmarks=LANDMARKS)[view.name]
     exact = project_landmarks(view, LANDMARKS)
     assert all(np.allclose(out.landmarks[k], exact[k]) for k in LANDMARKS)
     mag = 1.0 if view.kind == "parallel" else view.source_to_detector / view.source_to_isocenter

@@ -22,6 +22,7 @@ pytest.importorskip("open3d")
 
 from probscap.plugins import registry
 from probscap.plugins.contours.unet.plugin import shipped_weights
+from _renderers import renderer
 
 EXAMPLE = Path(__file__).resolve().parents[3] / "examples" / "scene_segment_training.toml"
 
@@ -41,21 +42,20 @@ def test_unet_without_weights_uses_the_shipped_file():
 def test_shipped_weights_find_the_scapula_among_the_anatomy():
     import tomllib
 
-    from probscap.workflows.config import load_config
-    from probscap.core.scene import Scene
+    from probscap.workflows.config import load_config, scene_from_config
     from probscap.plugins.models import load_model
 
     table = tomllib.loads(EXAMPLE.read_text())
     table["scene"]["views"] = [v for v in table["scene"]["views"] if v["name"] in ("AP", "LAT")]
     cfg = load_config(table)
     model = load_model("scapula")
-    scene = Scene.from_config(cfg, model=model)
+    scene = scene_from_config(cfg, model=model)
     det = registry.select("contours", "unet")
     rng = np.random.default_rng(2026)
     scores = []
     for _ in range(2):
         shape = model.instance(rng.standard_normal(model.rank))
-        rendered = scene.with_mesh("scapula", shape).render("mesh", rng=rng)
+        rendered = scene.with_mesh("scapula", shape).render(renderer("mesh"), rng=rng)
         for name, r in rendered.items():
             c = det.detect(r.image, r.view)
             scores.append(dice(c.mask, r.masks["scapula"]))

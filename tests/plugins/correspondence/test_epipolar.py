@@ -71,5 +71,5 @@ def test_an_empty_contour_is_an_error_naming_the_view():
     model, _, vs, _, _, _ = rc.case()
     contours = rc.analytic_contours(vs, rc.ellipsoid_matrix())
     contours["LAT"] = Contours.empty(vs["LAT"].image_shape)
-    with pytest.raises(InputError, match=r"no scapula contour was found in view 'LAT'"):
+    with pytest.raises(InputError, match=r"no contour of the bone was found in view 'LAT'"):
         EpipolarCorrespondence().observe(contours, vs, model)
