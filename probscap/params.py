@@ -1,23 +1,54 @@
-"""Typed, validated records from plain mappings (TOML tables, keyword arguments).
+"""Parameters of plugins and config tables: typed, validated records (the public API plugin authors use).
 
-A section of the config, or a plugin's parameters, is a frozen dataclass
-whose fields carry their meaning in ``metadata["help"]``. :func:`build`
-turns a mapping into such a dataclass, checking every key and type, and
-:func:`describe` lists every key with its type, default and meaning. Errors
-are :class:`~probscap.errors.ConfigError` naming the file, the key, the
-value and what is allowed.
+A plugin's parameters, or a table of the config, are a frozen dataclass
+deriving from :class:`Params`, each field made with :func:`option` (its
+default, its meaning and an optional check)::
+
+    from dataclasses import dataclass
+    from probscap.params import Params, option, positive
+
+    @dataclass(frozen=True)
+    class ThresholdParams(Params):
+        level: float = option(0.5, help="iso-level of the silhouette, in [0, 1]", check=in_range(0.0, 1.0))
+        min_area_px: float = option(20.0, help="drop regions smaller than this, px^2", check=positive)
+
+Every instance is checked when it is made, from Python
+(``ThresholdParams(level=2.0)`` raises) or from a TOML table
+(:func:`build`, which also names the file and the dotted key). Types are
+checked and ints become floats where a float is declared. :func:`describe`
+lists every key with its type, default and meaning (``probscap config
+schema``). Errors are :class:`~probscap.errors.ConfigError` naming the key,
+the value and what is allowed.
+
+Stock checks: :func:`positive`, :func:`non_negative`, :func:`at_least`,
+:func:`in_range`, :func:`optional`; a check is any function of the value
+returning an error text, or ``None`` when the value is fine.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import types
 import typing
 from typing import Any, Literal, Union, get_args, get_origin
 
 from probscap.errors import ConfigError
 
-__all__ = ["option", "build", "describe", "to_mapping", "type_name"]
+__all__ = [
+    "Params",
+    "option",
+    "build",
+    "validate",
+    "describe",
+    "to_mapping",
+    "type_name",
+    "positive",
+    "non_negative",
+    "at_least",
+    "in_range",
+    "optional",
+]
 
 _MISSING = dataclasses.MISSING
 
@@ -31,6 +62,50 @@ def option(default=_MISSING, *, help: str, check=None, default_factory=_MISSING)
     if default_factory is not _MISSING:
         return dataclasses.field(default_factory=default_factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
+
+
+def positive(value) -> str | None:
+    """Check: the value is > 0."""
+    return None if value > 0 else "must be > 0"
+
+
+def non_negative(value) -> str | None:
+    """Check: the value is >= 0."""
+    return None if value >= 0 else "must be >= 0"
+
+
+def at_least(low, unit: str = ""):
+    """Check: the value is >= ``low`` (``unit`` is named in the message)."""
+    text = f"must be >= {low:g}{' ' + unit if unit else ''}"
+
+    def check(value) -> str | None:
+        return None if value >= low else text
+
+    return check
+
+
+def in_range(low, high, *, low_open: bool = False, high_open: bool = False, unit: str = ""):
+    """Check: the value lies in the interval from ``low`` to ``high`` (closed unless said open)."""
+    text = f"must lie in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}{' ' + unit if unit else ''}"
+
+    def check(value) -> str | None:
+        above = value > low if low_open else value >= low
+        below = value < high if high_open else value <= high
+        return None if above and below else text
+
+    return check
+
+
+def optional(check):
+    """Check: the value is None (absent), or passes ``check``."""
+
+    def optional_check(value) -> str | None:
+        if value is None:
+            return None
+        problem = check(value)
+        return f"{problem} (or absent)" if problem else None
+
+    return optional_check
 
 
 def type_name(tp) -> str:
@@ -108,6 +183,49 @@ def _convert(value, tp, where: str, file):
     return value
 
 
+@functools.cache
+def _hints(cls) -> dict:
+    return typing.get_type_hints(cls)
+
+
+def validate(obj, *, where: str = "", file=None) -> None:
+    """Check (and convert) every field of dataclass ``obj`` in place: types first, then each field's ``check``.
+
+    Raises :class:`~probscap.errors.ConfigError` naming ``where.key``, the
+    value and the problem. Ints given for float fields become floats and
+    lists given for tuple fields tuples (frozen dataclasses are updated
+    with ``object.__setattr__``).
+    """
+    cls = type(obj)
+    hints = _hints(cls)
+    prefix = f"{where}." if where else ""
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        key = prefix + f.name
+        value = getattr(obj, f.name)
+        converted = _convert(value, hints[f.name], key, file)
+        if converted is not value:
+            object.__setattr__(obj, f.name, converted)
+        check = f.metadata.get("check")
+        if check is not None:
+            problem = check(converted)
+            if problem:
+                raise ConfigError(f"`{key}` = {value!r}: {problem}", file=file)
+
+
+class Params:
+    """Base of parameter records: derive a frozen dataclass from it and make every field with :func:`option`.
+
+    Making an instance validates it (:func:`validate`), whether from Python
+    keywords or from a config table (:func:`build`). Subclasses that define
+    their own ``__post_init__`` call ``super().__post_init__()`` first.
+    """
+
+    def __post_init__(self) -> None:
+        validate(self, where=type(self).__name__)
+
+
 def build(cls, mapping: dict | None, *, file=None, where: str = ""):
     """Make dataclass ``cls`` from ``mapping``, validating keys, types and checks.
 
@@ -148,7 +266,12 @@ def build(cls, mapping: dict | None, *, file=None, where: str = ""):
             if problem:
                 raise ConfigError(f"`{key}` = {mapping[name]!r}: {problem}", file=file)
         kwargs[name] = value
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        if exc.file is None and file is not None:  # a check across keys in __post_init__: name the file too
+            raise ConfigError(str(exc.args[0]) if exc.args else str(exc), file=file) from exc
+        raise
 
 
 def _default_of(f) -> Any:

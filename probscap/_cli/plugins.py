@@ -6,7 +6,19 @@ HELP = "list the installed plugins of every group and whether each works"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--group", choices=["renderers", "contours", "correspondence", "models"], help="only this group")
+    from probscap.plugins.registry import GROUPS
+
+    parser.add_argument("--group", choices=list(GROUPS), help="only this group")
+
+
+def _extra(group: str, name: str) -> str:
+    """What a user chooses a plugin by, beyond its description: a contour detector's measured error model."""
+    from probscap.plugins import registry
+
+    if group != "contours":
+        return ""
+    cls = registry.load(group, name)
+    return f" [contour error {cls.error_sd_px:g} px, correlated over {cls.error_correlation_px:g} px]"
 
 
 def run(args) -> int:
@@ -20,6 +32,6 @@ def run(args) -> int:
             print("  (none installed)")
         for row in rows:
             mark = {"ok": "", "missing": "  [missing dependency] ", "broken": "  [failed to load] "}[row.state]
-            text = row.description if row.state == "ok" else (mark.strip() + " " + row.detail)
+            text = row.description + _extra(group, row.info.name) if row.state == "ok" else (mark.strip() + " " + row.detail)
             print(f"  {row.info.name:<14} {text}  ({row.info.distribution})")
     return 0

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap.params import option
+from probscap.params import Params, option
 from probscap.backends.base import Renderer, WeightedMesh, ray_grid
 from probscap.core.scene.projection import detector_footprint
 from probscap.errors import InputError
@@ -43,7 +43,7 @@ __all__ = ["MeshRenderer", "MeshParams", "chord_lengths"]
 
 
 @dataclass(frozen=True)
-class MeshParams:
+class MeshParams(Params):
     merge_tolerance: float = option(1e-4, help="hits of one ray on one mesh closer than this (mm) with the same sign count once (edge and vertex hits)", check=lambda v: None if v >= 0 else "must be >= 0")
     check_closed: bool = option(True, help="refuse meshes that are not closed (their chord lengths are undefined)")
     threads: int = option(0, help="Embree threads; 0 lets Open3D choose", check=lambda v: None if v >= 0 else "must be >= 0")

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap.params import option
+from probscap.params import Params, option
 from probscap.backends._walk import aligned_axis, dominant_axis, walk_ranges
 from probscap.backends.base import Renderer, ray_grid
 
@@ -35,7 +35,7 @@ def _positive_or_none(v):
 
 
 @dataclass(frozen=True)
-class NumpyParams:
+class NumpyParams(Params):
     step: float | None = option(None, help="largest distance between samples along a ray, mm (default: one sample per slice of the dominant axis, Joseph's method)", check=_positive_or_none)
     exact_axis_aligned: bool = option(True, help="integrate parallel views along a volume axis exactly by a sum along the axis (the walk gives the same numbers, slower)")
     chunk_samples: int = option(1_000_000, help="samples evaluated at once (bounds the memory: about 100 bytes per sample)", check=lambda v: None if v >= 1000 else "must be >= 1000")

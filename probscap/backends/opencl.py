@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap.params import option
+from probscap.params import Params, option
 from probscap.backends._walk import aligned_axis, dominant_axis
 from probscap.backends.base import Renderer, ray_grid
 from probscap.errors import InputError, MissingDependencyError
@@ -182,7 +182,7 @@ def _positive_or_none(v):
 
 
 @dataclass(frozen=True)
-class OpenCLParams:
+class OpenCLParams(Params):
     step: float | None = option(None, help="largest distance between samples along a ray, mm (default: one sample per slice of the dominant axis, Joseph's method)", check=_positive_or_none)
     device: str = option("auto", help="'auto' (a GPU when one is present, else the CPU), 'gpu' or 'cpu'", check=lambda v: None if v in ("auto", "gpu", "cpu") else "choose 'auto', 'gpu' or 'cpu'")
     exact_axis_aligned: bool = option(True, help="render parallel views whose beam runs along a volume axis (AP and LAT of an axis-aligned volume) as column sums and one bilinear lookup per pixel: the walk's numbers, several times faster")

@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from probscap.params import option
+from probscap.params import Params, option
 
 __all__ = ["ReconstructSettings"]
 
@@ -18,7 +18,7 @@ def _positive(v):
 
 
 @dataclass(frozen=True)
-class ReconstructSettings:
+class ReconstructSettings(Params):
     """The ``[reconstruct]`` table."""
 
     max_iterations: int = option(20, help="most rounds of observe -> condition -> pose update (a correspondence that does not depend on the model needs one, plus pose updates)", check=lambda v: None if v >= 1 else "must be >= 1")

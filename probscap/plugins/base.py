@@ -5,7 +5,8 @@ A plugin is a plain class with a ``name``, a one-line ``description``, the
 is made, so a missing one raises
 :class:`~probscap.errors.MissingDependencyError` saying what to install),
 and a frozen dataclass ``Params`` of its parameters, each made with
-:func:`probscap.params.option` so ``probscap config schema`` can list it.
+:func:`probscap.params.option` in a :class:`probscap.params.Params` dataclass, so
+``probscap config schema`` can list it and every instance is checked when made.
 """
 
 from __future__ import annotations
@@ -13,13 +14,13 @@ from __future__ import annotations
 import dataclasses
 from typing import ClassVar
 
-from probscap.params import build, to_mapping
+from probscap.params import Params, build, to_mapping
 
 __all__ = ["Plugin", "NoParams"]
 
 
 @dataclasses.dataclass(frozen=True)
-class NoParams:
+class NoParams(Params):
     """A plugin without parameters."""
 
 

@@ -16,7 +16,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from probscap.params import option
+from probscap.params import Params, option
 from probscap.errors import InputError
 from probscap.plugins.base import Plugin
 
@@ -31,7 +31,7 @@ def _positive(v) -> str | None:
 
 
 @dataclass(frozen=True)
-class ScapulaParams:
+class ScapulaParams(Params):
     """Parameters of the default scapula model."""
 
     rank: int = option(100, help="number of components of the low-rank approximation", check=_positive)

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from probscap.params import _MISSING, build, describe, option, to_mapping, type_name
+from probscap.params import Params, _MISSING, build, describe, option, to_mapping, type_name
 from probscap.core.scene.settings import SceneSettings, SimulateSettings
 from probscap.core.pipeline_settings import ReconstructSettings
 from probscap.core.inference.settings import InferenceSettings
@@ -88,7 +88,7 @@ def _check_model_name(value: str) -> str | None:
 
 
 @dataclass(frozen=True)
-class ModelSection:
+class ModelSection(Params):
     """The shape model."""
 
     name: str = option("scapula", help="a registered model (probscap.models group) or a path to a statismo .h5 file", check=_check_model_name)

@@ -13,7 +13,7 @@ from probscap.errors import InputError
 def test_an_open_mesh_is_refused_with_the_way_out():
     box = box_mesh((-5, -5, -5), (5, 5, 5))
     open_box = Mesh(box.vertices, box.faces[2:])
-    with pytest.raises(InputError, match="not closed.*`numpy` or `opencl`"):
+    with pytest.raises(InputError, match="not closed.*use a voxel renderer"):
         MeshRenderer().render(open_box, View.from_angle(0, image_shape=(8, 8)))
 
 

@@ -50,6 +50,10 @@ def test_plugins_lists_every_group(capsys):
     out = capsys.readouterr().out
     for group in ("probscap.renderers", "probscap.contours", "probscap.correspondence", "probscap.models"):
         assert group + ":" in out
+    from probscap.plugins.contours.unet.plugin import UNetContours
+
+    line = next(x for x in out.splitlines() if x.strip().startswith("unet"))
+    assert f"contour error {UNetContours.error_sd_px:g} px, correlated over {UNetContours.error_correlation_px:g} px" in line
 
 
 def test_config_show_and_schema(capsys):
@@ -59,5 +63,14 @@ def test_config_show_and_schema(capsys):
     assert "model.name" in capsys.readouterr().out
 
 
-def test_parser_builds_without_heavy_imports():
-    build_parser()
+def test_the_parser_has_every_command_and_lists_built_from_the_code():
+    """(That building it loads no heavy module is tests/test_lazy_import.py's job, in a fresh process.)"""
+    import argparse
+
+    from probscap.plugins.registry import GROUPS
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) == set(COMMANDS)
+    group = next(a for a in sub.choices["plugins"]._actions if a.dest == "group")
+    assert list(group.choices) == list(GROUPS)

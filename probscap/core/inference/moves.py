@@ -26,6 +26,7 @@ import numpy as np
 import emcee
 
 from probscap._util.validation import as_array, check_positive
+from probscap.core.inference.settings import EMCEE_MOVES, MOVES
 from probscap.errors import InputError
 
 __all__ = ["LaplaceMove", "make_moves"]
@@ -91,23 +92,16 @@ def make_moves(spec: dict, *, laplace=None, df: float = 5.0) -> list:
     df : float
         Degrees of freedom of the Laplace move's t.
     """
-    factories = {
-        "stretch": emcee.moves.StretchMove,
-        "de": emcee.moves.DEMove,
-        "desnooker": emcee.moves.DESnookerMove,
-        "walk": emcee.moves.WalkMove,
-        "kde": emcee.moves.KDEMove,
-    }
     out = []
     for name, weight in dict(spec).items():
         if name == "laplace":
             if laplace is None:
                 raise InputError("the 'laplace' move needs the MAP and its Laplace covariance")
             out.append((LaplaceMove(laplace[0], laplace[1], df=df), float(weight)))
-        elif name in factories:
-            out.append((factories[name](), float(weight)))
+        elif name in EMCEE_MOVES:
+            out.append((getattr(emcee.moves, EMCEE_MOVES[name])(), float(weight)))
         else:
-            raise InputError(f"unknown move {name!r}; known moves: {', '.join([*factories, 'laplace'])}")
+            raise InputError(f"unknown move {name!r}; known moves: {', '.join(MOVES)}")
     if not out:
         raise InputError("give at least one move")
     return out

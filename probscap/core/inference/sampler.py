@@ -27,12 +27,19 @@ import hashlib
 import json
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 from pathlib import Path
 
 import numpy as np
 
 from probscap.core.inference.diagnostics import ChainDiagnostics, autocorrelation_time, burn_in_and_thin, converged, effective_sample_size
 from probscap.errors import InputError
+
+if TYPE_CHECKING:
+    from probscap.core.inference.map import MapResult
+    from probscap.core.inference.posterior import LogPosterior
+    from probscap.core.inference.samples import PosteriorSamples
+    from probscap.core.inference.settings import InferenceSettings
 
 __all__ = ["ChainResult", "run_ensemble", "SamplingResult", "sample_posterior", "default_walkers"]
 
@@ -231,15 +238,15 @@ class SamplingResult:
     settings : InferenceSettings
     """
 
-    samples: object
+    samples: PosteriorSamples
     chain: ChainResult
-    map: object
+    map: MapResult | None
     map_theta: np.ndarray
     laplace_covariance: np.ndarray
-    log_posterior: object
+    log_posterior: LogPosterior
     base_pose: np.ndarray
-    timings: dict = field(default_factory=dict)
-    settings: object = None
+    timings: dict[str, float] = field(default_factory=dict)
+    settings: InferenceSettings | None = None
 
     @property
     def parameterization(self):

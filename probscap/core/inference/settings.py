@@ -9,14 +9,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from probscap.params import option
+from probscap.params import Params, option
 
-__all__ = ["InferenceSettings", "TERMS", "MOVES", "LOSSES"]
+__all__ = ["InferenceSettings", "TERMS", "MOVES", "EMCEE_MOVES", "LOSSES"]
 
 #: Likelihood terms the sampler knows, in the order they are listed.
 TERMS = ("silhouette", "landmarks2d", "landmarks3d")
+#: emcee's moves by the name ``moves`` gives them -> their class in :mod:`emcee.moves` (made by
+#: :func:`~probscap.core.inference.moves.make_moves`; kept here so the config can check names without importing emcee).
+EMCEE_MOVES = {"stretch": "StretchMove", "de": "DEMove", "desnooker": "DESnookerMove", "walk": "WalkMove", "kde": "KDEMove"}
 #: Moves that may be named in ``moves``: emcee's own and probscap's ``laplace``.
-MOVES = ("stretch", "de", "desnooker", "walk", "kde", "laplace")
+MOVES = (*EMCEE_MOVES, "laplace")
 #: Robust losses of the silhouette term.
 LOSSES = ("student_t", "huber", "gaussian")
 
@@ -56,7 +59,7 @@ def _moves(v):
 
 
 @dataclass(frozen=True)
-class InferenceSettings:
+class InferenceSettings(Params):
     """The ``[inference]`` table (``probscap reconstruct --sample``, ``probscap calibrate-uncertainty``)."""
 
     k: int = option(10, help="leading shape coefficients sampled by emcee; the others follow their Gaussian conditional given those (`rest`)", check=_non_negative)
@@ -66,11 +69,11 @@ class InferenceSettings:
     relinearize: int = option(1, help="rounds of MAP search -> relinearisation of the terms (rim vertices, the Gaussian of the rest) before sampling", check=_non_negative)
     terms: tuple[str, ...] = option(TERMS, help=f"likelihood terms, each used when its data is there: {', '.join(TERMS)}", check=_terms)
     weights: dict[str, float] = option(default_factory=dict, help="weight (tempering factor) of a term's log-likelihood, e.g. {silhouette = 0.5}; 1 when absent", check=_weights)
-    silhouette_sd_px: float | None = option(None, help="SD of the detected contour about the model's projected silhouette, px; default: the contour detector's measured error (canny, sobel 0.5; unet 0.8)", check=lambda v: None if v is None or v > 0 else "must be > 0 (px), or absent for the detector's own")
+    silhouette_sd_px: float | None = option(None, help="SD of the detected contour about the model's projected silhouette, px; default: the error model the contours carry (their detector's measured `error_sd_px`; `probscap plugins` shows each detector's)", check=lambda v: None if v is None or v > 0 else "must be > 0 (px), or absent for the detector's own")
     silhouette_loss: Literal["student_t", "huber", "gaussian"] = option("student_t", help="loss on the signed distance (in SDs) of each projected rim vertex from the detected contour")
     student_df: float = option(5.0, help="degrees of freedom of the Student-t loss", check=_positive)
     huber_threshold: float = option(2.0, help="Huber loss: quadratic below this many SDs, linear beyond", check=_positive)
-    silhouette_correlation_px: float | None = option(None, help="contour errors are independent over this arc length, px; denser rim vertices weigh proportionally less; default: the detector's measured one (canny, sobel 3; unet 15)", check=lambda v: None if v is None or v >= 0 else "must be >= 0 (px), or absent for the detector's own")
+    silhouette_correlation_px: float | None = option(None, help="contour errors are independent over this arc length, px; denser rim vertices weigh proportionally less; default: the error model the contours carry (their detector's measured `error_correlation_px`)", check=lambda v: None if v is None or v >= 0 else "must be >= 0 (px), or absent for the detector's own")
     landmark_sd_px: float = option(1.0, help="SD of each 2D landmark's u and v, px", check=_positive)
     landmark3d_sd_mm: float = option(1.0, help="SD of each coordinate of a 3D landmark, mm", check=_positive)
     rotation_sd_deg: float = option(5.0, help="prior SD of each rotation-vector component about the starting pose, degrees", check=_positive)

@@ -32,7 +32,7 @@ from typing import Literal
 
 import numpy as np
 
-from probscap.params import option, to_mapping
+from probscap.params import Params, option, to_mapping
 from probscap.core.mesh.mesh import Mesh
 from probscap.errors import InputError
 
@@ -70,7 +70,7 @@ def _small_positive(v):
 
 
 @dataclass(frozen=True)
-class QualityThresholds:
+class QualityThresholds(Params):
     """What :func:`check_mesh` accepts. Defaults follow section 4.3.2 of the dissertation."""
 
     max_aspect_ratio: float = option(20.0, help="a face with a larger aspect ratio is bad (Amira: good below 20)", check=_at_least_one)
@@ -93,18 +93,6 @@ class QualityThresholds:
     intersection_tolerance: float = option(
         1e-10, help="relative to the longest edge of two faces: plane distances below it count as zero", check=_small_positive
     )
-
-    def __post_init__(self):
-        if self.aspect_ratio_definition not in ASPECT_RATIO_DEFINITIONS:
-            raise InputError(
-                f"parameter `aspect_ratio_definition` must be one of {list(ASPECT_RATIO_DEFINITIONS)}, "
-                f"got {self.aspect_ratio_definition!r}"
-            )
-        for f in fields(self):
-            check = f.metadata.get("check")
-            problem = check(getattr(self, f.name)) if check else None
-            if problem:
-                raise InputError(f"parameter `{f.name}` = {getattr(self, f.name)!r}: {problem}")
 
 
 # ---------------------------------------------------------------- triangle shape

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from probscap.params import option
+from probscap.params import Params, option
 from probscap.core.mesh.quality import QualityThresholds
 
 __all__ = [
@@ -63,7 +63,7 @@ def _matrix16(v):
 
 
 @dataclass(frozen=True)
-class ObjectSpec:
+class ObjectSpec(Params):
     """One imaged object: a shape-model instance, a mesh file or a NIfTI volume, with its material."""
 
     name: str = option(help="label of the object (e.g. 'scapula'); masks and files use it")
@@ -77,7 +77,7 @@ class ObjectSpec:
 
 
 @dataclass(frozen=True)
-class ViewSpec:
+class ViewSpec(Params):
     """One detector: a View.from_angle (AP = 0, LAT = 90 degrees about the superior axis)."""
 
     name: str = option(help="label of the view, e.g. 'AP'; image files are named after it")
@@ -91,7 +91,7 @@ class ViewSpec:
 
 
 @dataclass(frozen=True)
-class AnatomyParams:
+class AnatomyParams(Params):
     parts: tuple[str, ...] = option(
         ("thorax", "spine", "clavicle", "humerus"),
         help=f"myo-sim structures placed around the scapula: {', '.join(_PART_NAMES)}",
@@ -101,7 +101,7 @@ class AnatomyParams:
 
 
 @dataclass(frozen=True)
-class SoftTissueParams:
+class SoftTissueParams(Params):
     semi_axes_mm: tuple[float, ...] | None = option(None, help="(left-right, anterior-posterior) semi-axes of the elliptic body, mm (default: the myo-sim skeleton's box grown by `margin_mm`)", check=lambda v: None if v is None or (len(v) == 2 and min(v) > 0) else "must be two positive numbers, mm")
     center_mm: tuple[float, ...] | None = option(None, help="(x, y) of the body axis, mm (default: the centre of the myo-sim skeleton's box)", check=lambda v: None if v is None or len(v) == 2 else "must be two numbers (x, y), mm")
     z_range_mm: tuple[float, ...] | None = option(None, help="(bottom, top) of the body along z, mm (default: the myo-sim skeleton's box grown by `margin_mm`)", check=lambda v: None if v is None or (len(v) == 2 and v[1] > v[0]) else "must be (bottom, top) with top > bottom, mm")
@@ -110,7 +110,7 @@ class SoftTissueParams:
 
 
 @dataclass(frozen=True)
-class PolyenergeticParams:
+class PolyenergeticParams(Params):
     kvp: float = option(80.0, help="tube voltage, kV (20-150)", check=lambda v: None if 20 <= v <= 150 else "must lie in 20-150 kV")
     filtration_mm_al: float = option(2.5, help="aluminium filtration, mm", check=_non_negative)
     bin_kev: float = option(2.0, help="energy bin width of the spectrum, keV", check=_positive)
@@ -118,24 +118,24 @@ class PolyenergeticParams:
 
 
 @dataclass(frozen=True)
-class ScatterParams:
+class ScatterParams(Params):
     fraction: float = option(0.3, help="scatter amplitude: scatter-to-primary ratio per unit of attenuation line integral", check=_non_negative)
     sigma_mm: float = option(30.0, help="width (SD) of the Gaussian scatter kernel at the detector, mm", check=_positive)
 
 
 @dataclass(frozen=True)
-class NoiseParams:
+class NoiseParams(Params):
     photons_per_pixel: float = option(1e5, help="expected photon count of an unattenuated pixel (Poisson quantum noise)", check=_positive)
     electronic_sd: float = option(3.0, help="SD of the additive Gaussian electronic noise, in photon counts", check=_non_negative)
 
 
 @dataclass(frozen=True)
-class BlurParams:
+class BlurParams(Params):
     sigma_mm: float = option(0.4, help="SD of the detector's Gaussian point-spread function, mm at the detector", check=_positive)
 
 
 @dataclass(frozen=True)
-class BinaryParams:
+class BinaryParams(Params):
     threshold: float = option(1e-6, help="a pixel is 1 where the attenuation line integral exceeds this (dimensionless)", check=_non_negative)
 
 
@@ -156,7 +156,7 @@ _DEFAULT_VIEWS = (ViewSpec(name="AP", angle_deg=0.0), ViewSpec(name="LAT", angle
 
 
 @dataclass(frozen=True)
-class SceneSettings:
+class SceneSettings(Params):
     """The ``[scene]`` table."""
 
     objects: tuple[ObjectSpec, ...] = option((ObjectSpec(name="scapula", source="model", material="bone"),), help="imaged objects ([[scene.objects]] tables)", check=lambda v: None if v else "list at least one object")
@@ -179,7 +179,7 @@ class SceneSettings:
 
 
 @dataclass(frozen=True)
-class SimulateSettings:
+class SimulateSettings(Params):
     """The ``[simulate]`` table: how ``probscap simulate`` samples and checks shapes."""
 
     seed: int = option(0, help="base seed; sample i uses the seed sequence (seed, i), so any sample can be made alone", check=_non_negative)

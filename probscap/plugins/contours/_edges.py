@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap.params import option
+from probscap.params import Params, option
 from probscap.core.geometry import polyline as _polyline
 from probscap.core.contours import Contours, normalize_image
 from probscap.plugins.contours.base import ContourDetector
@@ -44,7 +44,7 @@ def _optional_positive(v):
 
 
 @dataclass(frozen=True)
-class EdgeParams:
+class EdgeParams(Params):
     """Parameters shared by the edge-based detectors."""
 
     sigma: float = option(1.0, help="Gaussian smoothing before the gradient, px", check=_non_negative)

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap.params import option
+from probscap.params import Params, option
 from probscap.core.mesh import Mesh
 from probscap.core.observations import Observations
 from probscap.errors import InputError, ProbscapError
@@ -57,7 +57,7 @@ def _non_negative(v):
 
 
 @dataclass(frozen=True)
-class EpipolarParams:
+class EpipolarParams(Params):
     """Parameters of the ``epipolar`` correspondence."""
 
     frontier: bool = option(True, help="use frontier points (epipolar tangencies paired between views, triangulated)")

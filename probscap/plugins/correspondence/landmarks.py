@@ -29,7 +29,7 @@ from typing import Literal
 
 import numpy as np
 
-from probscap.params import option
+from probscap.params import Params, option
 from probscap.core.observations import Observations
 from probscap.core.landmarks.image import landmark_pixels
 from probscap.core.landmarks.io import SCAPULA_LANDMARKS
@@ -54,7 +54,7 @@ def _ids_check(v):
 
 
 @dataclass(frozen=True)
-class LandmarkParams:
+class LandmarkParams(Params):
     """Parameters of the ``landmarks`` correspondence."""
 
     ids: tuple[str, ...] = option(DEFAULT_IDS, help=f"landmark ids to use ({', '.join(f'{k} {v}' for k, v in SCAPULA_LANDMARKS.items())}); A, C, D are the three visible on real radiographs", check=_ids_check)

@@ -190,3 +190,18 @@ def test_flat_keeps_every_walker_and_at_most_n():
         assert len(walkers) == 16
     x_all, _ = ch.flat()
     assert len(x_all) == (400 - ch.diagnostics.burn_in + ch.diagnostics.thin - 1) // ch.diagnostics.thin * 16
+
+
+def test_every_move_the_config_accepts_is_made_from_emcee_or_probscap():
+    """MOVES is built from the table make_moves uses, so the config's list cannot drift from the factory."""
+    import emcee
+
+    from probscap.core.inference.moves import LaplaceMove, make_moves
+    from probscap.core.inference.settings import EMCEE_MOVES, MOVES
+
+    assert set(MOVES) == {*EMCEE_MOVES, "laplace"}
+    lap = (np.zeros(2), np.eye(2))
+    for name in MOVES:
+        (move, weight), = make_moves({name: 1.0}, laplace=lap)
+        expected = LaplaceMove if name == "laplace" else getattr(emcee.moves, EMCEE_MOVES[name])
+        assert type(move) is expected and weight == 1.0

@@ -74,7 +74,7 @@ def test_image_must_fit_the_view(detector):
 def test_an_image_without_a_scapula_gives_empty_contours_and_a_warning(detector):
     v, u = np.mgrid[0:64, 0:64]
     ramp = 0.3 + 0.002 * u + 0.001 * v  # smooth shading, no object
-    with pytest.warns(NoContourWarning, match="no scapula"):
+    with pytest.warns(NoContourWarning, match="no bone contour found"):
         c = detector.detect(ramp)
     assert c.is_empty and c.mask.shape == (64, 64) and not c.mask.any()
 

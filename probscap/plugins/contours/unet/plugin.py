@@ -17,7 +17,7 @@ from typing import Literal
 
 import numpy as np
 
-from probscap.params import option
+from probscap.params import Params, option
 from probscap.errors import InputError
 from probscap.core.contours import Contours
 from probscap.plugins.contours.base import ContourDetector
@@ -34,7 +34,7 @@ def _open_unit(v):
 
 
 @dataclass(frozen=True)
-class UNetParams:
+class UNetParams(Params):
     """Parameters of the ``unet`` detector."""
 
     weights: str | None = option(None, help="weights file written by `probscap train` (DIR/model.pt); the shipped segment weights when absent")
