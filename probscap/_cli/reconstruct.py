@@ -86,33 +86,25 @@ def run(args) -> int:
     from probscap.workflows.reports.reconstruction import write_reconstruction
     from probscap.workflows.config import load_config
     from probscap.core.geometry.view import load_views
+    from probscap.core.pipeline import check_view_names
     from probscap.errors import UnreliableReconstructionWarning
     from probscap.workflows.reconstruct import reconstruct
     from probscap.errors import InputError
 
     cfg = load_config(args.config)
     image_files = _pairs(args.image, "--image")
-    views = load_views(args.views)
-    names = [v.name for v in views]
-    if len(set(names)) != len(names):
-        raise InputError(f"{args.views}: the views must have distinct names, got {names}")
-    for name in image_files:
-        if name not in names:
-            raise InputError(f"--image {name}=...: {args.views} has no view named {name!r} (it has {', '.join(names)}); name the image after one of them")
-    missing = [n for n in names if n not in image_files]
-    if missing:
-        raise InputError(f"view {missing[0]!r} of {args.views} has no image: supply --image {missing[0]}=FILE")
-    images = {name: read_image(path) for name, path in image_files.items()}
     lm_files = _pairs(args.landmarks, "--landmarks")
-    for name in lm_files:
-        if name not in names:
-            raise InputError(f"--landmarks {name}=...: {args.views} has no view named {name!r} (it has {', '.join(names)})")
+    try:  # images pair up with the views by name, checked before any image is read
+        views = check_view_names(image_files, load_views(args.views))
+    except InputError as exc:
+        raise InputError(f"{args.views}: {exc}") from exc
+    images = {name: read_image(path) for name, path in image_files.items()}
     landmarks2d = {name: read_landmarks_2d(path) for name, path in lm_files.items()} or None
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnreliableReconstructionWarning)  # reported below, in one line
-        rec = reconstruct(images, {v.name: v for v in views}, cfg, landmarks2d=landmarks2d, progress=not args.quiet)
+        rec = reconstruct(images, views, cfg, landmarks2d=landmarks2d, progress=not args.quiet)
     extra = {"inputs": {"images": image_files, "views": str(args.views), "landmarks": lm_files, "config": args.config}}
     report = write_reconstruction(rec, args.out, images=images, extra=extra)
     print(f"wrote {report['files']['report_md']} and the meshes, maps and overlays beside it")

@@ -52,7 +52,7 @@ from probscap.errors import InputError, NoContourWarning, ProbscapError, Unrelia
 if TYPE_CHECKING:
     from probscap.core.shape import LowRankGP
 
-__all__ = ["Reconstruction", "fit", "check_inputs", "ContourDetectorLike", "CorrespondenceLike"]
+__all__ = ["Reconstruction", "fit", "check_inputs", "check_view_names", "ContourDetectorLike", "CorrespondenceLike"]
 
 
 class ContourDetectorLike(Protocol):
@@ -147,29 +147,39 @@ class Reconstruction:
 
 
 # ---------------------------------------------------------------------- inputs
-def check_inputs(images: Mapping, views) -> tuple[dict[str, np.ndarray], dict[str, View]]:
-    """Images and views paired by view name, each image checked against its view.
+def check_view_names(names, views) -> dict[str, View]:
+    """Views (a name -> View dict) after checking that ``names`` (of images) name every view once and nothing else.
 
-    Raises :class:`InputError` for an image of an unknown view, a view
-    without an image, fewer than two views, or an image whose shape is not
-    its view's ``image_shape``.
+    Raises :class:`InputError` for a name that is not a view, a view without
+    a name in ``names``, or fewer than two views.
     """
     views = check_views(views)
-    if not isinstance(images, Mapping):
-        raise InputError("parameter `images` must be a dict of view name -> image (rows, cols)")
-    unknown = [k for k in images if k not in views]
+    names = list(names)
+    unknown = [k for k in names if k not in views]
     if unknown:
         raise InputError(
             f"an image was given for view {unknown[0]!r}, but the views are {', '.join(views) or '(none)'}: "
             "name each image after a view of the views file (--image NAME=FILE)"
         )
-    missing = [k for k in views if k not in images]
+    missing = [k for k in views if k not in names]
     if missing:
         raise InputError(f"view {missing[0]!r} has no image; supply one (--image {missing[0]}=FILE) or remove the view from the views file")
     if len(views) < 2:
         raise InputError(
             f"a reconstruction needs two views (AP and LAT), got {len(views)} ({', '.join(views) or 'none'}); supply the second view and its image"
         )
+    return views
+
+
+def check_inputs(images: Mapping, views) -> tuple[dict[str, np.ndarray], dict[str, View]]:
+    """Images and views paired by view name (:func:`check_view_names`), each image checked against its view.
+
+    Raises :class:`InputError` for unpaired names or an image whose shape is
+    not its view's ``image_shape``.
+    """
+    if not isinstance(images, Mapping):
+        raise InputError("parameter `images` must be a dict of view name -> image (rows, cols)")
+    views = check_view_names(images, views)
     out = {name: check_image(images[name], name=f"image of view {name!r}", view=views[name]) for name in views}
     return out, views
 
@@ -258,60 +268,52 @@ def fit(
     settings = settings if settings is not None else ReconstructSettings()
     if not isinstance(settings, ReconstructSettings):
         raise InputError(f"parameter `settings` must be a ReconstructSettings, got {type(settings).__name__}")
-    with blas_threads(settings.blas_threads):
-        tracing = _start_memory(settings.measure_memory)
-        try:
-            rec = _fit(images, views, model, detector, correspondence, settings, landmarks2d, landmarks3d, contours, progress, t_start)
-        finally:
-            peak = _stop_memory(tracing)
-    rec.peak_memory_bytes = peak
-    if not rec.reliable:
-        warnings.warn("the reconstruction is unreliable: " + "; ".join(rec.diagnostics["reasons"]), UnreliableReconstructionWarning, stacklevel=3)
-    return rec
-
-
-def _fit(images, views, model, detector, correspondence, settings, landmarks2d, landmarks3d, contours, progress, t_start) -> Reconstruction:
     timings: dict[str, float] = {}
-    imgs, views = check_inputs(images, views)
-    lm2, lm3 = _landmark_inputs(landmarks2d, landmarks3d, views)
+    with blas_threads(settings.blas_threads), _traced_memory(settings.measure_memory) as memory:
+        imgs, views = check_inputs(images, views)
+        lm2, lm3 = _landmark_inputs(landmarks2d, landmarks3d, views)
 
-    t = time.perf_counter()
-    contour_errors: dict[str, str] = {}
-    if contours is not None:
-        contours = dict(contours)
-    elif detector is not None:
-        contours, contour_errors = _detect(detector, imgs, views, required=correspondence.needs_contours)
-    elif correspondence.needs_contours:
-        raise InputError(f"correspondence {correspondence.name!r} needs contours: give a contour detector or the contours of every view")
-    else:
-        contours = {n: Contours.empty(v.image_shape) for n, v in views.items()}
-    method = getattr(detector, "name", None) or next((c.method for c in contours.values() if c.method), "given")
-    empty = [n for n in views if n not in contours or contours[n].is_empty]
-    if empty and (correspondence.needs_contours or not (lm2 or lm3)):
-        raise InputError(
-            f"no contour of the bone was found in view {empty[0]!r} (contour method {method!r}); "
-            "check that image, or choose another [contours] method or its thresholds"
-        )
-    timings["contours"] = time.perf_counter() - t
+        t = time.perf_counter()
+        contour_errors: dict[str, str] = {}
+        if contours is not None:
+            contours = dict(contours)
+        elif detector is not None:
+            contours, contour_errors = _detect(detector, imgs, views, required=correspondence.needs_contours)
+        elif correspondence.needs_contours:
+            raise InputError(f"correspondence {correspondence.name!r} needs contours: give a contour detector or the contours of every view")
+        else:
+            contours = {n: Contours.empty(v.image_shape) for n, v in views.items()}
+        method = getattr(detector, "name", None) or next((c.method for c in contours.values() if c.method), "given")
+        empty = [n for n in views if n not in contours or contours[n].is_empty]
+        if empty and (correspondence.needs_contours or not (lm2 or lm3)):
+            raise InputError(
+                f"no contour of the bone was found in view {empty[0]!r} (contour method {method!r}); "
+                "check that image, or choose another [contours] method or its thresholds"
+            )
+        timings["contours"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    scale = settings.pose == "similarity"
-    T, how = initial_pose(model, views, contours, landmarks2d=lm2, landmarks3d=lm3, method=settings.initial_pose, scale=scale)
-    timings["initial_pose"] = time.perf_counter() - t
+        t = time.perf_counter()
+        T, how = initial_pose(model, views, contours, landmarks2d=lm2, landmarks3d=lm3, method=settings.initial_pose,
+                              scale=settings.pose == "similarity")
+        timings["initial_pose"] = time.perf_counter() - t
 
-    prior, post, obs, T, history, converged = _iterate(correspondence, model, views, contours, lm2, lm3, T, settings, progress, timings)
-    t = time.perf_counter()
-    mean = Mesh(np.asarray(post.mean), model.reference.faces)
-    std = post.vertex_std()
-    diag = _diagnose(prior, post, obs, mean, views, contours, history, converged, settings, how,
-                     check_silhouettes=correspondence.needs_contours)
-    diag["contour_method"] = method
-    if contour_errors:
-        diag["contour_errors"] = contour_errors
-    diag["correspondence_method"] = correspondence.name
-    timings["diagnostics"] = time.perf_counter() - t
-    timings["total"] = time.perf_counter() - t_start
-    return Reconstruction(post, prior, mean, std, obs, contours, views, T, diag, timings)
+        rounds = _iterate(correspondence, model, views, contours, landmarks2d=lm2, landmarks3d=lm3, pose=T, settings=settings,
+                          progress=progress, timings=timings)
+        t = time.perf_counter()
+        mean = Mesh(np.asarray(rounds.posterior.mean), model.reference.faces)
+        std = rounds.posterior.vertex_std()
+        diag = _diagnose(rounds, mean, views, contours, settings, initial_pose=how, check_silhouettes=correspondence.needs_contours)
+        diag["contour_method"] = method
+        if contour_errors:
+            diag["contour_errors"] = contour_errors
+        diag["correspondence_method"] = correspondence.name
+        timings["diagnostics"] = time.perf_counter() - t
+        timings["total"] = time.perf_counter() - t_start
+    rec = Reconstruction(rounds.posterior, rounds.prior, mean, std, rounds.observations, contours, views, rounds.pose, diag, timings,
+                         memory.peak)
+    if not rec.reliable:
+        warnings.warn("the reconstruction is unreliable: " + "; ".join(diag["reasons"]), UnreliableReconstructionWarning, stacklevel=2)
+    return rec
 
 
 def _detect(detector, images, views, *, required: bool) -> tuple[dict, dict]:
@@ -335,7 +337,20 @@ def _detect(detector, images, views, *, required: bool) -> tuple[dict, dict]:
     return contours, errors
 
 
-def _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, timings):
+@dataclass
+class _Rounds:
+    """Where the rounds of observe -> pose -> condition ended."""
+
+    prior: LowRankGP
+    posterior: LowRankGP
+    observations: Observations
+    pose: np.ndarray
+    history: list[dict]
+    converged: bool
+
+
+def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings) -> _Rounds:
+    lm2, lm3, T = landmarks2d, landmarks3d, pose
     prior = model.transformed(T)
     current = prior
     prev = np.asarray(prior.mean)
@@ -383,11 +398,13 @@ def _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, ti
     timings["observe"] = observe_s
     timings["pose"] = pose_s
     timings["condition"] = condition_s
-    return prior, current, obs, T, history, converged
+    return _Rounds(prior, current, obs, T, history, converged)
 
 
-def _diagnose(prior, post, obs, mean, views, contours, history, converged, settings, how, *, check_silhouettes: bool) -> dict:
+def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: ReconstructSettings, *, initial_pose: str,
+              check_silhouettes: bool) -> dict:
     """Diagnostics and the reliability verdict; the silhouette distance is judged only when the correspondence used the contours."""
+    prior, post, obs, history, converged = rounds.prior, rounds.posterior, rounds.observations, rounds.history, rounds.converged
     reasons = []
     failed = [h for h in history if "error" in h]
     rounds = [h for h in history if "change_mm" in h]
@@ -415,7 +432,7 @@ def _diagnose(prior, post, obs, mean, views, contours, history, converged, setti
         "converged": converged,
         "iterations": len(rounds),
         "history": history,
-        "initial_pose": how,
+        "initial_pose": initial_pose,
         "silhouette_px": sil,
         "residual_sd": {"median": med, "max": float(resid.max()) if len(resid) else 0.0},
         "shape_probability": p,
@@ -423,24 +440,30 @@ def _diagnose(prior, post, obs, mean, views, contours, history, converged, setti
     }
 
 
-def _start_memory(enabled: bool) -> bool:
-    if not enabled:
-        return False
-    import tracemalloc
+class _traced_memory:
+    """Trace the peak memory of a block (tracemalloc) when ``enabled``; ``peak`` (bytes) after it, None when not traced.
 
-    if tracemalloc.is_tracing():
-        tracemalloc.reset_peak()
-        return False
-    tracemalloc.start()
-    return True
+    A trace someone else started is kept running (its peak reset first).
+    """
 
+    def __init__(self, enabled: bool):
+        self.enabled, self.started, self.peak = enabled, False, None
 
-def _stop_memory(started: bool) -> int | None:
-    import tracemalloc
+    def __enter__(self) -> _traced_memory:
+        import tracemalloc
 
-    if not tracemalloc.is_tracing():
-        return None
-    _, peak = tracemalloc.get_traced_memory()
-    if started:
-        tracemalloc.stop()
-    return int(peak)
+        if self.enabled:
+            if tracemalloc.is_tracing():
+                tracemalloc.reset_peak()
+            else:
+                tracemalloc.start()
+                self.started = True
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import tracemalloc
+
+        if tracemalloc.is_tracing():
+            self.peak = int(tracemalloc.get_traced_memory()[1])
+            if self.started:
+                tracemalloc.stop()

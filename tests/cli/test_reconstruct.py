@@ -84,8 +84,8 @@ def test_a_views_file_without_calibration_names_the_file(inputs, tmp_path, capsy
 @pytest.mark.parametrize(
     "change, match",
     [
-        (lambda a, d: a.__delitem__(slice(a.index("--image") + 2, a.index("--image") + 4)), "view 'LAT' of .* has no image: supply --image LAT=FILE"),
-        (lambda a, d: a.__setitem__(a.index("--image") + 1, "PA=x.png"), r"has no view named 'PA'"),
+        (lambda a, d: a.__delitem__(slice(a.index("--image") + 2, a.index("--image") + 4)), "views.json: view 'LAT' has no image; supply one \\(--image LAT=FILE\\)"),
+        (lambda a, d: a.__setitem__(a.index("--image") + 1, "PA=x.png"), r"views.json: an image was given for view 'PA', but the views are AP, LAT"),
         (lambda a, d: a.__setitem__(a.index("--image") + 1, f"AP={d / 'missing.png'}"), r"missing.png: no such image file"),
         (lambda a, d: a.__setitem__(a.index("--image") + 1, "AP"), r"give it as VIEW=FILE"),
     ],
