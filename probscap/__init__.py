@@ -22,6 +22,9 @@ _LAZY = {
     "LowRankGP": "probscap.core.shape:LowRankGP",
     "reconstruct": "probscap.core.pipeline:reconstruct",
     "Reconstruction": "probscap.core.pipeline:Reconstruction",
+    "read_radiograph": "probscap.workflows.inputs.dicom:read_radiograph",
+    "Radiograph": "probscap.workflows.inputs.dicom:Radiograph",
+    "nominal_views": "probscap.workflows.inputs.geometry:nominal_views",
 }
 
 __all__ = ["__version__", *_LAZY]

@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "config": "probscap._cli.config",
     "simulate": "probscap._cli.simulate",
     "calibration-report": "probscap._cli.calibration_report",
+    "calibrate": "probscap._cli.calibrate",
     "train": "probscap._cli.train",
     "reconstruct": "probscap._cli.reconstruct",
     "evaluate": "probscap._cli.evaluate",

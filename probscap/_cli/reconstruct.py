@@ -20,8 +20,11 @@ UNRELIABLE_STATUS = 3
 def add_arguments(parser) -> None:
     parser.add_argument("--config", metavar="FILE", help="TOML config ([model], [contours], [correspondence], [reconstruct]); defaults when absent")
     parser.add_argument("--image", action="append", default=[], metavar="VIEW=FILE", required=True,
-                        help="the image of one view (PNG, TIFF or .npy; grayscale), named after a view of --views; repeat per view")
-    parser.add_argument("--views", required=True, metavar="FILE", help="the views' calibration, JSON {\"views\": [...]} as written by probscap (each with its 3x4 P)")
+                        help="the image of one view (PNG, TIFF, .npy or a DICOM radiograph; grayscale), named after a view of --views; repeat per view")
+    parser.add_argument("--views", metavar="FILE", help="the views' calibration, JSON {\"views\": [...]} as written by probscap (each with its 3x4 P; "
+                        "probscap calibrate writes one); without it every image must be DICOM and the views are built, nominally, from its tags")
+    parser.add_argument("--angle", action="append", default=[], metavar="VIEW=DEG",
+                        help="without --views: the view's angle about the superior axis (AP 0, LAT 90), overriding the DICOM positioner angle and ViewPosition")
     parser.add_argument("--landmarks", action="append", default=[], metavar="VIEW=FILE",
                         help="2D landmarks of one view (Scalismo landmark JSON, (u, v) px); repeat per view")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
@@ -44,33 +47,19 @@ def _pairs(items, flag: str) -> dict:
     return out
 
 
-def read_image(path):
-    """A grayscale image (rows, cols) from a PNG/TIFF/JPEG (any bit depth) or a .npy file."""
-    from pathlib import Path
-
-    import numpy as np
-
+def _angles(items) -> dict:
     from probscap.errors import InputError
 
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: no such image file")
-    if p.suffix.lower() == ".npy":
+    out = {}
+    for item in items:
+        name, _, text = item.partition("=")
         try:
-            img = np.load(p, allow_pickle=False)
-        except (ValueError, OSError) as exc:
-            raise InputError(f"{p}: not a numpy .npy image: {exc}") from exc
-    else:
-        import cv2
-
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise InputError(f"{p}: OpenCV cannot read this image; give a PNG, TIFF, JPEG or .npy file")
-    if img.ndim == 3:
-        raise InputError(f"{p}: a colour image ({img.shape[2]} channels); give the grayscale X-ray (convert it first)")
-    if img.ndim != 2:
-        raise InputError(f"{p}: expected a 2-dimensional grayscale image, got shape {img.shape}")
-    return img
+            out[name] = float(text)
+        except ValueError as exc:
+            raise InputError(f"--angle {item!r}: give it as VIEW=DEGREES, e.g. --angle LAT=90") from exc
+        if not name:
+            raise InputError(f"--angle {item!r}: give it as VIEW=DEGREES, e.g. --angle LAT=90")
+    return out
 
 
 def read_landmarks_2d(path) -> dict:
@@ -85,35 +74,28 @@ def run(args) -> int:
 
     from probscap._reconstruction_files import write_reconstruction
     from probscap.config import load_config
-    from probscap.core.geometry.view import load_views
     from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
     from probscap.errors import InputError
+    from probscap.workflows.inputs import read_inputs, write_geometry_report
 
     cfg = load_config(args.config)
     image_files = _pairs(args.image, "--image")
-    views = load_views(args.views)
+    inputs = read_inputs(image_files, views_file=args.views, angles=_angles(args.angle))
+    images, views = inputs.images, list(inputs.views.values())
     names = [v.name for v in views]
-    if len(set(names)) != len(names):
-        raise InputError(f"{args.views}: the views must have distinct names, got {names}")
-    for name in image_files:
-        if name not in names:
-            raise InputError(f"--image {name}=...: {args.views} has no view named {name!r} (it has {', '.join(names)}); name the image after one of them")
-    missing = [n for n in names if n not in image_files]
-    if missing:
-        raise InputError(f"view {missing[0]!r} of {args.views} has no image: supply --image {missing[0]}=FILE")
-    images = {name: read_image(path) for name, path in image_files.items()}
     lm_files = _pairs(args.landmarks, "--landmarks")
     for name in lm_files:
         if name not in names:
-            raise InputError(f"--landmarks {name}=...: {args.views} has no view named {name!r} (it has {', '.join(names)})")
+            raise InputError(f"--landmarks {name}=...: there is no view named {name!r} (views: {', '.join(names)})")
     landmarks2d = {name: read_landmarks_2d(path) for name, path in lm_files.items()} or None
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnreliableReconstructionWarning)  # reported below, in one line
         rec = reconstruct(images, {v.name: v for v in views}, cfg, landmarks2d=landmarks2d, progress=not args.quiet)
-    extra = {"inputs": {"images": image_files, "views": str(args.views), "landmarks": lm_files, "config": args.config}}
+    extra = {"inputs": {**inputs.report, "landmarks": lm_files, "config": args.config}}
     report = write_reconstruction(rec, args.out, images=images, extra=extra)
+    write_geometry_report(inputs, args.out)
     print(f"wrote {report['files']['report_md']} and the meshes, maps and overlays beside it")
     std = report["posterior_std_mm"]
     print(f"{report['diagnostics']['iterations']} rounds, {len(rec.observations)} observations, posterior std mean {std['mean']:.2f} mm, max {std['max']:.2f} mm ({report['timings_s']['total']:.1f} s)")

@@ -5,7 +5,8 @@ Layout of a data set folder ``OUT``::
     OUT/manifest.json          config, versions, seeds, per-sample status and quality check
     OUT/scene.toml             the config used (effective, defaults filled in)
     OUT/calibration.json       the common box, its 8 corners (calibration frame) and their
-                               exact projections in every view
+                               exact projections in every view; the [scene] phantom's beads
+                               (world mm) and their exact pixels, when it has one
     OUT/samples/000000/
         mesh.ply               the sampled mesh (mm, LPS)
         landmarks.json         3D landmarks (Scalismo JSON)
@@ -400,12 +401,17 @@ def _calibration(ctx: _Context) -> dict:
     from probscap.core.scene.projection import box_corners, project_points
 
     corners = box_corners(ctx.scene.box)
-    return {
+    out = {
         "box_mm": ctx.scene.box.tolist(),
         "corners_mm": corners.tolist(),
         "corner_order": "corner k takes max x if k & 1, max y if k & 2, max z if k & 4",
         "views": {v.name: {"view": v.to_dict(), "corners_px": project_points(v, corners).tolist()} for v in ctx.scene.views},
     }
+    phantom = ctx.scene.phantom
+    if phantom is not None:  # the beads rendered into every image: world mm and their exact pixels
+        out["phantom"] = {**phantom.to_dict(), "beads_px": {v.name: dict(zip(phantom.ids, project_points(v, phantom.points).tolist()))
+                                                            for v in ctx.scene.views}}
+    return out
 
 
 _REASON_KINDS = (

@@ -20,6 +20,10 @@ Rendering a view:
 5. the image ``-ln(I / I0)``, or with ``binary`` the silhouette;
 6. fiducial markers (if asked) as exact sphere line integrals on top.
 
+The beads of a calibration ``phantom`` (if given) are exact sphere line
+integrals added to the anatomy's before the intensity effects, so they are
+blurred, scattered and noisy like the rest (on top of a ``binary`` image).
+
 Each mesh object can have its silhouette (``mask``) made per view, exact at
 pixel centres (ray casting), whichever renderer makes the image.
 """
@@ -101,12 +105,15 @@ class RenderedView:
         Silhouette of each mask object alone.
     landmarks : dict of str to ndarray of shape (2,)
         Exact (u, v) pixel projections of the landmarks passed to render.
+    markers : dict of str to ndarray of shape (2,)
+        Exact (u, v) pixel projections of the phantom's bead centres (bead id -> px).
     """
 
     view: View
     image: np.ndarray
     masks: dict = field(default_factory=dict)
     landmarks: dict = field(default_factory=dict)
+    markers: dict = field(default_factory=dict)
 
 
 def object_material(spec, *, energy_kev: float) -> Material:
@@ -186,6 +193,11 @@ class Scene:
     fiducials : bool
         Render the landmarks passed to :meth:`render` as fiducial spheres.
     fiducial_radius_mm : float
+    phantom : Phantom, optional
+        A calibration phantom (:class:`~probscap.core.geometry.markers.Phantom`,
+        in world mm) whose beads are rendered into every view.
+    phantom_mu_per_mm : float
+        Linear attenuation of its beads, 1/mm.
     settings : SceneSettings, optional
         Parameters of the effects named without parameters.
     anatomy_transform : ndarray of shape (4, 4), optional
@@ -207,6 +219,8 @@ class Scene:
         supersample: int = 1,
         fiducials: bool = False,
         fiducial_radius_mm: float = 1.5,
+        phantom=None,
+        phantom_mu_per_mm: float = 0.9,
         settings: SceneSettings | None = None,
         anatomy_transform=None,
         memory_limit_bytes: int | None = None,
@@ -233,6 +247,8 @@ class Scene:
         self.supersample = int(supersample)
         self.fiducials = bool(fiducials)
         self.fiducial_radius_mm = float(fiducial_radius_mm)
+        self.phantom = phantom
+        self.phantom_mu_per_mm = float(phantom_mu_per_mm)
         self.memory_limit_bytes = memory_limit_bytes
         self.anatomy_transform = anatomy_transform
         if box is None:
@@ -323,6 +339,13 @@ class Scene:
             )
             for vs in settings.views
         ]
+        phantom = None
+        if settings.phantom is not None:
+            from probscap.core.geometry.markers import load_phantom
+
+            phantom = load_phantom(settings.phantom, base_dir=base)
+            if settings.phantom_transform:
+                phantom = phantom.transformed(np.asarray(settings.phantom_transform, dtype=float).reshape(4, 4))
         return cls(
             objects,
             views,
@@ -333,6 +356,8 @@ class Scene:
             supersample=settings.supersample,
             fiducials=settings.fiducials,
             fiducial_radius_mm=settings.fiducial_radius_mm,
+            phantom=phantom,
+            phantom_mu_per_mm=settings.phantom_mu_per_mm,
             settings=settings,
             anatomy_transform=anatomy_transform,
             memory_limit_bytes=memory_limit_bytes,
@@ -471,14 +496,29 @@ class Scene:
                 tissue = np.clip(fx.soft_tissue_chords(view, self._body) - occupied, 0.0, None)
                 for b, rho in self._body_material.composition.items():
                     paths[b] = paths.get(b, 0.0) + rho * tissue
-            image = self._detect(paths, view, poly, rng)
+            beads = self._phantom_line_integrals(view)
+            image = self._detect(paths, view, poly, rng, beads)
             if self.fiducials and landmarks:
                 image = image + fiducial_line_integrals(view, dict(landmarks), radius_mm=self.fiducial_radius_mm)
             lm2d = project_landmarks(view, dict(landmarks)) if landmarks else {}
-            out[view.name] = RenderedView(view, image, masks, lm2d)
+            markers = {} if self.phantom is None else dict(zip(self.phantom.ids, view.project(self.phantom.points)))
+            out[view.name] = RenderedView(view, image, masks, lm2d, markers)
         return out
 
-    def _detect(self, paths: dict, view: View, poly: bool, rng) -> np.ndarray:
+    def _phantom_line_integrals(self, view: View):
+        """Attenuation line integrals (rows, cols) of the phantom's beads in ``view``, or None without a phantom."""
+        if self.phantom is None:
+            return None
+        from probscap.core.scene.projection import sphere_line_integrals
+
+        out = np.zeros(view.image_shape)
+        for r in np.unique(self.phantom.radii):
+            sel = self.phantom.radii == r
+            out += sphere_line_integrals(view, self.phantom.points[sel], float(r), np.full(int(sel.sum()), self.phantom_mu_per_mm))
+        return out
+
+    def _detect(self, paths: dict, view: View, poly: bool, rng, extra=None) -> np.ndarray:
+        """The image from basis-material path lengths; ``extra`` (rows, cols) is attenuation added on the way (phantom beads)."""
         shape = view.image_shape
         paths = {b: (p if isinstance(p, np.ndarray) else np.full(shape, float(p))) for b, p in paths.items()}
         if not paths:
@@ -486,14 +526,20 @@ class Scene:
         if "binary" in self.effects:
             line = fx.monoenergetic(paths, self.energy_kev)
             image = fx.binary(line, self.effects["binary"])
+            if extra is not None:
+                image = image + extra
             if "blur" in self.effects:
                 image = fx.blur(image, self.effects["blur"], pixel_spacing=view.pixel_spacing)
             return image
         intensity_effects = [e for e in ("scatter", "blur", "noise") if e in self.effects]
         if poly:
             intensity = fx.polyenergetic(paths, self.effects["polyenergetic"])
+            if extra is not None:
+                intensity = intensity * np.exp(-extra)
         else:
             line = fx.monoenergetic(paths, self.energy_kev)
+            if extra is not None:
+                line = line + extra
             if not intensity_effects:
                 return line
             intensity = fx.to_intensity(line)
