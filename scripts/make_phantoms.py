@@ -4,8 +4,8 @@
 
 Deterministic. The box is the dissertation's calibration box (sections 4.3.6 and 6.1.1, Table 6.2):
 beads at the 8 corners of a 207 x 89 x 135 mm box (the size of its volumes), centred on the origin,
-numbered 1-8 in the order of Table 6.2. The cylinder carries 40 beads at seeded random places on its
-surface (radius 100 mm, height 200 mm, around a shoulder), at least 28 mm apart, so that no rotation
+numbered 1-8 in the order of Table 6.2. The cylinder carries 60 beads at seeded random places on its
+surface (radius 100 mm, height 200 mm, around a shoulder), at least 25 mm apart, so that no rotation
 or shift maps more than a few of them onto others (a helix would: a turn plus a shift along the axis
 moves every bead onto its neighbour).
 """
@@ -38,7 +38,7 @@ def box() -> dict:
     }
 
 
-def cylinder(n: int = 40, radius: float = 100.0, height: float = 200.0, separation: float = 28.0, seed: int = 18) -> dict:
+def cylinder(n: int = 60, radius: float = 100.0, height: float = 200.0, separation: float = 25.0, seed: int = 18) -> dict:
     rng = np.random.default_rng(seed)
     pts: list[np.ndarray] = []
     while len(pts) < n:

@@ -118,6 +118,6 @@ def _jacobian(view: View) -> np.ndarray:
 
 
 def quantize(image, bits: int = 12) -> np.ndarray:
-    """``image`` scaled to 0..2^bits - 1 by its maximum and rounded (uint16)."""
+    """``image`` scaled to 0..2^bits - 1 by its maximum, rounded and clipped at 0 (uint16)."""
     img = np.asarray(image, dtype=float)
-    return np.rint(img / img.max() * (2**bits - 1)).astype(np.uint16)
+    return np.clip(np.rint(img / img.max() * (2**bits - 1)), 0, 2**bits - 1).astype(np.uint16)

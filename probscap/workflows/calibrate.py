@@ -3,10 +3,12 @@
 1. :func:`detect_beads` finds bright round blobs of about a bead's size:
    a morphological white top-hat (OpenCV) takes away everything wider than
    a bead (anatomy, soft tissue, a slowly varying background), the residual
-   is thresholded at a robust multiple of its noise, and every connected
-   piece of the right area and roundness is a bead candidate; its centre is
-   the intensity-weighted centroid of the top-hat residual in a window
-   around it (sub-pixel: exact for a symmetric blob), recentred once.
+   is smoothed at the bead's scale (a matched filter) and thresholded at a
+   multiple of the local noise (quantum noise grows with attenuation), and
+   every connected piece of the right area and roundness is a bead
+   candidate; its centre is the weighted centroid of the top-hat residual
+   above its noise floor in a window around it (sub-pixel: exact for a
+   symmetric blob), recentred once.
 2. :func:`~probscap.core.geometry.markers.match_markers` pairs the blobs
    with the phantom's beads under an unknown rotation, hidden beads and false
    blobs, and calibrates the view by the DLT.
@@ -46,7 +48,7 @@ class BeadDetections:
     areas : ndarray of shape (N,), int
         Pixels above the threshold.
     threshold : float
-        The threshold used (image units).
+        The lowest height of the matched-filtered top-hat accepted (image units).
     radius_px : float
         The bead radius the detection was sized for, px.
     """
@@ -85,8 +87,9 @@ def detect_beads(image, *, radius_px: float, threshold_sd: float = 6.0, min_rela
     radius_px : float
         Expected bead radius in the image, px (:func:`bead_radius_px`).
     threshold_sd : float
-        Threshold of the top-hat residual in robust noise SDs (median
-        absolute deviation x 1.4826); at least 5 % of its maximum.
+        Threshold of the top-hat residual, smoothed at the bead's scale, in
+        SDs of the local noise (estimated from what a 3 x 3 median filter
+        removes, averaged over a few bead radii); at least 5 % of its maximum.
     min_relative_peak : float
         Blobs fainter than this fraction of the median blob's peak are dropped.
     max_elongation : float
@@ -103,14 +106,22 @@ def detect_beads(image, *, radius_px: float, threshold_sd: float = 6.0, min_rela
     r = check_positive(radius_px, "radius_px")
     size = 2 * int(math.ceil(2.5 * r + 2.0)) + 1
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
-    top = cv2.morphologyEx(img.astype(np.float32), cv2.MORPH_TOPHAT, kernel).astype(np.float64)
-    med = float(np.median(top))
-    sd = 1.4826 * float(np.median(np.abs(top - med)))
-    threshold = max(med + float(threshold_sd) * sd, 0.05 * float(top.max()))
+    img32 = img.astype(np.float32)
+    top = cv2.morphologyEx(img32, cv2.MORPH_TOPHAT, kernel).astype(np.float64)
+    # the noise, locally (quantum noise grows with attenuation): what a 3 x 3 median takes away, averaged around
+    resid = (img32 - cv2.medianBlur(img32, 3)).astype(np.float64)
+    local_sd = np.sqrt(cv2.GaussianBlur(resid * resid, (0, 0), 3.0 * r + 8.0))
+    # a matched filter at the bead's scale, and its noise (white noise through a Gaussian of SD s: / (2 s sqrt(pi)))
+    s_f = max(0.5 * r, 0.7)
+    score = cv2.GaussianBlur(top, (0, 0), s_f)
+    floor = float(threshold_sd) * local_sd / (2.0 * s_f * math.sqrt(math.pi))
+    threshold = 0.05 * float(score.max())
     if not threshold > 0:
         return BeadDetections(np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=int), threshold, r)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats((top > threshold).astype(np.uint8), connectivity=8)
-    area0 = math.pi * r * r
+    mask = (score > floor) & (score > threshold)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    weight = np.clip(top - 3.0 * local_sd, 0.0, None)  # the blob above its noise floor
+    area0 = math.pi * (r + s_f) ** 2
     half = int(math.ceil(1.5 * r + 2.0))
     rows, cols = img.shape
     centers, peaks, areas = [], [], []
@@ -119,7 +130,7 @@ def detect_beads(image, *, radius_px: float, threshold_sd: float = 6.0, min_rela
         if area > 6.0 * area0 + 9.0:
             continue
         vv, uu = np.nonzero(labels == k)
-        w = top[vv, uu]
+        w = score[vv, uu]
         peak = float(w.max())
         if len(w) >= 3:
             cov = np.cov(np.stack([uu, vv]).astype(float), aweights=w)
@@ -134,10 +145,10 @@ def detect_beads(image, *, radius_px: float, threshold_sd: float = 6.0, min_rela
             if iu - half < 0 or iv - half < 0 or iu + half >= cols or iv + half >= rows:
                 ok = False  # a bead cut by the image border has a biased centre
                 break
-            win = top[iv - half : iv + half + 1, iu - half : iu + half + 1]
+            win = weight[iv - half : iv + half + 1, iu - half : iu + half + 1]
             lab = labels[iv - half : iv + half + 1, iu - half : iu + half + 1]
             # this blob's pixels and the faint ring around them; a neighbouring blob's own pixels stay out
-            wts = np.where((lab == 0) | (lab == k), np.clip(win - 0.5 * threshold, 0.0, None), 0.0)
+            wts = np.where((lab == 0) | (lab == k), win, 0.0)
             if wts.sum() <= 0:
                 ok = False
                 break

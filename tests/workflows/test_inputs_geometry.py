@@ -161,6 +161,12 @@ def test_the_cost_of_nominal_geometry(tmp_path):
     z = np.random.default_rng(0).standard_normal((1_000_000, 3)) * s * np.array([1.0, 1.0, 1.0 / np.sqrt(2.0)])
     assert row["E"] == pytest.approx(np.linalg.norm(z, axis=1).mean(), rel=0.05)  # 200 draws: ~2.5 % spread
     assert row["E_x"] == pytest.approx(s * np.sqrt(2.0 / np.pi), rel=0.08)
+    # the same shift for every point leaves the shape alone, but for the magnification an offset along a beam changes:
+    # a relative d / SID, i.e. |x| / SID ~ 40 / 1100 ~ 4 % of E at the test points
+    assert row["E_shape"] < 0.1 * row["E"]
+    angle = next(r for r in nominal_geometry_cost(views, sd={**zero, "angle_deg": 2.0}, test_points=test, trials=50, rng=2)["rows"]
+                 if r["varied"] == "angle_deg")
+    assert angle["E_shape"] > 0.2 * angle["E"]  # a wrong angle between the views distorts the shape itself
     # errors grow linearly for small perturbations: half the SDs, half the error
     half = nominal_geometry_cost(views, sd={**zero, "isocenter_mm": 1.0}, test_points=test, trials=200, rng=1)
     row_half = next(r for r in half["rows"] if r["varied"] == "isocenter_mm")

@@ -124,10 +124,15 @@ class Phantom:
             try:
                 ids.append(str(b["id"]))
                 pts.append([float(b["x"]), float(b["y"]), float(b["z"])])
-                radii.append(float(b.get("radius_mm", default_r)))
             except (KeyError, TypeError, ValueError) as exc:
-                raise InputError(f"{where}bead {k} must have 'id', 'x', 'y', 'z' (mm) and a radius ('radius_mm' or "
-                                 f"the file's 'bead_radius_mm'): {exc!r}") from exc
+                raise InputError(f"{where}bead {k} must have an 'id' and numbers 'x', 'y', 'z' (mm): {exc!r} in {b!r}") from exc
+            r = b.get("radius_mm", default_r) if isinstance(b, dict) else None
+            if r is None:
+                raise InputError(f"{where}bead {ids[-1]!r} has no radius: give it 'radius_mm', or the file 'bead_radius_mm' (mm)")
+            try:
+                radii.append(float(r))
+            except (TypeError, ValueError) as exc:
+                raise InputError(f"{where}bead {ids[-1]!r}: radius {r!r} is not a number (mm)") from exc
         try:
             return cls(tuple(ids), np.array(pts), np.array(radii), str(d.get("name", "phantom")), str(d.get("description", "")))
         except InputError as exc:

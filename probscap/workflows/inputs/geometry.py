@@ -322,8 +322,10 @@ def nominal_geometry_cost(views, *, sd: dict | None = None, test_points=None, tr
     Returns
     -------
     dict
-        ``assumed_sd``, ``trials``, ``test_points``, ``rows`` (``varied`` and
-        the errors of :func:`reconstruction_errors`, mm) and
+        ``assumed_sd``, ``trials``, ``test_points``, ``rows`` (``varied``,
+        its ``assumed_sd``, the errors of :func:`reconstruction_errors` and
+        ``E_shape``, the mean error left after removing each trial's common
+        shift of all test points, mm) and
         ``marker_calibration`` (test-point errors of calibrating the same
         views from the 8 corners of the test points' bounding box grown by
         20 mm, at ``marker_noise_px``; None when that box leaves a detector).
@@ -343,7 +345,7 @@ def nominal_geometry_cost(views, *, sd: dict | None = None, test_points=None, tr
     if test_points is None:
         _, test, labels, source = default_scene(0)
         test = test - test.mean(axis=0)
-        source = f"{source}, centred on the isocentre"
+        source = f"the 6 landmarks of the {'reference scapula' if 'reference' in source else 'report scene'}, centred on the isocentre"
     else:
         test = np.asarray(test_points, dtype=np.float64).reshape(-1, 3)
         labels, source = [f"T{i + 1}" for i in range(len(test))], "given test points"
@@ -355,8 +357,11 @@ def nominal_geometry_cost(views, *, sd: dict | None = None, test_points=None, tr
         for t in range(int(trials)):
             true_views = [_perturbed(v, gen, use) for v in views]
             est[t] = triangulate(views, [tv.project(test) for tv in true_views]).points
-        row = {"varied": varied, "sd": use[varied] if varied != "all" else None}
+        row = {"varied": varied, "assumed_sd": use[varied] if varied != "all" else None}
         row.update(reconstruction_errors(np.broadcast_to(test, est.shape), est))
+        # what is left once the whole point set's common shift is taken away: the error of its shape and size
+        err = est - test
+        row["E_shape"] = float(np.linalg.norm(err - err.mean(axis=1, keepdims=True), axis=2).mean())
         rows.append(row)
     marker = None
     frame = CalibrationFrame.around(test, margin=20.0, name="bounding box of the test points + 20 mm")
@@ -398,11 +403,13 @@ def geometry_markdown(views, cost: dict | None) -> str:
         lines += [f"What the nominal geometry's uncertainty costs in 3D ({cost['trials']} trials; test points: {cost['test_points']}): "
                   "each view moved by independent Gaussian errors of the standard deviations below, the test points "
                   "projected with the moved views and triangulated with the nominal ones. E: mean Euclidean error; "
-                  "E_x, E_y, E_z per axis (mean absolute), mm.", "",
-                  "| varied | SD | E_x | E_y | E_z | E (SD) |", "|---|---|---|---|---|---|"]
+                  "E_x, E_y, E_z per axis (mean absolute); E shape: what is left once the points' common shift is "
+                  "removed (the error of the shape and its size, which the reconstruction's pose cannot absorb); mm.", "",
+                  "| varied | SD | E_x | E_y | E_z | E (SD) | E shape |", "|---|---|---|---|---|---|---|"]
         for r in cost["rows"]:
-            s = ", ".join(f"{sd[k]:g}" for k in NOMINAL_SD) if r["varied"] == "all" else f"{r['sd']:g}"
-            lines.append(f"| {_SD_LABEL[r['varied']]} | {s} | {r['E_x']:.3g} | {r['E_y']:.3g} | {r['E_z']:.3g} | {r['E']:.3g} ({r['sd']:.2g}) |")
+            s = ", ".join(f"{sd[k]:g}" for k in NOMINAL_SD) if r["varied"] == "all" else f"{r['assumed_sd']:g}"
+            lines.append(f"| {_SD_LABEL[r['varied']]} | {s} | {r['E_x']:.3g} | {r['E_y']:.3g} | {r['E_z']:.3g} | "
+                         f"{r['E']:.3g} ({r['sd']:.2g}) | {r['E_shape']:.3g} |")
         mk = cost.get("marker_calibration") or {}
         if "E" in mk:
             lines += ["", f"A marker calibration of the same views ({mk['frame']}, {mk['noise_px']:g} px noise) would give "
