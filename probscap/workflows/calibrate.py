@@ -76,7 +76,7 @@ def bead_radius_px(view: View, radius_mm: float) -> float:
 
 
 def detect_beads(image, *, radius_px: float, threshold_sd: float = 6.0, min_relative_peak: float = 0.25,
-                 max_elongation: float = 2.0) -> BeadDetections:
+                 max_elongation: float = 2.0, expected: int | None = None) -> BeadDetections:
     """Bright, round blobs of about a bead's size, with sub-pixel centres.
 
     Parameters
@@ -91,10 +91,14 @@ def detect_beads(image, *, radius_px: float, threshold_sd: float = 6.0, min_rela
         SDs of the local noise (estimated from what a 3 x 3 median filter
         removes, averaged over a few bead radii); at least 5 % of its maximum.
     min_relative_peak : float
-        Blobs fainter than this fraction of the median blob's peak are dropped.
+        Blobs fainter than this fraction of the typical bead's peak are
+        dropped: the median peak of the ``expected`` brightest blobs (of all
+        blobs when ``expected`` is not given).
     max_elongation : float
         Largest ratio of a blob's principal widths (beads are round; edges of
         bone are long).
+    expected : int, optional
+        How many beads there are (the phantom's count).
 
     Returns
     -------
@@ -112,8 +116,10 @@ def detect_beads(image, *, radius_px: float, threshold_sd: float = 6.0, min_rela
     resid = (img32 - cv2.medianBlur(img32, 3)).astype(np.float64)
     local_sd = np.sqrt(cv2.GaussianBlur(resid * resid, (0, 0), 3.0 * r + 8.0))
     # a matched filter at the bead's scale, and its noise (white noise through a Gaussian of SD s: / (2 s sqrt(pi)))
+    # (the top-hat of noise is positive on average: its local mean is taken away first)
     s_f = max(0.5 * r, 0.7)
     score = cv2.GaussianBlur(top, (0, 0), s_f)
+    score = score - cv2.GaussianBlur(top, (0, 0), 3.0 * r + 8.0)
     floor = float(threshold_sd) * local_sd / (2.0 * s_f * math.sqrt(math.pi))
     threshold = 0.05 * float(score.max())
     if not threshold > 0:
@@ -127,8 +133,8 @@ def detect_beads(image, *, radius_px: float, threshold_sd: float = 6.0, min_rela
     centers, peaks, areas = [], [], []
     for k in range(1, n):
         area = int(stats[k, cv2.CC_STAT_AREA])
-        if area > 6.0 * area0 + 9.0:
-            continue
+        if area > 6.0 * area0 + 9.0 or area < 0.3 * area0:
+            continue  # far larger than a bead, or a speck of noise
         vv, uu = np.nonzero(labels == k)
         w = score[vv, uu]
         peak = float(w.max())
@@ -162,7 +168,8 @@ def detect_beads(image, *, radius_px: float, threshold_sd: float = 6.0, min_rela
     p = np.array(peaks, dtype=np.float64)
     a = np.array(areas, dtype=int)
     if len(p):
-        keep = p >= float(min_relative_peak) * float(np.median(p))
+        top_peaks = np.sort(p)[::-1][: int(expected)] if expected else p
+        keep = p >= float(min_relative_peak) * float(np.median(top_peaks))
         c, p, a = c[keep], p[keep], a[keep]
     return BeadDetections(c, p, a, threshold, r)
 
@@ -240,7 +247,8 @@ def calibrate_views(images: dict, phantom: Phantom, guesses: dict, *, threshold_
         guess = guesses[name]
         if tuple(np.shape(image)) != tuple(guess.image_shape):
             raise InputError(f"view {name!r}: the image is {np.shape(image)} px, its guessed view {tuple(guess.image_shape)}")
-        det = detect_beads(image, radius_px=bead_radius_px(guess, float(np.median(phantom.radii))), threshold_sd=threshold_sd)
+        det = detect_beads(image, radius_px=bead_radius_px(guess, float(np.median(phantom.radii))), threshold_sd=threshold_sd,
+                           expected=len(phantom))
         detections[name] = det
         match = match_markers(det.centers, phantom, guess, yaw_range_deg=yaw_range_deg, tilt_range_deg=tilt_range_deg,
                               depth_range_mm=depth_range_mm, kind=kind)

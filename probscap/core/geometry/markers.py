@@ -19,7 +19,8 @@ the view from the matched pairs by the DLT:
    DLT from the pairs, pairs whose residual is far beyond the others' are
    dropped, the beads are reprojected with the new view and paired again,
    until the pairing no longer changes, with a gate that shrinks to a few
-   times the residual spread;
+   times the residual spread (a wrong pose loses its pairs as it closes),
+   and a pairing whose RMS stays above ``max_rms_px`` is no match;
 3. **choice**: the pairing with the most beads wins (then the smaller RMS).
    A phantom with symmetries (the 8 corners of a box) has several pairings
    that fit equally well; the one reached from the pose nearest the guessed
@@ -325,50 +326,54 @@ def _assign(pred: np.ndarray, blobs: np.ndarray, gate: float) -> tuple[np.ndarra
     return r[keep], c[keep]
 
 
-def _refine(phantom: Phantom, blobs: np.ndarray, pred: np.ndarray, gate: float, guess: View, *, kind: str, min_markers: int,
-            min_gate: float, max_iter: int = 30):
-    """Pair, calibrate, drop outliers, reproject, until the pairing settles. Returns (result, beads, blobs) or None."""
+def _fit(phantom: Phantom, blobs: np.ndarray, bi: np.ndarray, ki: np.ndarray, guess: View, kind: str, min_markers: int):
+    """DLT on the pairs, refitted once without pairs beyond 4 robust SDs; None when degenerate."""
     import warnings
 
     from probscap.core.geometry.checks import IllConditionedWarning
 
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", IllConditionedWarning)
+            kw = dict(kind=kind, image_shape=guess.image_shape, name=guess.name, pixel_spacing=guess.pixel_spacing)
+            result = dlt_calibrate(phantom.points[bi], blobs[ki], **kw)
+            err = np.linalg.norm(result.residuals, axis=1)
+            keep = err <= 4.0 * 1.4826 * np.median(err) + 1e-9
+            if not np.all(keep) and np.count_nonzero(keep) >= min_markers:
+                result = dlt_calibrate(phantom.points[bi[keep]], blobs[ki[keep]], **kw)
+        return result
+    except DegenerateGeometryError:
+        return None
+
+
+def _refine(phantom: Phantom, blobs: np.ndarray, pred: np.ndarray, gate: float, guess: View, *, kind: str, min_markers: int,
+            final_gate: float, max_iter: int = 40):
+    """Pair, calibrate, reproject, with a gate that shrinks to ``final_gate`` px (or 4 residual SDs), until the pairing settles.
+
+    Returns (result, beads, blobs) or None when fewer than ``min_markers``
+    pairs survive: a wrong pose loses its pairs as the gate closes.
+    """
     previous = None
-    result = None
     for _ in range(max_iter):
         bi, ki = _assign(pred, blobs, gate)
         if len(bi) < min_markers:
             return None
+        result = _fit(phantom, blobs, bi, ki, guess, kind, min_markers)
+        if result is None:
+            return None
+        pred = result.view.project(phantom.points)
+        sd = 1.4826 * float(np.median(np.linalg.norm(result.residuals, axis=1)))
+        target = max(final_gate, 4.0 * sd)
         key = (tuple(bi), tuple(ki))
-        if key == previous and result is not None:
+        if gate <= target and key == previous:
             break
         previous = key
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", IllConditionedWarning)
-                result = dlt_calibrate(phantom.points[bi], blobs[ki], kind=kind, image_shape=guess.image_shape, name=guess.name,
-                                       pixel_spacing=guess.pixel_spacing)
-                err = np.linalg.norm(result.residuals, axis=1)
-                spread = 1.4826 * np.median(err) + 1e-12
-                keep = err <= max(4.0 * spread, min_gate)
-                if not np.all(keep) and np.count_nonzero(keep) >= min_markers:
-                    result = dlt_calibrate(phantom.points[bi[keep]], blobs[ki[keep]], kind=kind, image_shape=guess.image_shape,
-                                           name=guess.name, pixel_spacing=guess.pixel_spacing)
-            pred = result.view.project(phantom.points)
-        except DegenerateGeometryError:
-            return None
-        err = np.linalg.norm(result.residuals, axis=1)
-        gate = max(min(gate, 4.0 * 1.4826 * np.median(err) + min_gate), min_gate)
+        gate = max(target, min(0.7 * gate, 4.0 * sd + final_gate))
     bi, ki = _assign(pred, blobs, gate)
     if len(bi) < min_markers:
         return None
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", IllConditionedWarning)
-            result = dlt_calibrate(phantom.points[bi], blobs[ki], kind=kind, image_shape=guess.image_shape, name=guess.name,
-                                   pixel_spacing=guess.pixel_spacing)
-    except DegenerateGeometryError:
-        return None
-    return result, bi, ki
+    result = _fit(phantom, blobs, bi, ki, guess, kind, min_markers)
+    return None if result is None else (result, bi, ki)
 
 
 def match_markers(
@@ -384,6 +389,8 @@ def match_markers(
     min_markers: int | None = None,
     candidates: int = 24,
     refine: bool = True,
+    final_gate_px: float = 2.0,
+    max_rms_px: float = 2.0,
 ) -> MarkerMatch:
     """Match detected blobs to a phantom's beads and calibrate the view from them (see the module notes).
 
@@ -411,6 +418,12 @@ def match_markers(
         Best-voted poses refined.
     refine : bool
         Polish the final perspective DLT by Levenberg-Marquardt.
+    final_gate_px : float
+        Farthest a blob may lie from its reprojected bead at the end (px),
+        or 4 robust SDs of the residuals when that is more.
+    max_rms_px : float
+        A pairing whose reprojection RMS exceeds this (px) is no match: with
+        many false blobs a wrong pose can pair many beads loosely.
 
     Returns
     -------
@@ -472,8 +485,8 @@ def match_markers(
     for h in order:
         if votes[h] < n_min:
             break
-        out = _refine(phantom, uv, preds[h] + shifts[h], 2.0 * cell, guess, kind=kind, min_markers=n_min, min_gate=1.0)
-        if out is None:
+        out = _refine(phantom, uv, preds[h] + shifts[h], 2.0 * cell, guess, kind=kind, min_markers=n_min, final_gate=final_gate_px)
+        if out is None or out[0].rms > max_rms_px:
             continue
         R = poses[h][0]
         angle = math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))

@@ -43,9 +43,9 @@ def test_shipped_phantoms_and_json_round_trip(tmp_path):
     np.testing.assert_allclose(np.ptp(box.points, axis=0), [207.0, 89.0, 135.0])  # the dissertation's box
     np.testing.assert_allclose(box.points[0], [-103.5, -44.5, -67.5])  # Table 6.2's point 1: the lower corner
     cyl = load_phantom("cylinder")
-    assert len(cyl) == 40 and np.allclose(np.hypot(cyl.points[:, 0], cyl.points[:, 1]), 100.0, atol=1e-3)
+    assert len(cyl) == 60 and np.allclose(np.hypot(cyl.points[:, 0], cyl.points[:, 1]), 100.0, atol=1e-3)
     d = np.linalg.norm(cyl.points[:, None] - cyl.points[None], axis=2) + np.eye(len(cyl)) * 1e9
-    assert d.min() >= 28.0 - 1e-3
+    assert d.min() >= 25.0 - 1e-3
     path = tmp_path / "p.json"
     path.write_text(json.dumps(cyl.to_dict()))
     back = load_phantom(path)
@@ -116,7 +116,7 @@ def test_blobs_of_another_object_do_not_match():
     cyl = load_phantom("cylinder")
     view = _views()["AP"]
     blobs = np.random.default_rng(4).uniform(100, 800, (30, 2))
-    with pytest.raises(DegenerateGeometryError, match="no pose of phantom 'bead cylinder' puts 20 of its 40 beads"):
+    with pytest.raises(DegenerateGeometryError, match="no pose of phantom 'bead cylinder' puts 30 of its 60 beads"):
         match_markers(blobs, cyl, view, yaw_range_deg=30)
     with pytest.raises(DegenerateGeometryError, match="3 blob"):
         match_markers(blobs[:3], cyl, view)
