@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-HELP = "reconstruct a scapula from calibrated AP and LAT images (mesh, uncertainty map, overlays, report)"
+HELP = "reconstruct a scapula from AP and LAT images (PNG, TIFF, .npy, DICOM) and their views (mesh, uncertainty map, overlays, report)"
 DESCRIPTION = (
     "Detect the scapula's silhouette in each image ([contours]), find correspondences ([correspondence]: "
     "automatic contour matching by default, or landmarks), estimate the pose and condition the shape model "
     "([model]) on them, and write into --out: the posterior mean mesh (mean_mesh.ply, mean_mesh.stl), the "
     "per-vertex posterior standard deviation (uncertainty.ply with colours, uncertainty.vtk with a scalar "
     "field, uncertainty.png with a colour bar in mm), the contours and matches over each image "
-    "(overlay_VIEW.png) and a report (report.json, report.md). A result that fails its own checks is "
-    "written with its report saying why and the command exits with status 3."
+    "(overlay_VIEW.png) and a report (report.json, report.md). DICOM radiographs without --views get nominal "
+    "views from their geometry tags, and the report says so and what that costs in 3D (docs/inputs.md). A result "
+    "that fails its own checks is written with its report saying why and the command exits with status 3."
 )
 
 #: Exit status of a reconstruction that finished but is unreliable.

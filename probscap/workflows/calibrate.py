@@ -317,11 +317,14 @@ def write_calibration(outcome: CalibrationOutcome, views_path, *, folder=None) -
         hidden = match.hidden
         title = (f"{name}: {match.n_matched} of {len(outcome.phantom)} beads matched, RMS {match.calibration.rms:.2f} px"
                  + (f"; hidden {', '.join(hidden[:6])}{'...' if len(hidden) > 6 else ''}" if hidden else ""))
-        points = {f"detected, matched ({match.n_matched})": match.blobs[match.blob_index],
-                  "beads reprojected by the calibrated view": _project_inside(view, outcome.phantom.points)}
+        ring = max(3.0, 2.5 * outcome.detections[name].radius_px)
+        t = np.linspace(0.0, 2.0 * np.pi, 24, endpoint=False)
+        circle = ring * np.stack([np.cos(t), np.sin(t)], axis=1)
+        circles = {f"detected, matched ({match.n_matched})": [c + circle for c in match.blobs[match.blob_index]]}
         if len(match.unmatched_blobs):
-            points[f"blobs matched to no bead ({len(match.unmatched_blobs)})"] = match.blobs[match.unmatched_blobs]
-        files[f"markers_{name}"] = save_contour_overlay(folder / f"{stem}_markers_{name}.png", image, {}, points=points, title=title)
+            circles[f"blobs matched to no bead ({len(match.unmatched_blobs)})"] = [c + circle for c in match.blobs[match.unmatched_blobs]]
+        points = {"beads reprojected by the calibrated view": _project_inside(view, outcome.phantom.points)}
+        files[f"markers_{name}"] = save_contour_overlay(folder / f"{stem}_markers_{name}.png", image, circles, points=points, title=title)
     summary = json_safe({**outcome.summary(), "report": outcome.report.to_dict() if outcome.report is not None else None})
     files["report_json"] = write_json(folder / f"{stem}_report.json", summary)
     files["report_md"] = write_text(folder / f"{stem}_report.md", calibration_markdown(outcome))
