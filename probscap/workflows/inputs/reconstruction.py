@@ -91,9 +91,12 @@ def read_inputs(image_files: dict, *, views_file=None, angles: dict | None = Non
     from probscap.workflows.inputs.geometry import nominal_geometry_cost, nominal_views
 
     image_files = {str(k): str(v) for k, v in image_files.items()}
-    radiographs = {name: read_radiograph(path) for name, path in image_files.items() if Path(path).is_file() and is_dicom(path)}
-    images = {name: (radiographs[name].image if name in radiographs else read_image(path)) for name, path in image_files.items()}
-    report = {"images": image_files, "radiographs": {name: r.meta for name, r in radiographs.items()}}
+
+    def read_all():
+        rads = {name: read_radiograph(path) for name, path in image_files.items() if Path(path).is_file() and is_dicom(path)}
+        imgs = {name: (rads[name].image if name in rads else read_image(path)) for name, path in image_files.items()}
+        return rads, imgs, {"images": image_files, "radiographs": {name: r.meta for name, r in rads.items()}}
+
     if views_file is not None:
         if angles:
             raise InputError("--angle sets the angle of a view built from DICOM tags; with --views the views file gives every angle: drop one of them")
@@ -107,9 +110,11 @@ def read_inputs(image_files: dict, *, views_file=None, angles: dict | None = Non
         missing = [n for n in names if n not in image_files]
         if missing:
             raise InputError(f"view {missing[0]!r} of {views_file} has no image: supply --image {missing[0]}=FILE")
+        radiographs, images, report = read_all()
         report["views"] = str(views_file)
         report["geometry"] = {"source": f"views file {views_file}"}
         return ReconstructionInputs(images, {v.name: v for v in views}, radiographs, False, report)
+    radiographs, images, report = read_all()
     plain = [name for name in image_files if name not in radiographs]
     if plain:
         raise InputError(
