@@ -5,7 +5,8 @@ Layout of a data set folder ``OUT``::
     OUT/manifest.json          config, versions, seeds, per-sample status and quality check
     OUT/scene.toml             the config used (effective, defaults filled in)
     OUT/calibration.json       the common box, its 8 corners (calibration frame) and their
-                               exact projections in every view
+                               exact projections in every view; the [scene] phantom's beads
+                               (world mm) and their exact pixels, when it has one
     OUT/samples/000000/
         mesh.ply               the sampled mesh (mm, LPS)
         landmarks.json         3D landmarks (Scalismo JSON)

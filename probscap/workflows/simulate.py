@@ -362,12 +362,17 @@ def _calibration(ctx: _Context) -> dict:
     from probscap.core.scene.projection import box_corners, project_points
 
     corners = box_corners(ctx.scene.box)
-    return {
+    out = {
         "box_mm": ctx.scene.box.tolist(),
         "corners_mm": corners.tolist(),
         "corner_order": "corner k takes max x if k & 1, max y if k & 2, max z if k & 4",
         "views": {v.name: {"view": v.to_dict(), "corners_px": project_points(v, corners).tolist()} for v in ctx.scene.views},
     }
+    phantom = ctx.scene.phantom
+    if phantom is not None:  # the beads rendered into every image: world mm and their exact pixels
+        out["phantom"] = {**phantom.to_dict(), "beads_px": {v.name: dict(zip(phantom.ids, project_points(v, phantom.points).tolist()))
+                                                            for v in ctx.scene.views}}
+    return out
 
 
 _REASON_KINDS = (
