@@ -60,10 +60,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
+    from probscap._workers import Terminated, sigterm_as_interrupt
     from probscap.errors import InputError, ProbscapError
 
     try:
-        return int(args._module.run(args) or 0)
+        with sigterm_as_interrupt():  # `kill PID` cleans up as Ctrl-C does
+            return int(args._module.run(args) or 0)
+    except Terminated:
+        print("probscap: interrupted by SIGTERM; rerun the same command to resume where it can", file=sys.stderr)
+        return 128 + 15
     except KeyboardInterrupt:
         print("probscap: interrupted", file=sys.stderr)
         return 130

@@ -96,12 +96,17 @@ _CONTEXTS: dict[str, _Context] = {}
 _PRELOADED_MODELS: dict[str, object] = {}
 
 
-def _init_worker(key: str, model_bytes: bytes) -> None:
-    """Process-pool initializer: receive the main process's shape model (pickled) instead of building it again."""
+def _init_worker(key: str, model_bytes: bytes | None, lifeline=None) -> None:
+    """Process-pool initializer: watch the parent's lifeline, and receive its shape model (pickled) instead of building it again."""
     import pickle
 
+    if lifeline is not None:
+        from probscap._workers import watch_lifeline
+
+        watch_lifeline(lifeline)  # the worker ends when the main process does, even after kill -9
     _PRELOADED_MODELS.clear()
-    _PRELOADED_MODELS[key] = pickle.loads(model_bytes)
+    if model_bytes is not None:
+        _PRELOADED_MODELS[key] = pickle.loads(model_bytes)
 
 
 def _config_key(mapping: dict, base_dir: str | None) -> str:
@@ -546,8 +551,9 @@ def simulate(
         from tqdm import tqdm
 
         bar = tqdm(total=int(n), initial=len(statuses), unit="sample", desc="simulate", dynamic_ncols=True)
+    records = _execute(jobs, workers=workers, executor=executor, scheduler=scheduler, preload=(key, _CONTEXTS.get(key)))
     try:
-        for rec in _execute(jobs, workers=workers, executor=executor, scheduler=scheduler, preload=(key, _CONTEXTS.get(key))):
+        for rec in records:
             statuses[rec["index"]] = rec
             summary.made += 1
             if rec["status"] == "failed":
@@ -556,7 +562,11 @@ def simulate(
                 bar.update(1)
             if summary.made % 50 == 0:
                 _manifest(out, mapping, n, statuses, state="running", started=started, executor=executor)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM (probscap._workers.sigterm_as_interrupt): record what is finished
+        _manifest(out, mapping, n, statuses, state="interrupted", started=started, executor=executor)
+        raise
     finally:
+        records.close()  # stops the pool now, wherever the interruption arrived
         if bar is not None:
             bar.close()
     state = "complete" if len(statuses) == n or indices is not None else "partial"
@@ -587,21 +597,35 @@ def _execute(jobs, *, workers, executor, scheduler, preload=None):
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+    from probscap._workers import lifeline
+
     ctx = mp.get_context("forkserver") if "forkserver" in mp.get_all_start_methods() else mp.get_context("spawn")
     pending = list(reversed(jobs))
-    init = {}
+    key, model_bytes = None, None
     if preload is not None and preload[1] is not None:
         import pickle
 
-        init = {"initializer": _init_worker, "initargs": (preload[0], pickle.dumps(preload[1].model, protocol=pickle.HIGHEST_PROTOCOL))}
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, **init) as pool:
-        running = set()
-        while pending or running:
-            while pending and len(running) < 2 * workers:
-                running.add(pool.submit(_run_sample, pending.pop()))
-            done, running = wait(running, return_when=FIRST_COMPLETED)
-            for f in done:
-                yield f.result()
+        key, model_bytes = preload[0], pickle.dumps(preload[1].model, protocol=pickle.HIGHEST_PROTOCOL)
+    reader, writer = lifeline(ctx)
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(key, model_bytes, reader)) as pool:
+            running = set()
+            try:
+                while pending or running:
+                    while pending and len(running) < 2 * workers:
+                        running.add(pool.submit(_run_sample, pending.pop()))
+                    done, running = wait(running, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        yield f.result()
+            except BaseException:
+                # interrupted (Ctrl-C, SIGTERM) or failed: stop the workers now instead of waiting for their samples;
+                # a sample cut short has no sample.json, so a rerun makes it again
+                writer.close()
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+    finally:
+        writer.close()
+        reader.close()
 
 
 def _execute_dask(jobs, scheduler):
