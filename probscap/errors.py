@@ -16,6 +16,7 @@ __all__ = [
     "MissingDependencyError",
     "DegenerateGeometryError",
     "ConvergenceError",
+    "FolderInUseError",
     "ProbscapWarning",
     "IllConditionedWarning",
     "NoContourWarning",
@@ -64,6 +65,10 @@ class DegenerateGeometryError(ProbscapError, ValueError):
 
 class ConvergenceError(ProbscapError, RuntimeError):
     """An iterative method stopped without reaching its tolerance."""
+
+
+class FolderInUseError(InputError):
+    """Another running probscap process holds the output folder (its lock file names it)."""
 
 
 class ProbscapWarning(UserWarning):

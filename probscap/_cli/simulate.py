@@ -46,9 +46,14 @@ def _indices(text: str | None):
 
 
 def run(args) -> int:
+    from probscap._util_out import check_out_dir
     from probscap.config import load_config
     from probscap.core.scene.dataset import simulate
+    from probscap.errors import InputError
 
+    check_out_dir(args.out)
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers must be >= 1 (1 runs in this process; default: the CPU count), got {args.workers}")
     overrides = {}
     if args.seed is not None:
         overrides["simulate"] = {"seed": args.seed}

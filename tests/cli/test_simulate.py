@@ -127,3 +127,36 @@ def test_bad_arguments_fail_with_one_line(tmp_path, capsys):
     assert main(["simulate", "--config", str(cfg), "--n", "2", "--out", str(tmp_path / "o"), "--executor", "dask"]) == 2
     assert "scheduler" in capsys.readouterr().err
     assert main(["simulate", "--config", str(cfg), "--n", "2", "--out", str(tmp_path / "o"), "--indices", "x"]) == 2
+
+
+@pytest.mark.parametrize(
+    "extra, match",
+    [
+        (["--indices", "7"], r"sample indices \[7\] lie outside 0..4"),
+        (["--workers", "0"], r"--workers must be >= 1"),
+        (["--workers", "-3"], r"--workers must be >= 1"),
+    ],
+)
+def test_arguments_refused_before_anything_is_written(tmp_path, capsys, extra, match):
+    import re
+
+    cfg = dataset_config(tmp_path)
+    out = tmp_path / "new" / "o"
+    assert main(["simulate", "--config", str(cfg), "--n", "5", "--out", str(out), "--no-progress", *extra]) == 2
+    assert re.search(match, capsys.readouterr().err)
+    assert not (tmp_path / "new").exists()  # no scene.toml, no empty folder
+
+
+def test_a_run_that_fails_before_its_first_sample_leaves_no_folder(tmp_path, capsys, monkeypatch):
+    from probscap.core.scene import dataset
+    from probscap.errors import InputError
+
+    def fail(ctx):
+        raise InputError("the scene cannot be calibrated")
+
+    monkeypatch.setattr(dataset, "_calibration", fail)
+    cfg = dataset_config(tmp_path)
+    out = tmp_path / "made" / "o"
+    assert main(["simulate", "--config", str(cfg), "--n", "2", "--out", str(out), "--no-progress"]) == 2
+    assert "cannot be calibrated" in capsys.readouterr().err
+    assert not (tmp_path / "made").exists()

@@ -379,12 +379,19 @@ def _canonical(mapping: dict) -> str:
     return json.dumps({k: mapping.get(k) for k in DATASET_TABLES}, sort_keys=True, default=str)
 
 
-def _prepare(config, out: Path):
-    from probscap.config import Config, load_config, to_toml
+def _load(config):
+    from probscap.config import Config, load_config
 
     cfg = config if isinstance(config, Config) else load_config(config)
     mapping = cfg.to_mapping()
     base_dir = str(Path(cfg.source).resolve().parent) if cfg.source else None
+    return cfg, mapping, base_dir
+
+
+def _prepare(mapping: dict, out: Path) -> None:
+    """Check that ``out`` holds nothing or a data set of the same config, and write its scene.toml (under the lock)."""
+    from probscap.config import to_toml
+
     manifest_path = out / "manifest.json"
     if manifest_path.is_file():
         try:
@@ -396,9 +403,7 @@ def _prepare(config, out: Path):
                 f"{out} holds a data set made with another config (see {out / 'scene.toml'}); "
                 "rerun with that config to resume it, or choose a new --out"
             )
-    out.mkdir(parents=True, exist_ok=True)
     write_text(out / "scene.toml", to_toml(mapping))
-    return cfg, mapping, base_dir
 
 
 def _calibration(ctx: _Context) -> dict:
@@ -516,8 +521,30 @@ def simulate(
         raise InputError(f"parameter `executor` must be 'process' or 'dask', got {executor!r}")
     if executor == "dask" and not scheduler:
         raise InputError("the dask executor needs a scheduler address (--scheduler tcp://HOST:8786)")
-    out = Path(out)
-    cfg, mapping, base_dir = _prepare(config, out)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
+        raise InputError(f"parameter `workers` must be an integer >= 1 (1 runs in this process), got {workers!r}")
+    if indices is not None:
+        indices = sorted({int(i) for i in indices})
+        bad = [i for i in indices if not 0 <= i < n]
+        if bad:
+            raise InputError(f"sample indices {bad} lie outside 0..{n - 1}; give indices below --n {n}")
+    from probscap._folder_lock import folder_lock
+    from probscap._util_out import check_out_dir, removed_on_failure
+
+    out = check_out_dir(out)
+    cfg, mapping, base_dir = _load(config)
+    # a folder this run made is removed again if it fails before a sample is finished; two runs never share one
+    with removed_on_failure(out, keep=_holds_finished_sample), folder_lock(out, what="--out"):
+        _prepare(mapping, out)
+        return _simulate(out, cfg, mapping, base_dir, n, workers, executor, scheduler, indices, progress)
+
+
+def _holds_finished_sample(out: Path) -> bool:
+    samples = out / "samples"
+    return samples.is_dir() and any(_is_finished(d) for d in samples.iterdir() if d.is_dir())
+
+
+def _simulate(out, cfg, mapping, base_dir, n, workers, executor, scheduler, indices, progress) -> SimulationSummary:
     t_start = time.perf_counter()
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     statuses: dict = {}
@@ -530,10 +557,7 @@ def simulate(
             else:
                 todo.append(i)
     else:
-        todo = sorted({int(i) for i in indices})
-        bad = [i for i in todo if not 0 <= i < n]
-        if bad:
-            raise InputError(f"sample indices {bad} lie outside 0..{n - 1}")
+        todo = list(indices)
         for i in range(int(n)):
             if i not in todo and _is_finished(sample_dir(out, i)):
                 statuses[i] = json.loads((sample_dir(out, i) / "sample.json").read_text(encoding="utf-8"))
