@@ -31,8 +31,10 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from probscap.config import load_config
     from probscap.core.inference.calibration import calibrate
+    from probscap._util_out import check_out_dir
     from probscap.errors import InputError
 
+    check_out_dir(args.out)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     overrides = {}
     if args.max_steps is not None:

@@ -40,6 +40,10 @@ def run(args) -> int:
     from probscap.core.geometry.frames import CalibrationFrame
     from probscap.core.geometry.report import calibration_report, default_views
 
+    if args.out:
+        from probscap._util_out import check_out_dir
+
+        check_out_dir(args.out)
     if args.views:
         views = load_views(args.views)
     else:

@@ -19,7 +19,10 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from probscap._util_out import check_result_dir
     from probscap.demo import run_demo
+
+    check_result_dir(args.out)
 
     report = run_demo(args.out, seed=args.seed, model=args.model, config=args.config, progress=True)
     print(f"wrote {report['files']['report_md']}")

@@ -44,8 +44,10 @@ def run(args) -> int:
     from pathlib import Path
 
     from probscap._evaluation import evaluate
+    from probscap._util_out import check_out_dir
     from probscap.errors import ConfigError
 
+    check_out_dir(args.out)
     tables = {}
     for name, path in _pairs(args.scene, "--scene").items():
         p = Path(path)

@@ -27,10 +27,15 @@ def run(args) -> int:
     from pathlib import Path
 
     from probscap._atomic import write_json
+    from probscap._util_out import check_out_dir, check_out_file
     from probscap.errors import InputError
     from probscap.plugins import registry
     from probscap.plugins.contours.unet.evaluate import evaluate, format_report, write_overlays
 
+    if args.json:
+        check_out_file(args.json, flag="--json")
+    if args.overlays:
+        check_out_dir(args.overlays, flag="--overlays")
     model = args.model
     unet = {"device": args.device, "threads": args.threads}
     if model.endswith(".pt") or Path(model).is_file():

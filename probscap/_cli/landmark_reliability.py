@@ -48,6 +48,10 @@ def run(args) -> int:
     from probscap.core.landmarks.reliability import landmark_reliability
     from probscap.errors import InputError
 
+    if args.out:
+        from probscap._util_out import check_out_dir
+
+        check_out_dir(args.out)
     observers = {}
     for name, files in args.observers:
         if name in observers:

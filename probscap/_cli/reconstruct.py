@@ -84,11 +84,13 @@ def run(args) -> int:
     import sys
 
     from probscap._reconstruction_files import write_reconstruction
+    from probscap._util_out import check_result_dir
     from probscap.config import load_config
     from probscap.core.geometry.view import load_views
     from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
     from probscap.errors import InputError
 
+    check_result_dir(args.out)
     cfg = load_config(args.config)
     image_files = _pairs(args.image, "--image")
     views = load_views(args.views)

@@ -42,6 +42,9 @@ def run(args) -> int:
     from dataclasses import fields
     from pathlib import Path
 
+    from probscap._util_out import check_out_dir, removed_on_failure
+
+    check_out_dir(args.out)
     from probscap.plugins.contours.unet.train import TrainSettings, train
 
     given = {f.name: getattr(args, f.name) for f in fields(TrainSettings) if hasattr(args, f.name)}
@@ -50,5 +53,6 @@ def run(args) -> int:
     given["views"] = tuple(v.strip() for v in args.views.split(",") if v.strip())
     given["augment"] = not args.no_augment
     settings = TrainSettings(**given)
-    train(settings, args.out, device=args.device, threads=args.threads, progress=not args.quiet, restart=args.restart)
+    with removed_on_failure(args.out):  # a run that fails before it writes anything leaves no empty folder
+        train(settings, args.out, device=args.device, threads=args.threads, progress=not args.quiet, restart=args.restart)
     return 0

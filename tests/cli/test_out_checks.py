@@ -1,0 +1,86 @@
+"""Every command with an output path checks it before its work: one clear line, exit 2, nothing computed."""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+from probscap.cli import main
+
+#: command -> (argv before the output flag, the output flag, "module:function" of its work)
+COMMANDS = {
+    "demo": (["demo"], "--out", "probscap.demo:run_demo"),
+    "simulate": (["simulate", "--n", "2"], "--out", "probscap.core.scene.dataset:simulate"),
+    "calibration-report": (["calibration-report", "--trials", "2"], "--out", "probscap.core.geometry.report:calibration_report"),
+    "train": (["train", "--task", "segment", "--data", "nowhere"], "--out", "probscap.plugins.contours.unet.train:train"),
+    "reconstruct": (["reconstruct", "--image", "AP=a.png", "--views", "views.json"], "--out", "probscap.core.pipeline:reconstruct"),
+    "evaluate": (["evaluate", "--n", "1"], "--out", "probscap._evaluation:evaluate"),
+    "evaluate-contours --json": (["evaluate-contours", "--data", "d", "--model", "canny"], "--json",
+                                 "probscap.plugins.contours.unet.evaluate:evaluate"),
+    "evaluate-contours --overlays": (["evaluate-contours", "--data", "d", "--model", "canny"], "--overlays",
+                                     "probscap.plugins.contours.unet.evaluate:evaluate"),
+    "landmark-reliability": (["landmark-reliability", "--observer", "a", "a1.json", "a2.json"], "--out",
+                             "probscap.core.landmarks.reliability:landmark_reliability"),
+    "calibrate-uncertainty": (["calibrate-uncertainty", "--n", "1"], "--out", "probscap.core.inference.calibration:calibrate"),
+}
+
+
+def _no_work(monkeypatch, target):
+    module, name = target.split(":")
+
+    def work(*args, **kwargs):
+        raise AssertionError("the work ran before the output path was checked")
+
+    monkeypatch.setattr(importlib.import_module(module), name, work)
+
+
+def _bad_outputs(tmp_path):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    cases = {"a file": (a_file, "is a file"), "under a file": (a_file / "sub", "is a file, so no folder can be made under it")}
+    if sys.platform.startswith("linux") and Path("/sys").is_dir():
+        cases["read-only (sysfs)"] = (Path("/sys/probscap-out"), "cannot write in /sys")
+    return cases
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+@pytest.mark.parametrize("kind", ["a file", "under a file", "read-only (sysfs)"])
+def test_a_bad_output_path_is_one_line_before_the_work(tmp_path, monkeypatch, capsys, command, kind):
+    argv, flag, target = COMMANDS[command]
+    cases = _bad_outputs(tmp_path)
+    if kind not in cases:
+        pytest.skip("no sysfs here")
+    path, message = cases[kind]
+    if flag == "--json" and kind == "a file":
+        path, message = tmp_path, "is a folder"  # a file output refuses a folder instead
+    _no_work(monkeypatch, target)
+    monkeypatch.chdir(tmp_path)
+    assert main([*argv, flag, str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"probscap: error: {flag} {path}: ") and message in err, err
+    assert err.count("\n") == 1
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0, reason="root writes into read-only folders")
+def test_a_read_only_folder_is_refused(tmp_path, monkeypatch, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        _no_work(monkeypatch, "probscap.demo:run_demo")
+        assert main(["demo", "--out", str(ro / "out")]) == 2
+        assert f"cannot write in {ro}" in capsys.readouterr().err
+    finally:
+        ro.chmod(0o700)
+
+
+def test_a_failed_train_run_leaves_no_empty_folder(tmp_path, capsys):
+    pytest.importorskip("torch")
+    out = tmp_path / "runs" / "unet"
+    assert main(["train", "--task", "segment", "--data", str(tmp_path / "no-such-data"), "--out", str(out), "--quiet"]) == 2
+    assert "no-such-data" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
