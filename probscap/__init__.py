@@ -22,6 +22,7 @@ _LAZY = {
     "LowRankGP": "probscap.core.shape:LowRankGP",
     "reconstruct": "probscap.core.pipeline:reconstruct",
     "Reconstruction": "probscap.core.pipeline:Reconstruction",
+    "load_reconstruction": "probscap._reconstruction_files:load_reconstruction",
 }
 
 __all__ = ["__version__", *_LAZY]

@@ -1,20 +1,27 @@
 """The files of a reconstruction: mean mesh, uncertainty map, contour overlays and the report.
 
-Used by ``probscap reconstruct`` and ``probscap demo``. Every file is
-written atomically. A reconstruction that did not pass its checks still
-gets its files, but its report opens with the verdict and the reasons, and
-``reliable`` is false in the JSON, so no consumer takes it for a confident
-mesh.
+Used by ``probscap reconstruct`` and ``probscap demo``. The folder is
+written as a set (:func:`probscap._util_out.result_folder`): every file goes
+into a fresh hidden folder beside ``out``, a ``manifest.json`` with each
+file's size and SHA-256 comes last, and the folder then takes the place of
+``out`` in one step, so a failure or a kill while writing leaves the earlier
+result whole. :func:`load_reconstruction` reads a result back and checks it
+against its manifest, so it never pairs files of two runs. A reconstruction
+that did not pass its checks still gets its files, but its report opens with
+the verdict and the reasons, and ``reliable`` is false in the JSON, so no
+consumer takes it for a confident mesh.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_reconstruction", "report_markdown", "truth_errors", "json_safe"]
+__all__ = ["write_reconstruction", "add_sampling", "load_reconstruction", "SavedReconstruction", "report_markdown",
+           "truth_errors", "json_safe"]
 
 #: Most matches of one kind marked on an overlay.
 OVERLAY_POINTS = 40
@@ -36,7 +43,11 @@ def write_reconstruction(rec, out, *, images: dict | None = None, truth=None, ex
     Parameters
     ----------
     rec : Reconstruction
-    out : path
+    out : path or StagedFolder
+        The result folder; it is replaced as a whole when this returns. A
+        :class:`~probscap._util_out.StagedFolder` (a bigger result being
+        written, e.g. with sampled maps) is written into and left to its owner
+        to commit.
     images : dict of str to ndarray of shape (rows, cols), optional
         The input images, for the contour overlays.
     truth : Mesh, optional
@@ -45,12 +56,18 @@ def write_reconstruction(rec, out, *, images: dict | None = None, truth=None, ex
     extra : dict, optional
         More report entries (inputs, seeds).
     """
+    from probscap._util_out import result_folder
+
+    with result_folder(out, kind="reconstruction") as stage:
+        return _write_reconstruction(rec, stage, images=images, truth=truth, extra=extra, title=title)
+
+
+def _write_reconstruction(rec, stage, *, images, truth, extra, title) -> dict:
     from probscap._atomic import write_json, write_text
     from probscap.core.mesh import write_mesh
     from probscap.viz import colorize, save_vertex_map
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = stage.path
     mesh, std = rec.mean_mesh, rec.vertex_std
     verdict = "" if rec.reliable else " — UNRELIABLE, see report"
     files = {
@@ -79,16 +96,110 @@ def write_reconstruction(rec, out, *, images: dict | None = None, truth=None, ex
         files[f"overlay_{name}"] = path
     report = rec.report()
     report["title"] = title
+    report["run_id"] = stage.run_id
     if errors is not None:
         report["errors_mm"] = errors
     report.update(extra or {})
-    report["files"] = {k: str(v) for k, v in files.items()}
-    report["files"]["report_json"] = str(out / "report.json")
-    report["files"]["report_md"] = str(out / "report.md")
+    report["files"] = {k: str(stage.shown(v)) for k, v in files.items()}
+    report["files"]["report_json"] = str(stage.final / "report.json")
+    report["files"]["report_md"] = str(stage.final / "report.md")
     report = json_safe(report)
     write_json(out / "report.json", report)
     write_text(out / "report.md", report_markdown(report))
     return report
+
+
+def add_sampling(report: dict, sampled: dict, stage) -> dict:
+    """Put the emcee chain's own verdict into ``report`` and rewrite report.json/.md in ``stage``; returns the report.
+
+    A chain that stopped at its budget (``max_steps`` or ``max_seconds``)
+    before the autocorrelation rule said it converged makes the result
+    unreliable: its samples, and the sampled maps made of them, do not yet
+    represent the posterior.
+
+    Parameters
+    ----------
+    report : dict
+        What :func:`write_reconstruction` returned.
+    sampled : dict
+        The report of :func:`~probscap.core.inference.reconstruction.sample_and_write`.
+    stage : StagedFolder
+        The result folder being written.
+    """
+    from probscap._atomic import write_json, write_text
+
+    chain = sampled["chain"]
+    report = dict(report)
+    report["sampling"] = {k: chain.get(k) for k in ("converged", "stopped_by", "reason", "steps", "walkers")}
+    report["sampling"]["report_json"] = sampled.get("files", {}).get("report_json")
+    if not chain.get("converged"):
+        report["reliable"] = False
+        report["reasons"] = list(report["reasons"]) + [
+            f"the emcee chain did not converge: it stopped at {chain.get('stopped_by')} after {chain.get('steps')} steps "
+            f"({chain.get('reason')}); its samples and the sampled_* maps do not yet represent the posterior: raise "
+            "[inference] max_steps or max_seconds (--sample-seconds)"
+        ]
+    report = json_safe(report)
+    write_json(stage.path / "report.json", report)
+    write_text(stage.path / "report.md", report_markdown(report))
+    return report
+
+
+@dataclass(frozen=True)
+class SavedReconstruction:
+    """A result folder read back by :func:`load_reconstruction`.
+
+    Attributes
+    ----------
+    folder : Path
+    report : dict
+        ``report.json``.
+    manifest : dict
+        ``manifest.json``: ``run_id`` and every file with its size and SHA-256.
+    """
+
+    folder: Path
+    report: dict
+    manifest: dict
+
+    @property
+    def reliable(self) -> bool:
+        return bool(self.report.get("reliable", False))
+
+    @property
+    def files(self) -> dict[str, Path]:
+        """Every file of the result (relative name -> path), as its manifest lists them."""
+        return {name: self.folder / name for name in self.manifest.get("files", {})}
+
+    def mean_mesh(self):
+        """The posterior mean mesh (``mean_mesh.ply``, mm)."""
+        from probscap.core.mesh import read_mesh
+
+        return read_mesh(self.files["mean_mesh.ply"])
+
+
+def load_reconstruction(folder) -> SavedReconstruction:
+    """Read the result folder of ``probscap reconstruct`` or ``probscap demo``, checked against its manifest.
+
+    Raises
+    ------
+    InputError
+        The folder has no manifest (cut short, or written before manifests),
+        a file it lists is missing or changed, or report.json belongs to
+        another run.
+    """
+    from probscap._util_out import verify_result_folder
+    from probscap.errors import InputError
+
+    folder = Path(folder)
+    manifest = verify_result_folder(folder)
+    if "report.json" not in manifest.get("files", {}):
+        raise InputError(f"{folder}: its manifest lists no report.json; not a reconstruction result")
+    report = json.loads((folder / "report.json").read_text(encoding="utf-8"))
+    if report.get("run_id") != manifest.get("run_id"):
+        raise InputError(f"{folder / 'report.json'}: of run {report.get('run_id')}, not of run {manifest.get('run_id')} of its "
+                         "manifest; run the command again")
+    return SavedReconstruction(folder, report, manifest)
 
 
 def _overlays(rec, images: dict, out: Path) -> dict:
@@ -157,8 +268,10 @@ def report_markdown(report: dict) -> str:
     """The report as a markdown page."""
     d = report["diagnostics"]
     lines = [f"# {report.get('title', 'Reconstruction')}", ""]
+    sampling = report.get("sampling")
     if report["reliable"]:
-        lines += ["**Verdict: reliable** — converged, and the result passed every check.", ""]
+        chain = f"; the emcee chain converged ({sampling.get('steps')} steps)" if sampling else ""
+        lines += [f"**Verdict: reliable** — the rounds converged{chain}, and the result passed every check.", ""]
     else:
         lines += ["**Verdict: UNRELIABLE — do not use this mesh as it is.**", "", "Reasons:", ""]
         lines += [f"- {r}" for r in report["reasons"]]
@@ -170,6 +283,8 @@ def report_markdown(report: dict) -> str:
         f"| correspondence | `{d.get('correspondence_method', '?')}` |",
         f"| initial pose | {d.get('initial_pose', '?')} |",
         f"| rounds | {d['iterations']} ({'converged' if d['converged'] else 'not converged'}) |",
+        *([f"| emcee chain | {sampling.get('steps')} steps x {sampling.get('walkers')} walkers, "
+           f"{'converged' if sampling.get('converged') else 'NOT converged'} ({sampling.get('reason')}) |"] if sampling else []),
         f"| observations | {', '.join(f'{k}: {v}' for k, v in d['observations'].items())} |",
         f"| median residual | {_fmt(d['residual_sd']['median'])} noise SDs |",
         f"| shape probability | {d['shape_probability']:.3g} |",

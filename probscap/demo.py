@@ -38,7 +38,7 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
     Parameters
     ----------
     out : path
-        Output folder; created if missing.
+        Output folder: missing, empty or an earlier result, which the new one replaces as a whole.
     seed : int
         Seed of the sampled shape (and of the image noise, if the scene has any).
     model : str
@@ -52,13 +52,13 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
 
     from probscap import __version__
     from probscap._reconstruction_files import write_reconstruction
+    from probscap._util_out import check_result_dir, result_folder
     from probscap.config import Config, load_config
     from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
     from probscap.core.scene import Scene
     from probscap.plugins.models import load_model
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_result_dir(out)
     cfg = config if isinstance(config, Config) else load_config(config)
     cfg = cfg.replace(model={"name": model})
     rng = as_rng(seed)
@@ -87,13 +87,14 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
         "scene": {"views": [v.name for v in scene.views], "effects": list(scene.effects), "renderer": cfg.renderer.method},
         "prior_std_mm": {"mean": float(gp.vertex_std().mean()), "max": float(gp.vertex_std().max())},
     }
-    report = write_reconstruction(rec, out, images=images, truth=truth, extra=extra, title=f"probscap demo (seed {seed})")
-    err = np.linalg.norm(gp.mean - truth.vertices, axis=1)
-    report["prior_mean_errors_mm"] = {"vertex_mean": float(err.mean()), "vertex_max": float(err.max())}
-    report["seconds"] = {"load_model": t_load - t0, "render": t_render - t_load, "reconstruct": t_rec - t_render, "write": time.perf_counter() - t_rec, "total": time.perf_counter() - t0}
     from probscap._atomic import write_json
 
-    write_json(out / "report.json", report)
+    with result_folder(out, kind="demo") as stage:  # written as a set, replacing an earlier demo in one step
+        report = write_reconstruction(rec, stage, images=images, truth=truth, extra=extra, title=f"probscap demo (seed {seed})")
+        err = np.linalg.norm(gp.mean - truth.vertices, axis=1)
+        report["prior_mean_errors_mm"] = {"vertex_mean": float(err.mean()), "vertex_max": float(err.max())}
+        report["seconds"] = {"load_model": t_load - t0, "render": t_render - t_load, "reconstruct": t_rec - t_render, "write": time.perf_counter() - t_rec, "total": time.perf_counter() - t0}
+        write_json(stage.path / "report.json", report)
     return report
 
 

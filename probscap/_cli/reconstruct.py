@@ -83,8 +83,8 @@ def read_landmarks_2d(path) -> dict:
 def run(args) -> int:
     import sys
 
-    from probscap._reconstruction_files import write_reconstruction
-    from probscap._util_out import check_result_dir
+    from probscap._reconstruction_files import add_sampling, write_reconstruction
+    from probscap._util_out import check_result_dir, result_folder
     from probscap.config import load_config
     from probscap.core.geometry.view import load_views
     from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
@@ -115,15 +115,21 @@ def run(args) -> int:
         warnings.simplefilter("ignore", UnreliableReconstructionWarning)  # reported below, in one line
         rec = reconstruct(images, {v.name: v for v in views}, cfg, landmarks2d=landmarks2d, progress=not args.quiet)
     extra = {"inputs": {"images": image_files, "views": str(args.views), "landmarks": lm_files, "config": args.config}}
-    report = write_reconstruction(rec, args.out, images=images, extra=extra)
+    sampled = None
+    # the folder is a set: everything (with the sampled maps) is written beside it and replaces it in one step
+    with result_folder(args.out, kind="reconstruction") as stage:
+        report = write_reconstruction(rec, stage, images=images, extra=extra)
+        if args.sample:
+            from probscap.core.inference.reconstruction import sample_and_write
+
+            sampled = sample_and_write(rec, stage, cfg, landmarks2d=landmarks2d, progress=not args.quiet, max_seconds=args.sample_seconds)
+            report = add_sampling(report, sampled, stage)
     print(f"wrote {report['files']['report_md']} and the meshes, maps and overlays beside it")
     std = report["posterior_std_mm"]
     print(f"{report['diagnostics']['iterations']} rounds, {len(rec.observations)} observations, posterior std mean {std['mean']:.2f} mm, max {std['max']:.2f} mm ({report['timings_s']['total']:.1f} s)")
-    if args.sample:
-        from probscap.core.inference.reconstruction import sample_and_write
-
-        print(sample_and_write(rec, args.out, cfg, landmarks2d=landmarks2d, progress=not args.quiet, max_seconds=args.sample_seconds)["summary"])
-    if not rec.reliable:
+    if sampled is not None:
+        print(sampled["summary"])
+    if not report["reliable"]:
         print("probscap: warning: the reconstruction is UNRELIABLE: " + "; ".join(report["reasons"]), file=sys.stderr)
         return UNRELIABLE_STATUS
     return 0

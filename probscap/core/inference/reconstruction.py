@@ -140,12 +140,17 @@ def write_sampling(result, out, *, truth=None, n_meshes: int = 5, prefix: str = 
     95 % band radius), ``{prefix}_error_map.png`` with a ground truth,
     ``{prefix}_samples/sample_NNNN.ply``, ``{prefix}_samples.npz`` and
     ``{prefix}_report.json``. ``vmax`` fixes the top of the colour scale (mm).
+    ``out`` may be a :class:`~probscap._util_out.StagedFolder` (a result
+    folder being written): the files go into it and the report names them
+    where they will be.
     """
     from probscap._atomic import write_json
+    from probscap._util_out import StagedFolder
     from probscap.core.inference.maps import write_uncertainty_maps
     from probscap.core.mesh import write_mesh
 
-    out = Path(out)
+    shown = out.shown if isinstance(out, StagedFolder) else Path
+    out = out.path if isinstance(out, StagedFolder) else Path(out)
     out.mkdir(parents=True, exist_ok=True)
     S = result.samples
     mesh = S.mean_mesh()
@@ -160,7 +165,8 @@ def write_sampling(result, out, *, truth=None, n_meshes: int = 5, prefix: str = 
         err = S.errors(truth)
         report["errors_mm"] = {"vertex_mean": float(err.mean()), "vertex_max": float(err.max())}
         report["coverage"] = {str(k): v for k, v in S.coverage(truth).items()}
-    report["files"] = {k: str(v) for k, v in files.items()}
+    report["files"] = {k: str(shown(v)) for k, v in files.items()}
+    report["files"]["report_json"] = str(shown(out / f"{prefix}_report.json"))
     from probscap._reconstruction_files import json_safe
 
     write_json(out / f"{prefix}_report.json", json_safe(report))
@@ -183,5 +189,5 @@ def sample_and_write(rec, out, config=None, *, landmarks2d=None, landmarks3d=Non
     std = report["posterior_std_mm"]
     report["summary"] = (f"emcee: {d.steps} steps x {d.walkers} walkers ({d.stopped_by}: {d.reason}); acceptance {d.acceptance_fraction:.2f}, "
                          f"max τ {float(np.max(d.tau)):.1f}, min ESS {float(np.min(d.ess)):.0f}; sampled std mean {std['mean']:.2f} mm, "
-                         f"max {std['max']:.2f} mm -> {Path(out) / 'sampled_uncertainty.png'} ({sum(result.timings.values()):.1f} s)")
+                         f"max {std['max']:.2f} mm -> {report['files']['uncertainty_png']} ({sum(result.timings.values()):.1f} s)")
     return report
