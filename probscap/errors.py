@@ -19,6 +19,7 @@ __all__ = [
     "FolderInUseError",
     "ProbscapWarning",
     "IllConditionedWarning",
+    "InconsistentConstraintsWarning",
     "NoContourWarning",
     "UnreliableReconstructionWarning",
 ]
@@ -77,6 +78,17 @@ class ProbscapWarning(UserWarning):
 
 class IllConditionedWarning(ProbscapWarning):
     """Geometry with an answer that small errors in the input change a lot."""
+
+
+class InconsistentConstraintsWarning(ProbscapWarning):
+    """Exact (zero-noise) observations contradict each other and were met in the least-squares sense.
+
+    ``residual_mm`` (K,) is by how much the result misses each observation's exact coordinates, mm.
+    """
+
+    def __init__(self, message: str, residual_mm=None):
+        super().__init__(message)
+        self.residual_mm = residual_mm
 
 
 class NoContourWarning(ProbscapWarning):

@@ -328,7 +328,7 @@ class LowRankGP:
         return self.transformed(T), T
 
     # ------------------------------------------------------------------ conditioning
-    def _condition(self, point_ids, targets, noise, precision, *, marginal_likelihood=False):
+    def _condition(self, point_ids, targets, noise, precision, *, marginal_likelihood=False, least_squares=False):
         from probscap.core.shape.posterior import condition, noise_axes
 
         ids = self.point_ids(point_ids)
@@ -338,24 +338,32 @@ class LowRankGP:
         axes, variances = noise_axes(len(ids), noise, precision, default_variance=self._noise_variance)
         res = Y - self._mean[ids]
         with np.errstate(over="ignore", invalid="ignore"):  # overflow is detected below and explained
-            cond = condition(self._rows(ids), res, axes, variances, marginal_likelihood=marginal_likelihood)
+            cond = condition(self._rows(ids), res, axes, variances, marginal_likelihood=marginal_likelihood, least_squares=least_squares)
         finite = np.all(np.isfinite(cond.mean)) and np.all(np.isfinite(cond.factor))
         if marginal_likelihood and not np.isfinite(cond.log_marginal_likelihood):
             finite = False
         if not finite:
             far = float(np.abs(res).max())
             raise InputError(f"the posterior overflowed: targets lie up to {far:.3g} mm from the model mean; align the model to the targets first (aligned()) or check their units")
+        if cond.constraint_residual is not None:
+            import warnings
+
+            from probscap.errors import InconsistentConstraintsWarning
+
+            warnings.warn(InconsistentConstraintsWarning(f"exact observations contradict each other: {cond.detail} "
+                                                         "(the warning's residual_mm gives it per observation)",
+                                                         cond.constraint_residual), stacklevel=3)
         return cond
 
-    def posterior_coefficients(self, point_ids, targets, noise=None, *, precision=None) -> tuple[np.ndarray, np.ndarray]:
+    def posterior_coefficients(self, point_ids, targets, noise=None, *, precision=None, least_squares: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The posterior over coefficients: mean (r,) and covariance (r, r).
 
         Same arguments as :meth:`posterior`.
         """
-        cond = self._condition(point_ids, targets, noise, precision)
+        cond = self._condition(point_ids, targets, noise, precision, least_squares=least_squares)
         return cond.mean, cond.covariance
 
-    def posterior(self, point_ids, targets, noise=None, *, precision=None) -> "LowRankGP":
+    def posterior(self, point_ids, targets, noise=None, *, precision=None, least_squares: bool = False) -> "LowRankGP":
         """The model conditioned on observed vertex positions, in closed form.
 
         Parameters
@@ -371,6 +379,14 @@ class LowRankGP:
         precision : ndarray of shape (K, 3, 3), 1/mm², optional
             Inverse noise covariances, possibly singular: a point seen in
             one view constrains only the two coordinates across its ray.
+        least_squares : bool
+            Exact (zero-noise) observations that contradict each other (two
+            targets for one vertex, more exact points than the model can
+            meet) have no exact posterior and raise :class:`InputError`; with
+            ``least_squares=True`` they are met in the least-squares sense (the
+            limit of equal, vanishing noise) and an
+            :class:`~probscap.errors.InconsistentConstraintsWarning` gives the
+            residual per observation (``residual_mm``, mm).
 
         Returns
         -------
@@ -378,7 +394,7 @@ class LowRankGP:
             Same rank; its mean passes near the targets and its variance
             shrinks there. Directions pinned exactly get zero variance.
         """
-        cond = self._condition(point_ids, targets, noise, precision)
+        cond = self._condition(point_ids, targets, noise, precision, least_squares=least_squares)
         sq = np.sqrt(self._eigenvalues)
         from scipy.linalg import svd
 

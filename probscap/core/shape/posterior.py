@@ -18,8 +18,12 @@ Gaussian posterior over ``α``, computed here without approximation:
    With ``α = m + L w`` (``L = R⁻¹``) they read ``H w = e``, ``H = G_h L``;
    an SVD ``H = U S Vᵀ`` gives ``w = V S⁻¹ Uᵀ e + (I - V Vᵀ) w'``. This is
    the zero-noise limit of the noisy answer, also when the constraints are
-   duplicated or more than the model can meet (then in the least-squares
-   sense: the limit of equal, vanishing noise on all of them).
+   duplicated. Dependent constraints that contradict each other (two exact
+   targets for one vertex, more exact points than the model can meet) have
+   no exact answer: they raise :class:`~probscap.errors.InputError`, or,
+   with ``least_squares=True``, are met in the least-squares sense (the
+   limit of equal, vanishing noise on all of them) and the residual is
+   returned.
 
 The posterior covariance of ``α`` is returned as a square-root factor ``F``
 (``Cov = F Fᵀ``), so a posterior model is again a low-rank GP with
@@ -36,12 +40,15 @@ import numpy as np
 from probscap._validation import as_array
 from probscap.errors import InputError
 
-__all__ = ["Conditioning", "noise_axes", "condition", "HARD_RTOL", "CONSTRAINT_RCOND"]
+__all__ = ["Conditioning", "noise_axes", "condition", "HARD_RTOL", "CONSTRAINT_RCOND", "CONSTRAINT_ATOL_MM"]
 
 #: A noise variance at most this times the prior variance of its row is treated as zero (an exact constraint).
 HARD_RTOL = 1e-12
 #: Exact constraints whose singular value is below this times the largest are dependent (duplicates) and dropped.
 CONSTRAINT_RCOND = 1e-10
+#: Dependent exact constraints that the solution misses by more than this (mm, plus 1e-9 of the largest target
+#: offset, for rounding) contradict each other.
+CONSTRAINT_ATOL_MM = 1e-6
 _LOG2PI = float(np.log(2.0 * np.pi))
 
 
@@ -129,13 +136,16 @@ class Conditioning:
     log_marginal_likelihood: float | None
     n_constraints: int  # independent exact constraints (zero-noise directions) used
     detail: str = ""
+    #: (K,) mm: by how much the mean misses each observation's exact coordinates, when they contradict each other
+    #: (``least_squares=True``); None when every exact coordinate is met.
+    constraint_residual: np.ndarray | None = None
 
     @property
     def covariance(self) -> np.ndarray:
         return self.factor @ self.factor.T
 
 
-def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = False) -> Conditioning:
+def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = False, least_squares: bool = False) -> Conditioning:
     """Condition ``α ~ N(0, I)`` on ``residual_k = W_obs,k α + ε_k``.
 
     Parameters
@@ -148,6 +158,10 @@ def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = F
     marginal_likelihood : bool
         Also compute ``log p(targets)``; raises :class:`InputError` when the
         observations are degenerate (exact and dependent).
+    least_squares : bool
+        Exact (zero-noise) coordinates that contradict each other are met in
+        the least-squares sense, and their residual is returned
+        (``constraint_residual``), instead of raising :class:`InputError`.
     """
     from scipy.linalg import qr, solve_triangular, svd
 
@@ -157,6 +171,7 @@ def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = F
     s = variances.reshape(3 * K)
     informative = np.isfinite(s)
     G, z, s = G[informative], z[informative], s[informative]
+    row_obs = np.repeat(np.arange(K), 3)[informative]  # the observation of each row
     prior_var = np.einsum("ij,ij->i", G, G)
     hard = s <= HARD_RTOL * prior_var
     soft = ~hard
@@ -207,5 +222,21 @@ def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = F
                 )
             logml += -0.5 * q * _LOG2PI - float(np.sum(np.log(Sq))) - 0.5 * float(coef @ coef)
         if q < len(zh):
-            detail = f"{len(zh) - q} of {len(zh)} zero-noise coordinates were dependent on the others and met in the least-squares sense"
+            missed = zh - Gh @ m  # mm along the noise axes: zero (to rounding) for duplicates that agree
+            worst = float(np.abs(missed).max())
+            if worst > CONSTRAINT_ATOL_MM + 1e-9 * float(np.abs(zh).max()):
+                if not least_squares:
+                    raise InputError(
+                        f"{len(zh)} observed coordinates have zero noise, but the model cannot meet them all: only {q} of "
+                        f"them are independent, and the closest fit misses them by up to {worst:.3g} mm; give those "
+                        "observations noise > 0, remove the ones that contradict the others, or ask for the least-squares "
+                        "fit (least_squares=True)"
+                    )
+                per_obs = np.zeros(K)
+                np.add.at(per_obs, row_obs[hard], missed**2)
+                constraint_residual = np.sqrt(per_obs)
+                detail = (f"{len(zh) - q} of {len(zh)} zero-noise coordinates contradict the others; met in the least-squares "
+                          f"sense, missed by up to {worst:.3g} mm")
+                return Conditioning(m, L, logml, n_constraints, detail, constraint_residual)
+            detail = f"{len(zh) - q} of {len(zh)} zero-noise coordinates repeat the others (dropped)"
     return Conditioning(m, L, logml, n_constraints, detail)

@@ -5,7 +5,7 @@ import pytest
 
 from _shape_models import dense_posterior, ellipsoid, mixed_model, model_cov, rel
 from probscap.core.shape import GaussianKernel, LowRankGP, ScalingKernel
-from probscap.errors import InputError
+from probscap.errors import InconsistentConstraintsWarning, InputError
 
 
 def _obs(model, ids, seed, sd=4.0):
@@ -14,15 +14,35 @@ def _obs(model, ids, seed, sd=4.0):
 
 
 # ---------------------------------------------------------------- zero noise, duplicates, every vertex
-def test_zero_noise_on_every_vertex_gives_the_least_squares_projection():
+def test_zero_noise_on_every_vertex_raises_or_gives_the_least_squares_projection_when_asked():
     m = mixed_model()
     rng = np.random.default_rng(1)
     X = m.mean + rng.normal(0, 3.0, m.mean.shape)
     ids = np.arange(m.n_vertices)
-    post = m.posterior(ids, X, 0.0)
+    with pytest.raises(InputError, match=r"zero noise, but the model cannot meet them all: only 40 of .* are independent"):
+        m.posterior(ids, X, 0.0)
+    with pytest.warns(InconsistentConstraintsWarning, match="met in the least-squares sense") as caught:
+        post = m.posterior(ids, X, 0.0, least_squares=True)
     proj = m.instance_points(m.coefficients(X))  # least squares B Bᵀ (x - μ) + μ
     assert rel(post.mean, proj) < 1e-10
     assert post.vertex_std().max() < 1e-6 * m.vertex_std().max()
+    # the residual it reports is the projection's: the distance of each target from its least-squares fit
+    residual = caught[0].message.residual_mm
+    assert residual.shape == (m.n_vertices,)
+    np.testing.assert_allclose(residual, np.linalg.norm(X - proj, axis=1), rtol=1e-8, atol=1e-9)
+
+
+def test_exact_targets_the_model_can_meet_are_met_without_a_word():
+    """More exact points than the rank, all on one instance of the model: consistent, so no error and no warning."""
+    import warnings
+
+    m = mixed_model()
+    truth = m.instance(np.random.default_rng(12).normal(size=m.rank)).vertices
+    ids = np.arange(0, m.n_vertices, 3)[:60]  # 180 exact coordinates, rank 40
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        post = m.posterior(ids, truth[ids], 0.0)
+    assert np.abs(post.mean - truth).max() < 1e-8 * np.abs(truth).max()
 
 
 def test_noisy_observation_of_every_vertex_matches_dense():
@@ -52,12 +72,25 @@ def test_duplicated_exact_observations_equal_one():
     assert rel(a.mean, b.mean) < 1e-9 and np.abs(model_cov(a) - model_cov(b)).max() < 1e-9 * model_cov(b).max()
 
 
-def test_contradictory_exact_observations_meet_in_the_middle():
-    """Zero noise is the limit of equal vanishing noise: two exact targets for one vertex average."""
+def test_contradictory_exact_observations_raise():
+    """The issue's case: vertex 10 exactly at t and exactly at t + 5 mm (model.posterior([10, 10], [t, t + 5], 0.0))."""
+    m = mixed_model()
+    t = m.mean[10] + 1.0
+    with pytest.raises(InputError, match=r"misses them by up to 2.5 mm.*give those observations noise > 0"):
+        m.posterior([10, 10], np.vstack([t, t + 5.0]), 0.0)
+    with pytest.raises(InputError, match="cannot meet them all"):
+        m.posterior_coefficients([10, 10], np.vstack([t, t + 5.0]), 0.0)
+
+
+def test_contradictory_exact_observations_meet_in_the_middle_when_least_squares_is_asked():
+    """Zero noise is the limit of equal vanishing noise: two exact targets for one vertex average, each missed by half."""
     m = mixed_model()
     y1, y2 = _obs(m, [12], 5)[0], _obs(m, [12], 6)[0]
-    post = m.posterior([12, 12], np.vstack([y1, y2]), 0.0)
+    with pytest.warns(InconsistentConstraintsWarning) as caught:
+        post = m.posterior([12, 12], np.vstack([y1, y2]), 0.0, least_squares=True)
     assert np.abs(post.mean[12] - 0.5 * (y1 + y2)).max() < 1e-8
+    half = 0.5 * np.linalg.norm(y1 - y2)
+    np.testing.assert_allclose(caught[0].message.residual_mm, [half, half], rtol=1e-8)
     limit = m.posterior([12, 12], np.vstack([y1, y2]), 1e-5)
     assert np.abs(post.mean - limit.mean).max() < 1e-6
 
