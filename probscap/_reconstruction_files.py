@@ -276,6 +276,8 @@ def report_markdown(report: dict) -> str:
         lines += ["**Verdict: UNRELIABLE — do not use this mesh as it is.**", "", "Reasons:", ""]
         lines += [f"- {r}" for r in report["reasons"]]
         lines.append("")
+    if d.get("warnings"):
+        lines += ["Warnings:", ""] + [f"- {w}" for w in d["warnings"]] + [""]
     lines += [
         "| | |",
         "|---|---|",

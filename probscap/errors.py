@@ -21,6 +21,7 @@ __all__ = [
     "IllConditionedWarning",
     "InconsistentConstraintsWarning",
     "NoContourWarning",
+    "UnknownLandmarkWarning",
     "UnreliableReconstructionWarning",
 ]
 
@@ -93,6 +94,10 @@ class InconsistentConstraintsWarning(ProbscapWarning):
 
 class NoContourWarning(ProbscapWarning):
     """A detector found no scapula in an image and returned empty contours."""
+
+
+class UnknownLandmarkWarning(ProbscapWarning):
+    """Given landmark ids the model does not have were dropped (``[reconstruct] unknown_landmarks = "warn"``)."""
 
 
 class UnreliableReconstructionWarning(ProbscapWarning):

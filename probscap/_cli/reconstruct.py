@@ -111,9 +111,14 @@ def run(args) -> int:
     landmarks2d = {name: read_landmarks_2d(path) for name, path in lm_files.items()} or None
     import warnings
 
+    from probscap.errors import UnknownLandmarkWarning
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnreliableReconstructionWarning)  # reported below, in one line
+        warnings.simplefilter("ignore", UnknownLandmarkWarning)  # in the report's warnings, and printed below
         rec = reconstruct(images, {v.name: v for v in views}, cfg, landmarks2d=landmarks2d, progress=not args.quiet)
+    for note in rec.diagnostics.get("warnings", []):
+        print(f"probscap: warning: {note}", file=sys.stderr)
     extra = {"inputs": {"images": image_files, "views": str(args.views), "landmarks": lm_files, "config": args.config}}
     sampled = None
     # the folder is a set: everything (with the sampled maps) is written beside it and replaces it in one step

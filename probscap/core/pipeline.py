@@ -152,10 +152,57 @@ def _landmark_inputs(landmarks2d, landmarks3d, views) -> tuple[dict, dict]:
 
     lm2 = {}
     if landmarks2d:
-        every = sorted({k for lms in dict(landmarks2d).values() for k in dict(lms)})
+        if not isinstance(landmarks2d, Mapping):
+            raise InputError(f"parameter `landmarks2d` must map view names to {{landmark id: (u, v) px}}, got {type(landmarks2d).__name__}")
+        for vname, lms in landmarks2d.items():
+            if not isinstance(lms, Mapping):
+                raise InputError(f"parameter `landmarks2d[{vname!r}]` must map landmark ids to (u, v) pixels, e.g. {{'A': (120.0, 88.5)}}, "
+                                 f"got {type(lms).__name__}")
+        every = sorted({k for lms in landmarks2d.values() for k in lms}, key=str)
         lm2 = landmark_pixels(landmarks2d, views, every)
-    lm3 = {str(k): np.asarray(v, dtype=float).reshape(3) for k, v in dict(landmarks3d or {}).items()}
+    if landmarks3d is not None and not isinstance(landmarks3d, Mapping):
+        raise InputError(f"parameter `landmarks3d` must map landmark ids to (x, y, z) mm, got {type(landmarks3d).__name__}")
+    lm3 = {}
+    for k, v in dict(landmarks3d or {}).items():
+        try:
+            p = np.asarray(v, dtype=float).reshape(3)
+        except (TypeError, ValueError):
+            raise InputError(f"3D landmark {k!r} must be three coordinates (x, y, z) in mm, got {v!r}") from None
+        if not np.all(np.isfinite(p)):
+            raise InputError(f"3D landmark {k!r} must be finite, got {v!r}")
+        lm3[str(k)] = p
     return lm2, lm3
+
+
+def _unknown_landmarks(model, landmarks2d, landmarks3d, policy: str) -> tuple[dict, dict, list[str]]:
+    """Given landmarks without the ids the model does not have; raise (``policy = 'error'``) or return a warning for them."""
+    known = model.landmark_ids
+    where: dict = {}
+    for vname, lms in (landmarks2d or {}).items():
+        for k in lms:
+            if str(k) not in known:
+                where.setdefault(k, []).append(str(vname))
+    for k in landmarks3d or {}:
+        if str(k) not in known:
+            where.setdefault(k, []).append("3D")
+    if not where:
+        return landmarks2d, landmarks3d, []
+    groups: dict[str, list] = {}
+    for k in sorted(where, key=str):
+        places = where[k]
+        text = "3D" if places == ["3D"] else ("view " if len(places) == 1 else "views ") + ", ".join(places)
+        groups.setdefault(text, []).append(k)
+    listed = ", ".join(f"{', '.join(repr(k) for k in ids)} ({text})" for text, ids in groups.items())
+    one = len(where) == 1
+    has = ", ".join(sorted(known)) or "no landmarks"
+    head = (f"landmark id {listed} is not a landmark of the model" if one else f"landmark ids {listed} are not landmarks of the model") + f", which has {has}"
+    if policy == "error":
+        raise InputError(f"{head}: rename {'it' if one else 'them'} to the model's ids or remove {'it' if one else 'them'} "
+                         "(or set [reconstruct] unknown_landmarks = 'warn' to drop them with a warning in the report)")
+    bad = {str(k) for k in where}
+    lm2 = {v: {k: p for k, p in lms.items() if k not in bad} for v, lms in (landmarks2d or {}).items()}
+    lm3 = {k: p for k, p in (landmarks3d or {}).items() if k not in bad}
+    return lm2, lm3, [f"{head}; dropped ([reconstruct] unknown_landmarks = 'warn')"]
 
 
 # ---------------------------------------------------------------------- pose
@@ -402,6 +449,11 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
 
             model = load_model(cfg.model.name, rank=cfg.model.rank)
         timings["model"] = time.perf_counter() - t
+        lm2, lm3, notes = _unknown_landmarks(model, lm2, lm3, settings.unknown_landmarks)
+        for note in notes:
+            from probscap.errors import UnknownLandmarkWarning
+
+            warnings.warn(note, UnknownLandmarkWarning, stacklevel=3)
 
         t = time.perf_counter()
         scale = settings.pose == "similarity"
@@ -418,6 +470,7 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
         if contour_errors:
             diag["contour_errors"] = contour_errors
         diag["correspondence_method"] = cfg.correspondence.method
+        diag["warnings"] = notes
         timings["diagnostics"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t_start
     finally:

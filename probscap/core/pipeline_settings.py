@@ -29,4 +29,5 @@ class ReconstructSettings:
     max_residual_sd: float = option(4.0, help="a result whose median noise-whitened observation residual exceeds this is flagged unreliable (the observations and the model disagree)", check=_positive)
     min_shape_probability: float = option(1e-6, help="a result whose shape coefficients are less likely than this under the prior (chi-square tail) is flagged unreliable", check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)")
     blas_threads: int = option(1, help="BLAS threads while reconstructing (threadpoolctl); its matrices are small, so more threads mostly wait on each other, badly on a busy machine; 0 leaves the setting alone", check=lambda v: None if v >= 0 else "must be >= 0")
+    unknown_landmarks: Literal["error", "warn"] = option("error", help="given landmark ids the model does not have: 'error' names them and the model's ids; 'warn' drops them with a warning recorded in the report")
     measure_memory: bool = option(True, help="trace the peak memory of the reconstruction (tracemalloc; slows it by a few per cent)")

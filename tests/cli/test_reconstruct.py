@@ -107,3 +107,17 @@ def test_a_colour_image_is_refused(inputs, tmp_path, capsys):
     argv[argv.index("--image") + 1] = f"AP={tmp_path / 'rgb.png'}"
     assert main(argv) == 2
     assert "colour image" in capsys.readouterr().err
+
+
+def test_a_landmark_id_the_model_lacks_is_an_error_naming_it(inputs, tmp_path, capsys):
+    from probscap.core.landmarks.io import read_landmarks
+
+    files = []
+    for name in ("AP", "LAT"):
+        lms = read_landmarks(inputs / f"{name}_landmarks.json", dim=2)
+        write_landmarks(tmp_path / f"{name}.json", [*lms, Landmark("ZZZ", lms[0].point)])
+        files += ["--landmarks", f"{name}={tmp_path / f'{name}.json'}"]
+    assert main(args(inputs, tmp_path / "lm", *files, config="landmarks.toml")) == 2
+    err = capsys.readouterr().err
+    assert "landmark id 'ZZZ' (views AP, LAT) is not a landmark of the model, which has A, B, C, D, E, F" in err
+    assert not (tmp_path / "lm").exists()

@@ -204,3 +204,48 @@ def test_a_round_that_loses_its_correspondences_keeps_the_last_result_flagged(mo
     with pytest.warns(UnreliableReconstructionWarning, match="round 3 found no usable correspondences"):
         rec = reconstruct(images, vs, cfg(reconstruct={"tolerance_mm": 1e-6, "measure_memory": False}), model=model)
     assert rec.diagnostics["iterations"] == 2 and not rec.reliable
+
+
+# ---------------------------------------------------------------- landmark ids the model does not know (issue 17)
+@pytest.mark.parametrize("bad", ["ZZZ", 5])
+def test_unknown_landmark_ids_are_an_error_naming_them_and_the_models_ids(bad):
+    model, truth, vs, images, lm2, lm3 = rc.case(1)
+    given = {v: {**lms, bad: lms["A"] + 1.0} for v, lms in lm2.items()}
+    with pytest.raises(InputError, match=rf"landmark id '{bad}' \(views AP, LAT\) is not a landmark of the model, "
+                                         r"which has A, B, C, D, E, F"):
+        reconstruct(images, vs, landmark_config(), model=model, landmarks2d=given)
+    with pytest.raises(InputError, match=rf"landmark id '{bad}' \(3D\) is not a landmark of the model"):
+        reconstruct(images, vs, landmark_config(), model=model, landmarks3d={**lm3, bad: lm3["A"]})
+
+
+def test_all_unknown_landmark_ids_name_them_instead_of_too_few_correspondences():
+    model, truth, vs, images, lm2, _ = rc.case(1)
+    given = {v: {f"X{k}": p for k, p in lms.items()} for v, lms in lm2.items()}
+    with pytest.raises(InputError, match=r"landmark ids 'XA', 'XB', 'XC', 'XD', 'XE', 'XF' \(views AP, LAT\)"):
+        reconstruct(images, vs, landmark_config(), model=model, landmarks2d=given)
+
+
+def test_unknown_landmark_ids_can_be_dropped_with_a_warning_recorded_in_the_report():
+    model, truth, vs, images, lm2, _ = rc.case(1)
+    given = {v: {**lms, "ZZZ": lms["A"]} for v, lms in lm2.items()}
+    config = cfg(correspondence={"method": "landmarks", "source": "given"}, reconstruct={"measure_memory": False, "unknown_landmarks": "warn"})
+    with pytest.warns(UserWarning, match="landmark id 'ZZZ'"):
+        rec = reconstruct(images, vs, config, model=model, landmarks2d=given)
+    assert any("'ZZZ'" in w and "dropped" in w for w in rec.diagnostics["warnings"])
+    assert rec.report()["diagnostics"]["warnings"] == rec.diagnostics["warnings"]
+    exact = reconstruct(images, vs, landmark_config(), model=model, landmarks2d=lm2)
+    assert np.abs(rec.posterior.mean - exact.posterior.mean).max() < 1e-9  # the drop changes nothing else
+
+
+@pytest.mark.parametrize(
+    "landmarks2d, match",
+    [
+        ({"AP": [1, 2, 3]}, r"`landmarks2d\['AP'\]` must map landmark ids to \(u, v\) pixels, .* got list"),
+        ([1, 2], r"parameter `landmarks2d` must map view names to"),
+        ({"AP": {"A": "here"}}, r"landmark 'A' in view 'AP' must be two finite pixel coordinates"),
+    ],
+)
+def test_malformed_landmarks_are_input_errors_not_type_errors(landmarks2d, match):
+    model, truth, vs, images, _, _ = rc.case(1)
+    with pytest.raises(InputError, match=match):
+        reconstruct(images, vs, landmark_config(), model=model, landmarks2d=landmarks2d)

@@ -73,7 +73,10 @@ def landmark_pixels(landmarks2d, views, ids) -> dict[str, dict[str, np.ndarray]]
         for lid, uv in dict(lms).items():
             if lid not in ids:
                 continue
-            p = np.asarray(uv, dtype=float).reshape(-1)
+            try:
+                p = np.asarray(uv, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                p = np.full(0, np.nan)
             if p.shape != (2,) or not np.all(np.isfinite(p)):
                 raise InputError(f"landmark {lid!r} in view {vname!r} must be two finite pixel coordinates (u, v), got {uv!r}")
             if not view.contains(p[None])[0]:
