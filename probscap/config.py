@@ -166,6 +166,11 @@ def load_config(source: str | os.PathLike | dict | None = None, *, overrides: di
         data: dict = {}
     elif isinstance(source, dict):
         data = source
+    elif isinstance(source, Config):
+        data = source.to_mapping()
+        file = source.source
+    elif not isinstance(source, (str, os.PathLike)):
+        raise ConfigError(f"a config is a TOML file path, a dict of tables, a Config or None (the defaults), got {type(source).__name__}: {source!r}")
     else:
         file = str(source)
         path = Path(source)

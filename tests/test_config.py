@@ -100,3 +100,15 @@ def test_docs_config_md_is_current():
 
     doc = Path(__file__).resolve().parents[1] / "docs" / "config.md"
     assert doc.read_text() == config.schema_markdown(), "regenerate: probscap config schema --markdown > docs/config.md"
+
+
+@pytest.mark.parametrize("bad", [5, 2.5, ["model"], b"x.toml"])
+def test_a_config_of_the_wrong_type_is_a_config_error(bad):
+    with pytest.raises(ConfigError, match=f"got {type(bad).__name__}"):
+        config.load_config(bad)
+
+
+def test_a_config_object_loads_as_itself_with_overrides():
+    cfg = config.load_config({"reconstruct": {"max_iterations": 7}})
+    again = config.load_config(cfg, overrides={"reconstruct": {"tolerance_mm": 0.5}})
+    assert again.reconstruct.max_iterations == 7 and again.reconstruct.tolerance_mm == 0.5

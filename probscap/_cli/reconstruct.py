@@ -66,6 +66,9 @@ def read_image(path):
         img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise InputError(f"{p}: OpenCV cannot read this image; give a PNG, TIFF, JPEG or .npy file")
+    if img.ndim == 3 and p.suffix.lower() == ".npy":
+        raise InputError(f"{p}: a 3-dimensional array of shape {img.shape}; give the grayscale X-ray as a 2-dimensional "
+                         "(rows, cols) array (for a colour or multi-channel image, convert it to one channel first)")
     if img.ndim == 3:
         raise InputError(f"{p}: a colour image ({img.shape[2]} channels); give the grayscale X-ray (convert it first)")
     if img.ndim != 2:

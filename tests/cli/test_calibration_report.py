@@ -50,3 +50,8 @@ def test_errors_print_one_line(tmp_path, capsys):
     assert err.startswith("probscap: error:") and "no such views file" in err and err.count("\n") == 1
     assert main(["calibration-report", "--image-shape", "32", "32", "--noise", "0"]) == 2
     assert "outside the detector" in capsys.readouterr().err
+
+
+def test_a_pixel_noise_beyond_the_detector_is_refused(capsys):
+    assert main(["calibration-report", "--noise", "1e300", "--trials", "2"]) == 2
+    assert "lists 1e+300 px, more than the 256 px across view 'AP'" in capsys.readouterr().err

@@ -121,3 +121,21 @@ def test_a_landmark_id_the_model_lacks_is_an_error_naming_it(inputs, tmp_path, c
     err = capsys.readouterr().err
     assert "landmark id 'ZZZ' (views AP, LAT) is not a landmark of the model, which has A, B, C, D, E, F" in err
     assert not (tmp_path / "lm").exists()
+
+
+def test_a_channels_first_array_is_called_by_its_shape(inputs, tmp_path, capsys):
+    np.save(tmp_path / "chw.npy", np.zeros((3, 128, 128)))
+    argv = args(inputs, tmp_path / "z")
+    argv[argv.index("--image") + 1] = f"AP={tmp_path / 'chw.npy'}"
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "a 3-dimensional array of shape (3, 128, 128); give the grayscale X-ray as a 2-dimensional (rows, cols) array" in err
+    assert "channels)" not in err
+
+
+def test_the_api_refuses_a_config_of_the_wrong_type():
+    from probscap.core.pipeline import reconstruct
+    from probscap.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"a config is a TOML file path, a dict of tables, a Config or None .*got int: 5"):
+        reconstruct({}, {}, config=5)

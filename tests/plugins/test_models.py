@@ -91,3 +91,12 @@ def test_default_model_conditions_on_its_landmarks(scapula):
     err_post = np.linalg.norm(post.mean - truth.vertices, axis=1).mean()
     assert err_post < err_prior
     assert np.all(post.vertex_std([scapula.landmark_ids[k] for k in ids]) < 1.8)  # √3 · 1 mm noise at most
+
+
+def test_a_rank_beyond_the_scapula_model_names_the_rank_asked_and_the_most():
+    """``[model] rank = 100000`` was reported as 100010 (the rank plus the pose margin)."""
+    from probscap.errors import InputError
+    from probscap.plugins.models import load_model
+
+    with pytest.raises(InputError, match=r"must be an integer from 1 to \d+, the most components the scapula model has .* got 100000$"):
+        load_model("scapula", rank=100000)

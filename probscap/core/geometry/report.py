@@ -288,6 +288,11 @@ def calibration_report(
     if len(labels) != len(test):
         raise InputError(f"parameter `test_labels` has {len(labels)} labels for {len(test)} test points")
     levels = tuple(check_positive(s, "noise_sd", strict=False) for s in noise_sd)
+    for v in views:
+        too_big = [sd for sd in levels if sd > max(v.image_shape)]
+        if too_big:
+            raise InputError(f"parameter `noise_sd` (pixels) lists {too_big[0]:g} px, more than the {max(v.image_shape)} px "
+                             f"across view {v.name!r}: the measured points would say nothing; give noise levels of a few pixels")
     if not levels:
         raise InputError("parameter `noise_sd` must list at least one noise level (px)")
     trials = int(trials)

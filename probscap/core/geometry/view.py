@@ -35,6 +35,10 @@ def rotation_about_superior(angle_deg: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+#: Largest entry of a view's P (after scaling a parallel P to P[2, 3] = 1): beyond it products overflow or lose the pixel.
+MAX_P_ENTRY = 1e12
+
+
 @dataclass(frozen=True, eq=False)
 class View:
     """One projection.
@@ -87,6 +91,13 @@ class View:
             # The sign of P is kept as given: points in front of the source have
             # w = P[2] @ (X, 1) > 0 (from_pose and dlt_calibrate make it so). A
             # det(P[:, :3]) rule would reject mirrored detectors and near-affine fits.
+        big = float(np.abs(P).max())
+        if big > MAX_P_ENTRY:
+            raise DegenerateGeometryError(
+                f"P has entries up to {big:.3g}, beyond {MAX_P_ENTRY:g}: products of such numbers overflow or lose every "
+                "digit of the pixel; a real detector's P holds pixels per mm and pixels (a perspective P may be scaled "
+                "by any factor, e.g. so that P[2, 3] = 1): check the matrix"
+            )
         P.setflags(write=False)
         object.__setattr__(self, "P", P)
         shape = tuple(int(x) for x in self.image_shape)
@@ -362,20 +373,27 @@ class View:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict, *, source: str | None = None) -> "View":
+    def from_dict(cls, d: dict, *, source: str | None = None, index: int | None = None) -> "View":
         where = f"{source}: " if source else ""
+        which = f"view {index + 1}" if index is not None else "the view"
         if not isinstance(d, dict) or "P" not in d:
             raise InputError(f"{where}a view needs a calibration: a 3x4 projection matrix under key 'P'")
         known = {"name", "kind", "P", "image_shape", "pixel_spacing", "source_to_detector", "source_to_isocenter", "meta"}
         unknown = sorted(set(d) - known)
         if unknown:
             raise InputError(f"{where}unknown view key(s) {unknown}; allowed: {sorted(known)}")
+        if not isinstance(d.get("name"), str) or not d.get("name"):
+            raise InputError(f"{where}{which} has no 'name' (got {d.get('name')!r}); name every view (e.g. \"AP\", \"LAT\"): "
+                             "the images and landmarks are given per view name")
+        if "image_shape" not in d:
+            raise InputError(f"{where}view {d['name']!r} has no 'image_shape'; give the detector's [rows, cols] in pixels "
+                             "(the shape of that view's image)")
         try:
             return cls(
                 np.asarray(d["P"], dtype=float),
                 d.get("kind", "parallel"),
-                tuple(d.get("image_shape", (256, 256))),
-                d.get("name", "view"),
+                tuple(d["image_shape"]),
+                d["name"],
                 d.get("pixel_spacing", 1.0),
                 d.get("source_to_detector"),
                 d.get("source_to_isocenter"),
@@ -410,16 +428,20 @@ def save_views(path, views) -> Path:
 def load_views(path) -> list[View]:
     """Read a views JSON file written by :func:`save_views` (or a single view's dict)."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder; give the views JSON file (e.g. {path / 'views.json'})")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as exc:
         raise InputError(f"{path}: no such views file") from exc
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the views file ({exc.strerror or exc})") from exc
+    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError, and numbers past Python's digit limit
         raise InputError(f"{path}: not a JSON views file: {exc}") from exc
     items = data.get("views") if isinstance(data, dict) and "views" in data else [data] if isinstance(data, dict) else data
     if not isinstance(items, list) or not items:
         raise InputError(f"{path}: expected {{'views': [...]}} with at least one view")
-    return [View.from_dict(d, source=str(path)) for d in items]
+    return [View.from_dict(d, source=str(path), index=i) for i, d in enumerate(items)]
 
 
 def as_view(value, name: str = "view") -> View:

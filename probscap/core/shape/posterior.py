@@ -73,6 +73,19 @@ def _psd_eigh(value, name: str, K: int):
     return e, Q, scale
 
 
+#: Largest noise standard deviation accepted, mm: its square (the variance) must stay a finite float64.
+MAX_NOISE_SD_MM = 1e150
+
+
+def _check_variance_finite(sd) -> None:
+    big = float(np.max(sd))
+    if big > MAX_NOISE_SD_MM:
+        raise InputError(
+            f"parameter `noise` (a standard deviation in mm) of {big:.3g} has no finite variance in float64; an observation "
+            "that uncertain says nothing: leave it out, or give a precision of 0 along the direction it does not constrain"
+        )
+
+
 def noise_axes(n_obs: int, noise=None, precision=None, *, default_variance: float = 0.0):
     """Per-observation noise eigenbases and variances along them.
 
@@ -112,11 +125,13 @@ def noise_axes(n_obs: int, noise=None, precision=None, *, default_variance: floa
         sd = as_array(arr, "noise", shape=())
         if not sd >= 0:
             raise InputError(f"parameter `noise` (a standard deviation in mm) must be >= 0, got {float(sd)!r}")
+        _check_variance_finite(sd)
         return eye.copy(), np.full((K, 3), float(sd) ** 2)
     if np.ndim(arr) == 2:
         sd = as_array(arr, "noise", shape=(K, 3))
         if np.any(sd < 0):
             raise InputError("parameter `noise` (per-axis standard deviations, mm) must be >= 0")
+        _check_variance_finite(sd)
         return eye.copy(), sd**2
     if np.ndim(arr) == 3:
         s, Q, _ = _psd_eigh(arr, "noise", K)

@@ -28,6 +28,7 @@ import dataclasses
 import numpy as np
 
 from probscap.core.mesh import Mesh
+from probscap.errors import InputError
 
 __all__ = ["SIZE_SD", "STRETCH_SD", "LOCAL_SCALES", "DEFAULT_RANK", "DEFAULT_INDUCING", "principal_frame",
            "scapula_kernel", "build_scapula_model", "size_sd", "exact_pose_variance"]
@@ -109,6 +110,11 @@ def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_I
         "local_scales_mm": ", ".join(f"{ls:g}:{sd:g}" for ls, sd in LOCAL_SCALES),
         "n_inducing": str(n_inducing),
     }
+    most = 3 * reference.n_vertices - POSE_MARGIN
+    if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or not 1 <= rank <= most:
+        raise InputError(f"parameter `rank` ([model] rank) must be an integer from 1 to {most}, the most components the "
+                         f"scapula model has ({reference.n_vertices} vertices x 3, less {POSE_MARGIN} set aside for the pose "
+                         f"it removes), got {rank!r}")
     kernel = scapula_kernel(reference)
     full = LowRankGP.from_kernel(reference, kernel, rank=rank + POSE_MARGIN, n_inducing=min(n_inducing, reference.n_vertices),
                                  landmark_ids=landmark_ids, info=info, rng=0)

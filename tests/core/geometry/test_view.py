@@ -168,7 +168,7 @@ def test_load_views_errors(tmp_path):
     bad.write_text(json.dumps({"views": [{"P": np.eye(3, 4).tolist(), "colour": 1}]}))
     with pytest.raises(InputError, match="unknown view key"):
         load_views(bad)
-    bad.write_text(json.dumps({"views": [{"P": [[1, 2], [3, 4]]}]}))
+    bad.write_text(json.dumps({"views": [{"P": [[1, 2], [3, 4]], "name": "AP", "image_shape": [8, 8]}]}))
     with pytest.raises(InputError, match=r"shape \(3, 4\)"):
         load_views(bad)
 
@@ -202,3 +202,53 @@ def test_as_view():
     assert as_view(View.from_angle(0).P).kind == "parallel"
     with pytest.raises(InputError, match=r"shape \(3, 4\)"):
         as_view(np.eye(3))
+
+
+# ---------------------------------------------------------------- views files that used to fail unhelpfully (issue 17)
+def _views_file(tmp_path, change):
+    import json
+
+    from probscap.core.geometry import save_views
+
+    path = tmp_path / "views.json"
+    save_views(path, [View.from_angle(0.0, name="AP", image_shape=(64, 48)), View.from_angle(90.0, name="LAT", image_shape=(64, 48))])
+    data = json.loads(path.read_text())
+    text = change(data)  # a new file text, or None after changing `data` in place
+    path.write_text(text if isinstance(text, str) and text.startswith("{") else json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (lambda d: json.dumps(d).replace("64", "6" * 5000, 1), r"views.json: not a JSON views file: Exceeds the limit"),
+        (lambda d: d["views"][0].pop("image_shape"), r"views.json: view 'AP' has no 'image_shape'; give the detector's \[rows, cols\]"),
+        (lambda d: d["views"][1].pop("name"), r"views.json: view 2 has no 'name' \(got None\); name every view"),
+        (lambda d: d["views"][0]["P"][0].__setitem__(3, 1e300), r"views.json: view 'AP': P has entries up to 1e\+300, beyond 1e\+12"),
+    ],
+)
+def test_a_bad_views_file_names_the_file_and_what_to_fix(tmp_path, change, match):
+    from probscap.core.geometry import load_views
+    from probscap.errors import ProbscapError
+
+    with pytest.raises(ProbscapError, match=match):  # InputError, or DegenerateGeometryError for the matrix
+        load_views(_views_file(tmp_path, change))
+
+
+def test_a_views_folder_is_refused_by_name(tmp_path):
+    from probscap.core.geometry import load_views
+    from probscap.errors import InputError
+
+    with pytest.raises(InputError, match=rf"{tmp_path}: is a folder; give the views JSON file"):
+        load_views(tmp_path)
+
+
+def test_a_badly_scaled_perspective_p_is_refused_at_once():
+    from probscap.errors import DegenerateGeometryError
+
+    v = View.from_angle(0.0, kind="perspective")
+    with pytest.raises(DegenerateGeometryError, match=r"P has entries up to .*scaled by any factor"):
+        View(np.asarray(v.P) * 1e300, "perspective", v.image_shape, "AP")
+    ok = View(np.asarray(v.P) * 1e3, "perspective", v.image_shape, "AP")  # a scaled camera is the same camera
+    X = np.array([[10.0, -20.0, 30.0]])
+    assert np.abs(ok.project(X) - v.project(X)).max() < 1e-9

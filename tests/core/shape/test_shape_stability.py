@@ -220,3 +220,10 @@ def test_malformed_noise_is_refused():
         m.posterior(["A", "Z"], Y, 1.0)
     with pytest.raises(InputError, match="shape"):
         m.posterior([3, 4, 5], Y, 1.0)
+
+
+@pytest.mark.parametrize("noise", [1e300, np.full((1, 3), 1e300)])
+def test_a_noise_sd_without_a_finite_variance_is_an_input_error(noise):
+    m = mixed_model()
+    with pytest.raises(InputError, match=r"standard deviation in mm\) of 1e\+300 has no finite variance"):
+        m.posterior([1], m.mean[[1]], noise)
