@@ -655,6 +655,12 @@ def _diagnose(prior, post, obs, mean, views, contours, history, converged, setti
     for name, d in sil.items():
         if check_silhouettes and not d["mean"] <= settings.max_silhouette_px:
             reasons.append(f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} px (mean) from the detected contour (limit {settings.max_silhouette_px:g} px)")
+        elif check_silhouettes and not d["p95"] <= settings.max_silhouette_p95_px:
+            reasons.append(
+                f"part of the mean's silhouette in view {name!r} misses the detected contour: 95th percentile {d['p95']:.2f} px "
+                f"(limit {settings.max_silhouette_p95_px:g} px; mean {d['mean']:.2f} px): check that the views show one bone "
+                "and that its contour was matched all round"
+            )
     resid = obs.mahalanobis(post.mean[obs.point_ids])
     med = float(np.median(resid)) if len(resid) else 0.0
     if med > settings.max_residual_sd:

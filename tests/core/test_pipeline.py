@@ -249,3 +249,19 @@ def test_malformed_landmarks_are_input_errors_not_type_errors(landmarks2d, match
     model, truth, vs, images, _, _ = rc.case(1)
     with pytest.raises(InputError, match=match):
         reconstruct(images, vs, landmark_config(), model=model, landmarks2d=landmarks2d)
+
+
+def test_the_ap_of_one_case_with_the_lat_of_another_is_unreliable_by_the_silhouette_tail():
+    """Mismatched views can fit on average (mean misfit 1.48 px, under the 1.5 px limit) while part of the silhouette
+    misses the contour by several px (95th percentile about 5 px): the tail makes the verdict."""
+    model, _, vs, ap, _, _ = rc.case(5)
+    lat = rc.case(6)[3]
+    with pytest.warns(UnreliableReconstructionWarning):
+        rec = reconstruct({"AP": ap["AP"], "LAT": lat["LAT"]}, vs, cfg(), model=model)
+    s = rec.diagnostics["silhouette_px"]["LAT"]
+    assert s["mean"] <= 1.5 < 3.0 < s["p95"]
+    assert not rec.reliable
+    assert any("95th percentile" in r and "'LAT'" in r for r in rec.diagnostics["reasons"]), rec.diagnostics["reasons"]
+    # the matched pair passes the same checks
+    good = reconstruct(rc.case(5)[3], vs, cfg(), model=model)
+    assert good.reliable and max(d["p95"] for d in good.diagnostics["silhouette_px"].values()) < 3.0
