@@ -207,10 +207,11 @@ class StagedFolder:
         self.final = Path(final)
         self.kind = kind
         self.run_id = uuid.uuid4().hex
-        parent = self.final.absolute().parent
+        self._target = Path(os.path.realpath(self.final))  # a symlinked folder is replaced where it lies
+        parent = self._target.parent
         parent.mkdir(parents=True, exist_ok=True)
-        _remove_stale_siblings(self.final.absolute())
-        self.path = Path(tempfile.mkdtemp(prefix=f".{self.final.name}.partial-{os.getpid()}-", dir=parent))
+        _remove_stale_siblings(self._target)
+        self.path = Path(tempfile.mkdtemp(prefix=f".{self._target.name}.partial-{os.getpid()}-", dir=parent))
 
     def __repr__(self) -> str:
         return f"StagedFolder({str(self.final)!r})"
@@ -229,7 +230,7 @@ class StagedFolder:
                 files[p.relative_to(self.path).as_posix()] = {"bytes": p.stat().st_size, "sha256": _sha256(p)}
         write_json(self.path / MANIFEST_NAME, {"format": RESULT_FORMAT, "kind": self.kind, "run_id": self.run_id,
                                                "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "files": files})
-        final = self.final.absolute()
+        final = self._target
         if not final.exists():
             os.rename(self.path, final)
             return self.final

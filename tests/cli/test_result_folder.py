@@ -135,3 +135,49 @@ def test_kill_9_while_writing_leaves_the_earlier_result_and_the_next_run_clears_
     assert [p.name for p in tmp_path.iterdir()] == ["out"]  # the next run cleared the remains
     assert not load_reconstruction(out).reliable
     capsys.readouterr()
+
+
+def test_a_symlinked_result_folder_is_replaced_where_it_lies(tmp_path):
+    from probscap._util_out import result_folder, verify_result_folder
+
+    real = tmp_path / "real"
+    with result_folder(real) as stage:
+        (stage.path / "a.txt").write_text("first")
+    link = tmp_path / "link"
+    link.symlink_to(real, target_is_directory=True)
+    with result_folder(link) as stage:
+        (stage.path / "a.txt").write_text("second")
+        assert stage.shown(stage.path / "a.txt") == link / "a.txt"
+    assert link.is_symlink() and (real / "a.txt").read_text() == "second"
+    assert verify_result_folder(link)["files"].keys() == {"a.txt"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real"]
+
+
+def test_without_an_atomic_exchange_two_renames_replace_the_folder(tmp_path, monkeypatch):
+    from probscap import _util_out
+
+    monkeypatch.setattr(_util_out, "_exchange", lambda a, b: False)  # as on a system without renameat2
+    out = tmp_path / "out"
+    for text in ("first", "second"):
+        with _util_out.result_folder(out) as stage:
+            (stage.path / "a.txt").write_text(text)
+    assert (out / "a.txt").read_text() == "second" and [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def test_removed_on_failure_keeps_what_existed_or_holds_something(tmp_path):
+    from probscap._util_out import removed_on_failure
+
+    with pytest.raises(RuntimeError):
+        with removed_on_failure(tmp_path / "new" / "deeper"):
+            raise RuntimeError("failed before writing")
+    assert not (tmp_path / "new").exists()  # the folders it made, parents included, are gone
+    with pytest.raises(RuntimeError):
+        with removed_on_failure(tmp_path / "kept") as d:
+            (d / "checkpoint.pt").write_bytes(b"x")
+            raise RuntimeError("failed after writing")
+    assert (tmp_path / "kept" / "checkpoint.pt").is_file()
+    (tmp_path / "existing").mkdir()
+    with pytest.raises(RuntimeError):
+        with removed_on_failure(tmp_path / "existing"):
+            raise RuntimeError("not ours to remove")
+    assert (tmp_path / "existing").is_dir()
