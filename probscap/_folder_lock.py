@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from probscap._workers import pid_runs
 from probscap.errors import FolderInUseError
 
 __all__ = ["LOCK_NAME", "folder_lock", "read_holder"]
@@ -52,18 +53,6 @@ def _in_use(folder: Path, holder: dict | None, what: str) -> FolderInUseError:
         f"{folder} is in use by another run ({who}); wait for it to finish or choose another folder for {what} "
         f"(if that process no longer runs, remove {lock})"
     )
-
-
-def _pid_runs(pid) -> bool:
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # it runs, as another user
-        return True
-    except (OSError, ValueError, TypeError, OverflowError):
-        return False
-    return True
 
 
 @contextlib.contextmanager
@@ -134,7 +123,7 @@ def _exclusive_create(folder: Path, what: str) -> None:
             fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         except FileExistsError:
             holder = read_holder(folder)
-            stale = holder is not None and holder.get("host") == socket.gethostname() and not _pid_runs(holder.get("pid"))
+            stale = holder is not None and holder.get("host") == socket.gethostname() and not pid_runs(holder.get("pid"))
             if not stale:
                 raise _in_use(folder, holder, what) from None
             with contextlib.suppress(FileNotFoundError):

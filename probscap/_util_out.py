@@ -30,6 +30,7 @@ import time
 import uuid
 from pathlib import Path
 
+from probscap._workers import pid_runs
 from probscap.errors import InputError
 
 __all__ = [
@@ -136,16 +137,6 @@ def check_result_dir(path, *, flag: str = "--out") -> Path:
 
 
 # ---------------------------------------------------------------- a folder written as a set
-def _pid_runs(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OverflowError):
-        return True
-    return True
-
-
 def _remove_stale_siblings(final: Path) -> None:
     """Staging folders of ``final`` left by runs that no longer run (killed while writing)."""
     parent = final.parent
@@ -154,7 +145,7 @@ def _remove_stale_siblings(final: Path) -> None:
     for prefix in (f".{final.name}.partial-", f".{final.name}.old-"):
         for p in parent.glob(prefix + "*"):
             pid = p.name[len(prefix):].split("-", 1)[0]
-            if p.is_dir() and pid.isdigit() and not _pid_runs(int(pid)):
+            if p.is_dir() and pid.isdigit() and not pid_runs(int(pid)):
                 shutil.rmtree(p, ignore_errors=True)
 
 

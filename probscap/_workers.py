@@ -24,7 +24,7 @@ import os
 import signal
 import threading
 
-__all__ = ["Terminated", "lifeline", "watch_lifeline", "sigterm_as_interrupt"]
+__all__ = ["Terminated", "lifeline", "watch_lifeline", "sigterm_as_interrupt", "pid_runs"]
 
 #: Exit status of a worker that ended because its parent is gone.
 ORPHAN_EXIT_STATUS = 70
@@ -80,3 +80,16 @@ def sigterm_as_interrupt():
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def pid_runs(pid) -> bool:
+    """Whether process ``pid`` runs on this host (a zombie counts as running; another user's process too)."""
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it runs, as another user
+        return True
+    except (OSError, ValueError, TypeError, OverflowError):
+        return False
+    return True
