@@ -57,7 +57,9 @@ def _in_use(folder: Path, holder: dict | None, what: str) -> FolderInUseError:
 
 @contextlib.contextmanager
 def folder_lock(folder, *, what: str = "this run"):
-    """Hold the lock of ``folder`` (which must exist) for the block; raise :class:`FolderInUseError` if another run holds it.
+    """Hold the lock of ``folder`` (which must exist) for the block.
+
+    Raises :class:`FolderInUseError` when another run holds it.
 
     Parameters
     ----------
@@ -123,7 +125,8 @@ def _exclusive_create(folder: Path, what: str) -> None:
             fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         except FileExistsError:
             holder = read_holder(folder)
-            stale = holder is not None and holder.get("host") == socket.gethostname() and not pid_runs(holder.get("pid"))
+            here = holder is not None and holder.get("host") == socket.gethostname()
+            stale = here and not pid_runs(holder.get("pid"))
             if not stale:
                 raise _in_use(folder, holder, what) from None
             with contextlib.suppress(FileNotFoundError):

@@ -135,9 +135,9 @@ def add_sampling(report: dict, sampled: dict, stage) -> dict:
     if not chain.get("converged"):
         report["reliable"] = False
         report["reasons"] = list(report["reasons"]) + [
-            f"the emcee chain did not converge: it stopped at {chain.get('stopped_by')} after {chain.get('steps')} steps "
-            f"({chain.get('reason')}); its samples and the sampled_* maps do not yet represent the posterior: raise "
-            "[inference] max_steps or max_seconds (--sample-seconds)"
+            f"the emcee chain did not converge: it stopped at {chain.get('stopped_by')} after {chain.get('steps')} "
+            f"steps ({chain.get('reason')}); its samples and the sampled_* maps do not yet represent the posterior: "
+            "raise [inference] max_steps or max_seconds (--sample-seconds)"
         ]
     report = json_safe(report)
     write_json(stage.path / "report.json", report)
@@ -197,8 +197,8 @@ def load_reconstruction(folder) -> SavedReconstruction:
         raise InputError(f"{folder}: its manifest lists no report.json; not a reconstruction result")
     report = json.loads((folder / "report.json").read_text(encoding="utf-8"))
     if report.get("run_id") != manifest.get("run_id"):
-        raise InputError(f"{folder / 'report.json'}: of run {report.get('run_id')}, not of run {manifest.get('run_id')} of its "
-                         "manifest; run the command again")
+        raise InputError(f"{folder / 'report.json'}: of run {report.get('run_id')}, not of run "
+                         f"{manifest.get('run_id')} of its manifest; run the command again")
     return SavedReconstruction(folder, report, manifest)
 
 
@@ -286,7 +286,8 @@ def report_markdown(report: dict) -> str:
         f"| initial pose | {d.get('initial_pose', '?')} |",
         f"| rounds | {d['iterations']} ({'converged' if d['converged'] else 'not converged'}) |",
         *([f"| emcee chain | {sampling.get('steps')} steps x {sampling.get('walkers')} walkers, "
-           f"{'converged' if sampling.get('converged') else 'NOT converged'} ({sampling.get('reason')}) |"] if sampling else []),
+           f"{'converged' if sampling.get('converged') else 'NOT converged'} ({sampling.get('reason')}) |"]
+          if sampling else []),
         f"| observations | {', '.join(f'{k}: {v}' for k, v in d['observations'].items())} |",
         f"| median residual | {_fmt(d['residual_sd']['median'])} noise SDs |",
         f"| shape probability | {d['shape_probability']:.3g} |",

@@ -57,7 +57,8 @@ def _probe(folder: Path, shown: Path, flag: str) -> None:
         fd, tmp = tempfile.mkstemp(prefix=".probscap-write-test-", dir=folder)
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
-        raise InputError(f"{flag} {shown}: cannot write in {folder} ({reason}); choose a folder you can write to") from None
+        raise InputError(f"{flag} {shown}: cannot write in {folder} ({reason}); choose a folder you can write to"
+                         ) from None
     os.close(fd)
     with contextlib.suppress(OSError):
         os.unlink(tmp)
@@ -181,7 +182,7 @@ def _sha256(path: Path) -> str:
 
 
 class StagedFolder:
-    """A result folder being written: files go into :attr:`path`, and appear in :attr:`final` together on :meth:`commit`.
+    """A result folder being written: files go into :attr:`path`, and appear in :attr:`final` on :meth:`commit`.
 
     Attributes
     ----------
@@ -226,7 +227,8 @@ class StagedFolder:
             os.rename(self.path, final)
             return self.final
         if not final.is_dir() or (any(final.iterdir()) and not _is_result(final)):
-            raise InputError(f"{self.final}: now holds files that are not a probscap result; the new result stays in {self.path}")
+            raise InputError(f"{self.final}: now holds files that are not a probscap result; the new result stays "
+                             f"in {self.path}")
         if _exchange(self.path, final):
             shutil.rmtree(self.path, ignore_errors=True)  # it holds the earlier result now
             return self.final
@@ -242,7 +244,7 @@ class StagedFolder:
 
 @contextlib.contextmanager
 def result_folder(out, *, kind: str = "result"):
-    """Yield a :class:`StagedFolder` for result folder ``out``, committed when the block succeeds, discarded when it fails.
+    """Yield a :class:`StagedFolder` for result folder ``out``: committed when the block succeeds, else discarded.
 
     ``out`` may already be a :class:`StagedFolder` (a writer called inside a
     bigger result): it is yielded as it is and committed by its owner.
@@ -274,26 +276,28 @@ def verify_result_folder(folder) -> dict:
     try:
         manifest = json.loads(mp.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise InputError(f"{folder}: no {MANIFEST_NAME}, so not a complete probscap result (cut short, or written by an "
-                         "older probscap); run the command again") from None
+        raise InputError(f"{folder}: no {MANIFEST_NAME}, so not a complete probscap result (cut short, or written "
+                         "by an older probscap); run the command again") from None
     except (OSError, ValueError) as exc:
         raise InputError(f"{mp}: not a readable result manifest ({exc}); run the command again") from None
     if not isinstance(manifest, dict) or manifest.get("format") != RESULT_FORMAT:
-        raise InputError(f"{mp}: not a probscap result manifest (format {manifest.get('format') if isinstance(manifest, dict) else None!r})")
+        found = manifest.get("format") if isinstance(manifest, dict) else None
+        raise InputError(f"{mp}: not a probscap result manifest (format {found!r})")
     for name, entry in manifest.get("files", {}).items():
         p = folder / name
         if not p.is_file():
-            raise InputError(f"{folder}: {name} is listed in its manifest but missing; the result is incomplete, run the command again")
+            raise InputError(f"{folder}: {name} is listed in its manifest but missing; the result is incomplete, "
+                             "run the command again")
         if p.stat().st_size != entry.get("bytes") or _sha256(p) != entry.get("sha256"):
-            raise InputError(f"{p}: changed since the result was written (run {manifest.get('run_id')}); it does not belong to this "
-                             "result, run the command again")
+            raise InputError(f"{p}: changed since the result was written (run {manifest.get('run_id')}); it does "
+                             "not belong to this result, run the command again")
     return manifest
 
 
 # ---------------------------------------------------------------- no empty leftovers
 @contextlib.contextmanager
 def removed_on_failure(path, *, keep=None):
-    """Create folder ``path`` (and missing parents) for a job; if the job fails, remove what this created unless ``keep(path)``.
+    """Create folder ``path`` (and missing parents) for a job; if it fails, remove what this made unless ``keep(path)``.
 
     Parameters
     ----------

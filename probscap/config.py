@@ -170,7 +170,8 @@ def load_config(source: str | os.PathLike | dict | None = None, *, overrides: di
         data = source.to_mapping()
         file = source.source
     elif not isinstance(source, (str, os.PathLike)):
-        raise ConfigError(f"a config is a TOML file path, a dict of tables, a Config or None (the defaults), got {type(source).__name__}: {source!r}")
+        raise ConfigError("a config is a TOML file path, a dict of tables, a Config or None (the defaults), "
+                          f"got {type(source).__name__}: {source!r}")
     else:
         file = str(source)
         path = Path(source)

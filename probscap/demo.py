@@ -90,10 +90,12 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
     from probscap._atomic import write_json
 
     with result_folder(out, kind="demo") as stage:  # written as a set, replacing an earlier demo in one step
-        report = write_reconstruction(rec, stage, images=images, truth=truth, extra=extra, title=f"probscap demo (seed {seed})")
+        report = write_reconstruction(rec, stage, images=images, truth=truth, extra=extra,
+                                      title=f"probscap demo (seed {seed})")
         err = np.linalg.norm(gp.mean - truth.vertices, axis=1)
         report["prior_mean_errors_mm"] = {"vertex_mean": float(err.mean()), "vertex_max": float(err.max())}
-        report["seconds"] = {"load_model": t_load - t0, "render": t_render - t_load, "reconstruct": t_rec - t_render, "write": time.perf_counter() - t_rec, "total": time.perf_counter() - t0}
+        report["seconds"] = {"load_model": t_load - t0, "render": t_render - t_load, "reconstruct": t_rec - t_render,
+                             "write": time.perf_counter() - t_rec, "total": time.perf_counter() - t0}
         write_json(stage.path / "report.json", report)
     return report
 

@@ -91,7 +91,8 @@ def _stderr_texts(func, source: str) -> list[str]:
     out = []
     for node in ast.walk(func):
         if isinstance(node, ast.Compare) and len(node.ops) == 1 and isinstance(node.ops[0], ast.In) \
-                and isinstance(node.left, (ast.Constant, ast.JoinedStr)) and "err" in (ast.get_source_segment(source, node.comparators[0]) or ""):
+                and isinstance(node.left, (ast.Constant, ast.JoinedStr)) \
+                and "err" in (ast.get_source_segment(source, node.comparators[0]) or ""):
             out.append(_text(node.left, source))
         if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "search" and node.args \
                 and "err" in (ast.get_source_segment(source, node.args[-1]) or ""):
@@ -109,8 +110,8 @@ def catalogue(tests: Path) -> str:
         if not rows:
             continue
         total += len(rows)
-        lines += [f"### `{path.relative_to(tests.parent).as_posix()}`", "", "| test | gives | message (regular expression) |",
-                  "|---|---|---|"]
+        lines += [f"### `{path.relative_to(tests.parent).as_posix()}`", "",
+                  "| test | gives | message (regular expression) |", "|---|---|---|"]
         lines += [f"| `{name}` | {_cell(what)} | {_cell(pat)} |" for name, what, pat in rows]
         lines.append("")
     head = [f"{total} checks in the tests' own words (made by `python scripts/error_catalogue.py`).", ""]

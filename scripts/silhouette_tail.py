@@ -39,7 +39,8 @@ def main(argv=None) -> int:
     for seed in range(args.n):
         rng = np.random.default_rng(seed)
         truth = gp.sample(rng)
-        rendered = Scene.from_settings(cfg.scene, model=gp).with_mesh(target, truth).render(cfg.renderer.create(), rng=rng)
+        scene = Scene.from_settings(cfg.scene, model=gp).with_mesh(target, truth)
+        rendered = scene.render(cfg.renderer.create(), rng=rng)
         renders.append(({n: rv.image for n, rv in rendered.items()}, {n: rv.view for n, rv in rendered.items()}))
     names = list(renders[0][1])
     pairs = [(i, i) for i in range(args.n)] + [(i, (i + 1) % args.n) for i in range(args.n)]
@@ -50,9 +51,10 @@ def main(argv=None) -> int:
             warnings.simplefilter("ignore")
             rec = reconstruct(images, renders[a][1], cfg, model=gp)
         sil = rec.diagnostics["silhouette_px"]
-        print(json.dumps({"first_view_of": a, "others_of": b, "matched": a == b, "reliable": rec.reliable,
-                          **{f"{v}_{k}": round(x, 3) for v, d in sil.items() for k, x in d.items()},
-                          "reasons": rec.diagnostics["reasons"], "seconds": round(time.perf_counter() - t, 1)}), flush=True)
+        row = {"first_view_of": a, "others_of": b, "matched": a == b, "reliable": rec.reliable,
+               **{f"{v}_{k}": round(x, 3) for v, d in sil.items() for k, x in d.items()},
+               "reasons": rec.diagnostics["reasons"], "seconds": round(time.perf_counter() - t, 1)}
+        print(json.dumps(row), flush=True)
     return 0
 
 

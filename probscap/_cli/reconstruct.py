@@ -67,8 +67,9 @@ def read_image(path):
         if img is None:
             raise InputError(f"{p}: OpenCV cannot read this image; give a PNG, TIFF, JPEG or .npy file")
     if img.ndim == 3 and p.suffix.lower() == ".npy":
-        raise InputError(f"{p}: a 3-dimensional array of shape {img.shape}; give the grayscale X-ray as a 2-dimensional "
-                         "(rows, cols) array (for a colour or multi-channel image, convert it to one channel first)")
+        raise InputError(f"{p}: a 3-dimensional array of shape {img.shape}; give the grayscale X-ray as a "
+                         "2-dimensional (rows, cols) array (for a colour or multi-channel image, convert it to one "
+                         "channel first)")
     if img.ndim == 3:
         raise InputError(f"{p}: a colour image ({img.shape[2]} channels); give the grayscale X-ray (convert it first)")
     if img.ndim != 2:
@@ -130,7 +131,8 @@ def run(args) -> int:
         if args.sample:
             from probscap.core.inference.reconstruction import sample_and_write
 
-            sampled = sample_and_write(rec, stage, cfg, landmarks2d=landmarks2d, progress=not args.quiet, max_seconds=args.sample_seconds)
+            sampled = sample_and_write(rec, stage, cfg, landmarks2d=landmarks2d, progress=not args.quiet,
+                                       max_seconds=args.sample_seconds)
             report = add_sampling(report, sampled, stage)
     print(f"wrote {report['files']['report_md']} and the meshes, maps and overlays beside it")
     std = report["posterior_std_mm"]

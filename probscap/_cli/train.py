@@ -54,5 +54,6 @@ def run(args) -> int:
     given["augment"] = not args.no_augment
     settings = TrainSettings(**given)
     with removed_on_failure(args.out):  # a run that fails before it writes anything leaves no empty folder
-        train(settings, args.out, device=args.device, threads=args.threads, progress=not args.quiet, restart=args.restart)
+        train(settings, args.out, device=args.device, threads=args.threads, progress=not args.quiet,
+              restart=args.restart)
     return 0

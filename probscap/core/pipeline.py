@@ -153,15 +153,17 @@ def _landmark_inputs(landmarks2d, landmarks3d, views) -> tuple[dict, dict]:
     lm2 = {}
     if landmarks2d:
         if not isinstance(landmarks2d, Mapping):
-            raise InputError(f"parameter `landmarks2d` must map view names to {{landmark id: (u, v) px}}, got {type(landmarks2d).__name__}")
+            raise InputError("parameter `landmarks2d` must map view names to {landmark id: (u, v) px}, got "
+                             f"{type(landmarks2d).__name__}")
         for vname, lms in landmarks2d.items():
             if not isinstance(lms, Mapping):
-                raise InputError(f"parameter `landmarks2d[{vname!r}]` must map landmark ids to (u, v) pixels, e.g. {{'A': (120.0, 88.5)}}, "
-                                 f"got {type(lms).__name__}")
+                raise InputError(f"parameter `landmarks2d[{vname!r}]` must map landmark ids to (u, v) pixels, "
+                                 f"e.g. {{'A': (120.0, 88.5)}}, got {type(lms).__name__}")
         every = sorted({k for lms in landmarks2d.values() for k in lms}, key=str)
         lm2 = landmark_pixels(landmarks2d, views, every)
     if landmarks3d is not None and not isinstance(landmarks3d, Mapping):
-        raise InputError(f"parameter `landmarks3d` must map landmark ids to (x, y, z) mm, got {type(landmarks3d).__name__}")
+        raise InputError(f"parameter `landmarks3d` must map landmark ids to (x, y, z) mm, "
+                         f"got {type(landmarks3d).__name__}")
     lm3 = {}
     for k, v in dict(landmarks3d or {}).items():
         try:
@@ -175,7 +177,7 @@ def _landmark_inputs(landmarks2d, landmarks3d, views) -> tuple[dict, dict]:
 
 
 def _unknown_landmarks(model, landmarks2d, landmarks3d, policy: str) -> tuple[dict, dict, list[str]]:
-    """Given landmarks without the ids the model does not have; raise (``policy = 'error'``) or return a warning for them."""
+    """Given landmarks less the ids the model lacks: raise (``policy = 'error'``), or return a warning for them."""
     known = model.landmark_ids
     where: dict = {}
     for vname, lms in (landmarks2d or {}).items():
@@ -195,10 +197,12 @@ def _unknown_landmarks(model, landmarks2d, landmarks3d, policy: str) -> tuple[di
     listed = ", ".join(f"{', '.join(repr(k) for k in ids)} ({text})" for text, ids in groups.items())
     one = len(where) == 1
     has = ", ".join(sorted(known)) or "no landmarks"
-    head = (f"landmark id {listed} is not a landmark of the model" if one else f"landmark ids {listed} are not landmarks of the model") + f", which has {has}"
+    what = f"landmark id {listed} is not a landmark" if one else f"landmark ids {listed} are not landmarks"
+    head = f"{what} of the model, which has {has}"
+    it = "it" if one else "them"
     if policy == "error":
-        raise InputError(f"{head}: rename {'it' if one else 'them'} to the model's ids or remove {'it' if one else 'them'} "
-                         "(or set [reconstruct] unknown_landmarks = 'warn' to drop them with a warning in the report)")
+        raise InputError(f"{head}: rename {it} to the model's ids or remove {it} (or set [reconstruct] "
+                         "unknown_landmarks = 'warn' to drop them with a warning in the report)")
     bad = {str(k) for k in where}
     lm2 = {v: {k: p for k, p in lms.items() if k not in bad} for v, lms in (landmarks2d or {}).items()}
     lm3 = {k: p for k, p in (landmarks3d or {}).items() if k not in bad}
@@ -657,9 +661,9 @@ def _diagnose(prior, post, obs, mean, views, contours, history, converged, setti
             reasons.append(f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} px (mean) from the detected contour (limit {settings.max_silhouette_px:g} px)")
         elif check_silhouettes and not d["p95"] <= settings.max_silhouette_p95_px:
             reasons.append(
-                f"part of the mean's silhouette in view {name!r} misses the detected contour: 95th percentile {d['p95']:.2f} px "
-                f"(limit {settings.max_silhouette_p95_px:g} px; mean {d['mean']:.2f} px): check that the views show one bone "
-                "and that its contour was matched all round"
+                f"part of the mean's silhouette in view {name!r} misses the detected contour: 95th percentile "
+                f"{d['p95']:.2f} px (limit {settings.max_silhouette_p95_px:g} px; mean {d['mean']:.2f} px): check "
+                "that the views show one bone and that its contour was matched all round"
             )
     resid = obs.mahalanobis(post.mean[obs.point_ids])
     med = float(np.median(resid)) if len(resid) else 0.0

@@ -26,9 +26,15 @@ class ReconstructSettings:
     pose: Literal["fixed", "rigid", "similarity"] = option("rigid", help="pose re-estimated every round, jointly with the shape (a Gauss-Newton step of the MAP pose): 'rigid', 'similarity' (with scale) or 'fixed' (the initial pose only)")
     initial_pose: Literal["auto", "landmarks", "silhouettes", "identity"] = option("auto", help="initial alignment of the model: from triangulated landmarks, from the silhouettes' centroids (and areas with pose = 'similarity'), or none; 'auto': landmarks when at least 3 are given, else silhouettes")
     max_silhouette_px: float = option(1.5, help="a result whose projected silhouette lies farther than this from the detected contour (mean distance both ways, px) in any view is flagged unreliable", check=_positive)
-    max_silhouette_p95_px: float = option(3.0, help="... and one whose 95th percentile of that distance exceeds this in any view (px): part of the silhouette misses the contour, as when the views do not show one bone (binary scenes: matched pairs stay below 1.2 px, cluttered below 1.8)", check=_positive)
+    max_silhouette_p95_px: float = option(
+        3.0, check=_positive,
+        help="... and one whose 95th percentile of that distance exceeds this in any view (px): part of the "
+             "silhouette misses the contour, as when the views do not show one bone (binary scenes: matched pairs stay "
+             "below 1.2 px, cluttered below 1.8)")
     max_residual_sd: float = option(4.0, help="a result whose median noise-whitened observation residual exceeds this is flagged unreliable (the observations and the model disagree)", check=_positive)
     min_shape_probability: float = option(1e-6, help="a result whose shape coefficients are less likely than this under the prior (chi-square tail) is flagged unreliable", check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)")
     blas_threads: int = option(1, help="BLAS threads while reconstructing (threadpoolctl); its matrices are small, so more threads mostly wait on each other, badly on a busy machine; 0 leaves the setting alone", check=lambda v: None if v >= 0 else "must be >= 0")
-    unknown_landmarks: Literal["error", "warn"] = option("error", help="given landmark ids the model does not have: 'error' names them and the model's ids; 'warn' drops them with a warning recorded in the report")
+    unknown_landmarks: Literal["error", "warn"] = option(
+        "error", help="given landmark ids the model does not have: 'error' names them and the model's ids; 'warn' "
+                      "drops them with a warning recorded in the report")
     measure_memory: bool = option(True, help="trace the peak memory of the reconstruction (tracemalloc; slows it by a few per cent)")

@@ -15,9 +15,12 @@ from probscap.cli import main
 COMMANDS = {
     "demo": (["demo"], "--out", "probscap.demo:run_demo"),
     "simulate": (["simulate", "--n", "2"], "--out", "probscap.core.scene.dataset:simulate"),
-    "calibration-report": (["calibration-report", "--trials", "2"], "--out", "probscap.core.geometry.report:calibration_report"),
-    "train": (["train", "--task", "segment", "--data", "nowhere"], "--out", "probscap.plugins.contours.unet.train:train"),
-    "reconstruct": (["reconstruct", "--image", "AP=a.png", "--views", "views.json"], "--out", "probscap.core.pipeline:reconstruct"),
+    "calibration-report": (["calibration-report", "--trials", "2"], "--out",
+                           "probscap.core.geometry.report:calibration_report"),
+    "train": (["train", "--task", "segment", "--data", "nowhere"], "--out",
+              "probscap.plugins.contours.unet.train:train"),
+    "reconstruct": (["reconstruct", "--image", "AP=a.png", "--views", "views.json"], "--out",
+                    "probscap.core.pipeline:reconstruct"),
     "evaluate": (["evaluate", "--n", "1"], "--out", "probscap._evaluation:evaluate"),
     "evaluate-contours --json": (["evaluate-contours", "--data", "d", "--model", "canny"], "--json",
                                  "probscap.plugins.contours.unet.evaluate:evaluate"),
@@ -25,7 +28,8 @@ COMMANDS = {
                                      "probscap.plugins.contours.unet.evaluate:evaluate"),
     "landmark-reliability": (["landmark-reliability", "--observer", "a", "a1.json", "a2.json"], "--out",
                              "probscap.core.landmarks.reliability:landmark_reliability"),
-    "calibrate-uncertainty": (["calibrate-uncertainty", "--n", "1"], "--out", "probscap.core.inference.calibration:calibrate"),
+    "calibrate-uncertainty": (["calibrate-uncertainty", "--n", "1"], "--out",
+                              "probscap.core.inference.calibration:calibrate"),
 }
 
 
@@ -41,7 +45,8 @@ def _no_work(monkeypatch, target):
 def _bad_outputs(tmp_path):
     a_file = tmp_path / "a_file"
     a_file.write_text("x")
-    cases = {"a file": (a_file, "is a file"), "under a file": (a_file / "sub", "is a file, so no folder can be made under it")}
+    cases = {"a file": (a_file, "is a file"),
+             "under a file": (a_file / "sub", "is a file, so no folder can be made under it")}
     if sys.platform.startswith("linux") and Path("/sys").is_dir():
         cases["read-only (sysfs)"] = (Path("/sys/probscap-out"), "cannot write in /sys")
     return cases
@@ -81,6 +86,7 @@ def test_a_read_only_folder_is_refused(tmp_path, monkeypatch, capsys):
 def test_a_failed_train_run_leaves_no_empty_folder(tmp_path, capsys):
     pytest.importorskip("torch")
     out = tmp_path / "runs" / "unet"
-    assert main(["train", "--task", "segment", "--data", str(tmp_path / "no-such-data"), "--out", str(out), "--quiet"]) == 2
+    argv = ["train", "--task", "segment", "--data", str(tmp_path / "no-such-data"), "--out", str(out), "--quiet"]
+    assert main(argv) == 2
     assert "no-such-data" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()

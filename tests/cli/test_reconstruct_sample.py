@@ -40,10 +40,12 @@ def test_reconstruct_sample_writes_the_sampled_maps_and_an_unconverged_chain_exi
     assert {t["name"] for t in report["terms"]} == {"silhouette", "landmarks2d"}
     assert "band95_mm" in (out / "sampled_uncertainty.vtk").read_text(errors="ignore")
     std = capsys.readouterr()
-    assert "emcee: 100 steps" in std.out and "the emcee chain did not converge: it stopped at max_steps after 100 steps" in std.err
+    assert "emcee: 100 steps" in std.out
+    assert "the emcee chain did not converge: it stopped at max_steps after 100 steps" in std.err
     main_report = json.loads((out / "report.json").read_text())
     assert main_report["converged"] is True  # the analytic rounds did converge ...
-    assert main_report["reliable"] is False and main_report["sampling"]["stopped_by"] == "max_steps"  # ... the chain did not
+    assert main_report["reliable"] is False  # ... the chain did not
+    assert main_report["sampling"]["stopped_by"] == "max_steps"
     md = (out / "report.md").read_text()
     assert "UNRELIABLE" in md and "NOT converged" in md and "Verdict: reliable" not in md
 

@@ -3,7 +3,6 @@ never pairs files of two runs."""
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -32,8 +31,8 @@ def inputs(tmp_path_factory):
 
 
 def _argv(d, out, config):
-    return ["reconstruct", "--config", str(d / config), "--image", f"AP={d / 'AP.npy'}", "--image", f"LAT={d / 'LAT.npy'}",
-            "--views", str(d / "views.json"), "--out", str(out), "--quiet"]
+    return ["reconstruct", "--config", str(d / config), "--image", f"AP={d / 'AP.npy'}",
+            "--image", f"LAT={d / 'LAT.npy'}", "--views", str(d / "views.json"), "--out", str(out), "--quiet"]
 
 
 def _files(folder):
@@ -86,7 +85,7 @@ def test_the_reader_refuses_a_file_of_another_run(inputs, tmp_path, capsys):
     assert main(_argv(inputs, a, "good.toml")) == 0
     assert main(_argv(inputs, b, "short.toml")) == 3
     (a / "mean_mesh.ply").write_bytes((b / "mean_mesh.ply").read_bytes())
-    with pytest.raises(InputError, match=r"mean_mesh.ply: changed since the result was written .*does not belong to this result"):
+    with pytest.raises(InputError, match=r"mean_mesh.ply: changed since the result was written .*does not belong"):
         load_reconstruction(a)
     (a / "manifest.json").unlink()
     with pytest.raises(InputError, match="no manifest.json, so not a complete probscap result"):
@@ -97,7 +96,7 @@ def test_the_reader_refuses_a_file_of_another_run(inputs, tmp_path, capsys):
 def test_a_folder_of_other_files_is_refused_before_the_work(inputs, tmp_path, monkeypatch, capsys):
     import probscap.core.pipeline as pipeline
 
-    monkeypatch.setattr(pipeline, "reconstruct", lambda *a, **k: pytest.fail("reconstructed into a folder it would wipe"))
+    monkeypatch.setattr(pipeline, "reconstruct", lambda *a, **k: pytest.fail("reconstructed into a folder to wipe"))
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "notes.txt").write_text("keep me")
@@ -126,7 +125,8 @@ def test_kill_9_while_writing_leaves_the_earlier_result_and_the_next_run_clears_
     out = tmp_path / "out"
     assert main(_argv(inputs, out, "good.toml")) == 0
     before = _files(out)
-    res = subprocess.run([sys.executable, "-c", KILLED_WHILE_WRITING, *_argv(inputs, out, "short.toml")], capture_output=True)
+    argv = [sys.executable, "-c", KILLED_WHILE_WRITING, *_argv(inputs, out, "short.toml")]
+    res = subprocess.run(argv, capture_output=True)
     assert res.returncode == -9
     assert _files(out) == before and load_reconstruction(out).reliable
     remains = [p for p in tmp_path.iterdir() if p.name != "out"]

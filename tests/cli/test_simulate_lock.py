@@ -1,4 +1,5 @@
-"""Two ``probscap simulate`` runs on one --out: the second is refused with the holder's pid; a killed holder's lock is no obstacle."""
+"""Two ``probscap simulate`` runs on one --out: the second is refused, naming the holder; a killed holder's lock is no
+obstacle."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``probscap simulate`` under signals: SIGTERM shuts down as cleanly as SIGINT, and no worker outlives a killed parent."""
+"""``probscap simulate`` under signals: SIGTERM shuts down as cleanly as SIGINT; no worker outlives a killed parent."""
 
 from __future__ import annotations
 
@@ -82,5 +82,6 @@ def test_no_worker_outlives_a_killed_or_terminated_parent(tmp_path, capsys, sig)
     finished = sorted(int(p.parent.name) for p in out.glob("samples/*/sample.json"))
     assert finished
     n = max(finished) + 2
-    assert main(["simulate", "--config", str(cfg), "--n", str(n), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    argv = ["simulate", "--config", str(cfg), "--n", str(n), "--out", str(out), "--workers", "1", "--no-progress"]
+    assert main(argv) == 0
     assert f"{n - len(finished)} made, {len(finished)} already finished" in capsys.readouterr().out

@@ -228,7 +228,8 @@ def test_all_unknown_landmark_ids_name_them_instead_of_too_few_correspondences()
 def test_unknown_landmark_ids_can_be_dropped_with_a_warning_recorded_in_the_report():
     model, truth, vs, images, lm2, _ = rc.case(1)
     given = {v: {**lms, "ZZZ": lms["A"]} for v, lms in lm2.items()}
-    config = cfg(correspondence={"method": "landmarks", "source": "given"}, reconstruct={"measure_memory": False, "unknown_landmarks": "warn"})
+    config = cfg(correspondence={"method": "landmarks", "source": "given"},
+                 reconstruct={"measure_memory": False, "unknown_landmarks": "warn"})
     with pytest.warns(UserWarning, match="landmark id 'ZZZ'"):
         rec = reconstruct(images, vs, config, model=model, landmarks2d=given)
     assert any("'ZZZ'" in w and "dropped" in w for w in rec.diagnostics["warnings"])

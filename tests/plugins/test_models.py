@@ -98,5 +98,5 @@ def test_a_rank_beyond_the_scapula_model_names_the_rank_asked_and_the_most():
     from probscap.errors import InputError
     from probscap.plugins.models import load_model
 
-    with pytest.raises(InputError, match=r"must be an integer from 1 to \d+, the most components the scapula model has .* got 100000$"):
+    with pytest.raises(InputError, match=r"from 1 to \d+, the most components the scapula model has .* got 100000$"):
         load_model("scapula", rank=100000)

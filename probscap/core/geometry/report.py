@@ -291,8 +291,9 @@ def calibration_report(
     for v in views:
         too_big = [sd for sd in levels if sd > max(v.image_shape)]
         if too_big:
-            raise InputError(f"parameter `noise_sd` (pixels) lists {too_big[0]:g} px, more than the {max(v.image_shape)} px "
-                             f"across view {v.name!r}: the measured points would say nothing; give noise levels of a few pixels")
+            raise InputError(f"parameter `noise_sd` (pixels) lists {too_big[0]:g} px, more than the "
+                             f"{max(v.image_shape)} px across view {v.name!r}: the measured points would say "
+                             "nothing; give noise levels of a few pixels")
     if not levels:
         raise InputError("parameter `noise_sd` must list at least one noise level (px)")
     trials = int(trials)

@@ -35,7 +35,7 @@ def rotation_about_superior(angle_deg: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-#: Largest entry of a view's P (after scaling a parallel P to P[2, 3] = 1): beyond it products overflow or lose the pixel.
+#: Largest entry of a view's P (a parallel P scaled to P[2, 3] = 1): beyond it, products overflow or lose the pixel.
 MAX_P_ENTRY = 1e12
 
 
@@ -94,9 +94,9 @@ class View:
         big = float(np.abs(P).max())
         if big > MAX_P_ENTRY:
             raise DegenerateGeometryError(
-                f"P has entries up to {big:.3g}, beyond {MAX_P_ENTRY:g}: products of such numbers overflow or lose every "
-                "digit of the pixel; a real detector's P holds pixels per mm and pixels (a perspective P may be scaled "
-                "by any factor, e.g. so that P[2, 3] = 1): check the matrix"
+                f"P has entries up to {big:.3g}, beyond {MAX_P_ENTRY:g}: products of such numbers overflow or lose "
+                "every digit of the pixel; a real detector's P holds pixels per mm and pixels (a perspective P may be "
+                "scaled by any factor, e.g. so that P[2, 3] = 1): check the matrix"
             )
         P.setflags(write=False)
         object.__setattr__(self, "P", P)
@@ -383,11 +383,11 @@ class View:
         if unknown:
             raise InputError(f"{where}unknown view key(s) {unknown}; allowed: {sorted(known)}")
         if not isinstance(d.get("name"), str) or not d.get("name"):
-            raise InputError(f"{where}{which} has no 'name' (got {d.get('name')!r}); name every view (e.g. \"AP\", \"LAT\"): "
-                             "the images and landmarks are given per view name")
+            raise InputError(f"{where}{which} has no 'name' (got {d.get('name')!r}); name every view "
+                             "(e.g. \"AP\", \"LAT\"): the images and landmarks are given per view name")
         if "image_shape" not in d:
-            raise InputError(f"{where}view {d['name']!r} has no 'image_shape'; give the detector's [rows, cols] in pixels "
-                             "(the shape of that view's image)")
+            raise InputError(f"{where}view {d['name']!r} has no 'image_shape'; give the detector's [rows, cols] "
+                             "in pixels (the shape of that view's image)")
         try:
             return cls(
                 np.asarray(d["P"], dtype=float),

@@ -189,5 +189,6 @@ def sample_and_write(rec, out, config=None, *, landmarks2d=None, landmarks3d=Non
     std = report["posterior_std_mm"]
     report["summary"] = (f"emcee: {d.steps} steps x {d.walkers} walkers ({d.stopped_by}: {d.reason}); acceptance {d.acceptance_fraction:.2f}, "
                          f"max τ {float(np.max(d.tau)):.1f}, min ESS {float(np.min(d.ess)):.0f}; sampled std mean {std['mean']:.2f} mm, "
-                         f"max {std['max']:.2f} mm -> {report['files']['uncertainty_png']} ({sum(result.timings.values()):.1f} s)")
+                         f"max {std['max']:.2f} mm -> {report['files']['uncertainty_png']} "
+                         f"({sum(result.timings.values()):.1f} s)")
     return report

@@ -97,7 +97,7 @@ _PRELOADED_MODELS: dict[str, object] = {}
 
 
 def _init_worker(key: str, model_bytes: bytes | None, lifeline=None) -> None:
-    """Process-pool initializer: watch the parent's lifeline, and receive its shape model (pickled) instead of building it again."""
+    """Process-pool initializer: watch the parent's lifeline; take its shape model (pickled) instead of building it."""
     import pickle
 
     if lifeline is not None:
@@ -632,7 +632,8 @@ def _execute(jobs, *, workers, executor, scheduler, preload=None):
         key, model_bytes = preload[0], pickle.dumps(preload[1].model, protocol=pickle.HIGHEST_PROTOCOL)
     reader, writer = lifeline(ctx)
     try:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(key, model_bytes, reader)) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(key, model_bytes, reader)) as pool:
             running = set()
             try:
                 while pending or running:

@@ -338,7 +338,8 @@ class LowRankGP:
         axes, variances = noise_axes(len(ids), noise, precision, default_variance=self._noise_variance)
         res = Y - self._mean[ids]
         with np.errstate(over="ignore", invalid="ignore"):  # overflow is detected below and explained
-            cond = condition(self._rows(ids), res, axes, variances, marginal_likelihood=marginal_likelihood, least_squares=least_squares)
+            cond = condition(self._rows(ids), res, axes, variances, marginal_likelihood=marginal_likelihood,
+                             least_squares=least_squares)
         finite = np.all(np.isfinite(cond.mean)) and np.all(np.isfinite(cond.factor))
         if marginal_likelihood and not np.isfinite(cond.log_marginal_likelihood):
             finite = False
@@ -355,7 +356,8 @@ class LowRankGP:
                                                          cond.constraint_residual), stacklevel=3)
         return cond
 
-    def posterior_coefficients(self, point_ids, targets, noise=None, *, precision=None, least_squares: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def posterior_coefficients(self, point_ids, targets, noise=None, *, precision=None,
+                               least_squares: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The posterior over coefficients: mean (r,) and covariance (r, r).
 
         Same arguments as :meth:`posterior`.

@@ -81,8 +81,9 @@ def _check_variance_finite(sd) -> None:
     big = float(np.max(sd))
     if big > MAX_NOISE_SD_MM:
         raise InputError(
-            f"parameter `noise` (a standard deviation in mm) of {big:.3g} has no finite variance in float64; an observation "
-            "that uncertain says nothing: leave it out, or give a precision of 0 along the direction it does not constrain"
+            f"parameter `noise` (a standard deviation in mm) of {big:.3g} has no finite variance in float64; an "
+            "observation that uncertain says nothing: leave it out, or give a precision of 0 along the direction it "
+            "does not constrain"
         )
 
 
@@ -160,7 +161,8 @@ class Conditioning:
         return self.factor @ self.factor.T
 
 
-def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = False, least_squares: bool = False) -> Conditioning:
+def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = False,
+              least_squares: bool = False) -> Conditioning:
     """Condition ``α ~ N(0, I)`` on ``residual_k = W_obs,k α + ε_k``.
 
     Parameters
@@ -242,16 +244,16 @@ def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = F
             if worst > CONSTRAINT_ATOL_MM + 1e-9 * float(np.abs(zh).max()):
                 if not least_squares:
                     raise InputError(
-                        f"{len(zh)} observed coordinates have zero noise, but the model cannot meet them all: only {q} of "
-                        f"them are independent, and the closest fit misses them by up to {worst:.3g} mm; give those "
-                        "observations noise > 0, remove the ones that contradict the others, or ask for the least-squares "
-                        "fit (least_squares=True)"
+                        f"{len(zh)} observed coordinates have zero noise, but the model cannot meet them all: only "
+                        f"{q} of them are independent, and the closest fit misses them by up to {worst:.3g} mm; give "
+                        "those observations noise > 0, remove the ones that contradict the others, or ask for the "
+                        "least-squares fit (least_squares=True)"
                     )
                 per_obs = np.zeros(K)
                 np.add.at(per_obs, row_obs[hard], missed**2)
                 constraint_residual = np.sqrt(per_obs)
-                detail = (f"{len(zh) - q} of {len(zh)} zero-noise coordinates contradict the others; met in the least-squares "
-                          f"sense, missed by up to {worst:.3g} mm")
+                detail = (f"{len(zh) - q} of {len(zh)} zero-noise coordinates contradict the others; met in the "
+                          f"least-squares sense, missed by up to {worst:.3g} mm")
                 return Conditioning(m, L, logml, n_constraints, detail, constraint_residual)
             detail = f"{len(zh) - q} of {len(zh)} zero-noise coordinates repeat the others (dropped)"
     return Conditioning(m, L, logml, n_constraints, detail)

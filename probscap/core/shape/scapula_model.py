@@ -112,9 +112,9 @@ def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_I
     }
     most = 3 * reference.n_vertices - POSE_MARGIN
     if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or not 1 <= rank <= most:
-        raise InputError(f"parameter `rank` ([model] rank) must be an integer from 1 to {most}, the most components the "
-                         f"scapula model has ({reference.n_vertices} vertices x 3, less {POSE_MARGIN} set aside for the pose "
-                         f"it removes), got {rank!r}")
+        raise InputError(f"parameter `rank` ([model] rank) must be an integer from 1 to {most}, the most components "
+                         f"the scapula model has ({reference.n_vertices} vertices x 3, less {POSE_MARGIN} set aside "
+                         f"for the pose it removes), got {rank!r}")
     kernel = scapula_kernel(reference)
     full = LowRankGP.from_kernel(reference, kernel, rank=rank + POSE_MARGIN, n_inducing=min(n_inducing, reference.n_vertices),
                                  landmark_ids=landmark_ids, info=info, rng=0)

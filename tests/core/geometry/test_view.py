@@ -211,7 +211,7 @@ def _views_file(tmp_path, change):
     from probscap.core.geometry import save_views
 
     path = tmp_path / "views.json"
-    save_views(path, [View.from_angle(0.0, name="AP", image_shape=(64, 48)), View.from_angle(90.0, name="LAT", image_shape=(64, 48))])
+    save_views(path, [View.from_angle(a, name=n, image_shape=(64, 48)) for a, n in ((0.0, "AP"), (90.0, "LAT"))])
     data = json.loads(path.read_text())
     text = change(data)  # a new file text, or None after changing `data` in place
     path.write_text(text if isinstance(text, str) and text.startswith("{") else json.dumps(data))
@@ -222,9 +222,11 @@ def _views_file(tmp_path, change):
     "change, match",
     [
         (lambda d: json.dumps(d).replace("64", "6" * 5000, 1), r"views.json: not a JSON views file: Exceeds the limit"),
-        (lambda d: d["views"][0].pop("image_shape"), r"views.json: view 'AP' has no 'image_shape'; give the detector's \[rows, cols\]"),
+        (lambda d: d["views"][0].pop("image_shape"),
+         r"views.json: view 'AP' has no 'image_shape'; give the detector's \[rows, cols\]"),
         (lambda d: d["views"][1].pop("name"), r"views.json: view 2 has no 'name' \(got None\); name every view"),
-        (lambda d: d["views"][0]["P"][0].__setitem__(3, 1e300), r"views.json: view 'AP': P has entries up to 1e\+300, beyond 1e\+12"),
+        (lambda d: d["views"][0]["P"][0].__setitem__(3, 1e300),
+         r"views.json: view 'AP': P has entries up to 1e\+300, beyond 1e\+12"),
     ],
 )
 def test_a_bad_views_file_names_the_file_and_what_to_fix(tmp_path, change, match):

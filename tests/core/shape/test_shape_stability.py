@@ -19,7 +19,7 @@ def test_zero_noise_on_every_vertex_raises_or_gives_the_least_squares_projection
     rng = np.random.default_rng(1)
     X = m.mean + rng.normal(0, 3.0, m.mean.shape)
     ids = np.arange(m.n_vertices)
-    with pytest.raises(InputError, match=r"zero noise, but the model cannot meet them all: only 40 of .* are independent"):
+    with pytest.raises(InputError, match=r"zero noise, but the model cannot meet them all: only 40 of .* independent"):
         m.posterior(ids, X, 0.0)
     with pytest.warns(InconsistentConstraintsWarning, match="met in the least-squares sense") as caught:
         post = m.posterior(ids, X, 0.0, least_squares=True)
@@ -83,7 +83,8 @@ def test_contradictory_exact_observations_raise():
 
 
 def test_contradictory_exact_observations_meet_in_the_middle_when_least_squares_is_asked():
-    """Zero noise is the limit of equal vanishing noise: two exact targets for one vertex average, each missed by half."""
+    """Zero noise is the limit of equal vanishing noise: two exact targets for one vertex average, each missed by half.
+    """
     m = mixed_model()
     y1, y2 = _obs(m, [12], 5)[0], _obs(m, [12], 6)[0]
     with pytest.warns(InconsistentConstraintsWarning) as caught:

@@ -154,6 +154,6 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
 def test_a_view_the_data_lacks_is_named_once(data, tmp_path):
     """``train --views AP,XX`` said "needs views XX and XX"."""
     settings = TrainSettings(task="segment", data=str(data), views=("AP", "XX"), epochs=1, **TINY)
-    with pytest.raises(InputError, match=r"the segment task needs view XX, but the sample has no XX \(it has AP, LAT\); "
-                                         r"choose --views among those"):
+    with pytest.raises(InputError, match=r"the segment task needs view XX, but the sample has no XX "
+                                         r"\(it has AP, LAT\); choose --views among those"):
         run(settings, tmp_path / "o")

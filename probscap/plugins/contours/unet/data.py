@@ -162,8 +162,9 @@ def load_arrays(samples, task: str, size: int, *, views=("AP", "LAT"), progress:
             if vin not in s.view_names or vout not in s.view_names:
                 lacking = [v for v in dict.fromkeys((vin, vout)) if v not in s.view_names]
                 need = f"view {vin}" if vin == vout else f"views {vin} and {vout}"
-                raise InputError(f"{s.folder}: the {task} task needs {need}, but the sample has no {' or '.join(lacking)} "
-                                 f"(it has {', '.join(s.view_names)}); choose --views among those")
+                raise InputError(f"{s.folder}: the {task} task needs {need}, but the sample has no "
+                                 f"{' or '.join(lacking)} (it has {', '.join(s.view_names)}); choose --views among "
+                                 "those")
             src = s.mask(vin).astype(np.float64) if cross else sample_image(s, vin)
             if not cross and float(src.max() - src.min()) <= 0:
                 raise InputError(f"{s.folder}: the {vin} image is constant; the data set sample is broken")
