@@ -7,6 +7,9 @@ time, so ``probscap --help`` stays fast.
 
 Errors print one line, ``probscap: error: ...``, and exit with status 2
 (bad input or config) or 1 (anything else); ``--debug`` shows the traceback.
+Ctrl-C exits with 130 and SIGTERM with 143, after the same clean-up
+(:func:`probscap._workers.sigterm_as_interrupt`). docs/errors.md lists the
+bad inputs the tests cover.
 """
 
 from __future__ import annotations
