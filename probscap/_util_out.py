@@ -125,6 +125,10 @@ def check_result_dir(path, *, flag: str = "--out") -> Path:
     result is made beside it and renamed into place).
     """
     p = check_out_dir(path, flag=flag)
+    here = Path.cwd().resolve()
+    if p.is_dir() and (here == p.resolve() or p.resolve() in here.parents):
+        raise InputError(f"{flag} {p}: holds the current folder, and a result replaces its folder as a whole; give a "
+                         "folder of its own, e.g. --out result")
     if p.is_dir():
         entries = sorted(e.name for e in p.iterdir())
         if entries and not _is_result(p):

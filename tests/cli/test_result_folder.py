@@ -181,3 +181,13 @@ def test_removed_on_failure_keeps_what_existed_or_holds_something(tmp_path):
         with removed_on_failure(tmp_path / "existing"):
             raise RuntimeError("not ours to remove")
     assert (tmp_path / "existing").is_dir()
+
+
+def test_the_current_folder_is_never_a_result_folder(tmp_path, monkeypatch):
+    from probscap._util_out import check_result_dir
+
+    monkeypatch.chdir(tmp_path)
+    for out in (".", str(tmp_path)):
+        with pytest.raises(InputError, match="holds the current folder"):
+            check_result_dir(out)
+    check_result_dir("result")  # a folder of its own is fine
