@@ -25,6 +25,7 @@ _LAZY = {
     "read_radiograph": "probscap.workflows.inputs.dicom:read_radiograph",
     "Radiograph": "probscap.workflows.inputs.dicom:Radiograph",
     "nominal_views": "probscap.workflows.inputs.geometry:nominal_views",
+    "load_reconstruction": "probscap.workflows.reports.reconstruction:load_reconstruction",
 }
 
 __all__ = ["__version__", *_LAZY]

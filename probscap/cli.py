@@ -7,6 +7,9 @@ time, so ``probscap --help`` stays fast.
 
 Errors print one line, ``probscap: error: ...``, and exit with status 2
 (bad input or config) or 1 (anything else); ``--debug`` shows the traceback.
+Ctrl-C exits with 130 and SIGTERM with 143, after the same clean-up
+(:func:`probscap._util.workers.sigterm_as_interrupt`). docs/errors.md lists the
+bad inputs the tests cover.
 """
 
 from __future__ import annotations
@@ -61,10 +64,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
+    from probscap._util.workers import Terminated, sigterm_as_interrupt
     from probscap.errors import InputError, ProbscapError
 
     try:
-        return int(args._module.run(args) or 0)
+        with sigterm_as_interrupt():  # `kill PID` cleans up as Ctrl-C does
+            return int(args._module.run(args) or 0)
+    except Terminated:
+        print("probscap: interrupted by SIGTERM; rerun the same command to resume where it can", file=sys.stderr)
+        return 128 + 15
     except KeyboardInterrupt:
         print("probscap: interrupted", file=sys.stderr)
         return 130

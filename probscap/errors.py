@@ -16,9 +16,12 @@ __all__ = [
     "MissingDependencyError",
     "DegenerateGeometryError",
     "ConvergenceError",
+    "FolderInUseError",
     "ProbscapWarning",
     "IllConditionedWarning",
+    "InconsistentConstraintsWarning",
     "NoContourWarning",
+    "UnknownLandmarkWarning",
     "UnreliableReconstructionWarning",
 ]
 
@@ -66,6 +69,10 @@ class ConvergenceError(ProbscapError, RuntimeError):
     """An iterative method stopped without reaching its tolerance."""
 
 
+class FolderInUseError(InputError):
+    """Another running probscap process holds the output folder (its lock file names it)."""
+
+
 class ProbscapWarning(UserWarning):
     """Base class of every warning probscap issues on purpose (``warnings.simplefilter("error", ProbscapWarning)`` makes them errors)."""
 
@@ -74,8 +81,23 @@ class IllConditionedWarning(ProbscapWarning):
     """Geometry with an answer that small errors in the input change a lot."""
 
 
+class InconsistentConstraintsWarning(ProbscapWarning):
+    """Exact (zero-noise) observations contradict each other and were met in the least-squares sense.
+
+    ``residual_mm`` (K,) is by how much the result misses each observation's exact coordinates, mm.
+    """
+
+    def __init__(self, message: str, residual_mm=None):
+        super().__init__(message)
+        self.residual_mm = residual_mm
+
+
 class NoContourWarning(ProbscapWarning):
     """A detector found no scapula in an image and returned empty contours."""
+
+
+class UnknownLandmarkWarning(ProbscapWarning):
+    """Given landmark ids the model does not have were dropped (``[reconstruct] unknown_landmarks = "warn"``)."""
 
 
 class UnreliableReconstructionWarning(ProbscapWarning):

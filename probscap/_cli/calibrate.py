@@ -37,11 +37,15 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from probscap._cli.reconstruct import _angles, _pairs
     from probscap.core.geometry.markers import load_phantom
+    from probscap._util.out import check_out_dir, check_out_file
     from probscap.core.geometry.view import load_views
     from probscap.errors import InputError
     from probscap.workflows.calibrate import calibrate_views, write_calibration
     from probscap.workflows.inputs import is_dicom, nominal_view, read_image, read_radiograph
 
+    check_out_file(args.out, flag="--out")
+    if args.report_dir:
+        check_out_dir(args.report_dir, flag="--report-dir")
     files = _pairs(args.image, "--image")
     angles = _angles(args.angle)
     unknown = [k for k in angles if k not in files]

@@ -48,6 +48,10 @@ def run(args) -> int:
     from probscap.workflows.studies.landmark_reliability import landmark_reliability, reliability_markdown, save_reliability
     from probscap.errors import InputError
 
+    if args.out:
+        from probscap._util.out import check_out_dir
+
+        check_out_dir(args.out)
     observers = {}
     for name, files in args.observers:
         if name in observers:

@@ -73,13 +73,15 @@ def read_landmarks_2d(path) -> dict:
 def run(args) -> int:
     import sys
 
+    from probscap._util.out import check_result_dir, result_folder
     from probscap.errors import UnreliableReconstructionWarning
     from probscap.workflows.config import load_config
     from probscap.workflows.reconstruct import reconstruct
-    from probscap.workflows.reports.reconstruction import write_reconstruction
+    from probscap.workflows.reports.reconstruction import add_sampling, write_reconstruction
     from probscap.errors import InputError
     from probscap.workflows.inputs import read_inputs, write_geometry_report
 
+    check_result_dir(args.out)
     cfg = load_config(args.config)
     image_files = _pairs(args.image, "--image")
     inputs = read_inputs(image_files, views_file=args.views, angles=_angles(args.angle))
@@ -92,20 +94,32 @@ def run(args) -> int:
     landmarks2d = {name: read_landmarks_2d(path) for name, path in lm_files.items()} or None
     import warnings
 
+    from probscap.errors import UnknownLandmarkWarning
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnreliableReconstructionWarning)  # reported below, in one line
+        warnings.simplefilter("ignore", UnknownLandmarkWarning)  # in the report's warnings, and printed below
         rec = reconstruct(images, views, cfg, landmarks2d=landmarks2d, progress=not args.quiet)
+    for note in rec.diagnostics.get("warnings", []):
+        print(f"probscap: warning: {note}", file=sys.stderr)
     extra = {"inputs": {**inputs.report, "landmarks": lm_files, "config": args.config}}
-    report = write_reconstruction(rec, args.out, images=images, extra=extra)
-    write_geometry_report(inputs, args.out)
+    sampled = None
+    # the folder is a set: everything (with the sampled maps) is written beside it and replaces it in one step
+    with result_folder(args.out, kind="reconstruction") as stage:
+        report = write_reconstruction(rec, stage, images=images, extra=extra)
+        if args.sample:
+            from probscap.workflows.sample import sample_and_write
+
+            sampled = sample_and_write(rec, stage, cfg, landmarks2d=landmarks2d, progress=not args.quiet,
+                                       max_seconds=args.sample_seconds)
+            report = add_sampling(report, sampled, stage)
+        write_geometry_report(inputs, stage.path)  # appended to report.md last: the sampling rewrites it
     print(f"wrote {report['files']['report_md']} and the meshes, maps and overlays beside it")
     std = report["posterior_std_mm"]
     print(f"{report['diagnostics']['iterations']} rounds, {len(rec.observations)} observations, posterior std mean {std['mean']:.2f} mm, max {std['max']:.2f} mm ({report['timings_s']['total']:.1f} s)")
-    if args.sample:
-        from probscap.workflows.sample import sample_and_write
-
-        print(sample_and_write(rec, args.out, cfg, landmarks2d=landmarks2d, progress=not args.quiet, max_seconds=args.sample_seconds)["summary"])
-    if not rec.reliable:
+    if sampled is not None:
+        print(sampled["summary"])
+    if not report["reliable"]:
         print("probscap: warning: the reconstruction is UNRELIABLE: " + "; ".join(report["reasons"]), file=sys.stderr)
         return UNRELIABLE_STATUS
     return 0

@@ -47,12 +47,12 @@ from probscap.core.landmarks.image import landmark_pixels
 from probscap.core.mesh import Mesh
 from probscap.core.observations import Observations
 from probscap.core.pipeline_settings import ReconstructSettings
-from probscap.errors import InputError, NoContourWarning, ProbscapError, UnreliableReconstructionWarning
+from probscap.errors import InputError, NoContourWarning, ProbscapError, UnknownLandmarkWarning, UnreliableReconstructionWarning
 
 if TYPE_CHECKING:
     from probscap.core.shape import LowRankGP
 
-__all__ = ["Reconstruction", "fit", "check_inputs", "check_view_names", "ContourDetectorLike", "CorrespondenceLike"]
+__all__ = ["Reconstruction", "fit", "check_inputs", "check_view_names", "silhouette_verdict", "ContourDetectorLike", "CorrespondenceLike"]
 
 
 class ContourDetectorLike(Protocol):
@@ -187,10 +187,61 @@ def check_inputs(images: Mapping, views) -> tuple[dict[str, np.ndarray], dict[st
 def _landmark_inputs(landmarks2d, landmarks3d, views) -> tuple[dict, dict]:
     lm2 = {}
     if landmarks2d:
-        every = sorted({k for lms in dict(landmarks2d).values() for k in dict(lms)})
+        if not isinstance(landmarks2d, Mapping):
+            raise InputError("parameter `landmarks2d` must map view names to {landmark id: (u, v) px}, got "
+                             f"{type(landmarks2d).__name__}")
+        for vname, lms in landmarks2d.items():
+            if not isinstance(lms, Mapping):
+                raise InputError(f"parameter `landmarks2d[{vname!r}]` must map landmark ids to (u, v) pixels, "
+                                 f"e.g. {{'A': (120.0, 88.5)}}, got {type(lms).__name__}")
+        every = sorted({k for lms in landmarks2d.values() for k in lms}, key=str)
         lm2 = landmark_pixels(landmarks2d, views, every)
-    lm3 = {str(k): np.asarray(v, dtype=float).reshape(3) for k, v in dict(landmarks3d or {}).items()}
+    if landmarks3d is not None and not isinstance(landmarks3d, Mapping):
+        raise InputError(f"parameter `landmarks3d` must map landmark ids to (x, y, z) mm, "
+                         f"got {type(landmarks3d).__name__}")
+    lm3 = {}
+    for k, v in dict(landmarks3d or {}).items():
+        try:
+            p = np.asarray(v, dtype=float).reshape(3)
+        except (TypeError, ValueError):
+            raise InputError(f"3D landmark {k!r} must be three coordinates (x, y, z) in mm, got {v!r}") from None
+        if not np.all(np.isfinite(p)):
+            raise InputError(f"3D landmark {k!r} must be finite, got {v!r}")
+        lm3[str(k)] = p
     return lm2, lm3
+
+
+def _unknown_landmarks(model, landmarks2d, landmarks3d, policy: str) -> tuple[dict, dict, list[str]]:
+    """Given landmarks less the ids the model lacks: raise (``policy = 'error'``), or return a warning for them."""
+    known = model.landmark_ids
+    where: dict = {}
+    for vname, lms in (landmarks2d or {}).items():
+        for k in lms:
+            if str(k) not in known:
+                where.setdefault(k, []).append(str(vname))
+    for k in landmarks3d or {}:
+        if str(k) not in known:
+            where.setdefault(k, []).append("3D")
+    if not where:
+        return landmarks2d, landmarks3d, []
+    groups: dict[str, list] = {}
+    for k in sorted(where, key=str):
+        places = where[k]
+        text = "3D" if places == ["3D"] else ("view " if len(places) == 1 else "views ") + ", ".join(places)
+        groups.setdefault(text, []).append(k)
+    listed = ", ".join(f"{', '.join(repr(k) for k in ids)} ({text})" for text, ids in groups.items())
+    one = len(where) == 1
+    has = ", ".join(sorted(known)) or "no landmarks"
+    what = f"landmark id {listed} is not a landmark" if one else f"landmark ids {listed} are not landmarks"
+    head = f"{what} of the model, which has {has}"
+    it = "it" if one else "them"
+    if policy == "error":
+        raise InputError(f"{head}: rename {it} to the model's ids or remove {it} (or set [reconstruct] "
+                         "unknown_landmarks = 'warn' to drop them with a warning in the report)")
+    bad = {str(k) for k in where}
+    lm2 = {v: {k: p for k, p in lms.items() if k not in bad} for v, lms in (landmarks2d or {}).items()}
+    lm3 = {k: p for k, p in (landmarks3d or {}).items() if k not in bad}
+    return lm2, lm3, [f"{head}; dropped ([reconstruct] unknown_landmarks = 'warn')"]
 
 
 # ---------------------------------------------------------------------- diagnostics
@@ -209,6 +260,26 @@ def _silhouette_residuals(mesh: Mesh, views: dict[str, View], contours: dict[str
         d = np.concatenate([det.distance_to(model.points), model.distance_to(det.points)])
         out[name] = {"rms": float(np.sqrt(np.mean(d**2))), "mean": float(d.mean()), "p95": float(np.percentile(d, 95))}
     return out
+
+
+def silhouette_verdict(residuals: Mapping[str, Mapping[str, float]], settings: ReconstructSettings) -> list[str]:
+    """Reasons to distrust a fit from its silhouette misfit per view (``mean`` and ``p95`` of the distances, px).
+
+    The mean catches a silhouette that is off all round; the 95th
+    percentile catches one that fits on average while a part of it misses
+    the contour (mismatched views, a process matched to the wrong edge).
+    """
+    reasons = []
+    for name, d in residuals.items():
+        if not d["mean"] <= settings.max_silhouette_px:
+            reasons.append(f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} px (mean) from the detected contour (limit {settings.max_silhouette_px:g} px)")
+        elif not d["p95"] <= settings.max_silhouette_p95_px:
+            reasons.append(
+                f"part of the mean's silhouette in view {name!r} misses the detected contour: 95th percentile "
+                f"{d['p95']:.2f} px (limit {settings.max_silhouette_p95_px:g} px; mean {d['mean']:.2f} px): check "
+                "that the views show one bone and that its contour was matched all round"
+            )
+    return reasons
 
 
 def _shape_probability(prior: LowRankGP, posterior_mean: np.ndarray) -> float:
@@ -272,6 +343,9 @@ def fit(
     with blas_threads(settings.blas_threads), _traced_memory(settings.measure_memory) as memory:
         imgs, views = check_inputs(images, views)
         lm2, lm3 = _landmark_inputs(landmarks2d, landmarks3d, views)
+        lm2, lm3, notes = _unknown_landmarks(model, lm2, lm3, settings.unknown_landmarks)
+        for note in notes:
+            warnings.warn(note, UnknownLandmarkWarning, stacklevel=2)
 
         t = time.perf_counter()
         contour_errors: dict[str, str] = {}
@@ -307,6 +381,7 @@ def fit(
         if contour_errors:
             diag["contour_errors"] = contour_errors
         diag["correspondence_method"] = correspondence.name
+        diag["warnings"] = notes
         timings["diagnostics"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t_start
     rec = Reconstruction(rounds.posterior, rounds.prior, mean, std, rounds.observations, contours, views, rounds.pose, diag, timings,
@@ -416,9 +491,8 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
             f"(tolerance {settings.tolerance_mm:g} mm); raise [reconstruct] max_iterations or check the correspondences"
         )
     sil = _silhouette_residuals(mean, views, contours)
-    for name, d in sil.items():
-        if check_silhouettes and not d["mean"] <= settings.max_silhouette_px:
-            reasons.append(f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} px (mean) from the detected contour (limit {settings.max_silhouette_px:g} px)")
+    if check_silhouettes:
+        reasons += silhouette_verdict(sil, settings)
     resid = obs.mahalanobis(post.mean[obs.point_ids])
     med = float(np.median(resid)) if len(resid) else 0.0
     if med > settings.max_residual_sd:

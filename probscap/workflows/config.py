@@ -184,6 +184,12 @@ def load_config(source: str | os.PathLike | dict | None = None, *, overrides: di
         data: dict = {}
     elif isinstance(source, dict):
         data = source
+    elif isinstance(source, Config):
+        data = source.to_mapping()
+        file = source.source
+    elif not isinstance(source, (str, os.PathLike)):
+        raise ConfigError("a config is a TOML file path, a dict of tables, a Config or None (the defaults), "
+                          f"got {type(source).__name__}: {source!r}")
     else:
         file = str(source)
         path = Path(source)
@@ -321,8 +327,6 @@ def as_config(config: Config | str | os.PathLike | Mapping | None) -> Config:
     """``config`` as a :class:`Config`: a Config as it is, a TOML path or a mapping read and validated, None the defaults."""
     if isinstance(config, Config):
         return config
-    if config is not None and not isinstance(config, (str, os.PathLike, Mapping)):
-        raise ConfigError(f"a config must be a Config, a TOML file path, a mapping of tables or None, got {type(config).__name__}")
     return load_config(dict(config) if isinstance(config, Mapping) else config)
 
 

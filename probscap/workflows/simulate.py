@@ -74,12 +74,17 @@ _CONTEXTS: dict[str, _Context] = {}
 _PRELOADED_MODELS: dict[str, object] = {}
 
 
-def _init_worker(key: str, model_bytes: bytes) -> None:
-    """Process-pool initializer: receive the main process's shape model (pickled) instead of building it again."""
+def _init_worker(key: str, model_bytes: bytes | None, lifeline=None) -> None:
+    """Process-pool initializer: watch the parent's lifeline; take its shape model (pickled) instead of building it."""
     import pickle
 
+    if lifeline is not None:
+        from probscap._util.workers import watch_lifeline
+
+        watch_lifeline(lifeline)  # the worker ends when the main process does, even after kill -9
     _PRELOADED_MODELS.clear()
-    _PRELOADED_MODELS[key] = pickle.loads(model_bytes)
+    if model_bytes is not None:
+        _PRELOADED_MODELS[key] = pickle.loads(model_bytes)
 
 
 def _config_key(mapping: dict, base_dir: str | None) -> str:
@@ -336,12 +341,19 @@ def _canonical(mapping: dict) -> str:
     return json.dumps({k: mapping.get(k) for k in DATASET_TABLES}, sort_keys=True, default=str)
 
 
-def _prepare(config, out: Path):
-    from probscap.workflows.config import Config, load_config, to_toml
+def _load(config):
+    from probscap.workflows.config import Config, load_config
 
     cfg = config if isinstance(config, Config) else load_config(config)
     mapping = cfg.to_mapping()
     base_dir = str(Path(cfg.source).resolve().parent) if cfg.source else None
+    return cfg, mapping, base_dir
+
+
+def _prepare(mapping: dict, out: Path) -> None:
+    """Check that ``out`` holds nothing or a data set of the same config, and write its scene.toml (under the lock)."""
+    from probscap.workflows.config import to_toml
+
     manifest_path = out / "manifest.json"
     if manifest_path.is_file():
         try:
@@ -353,9 +365,7 @@ def _prepare(config, out: Path):
                 f"{out} holds a data set made with another config (see {out / 'scene.toml'}); "
                 "rerun with that config to resume it, or choose a new --out"
             )
-    out.mkdir(parents=True, exist_ok=True)
     write_text(out / "scene.toml", to_toml(mapping))
-    return cfg, mapping, base_dir
 
 
 def _calibration(ctx: _Context) -> dict:
@@ -478,8 +488,30 @@ def simulate(
         raise InputError(f"parameter `executor` must be 'process' or 'dask', got {executor!r}")
     if executor == "dask" and not scheduler:
         raise InputError("the dask executor needs a scheduler address (--scheduler tcp://HOST:8786)")
-    out = Path(out)
-    cfg, mapping, base_dir = _prepare(config, out)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
+        raise InputError(f"parameter `workers` must be an integer >= 1 (1 runs in this process), got {workers!r}")
+    if indices is not None:
+        indices = sorted({int(i) for i in indices})
+        bad = [i for i in indices if not 0 <= i < n]
+        if bad:
+            raise InputError(f"sample indices {bad} lie outside 0..{n - 1}; give indices below --n {n}")
+    from probscap._util.lock import folder_lock
+    from probscap._util.out import check_out_dir, removed_on_failure
+
+    out = check_out_dir(out)
+    cfg, mapping, base_dir = _load(config)
+    # a folder this run made is removed again if it fails before a sample is finished; two runs never share one
+    with removed_on_failure(out, keep=_holds_finished_sample), folder_lock(out, what="--out"):
+        _prepare(mapping, out)
+        return _simulate(out, cfg, mapping, base_dir, n, workers, executor, scheduler, indices, progress)
+
+
+def _holds_finished_sample(out: Path) -> bool:
+    samples = out / "samples"
+    return samples.is_dir() and any(_is_finished(d) for d in samples.iterdir() if d.is_dir())
+
+
+def _simulate(out, cfg, mapping, base_dir, n, workers, executor, scheduler, indices, progress) -> SimulationSummary:
     t_start = time.perf_counter()
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     statuses: dict = {}
@@ -492,10 +524,7 @@ def simulate(
             else:
                 todo.append(i)
     else:
-        todo = sorted({int(i) for i in indices})
-        bad = [i for i in todo if not 0 <= i < n]
-        if bad:
-            raise InputError(f"sample indices {bad} lie outside 0..{n - 1}")
+        todo = list(indices)
         for i in range(int(n)):
             if i not in todo and _is_finished(sample_dir(out, i)):
                 statuses[i] = json.loads((sample_dir(out, i) / "sample.json").read_text(encoding="utf-8"))
@@ -513,8 +542,9 @@ def simulate(
         from tqdm import tqdm
 
         bar = tqdm(total=int(n), initial=len(statuses), unit="sample", desc="simulate", dynamic_ncols=True)
+    records = _execute(jobs, workers=workers, executor=executor, scheduler=scheduler, preload=(key, _CONTEXTS.get(key)))
     try:
-        for rec in _execute(jobs, workers=workers, executor=executor, scheduler=scheduler, preload=(key, _CONTEXTS.get(key))):
+        for rec in records:
             statuses[rec["index"]] = rec
             summary.made += 1
             if rec["status"] == "failed":
@@ -523,7 +553,11 @@ def simulate(
                 bar.update(1)
             if summary.made % 50 == 0:
                 _manifest(out, mapping, n, statuses, state="running", started=started, executor=executor)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM (probscap._util.workers.sigterm_as_interrupt): record what is finished
+        _manifest(out, mapping, n, statuses, state="interrupted", started=started, executor=executor)
+        raise
     finally:
+        records.close()  # stops the pool now, wherever the interruption arrived
         if bar is not None:
             bar.close()
     state = "complete" if len(statuses) == n or indices is not None else "partial"
@@ -554,21 +588,36 @@ def _execute(jobs, *, workers, executor, scheduler, preload=None):
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+    from probscap._util.workers import lifeline
+
     ctx = mp.get_context("forkserver") if "forkserver" in mp.get_all_start_methods() else mp.get_context("spawn")
     pending = list(reversed(jobs))
-    init = {}
+    key, model_bytes = None, None
     if preload is not None and preload[1] is not None:
         import pickle
 
-        init = {"initializer": _init_worker, "initargs": (preload[0], pickle.dumps(preload[1].model, protocol=pickle.HIGHEST_PROTOCOL))}
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, **init) as pool:
-        running = set()
-        while pending or running:
-            while pending and len(running) < 2 * workers:
-                running.add(pool.submit(_run_sample, pending.pop()))
-            done, running = wait(running, return_when=FIRST_COMPLETED)
-            for f in done:
-                yield f.result()
+        key, model_bytes = preload[0], pickle.dumps(preload[1].model, protocol=pickle.HIGHEST_PROTOCOL)
+    reader, writer = lifeline(ctx)
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(key, model_bytes, reader)) as pool:
+            running = set()
+            try:
+                while pending or running:
+                    while pending and len(running) < 2 * workers:
+                        running.add(pool.submit(_run_sample, pending.pop()))
+                    done, running = wait(running, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        yield f.result()
+            except BaseException:
+                # interrupted (Ctrl-C, SIGTERM) or failed: stop the workers now instead of waiting for their samples;
+                # a sample cut short has no sample.json, so a rerun makes it again
+                writer.close()
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+    finally:
+        writer.close()
+        reader.close()
 
 
 def _execute_dask(jobs, scheduler):

@@ -226,3 +226,74 @@ def test_fit_takes_objects_and_gives_what_reconstruct_gives_from_their_names():
         fit(images, vs, model, None, correspondence, config.reconstruct)
     with pytest.raises(InputError, match="must be a ReconstructSettings"):
         fit(images, vs, model, detector, correspondence, {"max_iterations": 3})
+# ---------------------------------------------------------------- landmark ids the model does not know (issue 17)
+@pytest.mark.parametrize("bad", ["ZZZ", 5])
+def test_unknown_landmark_ids_are_an_error_naming_them_and_the_models_ids(bad):
+    model, truth, vs, images, lm2, lm3 = rc.case(1)
+    given = {v: {**lms, bad: lms["A"] + 1.0} for v, lms in lm2.items()}
+    with pytest.raises(InputError, match=rf"landmark id '{bad}' \(views AP, LAT\) is not a landmark of the model, "
+                                         r"which has A, B, C, D, E, F"):
+        reconstruct(images, vs, landmark_config(), model=model, landmarks2d=given)
+    with pytest.raises(InputError, match=rf"landmark id '{bad}' \(3D\) is not a landmark of the model"):
+        reconstruct(images, vs, landmark_config(), model=model, landmarks3d={**lm3, bad: lm3["A"]})
+
+
+def test_all_unknown_landmark_ids_name_them_instead_of_too_few_correspondences():
+    model, truth, vs, images, lm2, _ = rc.case(1)
+    given = {v: {f"X{k}": p for k, p in lms.items()} for v, lms in lm2.items()}
+    with pytest.raises(InputError, match=r"landmark ids 'XA', 'XB', 'XC', 'XD', 'XE', 'XF' \(views AP, LAT\)"):
+        reconstruct(images, vs, landmark_config(), model=model, landmarks2d=given)
+
+
+def test_unknown_landmark_ids_can_be_dropped_with_a_warning_recorded_in_the_report():
+    model, truth, vs, images, lm2, _ = rc.case(1)
+    given = {v: {**lms, "ZZZ": lms["A"]} for v, lms in lm2.items()}
+    config = cfg(correspondence={"method": "landmarks", "source": "given"},
+                 reconstruct={"measure_memory": False, "unknown_landmarks": "warn"})
+    with pytest.warns(UserWarning, match="landmark id 'ZZZ'"):
+        rec = reconstruct(images, vs, config, model=model, landmarks2d=given)
+    assert any("'ZZZ'" in w and "dropped" in w for w in rec.diagnostics["warnings"])
+    assert rec.report()["diagnostics"]["warnings"] == rec.diagnostics["warnings"]
+    exact = reconstruct(images, vs, landmark_config(), model=model, landmarks2d=lm2)
+    assert np.abs(rec.posterior.mean - exact.posterior.mean).max() < 1e-9  # the drop changes nothing else
+
+
+@pytest.mark.parametrize(
+    "landmarks2d, match",
+    [
+        ({"AP": [1, 2, 3]}, r"`landmarks2d\['AP'\]` must map landmark ids to \(u, v\) pixels, .* got list"),
+        ([1, 2], r"parameter `landmarks2d` must map view names to"),
+        ({"AP": {"A": "here"}}, r"landmark 'A' in view 'AP' must be two finite pixel coordinates"),
+    ],
+)
+def test_malformed_landmarks_are_input_errors_not_type_errors(landmarks2d, match):
+    model, truth, vs, images, _, _ = rc.case(1)
+    with pytest.raises(InputError, match=match):
+        reconstruct(images, vs, landmark_config(), model=model, landmarks2d=landmarks2d)
+
+
+def test_the_silhouette_verdict_uses_the_tail_as_well_as_the_mean():
+    """A silhouette can fit on average (mean under the 1.5 px limit) while a part of it misses by several px:
+    the 95th percentile makes the verdict then (issue 17: an AP of one case with the LAT of another passed)."""
+    from probscap.core.pipeline import silhouette_verdict
+    from probscap.core.pipeline_settings import ReconstructSettings
+
+    s = ReconstructSettings()
+    assert silhouette_verdict({"AP": {"mean": 0.4, "p95": 1.1}, "LAT": {"mean": 1.2, "p95": 2.9}}, s) == []
+    (tail,) = silhouette_verdict({"AP": {"mean": 0.4, "p95": 1.1}, "LAT": {"mean": 1.21, "p95": 5.1}}, s)
+    assert "view 'LAT'" in tail and "95th percentile 5.10 px (limit 3 px" in tail
+    (off,) = silhouette_verdict({"AP": {"mean": 1.7, "p95": 7.0}}, s)
+    assert "lies 1.70 px (mean)" in off  # one reason per view: the mean's, when both fail
+    assert silhouette_verdict({"LAT": {"mean": 1.2, "p95": 5.1}}, ReconstructSettings(max_silhouette_p95_px=6.0)) == []
+
+
+def test_the_ap_of_one_case_with_the_lat_of_another_is_unreliable():
+    model, _, vs, ap, _, _ = rc.case(5)
+    lat = rc.case(6)[3]
+    with pytest.warns(UnreliableReconstructionWarning):
+        rec = reconstruct({"AP": ap["AP"], "LAT": lat["LAT"]}, vs, cfg(), model=model)
+    assert not rec.reliable
+    assert any("silhouette" in r for r in rec.diagnostics["reasons"]), rec.diagnostics["reasons"]
+    # the matched pair passes the same checks
+    good = reconstruct(rc.case(5)[3], vs, cfg(), model=model)
+    assert good.reliable and max(d["p95"] for d in good.diagnostics["silhouette_px"].values()) < 3.0
