@@ -20,6 +20,12 @@ This is the trapezoid rule on a grid fixed to the volume, exact (to
 rounding) for a parallel beam along a volume axis, where it is the sum
 along that axis; otherwise its error falls with the square of the sample
 distance.
+
+Rays are clipped to the support of the interpolant: the box one voxel
+around the non-zero voxels (:func:`support_box`), not the whole volume.
+The samples this drops are zero, so the sums are the same; a bone in a
+large box, or a sphere in the benchmark's box, then costs only the rays
+and slices that can meet it.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ import numpy as np
 
 from probscap.backends.base import RayGrid, slab_interval
 
-__all__ = ["aligned_axis", "dominant_axis", "walk_ranges"]
+__all__ = ["aligned_axis", "dominant_axis", "support_box", "walk_ranges"]
 
 
 def aligned_axis(e: np.ndarray) -> int | None:
@@ -46,7 +52,31 @@ def dominant_axis(grid: RayGrid, rows: int, cols: int) -> int:
     return int(np.argmax(np.abs(e[0])))
 
 
-def walk_ranges(o: np.ndarray, e: np.ndarray, shape, axis: int, step: float | None, *, forward_only: bool):
+def support_box(data: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Index-space box ``[lo, hi]`` outside which the trilinear interpolant of ``data`` is zero; None if all voxels are zero.
+
+    Parameters
+    ----------
+    data : ndarray of shape (I, J, K)
+
+    Returns
+    -------
+    lo, hi : ndarray of shape (3,), float64, voxel index units
+        One voxel beyond the first and last non-zero voxel along each axis
+        (the whole volume gives ``-1`` and ``shape``).
+    """
+    nonzero = data != 0
+    across_i = nonzero.any(axis=0)  # (J, K)
+    lo, hi = np.empty(3), np.empty(3)
+    for a, hits in enumerate((nonzero.any(axis=(1, 2)), across_i.any(axis=1), across_i.any(axis=0))):
+        hit = np.flatnonzero(hits)
+        if len(hit) == 0:
+            return None
+        lo[a], hi[a] = hit[0] - 1.0, hit[-1] + 1.0
+    return lo, hi
+
+
+def walk_ranges(o: np.ndarray, e: np.ndarray, shape, axis: int, step: float | None, *, forward_only: bool, box=None):
     """Per ray: the first and last plane index ``j`` (inclusive), the planes per slice ``m`` and the length per sample (mm).
 
     Parameters
@@ -61,6 +91,9 @@ def walk_ranges(o: np.ndarray, e: np.ndarray, shape, axis: int, step: float | No
         Largest distance between samples, mm; None for one sample per slice.
     forward_only : bool
         Perspective rays: only ``t >= 0``.
+    box : tuple of two ndarray of shape (3,), optional
+        Clip to this index-space box (:func:`support_box`) instead of the
+        whole volume's ``[-1, shape]``.
 
     Returns
     -------
@@ -77,7 +110,8 @@ def walk_ranges(o: np.ndarray, e: np.ndarray, shape, axis: int, step: float | No
         m = np.ones(len(o), dtype=np.int64)
     else:
         m = np.maximum(1, np.ceil(w / float(step) - 1e-6)).astype(np.int64)
-    t0, t1 = slab_interval(o, e, -np.ones(3), n, forward_only=forward_only)
+    lo, hi = (-np.ones(3), n) if box is None else box
+    t0, t1 = slab_interval(o, e, np.asarray(lo, dtype=float), np.asarray(hi, dtype=float), forward_only=forward_only)
     s0 = o[:, axis] + t0 * ea
     s1 = o[:, axis] + t1 * ea
     lo, hi = np.minimum(s0, s1), np.maximum(s0, s1)

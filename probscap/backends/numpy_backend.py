@@ -4,9 +4,13 @@ Every ray is sampled where it crosses the slices of the view's dominant
 volume axis (once per slice by default, Joseph's method, or often enough
 that samples lie at most ``step`` mm apart) and the trilinear interpolant's
 samples are summed times the ray length between them
-(:mod:`probscap.backends._walk`, shared with the ``opencl`` renderer;
-``scipy.ndimage.map_coordinates`` with ``order=1`` and zero padding does
-the sampling in C). The error falls as the square of the sample distance.
+(:mod:`probscap.backends._walk`, shared with the ``opencl`` renderer).
+All rays of a chunk advance together, one sample each per step: four
+gathers from a zero-padded copy of the volume's support and a bilinear
+blend on the slice (eight and a linear blend between two slices with a
+``step``), so the Python loop runs once per sample along the longest ray,
+not once per ray or per sample. The error falls as the square of the
+sample distance.
 
 Where the geometry allows, the integral is computed exactly and faster:
 for a parallel view whose beam runs along a volume axis, the integral of
@@ -24,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from probscap._schema import option
-from probscap.backends._walk import aligned_axis, dominant_axis, walk_ranges
+from probscap.backends._walk import aligned_axis, dominant_axis, support_box, walk_ranges
 from probscap.backends.base import Renderer, ray_grid
 
 __all__ = ["NumpyRenderer", "NumpyParams"]
@@ -38,7 +42,7 @@ def _positive_or_none(v):
 class NumpyParams:
     step: float | None = option(None, help="largest distance between samples along a ray, mm (default: one sample per slice of the dominant axis, Joseph's method)", check=_positive_or_none)
     exact_axis_aligned: bool = option(True, help="integrate parallel views along a volume axis exactly by a sum along the axis (the walk gives the same numbers, slower)")
-    chunk_samples: int = option(1_000_000, help="samples evaluated at once (bounds the memory: about 100 bytes per sample)", check=lambda v: None if v >= 1000 else "must be >= 1000")
+    chunk_samples: int = option(262_144, help="rays walked at once, each with one sample in flight (bounds the memory: about 250 bytes per ray)", check=lambda v: None if v >= 1000 else "must be >= 1000")
 
 
 class NumpyRenderer(Renderer):
@@ -57,36 +61,101 @@ class NumpyRenderer(Renderer):
                 return _axis_sum_image(volume, grid, axis, rows, cols)
         axis = dominant_axis(grid, rows, cols)
         step = None if self.params.step is None else float(self.params.step)
-        data = volume.data
-        out = np.zeros(rows * cols)
-        vv, uu = np.divmod(np.arange(rows * cols), cols)
-        # pixels per chunk, sized from the longest possible ray
-        per_ray = int(np.ceil(np.linalg.norm(volume.shape) * (1 if step is None else max(1.0, float(volume.spacing.max()) / step) * np.sqrt(3)))) + 2
-        chunk = max(1, int(self.params.chunk_samples) // per_ray)
-        from scipy.ndimage import map_coordinates
+        return _walk_image(volume.data, grid, axis, rows, cols, step, int(self.params.chunk_samples))
 
-        for start in range(0, rows * cols, chunk):
-            u = uu[start : start + chunk].astype(float)
-            v = vv[start : start + chunk].astype(float)
-            o, e = grid.rays(u, v)
-            j0, j1, m, length = walk_ranges(o, e, volume.shape, axis, step, forward_only=not grid.parallel)
-            count = np.maximum(j1 - j0 + 1, 0)
-            idx = np.nonzero(count)[0]
-            if len(idx) == 0:
-                continue
-            o, e, j0, m, length, count = o[idx], np.asarray(e)[idx], j0[idx], m[idx], length[idx], count[idx]
-            # ragged samples, flattened: ray r has count[r] samples on the planes s = j / m
-            ray_of = np.repeat(np.arange(len(idx)), count)
-            first = np.cumsum(count) - count
-            j = j0[ray_of] + (np.arange(len(ray_of)) - first[ray_of])
-            s_plane = j / m[ray_of]
-            t = (s_plane - o[ray_of, axis]) / e[ray_of, axis]
-            pts = o[ray_of] + t[:, None] * e[ray_of]
-            pts[:, axis] = s_plane  # exactly on the plane
-            vals = map_coordinates(data, pts.T, order=1, mode="grid-constant", cval=0.0, prefilter=False)
-            sums = np.bincount(ray_of, weights=vals.astype(np.float64), minlength=len(idx))
-            out[start + idx] = sums * length
+
+def _walk_image(data: np.ndarray, grid, axis: int, rows: int, cols: int, step: float | None, chunk: int) -> np.ndarray:
+    """The walk of :mod:`probscap.backends._walk`, all rays of a chunk advancing one sample per iteration.
+
+    Rays are sorted by their number of samples (longest first, pixel order
+    within equal counts), so the rays still walking are always a prefix of
+    the arrays. A sample is the bilinear interpolant of one slice (one sample
+    per slice) or the linear interpolation between two slices' (``step``),
+    from four (eight) gathers in a zero-padded copy of the volume's support.
+
+    Parameters
+    ----------
+    data : ndarray of shape (I, J, K), float32 or float64
+    grid : RayGrid
+        The view's rays in ``data``'s index space.
+    axis : int
+        The walk axis.
+    rows, cols : int
+    step : float or None
+        Largest distance between samples, mm (None: one per slice).
+    chunk : int
+        Rays walked at once.
+
+    Returns
+    -------
+    ndarray of shape (rows, cols), float64
+    """
+    out = np.zeros(rows * cols)
+    box = support_box(data)
+    if box is None:
         return out.reshape(rows, cols)
+    lo, hi = box
+    # the support, zero-padded by one voxel below and two above: index coordinate x sits at padded x - lo
+    first, last = (lo + 1).astype(np.int64), (hi - 1).astype(np.int64)
+    core = data[first[0] : last[0] + 1, first[1] : last[1] + 1, first[2] : last[2] + 1]
+    padded = np.zeros(tuple(n + 3 for n in core.shape), dtype=data.dtype)
+    padded[1:-2, 1:-2, 1:-2] = core
+    flat = padded.ravel()
+    strides = (padded.shape[1] * padded.shape[2], padded.shape[2], 1)
+    ax_c, ax_b = [k for k in range(3) if k != axis]
+    sa, sc, sb = strides[axis], strides[ax_c], strides[ax_b]
+    # the four corners of a bilinear sample as shifted views: corner (dc, db) of index i is view[i]
+    lower = (flat, flat[sb:], flat[sc:], flat[sc + sb :])
+    upper = (flat[sa:], flat[sa + sb :], flat[sa + sc :], flat[sa + sc + sb :])
+    for start in range(0, rows * cols, chunk):
+        pix = np.arange(start, min(start + chunk, rows * cols))
+        v, u = np.divmod(pix, cols)
+        o, e = grid.rays(u.astype(float), v.astype(float))
+        j0, j1, m, length = walk_ranges(o, e, data.shape, axis, step, forward_only=not grid.parallel, box=box)
+        count = j1 - j0 + 1
+        hit = np.flatnonzero(count > 0)
+        if len(hit) == 0:
+            continue
+        order = hit[np.argsort(-count[hit], kind="stable")]
+        o, e, j0, m, count = o[order], np.asarray(e)[order], j0[order], m[order], count[order]
+        ea = e[:, axis]
+        rc, rb = e[:, ax_c] / ea, e[:, ax_b] / ea  # in-slice index units per index unit along the axis
+        c0 = o[:, ax_c] - o[:, axis] * rc - lo[ax_c]  # padded in-slice coordinates at index 0 of the axis
+        b0 = o[:, ax_b] - o[:, axis] * rb - lo[ax_b]
+        walking = -count  # ascending: rays with count > q are the first searchsorted(walking, -q) ones
+        acc = np.zeros(len(order))
+        for q in range(int(count[0])):
+            n = int(np.searchsorted(walking, -q, side="left"))
+            j = j0[:n] + q
+            if step is None:  # on the slice j
+                s = j.astype(np.float64)
+                base = (j - int(lo[axis])) * sa
+                frac_a = None
+            else:  # between the slices below and above j / m
+                s = j / m[:n]
+                pos = s - lo[axis]
+                slab = pos.astype(np.int64)  # >= 0 up to rounding, where truncation is floor
+                frac_a = pos - slab
+                base = slab * sa
+            c = c0[:n] + s * rc[:n]
+            b = b0[:n] + s * rb[:n]
+            ic, ib = c.astype(np.int64), b.astype(np.int64)
+            idx = base + ic * sc + ib * sb
+            fc, fb = c - ic, b - ib
+            val = _bilinear(lower, idx, fc, fb)
+            if frac_a is not None:
+                val += frac_a * (_bilinear(upper, idx, fc, fb) - val)
+            acc[:n] += val
+        out[pix[order]] = acc * length[order]
+    return out.reshape(rows, cols)
+
+
+def _bilinear(corners, idx: np.ndarray, fc: np.ndarray, fb: np.ndarray) -> np.ndarray:
+    """Bilinear samples (K,) float64 from the four corner views at flat indices ``idx`` (K,), fractions ``fc``, ``fb`` (K,)."""
+    v00, v01, v10, v11 = (np.take(f, idx).astype(np.float64, copy=False) for f in corners)
+    v0 = v00 + fb * (v01 - v00)
+    v1 = v10 + fb * (v11 - v10)
+    return v0 + fc * (v1 - v0)
 
 
 def _axis_sum_image(volume, grid, axis: int, rows: int, cols: int) -> np.ndarray:

@@ -2,17 +2,22 @@
 
 One work item per detector pixel builds its ray from the view's affine ray
 parameters (:class:`~probscap.backends.base.RayGrid`), clips it to the
-region where the trilinear interpolant can be non-zero, and sums samples
-where it crosses the slices of the view's dominant axis (once per slice by
-default, Joseph's method; ``m`` times per slice for a given ``step``), the
-rule of :mod:`probscap.backends._walk`. On a slice the trilinear sample is
-a bilinear one: four loads. With several samples per slice (a small
-``step``) the positions are recomputed from the plane index and the sum is
-compensated (Kahan), so thousands of float32 samples add up like float64. Work items run along the detector axis that
-moves through the volume's fastest memory axis, so neighbours read
-neighbouring voxels. Arithmetic is float32 (one sample per slice: a few
-hundred samples, relative rounding about 1e-6). The volume is uploaded
-zero-padded, so the kernel needs no bounds tests.
+box where the trilinear interpolant can be non-zero (one voxel around the
+non-zero voxels, found once per uploaded volume), and sums samples where it
+crosses the slices of the view's dominant axis (once per slice by default,
+Joseph's method; ``m`` times per slice for a given ``step``), the rule of
+:mod:`probscap.backends._walk`. On a slice the trilinear sample is a
+bilinear one: four loads. Sample positions are computed from the slice
+index (not accumulated), and with several samples per slice (a small
+``step``) the sum is compensated (Kahan), so thousands of float32 samples
+add up like float64. Work items run along the detector axis that moves
+through the volume's fastest memory axis, so neighbours read neighbouring
+voxels. Arithmetic is float32 (one sample per slice: a few hundred
+samples, relative rounding about 1e-6). The volume is uploaded
+zero-padded, so the kernel needs no bounds tests. The per-sample code uses
+operators rather than OpenCL built-ins, which pocl's CPU driver calls as
+functions (replacing them made the walk about 1.5x faster there); the same source
+runs unchanged on GPU drivers.
 
 Where the geometry allows it the answer is found faster, as by the
 ``numpy`` renderer: for a parallel view whose beam runs along a volume axis
@@ -38,27 +43,36 @@ from dataclasses import dataclass
 import numpy as np
 
 from probscap._schema import option
-from probscap.backends._walk import aligned_axis, dominant_axis
+from probscap.backends._walk import aligned_axis, dominant_axis, support_box
 from probscap.backends.base import Renderer, ray_grid
 from probscap.errors import InputError, MissingDependencyError
 
 __all__ = ["OpenCLRenderer", "OpenCLParams", "KERNEL_SOURCE"]
 
 KERNEL_SOURCE = r"""
-// geo (33 floats): o0 ou ov e0 eu ev f0 fu fv (3 each, index space of the volume), lo (3), hi (3)
+// geo (33 floats): o0 ou ov e0 eu ev f0 fu fv (3 each, index space of the volume), lo (3), hi (3): the box
+// the rays are clipped to (the support of the interpolant).
 // The walk axis a and the other two axes (c, b) are given by the strides sa, sc, sb of the padded
 // volume and by ax (0, 1, 2) for a, axc for c and axb for b.
+// The per-pixel and per-sample code uses operators, not built-in functions: pocl (3.0, CPU) links its
+// built-ins as functions it does not inline, and three calls to mad() per sample cost more than the sample.
+#define MAD(a, b, c) ((a) * (b) + (c))
+#define MINF(a, b) ((a) < (b) ? (a) : (b))
+#define MAXF(a, b) ((a) > (b) ? (a) : (b))
+
+inline int ceil_int(const float x) { const int i = (int)x; return (float)i < x ? i + 1 : i; }
+inline int floor_int(const float x) { const int i = (int)x; return (float)i > x ? i - 1 : i; }
+
 // c, b: padded coordinates, inside [0, p - 2] up to rounding (the ray was clipped to the support),
 // so truncation is floor there and maps a rounding error below 0 to 0: no read outside the buffer
-inline float bilinear(__global const float* restrict vol, const int base, const float c, const float b,
-                      const int sc, const int sb)
+inline float bilinear(__global const float* restrict slice, const float c, const float b, const int sc, const int sb)
 {
     const int ic = (int)c, ib = (int)b;
     const float fc = c - (float)ic, fb = b - (float)ib;
-    const int i = base + ic * sc + ib * sb;
-    const float v00 = vol[i], v01 = vol[i + sb], v10 = vol[i + sc], v11 = vol[i + sc + sb];
-    const float v0 = mad(fb, v01 - v00, v00), v1 = mad(fb, v11 - v10, v10);
-    return mad(fc, v1 - v0, v0);
+    __global const float* restrict p = slice + ic * sc + ib * sb;
+    const float v00 = p[0], v01 = p[sb], v10 = p[sc], v11 = p[sc + sb];
+    const float v0 = MAD(fb, v01 - v00, v00), v1 = MAD(fb, v11 - v10, v10);
+    return MAD(fc, v1 - v0, v0);
 }
 
 __kernel void walk(__global const float* restrict vol,
@@ -93,47 +107,54 @@ __kernel void walk(__global const float* restrict vol,
         } else {
             const float ta = (lo - o[k]) / e[k];
             const float tb = (hi - o[k]) / e[k];
-            t0 = fmax(t0, fmin(ta, tb));
-            t1 = fmin(t1, fmax(ta, tb));
+            t0 = MAXF(t0, MINF(ta, tb));
+            t1 = MINF(t1, MAXF(ta, tb));
         }
     }
-    if (!parallel) t0 = fmax(t0, 0.0f);
+    if (!parallel) t0 = MAXF(t0, 0.0f);
     float acc = 0.0f;
     const float ea = e[ax];
     if (t1 > t0 && ea != 0.0f) {
-        const float w = 1.0f / fabs(ea);                  // world mm between two slices
-        const int m = step > 0.0f ? max(1, (int)ceil(w / step - 1e-6f)) : 1;
+        const float w = 1.0f / (ea < 0.0f ? -ea : ea);  // world mm between two slices
+        const int m = step > 0.0f ? MAXF(1, ceil_int(w / step - 1e-6f)) : 1;
         const float sA = o[ax] + t0 * ea, sB = o[ax] + t1 * ea;
-        const int j0 = (int)ceil(fmin(sA, sB) * (float)m);
-        const int j1 = (int)floor(fmax(sA, sB) * (float)m);
+        const int j0 = ceil_int(MINF(sA, sB) * (float)m);
+        const int j1 = floor_int(MAXF(sA, sB) * (float)m);
         const float rc = e[axc] / ea, rb = e[axb] / ea;
-        // padded coordinates (+1) of the first sample; the slice coordinate is exact
         const float ds = 1.0f / (float)m;
-        const float s_first = (float)j0 * ds;
-        float c = o[axc] + rc * (s_first - o[ax]) + 1.0f;
-        float b = o[axb] + rb * (s_first - o[ax]) + 1.0f;
-        const float dc = rc * ds, db = rb * ds;
         if (m == 1) {
-            for (int j = j0; j <= j1; ++j) {
-                acc += bilinear(vol, (j + 1) * sa, c, b, sc, sb);
-                c += dc; b += db;
+            // padded in-slice coordinates (+1) at slice 0: the sample on slice j is at cz + j rc, bz + j rb
+            const float cz = o[axc] - rc * o[ax] + 1.0f, bz = o[axb] - rb * o[ax] + 1.0f;
+            __global const float* restrict slice = vol + (j0 + 1) * sa;
+            float fj = (float)j0;  // exact: slice indices are far below 2^24
+            if (sb == 1) {  // the usual case (the walk axis is not the last): corners b, b + 1 are neighbours
+                for (int j = j0; j <= j1; ++j, fj += 1.0f) {
+                    acc += bilinear(slice, MAD(fj, rc, cz), MAD(fj, rb, bz), sc, 1);
+                    slice += sa;
+                }
+            } else {
+                for (int j = j0; j <= j1; ++j, fj += 1.0f) {
+                    acc += bilinear(slice, MAD(fj, rc, cz), MAD(fj, rb, bz), sc, sb);
+                    slice += sa;
+                }
             }
         } else {
             // many samples per ray: compensated (Kahan) summation keeps the float32 sum accurate
+            const float cz = o[axc] - rc * o[ax] + 1.0f, bz = o[axb] - rb * o[ax] + 1.0f;
             float comp = 0.0f;
             for (int j = j0; j <= j1; ++j) {
-                const float s = (float)j * ds + 1.0f;
+                const float sj = (float)j * ds;
+                const float s = sj + 1.0f;
                 const int kf = (int)s;
                 const float fa = s - (float)kf;
-                const int base = kf * sa;
-                const float lo_ = bilinear(vol, base, c, b, sc, sb);
-                const float hi_ = bilinear(vol, base + sa, c, b, sc, sb);
-                const float y = mad(fa, hi_ - lo_, lo_) - comp;
+                __global const float* restrict slice = vol + kf * sa;
+                const float c = MAD(sj, rc, cz), b = MAD(sj, rb, bz);
+                const float lo_ = bilinear(slice, c, b, sc, sb);
+                const float hi_ = bilinear(slice + sa, c, b, sc, sb);
+                const float y = MAD(fa, hi_ - lo_, lo_) - comp;
                 const float t = acc + y;
                 comp = (t - acc) - y;
                 acc = t;
-                c = o[axc] + rc * ((float)(j + 1) * ds - o[ax]) + 1.0f;
-                b = o[axb] + rb * ((float)(j + 1) * ds - o[ax]) + 1.0f;
             }
         }
         acc *= w * ds;
@@ -171,7 +192,7 @@ __kernel void sample_columns(__global const float* restrict sums, const int pc, 
     const float ob = geo[axb] + (float)u * geo[3 + axb] + (float)v * geo[6 + axb];
     float acc = 0.0f;
     if (oc >= geo[27 + axc] && oc <= geo[30 + axc] && ob >= geo[27 + axb] && ob <= geo[30 + axb])
-        acc = scale * bilinear(sums, 0, oc + 1.0f, ob + 1.0f, pb, 1);
+        acc = scale * bilinear(sums, oc + 1.0f, ob + 1.0f, pb, 1);
     out[v * cols + u] = acc;
 }
 """
@@ -189,6 +210,9 @@ class OpenCLParams:
     work_group: tuple[int, ...] = option((), help="local work size along (fast, slow) pixel axes, e.g. [64, 1]; empty lets the driver choose", check=lambda v: None if len(v) in (0, 2) and all(x > 0 for x in v) else "give two positive integers or none")
 
 
+_UNSET = object()  # a cached value not computed yet
+
+
 class _Device:
     """Context, queue and compiled program of one OpenCL device (built once)."""
 
@@ -202,6 +226,7 @@ class _Device:
         self.axis_sum = cl.Kernel(self.program, "axis_sum")
         self.sample_columns = cl.Kernel(self.program, "sample_columns")
         self.columns = {}  # walk axis -> buffer of the column sums of the uploaded volume
+        self.support = _UNSET  # index-space support box of the uploaded volume, None when it is all zero
         self.volume_ref = None
         self.volume_buf = None
         self.padded_shape = None
@@ -272,8 +297,16 @@ class OpenCLRenderer(Renderer):
         dev.volume_ref = weakref.ref(volume)
         dev.volume_buf = buf
         dev.columns = {}
+        dev.support = _UNSET
         dev.padded_shape = padded.shape
         return buf, padded.shape
+
+    @staticmethod
+    def _support(dev: _Device, volume):
+        """:func:`~probscap.backends._walk.support_box` of the uploaded volume (computed once, when the walk first needs it)."""
+        if dev.support is _UNSET:
+            dev.support = support_box(volume.data)
+        return dev.support
 
     def _render_volume(self, volume, view):
         dev = _get_device(self.params.device)
@@ -287,13 +320,18 @@ class OpenCLRenderer(Renderer):
         move_v = np.abs(grid.ov) + np.abs(grid.ev)
         fastest = 2 if ax != 2 else 1
         u_fast = bool(move_u[fastest] >= move_v[fastest])
-        n = np.array(volume.shape, dtype=float)
-        geo = np.concatenate(
-            [grid.o0, grid.ou, grid.ov, grid.e0, grid.eu, grid.ev, grid.f0, grid.fu, grid.fv, -np.ones(3), n]
-        ).astype(np.float32)
         gsize = (cols, rows) if u_fast else (rows, cols)
         with dev.lock:
             vol_buf, pshape = self._upload(dev, volume)
+            if aligned is not None:
+                box = (-np.ones(3), np.array(volume.shape, dtype=float))
+            else:  # the walk: rays clipped to the support of the interpolant (the samples dropped are zero)
+                box = self._support(dev, volume)
+                if box is None:
+                    return np.zeros((rows, cols))
+            geo = np.concatenate(
+                [grid.o0, grid.ou, grid.ov, grid.e0, grid.eu, grid.ev, grid.f0, grid.fu, grid.fv, box[0], box[1]]
+            ).astype(np.float32)
             strides = (pshape[1] * pshape[2], pshape[2], 1)
             # the in-slice axes: b is the one with the smaller stride (the fastest), c the other
             c_ax, b_ax = sorted([k for k in range(3) if k != ax], key=lambda k: -strides[k])
