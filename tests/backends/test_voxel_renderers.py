@@ -83,3 +83,90 @@ def test_opencl_builds_once_and_caches_the_volume(vol):
     OpenCLRenderer(step=0.5).render(vol.with_data(vol.data * 2), view)
     assert dev.program is program and dev.volume_buf is not buf
     assert isinstance(r.device_name, str) and r.device_name
+
+
+def _down_view(kind):
+    """A view whose beam runs mostly along z, the volume's last (fastest) axis: the walk's general-stride loop."""
+    a, b = np.radians(20.0), np.radians(15.0)
+    Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    Ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
+    return View.from_pose(Rx @ Ry, kind=kind, image_shape=(30, 26), pixel_spacing=0.9, source_to_isocenter=200.0, source_to_detector=300.0)
+
+
+@pytest.mark.parametrize("kind", ["parallel", "perspective"])
+def test_opencl_walk_along_the_last_axis(vol, kind):
+    from probscap.backends._walk import dominant_axis
+    from probscap.backends.base import ray_grid
+
+    view = _down_view(kind)
+    assert dominant_axis(ray_grid(view, vol), *view.image_shape) == 2
+    for p in ({}, {"step": 0.3}):
+        a = NumpyRenderer(exact_axis_aligned=False, **p).render(vol, view)
+        b = OpenCLRenderer(**p).render(vol, view)
+        assert a.max() > 0
+        assert np.abs(b - a).max() < 1e-4 * a.max()
+
+
+def _walk_reference(volume, view, pixels, step):
+    """The walk of :mod:`probscap.backends._walk` ray by ray: trilinear samples (scipy, float64) on the planes j / m of the whole volume."""
+    from scipy.ndimage import map_coordinates
+
+    from probscap.backends._walk import dominant_axis, walk_ranges
+    from probscap.backends.base import ray_grid
+
+    grid = ray_grid(view, volume)
+    axis = dominant_axis(grid, *view.image_shape)
+    v, u = np.divmod(pixels, view.image_shape[1])
+    o, e = grid.rays(u.astype(float), v.astype(float))
+    e = np.asarray(e)
+    j0, j1, m, length = walk_ranges(o, e, volume.shape, axis, step, forward_only=not grid.parallel)
+    data = volume.data.astype(np.float64)
+    out = np.zeros(len(pixels))
+    for r in range(len(pixels)):
+        s = np.arange(j0[r], j1[r] + 1) / m[r]
+        pts = o[r] + ((s - o[r, axis]) / e[r, axis])[:, None] * e[r]
+        pts[:, axis] = s
+        out[r] = map_coordinates(data, pts.T, order=1, mode="grid-constant", cval=0.0, prefilter=False).sum() * length[r]
+    return out
+
+
+@pytest.mark.parametrize("kind", ["parallel", "perspective"])
+@pytest.mark.parametrize("step", [None, 0.3])
+def test_numpy_walk_matches_the_walk_ray_by_ray(kind, step):
+    """The vectorised walk (support clip, all rays a step at a time) against its rule evaluated ray by ray with scipy.
+
+    Both are float64 sums of the same samples; only the rounding of the sample
+    positions differs (~1e-13 voxel), so 1e-9 relative bounds the difference.
+    """
+    v = sphere_volume((4.0, -3.0, 2.0), 6.0, 0.5)
+    # a sparse volume: the sphere in a larger zero box, so the support clip drops most of each ray
+    data = np.zeros((60, 44, 52), dtype=np.float32)
+    data[5 : 5 + v.shape[0], 9 : 9 + v.shape[1], 3 : 3 + v.shape[2]] = v.data
+    big = Volume(data, v.spacing, v.origin - v.spacing * [5, 9, 3])
+    view = tilted_view(kind, shape=(28, 24), spacing=0.8, center=(4.0, -3.0, 2.0), sid=150.0, sdd=220.0)
+    img = NumpyRenderer(step=step).render(big, view)
+    pixels = np.random.default_rng(3).choice(img.size, 120, replace=False)
+    ref = _walk_reference(big, view, pixels, step)
+    assert np.count_nonzero(ref) > 20  # rays through the sphere as well as rays that miss it
+    assert np.allclose(img.ravel()[pixels], ref, rtol=1e-9, atol=1e-12 * ref.max())
+
+
+@pytest.mark.parametrize("kind", ["parallel", "perspective"])
+def test_zero_padding_does_not_change_the_walk(vol, kind):
+    """Zeros around a volume (the same world positions) leave its interpolant, hence both walks, unchanged."""
+    pad = ((3, 8), (6, 1), (2, 5))
+    big = Volume(np.pad(vol.data, pad), vol.spacing, vol.index_to_world([[-3.0, -6.0, -2.0]])[0], vol.direction)
+    for view in (tilted_view(kind, shape=(30, 26), spacing=0.9, sid=200.0, sdd=300.0), _down_view(kind)):
+        for p in ({}, {"step": 0.3}):
+            a = NumpyRenderer(exact_axis_aligned=False, **p).render(vol, view)
+            assert np.allclose(NumpyRenderer(exact_axis_aligned=False, **p).render(big, view), a, rtol=1e-10, atol=1e-12 * a.max())
+            # float32 positions in a shifted index frame: rounding of the same order as opencl against numpy
+            assert np.abs(OpenCLRenderer(**p).render(big, view) - a).max() < 1e-4 * a.max()
+
+
+def test_all_zero_volume_gives_zeros():
+    v = Volume(np.zeros((9, 8, 7), dtype=np.float32), [1.0, 1.0, 1.0], [-4.0, -3.5, -3.0])
+    for view in (tilted_view("parallel", shape=(6, 5)), tilted_view("perspective", shape=(6, 5))):
+        for r in (NumpyRenderer(), NumpyRenderer(step=0.2), OpenCLRenderer(), OpenCLRenderer(step=0.2)):
+            img = r.render(v, view)
+            assert img.shape == (6, 5) and np.all(img == 0.0)
