@@ -20,16 +20,34 @@ what the step alone costs. ``mesh`` renders a closed sphere mesh of 10242 vertic
 (the scapula's size) instead of the volume, and the reference scapula
 (no analytic reference).
 
+"dense" rows render the same sphere on a background of 0.01 filling the
+box, so the walk cannot skip empty space (rays are clipped to the support
+of the interpolant): they show the cost per sample; their fine-step column
+is the only reference. ``numpy`` perspective also runs at 512 x 512 with
+0.6 mm pixels (the same field of view, four times the rays).
+
 DiffDRR (``pip install diffdrr``; on this project it was installed with
 ``--no-deps`` plus its light dependencies, so that it keeps torch 2.13) is
 perspective only; it is timed on the CPU with its Siddon and trilinear
 renderers, in float32, without torch.compile.
+
+A second table compares the voxel renderers with the exact ``mesh``
+renderer on the thin scapula (the reference scapula and model samples,
+seeds 0, 1, 2 of the default model): each shape is voxelized
+(``voxelize_meshes``, its own box grown by one voxel) at every spacing and
+supersample, rendered by ``opencl`` (the ``numpy`` renderer's numbers to
+float32 rounding) in AP, LAT, a 40 degree oblique and a 20 degree
+perspective view (207 x 207 px, 1 mm pixels; perspective 1.2 mm) at the
+slice step and at 0.25 mm, and compared with ``mesh``'s chords: relative L2
+over the four views (mean, worst), the voxelization time and the time per
+oblique and perspective image.
 
 Run on a quiet machine; prints a markdown table for docs/benchmarks.md and,
 with ``--json``, writes the numbers::
 
     python benchmarks/render.py --repeat 10 --json runs/bench-render.json
     python benchmarks/render.py --quick          # a few configurations, a smaller detector
+    python benchmarks/render.py --only scapula   # the voxel-vs-mesh table alone
 """
 
 from __future__ import annotations
@@ -72,18 +90,19 @@ def chords(origins, directions, lengths=None):
     return t1 - t0
 
 
-def view(kind, angle, size):
+def view(kind, angle, size, pixel=None):
     from probscap.core.geometry.view import View
 
     if kind == "parallel":
-        return View.from_angle(angle, image_shape=(size, size), pixel_spacing=1.0)
-    return View.from_angle(angle, kind="perspective", image_shape=(size, size), pixel_spacing=1.2, source_to_isocenter=SID, source_to_detector=SDD)
+        return View.from_angle(angle, image_shape=(size, size), pixel_spacing=pixel or 1.0)
+    return View.from_angle(angle, kind="perspective", image_shape=(size, size), pixel_spacing=pixel or 1.2, source_to_isocenter=SID, source_to_detector=SDD)
 
 
 def run_probscap(cfg, size, repeat, fine_step=0.05):
     from probscap.plugins import registry
 
-    v = view(cfg["kind"], cfg["angle"], size)
+    size = cfg.get("size", size)
+    v = view(cfg["kind"], cfg["angle"], size, cfg.get("pixel"))
     if cfg.get("subject") == "scapula":
         from probscap.core.shape.reference import reference_scapula
 
@@ -97,6 +116,8 @@ def run_probscap(cfg, size, repeat, fine_step=0.05):
         subject = Mesh(np.asarray(tm.vertices), np.asarray(tm.faces))
     else:
         subject = sphere_volume()
+        if cfg.get("subject") == "dense":  # a background everywhere: no empty space to skip
+            subject = subject.with_data(subject.data + np.float32(0.01))
     r = registry.select("renderers", cfg["backend"], cfg.get("params", {}))
     # import what the renderer needs first, so the peak counts rendering, not module code
     __import__({"mesh": "open3d", "opencl": "pyopencl"}.get(cfg["backend"], "scipy.ndimage"))
@@ -115,9 +136,11 @@ def run_probscap(cfg, size, repeat, fine_step=0.05):
     extra = {"device": r.device_name} if cfg["backend"] == "opencl" else {}
     if cfg.get("subject") == "scapula":  # no analytic reference
         return {"ms": 1000 * float(np.median(times)), "peak_mb": peak / 1024.0, "rel_l2": float("nan"), **extra}
-    o, d = v.rays()
-    exact = chords(o, d).reshape(v.image_shape)
-    err = float(np.linalg.norm(img - exact) / np.linalg.norm(exact))
+    err = float("nan")
+    if cfg.get("subject") != "dense":
+        o, d = v.rays()
+        exact = chords(o, d).reshape(v.image_shape)
+        err = float(np.linalg.norm(img - exact) / np.linalg.norm(exact))
     if cfg["backend"] != "mesh" and fine_step:
         # the same volume integrated with a 0.05 mm step: what the step alone costs
         fine = registry.select("renderers", "opencl", {"step": fine_step}).render(subject, v)
@@ -191,6 +214,14 @@ def configurations(quick: bool):
             cfgs.append({"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "params": params, "step": label})
         if not quick and angle == 30.0:
             cfgs.append({"name": "numpy", "backend": "numpy", "kind": kind, "angle": angle, "params": {"step": 0.25}, "step": "0.25 mm"})
+        if angle == 30.0 or kind == "perspective":  # the general walk: a new volume each image, and no empty space to skip
+            cfgs.append({"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "fresh": True, "step": "slice (new volume each image)"})
+            for name in ("numpy", "opencl"):
+                cfgs.append({"name": name, "backend": name, "kind": kind, "angle": angle, "subject": "dense", "step": "slice (dense)"})
+        if kind == "perspective":  # four times the rays over the same field
+            for subject in ("sphere", "dense"):
+                cfgs.append({"name": "numpy", "backend": "numpy", "kind": kind, "angle": angle, "subject": subject, "size": 512, "pixel": 0.6,
+                             "step": "slice (512 x 512, 0.6 mm" + (", dense)" if subject == "dense" else ")")})
         cfgs.append({"name": "mesh", "backend": "mesh", "kind": kind, "angle": angle, "step": "exact (10k vertices)"})
         if kind == "parallel" and angle in (0.0, 90.0):
             cfgs.append({"name": "mesh", "backend": "mesh", "subject": "scapula", "kind": kind, "angle": angle, "step": "exact (reference scapula, 6937 vertices)"})
@@ -200,10 +231,94 @@ def configurations(quick: bool):
     return cfgs
 
 
+SCAPULA_SHAPES = ("reference", 0, 1, 2)  # the reference scapula, then model samples with these seeds
+
+
+def scapula_shapes(which):
+    """The reference scapula and samples of the default scapula model (seed per sample)."""
+    from probscap.core.shape.reference import reference_scapula
+
+    out = []
+    model = None
+    for w in which:
+        if w == "reference":
+            out.append(("reference", reference_scapula()))
+            continue
+        if model is None:
+            from probscap.plugins.models import load_model
+
+            model = load_model("scapula")
+        out.append((f"sample {w}", model.sample(np.random.default_rng(int(w)))))
+    return out
+
+
+def scapula_views(center):
+    from probscap.core.geometry.view import View
+
+    par = {"image_shape": (207, 207), "pixel_spacing": 1.0, "isocenter": center}
+    return [
+        View.from_angle(0.0, name="AP", **par),
+        View.from_angle(90.0, name="LAT", **par),
+        View.from_angle(40.0, name="oblique 40", **par),
+        View.from_angle(20.0, kind="perspective", name="perspective 20", source_to_isocenter=SID, source_to_detector=SDD, **{**par, "pixel_spacing": 1.2}),
+    ]
+
+
+def run_scapula(cfg, repeat):
+    """Voxelize each shape at cfg's spacing and supersample; rel. L2 of opencl (each step) against mesh, and times."""
+    from probscap.core.scene.voxelize import voxelize_meshes
+    from probscap.plugins import registry
+
+    exact = registry.select("renderers", "mesh")
+    renderers = {st: registry.select("renderers", "opencl", {} if st is None else {"step": st}) for st in cfg["steps"]}
+    __import__("pyopencl")
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    errs = {str(st): [] for st in cfg["steps"]}
+    vox_s, ms = [], {str(st): {"oblique 40": [], "perspective 20": []} for st in cfg["steps"]}
+    for _, mesh in scapula_shapes(cfg["shapes"]):
+        lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+        views = scapula_views((lo + hi) / 2)
+        refs = [exact.render(mesh, v) for v in views]
+        t = time.perf_counter()
+        vol = voxelize_meshes([mesh], spacing=cfg["spacing"], supersample=cfg["supersample"])
+        vox_s.append(time.perf_counter() - t)
+        for st, r in renderers.items():
+            for v, ref in zip(views, refs):
+                img = r.render(vol, v)  # first image: upload (and kernel build)
+                errs[str(st)].append(float(np.linalg.norm(img - ref) / np.linalg.norm(ref)))
+                if v.name in ms[str(st)]:
+                    times = []
+                    for _ in range(repeat):
+                        t = time.perf_counter()
+                        r.render(vol, v)
+                        times.append(time.perf_counter() - t)
+                    ms[str(st)][v.name].append(1000 * float(np.median(times)))
+        shape = vol.shape
+        del vol
+    peak = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024.0
+    return {
+        "voxels": int(np.prod(shape)),
+        "voxelize_s": float(np.median(vox_s)),
+        "peak_mb": peak,
+        "steps": {st: {"rel_l2_mean": float(np.mean(e)), "rel_l2_max": float(np.max(e)), "ms_oblique": float(np.median(ms[st]["oblique 40"])),
+                       "ms_perspective": float(np.median(ms[st]["perspective 20"]))} for st, e in errs.items()},
+    }
+
+
+def scapula_configurations(quick: bool):
+    if quick:
+        return [{"scapula": True, "spacing": 1.0, "supersample": 1, "steps": [None], "shapes": ["reference"]}]
+    grid = [(1.0, 1), (1.0, 2), (1.0, 3), (0.75, 1), (0.75, 2), (0.5, 1), (0.5, 2), (0.35, 1), (0.25, 1)]
+    return [{"scapula": True, "spacing": h, "supersample": s, "steps": [None, 0.25], "shapes": list(SCAPULA_SHAPES)} for h, s in grid]
+
+
 def child(cfg_json: str, size: int, repeat: int) -> None:
     cfg = json.loads(cfg_json)
     try:
-        out = run_diffdrr(cfg, size, repeat) if cfg.get("diffdrr") else run_probscap(cfg, size, repeat)
+        if cfg.get("scapula"):
+            out = run_scapula(cfg, max(1, min(repeat, 3)))
+        else:
+            out = run_diffdrr(cfg, size, repeat) if cfg.get("diffdrr") else run_probscap(cfg, size, repeat)
     except ImportError as exc:
         out = {"error": f"{type(exc).__name__}: {exc}"}
     print("RESULT " + json.dumps(out))
@@ -215,6 +330,7 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=DETECTOR, help="detector rows = cols")
     ap.add_argument("--quick", action="store_true", help="few configurations, 64 x 64 detector, 2 repeats")
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--only", choices=["renderers", "scapula"], help="run one of the two tables")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.quick:
@@ -222,34 +338,61 @@ def main(argv=None) -> int:
     if args.child:
         child(args.child, args.size, args.repeat)
         return 0
-    rows = []
-    for cfg in configurations(args.quick):
-        proc = subprocess.run(
-            [sys.executable, __file__, "--child", json.dumps(cfg), "--size", str(args.size), "--repeat", str(args.repeat)],
-            capture_output=True,
-            text=True,
-        )
-        line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
-        res = json.loads(line[-1][7:]) if line else {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output"}
-        rows.append({**cfg, **res})
-        print(f"  {cfg['name']:18s} {cfg['kind']:11s} {cfg['angle']:5.0f}  {cfg['step']:22s} " + (f"{res['ms']:9.1f} ms  err {res['rel_l2']:.2e}" if "ms" in res else res["error"]), file=sys.stderr)
-    print(f"\nDetector {args.size} x {args.size}, volume {BOX_MM[0]} x {BOX_MM[1]} x {BOX_MM[2]} mm at 1 mm, sphere r = {RADIUS:g} mm; "
-          f"{os.cpu_count()} CPU(s), {platform.processor() or platform.machine()}, median of {args.repeat}.\n")
-    print("| renderer | view | step | ms / image | images / s | peak MB | rel. L2 vs analytic sphere | rel. L2 vs fine step |")
-    print("|---|---|---|---:|---:|---:|---:|---:|")
-    for r in rows:
-        v = f"{r['kind']} {r['angle']:g}°"
-        if "ms" not in r:
-            print(f"| {r['name']} | {v} | {r['step']} | – | – | – | {r.get('error', '')} | |")
-            continue
-        fine = f"{r['rel_l2_fine']:.1e}" if "rel_l2_fine" in r else "–"
-        print(f"| {r['name']} | {v} | {r['step']} | {r['ms']:.1f} | {1000 / r['ms']:.1f} | {r['peak_mb']:.0f} | {r['rel_l2']:.2e} | {fine} |")
+    rows, scapula_rows = [], []
+    if args.only in (None, "renderers"):
+        for cfg in configurations(args.quick):
+            res = _run_child(cfg, args)
+            rows.append({**cfg, **res})
+            print(f"  {cfg['name']:18s} {cfg['kind']:11s} {cfg['angle']:5.0f}  {cfg['step']:22s} " + (f"{res['ms']:9.1f} ms  err {res['rel_l2']:.2e}" if "ms" in res else res["error"]), file=sys.stderr)
+    if args.only in (None, "scapula"):
+        for cfg in scapula_configurations(args.quick):
+            res = _run_child(cfg, args)
+            scapula_rows.append({**cfg, **res})
+            print(f"  scapula spacing {cfg['spacing']:4.2f} supersample {cfg['supersample']}: " + (
+                " ".join(f"{st}: {100 * r['rel_l2_mean']:.2f} %" for st, r in res["steps"].items()) if "steps" in res else res["error"]), file=sys.stderr)
+    machine = f"{os.cpu_count()} CPU(s), {platform.processor() or platform.machine()}"
+    if rows:
+        print(f"\nDetector {args.size} x {args.size}, volume {BOX_MM[0]} x {BOX_MM[1]} x {BOX_MM[2]} mm at 1 mm, sphere r = {RADIUS:g} mm; "
+              f"{machine}, median of {args.repeat}.\n")
+        print("| renderer | view | step | ms / image | images / s | peak MB | rel. L2 vs analytic sphere | rel. L2 vs fine step |")
+        print("|---|---|---|---:|---:|---:|---:|---:|")
+        for r in rows:
+            v = f"{r['kind']} {r['angle']:g}°"
+            if "ms" not in r:
+                print(f"| {r['name']} | {v} | {r['step']} | – | – | – | {r.get('error', '')} | |")
+                continue
+            err = "–" if r["rel_l2"] != r["rel_l2"] else f"{r['rel_l2']:.2e}"
+            fine = f"{r['rel_l2_fine']:.1e}" if "rel_l2_fine" in r else "–"
+            print(f"| {r['name']} | {v} | {r['step']} | {r['ms']:.1f} | {1000 / r['ms']:.1f} | {r['peak_mb']:.0f} | {err} | {fine} |")
+    if scapula_rows:
+        print(f"\nVoxel renderers (opencl) against the exact mesh renderer on the scapula: shapes {', '.join(map(str, SCAPULA_SHAPES if not args.quick else ['reference']))}; "
+              f"views AP, LAT, oblique 40°, perspective 20°, 207 x 207; {machine}.\n")
+        print("| spacing (mm) | supersample | voxels | voxelize (s) | peak MB | step | rel. L2 mean | rel. L2 worst | ms oblique | ms perspective |")
+        print("|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|")
+        for r in scapula_rows:
+            if "steps" not in r:
+                print(f"| {r['spacing']:g} | {r['supersample']} | – | – | – | – | {r.get('error', '')} | | | |")
+                continue
+            for st, x in r["steps"].items():
+                label = "slice" if st == "None" else f"{float(st):g} mm"
+                print(f"| {r['spacing']:g} | {r['supersample']} | {r['voxels'] / 1e6:.1f} M | {r['voxelize_s']:.2f} | {r['peak_mb']:.0f} | {label} | "
+                      f"{100 * x['rel_l2_mean']:.2f} % | {100 * x['rel_l2_max']:.2f} % | {x['ms_oblique']:.1f} | {x['ms_perspective']:.1f} |")
     if args.json:
         from probscap._atomic import write_json
 
-        write_json(args.json, {"size": args.size, "repeat": args.repeat, "cpus": os.cpu_count(), "platform": platform.platform(), "rows": rows})
+        write_json(args.json, {"size": args.size, "repeat": args.repeat, "cpus": os.cpu_count(), "platform": platform.platform(), "rows": rows, "scapula": scapula_rows})
     return 0
 
+
+def _run_child(cfg, args) -> dict:
+    """One configuration in a fresh process (so that its peak memory is its own)."""
+    proc = subprocess.run(
+        [sys.executable, __file__, "--child", json.dumps(cfg), "--size", str(args.size), "--repeat", str(args.repeat)],
+        capture_output=True,
+        text=True,
+    )
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+    return json.loads(line[-1][7:]) if line else {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output"}
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -42,7 +42,7 @@ def _positive_or_none(v):
 class NumpyParams:
     step: float | None = option(None, help="largest distance between samples along a ray, mm (default: one sample per slice of the dominant axis, Joseph's method)", check=_positive_or_none)
     exact_axis_aligned: bool = option(True, help="integrate parallel views along a volume axis exactly by a sum along the axis (the walk gives the same numbers, slower)")
-    chunk_samples: int = option(262_144, help="rays walked at once, each with one sample in flight (bounds the memory: about 250 bytes per ray)", check=lambda v: None if v >= 1000 else "must be >= 1000")
+    chunk_samples: int = option(262_144, help="rays walked at once, each with one sample in flight (bounds the memory: about 300 bytes per ray, plus a copy of the volume around its non-zero voxels)", check=lambda v: None if v >= 1000 else "must be >= 1000")
 
 
 class NumpyRenderer(Renderer):

@@ -170,3 +170,49 @@ def test_all_zero_volume_gives_zeros():
         for r in (NumpyRenderer(), NumpyRenderer(step=0.2), OpenCLRenderer(), OpenCLRenderer(step=0.2)):
             img = r.render(v, view)
             assert img.shape == (6, 5) and np.all(img == 0.0)
+
+
+def _scapula_views(center):
+    par = {"image_shape": (207, 207), "pixel_spacing": 1.0, "isocenter": center}
+    return [
+        View.from_angle(0.0, **par),
+        View.from_angle(90.0, **par),
+        View.from_angle(40.0, **par),
+        View.from_angle(20.0, kind="perspective", source_to_isocenter=1000.0, source_to_detector=1200.0, **{**par, "pixel_spacing": 1.2}),
+    ]
+
+
+def test_scapula_voxel_defaults_against_the_exact_mesh_renderer():
+    """Every voxel renderer at the ``[scene]`` defaults against the exact mesh renderer on the thin reference scapula.
+
+    The difference is the voxel grid's resolution: a voxelized surface is seen
+    blurred over about one voxel (partial volume or binary steps, then the
+    trilinear interpolant), which on a bone a few mm thick with long edges is
+    a first-order error in the spacing ``h``. So halving the spacing from 1 mm
+    to the default must at least cut it by 1/0.6 (2 for a first-order error,
+    less the slack of higher-order terms), and at the default it must stay
+    within the 3 % docs/benchmarks.md gives (2.4 % on average over the
+    reference and three model samples, 2.9 % in the worst view); the mean over
+    the four views is asserted, as the docs report it. The walk step changes
+    nothing that matters here (~0.1 %), so the default step is used.
+    """
+    from probscap.core.scene.settings import SceneSettings
+    from probscap.core.scene.voxelize import voxelize_meshes
+    from probscap.core.shape.reference import reference_scapula
+    from probscap.plugins import registry
+
+    mesh = reference_scapula()
+    lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+    views = _scapula_views((lo + hi) / 2)
+    exact = registry.select("renderers", "mesh")
+    refs = [exact.render(mesh, v) for v in views]
+    d = SceneSettings()
+    volumes = {h: voxelize_meshes([mesh], spacing=h, supersample=d.supersample) for h in (d.spacing, 2 * d.spacing)}
+    voxel_renderers = [n for n in registry.names("renderers") if "volume" in registry.select("renderers", n).accepts]
+    assert {"numpy", "opencl"} <= set(voxel_renderers)
+    for name in voxel_renderers:
+        r = registry.select("renderers", name)
+        err = {h: np.mean([np.linalg.norm(r.render(vol, v) - ref) / np.linalg.norm(ref) for v, ref in zip(views, refs)]) for h, vol in volumes.items()}
+        print(f"{name}: scapula rel. L2 vs mesh {100 * err[2 * d.spacing]:.2f} % at {2 * d.spacing:g} mm, {100 * err[d.spacing]:.2f} % at {d.spacing:g} mm")
+        assert err[d.spacing] <= 0.6 * err[2 * d.spacing], (name, err)
+        assert err[d.spacing] <= 0.03, (name, err)

@@ -180,7 +180,9 @@ class Scene:
         Common bounding box (calibration frame and voxel grid); by default
         the objects' box grown by 5 mm.
     spacing : float, mm
-        Voxel spacing when a voxel renderer needs the meshes voxelized.
+        Voxel spacing when a voxel renderer needs the meshes voxelized (the
+        default of ``[scene] spacing``; docs/benchmarks.md shows what it
+        costs in time and in difference from the exact ``mesh`` renderer).
     supersample : int
         Sub-voxels per axis in that voxelization.
     fiducials : bool
@@ -203,7 +205,7 @@ class Scene:
         effects=(),
         energy_kev: float = 60.0,
         box=None,
-        spacing: float = 1.0,
+        spacing: float = 0.5,
         supersample: int = 1,
         fiducials: bool = False,
         fiducial_radius_mm: float = 1.5,
