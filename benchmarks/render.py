@@ -8,7 +8,9 @@ is 256 x 256.
 
 For every configuration it reports the median time per image (after one
 warm-up image, which for ``opencl`` includes building the kernel and for
-every voxel renderer the upload of the volume), images per second, the peak
+every voxel renderer the upload of the volume), the median CPU time of the
+process per image (all its threads: pocl's and torch's as well; on a shared
+machine it is inflated far less than the wall time), images per second, the peak
 memory the rendering added (``ru_maxrss`` of a fresh process before and
 after; each configuration runs in its own process) and the relative L2
 error against the analytic image and against the same renderer's fine-step
@@ -95,7 +97,8 @@ def view(kind, angle, size, pixel=None):
 
     if kind == "parallel":
         return View.from_angle(angle, image_shape=(size, size), pixel_spacing=pixel or 1.0)
-    return View.from_angle(angle, kind="perspective", image_shape=(size, size), pixel_spacing=pixel or 1.2, source_to_isocenter=SID, source_to_detector=SDD)
+    return View.from_angle(angle, kind="perspective", image_shape=(size, size), pixel_spacing=pixel or 1.2,
+                           source_to_isocenter=SID, source_to_detector=SDD)
 
 
 def run_probscap(cfg, size, repeat, fine_step=0.05):
@@ -123,19 +126,21 @@ def run_probscap(cfg, size, repeat, fine_step=0.05):
     __import__({"mesh": "open3d", "opencl": "pyopencl"}.get(cfg["backend"], "scipy.ndimage"))
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     img = r.render(subject, v)  # warm-up: kernel build, uploads, scene build
-    times = []
+    times, cpu = [], []
     for _ in range(repeat):
         if cfg.get("fresh"):  # a new volume object each image, as for a new sample: upload (and column sums) included
             from probscap.core.scene.volume import Volume
 
             subject = Volume(subject.data, subject.spacing, subject.origin, unit=subject.unit)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         img = r.render(subject, v)
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base
     extra = {"device": r.device_name} if cfg["backend"] == "opencl" else {}
     if cfg.get("subject") == "scapula":  # no analytic reference
-        return {"ms": 1000 * float(np.median(times)), "peak_mb": peak / 1024.0, "rel_l2": float("nan"), **extra}
+        return {"ms": 1000 * float(np.median(times)), "cpu_ms": 1000 * float(np.median(cpu)), "peak_mb": peak / 1024.0,
+                "rel_l2": float("nan"), **extra}
     err = float("nan")
     if cfg.get("subject") != "dense":
         o, d = v.rays()
@@ -145,7 +150,8 @@ def run_probscap(cfg, size, repeat, fine_step=0.05):
         # the same volume integrated with a 0.05 mm step: what the step alone costs
         fine = registry.select("renderers", "opencl", {"step": fine_step}).render(subject, v)
         extra["rel_l2_fine"] = float(np.linalg.norm(img - fine) / np.linalg.norm(fine))
-    return {"ms": 1000 * float(np.median(times)), "peak_mb": peak / 1024.0, "rel_l2": err, **extra}
+    return {"ms": 1000 * float(np.median(times)), "cpu_ms": 1000 * float(np.median(cpu)), "peak_mb": peak / 1024.0,
+            "rel_l2": err, **extra}
 
 
 def run_diffdrr(cfg, size, repeat, fine_points=4000):
@@ -166,11 +172,12 @@ def run_diffdrr(cfg, size, repeat, fine_points=4000):
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     with torch.no_grad():
         img = drr(rot, xyz, parameterization="euler_angles", convention="ZXY", **kwargs)
-        times = []
+        times, cpu = [], []
         for _ in range(repeat):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             img = drr(rot, xyz, parameterization="euler_angles", convention="ZXY", **kwargs)
             times.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
         from diffdrr.pose import convert
 
         pose = convert(rot, xyz, parameterization="euler_angles", convention="ZXY")
@@ -184,7 +191,8 @@ def run_diffdrr(cfg, size, repeat, fine_points=4000):
     exact = chords(s, seg / L[:, None], L)
     got = img.reshape(-1).numpy().astype(np.float64)
     err = float(np.linalg.norm(got - exact) / np.linalg.norm(exact))
-    out = {"ms": 1000 * float(np.median(times)), "peak_mb": peak / 1024.0, "rel_l2": err}
+    out = {"ms": 1000 * float(np.median(times)), "cpu_ms": 1000 * float(np.median(cpu)), "peak_mb": peak / 1024.0,
+           "rel_l2": err}
     if cfg["renderer"] == "trilinear" and fine_points:
         # the same renderer with many points: what the sample count alone costs
         # in 64 x 64 patches, so the many points fit in memory
@@ -214,14 +222,17 @@ def configurations(quick: bool):
             cfgs.append({"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "params": params, "step": label})
         if not quick and angle == 30.0:
             cfgs.append({"name": "numpy", "backend": "numpy", "kind": kind, "angle": angle, "params": {"step": 0.25}, "step": "0.25 mm"})
-        if angle == 30.0 or kind == "perspective":  # the general walk: a new volume each image, and no empty space to skip
-            cfgs.append({"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "fresh": True, "step": "slice (new volume each image)"})
+        if angle == 30.0 or kind == "perspective":  # the general walk: a new volume each image; no empty space to skip
+            at = {"kind": kind, "angle": angle}
+            cfgs.append({"name": "opencl", "backend": "opencl", **at, "fresh": True,
+                         "step": "slice (new volume each image)"})
             for name in ("numpy", "opencl"):
-                cfgs.append({"name": name, "backend": name, "kind": kind, "angle": angle, "subject": "dense", "step": "slice (dense)"})
+                cfgs.append({"name": name, "backend": name, **at, "subject": "dense", "step": "slice (dense)"})
         if kind == "perspective":  # four times the rays over the same field
             for subject in ("sphere", "dense"):
-                cfgs.append({"name": "numpy", "backend": "numpy", "kind": kind, "angle": angle, "subject": subject, "size": 512, "pixel": 0.6,
-                             "step": "slice (512 x 512, 0.6 mm" + (", dense)" if subject == "dense" else ")")})
+                label = "slice (512 x 512, 0.6 mm" + (", dense)" if subject == "dense" else ")")
+                cfgs.append({"name": "numpy", "backend": "numpy", "kind": kind, "angle": angle, "subject": subject,
+                             "size": 512, "pixel": 0.6, "step": label})
         cfgs.append({"name": "mesh", "backend": "mesh", "kind": kind, "angle": angle, "step": "exact (10k vertices)"})
         if kind == "parallel" and angle in (0.0, 90.0):
             cfgs.append({"name": "mesh", "backend": "mesh", "subject": "scapula", "kind": kind, "angle": angle, "step": "exact (reference scapula, 6937 vertices)"})
@@ -260,7 +271,8 @@ def scapula_views(center):
         View.from_angle(0.0, name="AP", **par),
         View.from_angle(90.0, name="LAT", **par),
         View.from_angle(40.0, name="oblique 40", **par),
-        View.from_angle(20.0, kind="perspective", name="perspective 20", source_to_isocenter=SID, source_to_detector=SDD, **{**par, "pixel_spacing": 1.2}),
+        View.from_angle(20.0, kind="perspective", name="perspective 20", source_to_isocenter=SID,
+                        source_to_detector=SDD, **{**par, "pixel_spacing": 1.2}),
     ]
 
 
@@ -274,7 +286,7 @@ def run_scapula(cfg, repeat):
     __import__("pyopencl")
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     errs = {str(st): [] for st in cfg["steps"]}
-    vox_s, ms = [], {str(st): {"oblique 40": [], "perspective 20": []} for st in cfg["steps"]}
+    vox_s, voxels, ms = [], [], {str(st): {"oblique 40": [], "perspective 20": []} for st in cfg["steps"]}
     for _, mesh in scapula_shapes(cfg["shapes"]):
         lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
         views = scapula_views((lo + hi) / 2)
@@ -293,15 +305,22 @@ def run_scapula(cfg, repeat):
                         r.render(vol, v)
                         times.append(time.perf_counter() - t)
                     ms[str(st)][v.name].append(1000 * float(np.median(times)))
-        shape = vol.shape
+        voxels.append(int(np.prod(vol.shape)))
         del vol
     peak = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024.0
     return {
-        "voxels": int(np.prod(shape)),
+        "voxels": float(np.mean(voxels)),
         "voxelize_s": float(np.median(vox_s)),
         "peak_mb": peak,
-        "steps": {st: {"rel_l2_mean": float(np.mean(e)), "rel_l2_max": float(np.max(e)), "ms_oblique": float(np.median(ms[st]["oblique 40"])),
-                       "ms_perspective": float(np.median(ms[st]["perspective 20"]))} for st, e in errs.items()},
+        "steps": {
+            st: {
+                "rel_l2_mean": float(np.mean(e)),
+                "rel_l2_max": float(np.max(e)),
+                "ms_oblique": float(np.median(ms[st]["oblique 40"])),
+                "ms_perspective": float(np.median(ms[st]["perspective 20"])),
+            }
+            for st, e in errs.items()
+        },
     }
 
 
@@ -309,7 +328,8 @@ def scapula_configurations(quick: bool):
     if quick:
         return [{"scapula": True, "spacing": 1.0, "supersample": 1, "steps": [None], "shapes": ["reference"]}]
     grid = [(1.0, 1), (1.0, 2), (1.0, 3), (0.75, 1), (0.75, 2), (0.5, 1), (0.5, 2), (0.35, 1), (0.25, 1)]
-    return [{"scapula": True, "spacing": h, "supersample": s, "steps": [None, 0.25], "shapes": list(SCAPULA_SHAPES)} for h, s in grid]
+    return [{"scapula": True, "spacing": h, "supersample": s, "steps": [None, 0.25], "shapes": list(SCAPULA_SHAPES)}
+            for h, s in grid]
 
 
 def child(cfg_json: str, size: int, repeat: int) -> None:
@@ -343,31 +363,38 @@ def main(argv=None) -> int:
         for cfg in configurations(args.quick):
             res = _run_child(cfg, args)
             rows.append({**cfg, **res})
-            print(f"  {cfg['name']:18s} {cfg['kind']:11s} {cfg['angle']:5.0f}  {cfg['step']:22s} " + (f"{res['ms']:9.1f} ms  err {res['rel_l2']:.2e}" if "ms" in res else res["error"]), file=sys.stderr)
+            got = f"{res['ms']:9.1f} ms  err {res['rel_l2']:.2e}" if "ms" in res else res["error"]
+            print(f"  {cfg['name']:18s} {cfg['kind']:11s} {cfg['angle']:5.0f}  {cfg['step']:22s} {got}",
+                  file=sys.stderr)
     if args.only in (None, "scapula"):
         for cfg in scapula_configurations(args.quick):
             res = _run_child(cfg, args)
             scapula_rows.append({**cfg, **res})
-            print(f"  scapula spacing {cfg['spacing']:4.2f} supersample {cfg['supersample']}: " + (
-                " ".join(f"{st}: {100 * r['rel_l2_mean']:.2f} %" for st, r in res["steps"].items()) if "steps" in res else res["error"]), file=sys.stderr)
+            steps = res.get("steps", {})
+            got = " ".join(f"{st}: {100 * r['rel_l2_mean']:.2f} %" for st, r in steps.items()) or res.get("error", "")
+            print(f"  scapula spacing {cfg['spacing']:4.2f} supersample {cfg['supersample']}: {got}", file=sys.stderr)
     machine = f"{os.cpu_count()} CPU(s), {platform.processor() or platform.machine()}"
     if rows:
-        print(f"\nDetector {args.size} x {args.size}, volume {BOX_MM[0]} x {BOX_MM[1]} x {BOX_MM[2]} mm at 1 mm, sphere r = {RADIUS:g} mm; "
-              f"{machine}, median of {args.repeat}.\n")
-        print("| renderer | view | step | ms / image | images / s | peak MB | rel. L2 vs analytic sphere | rel. L2 vs fine step |")
-        print("|---|---|---|---:|---:|---:|---:|---:|")
+        print(f"\nDetector {args.size} x {args.size}, volume {BOX_MM[0]} x {BOX_MM[1]} x {BOX_MM[2]} mm at 1 mm, "
+              f"sphere r = {RADIUS:g} mm; {machine}, median of {args.repeat}.\n")
+        print("| renderer | view | step | ms / image | CPU ms / image | images / s | peak MB "
+              "| rel. L2 vs analytic sphere | rel. L2 vs fine step |")
+        print("|---|---|---|---:|---:|---:|---:|---:|---:|")
         for r in rows:
             v = f"{r['kind']} {r['angle']:g}°"
             if "ms" not in r:
-                print(f"| {r['name']} | {v} | {r['step']} | – | – | – | {r.get('error', '')} | |")
+                print(f"| {r['name']} | {v} | {r['step']} | – | – | – | – | {r.get('error', '')} | |")
                 continue
             err = "–" if r["rel_l2"] != r["rel_l2"] else f"{r['rel_l2']:.2e}"
             fine = f"{r['rel_l2_fine']:.1e}" if "rel_l2_fine" in r else "–"
-            print(f"| {r['name']} | {v} | {r['step']} | {r['ms']:.1f} | {1000 / r['ms']:.1f} | {r['peak_mb']:.0f} | {err} | {fine} |")
+            print(f"| {r['name']} | {v} | {r['step']} | {r['ms']:.1f} | {r['cpu_ms']:.1f} | {1000 / r['ms']:.1f} "
+                  f"| {r['peak_mb']:.0f} | {err} | {fine} |")
     if scapula_rows:
-        print(f"\nVoxel renderers (opencl) against the exact mesh renderer on the scapula: shapes {', '.join(map(str, SCAPULA_SHAPES if not args.quick else ['reference']))}; "
+        shapes = ", ".join(map(str, [c for c in scapula_rows[0]["shapes"]]))
+        print(f"\nVoxel renderers (opencl) against the exact mesh renderer on the scapula: shapes {shapes}; "
               f"views AP, LAT, oblique 40°, perspective 20°, 207 x 207; {machine}.\n")
-        print("| spacing (mm) | supersample | voxels | voxelize (s) | peak MB | step | rel. L2 mean | rel. L2 worst | ms oblique | ms perspective |")
+        print("| spacing (mm) | supersample | voxels (mean) | voxelize (s) | peak MB | step | rel. L2 mean "
+              "| rel. L2 worst | ms oblique | ms perspective |")
         print("|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|")
         for r in scapula_rows:
             if "steps" not in r:
@@ -375,12 +402,19 @@ def main(argv=None) -> int:
                 continue
             for st, x in r["steps"].items():
                 label = "slice" if st == "None" else f"{float(st):g} mm"
-                print(f"| {r['spacing']:g} | {r['supersample']} | {r['voxels'] / 1e6:.1f} M | {r['voxelize_s']:.2f} | {r['peak_mb']:.0f} | {label} | "
-                      f"{100 * x['rel_l2_mean']:.2f} % | {100 * x['rel_l2_max']:.2f} % | {x['ms_oblique']:.1f} | {x['ms_perspective']:.1f} |")
+                print(f"| {r['spacing']:g} | {r['supersample']} | {r['voxels'] / 1e6:.1f} M | {r['voxelize_s']:.2f} "
+                      f"| {r['peak_mb']:.0f} | {label} | {100 * x['rel_l2_mean']:.2f} % "
+                      f"| {100 * x['rel_l2_max']:.2f} % | {x['ms_oblique']:.1f} | {x['ms_perspective']:.1f} |")
     if args.json:
         from probscap._atomic import write_json
 
-        write_json(args.json, {"size": args.size, "repeat": args.repeat, "cpus": os.cpu_count(), "platform": platform.platform(), "rows": rows, "scapula": scapula_rows})
+        def finite(x):  # JSON has no NaN: rows without a reference get null
+            if isinstance(x, dict):
+                return {k: finite(v) for k, v in x.items()}
+            return None if isinstance(x, float) and x != x else x
+
+        out = {"size": args.size, "repeat": args.repeat, "cpus": os.cpu_count(), "platform": platform.platform()}
+        write_json(args.json, {**out, "rows": [finite(r) for r in rows], "scapula": [finite(r) for r in scapula_rows]})
     return 0
 
 
@@ -392,7 +426,9 @@ def _run_child(cfg, args) -> dict:
         text=True,
     )
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
-    return json.loads(line[-1][7:]) if line else {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output"}
+    if line:
+        return json.loads(line[-1][7:])
+    return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output"}
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -53,7 +53,9 @@ def dominant_axis(grid: RayGrid, rows: int, cols: int) -> int:
 
 
 def support_box(data: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Index-space box ``[lo, hi]`` outside which the trilinear interpolant of ``data`` is zero; None if all voxels are zero.
+    """Index-space box ``[lo, hi]`` outside which the trilinear interpolant of ``data`` is zero.
+
+    None where every voxel is zero.
 
     Parameters
     ----------

@@ -42,7 +42,12 @@ def _positive_or_none(v):
 class NumpyParams:
     step: float | None = option(None, help="largest distance between samples along a ray, mm (default: one sample per slice of the dominant axis, Joseph's method)", check=_positive_or_none)
     exact_axis_aligned: bool = option(True, help="integrate parallel views along a volume axis exactly by a sum along the axis (the walk gives the same numbers, slower)")
-    chunk_samples: int = option(262_144, help="rays walked at once, each with one sample in flight (bounds the memory: about 300 bytes per ray, plus a copy of the volume around its non-zero voxels)", check=lambda v: None if v >= 1000 else "must be >= 1000")
+    chunk_samples: int = option(
+        262_144,
+        help="rays walked at once, each with one sample in flight (bounds the memory: about 300 bytes per ray, "
+        "plus a copy of the volume around its non-zero voxels)",
+        check=lambda v: None if v >= 1000 else "must be >= 1000",
+    )
 
 
 class NumpyRenderer(Renderer):
@@ -64,7 +69,7 @@ class NumpyRenderer(Renderer):
         return _walk_image(volume.data, grid, axis, rows, cols, step, int(self.params.chunk_samples))
 
 
-def _walk_image(data: np.ndarray, grid, axis: int, rows: int, cols: int, step: float | None, chunk: int) -> np.ndarray:
+def _walk_image(data: np.ndarray, grid, axis: int, rows: int, cols: int, step: float | None, chunk: int):
     """The walk of :mod:`probscap.backends._walk`, all rays of a chunk advancing one sample per iteration.
 
     Rays are sorted by their number of samples (longest first, pixel order
@@ -151,7 +156,10 @@ def _walk_image(data: np.ndarray, grid, axis: int, rows: int, cols: int, step: f
 
 
 def _bilinear(corners, idx: np.ndarray, fc: np.ndarray, fb: np.ndarray) -> np.ndarray:
-    """Bilinear samples (K,) float64 from the four corner views at flat indices ``idx`` (K,), fractions ``fc``, ``fb`` (K,)."""
+    """Bilinear samples (K,) float64 from the four corner views at flat indices ``idx`` (K,).
+
+    ``fc``, ``fb`` (K,) are the fractions along the slower and the faster in-slice axis.
+    """
     v00, v01, v10, v11 = (np.take(f, idx).astype(np.float64, copy=False) for f in corners)
     v0 = v00 + fb * (v01 - v00)
     v1 = v10 + fb * (v11 - v10)

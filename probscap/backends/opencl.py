@@ -65,7 +65,8 @@ inline int floor_int(const float x) { const int i = (int)x; return (float)i > x 
 
 // c, b: padded coordinates, inside [0, p - 2] up to rounding (the ray was clipped to the support),
 // so truncation is floor there and maps a rounding error below 0 to 0: no read outside the buffer
-inline float bilinear(__global const float* restrict slice, const float c, const float b, const int sc, const int sb)
+inline float bilinear(__global const float* restrict slice, const float c, const float b,
+                      const int sc, const int sb)
 {
     const int ic = (int)c, ib = (int)b;
     const float fc = c - (float)ic, fb = b - (float)ib;
@@ -303,7 +304,10 @@ class OpenCLRenderer(Renderer):
 
     @staticmethod
     def _support(dev: _Device, volume):
-        """:func:`~probscap.backends._walk.support_box` of the uploaded volume (computed once, when the walk first needs it)."""
+        """:func:`~probscap.backends._walk.support_box` of the uploaded volume.
+
+        Computed once per upload, when the walk first needs it (the column sums do not).
+        """
         if dev.support is _UNSET:
             dev.support = support_box(volume.data)
         return dev.support

@@ -90,7 +90,9 @@ def _down_view(kind):
     a, b = np.radians(20.0), np.radians(15.0)
     Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
     Ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
-    return View.from_pose(Rx @ Ry, kind=kind, image_shape=(30, 26), pixel_spacing=0.9, source_to_isocenter=200.0, source_to_detector=300.0)
+    return View.from_pose(
+        Rx @ Ry, kind=kind, image_shape=(30, 26), pixel_spacing=0.9, source_to_isocenter=200.0, source_to_detector=300.0
+    )
 
 
 @pytest.mark.parametrize("kind", ["parallel", "perspective"])
@@ -108,7 +110,10 @@ def test_opencl_walk_along_the_last_axis(vol, kind):
 
 
 def _walk_reference(volume, view, pixels, step):
-    """The walk of :mod:`probscap.backends._walk` ray by ray: trilinear samples (scipy, float64) on the planes j / m of the whole volume."""
+    """The walk of :mod:`probscap.backends._walk` ray by ray.
+
+    Trilinear samples (scipy, float64) on the planes ``j / m`` of the whole volume (no support clip).
+    """
     from scipy.ndimage import map_coordinates
 
     from probscap.backends._walk import dominant_axis, walk_ranges
@@ -126,7 +131,8 @@ def _walk_reference(volume, view, pixels, step):
         s = np.arange(j0[r], j1[r] + 1) / m[r]
         pts = o[r] + ((s - o[r, axis]) / e[r, axis])[:, None] * e[r]
         pts[:, axis] = s
-        out[r] = map_coordinates(data, pts.T, order=1, mode="grid-constant", cval=0.0, prefilter=False).sum() * length[r]
+        vals = map_coordinates(data, pts.T, order=1, mode="grid-constant", cval=0.0, prefilter=False)
+        out[r] = vals.sum() * length[r]
     return out
 
 
@@ -159,7 +165,8 @@ def test_zero_padding_does_not_change_the_walk(vol, kind):
     for view in (tilted_view(kind, shape=(30, 26), spacing=0.9, sid=200.0, sdd=300.0), _down_view(kind)):
         for p in ({}, {"step": 0.3}):
             a = NumpyRenderer(exact_axis_aligned=False, **p).render(vol, view)
-            assert np.allclose(NumpyRenderer(exact_axis_aligned=False, **p).render(big, view), a, rtol=1e-10, atol=1e-12 * a.max())
+            b = NumpyRenderer(exact_axis_aligned=False, **p).render(big, view)
+            assert np.allclose(b, a, rtol=1e-10, atol=1e-12 * a.max())
             # float32 positions in a shifted index frame: rounding of the same order as opencl against numpy
             assert np.abs(OpenCLRenderer(**p).render(big, view) - a).max() < 1e-4 * a.max()
 
@@ -178,7 +185,8 @@ def _scapula_views(center):
         View.from_angle(0.0, **par),
         View.from_angle(90.0, **par),
         View.from_angle(40.0, **par),
-        View.from_angle(20.0, kind="perspective", source_to_isocenter=1000.0, source_to_detector=1200.0, **{**par, "pixel_spacing": 1.2}),
+        View.from_angle(20.0, kind="perspective", source_to_isocenter=1000.0, source_to_detector=1200.0,
+                        **{**par, "pixel_spacing": 1.2}),
     ]
 
 
@@ -208,11 +216,15 @@ def test_scapula_voxel_defaults_against_the_exact_mesh_renderer():
     refs = [exact.render(mesh, v) for v in views]
     d = SceneSettings()
     volumes = {h: voxelize_meshes([mesh], spacing=h, supersample=d.supersample) for h in (d.spacing, 2 * d.spacing)}
-    voxel_renderers = [n for n in registry.names("renderers") if "volume" in registry.select("renderers", n).accepts]
+    names = registry.names("renderers")
+    voxel_renderers = [n for n in names if "volume" in registry.select("renderers", n).accepts]
     assert {"numpy", "opencl"} <= set(voxel_renderers)
     for name in voxel_renderers:
         r = registry.select("renderers", name)
-        err = {h: np.mean([np.linalg.norm(r.render(vol, v) - ref) / np.linalg.norm(ref) for v, ref in zip(views, refs)]) for h, vol in volumes.items()}
-        print(f"{name}: scapula rel. L2 vs mesh {100 * err[2 * d.spacing]:.2f} % at {2 * d.spacing:g} mm, {100 * err[d.spacing]:.2f} % at {d.spacing:g} mm")
+        err = {}
+        for h, vol in volumes.items():
+            err[h] = np.mean([np.linalg.norm(r.render(vol, v) - f) / np.linalg.norm(f) for v, f in zip(views, refs)])
+        coarse, fine = 100 * err[2 * d.spacing], 100 * err[d.spacing]
+        print(f"{name}: scapula rel. L2 vs mesh {coarse:.2f} % at {2 * d.spacing:g} mm, {fine:.2f} % at the default")
         assert err[d.spacing] <= 0.6 * err[2 * d.spacing], (name, err)
         assert err[d.spacing] <= 0.03, (name, err)

@@ -165,8 +165,19 @@ class SceneSettings:
     energy_kev: float = option(60.0, help="photon energy of monoenergetic rendering (no 'polyenergetic'), keV (10-150)", check=lambda v: None if 10 <= v <= 150 else "must lie in 10-150 keV")
     box_min: tuple[float, ...] | None = option(None, help="minimum corner of the common bounding box (calibration frame, voxel grid), mm; default from the model's extremes", check=_vector3)
     box_max: tuple[float, ...] | None = option(None, help="maximum corner of the common bounding box, mm", check=_vector3)
-    spacing: float = option(0.5, help="voxel spacing for the voxel renderers (numpy, opencl), mm; their difference from the exact mesh renderer falls in proportion (docs/benchmarks.md: the thin scapula needs about 0.25 mm for 1 %)", check=_positive)
-    supersample: int = option(1, help="sub-voxels per axis when voxelizing meshes (1: binary voxels as the dissertation's; 2-4: partial volume, at s**3 times the voxelization cost; a finer spacing buys more)", check=lambda v: None if 1 <= v <= 8 else "must lie in 1-8")
+    spacing: float = option(
+        0.5,
+        help="voxel spacing for the voxel renderers (numpy, opencl), mm; their difference from the exact mesh "
+        "renderer falls in proportion (on the thin scapula 2.4 % relative L2 at 0.5 mm, about 0.2 mm for 1 %: "
+        "docs/scenes.md#voxel-size)",
+        check=_positive,
+    )
+    supersample: int = option(
+        1,
+        help="sub-voxels per axis when voxelizing meshes (1: binary voxels as the dissertation's; 2-4: partial "
+        "volume, at supersample**3 times the voxelization cost; a finer spacing buys more)",
+        check=lambda v: None if 1 <= v <= 8 else "must lie in 1-8",
+    )
     fiducials: bool = option(False, help="render the landmarks as small spheres of unique attenuation (the dissertation's virtual fiducial markers)")
     fiducial_radius_mm: float = option(1.5, help="radius of the fiducial spheres, mm", check=_positive)
     anatomy: AnatomyParams = option(default_factory=AnatomyParams, help="the 'anatomy' effect")
