@@ -16,8 +16,8 @@ voxels. Arithmetic is float32 (one sample per slice: a few hundred
 samples, relative rounding about 1e-6). The volume is uploaded
 zero-padded, so the kernel needs no bounds tests. The per-sample code uses
 operators rather than OpenCL built-ins, which pocl's CPU driver calls as
-functions (replacing them made the walk about 1.5x faster there); the same source
-runs unchanged on GPU drivers.
+functions (replacing them made the walk about 1.5x faster there); the same
+source runs unchanged on GPU drivers.
 
 Where the geometry allows it the answer is found faster, as by the
 ``numpy`` renderer: for a parallel view whose beam runs along a volume axis
