@@ -19,6 +19,7 @@ _LAZY = {
     "Scene": "probscap.core.scene:Scene",
     "open_dataset": "probscap.core.scene.dataset:open_dataset",
     "load_model": "probscap.plugins.models:load_model",
+    "build_model": "probscap.workflows.build_model:build_model",
     "LowRankGP": "probscap.core.shape:LowRankGP",
     "reconstruct": "probscap.core.pipeline:reconstruct",
     "Reconstruction": "probscap.core.pipeline:Reconstruction",

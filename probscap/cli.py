@@ -31,6 +31,7 @@ COMMANDS: dict[str, str] = {
     "mesh-check": "probscap._cli.mesh_check",
     "landmark-reliability": "probscap._cli.landmark_reliability",
     "calibrate-uncertainty": "probscap._cli.calibrate_uncertainty",
+    "build-model": "probscap._cli.build_model",
 }
 
 

@@ -20,7 +20,7 @@ from probscap._schema import option
 from probscap.errors import InputError
 from probscap.plugins.base import Plugin
 
-__all__ = ["ScapulaModel", "load_model", "STATISMO_SUFFIXES"]
+__all__ = ["ScapulaModel", "load_model", "landmark_vertex_ids", "STATISMO_SUFFIXES"]
 
 #: File suffixes read as statismo models.
 STATISMO_SUFFIXES = (".h5", ".hdf5")
@@ -75,8 +75,14 @@ def _is_file_spec(spec) -> bool:
     return spec not in registry.names("models") and Path(spec).is_file()
 
 
-def _attach_landmarks(model, path):
-    """Landmarks from a Scalismo JSON file, each at its nearest reference vertex."""
+def landmark_vertex_ids(vertices, path) -> dict[str, int]:
+    """Landmarks from a Scalismo JSON file, each as the id of its nearest vertex among ``vertices`` (N, 3) mm.
+
+    Raises
+    ------
+    InputError
+        A landmark lies farther than 5 % of the bounding-box diagonal from every vertex (another frame or unit).
+    """
     import numpy as np
     from scipy.spatial import cKDTree
 
@@ -84,15 +90,20 @@ def _attach_landmarks(model, path):
 
     lms = read_landmarks(path, dim=3)
     pts = np.stack([lm.point for lm in lms]) if lms else np.zeros((0, 3))
-    dist, idx = cKDTree(model.reference.vertices).query(pts)
-    diag = float(np.linalg.norm(np.ptp(model.reference.vertices, axis=0)))
+    dist, idx = cKDTree(vertices).query(pts)
+    diag = float(np.linalg.norm(np.ptp(vertices, axis=0)))
     far = [(lm.id, d) for lm, d in zip(lms, dist) if d > 0.05 * diag]
     if far:
         name, d = far[0]
         raise InputError(f"{path}: landmark {name!r} lies {d:.1f} mm from the model's reference surface; "
                          "the landmarks must be given on the reference (same frame and units)")
+    return {lm.id: int(i) for lm, i in zip(lms, idx)}
+
+
+def _attach_landmarks(model, path):
+    """Landmarks from a Scalismo JSON file, each at its nearest reference vertex."""
     ids = model.landmark_ids
-    ids.update({lm.id: int(i) for lm, i in zip(lms, idx)})
+    ids.update(landmark_vertex_ids(model.reference.vertices, path))
     return model._derive(landmark_ids=ids)
 
 

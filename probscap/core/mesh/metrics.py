@@ -198,7 +198,7 @@ def point_to_surface_distance(points, mesh: Mesh, *, return_closest: bool = Fals
     return dist
 
 
-def sample_surface(mesh: Mesh, n: int, *, rng=None) -> np.ndarray:
+def sample_surface(mesh: Mesh, n: int, *, rng=None, return_faces: bool = False):
     """``n`` points uniformly distributed by area on the surface of ``mesh``.
 
     Parameters
@@ -207,10 +207,14 @@ def sample_surface(mesh: Mesh, n: int, *, rng=None) -> np.ndarray:
     n : int
         Number of points (>= 1).
     rng : numpy.random.Generator, int or None
+    return_faces : bool, default False
+        Also return the face each point lies on.
 
     Returns
     -------
     ndarray of shape (n, 3), float64, mm
+    faces : ndarray of shape (n,), int64
+        Only with ``return_faces``.
     """
     _check_mesh(mesh, "mesh")
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
@@ -224,7 +228,8 @@ def sample_surface(mesh: Mesh, n: int, *, rng=None) -> np.ndarray:
     r1 = np.sqrt(gen.random(int(n)))
     r2 = gen.random(int(n))
     t = mesh.triangles[face]
-    return (1 - r1)[:, None] * t[:, 0] + (r1 * (1 - r2))[:, None] * t[:, 1] + (r1 * r2)[:, None] * t[:, 2]
+    pts = (1 - r1)[:, None] * t[:, 0] + (r1 * (1 - r2))[:, None] * t[:, 1] + (r1 * r2)[:, None] * t[:, 2]
+    return (pts, face.astype(np.int64)) if return_faces else pts
 
 
 # ---------------------------------------------------------------- per-vertex maps

@@ -1,6 +1,6 @@
 """Statistical shape models: the low-rank Gaussian process, its kernels, PCA, alignment and statismo I/O."""
 
-from probscap.core.shape.alignment import generalized_procrustes, pose_basis, procrustes, rigid_align, similarity_matrix
+from probscap.core.shape.alignment import generalized_procrustes, icp, pose_basis, procrustes, rigid_align, similarity_matrix
 from probscap.core.shape.gp import LowRankGP
 from probscap.core.shape.kernels import (
     AffineKernel,
@@ -33,6 +33,7 @@ __all__ = [
     "generalized_procrustes",
     "gpa",
     "pose_basis",
+    "icp",
     "read_statismo",
     "write_statismo",
     "reference_scapula",

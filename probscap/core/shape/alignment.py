@@ -12,7 +12,8 @@ import numpy as np
 from probscap._validation import as_array
 from probscap.errors import ConvergenceError, DegenerateGeometryError, InputError
 
-__all__ = ["rigid_align", "similarity_matrix", "apply_transform", "procrustes", "generalized_procrustes", "pose_basis"]
+__all__ = ["rigid_align", "similarity_matrix", "apply_transform", "procrustes", "generalized_procrustes", "pose_basis", "icp",
+           "principal_axes_candidates"]
 
 
 def similarity_matrix(R, t, s: float = 1.0) -> np.ndarray:
@@ -186,3 +187,95 @@ def _batch_align(Xc, centroids, norms, target, scale: bool) -> np.ndarray:
     T[:, :3, 3] = mt - np.einsum("iab,ib->ia", T[:, :3, :3], centroids)
     T[:, 3, 3] = 1.0
     return T
+
+
+def icp(source, target, *, scale: bool = False, init=None, max_iter: int = 60, tol: float = 1e-7, trim: float = 0.9,
+        target_tree=None) -> tuple[np.ndarray, float]:
+    """Iterative closest points: the rigid (or similarity) transform moving ``source`` onto the points ``target``.
+
+    Each iteration pairs every moved source point with its closest target
+    point and every target point with its closest moved source point
+    (scipy ``cKDTree``; both directions, so that a fitted scale cannot
+    shrink the source onto part of the target), keeps the ``trim`` fraction
+    of closest pairs of each direction (robust to parts one surface has and
+    the other lacks) and solves for the transform with :func:`rigid_align`,
+    until the RMS distance improves by less than ``tol`` relative.
+
+    Parameters
+    ----------
+    source : ndarray of shape (K, 3), float64, mm
+    target : ndarray of shape (M, 3), float64, mm
+        Dense points on the target surface (vertices and/or surface samples).
+    scale : bool
+        Also fit an isotropic scale.
+    init : ndarray of shape (4, 4), optional
+        Starting transform (the identity by default).
+    max_iter : int
+    tol : float
+    trim : float in (0, 1]
+        Fraction of the closest pairs used in each fit.
+    target_tree : scipy.spatial.cKDTree, optional
+        A tree already built on ``target``.
+
+    Returns
+    -------
+    T : ndarray of shape (4, 4)
+        ``x -> T x`` takes source onto target.
+    rms : float, mm
+        RMS distance of the kept (trimmed) pairs of both directions at the end.
+    """
+    from scipy.spatial import cKDTree
+
+    X = as_array(source, "source", shape=(None, 3))
+    Y = as_array(target, "target", shape=(None, 3))
+    if not 0 < trim <= 1:
+        raise InputError(f"parameter `trim` must lie in (0, 1], got {trim!r}")
+    tree = cKDTree(Y) if target_tree is None else target_tree
+    T = np.eye(4) if init is None else as_array(init, "init", shape=(4, 4), copy=True)
+    n_keep = max(3, int(round(trim * len(X))))
+    m_keep = max(3, int(round(trim * len(Y))))
+    last = np.inf
+    rms = np.inf
+    for _ in range(max_iter):
+        moved = apply_transform(T, X)
+        d, j = tree.query(moved)
+        d2, i2 = cKDTree(moved).query(Y)
+        keep = np.argsort(d)[:n_keep]
+        keep2 = np.argsort(d2)[:m_keep]
+        rms = float(np.sqrt((np.sum(d[keep] ** 2) + np.sum(d2[keep2] ** 2)) / (len(keep) + len(keep2))))
+        if last - rms <= tol * max(last, 1e-12) and np.isfinite(last):
+            break
+        last = rms
+        src = np.vstack([moved[keep], moved[i2[keep2]]])
+        dst = np.vstack([Y[j[keep]], Y[keep2]])
+        R, t, s = rigid_align(src, dst, scale=scale)
+        T = similarity_matrix(R, t, s) @ T
+    return T, rms
+
+
+def principal_axes_candidates(source, target) -> list[np.ndarray]:
+    """Proper rotations (4x4 transforms) that map the principal axes of ``source`` onto those of ``target``.
+
+    Principal axes (of the point covariances) fix an orientation up to the
+    signs of the axes; the four sign choices with determinant +1 are
+    returned, each with the centroids matched, and the same with the two
+    longest axes swapped (flat bones have two similar in-plane extents):
+    eight starting points for :func:`icp`. Points (K, 3) and (M, 3), mm.
+    """
+    X = as_array(source, "source", shape=(None, 3))
+    Y = as_array(target, "target", shape=(None, 3))
+    cx, cy = X.mean(axis=0), Y.mean(axis=0)
+
+    def axes(P):
+        ev, V = np.linalg.eigh(np.cov((P - P.mean(axis=0)).T))
+        V = V[:, ::-1]
+        return V * np.sign(np.linalg.det(V))
+
+    Vx, Vy = axes(X), axes(Y)
+    swapped = Vx[:, [1, 0, 2]] * np.array([1.0, 1.0, -1.0])  # still det +1
+    out = []
+    for V in (Vx, swapped):
+        for signs in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
+            R = (Vy * np.array(signs, dtype=float)) @ V.T
+            out.append(similarity_matrix(R, cy - R @ cx))
+    return out

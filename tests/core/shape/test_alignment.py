@@ -77,3 +77,37 @@ def test_procrustes_returns_moved_points_and_matrix():
     Y = X @ T[:3, :3].T + T[:3, 3]
     moved, T2 = procrustes(X, Y, scale=True)
     assert np.abs(moved - Y).max() < 1e-10 and np.abs(T2 - T).max() < 1e-12
+
+
+@pytest.mark.parametrize("scale", [False, True])
+def test_gpa_of_shapes_related_by_known_similarities_is_exact(scale):
+    """Copies of one shape under known similarities align onto each other to 1e-9 mm, with the known transforms."""
+    from probscap.core.shape import generalized_procrustes
+
+    base = _points(7, 40)
+    rng = np.random.default_rng(3)
+    Ts = []
+    for i in range(6):
+        R = Rotation.random(random_state=20 + i).as_matrix()
+        Ts.append(similarity_matrix(R, rng.normal(0, 100.0, 3), rng.uniform(0.7, 1.4) if scale else 1.0))
+    shapes = np.stack([base @ T[:3, :3].T + T[:3, 3] for T in Ts])
+    aligned, mean, transforms = generalized_procrustes(shapes, scale=scale)
+    assert np.abs(aligned - aligned[0]).max() < 1e-9 and np.abs(mean - aligned[0]).max() < 1e-9
+    for T, A in zip(Ts, transforms):  # A_i T_i is the same similarity for every i: A_i T_i = A_0 T_0
+        assert np.abs(A @ T - transforms[0] @ Ts[0]).max() < 1e-9 * 100
+    if scale:  # the mean keeps the shapes' average centroid size
+        sizes = np.sqrt(np.sum((shapes - shapes.mean(1, keepdims=True)) ** 2, axis=(1, 2)))
+        assert np.sqrt(np.sum((mean - mean.mean(0)) ** 2)) == pytest.approx(sizes.mean(), rel=1e-12)
+
+
+@pytest.mark.parametrize("scale", [False, True])
+def test_icp_recovers_a_small_known_motion_of_the_same_points(scale):
+    """Same points moved by 10 degrees (and 5 % in size): once every pair is right, Kabsch/Umeyama is exact."""
+    from probscap.core.shape import icp
+
+    X = _points(11, 300)
+    R = Rotation.from_rotvec([0.1, -0.12, 0.08]).as_matrix()
+    T_true = similarity_matrix(R, [3.0, -2.0, 1.0], 1.05 if scale else 1.0)
+    Y = X @ T_true[:3, :3].T + T_true[:3, 3]
+    T, rms = icp(X, Y, scale=scale, trim=1.0)
+    assert np.abs(T - T_true).max() < 1e-8 and rms < 1e-8

@@ -1,0 +1,1 @@
+"""Workflows: turn config and names into objects, run the core, and write every file."""
