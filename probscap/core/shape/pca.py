@@ -102,7 +102,10 @@ def pca_model(meshes, *, align: str | None = "similarity", rank: int | None = No
     if align is None:
         aligned, mean = X, X.mean(axis=0)
     else:
-        aligned, mean, _ = generalized_procrustes(X, scale=(align == "similarity"))
+        aligned, _, _ = generalized_procrustes(X, scale=(align == "similarity"))
+        # centre at the sample mean x̄ of the aligned shapes (eq. 3.2): with scaling, the GPA target (of the shapes'
+        # average size) is slightly larger than x̄, and centring on it would add a spurious size component
+        mean = aligned.mean(axis=0)
     D = (aligned - mean).reshape(n, 3 * N) / np.sqrt(n - 1)
     from scipy.linalg import svd
 
