@@ -46,7 +46,9 @@ def hat_scapula():
     with resources.as_file(path) as p:
         tm = trimesh.load(p, force="mesh")
     pieces = sorted(tm.split(only_watertight=False), key=lambda m: -len(m.faces))
-    scapulae = [m for m in pieces if len(m.faces) == 1592]  # the ribs and sternum are other pieces; two mirror-image scapulae
+    scapulae = [
+        m for m in pieces if len(m.faces) == 1592
+    ]  # the ribs and sternum are other pieces; two mirror-image scapulae
     side = handedness(sample_surface(reference_scapula(), 20000, rng=0))[0]
     for m in scapulae:
         mesh = Mesh(np.asarray(m.vertices) * 1000.0, np.asarray(m.faces))
@@ -76,7 +78,10 @@ def make_bones(folder: Path, *, samples: int, local: int, seed: int) -> list[Pat
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     ref = reference_scapula()
-    written = [write_mesh(ref, folder / "real_reference_myosim.ply"), write_mesh(hat_scapula(), folder / "real_opensim_hat.stl")]
+    written = [
+        write_mesh(ref, folder / "real_reference_myosim.ply"),
+        write_mesh(hat_scapula(), folder / "real_opensim_hat.stl"),
+    ]
     model = load_model("scapula")
     for k in range(samples):
         written.append(write_mesh(_decimate_and_pose(model.sample(rng), rng), folder / f"synthetic_sample_{k:02d}.ply"))
@@ -90,7 +95,11 @@ def make_bones(folder: Path, *, samples: int, local: int, seed: int) -> list[Pat
         direction = rng.normal(size=3)
         direction /= np.linalg.norm(direction)
         Y = c + rng.uniform(0.9, 1.1) * (X - c) + rng.uniform(4.0, 6.0) * w[:, None] * direction
-        written.append(write_mesh(_decimate_and_pose(ref.copy(vertices=Y), rng), folder / f"synthetic_local_{sites[k % 4]}_{k:02d}.ply"))
+        written.append(
+            write_mesh(
+                _decimate_and_pose(ref.copy(vertices=Y), rng), folder / f"synthetic_local_{sites[k % 4]}_{k:02d}.ply"
+            )
+        )
     return written
 
 
@@ -106,8 +115,21 @@ def main(argv=None) -> int:
     make_bones(out / "bones", samples=args.samples, local=args.local, seed=args.seed)
     from probscap.cli import main as cli
 
-    return cli(["build-model", "--bones", str(out / "bones"), "--out", str(out / "model.h5"), "--report", str(out / "report"),
-                "--augment", args.augment, "--seed", str(args.seed)])
+    return cli(
+        [
+            "build-model",
+            "--bones",
+            str(out / "bones"),
+            "--out",
+            str(out / "model.h5"),
+            "--report",
+            str(out / "report"),
+            "--augment",
+            args.augment,
+            "--seed",
+            str(args.seed),
+        ]
+    )
 
 
 if __name__ == "__main__":

@@ -17,13 +17,24 @@ RADIUS = 30.0  # mm
 
 def _radius(d: np.ndarray) -> np.ndarray:
     x, y, z = d.T
-    return RADIUS * (1.0 + 0.25 * x + 0.15 * y * y - 0.2 * z * x + 0.12 * z**3 + 0.3 * np.maximum(z, 0) ** 4
-                     + 0.25 * np.maximum(y, 0) ** 3 + 0.2 * x * y)
+    return RADIUS * (
+        1.0
+        + 0.25 * x
+        + 0.15 * y * y
+        - 0.2 * z * x
+        + 0.12 * z**3
+        + 0.3 * np.maximum(z, 0) ** 4
+        + 0.25 * np.maximum(y, 0) ** 3
+        + 0.2 * x * y
+    )
 
 
 @functools.lru_cache(maxsize=None)
 def bumpy(subdivisions: int = 2) -> Mesh:
-    """The bumpy surface (about 80 x 60 x 55 mm, no mirror symmetry): 162 vertices at 2, 642 at 3, 2562 at 4 subdivisions."""
+    """The bumpy surface (about 80 x 60 x 55 mm, no mirror symmetry).
+
+    162 vertices at 2 subdivisions, 642 at 3, 2562 at 4.
+    """
     import trimesh
 
     tm = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
@@ -32,7 +43,9 @@ def bumpy(subdivisions: int = 2) -> Mesh:
     return Mesh(d * _radius(d)[:, None] * [1.3, 1.0, 0.9], np.asarray(tm.faces))
 
 
-def warp(points: np.ndarray, *, seed: int = 0, amplitude: float = 2.5, length: float = 15.0, n_bumps: int = 12) -> np.ndarray:
+def warp(
+    points: np.ndarray, *, seed: int = 0, amplitude: float = 2.5, length: float = 15.0, n_bumps: int = 12
+) -> np.ndarray:
     """Displacements (K, 3) mm of a smooth random field at ``points`` (K, 3) mm: Gaussian bumps on the bumpy surface."""
     rng = np.random.default_rng(seed)
     base = bumpy(2).vertices
@@ -47,7 +60,9 @@ def warped(subdivisions: int, seed: int) -> Mesh:
     return m.copy(vertices=m.vertices + warp(m.vertices, seed=seed))
 
 
-def normal_warp(mesh: Mesh, *, seed: int = 0, amplitude: float = 2.5, length: float = 15.0, n_bumps: int = 12) -> np.ndarray:
+def normal_warp(
+    mesh: Mesh, *, seed: int = 0, amplitude: float = 2.5, length: float = 15.0, n_bumps: int = 12
+) -> np.ndarray:
     """Displacements (N, 3) mm along the vertex normals of ``mesh``: a smooth random height field (Gaussian bumps).
 
     The bumps are a function of position on the underlying surface, so the
@@ -63,7 +78,10 @@ def normal_warp(mesh: Mesh, *, seed: int = 0, amplitude: float = 2.5, length: fl
 
 @functools.lru_cache(maxsize=None)
 def small_scapula(n_faces: int = 1000) -> Mesh:
-    """probscap's reference scapula decimated (quadric error, Open3D) to ``n_faces`` triangles: closed, one piece, right side."""
+    """probscap's reference scapula decimated (quadric error, Open3D) to ``n_faces`` triangles.
+
+    Closed, one piece, a right scapula.
+    """
     from probscap.core.shape import reference_scapula
 
     m = reference_scapula().to_open3d().simplify_quadric_decimation(target_number_of_triangles=n_faces)
@@ -72,7 +90,8 @@ def small_scapula(n_faces: int = 1000) -> Mesh:
 
 def scapula_bone(seed: int, *, n_faces: int = 1600, posed: bool = True) -> Mesh:
     """A synthetic right scapula: the full reference warped by smooth bumps (SD 3 mm, 25 mm) and scaled by 0.9-1.1,
-    decimated to ``n_faces`` triangles (a vertex layout of its own) and, with ``posed``, moved by a random rigid motion."""
+    decimated to ``n_faces`` triangles (a vertex layout of its own) and, with ``posed``, moved by a random rigid
+    motion."""
     from scipy.spatial.transform import Rotation
 
     from probscap.core.shape import reference_scapula

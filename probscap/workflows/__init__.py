@@ -1,1 +1,7 @@
-"""Workflows: turn config and names into objects, run the core, and write every file."""
+"""Workflows: config and names become plugin objects, core runs on them, and every file is written here.
+
+``reconstruct``, ``sample``, ``simulate``, ``demo`` and ``build-model`` are the
+jobs behind the command line; :mod:`probscap.workflows.reports` writes result
+folders, maps and pictures, :mod:`probscap.workflows.studies` the evaluation
+tables, uncertainty calibration, landmark reliability and calibration reports.
+"""

@@ -35,8 +35,16 @@ import numpy as np
 from probscap.core.mesh import MESH_SUFFIXES, Mesh
 from probscap.errors import InputError
 
-__all__ = ["build_model", "BuildResult", "find_bones", "read_bone", "label_map_surface", "parse_kernel_terms",
-           "BONE_SUFFIXES", "UNITS"]
+__all__ = [
+    "build_model",
+    "BuildResult",
+    "find_bones",
+    "read_bone",
+    "label_map_surface",
+    "parse_kernel_terms",
+    "BONE_SUFFIXES",
+    "UNITS",
+]
 
 #: NIfTI label-map suffixes.
 NIFTI_SUFFIXES = (".nii", ".nii.gz")
@@ -71,7 +79,10 @@ def find_bones(paths) -> list[Path]:
             out.extend(found)
         elif p.is_file():
             if not p.name.lower().endswith(BONE_SUFFIXES):
-                raise InputError(f"{p}: not a bone file; use a mesh ({', '.join(MESH_SUFFIXES)}) or a NIfTI label map (.nii, .nii.gz)")
+                raise InputError(
+                    f"{p}: not a bone file; use a mesh ({', '.join(MESH_SUFFIXES)}) or a NIfTI label map "
+                    "(.nii, .nii.gz)"
+                )
             out.append(p)
         else:
             raise InputError(f"{p}: no such file or folder")
@@ -82,11 +93,15 @@ def find_bones(paths) -> list[Path]:
             seen.add(key)
             unique.append(p)
     if len(unique) < 2:
-        raise InputError(f"a shape model needs at least 2 bones, got {len(unique)} ({', '.join(map(str, unique)) or 'none'})")
+        raise InputError(
+            f"a shape model needs at least 2 bones, got {len(unique)} ({', '.join(map(str, unique)) or 'none'})"
+        )
     return unique
 
 
-def label_map_surface(volume, label: int | None, *, name: str = "the label map", smoothing_iterations: int = 10) -> Mesh:
+def label_map_surface(
+    volume, label: int | None, *, name: str = "the label map", smoothing_iterations: int = 10
+) -> Mesh:
     """The closed surface (mm, LPS) of the voxels of ``label`` in a label map.
 
     Marching cubes (scikit-image) at 0.5 on the mask padded by one empty
@@ -117,8 +132,10 @@ def label_map_surface(volume, label: int | None, *, name: str = "the label map",
     shown = ", ".join(f"{v:g}" for v in present[:20]) + (" ..." if len(present) > 20 else "")
     if label is None:
         if len(present) != 1:
-            raise InputError(f"{name}: the label map holds {len(present)} non-zero labels ({shown or 'none'}); "
-                             "say which is the bone with label= / --label")
+            raise InputError(
+                f"{name}: the label map holds {len(present)} non-zero labels ({shown or 'none'}); "
+                "say which is the bone with label= / --label"
+            )
         label = present[0]
     if label not in present:
         raise InputError(f"{name}: label {label} is not in the label map; it holds {shown or 'no non-zero labels'}")
@@ -129,15 +146,19 @@ def label_map_surface(volume, label: int | None, *, name: str = "the label map",
     if mesh.volume() < 0:
         mesh = Mesh(world, faces[:, ::-1].astype(np.int64))
     if smoothing_iterations:
-        import open3d as o3d
-
         m = mesh.to_open3d().filter_smooth_taubin(number_of_iterations=int(smoothing_iterations))
         mesh = Mesh(np.asarray(m.vertices, dtype=np.float64), mesh.faces)
     return mesh
 
 
-def read_bone(path, *, label: int | None = None, units: str = "mm", largest_component: bool = False,
-              smoothing_iterations: int = 10) -> Mesh:
+def read_bone(
+    path,
+    *,
+    label: int | None = None,
+    units: str = "mm",
+    largest_component: bool = False,
+    smoothing_iterations: int = 10,
+) -> Mesh:
     """A bone's closed surface in mm from a mesh file or a NIfTI label map, checked.
 
     Parameters
@@ -166,7 +187,9 @@ def read_bone(path, *, label: int | None = None, units: str = "mm", largest_comp
     if _is_nifti(path):
         from probscap.core.scene.volume_io import read_volume
 
-        mesh = label_map_surface(read_volume(path, unit="label"), label, name=str(path), smoothing_iterations=smoothing_iterations)
+        mesh = label_map_surface(
+            read_volume(path, unit="label"), label, name=str(path), smoothing_iterations=smoothing_iterations
+        )
     else:
         mesh = read_mesh(path)
         if UNITS[units] != 1.0:
@@ -178,7 +201,8 @@ def read_bone(path, *, label: int | None = None, units: str = "mm", largest_comp
         if not largest_component:
             raise InputError(
                 f"{path}: the surface has {n_pieces} separate pieces (faces per piece, largest first: "
-                f"{', '.join(map(str, sorted(sizes.tolist(), reverse=True)[:5]))}); give one bone per file, or keep the largest "
+                f"{', '.join(map(str, sorted(sizes.tolist(), reverse=True)[:5]))}); give one bone per file, "
+                "or keep the largest "
                 "piece with largest_component=True / --largest-component"
             )
         keep = mesh.faces[labels == int(np.argmax(sizes))]
@@ -188,7 +212,8 @@ def read_bone(path, *, label: int | None = None, units: str = "mm", largest_comp
     if loops:
         n_edges = sum(len(lp) for lp in loops)
         raise InputError(
-            f"{path}: the surface is open: {len(loops)} hole(s) with {n_edges} boundary vertices; a segmented bone must be a "
+            f"{path}: the surface is open: {len(loops)} hole(s) with {n_edges} boundary vertices; "
+            "a segmented bone must be a "
             "closed surface: fill the holes (for example in MeshLab or with trimesh's fill_holes) and rerun; "
             "`probscap mesh-check FILE` lists them"
         )
@@ -288,11 +313,31 @@ def _cache_name(path: Path) -> str:
     return f"{name}-{hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:8]}"
 
 
-def build_model(paths, out=None, *, reference="scapula", landmarks=None, alignment: str = "similarity", label: int | None = None,
-                mirror: str = "check", units: str = "mm", largest_component: bool = False, augment=None,
-                augment_rank: int = 100, rank: int | None = None, retained_variance: float | None = None, report=None,
-                levels=None, n_observations: int = 2000, cache_dir=None, resume: bool = True, specificity_samples: int = 50,
-                distance: str = "surface", progress: bool = True, rng: int = 0) -> BuildResult:
+def build_model(
+    paths,
+    out=None,
+    *,
+    reference="scapula",
+    landmarks=None,
+    alignment: str = "similarity",
+    label: int | None = None,
+    mirror: str = "check",
+    units: str = "mm",
+    largest_component: bool = False,
+    augment=None,
+    augment_rank: int = 100,
+    rank: int | None = None,
+    retained_variance: float | None = None,
+    report=None,
+    levels=None,
+    n_observations: int = 2000,
+    cache_dir=None,
+    resume: bool = True,
+    specificity_samples: int = 50,
+    distance: str = "surface",
+    progress: bool = True,
+    rng: int = 0,
+) -> BuildResult:
     """Build a statismo shape model from segmented bones.
 
     Parameters
@@ -357,9 +402,16 @@ def build_model(paths, out=None, *, reference="scapula", landmarks=None, alignme
     files = find_bones(paths)
     ref, lm_ids, ref_label = _reference(reference, landmarks)
     levels = default_levels(ref) if levels is None else tuple(levels)
-    settings = {"version": CACHE_VERSION, "levels": [(repr(lv.kernel), lv.rank, lv.iterations, lv.noise_sd) for lv in levels],
-                "label": label, "units": units, "mirror": mirror, "largest_component": largest_component,
-                "n_observations": n_observations, "rng": rng}
+    settings = {
+        "version": CACHE_VERSION,
+        "levels": [(repr(lv.kernel), lv.rank, lv.iterations, lv.noise_sd) for lv in levels],
+        "label": label,
+        "units": units,
+        "mirror": mirror,
+        "largest_component": largest_component,
+        "n_observations": n_observations,
+        "rng": rng,
+    }
     key = _settings_key(ref, settings)
     if cache_dir is None and out is not None:
         cache_dir = Path(out).with_suffix("").as_posix() + ".registered"
@@ -394,16 +446,32 @@ def build_model(paths, out=None, *, reference="scapula", landmarks=None, alignme
             pa = prealign(ref, bone, scale=True, mirror=mirror, rng=rng, name=str(path))
             if models is None:
                 models = registration_models(ref, levels, rng=0)
-            res = register(ref, bone.transformed(pa.transform), levels=levels, models=models, n_observations=n_observations,
-                           rng=rng)
+            res = register(
+                ref,
+                bone.transformed(pa.transform),
+                levels=levels,
+                models=models,
+                n_observations=n_observations,
+                rng=rng,
+            )
             # back to the bone's place and size; a mirrored bone stays mirrored (of the reference's side)
             back = pa.mirror_matrix @ np.linalg.inv(pa.transform)
             mesh = Mesh(apply_transform(back, res.mesh.vertices), ref.faces)
-            record = {"source": str(path), "source_sha256": sha, "settings_key": key, "mirrored": pa.mirrored,
-                      "size_ratio": pa.size_ratio, "prealign_distance_mm": pa.distance,
-                      "registration_distance_mm": res.mean_distance, "registration_max_distance_mm": res.max_distance,
-                      "iterations": res.iterations, "rejected_fraction": res.rejected_fraction,
-                      "bone_vertices": bone.n_vertices, "seconds": time.perf_counter() - t0, "cached": False}
+            record = {
+                "source": str(path),
+                "source_sha256": sha,
+                "settings_key": key,
+                "mirrored": pa.mirrored,
+                "size_ratio": pa.size_ratio,
+                "prealign_distance_mm": pa.distance,
+                "registration_distance_mm": res.mean_distance,
+                "registration_max_distance_mm": res.max_distance,
+                "iterations": res.iterations,
+                "rejected_fraction": res.rejected_fraction,
+                "bone_vertices": bone.n_vertices,
+                "seconds": time.perf_counter() - t0,
+                "cached": False,
+            }
             if stem is not None:
                 from probscap._atomic import write_json
 
@@ -416,10 +484,15 @@ def build_model(paths, out=None, *, reference="scapula", landmarks=None, alignme
     bar.close()
 
     pca = pca_model(shapes, align=alignment, rank=rank, retained_variance=retained_variance, landmark_ids=lm_ids)
-    pca.info.update({"builder": "probscap build-model: GP registration + generalised Procrustes + PCA",
-                     "reference": ref_label, "n_bones": str(len(files)),
-                     "bones": "; ".join(f"{Path(b['source']).name} ({_sha_short(b)})" for b in bones),
-                     "mirrored": ", ".join(Path(b["source"]).name for b in bones if b["mirrored"]) or "none"})
+    pca.info.update(
+        {
+            "builder": "probscap build-model: GP registration + generalised Procrustes + PCA",
+            "reference": ref_label,
+            "n_bones": str(len(files)),
+            "bones": "; ".join(f"{Path(b['source']).name} ({_sha_short(b)})" for b in bones),
+            "mirrored": ", ".join(Path(b["source"]).name for b in bones if b["mirrored"]) or "none",
+        }
+    )
     R, t, _ = rigid_align(pca.mean, ref.vertices)  # into the reference's frame (rigid: the model keeps its size)
     pca = pca.transformed(similarity_matrix(R, t))
     model = pca
@@ -434,8 +507,16 @@ def build_model(paths, out=None, *, reference="scapula", landmarks=None, alignme
         written["model"] = str(model.save(out))
     measures = None
     if report is not None:
-        measures = ssm_measures(shapes, ref.faces, align=alignment, n_samples=specificity_samples, distance=distance,
-                                rng=rng, n_shapes=len(shapes), pca=pca)
+        measures = ssm_measures(
+            shapes,
+            ref.faces,
+            align=alignment,
+            n_samples=specificity_samples,
+            distance=distance,
+            rng=rng,
+            n_shapes=len(shapes),
+            pca=pca,
+        )
         written.update(write_measures_report(measures, report, bones=bones, model_path=out))
     if cache is not None:
         written["registered"] = str(cache)
@@ -446,8 +527,9 @@ def _sha_short(record: dict) -> str:
     return "sha256 " + str(record.get("source_sha256", ""))[:12]
 
 
-def ssm_measures(shapes, faces, *, align: str, n_samples: int = 50, distance: str = "surface", rng=0, n_shapes=None,
-                 pca=None) -> dict:
+def ssm_measures(
+    shapes, faces, *, align: str, n_samples: int = 50, distance: str = "surface", rng=0, n_shapes=None, pca=None
+) -> dict:
     """Compactness, generalisation and specificity of the PCA model of registered shapes, as a JSON-able dict."""
     from probscap.core.shape.measures import compactness, generalisation, specificity
     from probscap.core.shape.pca import pca_model
@@ -458,7 +540,9 @@ def ssm_measures(shapes, faces, *, align: str, n_samples: int = 50, distance: st
     out["compactness"] = compactness(model, n_shapes=len(X)).as_dict()
     if len(X) >= 3:
         out["generalisation"] = generalisation(X, faces, align=align, distance=distance).as_dict()
-        out["specificity"] = specificity(X, faces, align=align, n_samples=n_samples, distance=distance, rng=rng).as_dict()
+        out["specificity"] = specificity(
+            X, faces, align=align, n_samples=n_samples, distance=distance, rng=rng
+        ).as_dict()
         out["specificity"]["n_samples"] = int(n_samples)
     return out
 
@@ -503,9 +587,11 @@ def write_measures_report(measures: dict, folder, *, bones=None, model_path=None
     lines = [
         "# Shape model measures",
         "",
-        f"Model: {model_path or '(not written)'}; {measures['n_shapes']} registered bones, {measures['alignment']} alignment.",
+        f"Model: {model_path or '(not written)'}; {measures['n_shapes']} registered bones, "
+        f"{measures['alignment']} alignment.",
         f"Generalisation: leave-one-out, {dist_name} (mm, mean ± standard error over the bones).",
-        f"Specificity: {measures.get('specificity', {}).get('n_samples', 0)} random instances, {dist_name} to the nearest "
+        f"Specificity: {measures.get('specificity', {}).get('n_samples', 0)} random instances, "
+        f"{dist_name} to the nearest "
         "training bone (mm, mean ± standard error).",
         "Compactness: variance of the first M modes (mm²) and its fraction of the total.",
         "",

@@ -11,14 +11,17 @@ from probscap.workflows.build_model import build_model, find_bones, label_map_su
 
 
 def _reference_files(folder):
-    """The decimated scapula as reference (502 vertices) with the A-F landmarks at its vertices nearest the full ones."""
+    """The decimated scapula as reference (502 vertices), landmarks A-F at its vertices nearest the full ones."""
     from scipy.spatial import cKDTree
 
     from probscap.core.shape import reference_landmark_ids, reference_scapula
 
     ref = small_scapula(1000)
     full = reference_scapula()
-    lms = [Landmark(k, ref.vertices[cKDTree(ref.vertices).query(full.vertices[v])[1]]) for k, v in reference_landmark_ids().items()]
+    lms = [
+        Landmark(k, ref.vertices[cKDTree(ref.vertices).query(full.vertices[v])[1]])
+        for k, v in reference_landmark_ids().items()
+    ]
     write_mesh(ref, folder / "ref.ply")
     write_landmarks(folder / "ref_landmarks.json", lms)
     return folder / "ref.ply", folder / "ref_landmarks.json"
@@ -42,8 +45,24 @@ def test_cli_end_to_end_then_resume_from_the_cache(tiny_set, capsys):
 
     root, bones, ref, lms = tiny_set
     out = root / "model.h5"
-    code = main(["build-model", "--bones", str(bones), "--out", str(out), "--reference", str(ref), "--landmarks", str(lms),
-                 "--report", str(root / "report"), "--specificity-samples", "5", "--quiet"])
+    code = main(
+        [
+            "build-model",
+            "--bones",
+            str(bones),
+            "--out",
+            str(out),
+            "--reference",
+            str(ref),
+            "--landmarks",
+            str(lms),
+            "--report",
+            str(root / "report"),
+            "--specificity-samples",
+            "5",
+            "--quiet",
+        ]
+    )
     assert code == 0
     printed = capsys.readouterr().out
     assert "rank 3" in printed and "4 bones (0 from the cache" in printed
@@ -55,7 +74,14 @@ def test_cli_end_to_end_then_resume_from_the_cache(tiny_set, capsys):
     lm = model.landmark_ids
     d = np.linalg.norm(model.mean[list(lm.values())] - ref_mesh.vertices[list(lm.values())], axis=1)
     assert d.max() < 15.0
-    for name in ("ssm_measures.md", "ssm_measures.json", "bones.json", "compactness.png", "generalisation.png", "specificity.png"):
+    for name in (
+        "ssm_measures.md",
+        "ssm_measures.json",
+        "bones.json",
+        "compactness.png",
+        "generalisation.png",
+        "specificity.png",
+    ):
         assert (root / "report" / name).is_file(), name
     assert "| modes |" in (root / "report" / "ssm_measures.md").read_text()
 

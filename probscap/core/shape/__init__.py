@@ -1,6 +1,13 @@
 """Statistical shape models: the low-rank Gaussian process, its kernels, PCA, alignment and statismo I/O."""
 
-from probscap.core.shape.alignment import generalized_procrustes, icp, pose_basis, procrustes, rigid_align, similarity_matrix
+from probscap.core.shape.alignment import (
+    generalized_procrustes,
+    icp,
+    pose_basis,
+    procrustes,
+    rigid_align,
+    similarity_matrix,
+)
 from probscap.core.shape.gp import LowRankGP
 from probscap.core.shape.kernels import (
     AffineKernel,

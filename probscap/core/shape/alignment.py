@@ -12,8 +12,8 @@ import numpy as np
 from probscap._validation import as_array
 from probscap.errors import ConvergenceError, DegenerateGeometryError, InputError
 
-__all__ = ["rigid_align", "similarity_matrix", "apply_transform", "procrustes", "generalized_procrustes", "pose_basis", "icp",
-           "principal_axes_candidates"]
+__all__ = ["rigid_align", "similarity_matrix", "apply_transform", "procrustes", "generalized_procrustes", "pose_basis",
+           "icp", "principal_axes_candidates"]
 
 
 def similarity_matrix(R, t, s: float = 1.0) -> np.ndarray:

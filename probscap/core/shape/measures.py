@@ -105,8 +105,13 @@ class ModeCurve:
     distance: str
 
     def as_dict(self) -> dict:
-        return {"modes": self.modes.tolist(), "mean": self.mean.tolist(), "standard_error": self.standard_error.tolist(),
-                "values": self.values.tolist(), "distance": self.distance}
+        return {
+            "modes": self.modes.tolist(),
+            "mean": self.mean.tolist(),
+            "standard_error": self.standard_error.tolist(),
+            "values": self.values.tolist(),
+            "distance": self.distance,
+        }
 
 
 def _curve(values: np.ndarray, modes: np.ndarray, distance: str) -> ModeCurve:
@@ -141,7 +146,9 @@ def _modes(modes, most: int) -> np.ndarray:
     return m
 
 
-def generalisation(shapes, faces, *, align: str | None = "similarity", modes=None, distance: str = "surface") -> ModeCurve:
+def generalisation(
+    shapes, faces, *, align: str | None = "similarity", modes=None, distance: str = "surface"
+) -> ModeCurve:
     """Leave-one-out generalisation error of the PCA model of ``shapes``.
 
     Parameters
@@ -189,8 +196,17 @@ def generalisation(shapes, faces, *, align: str | None = "similarity", modes=Non
     return _curve(out, m, distance)
 
 
-def specificity(shapes, faces, *, align: str | None = "similarity", modes=None, n_samples: int = 100, distance: str = "surface",
-                n_candidates: int = 3, rng=0) -> ModeCurve:
+def specificity(
+    shapes,
+    faces,
+    *,
+    align: str | None = "similarity",
+    modes=None,
+    n_samples: int = 100,
+    distance: str = "surface",
+    n_candidates: int = 3,
+    rng=0,
+) -> ModeCurve:
     """Specificity of the PCA model of ``shapes``: mean distance of random instances to the nearest training shape.
 
     Parameters

@@ -79,8 +79,14 @@ class RegistrationLevel:
     def __post_init__(self):
         if isinstance(self.rank, bool) or not isinstance(self.rank, (int, np.integer)) or self.rank < 1:
             raise InputError(f"parameter `rank` of a registration level must be a positive integer, got {self.rank!r}")
-        if isinstance(self.iterations, bool) or not isinstance(self.iterations, (int, np.integer)) or self.iterations < 1:
-            raise InputError(f"parameter `iterations` of a registration level must be a positive integer, got {self.iterations!r}")
+        if (
+            isinstance(self.iterations, bool)
+            or not isinstance(self.iterations, (int, np.integer))
+            or self.iterations < 1
+        ):
+            raise InputError(
+                f"parameter `iterations` of a registration level must be a positive integer, got {self.iterations!r}"
+            )
         check_positive(self.noise_sd, "noise_sd")
 
 
@@ -110,12 +116,23 @@ def default_levels(reference: Mesh) -> tuple[RegistrationLevel, ...]:
     r0 = rms_radius(reference.vertices)
     c = reference.vertices.mean(axis=0)
     cap = max(10, reference.n_vertices // 4)  # small test meshes need (and support) fewer components
-    return tuple(RegistrationLevel(lv.kernel, min(lv.rank, cap), lv.iterations, lv.noise_sd) for lv in (
-        RegistrationLevel(multiscale_gaussian([(1.2 * r0, 0.15 * r0), (0.6 * r0, 0.08 * r0)]) + AffineKernel(np.full(3, 0.05), c),
-                          60, 15, 0.04 * r0),
-        RegistrationLevel(multiscale_gaussian([(0.35 * r0, 0.05 * r0), (0.18 * r0, 0.03 * r0)]), 200, 12, 0.02 * r0),
-        RegistrationLevel(multiscale_gaussian([(0.1 * r0, 0.02 * r0), (0.06 * r0, 0.01 * r0)]), 400, 15, 0.006 * r0),
-    ))
+    return tuple(
+        RegistrationLevel(lv.kernel, min(lv.rank, cap), lv.iterations, lv.noise_sd)
+        for lv in (
+            RegistrationLevel(
+                multiscale_gaussian([(1.2 * r0, 0.15 * r0), (0.6 * r0, 0.08 * r0)]) + AffineKernel(np.full(3, 0.05), c),
+                60,
+                15,
+                0.04 * r0,
+            ),
+            RegistrationLevel(
+                multiscale_gaussian([(0.35 * r0, 0.05 * r0), (0.18 * r0, 0.03 * r0)]), 200, 12, 0.02 * r0
+            ),
+            RegistrationLevel(
+                multiscale_gaussian([(0.1 * r0, 0.02 * r0), (0.06 * r0, 0.01 * r0)]), 400, 15, 0.006 * r0
+            ),
+        )
+    )
 
 
 def registration_models(reference: Mesh, levels, *, n_inducing: int = 1000, rng=0) -> list:
@@ -219,9 +236,19 @@ def handedness(points) -> tuple[int, float]:
     return (1 if np.linalg.det(V * np.sign(skew)) > 0 else -1), float(np.abs(skew).min())
 
 
-def prealign(reference: Mesh, target: Mesh, *, scale: bool = True, mirror: str = "check", chirality_ratio: float = 0.8,
-             min_skewness: float = 0.05, max_size_ratio: float = 2.0, n_samples: int = 4000, rng=0,
-             name: str = "the bone") -> PreAlignment:
+def prealign(
+    reference: Mesh,
+    target: Mesh,
+    *,
+    scale: bool = True,
+    mirror: str = "check",
+    chirality_ratio: float = 0.8,
+    min_skewness: float = 0.05,
+    max_size_ratio: float = 2.0,
+    n_samples: int = 4000,
+    rng=0,
+    name: str = "the bone",
+) -> PreAlignment:
     """Similarity (or rigid) alignment of a bone onto the reference, with a chirality check.
 
     Both surfaces are sampled by area; the bone is aligned by :func:`icp`
@@ -282,9 +309,9 @@ def prealign(reference: Mesh, target: Mesh, *, scale: bool = True, mirror: str =
                 break
         raise InputError(
             f"{name}: its size (RMS radius {r_tgt:.3g}) is {ratio:.3g} times the reference's ({r_ref:.3g} mm){hint}; "
-            f"bones must be within a factor {max_size_ratio:g} of the reference's size: check the unit and that it is the same bone"
+            f"bones must be within a factor {max_size_ratio:g} of the reference's size: check the unit and that it is "
+            "the same bone"
         )
-    tree_ref = cKDTree(ref_pts)
     ref_few = ref_pts[:: max(1, len(ref_pts) // 1000)]
     tree_few = cKDTree(ref_few)
     c_tgt = tgt_pts.mean(axis=0)
@@ -314,14 +341,18 @@ def prealign(reference: Mesh, target: Mesh, *, scale: bool = True, mirror: str =
             d1, c1, _ = point_to_surface_distance(moved, reference, return_closest=True)
             d2, c2, _ = point_to_surface_distance(apply_transform(np.linalg.inv(T), ref_pts), bone, return_closest=True)
             k1, k2 = np.argsort(d1)[:keep], np.argsort(d2)[:keep]
-            R, t, sc = rigid_align(np.vstack([moved[k1], apply_transform(T, c2[k2])]), np.vstack([c1[k1], ref_pts[k2]]), scale=scale)
+            R, t, sc = rigid_align(
+                np.vstack([moved[k1], apply_transform(T, c2[k2])]), np.vstack([c1[k1], ref_pts[k2]]), scale=scale
+            )
             step = similarity_matrix(R, t, sc)
             T = step @ T
             if np.abs(step - np.eye(4)).max() < 1e-7:
                 break
         moved = apply_transform(T, src)
         d1 = point_to_surface_distance(moved, reference)
-        d2 = point_to_surface_distance(apply_transform(np.linalg.inv(T), ref_pts), bone) * np.cbrt(np.linalg.det(T[:3, :3]))
+        d2 = point_to_surface_distance(apply_transform(np.linalg.inv(T), ref_pts), bone) * np.cbrt(
+            np.linalg.det(T[:3, :3])
+        )
         return T, float(0.5 * (d1.mean() + d2.mean()))
 
     nan = float("nan")
@@ -342,7 +373,10 @@ def prealign(reference: Mesh, target: Mesh, *, scale: bool = True, mirror: str =
         else:
             T0, d0 = fit(tgt_pts)
             d1 = nan
-        how = f"its principal frame, signed by skewness, has the other handedness (smallest skewness {min(c_ref, c_t):.2f})"
+        how = (
+            "its principal frame, signed by skewness, has the other handedness "
+            f"(smallest skewness {min(c_ref, c_t):.2f})"
+        )
     else:
         (T0, d0), (T1, d1) = fit(tgt_pts), fit(mirrored_pts)
         other_side = d1 < chirality_ratio * d0
@@ -386,9 +420,21 @@ class RegistrationResult:
     history: tuple = field(default_factory=tuple)
 
 
-def register(reference: Mesh, target: Mesh, *, levels=None, models=None, n_observations: int = 2000,
-             n_target_samples: int | None = None, max_distance: float | None = None, max_normal_angle: float = 60.0,
-             symmetric: bool = True, tol: float = 1e-4, n_inducing: int = 1000, rng=0) -> RegistrationResult:
+def register(
+    reference: Mesh,
+    target: Mesh,
+    *,
+    levels=None,
+    models=None,
+    n_observations: int = 2000,
+    n_target_samples: int | None = None,
+    max_distance: float | None = None,
+    max_normal_angle: float = 60.0,
+    symmetric: bool = True,
+    tol: float = 1e-4,
+    n_inducing: int = 1000,
+    rng=0,
+) -> RegistrationResult:
     """Register ``reference`` to ``target`` non-rigidly (Gaussian-process registration, coarse to fine).
 
     The target should already be aligned with the reference (:func:`prealign`).
@@ -444,7 +490,9 @@ def register(reference: Mesh, target: Mesh, *, levels=None, models=None, n_obser
     N = reference.n_vertices
     for m in models:
         if m.n_vertices != N:
-            raise InputError(f"a registration model has {m.n_vertices} vertices but the reference has {N}; build it on the reference")
+            raise InputError(
+                f"a registration model has {m.n_vertices} vertices but the reference has {N}; build it on the reference"
+            )
     r0 = rms_radius(reference.vertices)
     if not r0 > 0:
         raise DegenerateGeometryError("the reference's vertices coincide; give a real surface")
@@ -455,7 +503,11 @@ def register(reference: Mesh, target: Mesh, *, levels=None, models=None, n_obser
     tree_t = cKDTree(tgt_pts)
     k_obs = min(int(n_observations), N)
     obs = farthest_point_sampling(reference.vertices, k_obs, start=0)
-    sub = farthest_point_sampling(tgt_pts, min(int(n_observations), len(tgt_pts)), start=0) if symmetric else np.zeros(0, np.int64)
+    sub = (
+        farthest_point_sampling(tgt_pts, min(int(n_observations), len(tgt_pts)), start=0)
+        if symmetric
+        else np.zeros(0, np.int64)
+    )
     sub_pts, sub_nrm = tgt_pts[sub], tgt_nrm[sub]
 
     X = reference.vertices.copy()
@@ -487,8 +539,9 @@ def register(reference: Mesh, target: Mesh, *, levels=None, models=None, n_obser
             rejected = 1.0 - n_ok / max(n_pairs, 1)
             if len(r_all) < 3:
                 raise DegenerateGeometryError(
-                    f"registration found only {len(r_all)} closest-point pairs within {maxd:.3g} mm with normals within "
-                    f"{max_normal_angle:g} degrees; align the bone with the reference first (prealign) or raise `max_distance`"
+                    f"registration found only {len(r_all)} closest-point pairs within {maxd:.3g} mm with normals "
+                    f"within {max_normal_angle:g} degrees; align the bone with the reference first (prealign) or "
+                    "raise `max_distance`"
                 )
             K = len(r_all)
             axes = np.broadcast_to(np.eye(3), (K, 3, 3))
@@ -503,7 +556,9 @@ def register(reference: Mesh, target: Mesh, *, levels=None, models=None, n_obser
     d_v = point_to_surface_distance(X, target)
     d_t = point_to_surface_distance(target.vertices, result)
     mean_d = float((d_v.sum() + d_t.sum()) / (len(d_v) + len(d_t)))
-    return RegistrationResult(result, mean_d, float(max(d_v.max(), d_t.max())), total_iter, float(rejected), tuple(history))
+    return RegistrationResult(
+        result, mean_d, float(max(d_v.max(), d_t.max())), total_iter, float(rejected), tuple(history)
+    )
 
 
 def _barycentric(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:

@@ -24,7 +24,9 @@ def _bones(n, seed=0, *, posed=True, noise=0.0):
     shapes = X0 + (a @ U.T).reshape(n, -1, 3) + rng.normal(0, noise, (n, len(X0), 3))
     if posed:
         for i in range(n):
-            T = similarity_matrix(Rotation.random(random_state=seed + i).as_matrix(), rng.normal(0, 30, 3), rng.uniform(0.9, 1.1))
+            T = similarity_matrix(
+                Rotation.random(random_state=seed + i).as_matrix(), rng.normal(0, 30, 3), rng.uniform(0.9, 1.1)
+            )
             shapes[i] = shapes[i] @ T[:3, :3].T + T[:3, 3]
     return shapes, mesh.faces
 
@@ -37,7 +39,7 @@ def test_compactness_is_the_cumulative_eigenvalue_sum():
 
 
 def test_training_bone_is_reproduced_within_the_rank_error():
-    """Σ_i |x_i - x̂_i(r)|² = (n - 1) Σ_{m > r} λ_m for the aligned training shapes (PCA's least squares identity)."""
+    """Σ_i |x_i - x̂_i(r)|² = (n - 1) Σ_{m > r} λ_m for the aligned training shapes (least squares identity)."""
     shapes, faces = _bones(8, seed=1, noise=0.2)
     full = pca_model(list(shapes), align="rigid")
     from probscap.core.shape import generalized_procrustes
@@ -78,7 +80,7 @@ def test_surface_generalisation_is_at_most_the_vertex_one():
 
 
 def test_specificity_of_an_exact_three_mode_model():
-    """Instances from M modes of a model of noise-free shapes: S grows with M, each is a true distance to a training shape."""
+    """Instances of M modes of a noise-free model: each value is the distance to the nearest training shape."""
     shapes, faces = _bones(6, seed=4, posed=False)
     s = specificity(shapes, faces, align=None, n_samples=40, distance="vertex", rng=0)
     assert s.values.shape == (40, 3) and np.all(s.values > 0)  # exactly three modes of non-zero variance
