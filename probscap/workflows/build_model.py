@@ -483,7 +483,8 @@ def build_model(
         bones.append(record)
     bar.close()
 
-    pca = pca_model(shapes, align=alignment, rank=rank, retained_variance=retained_variance, landmark_ids=lm_ids)
+    meshes = [Mesh(x, ref.faces) for x in shapes]  # faces: the model's reference is a mesh, not a point cloud
+    pca = pca_model(meshes, align=alignment, rank=rank, retained_variance=retained_variance, landmark_ids=lm_ids)
     pca.info.update(
         {
             "builder": "probscap build-model: GP registration + generalised Procrustes + PCA",

@@ -68,6 +68,7 @@ def test_cli_end_to_end_then_resume_from_the_cache(tiny_set, capsys):
     assert "rank 3" in printed and "4 bones (0 from the cache" in printed
     model = probscap.load_model(str(out))
     assert model.n_vertices == 502 and model.rank == 3 and sorted(model.landmark_ids) == list("ABCDEF")
+    assert np.array_equal(model.reference.faces, read_bone(ref).faces) and model.sample(0).is_watertight()
     assert "build-model" in model.info["builder"] and model.info["n_bones"] == "4"
     # in the reference's frame: its landmarks near the reference's (bones differ by up to 10 % in size and 3 mm bumps)
     ref_mesh = read_bone(ref)
