@@ -28,6 +28,7 @@ COMMANDS = {
                                      "probscap.plugins.contours.unet.evaluate:evaluate"),
     "landmark-reliability": (["landmark-reliability", "--observer", "a", "a1.json", "a2.json"], "--out",
                              "probscap.workflows.studies.landmark_reliability:landmark_reliability"),
+    "build-model": (["build-model", "--bones", "bones"], "--out", "probscap.workflows.build_model:build_model"),
     "calibrate": (["calibrate", "--image", "AP=a.dcm", "--image", "LAT=b.dcm", "--phantom", "box"], "--out",
                   "probscap.workflows.calibrate:calibrate_views"),
     "calibrate-uncertainty": (["calibrate-uncertainty", "--n", "1"], "--out",
@@ -62,7 +63,7 @@ def test_a_bad_output_path_is_one_line_before_the_work(tmp_path, monkeypatch, ca
     if kind not in cases:
         pytest.skip("no sysfs here")
     path, message = cases[kind]
-    if command in ("evaluate-contours --json", "calibrate") and kind == "a file":
+    if command in ("evaluate-contours --json", "calibrate", "build-model") and kind == "a file":
         path, message = tmp_path, "is a folder"  # a file output refuses a folder instead
     _no_work(monkeypatch, target)
     monkeypatch.chdir(tmp_path)
@@ -92,3 +93,18 @@ def test_a_failed_train_run_leaves_no_empty_folder(tmp_path, capsys):
     assert main(argv) == 2
     assert "no-such-data" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
+
+
+def test_every_command_with_an_output_path_is_checked_here():
+    """A new command with --out (or another output flag) must join COMMANDS above, so its check is tested."""
+    import argparse
+
+    from probscap.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    outputs = {"--out", "--json", "--overlays", "--report", "--report-dir"}
+    listed = {key.split()[0] for key in COMMANDS}
+    for name, parser in sub.choices.items():
+        flags = {opt for a in parser._actions if a.nargs != 0 for opt in a.option_strings} & outputs  # paths, not switches
+        if flags:
+            assert name in listed, f"probscap {name} writes to {sorted(flags)} but is not in tests/cli/test_out_checks.py"
