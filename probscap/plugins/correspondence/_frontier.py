@@ -107,6 +107,17 @@ def closed_peaks(values: np.ndarray, prominence: float) -> list[tuple[int, float
     lowest points met walking from it either way until a higher point (the
     peak itself, once round, for the global maximum: prominence = range).
     A plateau counts once, at its middle.
+
+    Vectorised over the peaks, O(M log M): on the signal repeated three
+    times, sparse tables of the maxima and minima of windows of 2^k samples
+    give, for every peak at once, how far each walk goes before a strictly
+    higher point (binary lifting over windows whose maximum is not higher)
+    and the lowest point on the way (two overlapping windows).
+
+    Returns
+    -------
+    list of (int, float)
+        Index of each peak in ``values`` and its prominence, by increasing index.
     """
     x = np.asarray(values, dtype=float)
     M = len(x)
@@ -119,27 +130,53 @@ def closed_peaks(values: np.ndarray, prominence: float) -> list[tuple[int, float
     starts = change
     ends = np.roll(change, -1)  # exclusive, cyclic
     vals = x[starts]
-    left, right = np.roll(vals, 1), np.roll(vals, -1)
-    cand = np.flatnonzero((vals > left) & (vals > right))
-    out = []
     n = len(vals)
-    for c in cand:
-        h = vals[c]
-        lows = []
-        for step in (1, -1):
-            low = h
-            j = c
-            for _ in range(n - 1):
-                j = (j + step) % n
-                if vals[j] > h:
-                    break
-                low = min(low, vals[j])
-            lows.append(low)
-        prom = h - max(lows)
-        if prom >= prominence:
-            length = (ends[c] - starts[c]) % M or M
-            out.append((int((starts[c] + (length - 1) // 2) % M), float(prom)))
-    return out
+    cand = np.flatnonzero((vals > np.roll(vals, 1)) & (vals > np.roll(vals, -1)))
+    if len(cand) == 0:
+        return []
+    h = vals[cand]
+    highest, lowest = _window_tables(np.concatenate([vals, vals, vals]), max(1, (n - 1).bit_length()))
+    p = n + cand  # each peak in the middle copy: a walk of at most n - 1 steps stays inside the tripled signal
+    lows = []
+    for step in (1, -1):
+        run = np.zeros(len(cand), dtype=np.int64)  # points passed so far, none of them higher than the peak
+        for k in range(len(highest) - 1, -1, -1):
+            w = 1 << k
+            fits = run + w <= n - 1
+            lo = np.where(fits, p + 1 + run if step > 0 else p - run - w, 0)
+            run = np.where(fits & (highest[k, lo] <= h), run + w, run)
+        low = h.copy()
+        walked = np.flatnonzero(run > 0)
+        if len(walked):
+            r = run[walked]
+            a = p[walked] + 1 if step > 0 else p[walked] - r  # the passed points are [a, a + r)
+            k = np.frexp(r.astype(float))[1] - 1  # floor(log2 r), exact
+            low[walked] = np.minimum(h[walked], np.minimum(lowest[k, a], lowest[k, a + r - (1 << k)]))
+        lows.append(low)
+    prom = h - np.maximum(lows[0], lows[1])
+    keep = prom >= prominence
+    c = cand[keep]
+    length = (ends[c] - starts[c]) % M
+    length = np.where(length == 0, M, length)
+    idx = (starts[c] + (length - 1) // 2) % M
+    return [(int(i), float(v)) for i, v in zip(idx, prom[keep])]
+
+
+def _window_tables(y: np.ndarray, levels: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sparse tables (levels, L) of a signal (L,): ``highest[k, i] = max(y[i : i + 2^k])``, ``lowest[k, i]`` the minimum.
+
+    Windows that would run past the end hold +inf (maxima) and -inf
+    (minima); the callers never read them.
+    """
+    L = len(y)
+    highest = np.full((levels, L), np.inf)
+    lowest = np.full((levels, L), -np.inf)
+    highest[0], lowest[0] = y, y
+    for k in range(1, levels):
+        w = 1 << (k - 1)
+        highest[k, : L - w] = np.maximum(highest[k - 1, : L - w], highest[k - 1, w:])
+        lowest[k, : L - w] = np.minimum(lowest[k - 1, : L - w], lowest[k - 1, w:])
+    return highest, lowest
 
 
 def _refine(poly, nrm, s, a, length, k, kind, prom, window_px, level_sd_mm, normal_sd_px, max_sd_px) -> Tangency:

@@ -63,6 +63,92 @@ def test_closed_peaks_match_scipy_on_tiled_signals():
         assert np.allclose([v for _, v in got], [v for _, v in ref])
 
 
+def closed_peaks_reference(values, prominence):
+    """The walk ``closed_peaks`` replaced (pure Python, O(peaks x M)), kept as its definition."""
+    x = np.asarray(values, dtype=float)
+    M = len(x)
+    if M < 3 or float(x.max() - x.min()) < prominence:
+        return []
+    change = np.flatnonzero(x != np.roll(x, 1))
+    if len(change) == 0:
+        return []
+    starts = change
+    ends = np.roll(change, -1)
+    vals = x[starts]
+    cand = np.flatnonzero((vals > np.roll(vals, 1)) & (vals > np.roll(vals, -1)))
+    out = []
+    n = len(vals)
+    for c in cand:
+        h = vals[c]
+        lows = []
+        for step in (1, -1):
+            low = h
+            j = c
+            for _ in range(n - 1):
+                j = (j + step) % n
+                if vals[j] > h:
+                    break
+                low = min(low, vals[j])
+            lows.append(low)
+        prom = h - max(lows)
+        if prom >= prominence:
+            length = (ends[c] - starts[c]) % M or M
+            out.append((int((starts[c] + (length - 1) // 2) % M), float(prom)))
+    return out
+
+
+def test_closed_peaks_equal_the_reference_walk_on_random_signals():
+    """Bit-identical to the walk, plateaus, ties of the global maximum and tiny signals included."""
+    rng = np.random.default_rng(3)
+    for trial in range(1500):
+        M = int(rng.integers(1, 90))
+        kind = trial % 4
+        if kind == 0:
+            x = rng.normal(size=M)
+        elif kind == 1:
+            x = np.round(rng.normal(size=M))  # plateaus and equal peaks
+        elif kind == 2:
+            x = np.round(np.cumsum(rng.normal(size=M)), 1)
+        else:
+            x = rng.integers(0, 3, M).astype(float)  # long plateaus, many ties
+        prominence = float(rng.choice([0.0, 0.1, 0.5, 1.0, 2.0]))
+        assert closed_peaks(x, prominence) == closed_peaks_reference(x, prominence), (x.tolist(), prominence)
+    assert closed_peaks(np.ones(10), 0.0) == [] and closed_peaks(np.zeros(2), 0.0) == []
+    # the global maximum's prominence is the range; its plateau counts once, at its middle
+    # 2.0 at index 5: lowest on the way to a higher point 1.0 (left) and 0.0 (right, round the end): prominence 2 - 1
+    assert closed_peaks(np.array([0.0, 3.0, 3.0, 3.0, 1.0, 2.0, 0.5]), 0.5) == [(2, 3.0), (5, 1.0)]
+
+
+@pytest.mark.parametrize("kind", ["parallel", "perspective"])
+def test_closed_peaks_equal_the_reference_walk_on_real_contours(kind):
+    """Epipolar levels along the reference scapula's silhouettes (1 mm parallel; 1000 px perspective at 0.25 mm), as the plugin sees them."""
+    from probscap.core._silhouette import silhouette_contours
+    from probscap.core.shape.reference import reference_scapula
+
+    mesh = reference_scapula()
+    c = mesh.vertices.mean(axis=0)
+    noise_mm = 0.05 if kind == "parallel" else 0.01  # about 0.05 px of level noise in both
+    if kind == "parallel":
+        vs = [View.from_angle(a, image_shape=(207, 207), isocenter=c) for a in (0, 90)]
+    else:
+        vs = [View.from_angle(a, kind="perspective", image_shape=(1000, 1000), pixel_spacing=0.25, isocenter=c,
+                              source_to_isocenter=800.0, source_to_detector=1100.0) for a in (0, 90)]
+    pencil = EpipolarPencil(vs[0], vs[1], c)
+    rng = np.random.default_rng(4)
+    checked = 0
+    for w, v in enumerate(vs):
+        for poly in silhouette_contours(mesh, v).polylines:
+            s = pencil.level_of_pixels(w, poly)
+            noisy = s + rng.normal(0.0, noise_mm, len(s))  # many shallow spurious extrema, as detected contours have
+            for x in (s, -s, noisy, -noisy):
+                ref = closed_peaks_reference(x, 0.0)  # the walk is slow (7,000 points): once, filtered below
+                for prominence in (0.0, 0.36, 2.0):  # 0.36 mm: the default 2 px at 0.18 mm
+                    got = closed_peaks(x, prominence)
+                    assert got == [(i, p) for i, p in ref if p >= prominence]
+                    checked += len(got)
+    assert checked > 100
+
+
 def analytic_frontier(A, v1, v2):
     """Exact frontier points of {x: xᵀAx = 1} for two views (parallel or perspective)."""
     Ainv = np.linalg.inv(A)
