@@ -92,19 +92,40 @@ def _segments(polylines) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
+def _previous_segments(polylines) -> np.ndarray:
+    """For the segments of :func:`_segments`, the index (S,) of the one ending where each starts (in its polyline)."""
+    sizes = np.array([len(p) for p in polylines if len(p)], dtype=np.int64)
+    first = np.repeat(np.cumsum(sizes) - sizes, sizes)
+    j = np.arange(int(sizes.sum()))
+    return np.where(j == first, first + np.repeat(sizes, sizes) - 1, j - 1)
+
+
 def closest_points_on_polylines(points: np.ndarray, polylines, *, chunk: int = 2_000_000) -> tuple[np.ndarray, np.ndarray]:
     """For each point, the nearest point on any closed polyline and its distance.
+
+    Exact, without comparing every point with every segment: the segments
+    at the point's nearest vertices (a KD-tree) are the candidates. A
+    segment holding a point at distance ``d`` has an end within
+    ``d + L / 2`` (``L`` its length), so the nearest candidate is the nearest
+    point on any segment once the farthest vertex queried lies beyond
+    ``d + L_max / 2``; the points for which it does not are queried again
+    with more vertices, then against every segment. On equal distances the
+    segment listed first wins, as against every segment.
 
     Parameters
     ----------
     points : ndarray of shape (K, 2), float64, (u, v) px
     polylines : sequence of ndarray of shape (M_i, 2)
+    chunk : int
+        Most point-segment pairs held at once when comparing with every segment.
 
     Returns
     -------
     nearest : ndarray of shape (K, 2), float64, px (NaN when there are no polylines)
     distance : ndarray of shape (K,), float64, px (inf when there are no polylines)
     """
+    from scipy.spatial import cKDTree
+
     points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     a, b = _segments(polylines)
     k = len(points)
@@ -114,19 +135,49 @@ def closest_points_on_polylines(points: np.ndarray, polylines, *, chunk: int = 2
         return nearest, dist
     d = b - a
     dd = np.einsum("ij,ij->i", d, d)
+    half = 0.5 * float(np.sqrt(dd.max()))
     dd[dd == 0] = 1.0
-    step = max(1, chunk // len(a))
-    for lo in range(0, k, step):
-        p = points[lo : lo + step]
-        rel = p[:, None, :] - a[None, :, :]
-        t = np.clip(np.einsum("kij,ij->ki", rel, d) / dd, 0.0, 1.0)
-        q = a[None, :, :] + t[..., None] * d[None, :, :]
-        d2 = np.sum((p[:, None, :] - q) ** 2, axis=2)
+    prev = _previous_segments(polylines)
+    tree = cKDTree(a)
+    todo = np.arange(k)
+    for n_near in (16, 128):
+        n_near = min(n_near, len(a))
+        p = points[todo]
+        reach, near = tree.query(p, k=n_near)
+        reach, near = reach.reshape(len(p), n_near), near.reshape(len(p), n_near)
+        cand = np.sort(np.concatenate([near, prev[near]], axis=1), axis=1)  # (n, 2 n_near) segment ids, in order
+        q, d2 = _project_on_segments(p, a[cand], d[cand], dd[cand])
         j = np.argmin(d2, axis=1)
         rows = np.arange(len(p))
-        nearest[lo : lo + step] = q[rows, j]
-        dist[lo : lo + step] = np.sqrt(d2[rows, j])
+        best = np.sqrt(d2[rows, j])
+        exact = (reach[:, -1] > best + half) if n_near < len(a) else np.ones(len(p), dtype=bool)
+        nearest[todo[exact]] = q[rows[exact], j[exact]]
+        dist[todo[exact]] = best[exact]
+        todo = todo[~exact]
+        if len(todo) == 0:
+            return nearest, dist
+    step = max(1, chunk // len(a))
+    for lo in range(0, len(todo), step):
+        idx = todo[lo : lo + step]
+        p = points[idx]
+        q, d2 = _project_on_segments(p, a[None], d[None], dd[None])
+        j = np.argmin(d2, axis=1)
+        rows = np.arange(len(p))
+        nearest[idx] = q[rows, j]
+        dist[idx] = np.sqrt(d2[rows, j])
     return nearest, dist
+
+
+def _project_on_segments(p, a, d, dd):
+    """Nearest points (n, S, 2) on segments ``a + t d``, and their squared distances (n, S), px², of points ``p`` (n, 2).
+
+    ``a``, ``d`` are (n or 1, S, 2) px, ``dd = |d|²`` (n or 1, S) with zeros replaced by 1.
+    """
+    rel = p[:, None, :] - a
+    t = np.clip(np.einsum("kij,kij->ki", rel, np.broadcast_to(d, rel.shape)) / dd, 0.0, 1.0)
+    q = a + t[..., None] * d
+    d2 = np.sum((p[:, None, :] - q) ** 2, axis=2)
+    return q, d2
 
 
 def distances_to_polylines(points: np.ndarray, polylines) -> np.ndarray:

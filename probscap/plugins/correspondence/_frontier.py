@@ -163,7 +163,7 @@ def closed_peaks(values: np.ndarray, prominence: float) -> list[tuple[int, float
 
 
 def _window_tables(y: np.ndarray, levels: int) -> tuple[np.ndarray, np.ndarray]:
-    """Sparse tables (levels, L) of a signal (L,): ``highest[k, i] = max(y[i : i + 2^k])``, ``lowest[k, i]`` the minimum.
+    """Sparse tables (levels, L) of a signal (L,): ``highest[k, i] = max(y[i : i + 2^k])``, ``lowest`` the minima.
 
     Windows that would run past the end hold +inf (maxima) and -inf
     (minima); the callers never read them.

@@ -35,43 +35,52 @@ def match_along_normals(points, normals, polylines, *, search_px: float, max_ang
         Signed ``t`` of the match (NaN where none).
     contour_normal : ndarray of shape (K, 2)
     """
+    from scipy.spatial import cKDTree
+
+    from probscap.plugins.contours._polyline import _previous_segments
+
     p = np.asarray(points, dtype=float).reshape(-1, 2)
     n = np.asarray(normals, dtype=float).reshape(-1, 2)
     K = len(p)
     matched = np.full((K, 2), np.nan)
     offset = np.full(K, np.nan)
     cn = np.full((K, 2), np.nan)
-    segs = [(q, np.roll(q, -1, axis=0)) for q in polylines if len(q) >= 2]
-    if not segs or K == 0:
+    polys = [q for q in polylines if len(q) >= 2]
+    if not polys or K == 0:
         return matched, offset, cn
-    a = np.vstack([s[0] for s in segs])
-    b = np.vstack([s[1] for s in segs])
-    e = b - a
+    a = np.vstack(polys)
+    e = np.vstack([np.roll(q, -1, axis=0) for q in polys]) - a
     elen = np.linalg.norm(e, axis=1)
-    good = elen > 0
-    a, e, elen = a[good], e[good], elen[good]
-    seg_n = np.stack([e[:, 1], -e[:, 0]], axis=1) / elen[:, None]
-    cos_max = np.cos(np.radians(max_angle_deg))
-    best = np.full(K, np.inf)
-    chunk = max(1, 4_000_000 // max(len(a), 1))
-    for lo in range(0, K, chunk):
-        pp, nn = p[lo : lo + chunk], n[lo : lo + chunk]
-        denom = nn[:, None, 0] * e[None, :, 1] - nn[:, None, 1] * e[None, :, 0]  # cross(n, e)
-        ap = a[None] - pp[:, None]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (ap[..., 0] * e[None, :, 1] - ap[..., 1] * e[None, :, 0]) / denom
-            sgm = (ap[..., 0] * nn[:, None, 1] - ap[..., 1] * nn[:, None, 0]) / denom
-        agree = (nn @ seg_n.T) >= cos_max
-        valid = (np.abs(denom) > 1e-12) & (sgm >= 0) & (sgm <= 1) & (np.abs(t) <= search_px) & agree
-        tt = np.where(valid, np.abs(t), np.inf)
-        j = np.argmin(tt, axis=1)
-        rows = np.arange(len(pp))
-        hit = np.isfinite(tt[rows, j])
-        idx = np.flatnonzero(hit)
-        best[lo + idx] = tt[idx, j[idx]]
-        offset[lo + idx] = t[idx, j[idx]]
-        matched[lo + idx] = pp[idx] + t[idx, j[idx]][:, None] * nn[idx]
-        cn[lo + idx] = seg_n[j[idx]]
+    if not np.any(elen > 0):
+        return matched, offset, cn
+    # candidates: a crossing within |t| <= search lies within search |n| of the point, so its segment has an end
+    # within search |n| + L / 2 of it (L the longest segment): the two segments at every vertex that near
+    reach = search_px * float(np.linalg.norm(n, axis=1).max()) + 0.5 * float(elen.max())
+    pairs = cKDTree(p).sparse_distance_matrix(cKDTree(a), reach, output_type="ndarray")
+    if len(pairs) == 0:
+        return matched, offset, cn
+    prev = _previous_segments(polys)
+    S = len(a)
+    key = np.unique(np.concatenate([pairs["i"] * S + pairs["j"], pairs["i"] * S + prev[pairs["j"]]]))
+    i, j = key // S, key % S
+    i, j = i[elen[j] > 0], j[elen[j] > 0]
+    ej, nn = e[j], n[i]
+    seg_n = np.stack([ej[:, 1], -ej[:, 0]], axis=1) / elen[j][:, None]
+    denom = nn[:, 0] * ej[:, 1] - nn[:, 1] * ej[:, 0]  # cross(n, e)
+    ap = a[j] - p[i]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ap[:, 0] * ej[:, 1] - ap[:, 1] * ej[:, 0]) / denom
+        sgm = (ap[:, 0] * nn[:, 1] - ap[:, 1] * nn[:, 0]) / denom
+    agree = nn[:, 0] * seg_n[:, 0] + nn[:, 1] * seg_n[:, 1] >= np.cos(np.radians(max_angle_deg))
+    valid = (np.abs(denom) > 1e-12) & (sgm >= 0) & (sgm <= 1) & (np.abs(t) <= search_px) & agree
+    i, j, t, seg_n = i[valid], j[valid], t[valid], seg_n[valid]
+    # per point the crossing of smallest |t|; on equal |t| the segment listed first
+    order = np.lexsort((j, np.abs(t), i))
+    hit, first = np.unique(i[order], return_index=True)
+    take = order[first]
+    offset[hit] = t[take]
+    matched[hit] = p[hit] + t[take][:, None] * n[hit]
+    cn[hit] = seg_n[take]
     return matched, offset, cn
 
 

@@ -80,6 +80,39 @@ def test_distance_to_matches_the_analytic_circle_distance():
     assert np.all(np.isinf(Contours.empty((5, 5)).distance_to(pts)))
 
 
+def closest_points_reference(points, polylines):
+    """Every point against every segment (what ``closest_points_on_polylines`` computed before its KD-tree)."""
+    a = np.vstack([p for p in polylines if len(p)])
+    d = np.vstack([np.roll(p, -1, axis=0) for p in polylines if len(p)]) - a
+    dd = np.einsum("ij,ij->i", d, d)
+    dd[dd == 0] = 1.0
+    t = np.clip(np.einsum("kij,ij->ki", points[:, None, :] - a[None], d) / dd, 0.0, 1.0)
+    q = a[None] + t[..., None] * d[None]
+    d2 = np.sum((points[:, None, :] - q) ** 2, axis=2)
+    j = np.argmin(d2, axis=1)
+    rows = np.arange(len(points))
+    return q[rows, j], np.sqrt(d2[rows, j])
+
+
+def test_closest_points_equal_every_point_against_every_segment():
+    """The KD-tree candidates give the all-segments answer exactly: near and far points, ties, tiny polylines."""
+    rng = np.random.default_rng(5)
+    for trial in range(120):
+        polys = []
+        for _ in range(int(rng.integers(1, 4))):
+            n = int(rng.integers(1, 300))
+            th = np.sort(rng.uniform(0, 2 * np.pi, n))
+            r = rng.uniform(3, 60) * (1 + 0.3 * np.sin(int(rng.integers(1, 8)) * th))
+            poly = rng.uniform(0, 200, 2) + np.column_stack([r * np.cos(th), r * np.sin(th)])
+            polys.append(np.round(poly) if trial % 3 == 0 else poly)  # integer vertices: many equal distances
+        pts = rng.uniform(-60, 260, (int(rng.integers(1, 400)), 2))
+        if trial % 3 == 0:
+            pts = np.round(pts * 2) / 2
+        q, d = _polyline.closest_points_on_polylines(pts, polys)
+        q_ref, d_ref = closest_points_reference(pts, polys)
+        assert np.array_equal(d, d_ref) and np.array_equal(q, q_ref)
+
+
 def test_from_polylines_orients_drops_duplicates_and_resamples():
     square = np.array([[0.5, 0.5], [0.5, 9.5], [9.5, 9.5], [9.5, 0.5], [0.5, 0.5]])  # negative orientation, repeated end
     c = Contours.from_polylines([square], (12, 12), spacing=1.0)

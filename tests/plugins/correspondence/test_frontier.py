@@ -121,7 +121,10 @@ def test_closed_peaks_equal_the_reference_walk_on_random_signals():
 
 @pytest.mark.parametrize("kind", ["parallel", "perspective"])
 def test_closed_peaks_equal_the_reference_walk_on_real_contours(kind):
-    """Epipolar levels along the reference scapula's silhouettes (1 mm parallel; 1000 px perspective at 0.25 mm), as the plugin sees them."""
+    """Epipolar levels along the reference scapula's silhouettes, as the plugin sees them.
+
+    Parallel 207 px at 1 mm, and perspective 1000 px at 0.25 mm (0.18 mm at the bone).
+    """
     from probscap.core._silhouette import silhouette_contours
     from probscap.core.shape.reference import reference_scapula
 

@@ -64,6 +64,59 @@ def test_matches_along_normals_recover_known_offsets():
     assert np.all(np.isnan(off))
 
 
+def match_along_normals_reference(points, normals, polylines, *, search_px, max_angle_deg):
+    """Every point against every segment (what ``match_along_normals`` computed before its KD-tree candidates)."""
+    p, n = np.asarray(points, dtype=float), np.asarray(normals, dtype=float)
+    K = len(p)
+    matched, offset, cn = np.full((K, 2), np.nan), np.full(K, np.nan), np.full((K, 2), np.nan)
+    a = np.vstack([q for q in polylines if len(q) >= 2])
+    e = np.vstack([np.roll(q, -1, axis=0) for q in polylines if len(q) >= 2]) - a
+    elen = np.linalg.norm(e, axis=1)
+    a, e, elen = a[elen > 0], e[elen > 0], elen[elen > 0]
+    seg_n = np.stack([e[:, 1], -e[:, 0]], axis=1) / elen[:, None]
+    denom = n[:, None, 0] * e[None, :, 1] - n[:, None, 1] * e[None, :, 0]
+    ap = a[None] - p[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ap[..., 0] * e[None, :, 1] - ap[..., 1] * e[None, :, 0]) / denom
+        sgm = (ap[..., 0] * n[:, None, 1] - ap[..., 1] * n[:, None, 0]) / denom
+    agree = n[:, None, 0] * seg_n[None, :, 0] + n[:, None, 1] * seg_n[None, :, 1] >= np.cos(np.radians(max_angle_deg))
+    valid = (np.abs(denom) > 1e-12) & (sgm >= 0) & (sgm <= 1) & (np.abs(t) <= search_px) & agree
+    tt = np.where(valid, np.abs(t), np.inf)
+    j = np.argmin(tt, axis=1)
+    idx = np.flatnonzero(np.isfinite(tt[np.arange(K), j]))
+    offset[idx] = t[idx, j[idx]]
+    matched[idx] = p[idx] + t[idx, j[idx]][:, None] * n[idx]
+    cn[idx] = seg_n[j[idx]]
+    return matched, offset, cn
+
+
+def test_matches_along_normals_equal_every_point_against_every_segment():
+    """The KD-tree candidates give the all-segments answer exactly (ties, several contours, any search)."""
+    rng = np.random.default_rng(6)
+    hits = 0
+    for trial in range(150):
+        polys = []
+        for _ in range(int(rng.integers(1, 4))):
+            m = int(rng.integers(2, 300))
+            th = np.sort(rng.uniform(0, 2 * np.pi, m))
+            r = rng.uniform(5, 60) * (1 + 0.3 * np.sin(int(rng.integers(1, 8)) * th))
+            poly = rng.uniform(0, 200, 2) + np.column_stack([r * np.cos(th), r * np.sin(th)])
+            polys.append(np.round(poly) if trial % 3 == 0 else poly)
+        K = int(rng.integers(1, 300))
+        pts = rng.uniform(-20, 220, (K, 2))
+        nrm = rng.normal(size=(K, 2))
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        if trial % 3 == 0:
+            pts = np.round(pts)
+        kw = dict(search_px=float(rng.choice([1.0, 5.0, 12.0, 40.0])),
+                  max_angle_deg=float(rng.choice([30.0, 50.0, 90.0])))
+        got = match_along_normals(pts, nrm, polys, **kw)
+        want = match_along_normals_reference(pts, nrm, polys, **kw)
+        assert all(np.array_equal(g, w, equal_nan=True) for g, w in zip(got, want))
+        hits += int(np.isfinite(want[1]).sum())
+    assert hits > 1000  # the cases do match
+
+
 def test_robust_inliers_reject_gross_outliers_only():
     rng = np.random.default_rng(2)
     off = rng.normal(0.3, 0.5, 200)
