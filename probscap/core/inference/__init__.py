@@ -32,6 +32,7 @@ _LAZY = {
     "MapResult": "map",
     "laplace_covariance": "map",
     "LaplaceMove": "moves",
+    "FittedMove": "moves",
     "make_moves": "moves",
     "ChainDiagnostics": "diagnostics",
     "autocorrelation_time": "diagnostics",

@@ -2,9 +2,15 @@
 
 Negative inside the contours (pixel centres the closed polylines enclose,
 even-odd), positive outside; its magnitude is the Euclidean distance to the
-nearest polyline, computed exactly on a grid of ``supersample`` points per
-pixel covering the image grown by ``pad`` px (a KD-tree on the polylines
-resampled every 0.05 px), and interpolated bilinearly. A signed field is
+nearest polyline, computed on a grid of ``supersample`` points per pixel
+covering the image grown by ``pad`` px, and interpolated bilinearly. Grid
+points within 4 px of a polyline take the distance to the polylines
+resampled every 0.05 px (a KD-tree; it exceeds the distance to the polyline
+by at most ``0.05² / (8 d)`` and 0.025 px); farther ones, the bulk of the
+grid and the slowest to query, the distance to a 0.5 px resample and the
+vertices, which exceeds it by at most ``0.5² / (8 d) < 0.008`` px there
+(the nearest point of a polyline is a vertex, or on a straight segment
+within 0.25 px of a resampled point). A signed field is
 smooth across the contour, so interpolation is accurate there (an unsigned
 one has a kink at zero): the bilinear error is about ``h² |∇²d| / 8`` with
 ``h = 1 / supersample`` px, below 0.01 px for contours whose radius of
@@ -35,6 +41,9 @@ class SignedDistanceField:
         Grid points per pixel along each axis.
     """
 
+    #: Grid points nearer than this to a polyline (px) get the fine (0.05 px) resample's distance.
+    NEAR_PX = 4.0
+
     def __init__(self, polylines, image_shape, *, pad: int = 24, supersample: int = 2):
         from scipy.spatial import cKDTree
 
@@ -47,10 +56,17 @@ class SignedDistanceField:
         self.pad, self.s = int(pad), int(supersample)
         # grid node (i, j) sits at (u, v) = (j / s - pad, i / s - pad)
         self.shape = ((rows - 1 + 2 * self.pad) * self.s + 1, (cols - 1 + 2 * self.pad) * self.s + 1)
-        dense = np.vstack([_polyline.resample_closed(p, 0.05) for p in polys])
         ii, jj = np.mgrid[0 : self.shape[0], 0 : self.shape[1]]
         grid = np.stack([jj.ravel() / self.s - self.pad, ii.ravel() / self.s - self.pad], axis=1)
-        dist = cKDTree(dense).query(grid)[0].reshape(self.shape)
+        # every resampled point lies on a polyline, so a resample's distance is >= the polyline's, and <= it plus half
+        # the spacing: a coarse distance below NEAR_PX + 0.25 px holds every grid point within NEAR_PX of a polyline.
+        # The coarse set keeps the vertices too: a corner pointing at a grid point is then no first-order error
+        coarse = np.vstack([*polys, *(_polyline.resample_closed(p, 0.5) for p in polys)])
+        dist = cKDTree(coarse).query(grid)[0]
+        near = np.flatnonzero(dist < self.NEAR_PX + 0.25)
+        dense = np.vstack([_polyline.resample_closed(p, 0.05) for p in polys])
+        dist[near] = cKDTree(dense).query(grid[near])[0]
+        dist = dist.reshape(self.shape)
         inside = _polyline.fill_polygons([(p + self.pad) * self.s for p in polys], self.shape)
         self.values_grid = np.where(inside, -dist, dist)
         gi, gj = np.gradient(self.values_grid, 1.0 / self.s)

@@ -7,11 +7,14 @@ function averaged over walkers, summed up to Sokal's automatic window
 ``steps x walkers / τ``: how many independent draws the chain is worth for
 the mean of that parameter.
 
-Stopping rule (emcee's recommendation): the chain has converged when it is
-longer than ``factor x τ`` for every parameter (50 by default, so the
-estimate of ``τ`` itself is reliable) and no ``τ`` changed by more than
-``rtol`` (1 %) since the previous check. Otherwise it runs until its budget
-(steps or seconds) and says so.
+Stopping rule: the chain has converged when it is longer than ``factor x τ``
+for every parameter (50 by default, emcee's recommendation, so the estimate
+of ``τ`` itself is reliable), no ``τ`` changed by more than ``rtol`` since
+the previous check, and, with ``min_ess``, every parameter's effective
+sample size after burn-in reaches it: the Monte-Carlo error of a posterior
+mean is then at most ``sd / sqrt(min_ess)``, and the ``n_samples`` kept
+draws are nearly independent once ``min_ess >= 2 n_samples``. Otherwise it
+runs until its budget (steps or seconds) and says so.
 """
 
 from __future__ import annotations
@@ -40,8 +43,12 @@ def effective_sample_size(chain, tau=None) -> np.ndarray:
     return x.shape[0] * x.shape[1] / np.maximum(t, 1.0)
 
 
-def converged(steps: int, tau, tau_previous, *, factor: float = 50.0, rtol: float = 0.01) -> tuple[bool, str]:
-    """The stopping rule: ``steps > factor x τ`` and ``|Δτ| / τ < rtol`` for every parameter; and why not."""
+def converged(steps: int, tau, tau_previous, *, factor: float = 50.0, rtol: float = 0.01, ess=None,
+              min_ess: float = 0.0) -> tuple[bool, str]:
+    """The stopping rule: ``steps > factor x τ``, ``|Δτ| / τ < rtol`` and ``ESS >= min_ess`` for every parameter; and why not.
+
+    ``ess`` (D,) is needed only with ``min_ess > 0``.
+    """
     t = np.asarray(tau, dtype=np.float64)
     if not np.all(np.isfinite(t)):
         return False, "autocorrelation time not yet estimable"
@@ -51,13 +58,18 @@ def converged(steps: int, tau, tau_previous, *, factor: float = 50.0, rtol: floa
     prev = np.asarray(tau_previous, dtype=np.float64)
     change = float(np.max(np.abs(t - prev) / t))
     stable = change < rtol
-    if long_enough and stable:
-        return True, f"chain of {steps} steps > {factor:g} x max τ = {factor * t.max():.0f}; τ changed {100 * change:.2f} % < {100 * rtol:g} %"
+    e = float(np.min(ess)) if ess is not None else np.inf
+    enough = min_ess <= 0 or e >= min_ess
+    if long_enough and stable and enough:
+        tail = f"; min ESS {e:.0f} >= {min_ess:g}" if min_ess > 0 else ""
+        return True, f"chain of {steps} steps > {factor:g} x max τ = {factor * t.max():.0f}; τ changed {100 * change:.2f} % < {100 * rtol:g} %{tail}"
     why = []
     if not long_enough:
         why.append(f"{steps} steps <= {factor:g} x max τ = {factor * t.max():.0f}")
     if not stable:
         why.append(f"τ changed {100 * change:.1f} % >= {100 * rtol:g} %")
+    if not enough:
+        why.append(f"min ESS {e:.0f} < {min_ess:g}")
     return False, "; ".join(why)
 
 
@@ -93,9 +105,13 @@ class ChainDiagnostics:
     seconds : float
         Sampling time of this call (a resumed run counts only its own).
     resumed_from : int
-        Steps already in the backend when this call started.
+        Steps of the chain (after the adaptation) already in the backend when this call started.
     history : list of dict
-        ``{"steps", "tau_max", "tau_min"}`` at every check.
+        ``{"steps", "tau_max", "tau_min", "ess_min"}`` at every check.
+    adaptation_steps : int
+        Steps of the adaptation before the chain (not part of it).
+    adaptation : list of dict
+        ``{"phase", "steps", "acceptance"}`` of each phase of the adaptation.
     """
 
     steps: int
@@ -111,6 +127,8 @@ class ChainDiagnostics:
     seconds: float
     resumed_from: int = 0
     history: list = field(default_factory=list)
+    adaptation_steps: int = 0
+    adaptation: list = field(default_factory=list)
 
     @property
     def converged(self) -> bool:
@@ -138,4 +156,6 @@ class ChainDiagnostics:
             "seconds": float(self.seconds),
             "resumed_from": int(self.resumed_from),
             "history": list(self.history),
+            "adaptation_steps": int(self.adaptation_steps),
+            "adaptation": list(self.adaptation),
         }

@@ -1,24 +1,38 @@
-"""emcee's EnsembleSampler around the pose-and-shape posterior: MAP start, moves, HDF resume, stopping rule.
+"""emcee's EnsembleSampler around the pose-and-shape posterior: MAP start, adaptation, moves, HDF resume, stopping rule.
 
 :func:`run_ensemble` is the generic loop: an :class:`emcee.EnsembleSampler`
 with ``vectorize=True`` (the log-posterior sees all walkers at once), the
-moves given (emcee's own and :class:`~probscap.core.inference.moves.LaplaceMove`),
-an optional :class:`emcee.backends.HDFBackend`, and the stopping rule of
+moves given (emcee's own and :mod:`~probscap.core.inference.moves`'), an
+optional :class:`emcee.backends.HDFBackend`, and the stopping rule of
 :mod:`~probscap.core.inference.diagnostics` checked every ``check_every``
 steps: it stops when the chain is long enough relative to the integrated
-autocorrelation time and that time is stable, or at its budget (steps,
-seconds), and says which. emcee's random state is seeded explicitly (never
-numpy's global one) and saved by the backend with every step, so a run
-continued from its file draws what the uninterrupted run would have.
+autocorrelation time, that time is stable and the effective sample size
+reaches its target, or at its budget (steps, seconds), and says which.
+emcee's random state is seeded explicitly (never numpy's global one) and
+saved by the backend with every step, so a run continued from its file
+draws what the uninterrupted run would have.
+
+With an :class:`Adaptation` the chain first *fits its own proposal*, and
+only what follows is kept: ``pilot_steps`` of the pilot moves (emcee's
+ensemble moves and the Laplace move, started from the Laplace
+approximation), whose second half gives the mean and covariance of a
+:class:`~probscap.core.inference.moves.FittedMove`; then ``rounds`` of
+``round_steps`` with the production moves built on the latest fit, each
+refitted to its own draws (near-independent, so the fit sharpens fast).
+The production chain then runs with the last fit *frozen*: a fixed
+Markov kernel whose stationary law is the posterior, whatever the fit
+(the fit only sets how fast it mixes). Every fit is a function of stored
+steps, so a resumed run refits the same proposal from its file.
 
 :func:`sample_posterior` is the whole method for a shape model and its
 likelihood terms: rounds of (derive the terms at the base shape ->
 linearise them into the reference Gaussian of all coefficients -> MAP by
 nlopt -> move the base to the MAP), the Laplace approximation at the MAP,
-walkers drawn from it, the chain, and :class:`PosteriorSamples`. With a
-backend file the setup (final base pose, reference Gaussian, rim vertices,
-MAP, Laplace covariance) is stored beside the chain, and a later call with
-the same inputs resumes the chain instead of starting again.
+walkers drawn from it, the adaptation, the chain, and
+:class:`PosteriorSamples`. With a backend file the setup (final base pose,
+reference Gaussian, rim vertices, MAP, Laplace covariance) is stored beside
+the chain, and a later call with the same inputs resumes the chain instead
+of starting again.
 """
 
 from __future__ import annotations
@@ -28,13 +42,15 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from probscap.core.inference.diagnostics import ChainDiagnostics, autocorrelation_time, burn_in_and_thin, converged, effective_sample_size
 from probscap.errors import InputError
 
-__all__ = ["ChainResult", "run_ensemble", "SamplingResult", "sample_posterior", "default_walkers"]
+__all__ = ["ChainResult", "Adaptation", "fit_moments", "run_ensemble", "SamplingResult", "sample_posterior",
+           "sampler_adaptation", "default_walkers"]
 
 _SETUP = "probscap_setup"
 
@@ -101,10 +117,79 @@ def _backend(path, walkers: int, dim: int):
     return be, resume
 
 
+@dataclass(frozen=True)
+class Adaptation:
+    """The burn-in that fits the production proposal, discarded from the kept chain (module docstring).
+
+    Attributes
+    ----------
+    fitted_moves : callable
+        ``(mean (D,), covariance (D, D)) -> [(Move, weight), ...]``: the
+        moves of the rounds and of the production chain, built on a fit.
+    start : tuple of (ndarray (D,), ndarray (D, D))
+        The fit before any draw (the MAP and Laplace covariance).
+    pilot_moves : list of (Move, float), optional
+        Moves of the pilot (needed when ``pilot_steps > 0``).
+    pilot_steps : int
+        Steps of the pilot; its second half gives the first fit.
+    rounds, round_steps : int
+        Refits, each on the draws of ``round_steps`` with the latest fit.
+    """
+
+    fitted_moves: Callable
+    start: tuple
+    pilot_moves: list | None = None
+    pilot_steps: int = 0
+    rounds: int = 0
+    round_steps: int = 0
+
+    def __post_init__(self):
+        if self.pilot_steps < 0 or self.rounds < 0 or self.round_steps < 0:
+            raise InputError("the adaptation's `pilot_steps`, `rounds` and `round_steps` must be >= 0")
+        if self.pilot_steps and not self.pilot_moves:
+            raise InputError("an adaptation with pilot steps needs `pilot_moves`")
+        if self.pilot_steps == 1:
+            raise InputError("an adaptation needs at least 2 pilot steps (its second half is fitted), or none")
+        if self.rounds and self.round_steps < 1:
+            raise InputError("adaptation rounds need `round_steps` >= 1")
+
+    @property
+    def steps(self) -> int:
+        """Steps before the kept chain: ``pilot_steps + rounds x round_steps``."""
+        return int(self.pilot_steps + self.rounds * self.round_steps)
+
+
+def fit_moments(draws, fallback) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (D,) and covariance (D, D) of draws (..., D) for a proposal, positive definite; ``fallback`` when they cannot give one.
+
+    The covariance's correlation matrix gets an eigenvalue floor of
+    ``1e-10`` of its largest (numerically singular directions stay
+    proposable); draws that are not finite, too few (fewer than ``2 D``) or
+    that did not move in some parameter (zero variance) give ``fallback``,
+    a (mean, covariance) pair.
+    """
+    x = np.asarray(draws, dtype=np.float64)
+    D = x.shape[-1]
+    x = x.reshape(-1, D)
+    x = x[np.all(np.isfinite(x), axis=1)]
+    if len(x) < 2 * D:
+        return fallback
+    mean = x.mean(axis=0)
+    C = np.atleast_2d(np.cov(x.T))
+    d = np.sqrt(np.diag(C))
+    if not (np.all(np.isfinite(C)) and np.all(d > 0)):
+        return fallback
+    ev, V = np.linalg.eigh(C / np.outer(d, d))
+    ev = np.maximum(ev, 1e-10 * ev.max())
+    C = (d[:, None] * (V * ev) @ V.T) * d[None, :]
+    return mean, 0.5 * (C + C.T)
+
+
 def run_ensemble(log_prob, initial, *, moves=None, seed: int = 0, backend=None, max_steps: int = 4000,
                  max_seconds: float | None = None, check_every: int = 100, autocorr_factor: float = 50.0,
-                 autocorr_rtol: float = 0.01, names=None, progress: bool = False, blas_threads: int = 1) -> ChainResult:
-    """Run emcee's ensemble sampler until the stopping rule or the budget.
+                 autocorr_rtol: float = 0.01, min_ess: float = 0.0, adaptation: Adaptation | None = None, names=None,
+                 progress: bool = False, blas_threads: int = 1) -> ChainResult:
+    """Run emcee's ensemble sampler, after an optional adaptation, until the stopping rule or the budget.
 
     Parameters
     ----------
@@ -113,20 +198,23 @@ def run_ensemble(log_prob, initial, *, moves=None, seed: int = 0, backend=None, 
     initial : ndarray of shape (W, D)
         Starting walkers (ignored when the backend resumes a chain).
     moves : list of (Move, float), optional
-        emcee's move schedule (the stretch move when absent).
+        emcee's move schedule (the stretch move when absent); not with ``adaptation``,
+        whose ``fitted_moves`` make the schedule.
     seed : int
         Seed of emcee's random state (the moves' draws).
     backend : path, optional
-        HDF5 file: the chain is stored there step by step, and a file that
-        already holds steps of the same shape is continued.
+        HDF5 file: the chain is stored there step by step (the adaptation's
+        steps first), and a file that already holds steps of the same shape is continued.
     max_steps : int
-        Budget in steps per walker, the resumed ones included.
+        Budget in steps per walker of the kept chain (after the adaptation), the resumed ones included.
     max_seconds : float, optional
-        Budget in seconds of this call.
+        Budget in seconds of this call (checked after the adaptation, which always runs to its end).
     check_every : int
         Steps between autocorrelation checks.
-    autocorr_factor, autocorr_rtol : float
+    autocorr_factor, autocorr_rtol, min_ess : float
         The stopping rule (:func:`~probscap.core.inference.diagnostics.converged`).
+    adaptation : Adaptation, optional
+        Fit the proposal first (module docstring).
     names : sequence of str, optional
         Parameter names for the diagnostics.
     progress : bool
@@ -139,16 +227,28 @@ def run_ensemble(log_prob, initial, *, moves=None, seed: int = 0, backend=None, 
     Returns
     -------
     ChainResult
+        The kept chain (after the adaptation) and its diagnostics.
     """
     from probscap.core.pipeline import _blas_threads
 
+    if adaptation is not None and moves is not None:
+        raise InputError("give either `moves` or an `adaptation` (whose fitted moves make the schedule), not both")
     with _blas_threads(blas_threads):
         return _run_ensemble(log_prob, initial, moves, seed, backend, max_steps, max_seconds, check_every, autocorr_factor,
-                             autocorr_rtol, names, progress)
+                             autocorr_rtol, min_ess, adaptation, names, progress)
+
+
+def _advance(log_prob, backend, moves, state, steps: int, check: bool):
+    """``steps`` steps of ``moves`` from ``state`` (an emcee State carrying the random state), saved to ``backend``."""
+    import emcee
+
+    W, D = backend.shape
+    sampler = emcee.EnsembleSampler(W, D, log_prob, moves=moves, backend=backend, vectorize=True)
+    return sampler.run_mcmc(state, steps, progress=False, skip_initial_state_check=not check)
 
 
 def _run_ensemble(log_prob, initial, moves, seed, backend, max_steps, max_seconds, check_every, autocorr_factor, autocorr_rtol,
-                  names, progress) -> ChainResult:
+                  min_ess, adaptation, names, progress) -> ChainResult:
     import sys
 
     import emcee
@@ -163,50 +263,92 @@ def _run_ensemble(log_prob, initial, moves, seed, backend, max_steps, max_second
         raise InputError("parameters `max_steps` and `check_every` must be >= 1")
     names = tuple(names) if names is not None else tuple(f"p{i}" for i in range(D))
     be, resume = _backend(backend, W, D)
-    sampler = emcee.EnsembleSampler(W, D, log_prob, moves=moves, backend=be, vectorize=True)
     if resume:
         state = be.get_last_sample()
         start = int(be.iteration)
     else:
-        sampler.random_state = np.random.RandomState(int(seed) % 2**32).get_state()
-        state = emcee.State(x0)
+        state = emcee.State(x0, random_state=np.random.RandomState(int(seed) % 2**32).get_state())
         start = 0
     t0 = time.perf_counter()
-    history: list[dict] = []
     it = start
+    # ---- the adaptation: its steps come first in the backend; every fit is recomputed from them on resume
+    B = adaptation.steps if adaptation is not None else 0
+    phases = []
+    if adaptation is not None:
+        fit = adaptation.start
+        P = adaptation.pilot_steps
+        if P:
+            if it < P:
+                state = _advance(log_prob, be, adaptation.pilot_moves, state, P - it, check=it == 0)
+                it = P
+            phases.append({"phase": "pilot", "steps": P, "acceptance": _moved_fraction(be.get_chain(), 0, P)})
+            fit = fit_moments(be.get_chain()[P // 2 : P], fit)
+        for r in range(adaptation.rounds):
+            lo, hi = P + r * adaptation.round_steps, P + (r + 1) * adaptation.round_steps
+            if it < hi:
+                state = _advance(log_prob, be, adaptation.fitted_moves(*fit), state, hi - it, check=it == 0)
+                it = hi
+            phases.append({"phase": f"round {r + 1}", "steps": hi - lo, "acceptance": _moved_fraction(be.get_chain(), lo, hi)})
+            fit = fit_moments(be.get_chain()[lo:hi], fit)
+        if progress and start < B:
+            acc = ", ".join(f"{p['phase']} {p['acceptance']:.2f}" for p in phases)
+            print(f"[sample] adaptation: {B} steps (acceptance {acc}); the proposal is fitted and frozen", file=sys.stderr, flush=True)
+        moves = adaptation.fitted_moves(*fit)
+    # ---- the kept chain
+    history: list[dict] = []
     tau_prev = None
-    if resume and it >= check_every:
-        last_check = (it // check_every) * check_every
-        tau_prev = autocorrelation_time(be.get_chain()[:last_check])
+    done_prod = it - B
+    if resume and done_prod >= check_every:
+        last_check = (done_prod // check_every) * check_every
+        tau_prev = autocorrelation_time(be.get_chain()[B : B + last_check])
     stopped_by, reason = "max_steps", f"reached the budget of {max_steps} steps"
-    done = False
-    while it < max_steps and not done:
-        n = min(check_every - it % check_every, max_steps - it)
-        state = sampler.run_mcmc(state, n, progress=False, skip_initial_state_check=it > 0)
+    sampler_moves = moves
+    while it - B < max_steps:
+        n = min(check_every - (it - B) % check_every, max_steps - (it - B))
+        state = _advance(log_prob, be, sampler_moves, state, n, check=it == 0)
         it = int(be.iteration)
-        if it % check_every == 0:
-            tau = autocorrelation_time(be.get_chain())
-            ok, reason = converged(it, tau, tau_prev, factor=autocorr_factor, rtol=autocorr_rtol)
-            history.append({"steps": it, "tau_max": float(np.nanmax(tau)), "tau_min": float(np.nanmin(tau))})
+        if (it - B) % check_every == 0:
+            chain = be.get_chain()[B:]
+            tau = autocorrelation_time(chain)
+            burn, _ = burn_in_and_thin(tau, len(chain))
+            ess = effective_sample_size(chain[burn:], tau)
+            ok, reason = converged(it - B, tau, tau_prev, factor=autocorr_factor, rtol=autocorr_rtol, ess=ess, min_ess=min_ess)
+            history.append({"steps": it - B, "tau_max": float(np.nanmax(tau)), "tau_min": float(np.nanmin(tau)), "ess_min": float(np.min(ess))})
             if progress:
-                print(f"[sample] {it} steps, acceptance {np.mean(be.accepted / it):.2f}, max τ {np.nanmax(tau):.1f}: {reason}", file=sys.stderr, flush=True)
+                print(f"[sample] {it - B} steps, acceptance {_moved_fraction(be.get_chain(), B, it):.2f}, max τ {np.nanmax(tau):.1f}, "
+                      f"min ESS {np.min(ess):.0f}: {reason}", file=sys.stderr, flush=True)
             tau_prev = tau
             if ok:
-                stopped_by, done = "converged", True
+                stopped_by = "converged"
                 break
-        if max_seconds is not None and time.perf_counter() - t0 > max_seconds and it < max_steps:
-            stopped_by, reason = "max_seconds", f"reached the budget of {max_seconds:g} s after {it} steps ({reason})"
+        if max_seconds is not None and time.perf_counter() - t0 > max_seconds and it - B < max_steps:
+            stopped_by, reason = "max_seconds", f"reached the budget of {max_seconds:g} s after {it - B} steps ({reason})"
             break
     if stopped_by == "max_steps":
         reason = f"reached the budget of {max_steps} steps ({reason})"
-    chain = be.get_chain()
-    lp = be.get_log_prob()
+    chain = be.get_chain()[B:]
+    lp = be.get_log_prob()[B:]
     tau = autocorrelation_time(chain)
     burn, thin = burn_in_and_thin(tau, len(chain))
     ess = effective_sample_size(chain[burn:], tau)
-    diag = ChainDiagnostics(len(chain), W, names, be.accepted / max(len(chain), 1), tau, ess, stopped_by, reason, burn, thin,
-                            time.perf_counter() - t0, start, history)
+    acceptance = be.accepted / max(len(chain), 1) if B == 0 else _moved_fraction(be.get_chain(), B, B + len(chain), per_walker=True)
+    diag = ChainDiagnostics(len(chain), W, names, acceptance, tau, ess, stopped_by, reason, burn, thin,
+                            time.perf_counter() - t0, max(start - B, 0), history, B, phases)
     return ChainResult(chain, lp, diag)
+
+
+def _moved_fraction(chain, lo: int, hi: int, *, per_walker: bool = False):
+    """Acceptance of steps ``lo .. hi - 1`` read off the chain (T, W, D): the fraction of steps that moved each walker.
+
+    A proposal from a continuous distribution that is accepted moves the
+    walker (with probability one), a rejected one leaves it where it was.
+    Step 0 has no stored predecessor and is left out.
+    """
+    lo = max(int(lo), 1)
+    if hi <= lo:
+        return np.full(chain.shape[1], np.nan) if per_walker else float("nan")
+    moved = np.any(chain[lo:hi] != chain[lo - 1 : hi - 1], axis=2).mean(axis=0)
+    return moved if per_walker else float(moved.mean())
 
 
 # ---------------------------------------------------------------------- the posterior of a model and its terms
@@ -283,7 +425,7 @@ def _fingerprint(model, pose, coefficients, terms, settings) -> str:
             for poly in t.contours.polylines:
                 h.update(np.ascontiguousarray(poly).tobytes())
         h.update(repr({k: v for k, v in vars(t).items() if isinstance(v, (int, float, str))}).encode())
-    budget = {"max_steps", "max_seconds", "check_every", "autocorr_factor", "autocorr_rtol", "n_samples", "backend"}
+    budget = {"max_steps", "max_seconds", "check_every", "autocorr_factor", "autocorr_rtol", "min_ess", "n_samples", "backend"}
     conf = {k: v for k, v in to_mapping(settings).items() if k not in budget}
     h.update(json.dumps(conf, sort_keys=True).encode())
     return h.hexdigest()
@@ -349,6 +491,20 @@ def _lead_scales(param, factor) -> np.ndarray:
     return np.clip(sd, 1e-3 * typical, typical)
 
 
+def sampler_adaptation(settings, theta_map, covariance) -> Adaptation:
+    """The :class:`Adaptation` of ``[inference]`` settings, started from the MAP (D,) and Laplace covariance (D, D)."""
+    from probscap.core.inference.moves import make_moves
+
+    s = settings
+    laplace = (np.asarray(theta_map, dtype=np.float64), np.asarray(covariance, dtype=np.float64))
+
+    def fitted_moves(mean, cov):
+        return make_moves(s.moves, laplace=laplace, fitted=(mean, cov), df=s.laplace_df, heavy=s.fitted_heavy)
+
+    pilot = make_moves(s.pilot_moves, laplace=laplace, df=s.laplace_df, heavy=s.fitted_heavy) if s.pilot_steps else None
+    return Adaptation(fitted_moves, laplace, pilot, int(s.pilot_steps), int(s.adapt_rounds), int(s.adapt_steps))
+
+
 def sample_posterior(model, terms, *, pose=None, coefficients=None, settings=None, progress: bool = False) -> SamplingResult:
     """Sample the posterior of pose and shape of ``model`` under likelihood ``terms``.
 
@@ -384,7 +540,6 @@ def _sample_posterior(model, terms, pose, coefficients, s, progress) -> Sampling
     import sys
 
     from probscap.core.inference.map import find_map, laplace_covariance
-    from probscap.core.inference.moves import make_moves
     from probscap.core.inference.parameters import Parameterization, RestConditional
     from probscap.core.inference.posterior import LogPosterior, linearized_reference
     from probscap.core.inference.samples import PosteriorSamples
@@ -449,11 +604,11 @@ def _sample_posterior(model, terms, pose, coefficients, s, progress) -> Sampling
     W = int(s.walkers) or default_walkers(D)
     rng = np.random.default_rng([int(s.seed), 1])
     initial = rng.multivariate_normal(theta_map, cov, size=W, method="cholesky")
-    moves = make_moves(s.moves, laplace=(theta_map, cov), df=s.laplace_df)
+    adaptation = sampler_adaptation(s, theta_map, cov)
     t = time.perf_counter()
-    chain = run_ensemble(lp, initial, moves=moves, seed=s.seed, backend=s.backend, max_steps=s.max_steps, max_seconds=s.max_seconds,
-                         check_every=s.check_every, autocorr_factor=s.autocorr_factor, autocorr_rtol=s.autocorr_rtol,
-                         names=param.names, progress=progress, blas_threads=0)
+    chain = run_ensemble(lp, initial, adaptation=adaptation, seed=s.seed, backend=s.backend, max_steps=s.max_steps,
+                         max_seconds=s.max_seconds, check_every=s.check_every, autocorr_factor=s.autocorr_factor,
+                         autocorr_rtol=s.autocorr_rtol, min_ess=s.min_ess, names=param.names, progress=progress, blas_threads=0)
     timings["sampling"] = time.perf_counter() - t
     theta_s, lp_s = chain.flat(s.n_samples)
     z = np.random.default_rng([int(s.seed), 2]).standard_normal((len(theta_s), param.rest.n_rest))

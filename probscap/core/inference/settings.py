@@ -15,8 +15,8 @@ __all__ = ["InferenceSettings", "TERMS", "MOVES", "LOSSES"]
 
 #: Likelihood terms the sampler knows, in the order they are listed.
 TERMS = ("silhouette", "landmarks2d", "landmarks3d")
-#: Moves that may be named in ``moves``: emcee's own and probscap's ``laplace``.
-MOVES = ("stretch", "de", "desnooker", "walk", "kde", "laplace")
+#: Moves that may be named in ``moves`` and ``pilot_moves``: emcee's own and probscap's ``laplace`` and ``fitted``.
+MOVES = ("stretch", "de", "desnooker", "walk", "kde", "laplace", "fitted")
 #: Robust losses of the silhouette term.
 LOSSES = ("student_t", "huber", "gaussian")
 
@@ -77,14 +77,49 @@ class InferenceSettings:
     translation_sd_mm: float = option(10.0, help="prior SD of each translation component about the starting pose, mm", check=_positive)
     log_scale_sd: float = option(0.05, help="prior SD of the log-scale (with scale = true)", check=_positive)
     walkers: int = option(0, help="emcee walkers (even, >= 2 x parameters); 0: max(32, 4 x parameters)", check=_non_negative)
-    max_steps: int = option(4000, help="budget: most steps per walker (a resumed run counts the steps already made)", check=lambda v: None if v >= 1 else "must be >= 1")
-    max_seconds: float | None = option(None, help="budget: stop after this many seconds of sampling (absent: no time limit)", check=lambda v: None if v is None or v > 0 else "must be > 0 (or absent)")
-    check_every: int = option(100, help="steps between autocorrelation checks", check=lambda v: None if v >= 10 else "must be >= 10")
-    autocorr_factor: float = option(50.0, help="converged when the chain is longer than this many integrated autocorrelation times ...", check=_positive)
-    autocorr_rtol: float = option(0.01, help="... and every parameter's autocorrelation time changed by less than this fraction since the last check", check=_positive)
+    pilot_steps: int = option(
+        100, check=lambda v: None if v == 0 or v >= 2 else "must be 0 or >= 2",
+        help="adaptation: steps of `pilot_moves` from the Laplace approximation; their second half gives the first fit "
+             "of the 'fitted' proposal (0: none, the first fit is the Laplace approximation)")
+    pilot_moves: dict[str, float] = option(
+        default_factory=lambda: {"stretch": 0.4, "de": 0.2, "laplace": 0.4}, check=_moves,
+        help=f"moves and weights of the pilot ({', '.join(MOVES)})")
+    adapt_rounds: int = option(
+        2, check=_non_negative,
+        help="adaptation: rounds of `adapt_steps` with `moves` on the latest fit, each refitted to its own draws")
+    adapt_steps: int = option(50, help="adaptation: steps per round", check=lambda v: None if v >= 1 else "must be >= 1")
+    max_steps: int = option(
+        4000, check=lambda v: None if v >= 1 else "must be >= 1",
+        help="budget: most steps per walker of the kept chain, after the adaptation (a resumed run counts the steps "
+             "already made)")
+    max_seconds: float | None = option(
+        None, check=lambda v: None if v is None or v > 0 else "must be > 0 (or absent)",
+        help="budget: stop after this many seconds of sampling, checked after the adaptation (absent: no time limit)")
+    check_every: int = option(50, help="steps between autocorrelation checks",
+                              check=lambda v: None if v >= 10 else "must be >= 10")
+    autocorr_factor: float = option(
+        50.0, check=_positive,
+        help="converged when the chain is longer than this many integrated autocorrelation times ...")
+    autocorr_rtol: float = option(
+        0.05, check=_positive,
+        help="... every parameter's autocorrelation time changed by less than this fraction since the last check ...")
+    min_ess: float = option(
+        2000.0, check=_non_negative,
+        help="... and every parameter's effective sample size reaches this (0: no target); 2 x n_samples makes the "
+             "kept samples nearly independent")
     n_samples: int = option(1000, help="posterior samples kept (evenly from the chain after burn-in) for the mean, std, band and maps", check=lambda v: None if v >= 10 else "must be >= 10")
-    moves: dict[str, float] = option(default_factory=lambda: {"stretch": 0.4, "de": 0.2, "laplace": 0.4}, help=f"moves and their weights: {', '.join(MOVES)} ('laplace': probscap's independence proposal from the Laplace approximation at the MAP)", check=_moves)
-    laplace_df: float = option(5.0, help="degrees of freedom of the multivariate-t proposal of the 'laplace' move", check=_positive)
+    moves: dict[str, float] = option(
+        default_factory=lambda: {"fitted": 1.0}, check=_moves,
+        help=f"moves and weights of the adaptation's rounds and the kept chain: {', '.join(MOVES)} ('laplace': an "
+             "independence proposal from the Laplace approximation at the MAP; 'fitted': one from the adaptation's "
+             "fit, a Gaussian with a `fitted_heavy` share of multivariate t)")
+    laplace_df: float = option(
+        5.0, check=_positive,
+        help="degrees of freedom of the multivariate-t proposal of the 'laplace' move and of the 'fitted' move's t share")
+    fitted_heavy: float = option(
+        0.1, check=lambda v: None if 0 < v <= 1 else "must lie in (0, 1]",
+        help="share of the 'fitted' move's proposals drawn from the multivariate t instead of the Gaussian (bounds "
+             "the importance ratio in the tails)")
     map_max_evaluations: int = option(300, help="most gradient evaluations of the MAP search (nlopt L-BFGS) per round", check=lambda v: None if v >= 1 else "must be >= 1")
     blas_threads: int = option(1, help="BLAS threads while sampling (threadpoolctl): the walkers' matrices are small, so more threads mostly wait on each other; 0 leaves the setting alone", check=_non_negative)
     seed: int = option(0, help="seed of the walkers' start, the moves and the rest coefficients", check=_non_negative)

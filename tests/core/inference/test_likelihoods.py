@@ -64,6 +64,34 @@ def test_signed_distance_field_of_a_circle():
     assert np.isfinite(f(np.array([[1e6, -1e6]])))[0]
 
 
+def test_signed_distance_field_grid_is_the_distance_to_the_polylines_within_its_resampling_bounds():
+    """Grid values of a real silhouette against the exact distance to its segments.
+
+    Within 4 px: a 0.05 px resample (at most 0.025 px over the distance);
+    beyond: a 0.5 px resample plus the vertices (at most 0.5² / (8 d) over it).
+    """
+    from probscap.core._silhouette import silhouette_contours
+    from probscap.core.geometry import View
+    from probscap.core.shape.reference import reference_scapula
+    from probscap.plugins.contours._polyline import distances_to_polylines
+
+    mesh = reference_scapula()
+    view = View.from_angle(90, image_shape=(207, 207), isocenter=mesh.vertices.mean(axis=0))
+    polys = silhouette_contours(mesh, view).polylines
+    f = SignedDistanceField(polys, view.image_shape)
+    rng = np.random.default_rng(7)
+    i = rng.integers(0, f.shape[0], 4000)
+    j = rng.integers(0, f.shape[1], 4000)
+    uv = np.stack([j / f.s - f.pad, i / f.s - f.pad], axis=1)
+    exact = distances_to_polylines(uv, polys)
+    over = np.abs(f.values_grid[i, j]) - exact
+    near = exact < f.NEAR_PX + 0.5  # the field's own split is on the coarse distance, up to 0.25 px over the exact one
+    assert near.sum() > 100 and (~near).sum() > 1000
+    assert over.min() > -1e-9
+    assert over[near].max() <= 0.025 + 1e-9
+    assert np.all(over[~near] <= 0.5**2 / (8 * exact[~near]) + 1e-9)
+
+
 def test_silhouette_term_by_hand():
     view = View.from_angle(0.0, image_shape=(80, 100))
     contours = Contours.from_polylines([circle()], (80, 100))

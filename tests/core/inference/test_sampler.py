@@ -6,10 +6,10 @@ import pytest
 from _shape_models import mixed_model
 from probscap.core.inference.diagnostics import converged
 from probscap.core.inference.likelihoods import Landmarks3D
-from probscap.core.inference.moves import LaplaceMove, make_moves
+from probscap.core.inference.moves import FittedMove, LaplaceMove, make_moves
 from probscap.core.inference.parameters import Parameterization
 from probscap.core.inference.posterior import LogPosterior, linearized_reference
-from probscap.core.inference.sampler import run_ensemble, sample_posterior
+from probscap.core.inference.sampler import Adaptation, fit_moments, run_ensemble, sample_posterior
 from probscap.errors import InputError
 
 IDS = np.array([0, 5, 40, 80, 120, 150])
@@ -68,7 +68,8 @@ def test_emcee_matches_the_analytic_posterior_for_a_known_pose_and_gaussian_land
     res = sample_posterior(model, [Landmarks3D(IDS, targets, 1.0)], settings={"k": 4, "pose": "fixed", "max_steps": 600, "n_samples": 6000, "seed": 3})
     d = res.chain.diagnostics
     ess = float(d.ess.min())
-    assert ess > 1000 and 0.2 < d.acceptance_fraction < 0.95
+    # the fitted proposal on an exactly Gaussian posterior: nearly every proposal is accepted, τ near 1
+    assert ess > 1000 and d.acceptance_fraction > 0.8 and d.tau.max() < 2.0 and d.adaptation_steps == 200
     S = res.samples
     sd = post.vertex_std()
     # every vertex: |Δ mean| per coordinate within 5 Monte-Carlo SDs (its posterior SD per coordinate is at most its √trace)
@@ -98,6 +99,118 @@ def test_laplace_move_alone_samples_its_target_even_with_a_wrong_proposal():
     assert ch.diagnostics.tau.max() < 5  # nearly independent draws
 
 
+def test_fitted_move_density_is_the_defensive_mixture():
+    """Its log-density differs from (1 - h) N + h t (scipy's) by one constant, log det of the Cholesky factor."""
+    from scipy import stats
+
+    mean, cov = np.array([0.5, -1.0, 2.0]), np.array([[2.0, 0.3, 0.1], [0.3, 1.0, -0.2], [0.1, -0.2, 0.5]])
+    move = FittedMove(mean, cov, heavy=0.2, df=4.0)
+    x = np.random.default_rng(13).normal(0, 3, (50, 3))
+    want = np.logaddexp(np.log(0.8) + stats.multivariate_normal(mean, cov).logpdf(x),
+                        np.log(0.2) + stats.multivariate_t(mean, cov, df=4.0).logpdf(x))
+    diff = move._log_density(x) - want
+    assert np.allclose(diff, 0.5 * np.log(np.linalg.det(cov)), atol=1e-10)
+    with pytest.raises(InputError, match="heavy"):
+        FittedMove(mean, cov, heavy=0.0)
+    with pytest.raises(InputError, match="finite"):
+        FittedMove(mean, cov, df=np.inf)
+
+
+def test_fitted_move_alone_samples_a_heavy_tailed_target_even_with_a_wrong_fit():
+    """Target: x ~ N(1, 1), y ~ t_7 (variance 7/5); proposal centred off, too narrow: the MH ratio gives the moments."""
+    def log_prob(p):
+        p = np.atleast_2d(p)
+        return -0.5 * (p[:, 0] - 1.0) ** 2 - 4.0 * np.log1p(p[:, 1] ** 2 / 7.0)
+
+    move = FittedMove([1.4, 0.3], np.diag([0.6, 0.5]), heavy=0.1, df=5.0)
+    init = np.random.default_rng(14).normal(0, 1, (32, 2))
+    ch = run_ensemble(log_prob, init, moves=[(move, 1.0)], seed=15, max_steps=3000, check_every=1000, autocorr_factor=1e9)
+    x = ch.chain[100:].reshape(-1, 2)
+    ess = float(ch.diagnostics.ess.min())
+    assert ess > 1000  # too narrow a fit mixes slowly in the tails (τ about 30 here), but it mixes
+    assert abs(x[:, 0].mean() - 1.0) < 5 * np.sqrt(1.0 / ess) and abs(x[:, 1].mean()) < 5 * np.sqrt(1.4 / ess)
+    # sample variance: SE about sd² sqrt(2 / ESS) for x; y's fourth moment (t_7: kurtosis 5 + 3) makes it sqrt(7 / ESS)
+    assert abs(x[:, 0].var() - 1.0) < 5 * np.sqrt(2.0 / ess) and abs(x[:, 1].var() - 1.4) < 5 * 1.4 * np.sqrt(7.0 / ess)
+
+
+def test_fit_moments_of_draws_and_its_fallback():
+    rng = np.random.default_rng(16)
+    C = np.array([[1.0, 0.8], [0.8, 2.0]])
+    x = rng.multivariate_normal([3.0, -1.0], C, 20000)
+    m, S = fit_moments(x.reshape(100, 200, 2), None)
+    assert np.allclose(m, [3.0, -1.0], atol=5 * np.sqrt(2.0 / 20000)) and np.allclose(S, C, atol=5 * 2.0 * np.sqrt(2.0 / 20000))
+    fallback = (np.zeros(2), np.eye(2))
+    assert fit_moments(np.ones((50, 2)), fallback) is fallback  # walkers that never moved
+    assert fit_moments(x[:3], fallback) is fallback  # fewer than 2 D draws
+    # perfectly correlated draws: still positive definite (eigenvalue floor)
+    m, S = fit_moments(np.stack([x[:, 0], 2 * x[:, 0]], axis=1), fallback)
+    assert np.all(np.linalg.eigvalsh(S) > 0)
+
+
+def test_adaptation_of_nothing_is_the_plain_run():
+    """No pilot and no rounds: the schedule on the start fit, the very chain ``moves`` alone would make."""
+    init = np.random.default_rng(17).normal(0, 1, (16, 2))
+    start = (np.zeros(2), np.diag([1.0, 4.0]))
+    moves = lambda *fit: make_moves({"stretch": 0.6, "laplace": 0.4}, laplace=start)  # noqa: E731
+    plain = run_ensemble(gaussian_target, init, moves=moves(), seed=18, max_steps=200, check_every=100, autocorr_factor=1e9)
+    adapted = run_ensemble(gaussian_target, init, adaptation=Adaptation(moves, start), seed=18, max_steps=200, check_every=100,
+                           autocorr_factor=1e9)
+    assert np.array_equal(plain.chain, adapted.chain) and adapted.diagnostics.adaptation_steps == 0
+    assert np.array_equal(plain.diagnostics.acceptance, adapted.diagnostics.acceptance)
+    with pytest.raises(InputError, match="either `moves` or an `adaptation`"):
+        run_ensemble(gaussian_target, init, moves=moves(), adaptation=Adaptation(moves, start), max_steps=10)
+
+
+def test_the_adaptation_fits_the_proposal_and_resumes_bit_for_bit(tmp_path):
+    """A pilot far too narrow and off-centre, refitted twice: the kept chain mixes like independent draws.
+
+    Stopped inside the pilot, inside a round and inside the kept chain, and
+    continued from the file each time: the uninterrupted run's chain.
+    """
+    init = np.random.default_rng(19).normal(0, 0.1, (16, 2)) + 2.0
+    start = (np.array([2.0, 2.0]), np.diag([0.01, 0.01]))
+
+    def adaptation():
+        fitted = lambda m, C: make_moves({"fitted": 1.0}, fitted=(m, C))  # noqa: E731
+        pilot = make_moves({"stretch": 0.6, "laplace": 0.4}, laplace=start)
+        return Adaptation(fitted, start, pilot, pilot_steps=60, rounds=2, round_steps=30)
+
+    kw = dict(seed=20, check_every=50, autocorr_factor=1e9, autocorr_rtol=1.0)
+    whole = run_ensemble(gaussian_target, init, adaptation=adaptation(), max_steps=200, **kw)
+    d = whole.diagnostics
+    assert d.adaptation_steps == 120 and [p["phase"] for p in d.adaptation] == ["pilot", "round 1", "round 2"]
+    assert len(whole.chain) == 200 and d.acceptance_fraction > 0.7 and d.tau.max() < 2.0
+    x = whole.chain.reshape(-1, 2)
+    ess = float(d.ess.min())
+    assert np.all(np.abs(x.mean(axis=0)) < 5 * np.sqrt(np.array([1.0, 4.0]) / ess))
+    # killed (the log-density raises) inside the pilot, inside round 1 and inside the kept chain, resumed each time
+    import emcee
+
+    path = tmp_path / "adapted.h5"
+    where = []
+    for calls in (40, 70, 70):  # evaluations of each run (a stretch step makes two, the others one)
+        with pytest.raises(RuntimeError, match="killed"):
+            run_ensemble(Killed(gaussian_target, calls), init, adaptation=adaptation(), max_steps=200, backend=path, **kw)
+        where.append(emcee.backends.HDFBackend(str(path), read_only=True).iteration)
+    assert where[0] < 60 < where[1] < 90 < 120 < where[2], where  # pilot, round 1, kept chain
+    rest = run_ensemble(gaussian_target, init * 0, adaptation=adaptation(), max_steps=200, backend=path, **{**kw, "seed": 99})
+    assert rest.diagnostics.resumed_from == where[2] - 120 and np.array_equal(rest.chain, whole.chain)
+    assert np.array_equal(rest.log_prob, whole.log_prob)
+
+
+class Killed:
+    """A log-density that raises after ``calls`` evaluations since the start, like a killed process."""
+
+    def __init__(self, log_prob, calls):
+        self.log_prob, self.left = log_prob, calls
+
+    def __call__(self, x):
+        self.left -= 1
+        if self.left < 0:
+            raise RuntimeError("killed")
+        return self.log_prob(x)
+
+
 def gaussian_target(x):
     x = np.atleast_2d(x)
     return -0.5 * np.sum(x * x / np.array([1.0, 4.0]), axis=1)
@@ -112,6 +225,10 @@ def test_stopping_rule_says_why():
     assert not ok and "τ changed 10.0 %" in why
     assert not converged(5000, [10.0, 12.0], None)[0]
     assert "not yet" in converged(5000, [np.nan, 1.0], [1.0, 1.0])[1]
+    ok, why = converged(1000, [10.0, 12.0], [10.05, 12.05], factor=50, rtol=0.01, ess=[1500.0, 900.0], min_ess=1000)
+    assert not ok and "min ESS 900 < 1000" in why
+    ok, why = converged(1000, [10.0, 12.0], [10.05, 12.05], factor=50, rtol=0.01, ess=[1500.0, 1100.0], min_ess=1000)
+    assert ok and "min ESS 1100 >= 1000" in why
 
 
 def test_run_ensemble_stops_on_convergence_or_on_its_budget():
