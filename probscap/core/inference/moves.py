@@ -116,7 +116,8 @@ class FittedMove(LaplaceMove):
         D = len(self.mean)
         # log-densities up to the common -log det(chol): the mixture needs the components' own normalisations
         self._log_gauss = np.log1p(-self.heavy) - 0.5 * D * np.log(2.0 * np.pi) if self.heavy < 1 else -np.inf
-        self._log_t = np.log(self.heavy) + gammaln(0.5 * (self.df + D)) - gammaln(0.5 * self.df) - 0.5 * D * np.log(self.df * np.pi)
+        self._log_t = (np.log(self.heavy) + gammaln(0.5 * (self.df + D)) - gammaln(0.5 * self.df)
+                       - 0.5 * D * np.log(self.df * np.pi))
 
     def _log_density(self, x: np.ndarray) -> np.ndarray:
         z = (x - self.mean) @ self._whiten
@@ -167,7 +168,7 @@ def make_moves(spec: dict, *, laplace=None, fitted=None, df: float = 5.0, heavy:
         elif name == "fitted":
             moments = fitted if fitted is not None else laplace
             if moments is None:
-                raise InputError("the 'fitted' move needs a mean and covariance (the chain's, or the Laplace approximation's)")
+                raise InputError("the 'fitted' move needs a mean and covariance (the chain's or the Laplace one)")
             out.append((FittedMove(moments[0], moments[1], heavy=heavy, df=df), float(weight)))
         elif name in factories:
             out.append((factories[name](), float(weight)))

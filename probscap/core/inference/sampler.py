@@ -160,7 +160,7 @@ class Adaptation:
 
 
 def fit_moments(draws, fallback) -> tuple[np.ndarray, np.ndarray]:
-    """Mean (D,) and covariance (D, D) of draws (..., D) for a proposal, positive definite; ``fallback`` when they cannot give one.
+    """Mean (D,) and positive-definite covariance (D, D) of draws (..., D) for a proposal; else ``fallback``.
 
     The covariance's correlation matrix gets an eigenvalue floor of
     ``1e-10`` of its largest (numerically singular directions stay
@@ -288,11 +288,13 @@ def _run_ensemble(log_prob, initial, moves, seed, backend, max_steps, max_second
             if it < hi:
                 state = _advance(log_prob, be, adaptation.fitted_moves(*fit), state, hi - it, check=it == 0)
                 it = hi
-            phases.append({"phase": f"round {r + 1}", "steps": hi - lo, "acceptance": _moved_fraction(be.get_chain(), lo, hi)})
+            phases.append({"phase": f"round {r + 1}", "steps": hi - lo,
+                           "acceptance": _moved_fraction(be.get_chain(), lo, hi)})
             fit = fit_moments(be.get_chain()[lo:hi], fit)
         if progress and start < B:
             acc = ", ".join(f"{p['phase']} {p['acceptance']:.2f}" for p in phases)
-            print(f"[sample] adaptation: {B} steps (acceptance {acc}); the proposal is fitted and frozen", file=sys.stderr, flush=True)
+            print(f"[sample] adaptation: {B} steps (acceptance {acc}); the proposal is fitted and frozen",
+                  file=sys.stderr, flush=True)
         moves = adaptation.fitted_moves(*fit)
     # ---- the kept chain
     history: list[dict] = []
@@ -312,17 +314,20 @@ def _run_ensemble(log_prob, initial, moves, seed, backend, max_steps, max_second
             tau = autocorrelation_time(chain)
             burn, _ = burn_in_and_thin(tau, len(chain))
             ess = effective_sample_size(chain[burn:], tau)
-            ok, reason = converged(it - B, tau, tau_prev, factor=autocorr_factor, rtol=autocorr_rtol, ess=ess, min_ess=min_ess)
-            history.append({"steps": it - B, "tau_max": float(np.nanmax(tau)), "tau_min": float(np.nanmin(tau)), "ess_min": float(np.min(ess))})
+            ok, reason = converged(it - B, tau, tau_prev, factor=autocorr_factor, rtol=autocorr_rtol, ess=ess,
+                                   min_ess=min_ess)
+            history.append({"steps": it - B, "tau_max": float(np.nanmax(tau)), "tau_min": float(np.nanmin(tau)),
+                            "ess_min": float(np.min(ess))})
             if progress:
-                print(f"[sample] {it - B} steps, acceptance {_moved_fraction(be.get_chain(), B, it):.2f}, max τ {np.nanmax(tau):.1f}, "
-                      f"min ESS {np.min(ess):.0f}: {reason}", file=sys.stderr, flush=True)
+                print(f"[sample] {it - B} steps, acceptance {_moved_fraction(be.get_chain(), B, it):.2f}, "
+                      f"max τ {np.nanmax(tau):.1f}, min ESS {np.min(ess):.0f}: {reason}", file=sys.stderr, flush=True)
             tau_prev = tau
             if ok:
                 stopped_by = "converged"
                 break
         if max_seconds is not None and time.perf_counter() - t0 > max_seconds and it - B < max_steps:
-            stopped_by, reason = "max_seconds", f"reached the budget of {max_seconds:g} s after {it - B} steps ({reason})"
+            stopped_by = "max_seconds"
+            reason = f"reached the budget of {max_seconds:g} s after {it - B} steps ({reason})"
             break
     if stopped_by == "max_steps":
         reason = f"reached the budget of {max_steps} steps ({reason})"
@@ -331,7 +336,10 @@ def _run_ensemble(log_prob, initial, moves, seed, backend, max_steps, max_second
     tau = autocorrelation_time(chain)
     burn, thin = burn_in_and_thin(tau, len(chain))
     ess = effective_sample_size(chain[burn:], tau)
-    acceptance = be.accepted / max(len(chain), 1) if B == 0 else _moved_fraction(be.get_chain(), B, B + len(chain), per_walker=True)
+    if B == 0:
+        acceptance = be.accepted / max(len(chain), 1)
+    else:
+        acceptance = _moved_fraction(be.get_chain(), B, B + len(chain), per_walker=True)
     diag = ChainDiagnostics(len(chain), W, names, acceptance, tau, ess, stopped_by, reason, burn, thin,
                             time.perf_counter() - t0, max(start - B, 0), history, B, phases)
     return ChainResult(chain, lp, diag)
@@ -425,7 +433,8 @@ def _fingerprint(model, pose, coefficients, terms, settings) -> str:
             for poly in t.contours.polylines:
                 h.update(np.ascontiguousarray(poly).tobytes())
         h.update(repr({k: v for k, v in vars(t).items() if isinstance(v, (int, float, str))}).encode())
-    budget = {"max_steps", "max_seconds", "check_every", "autocorr_factor", "autocorr_rtol", "min_ess", "n_samples", "backend"}
+    budget = {"max_steps", "max_seconds", "check_every", "autocorr_factor", "autocorr_rtol", "min_ess", "n_samples",
+              "backend"}
     conf = {k: v for k, v in to_mapping(settings).items() if k not in budget}
     h.update(json.dumps(conf, sort_keys=True).encode())
     return h.hexdigest()
@@ -608,7 +617,8 @@ def _sample_posterior(model, terms, pose, coefficients, s, progress) -> Sampling
     t = time.perf_counter()
     chain = run_ensemble(lp, initial, adaptation=adaptation, seed=s.seed, backend=s.backend, max_steps=s.max_steps,
                          max_seconds=s.max_seconds, check_every=s.check_every, autocorr_factor=s.autocorr_factor,
-                         autocorr_rtol=s.autocorr_rtol, min_ess=s.min_ess, names=param.names, progress=progress, blas_threads=0)
+                         autocorr_rtol=s.autocorr_rtol, min_ess=s.min_ess, names=param.names, progress=progress,
+                         blas_threads=0)
     timings["sampling"] = time.perf_counter() - t
     theta_s, lp_s = chain.flat(s.n_samples)
     z = np.random.default_rng([int(s.seed), 2]).standard_normal((len(theta_s), param.rest.n_rest))

@@ -87,7 +87,8 @@ class InferenceSettings:
     adapt_rounds: int = option(
         2, check=_non_negative,
         help="adaptation: rounds of `adapt_steps` with `moves` on the latest fit, each refitted to its own draws")
-    adapt_steps: int = option(50, help="adaptation: steps per round", check=lambda v: None if v >= 1 else "must be >= 1")
+    adapt_steps: int = option(50, help="adaptation: steps per round",
+                              check=lambda v: None if v >= 1 else "must be >= 1")
     max_steps: int = option(
         4000, check=lambda v: None if v >= 1 else "must be >= 1",
         help="budget: most steps per walker of the kept chain, after the adaptation (a resumed run counts the steps "
@@ -115,7 +116,8 @@ class InferenceSettings:
              "fit, a Gaussian with a `fitted_heavy` share of multivariate t)")
     laplace_df: float = option(
         5.0, check=_positive,
-        help="degrees of freedom of the multivariate-t proposal of the 'laplace' move and of the 'fitted' move's t share")
+        help="degrees of freedom of the multivariate-t proposal of the 'laplace' move and of the 'fitted' move's "
+             "t share")
     fitted_heavy: float = option(
         0.1, check=lambda v: None if 0 < v <= 1 else "must lie in (0, 1]",
         help="share of the 'fitted' move's proposals drawn from the multivariate t instead of the Gaussian (bounds "

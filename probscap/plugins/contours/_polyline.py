@@ -100,24 +100,22 @@ def _previous_segments(polylines) -> np.ndarray:
     return np.where(j == first, first + np.repeat(sizes, sizes) - 1, j - 1)
 
 
-def closest_points_on_polylines(points: np.ndarray, polylines, *, chunk: int = 2_000_000) -> tuple[np.ndarray, np.ndarray]:
+def closest_points_on_polylines(points: np.ndarray, polylines) -> tuple[np.ndarray, np.ndarray]:
     """For each point, the nearest point on any closed polyline and its distance.
 
-    Exact, without comparing every point with every segment: the segments
-    at the point's nearest vertices (a KD-tree) are the candidates. A
-    segment holding a point at distance ``d`` has an end within
-    ``d + L / 2`` (``L`` its length), so the nearest candidate is the nearest
-    point on any segment once the farthest vertex queried lies beyond
-    ``d + L_max / 2``; the points for which it does not are queried again
-    with more vertices, then against every segment. On equal distances the
-    segment listed first wins, as against every segment.
+    Exact, without comparing every point with every segment. The nearest
+    vertex (a KD-tree) is at a distance ``d_v`` no smaller than the
+    distance ``d`` to the polylines, and a segment holding a point at
+    distance ``d`` has an end within ``d + L / 2`` (``L`` its length): so
+    the two segments at every vertex within ``d_v + L_max / 2`` of the point
+    are the candidates, gathered as KD-tree pairs (points grouped by that
+    radius, 25 % apart). On equal distances the segment listed first wins,
+    as against every segment.
 
     Parameters
     ----------
     points : ndarray of shape (K, 2), float64, (u, v) px
     polylines : sequence of ndarray of shape (M_i, 2)
-    chunk : int
-        Most point-segment pairs held at once when comparing with every segment.
 
     Returns
     -------
@@ -139,37 +137,30 @@ def closest_points_on_polylines(points: np.ndarray, polylines, *, chunk: int = 2
     dd[dd == 0] = 1.0
     prev = _previous_segments(polylines)
     tree = cKDTree(a)
-    todo = np.arange(k)
-    for n_near in (16, 128):
-        n_near = min(n_near, len(a))
-        p = points[todo]
-        reach, near = tree.query(p, k=n_near)
-        reach, near = reach.reshape(len(p), n_near), near.reshape(len(p), n_near)
-        cand = np.sort(np.concatenate([near, prev[near]], axis=1), axis=1)  # (n, 2 n_near) segment ids, in order
-        q, d2 = _project_on_segments(p, a[cand], d[cand], dd[cand])
-        j = np.argmin(d2, axis=1)
-        rows = np.arange(len(p))
-        best = np.sqrt(d2[rows, j])
-        exact = (reach[:, -1] > best + half) if n_near < len(a) else np.ones(len(p), dtype=bool)
-        nearest[todo[exact]] = q[rows[exact], j[exact]]
-        dist[todo[exact]] = best[exact]
-        todo = todo[~exact]
-        if len(todo) == 0:
-            return nearest, dist
-    step = max(1, chunk // len(a))
-    for lo in range(0, len(todo), step):
-        idx = todo[lo : lo + step]
-        p = points[idx]
-        q, d2 = _project_on_segments(p, a[None], d[None], dd[None])
-        j = np.argmin(d2, axis=1)
-        rows = np.arange(len(p))
-        nearest[idx] = q[rows, j]
-        dist[idx] = np.sqrt(d2[rows, j])
+    reach = (tree.query(points)[0] + half) * (1.0 + 1e-12) + 1e-12  # a margin for the rounding of the tree's distances
+    group = np.floor(np.log(np.maximum(reach, 1e-300)) / np.log(1.25)).astype(np.int64)
+    pi, pj = [], []
+    for g in np.unique(group):  # a few dozen radius groups, each one vectorised
+        sel = np.flatnonzero(group == g)
+        pairs = cKDTree(points[sel]).sparse_distance_matrix(tree, float(reach[sel].max()), output_type="ndarray")
+        pairs = pairs[pairs["v"] <= reach[sel][pairs["i"]]]
+        pi.append(sel[pairs["i"]])
+        pj.append(pairs["j"])
+    pi, pj = np.concatenate(pi), np.concatenate(pj)
+    i = np.concatenate([pi, pi])
+    j = np.concatenate([pj, prev[pj]])  # both segments at each vertex
+    q, d2 = _project_on_segments(points[i], a[j][:, None], d[j][:, None], dd[j][:, None])
+    q, d2 = q[:, 0], d2[:, 0]
+    order = np.lexsort((j, d2, i))  # per point by distance, then by segment
+    hit, first = np.unique(i[order], return_index=True)
+    take = order[first]
+    nearest[hit] = q[take]
+    dist[hit] = np.sqrt(d2[take])
     return nearest, dist
 
 
 def _project_on_segments(p, a, d, dd):
-    """Nearest points (n, S, 2) on segments ``a + t d``, and their squared distances (n, S), px², of points ``p`` (n, 2).
+    """Nearest points (n, S, 2) on segments ``a + t d`` of points ``p`` (n, 2), and their squared distances (n, S), px².
 
     ``a``, ``d`` are (n or 1, S, 2) px, ``dd = |d|²`` (n or 1, S) with zeros replaced by 1.
     """

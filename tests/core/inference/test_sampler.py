@@ -124,7 +124,8 @@ def test_fitted_move_alone_samples_a_heavy_tailed_target_even_with_a_wrong_fit()
 
     move = FittedMove([1.4, 0.3], np.diag([0.6, 0.5]), heavy=0.1, df=5.0)
     init = np.random.default_rng(14).normal(0, 1, (32, 2))
-    ch = run_ensemble(log_prob, init, moves=[(move, 1.0)], seed=15, max_steps=3000, check_every=1000, autocorr_factor=1e9)
+    ch = run_ensemble(log_prob, init, moves=[(move, 1.0)], seed=15, max_steps=3000, check_every=1000,
+                      autocorr_factor=1e9)
     x = ch.chain[100:].reshape(-1, 2)
     ess = float(ch.diagnostics.ess.min())
     assert ess > 1000  # too narrow a fit mixes slowly in the tails (τ about 30 here), but it mixes
@@ -138,7 +139,8 @@ def test_fit_moments_of_draws_and_its_fallback():
     C = np.array([[1.0, 0.8], [0.8, 2.0]])
     x = rng.multivariate_normal([3.0, -1.0], C, 20000)
     m, S = fit_moments(x.reshape(100, 200, 2), None)
-    assert np.allclose(m, [3.0, -1.0], atol=5 * np.sqrt(2.0 / 20000)) and np.allclose(S, C, atol=5 * 2.0 * np.sqrt(2.0 / 20000))
+    assert np.allclose(m, [3.0, -1.0], atol=5 * np.sqrt(2.0 / 20000))
+    assert np.allclose(S, C, atol=5 * 2.0 * np.sqrt(2.0 / 20000))
     fallback = (np.zeros(2), np.eye(2))
     assert fit_moments(np.ones((50, 2)), fallback) is fallback  # walkers that never moved
     assert fit_moments(x[:3], fallback) is fallback  # fewer than 2 D draws
@@ -152,9 +154,9 @@ def test_adaptation_of_nothing_is_the_plain_run():
     init = np.random.default_rng(17).normal(0, 1, (16, 2))
     start = (np.zeros(2), np.diag([1.0, 4.0]))
     moves = lambda *fit: make_moves({"stretch": 0.6, "laplace": 0.4}, laplace=start)  # noqa: E731
-    plain = run_ensemble(gaussian_target, init, moves=moves(), seed=18, max_steps=200, check_every=100, autocorr_factor=1e9)
-    adapted = run_ensemble(gaussian_target, init, adaptation=Adaptation(moves, start), seed=18, max_steps=200, check_every=100,
-                           autocorr_factor=1e9)
+    kw = dict(seed=18, max_steps=200, check_every=100, autocorr_factor=1e9)
+    plain = run_ensemble(gaussian_target, init, moves=moves(), **kw)
+    adapted = run_ensemble(gaussian_target, init, adaptation=Adaptation(moves, start), **kw)
     assert np.array_equal(plain.chain, adapted.chain) and adapted.diagnostics.adaptation_steps == 0
     assert np.array_equal(plain.diagnostics.acceptance, adapted.diagnostics.acceptance)
     with pytest.raises(InputError, match="either `moves` or an `adaptation`"):
@@ -190,10 +192,12 @@ def test_the_adaptation_fits_the_proposal_and_resumes_bit_for_bit(tmp_path):
     where = []
     for calls in (40, 70, 70):  # evaluations of each run (a stretch step makes two, the others one)
         with pytest.raises(RuntimeError, match="killed"):
-            run_ensemble(Killed(gaussian_target, calls), init, adaptation=adaptation(), max_steps=200, backend=path, **kw)
+            run_ensemble(Killed(gaussian_target, calls), init, adaptation=adaptation(), max_steps=200, backend=path,
+                         **kw)
         where.append(emcee.backends.HDFBackend(str(path), read_only=True).iteration)
     assert where[0] < 60 < where[1] < 90 < 120 < where[2], where  # pilot, round 1, kept chain
-    rest = run_ensemble(gaussian_target, init * 0, adaptation=adaptation(), max_steps=200, backend=path, **{**kw, "seed": 99})
+    rest = run_ensemble(gaussian_target, init * 0, adaptation=adaptation(), max_steps=200, backend=path,
+                        **{**kw, "seed": 99})
     assert rest.diagnostics.resumed_from == where[2] - 120 and np.array_equal(rest.chain, whole.chain)
     assert np.array_equal(rest.log_prob, whole.log_prob)
 
