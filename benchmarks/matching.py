@@ -26,8 +26,9 @@ matching. Run it against another tree to compare (same script)::
     PYTHONPATH=/tmp/base python benchmarks/matching.py --json runs/bench-matching-base.json
 
 ``--reconstruct`` also times the whole pipeline on the perspective pair
-(one case, default config but the scaled ``[correspondence]``), with its
-average surface distance to the truth. Prints a markdown table and writes JSON.
+(rendered with the ``mesh`` renderer, isocentre at the scene's default; the
+default config but the scaled ``[correspondence]``), with its average
+surface distance to the truth. Prints a markdown table and writes JSON.
 """
 
 from __future__ import annotations
@@ -140,7 +141,7 @@ def main(argv=None) -> int:
     out = {"machine": {"platform": platform.platform(), "python": platform.python_version()}, "seed": args.seed,
            "repeat": args.repeat, "rows": rows}
     if args.reconstruct:
-        out["reconstruct"] = _reconstruct(model, truth, center, args.seed)
+        out["reconstruct"] = _reconstruct(model, truth, args.seed)
     print(markdown(out))
     if args.json:
         from probscap._atomic import write_json
@@ -149,7 +150,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def _reconstruct(model, truth, center, seed: int) -> dict:
+def _reconstruct(model, truth, seed: int) -> dict:
     from probscap.config import load_config
     from probscap.core.mesh import surface_metrics
     from probscap.core.pipeline import UnreliableReconstructionWarning, reconstruct
@@ -157,8 +158,7 @@ def _reconstruct(model, truth, center, seed: int) -> dict:
     from probscap.plugins.correspondence.epipolar import EpipolarParams
 
     views = [{"name": n, "angle_deg": a, "kind": "perspective", "image_shape": [1000, 1000], "pixel_spacing": 0.25,
-              "source_to_isocenter": 800.0, "source_to_detector": 1100.0, "isocenter": list(map(float, center))}
-             for n, a in (("AP", 0), ("LAT", 90))]
+              "source_to_isocenter": 800.0, "source_to_detector": 1100.0} for n, a in (("AP", 0), ("LAT", 90))]
     defaults = EpipolarParams()
     mm = 0.25 * 800.0 / 1100.0
     cfg = load_config({"scene": {"effects": ["binary"], "views": views}, "reconstruct": {"measure_memory": False},

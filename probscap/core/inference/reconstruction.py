@@ -123,13 +123,19 @@ def sample_reconstruction(rec, config=None, *, landmarks2d=None, landmarks3d=Non
     SamplingResult
         Its samples are in the world frame of the reconstruction.
     """
+    import time
+
     from probscap.core.inference.sampler import sample_posterior
 
     s = inference_settings(config if config is not None else rec.config)
     prior = rec.prior
     alpha0 = prior.coefficients(np.asarray(rec.posterior.mean), noise_variance=0.0)
+    t = time.perf_counter()
     terms = build_terms(prior, rec.views, rec.contours, landmarks2d=landmarks2d, landmarks3d=landmarks3d, settings=s)
-    return sample_posterior(prior, terms, coefficients=alpha0, settings=s, progress=progress)
+    t_terms = time.perf_counter() - t
+    result = sample_posterior(prior, terms, coefficients=alpha0, settings=s, progress=progress)
+    result.timings = {"terms": t_terms, **result.timings}  # the contours' distance fields
+    return result
 
 
 def write_sampling(result, out, *, truth=None, n_meshes: int = 5, prefix: str = "sampled", vmax: float | None = None) -> dict:
@@ -181,7 +187,8 @@ def sample_and_write(rec, out, config=None, *, landmarks2d=None, landmarks3d=Non
     report = write_sampling(result, out, truth=truth)
     d = result.chain.diagnostics
     std = report["posterior_std_mm"]
-    report["summary"] = (f"emcee: {d.steps} steps x {d.walkers} walkers ({d.stopped_by}: {d.reason}); acceptance {d.acceptance_fraction:.2f}, "
+    report["summary"] = (f"emcee: {d.steps} steps x {d.walkers} walkers after {d.adaptation_steps} of adaptation "
+                         f"({d.stopped_by}: {d.reason}); acceptance {d.acceptance_fraction:.2f}, "
                          f"max τ {float(np.max(d.tau)):.1f}, min ESS {float(np.min(d.ess)):.0f}; sampled std mean {std['mean']:.2f} mm, "
                          f"max {std['max']:.2f} mm -> {Path(out) / 'sampled_uncertainty.png'} ({sum(result.timings.values()):.1f} s)")
     return report
