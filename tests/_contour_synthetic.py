@@ -22,6 +22,22 @@ def blob(rng, *, center=(32.0, 32.0), radius=18.0, harmonics=4, amplitude=0.12, 
     return np.column_stack([center[0] + r * np.cos(theta), center[1] + r * np.sin(theta)])
 
 
+def irregular_polylines(rng, *, integer: bool = False, min_vertices: int = 1) -> list[np.ndarray]:
+    """1-3 closed polylines of 1-300 irregularly spaced vertices (min_vertices at least), (u, v) px in [-60, 260].
+
+    Star-shaped about random centres, with a few lobes; ``integer`` rounds
+    the vertices, so many points are equally far from several segments
+    (ties). For comparing a fast distance or matching code with a slow one.
+    """
+    polys = []
+    for _ in range(int(rng.integers(1, 4))):
+        theta = np.sort(rng.uniform(0, 2 * np.pi, int(rng.integers(min_vertices, 300))))
+        r = rng.uniform(3, 60) * (1 + 0.3 * np.sin(int(rng.integers(1, 8)) * theta))
+        poly = rng.uniform(0, 200, 2) + np.column_stack([r * np.cos(theta), r * np.sin(theta)])
+        polys.append(np.round(poly) if integer else poly)
+    return polys
+
+
 def render(polygons, shape, *, factor=16, inside=1.0, outside=0.0) -> np.ndarray:
     """Area-averaged image (rows, cols) float64 of filled polygons ((M, 2) (u, v) px each)."""
     import cv2

@@ -98,13 +98,7 @@ def test_closest_points_equal_every_point_against_every_segment():
     """The KD-tree candidates give the all-segments answer exactly: near and far points, ties, tiny polylines."""
     rng = np.random.default_rng(5)
     for trial in range(120):
-        polys = []
-        for _ in range(int(rng.integers(1, 4))):
-            n = int(rng.integers(1, 300))
-            th = np.sort(rng.uniform(0, 2 * np.pi, n))
-            r = rng.uniform(3, 60) * (1 + 0.3 * np.sin(int(rng.integers(1, 8)) * th))
-            poly = rng.uniform(0, 200, 2) + np.column_stack([r * np.cos(th), r * np.sin(th)])
-            polys.append(np.round(poly) if trial % 3 == 0 else poly)  # integer vertices: many equal distances
+        polys = synth.irregular_polylines(rng, integer=trial % 3 == 0)  # integer vertices: many equal distances
         pts = rng.uniform(-60, 260, (int(rng.integers(1, 400)), 2))
         if trial % 3 == 0:
             pts = np.round(pts * 2) / 2

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import _contour_synthetic as synth
 import _reconstruction_cases as rc
 from probscap.core.observations import Observations
 from probscap.plugins.correspondence._rays import closest_on_rays, pixel_covariance, ray_precision
@@ -95,13 +96,7 @@ def test_matches_along_normals_equal_every_point_against_every_segment():
     rng = np.random.default_rng(6)
     hits = 0
     for trial in range(150):
-        polys = []
-        for _ in range(int(rng.integers(1, 4))):
-            m = int(rng.integers(2, 300))
-            th = np.sort(rng.uniform(0, 2 * np.pi, m))
-            r = rng.uniform(5, 60) * (1 + 0.3 * np.sin(int(rng.integers(1, 8)) * th))
-            poly = rng.uniform(0, 200, 2) + np.column_stack([r * np.cos(th), r * np.sin(th)])
-            polys.append(np.round(poly) if trial % 3 == 0 else poly)
+        polys = synth.irregular_polylines(rng, integer=trial % 3 == 0, min_vertices=2)
         K = int(rng.integers(1, 300))
         pts = rng.uniform(-20, 220, (K, 2))
         nrm = rng.normal(size=(K, 2))
