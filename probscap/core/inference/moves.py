@@ -18,12 +18,12 @@ whatever the Laplace approximation misses (skew, curvature).
 draws of the chain itself (the sampler's adaptation, :mod:`.sampler`): a
 *defensive mixture* (Hesterberg 1995) ``(1 - ε) N(μ, Σ) + ε t_ν(μ, Σ)``.
 The Laplace covariance is a local curvature at the MAP and on the default
-scene it is 15-45 % narrower than the posterior in every direction (the
+scene the posterior's SDs are 1.1-1.4 times its own in every direction (the
 Student-t loss is sharper at its centre than on average, and the signed
 distance field is bilinear); with the posterior's own mean and covariance
-the Gaussian part is accepted about 75-85 % of the time and successive
-states are nearly independent (τ ≈ 2 steps, against 15-25 for the
-ensemble moves). The t share ``ε`` keeps ``π / q`` bounded by
+the proposal is accepted 74-81 % of the time and successive states are
+nearly independent (τ 1.7-2.1 steps, against 15-60 for the ensemble moves;
+docs/inference.md). The t share ``ε`` keeps ``π / q`` bounded by
 ``π / (ε t)`` in the tails, which the Gaussian alone would not.
 
 Both are plain :class:`emcee.moves.MHMove`: the walkers update
