@@ -51,8 +51,8 @@ def test_reconstruct_sample_writes_the_sampled_maps_and_an_unconverged_chain_exi
 
 
 def test_a_converged_chain_keeps_the_result_reliable(tmp_path, capsys):
-    # a lax stopping rule (1 autocorrelation time, any change of τ) converges at the second check, step 100
-    argv, out = _inputs(tmp_path, "max_steps = 400\nautocorr_factor = 1.0\nautocorr_rtol = 100.0\n")
+    # a lax stopping rule (1 autocorrelation time, any change of τ, no ESS floor) converges at the second check (step 100)
+    argv, out = _inputs(tmp_path, "max_steps = 400\nautocorr_factor = 1.0\nautocorr_rtol = 100.0\nmin_ess = 0\n")
     assert main(argv) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["reliable"] and report["sampling"]["converged"] and report["sampling"]["steps"] == 100

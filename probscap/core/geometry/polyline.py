@@ -92,8 +92,25 @@ def _segments(polylines) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def closest_points_on_polylines(points: np.ndarray, polylines, *, chunk: int = 2_000_000) -> tuple[np.ndarray, np.ndarray]:
+def _previous_segments(polylines) -> np.ndarray:
+    """For the segments of :func:`_segments`, the index (S,) of the one ending where each starts (in its polyline)."""
+    sizes = np.array([len(p) for p in polylines if len(p)], dtype=np.int64)
+    first = np.repeat(np.cumsum(sizes) - sizes, sizes)
+    j = np.arange(int(sizes.sum()))
+    return np.where(j == first, first + np.repeat(sizes, sizes) - 1, j - 1)
+
+
+def closest_points_on_polylines(points: np.ndarray, polylines) -> tuple[np.ndarray, np.ndarray]:
     """For each point, the nearest point on any closed polyline and its distance.
+
+    Exact, without comparing every point with every segment. The nearest
+    vertex (a KD-tree) is at a distance ``d_v`` no smaller than the
+    distance ``d`` to the polylines, and a segment holding a point at
+    distance ``d`` has an end within ``d + L / 2`` (``L`` its length): so
+    the two segments at every vertex within ``d_v + L_max / 2`` of the point
+    are the candidates, gathered as KD-tree pairs (points grouped by that
+    radius, 25 % apart). On equal distances the segment listed first wins,
+    as against every segment.
 
     Parameters
     ----------
@@ -105,6 +122,8 @@ def closest_points_on_polylines(points: np.ndarray, polylines, *, chunk: int = 2
     nearest : ndarray of shape (K, 2), float64, px (NaN when there are no polylines)
     distance : ndarray of shape (K,), float64, px (inf when there are no polylines)
     """
+    from scipy.spatial import cKDTree
+
     points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     a, b = _segments(polylines)
     k = len(points)
@@ -114,19 +133,42 @@ def closest_points_on_polylines(points: np.ndarray, polylines, *, chunk: int = 2
         return nearest, dist
     d = b - a
     dd = np.einsum("ij,ij->i", d, d)
+    half = 0.5 * float(np.sqrt(dd.max()))
     dd[dd == 0] = 1.0
-    step = max(1, chunk // len(a))
-    for lo in range(0, k, step):
-        p = points[lo : lo + step]
-        rel = p[:, None, :] - a[None, :, :]
-        t = np.clip(np.einsum("kij,ij->ki", rel, d) / dd, 0.0, 1.0)
-        q = a[None, :, :] + t[..., None] * d[None, :, :]
-        d2 = np.sum((p[:, None, :] - q) ** 2, axis=2)
-        j = np.argmin(d2, axis=1)
-        rows = np.arange(len(p))
-        nearest[lo : lo + step] = q[rows, j]
-        dist[lo : lo + step] = np.sqrt(d2[rows, j])
+    prev = _previous_segments(polylines)
+    tree = cKDTree(a)
+    reach = (tree.query(points)[0] + half) * (1.0 + 1e-12) + 1e-12  # a margin for the rounding of the tree's distances
+    group = np.floor(np.log(np.maximum(reach, 1e-300)) / np.log(1.25)).astype(np.int64)
+    pi, pj = [], []
+    for g in np.unique(group):  # a few dozen radius groups, each one vectorised
+        sel = np.flatnonzero(group == g)
+        pairs = cKDTree(points[sel]).sparse_distance_matrix(tree, float(reach[sel].max()), output_type="ndarray")
+        pairs = pairs[pairs["v"] <= reach[sel][pairs["i"]]]
+        pi.append(sel[pairs["i"]])
+        pj.append(pairs["j"])
+    pi, pj = np.concatenate(pi), np.concatenate(pj)
+    i = np.concatenate([pi, pi])
+    j = np.concatenate([pj, prev[pj]])  # both segments at each vertex
+    q, d2 = _project_on_segments(points[i], a[j][:, None], d[j][:, None], dd[j][:, None])
+    q, d2 = q[:, 0], d2[:, 0]
+    order = np.lexsort((j, d2, i))  # per point by distance, then by segment
+    hit, first = np.unique(i[order], return_index=True)
+    take = order[first]
+    nearest[hit] = q[take]
+    dist[hit] = np.sqrt(d2[take])
     return nearest, dist
+
+
+def _project_on_segments(p, a, d, dd):
+    """Nearest points (n, S, 2) on segments ``a + t d`` of points ``p`` (n, 2), and their squared distances (n, S), px².
+
+    ``a``, ``d`` are (n or 1, S, 2) px, ``dd = |d|²`` (n or 1, S) with zeros replaced by 1.
+    """
+    rel = p[:, None, :] - a
+    t = np.clip(np.einsum("kij,kij->ki", rel, np.broadcast_to(d, rel.shape)) / dd, 0.0, 1.0)
+    q = a + t[..., None] * d
+    d2 = np.sum((p[:, None, :] - q) ** 2, axis=2)
+    return q, d2
 
 
 def distances_to_polylines(points: np.ndarray, polylines) -> np.ndarray:

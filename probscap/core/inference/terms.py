@@ -121,10 +121,16 @@ def sample_reconstruction(rec: Reconstruction, config=None, *, landmarks2d=None,
     SamplingResult
         Its samples are in the world frame of the reconstruction.
     """
+    import time
+
     from probscap.core.inference.sampler import sample_posterior
 
     s = inference_settings(config if config is not None else rec.config)
     prior = rec.prior
     alpha0 = prior.coefficients(np.asarray(rec.posterior.mean), noise_variance=0.0)
+    t = time.perf_counter()
     terms = build_terms(prior, rec.views, rec.contours, landmarks2d=landmarks2d, landmarks3d=landmarks3d, settings=s)
-    return sample_posterior(prior, terms, coefficients=alpha0, settings=s, progress=progress)
+    t_terms = time.perf_counter() - t
+    result = sample_posterior(prior, terms, coefficients=alpha0, settings=s, progress=progress)
+    result.timings = {"terms": t_terms, **result.timings}  # the contours' distance fields
+    return result
