@@ -241,8 +241,10 @@ def run_ensemble(log_prob, initial, *, moves=None, seed: int = 0, backend=None, 
     if adaptation is not None and moves is not None:
         raise InputError("give either `moves` or an `adaptation` (whose fitted moves make the schedule), not both")
     with limit_blas(blas_threads):
-        return _run_ensemble(log_prob, initial, moves, seed, backend, max_steps, max_seconds, check_every, autocorr_factor,
-                             autocorr_rtol, min_ess, adaptation, names, progress)
+        return _run_ensemble(log_prob, initial, moves=moves, seed=seed, backend=backend, max_steps=max_steps,
+                             max_seconds=max_seconds, check_every=check_every, autocorr_factor=autocorr_factor,
+                             autocorr_rtol=autocorr_rtol, min_ess=min_ess, adaptation=adaptation, names=names,
+                             progress=progress)
 
 
 def _advance(log_prob, backend, moves, state, steps: int, check: bool):
@@ -254,8 +256,8 @@ def _advance(log_prob, backend, moves, state, steps: int, check: bool):
     return sampler.run_mcmc(state, steps, progress=False, skip_initial_state_check=not check)
 
 
-def _run_ensemble(log_prob, initial, moves, seed, backend, max_steps, max_seconds, check_every, autocorr_factor, autocorr_rtol,
-                  min_ess, adaptation, names, progress) -> ChainResult:
+def _run_ensemble(log_prob, initial, *, moves, seed, backend, max_steps, max_seconds, check_every, autocorr_factor,
+                  autocorr_rtol, min_ess, adaptation, names, progress) -> ChainResult:
     import sys
 
     import emcee
