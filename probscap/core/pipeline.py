@@ -167,26 +167,47 @@ def _kabsch(source, target, *, scale: bool) -> np.ndarray:
     return similarity_matrix(R, t, s)
 
 
-def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, method: str = "auto", scale: bool = False) -> tuple[np.ndarray, str]:
+def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, method: str = "auto", scale: bool = False,
+                 search: Mapping | None = None) -> tuple[np.ndarray, str]:
     """The initial model -> world transform (4, 4) and how it was found.
 
     ``landmarks``: Kabsch (Umeyama with ``scale``) of the model mean's
     landmarks onto landmarks given in 3D or triangulated from two or more
-    views; needs 3 landmarks the model knows. ``silhouettes``: the
-    translation (with ``scale``, also the scale about the model's centroid)
-    that puts the centroid (area) of the mean's projected silhouette on the
-    detected one, least squares over the views. ``auto``: landmarks when
-    there are 3, else silhouettes. ``identity``: none.
+    views; needs 3 landmarks the model knows. ``search``: the global pose
+    search over rotations, translation (and with ``scale`` the scale) whose
+    silhouettes best overlap the detected ones
+    (:func:`~probscap.core.geometry.pose_search.search_pose`, keyword
+    arguments from ``search``; a mirrored winner is reported in ``how``, its
+    pose is that of ``model.mirrored()``). ``silhouettes``: the translation
+    (with ``scale``, also the scale about the model's centroid) that puts the
+    centroid (area) of the mean's projected silhouette on the detected one,
+    least squares over the views. ``auto``: landmarks when there are 3, else
+    search. ``identity``: none.
     """
+    start = _initial_pose(model, views, contours, landmarks2d, landmarks3d, method, search)
+    return (start.scaled if scale else start.rigid), start.how
+
+
+@dataclass(frozen=True)
+class _Start:
+    """Where the rounds start: the rigid pose, the pose with the start's size, how they were found, the search."""
+
+    rigid: np.ndarray
+    scaled: np.ndarray
+    how: str
+    search: object = None  # PoseSearchResult when the pose search ran
+
+
+def _initial_pose(model, views, contours, landmarks2d, landmarks3d, method, search) -> _Start:
     if method == "identity":
-        return np.eye(4), "identity"
+        return _Start(np.eye(4), np.eye(4), "identity")
     pts = _landmark_points(model, views, landmarks2d, landmarks3d)
     if method in ("auto", "landmarks") and len(pts) >= 3:
         ids = list(pts)
         src = model.mean[[model.landmark_ids[i] for i in ids]]
         dst = np.stack([pts[i] for i in ids])
         try:
-            return _kabsch(src, dst, scale=scale), f"landmarks ({', '.join(ids)})"
+            return _Start(_kabsch(src, dst, scale=False), _kabsch(src, dst, scale=True), f"landmarks ({', '.join(ids)})")
         except DegenerateGeometryError as exc:
             raise DegenerateGeometryError(
                 f"the landmarks {ids} cannot fix the pose ({exc}); supply at least 3 non-collinear landmarks seen in two views"
@@ -194,9 +215,11 @@ def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, 
     if method == "landmarks":
         raise DegenerateGeometryError(
             f"too few landmarks to fix the pose: {len(pts)} usable ({', '.join(pts) or 'none'}); supply at least 3 landmarks "
-            "the model knows, each seen in two views (or set [reconstruct] initial_pose = 'silhouettes')"
+            "the model knows, each seen in two views (or set [reconstruct] initial_pose = 'search')"
         )
-    return _silhouette_pose(model, views, contours, scale=scale), "silhouettes"
+    if method == "silhouettes":
+        return _Start(*_silhouette_pose(model, views, contours), "silhouettes")
+    return _searched_pose(model, views, contours, search)
 
 
 def _landmark_points(model, views, landmarks2d, landmarks3d) -> dict[str, np.ndarray]:
@@ -220,7 +243,7 @@ def _landmark_points(model, views, landmarks2d, landmarks3d) -> dict[str, np.nda
     return out
 
 
-def _silhouette_pose(model, views, contours, *, scale: bool) -> np.ndarray:
+def _silhouette_pose(model, views, contours) -> tuple[np.ndarray, np.ndarray]:
     from probscap.core._silhouette import silhouette_mask
     from probscap.core.geometry.triangulation import projection_jacobians
 
@@ -248,12 +271,74 @@ def _silhouette_pose(model, views, contours, *, scale: bool) -> np.ndarray:
     A, b = np.vstack(rows), np.concatenate(rhs)
     t = np.linalg.lstsq(A, b, rcond=None)[0]
     T = np.eye(4)
-    if scale:
-        k = float(np.sqrt(np.exp(np.mean(np.log(ratios)))))
-        T[:3, :3] *= k
-        T[:3, 3] = c - k * c
-    T[:3, 3] += t
-    return T
+    T[:3, 3] = t
+    k = float(np.sqrt(np.exp(np.mean(np.log(ratios)))))
+    S = np.eye(4)
+    S[:3, :3] *= k
+    S[:3, 3] = c - k * c + t
+    return T, S
+
+
+# ---------------------------------------------------------------------- start pose from anywhere, and its size
+def _searched_pose(model, views, contours, search) -> _Start:
+    """The global pose search's pose (rigid, and with its scale), on the detected silhouette masks."""
+    from probscap.core.geometry.pose_search import search_pose
+
+    masks = {n: c.mask for n, c in contours.items() if c is not None and not c.is_empty}
+    mesh = Mesh(np.asarray(model.mean), model.reference.faces)
+    found = search_pose(mesh, views, masks, **dict(search or {}))
+    S = found.pose
+    s = float(np.cbrt(np.linalg.det(S[:3, :3])))
+    c = mesh.vertices.mean(axis=0)
+    T = np.eye(4)
+    T[:3, :3] = S[:3, :3] / s
+    T[:3, 3] = S[:3, :3] @ c + S[:3, 3] - T[:3, :3] @ c  # the same image of the centroid, at scale 1
+    how = f"pose search ({found.rotation_deg:.0f} deg from the model's orientation{', mirrored' if found.mirrored else ''})"
+    return _Start(T, S, how, found)
+
+
+def _start(model, views, contours, lm2, lm3, settings):
+    """The model (mirrored when the search chose that), the rounds' pose, the model round 1 observes, how, the search, the pose mode."""
+    start = _initial_pose(model, views, contours, lm2, lm3, settings.initial_pose, _search_options(settings))
+    if start.search is not None and start.search.mirrored:
+        model = model.mirrored()
+    mode, info = _pose_mode(model, start, settings)
+    T = start.scaled if mode == "similarity" else start.rigid
+    search = start.search.to_dict() if start.search is not None else None
+    return model, T, model.transformed(start.scaled), start.how, search, info
+
+
+def _search_options(settings) -> dict:
+    """The ``[reconstruct]`` search settings as :func:`~probscap.core.geometry.pose_search.search_pose` arguments."""
+    return {"n_rotations": settings.search_rotations, "max_rotation_deg": settings.search_max_rotation_deg,
+            "mirror": settings.search_mirror, "ambiguity": settings.search_ambiguity}
+
+
+def _pose_mode(model, start: _Start, settings) -> tuple[str, dict]:
+    """The pose the rounds estimate (``rigid``, ``similarity`` or ``fixed``) and why: the report's ``pose_mode``.
+
+    ``auto`` compares the start's size ``s`` (silhouette areas or Umeyama on
+    the landmarks, relative to the mean) with the model's own size SD
+    ``σ`` (first order, :func:`~probscap.core.shape.scapula_model.size_sd`):
+    ``|log s| > max_size_sd σ`` is a size the model does not explain, and the
+    rounds fit a scale (similarity); otherwise they stay rigid and the model's
+    size modes do it, starting from the mean at size ``s``.
+    """
+    from probscap.core.shape.scapula_model import size_sd
+
+    s = float(np.cbrt(np.linalg.det(start.scaled[:3, :3])))
+    sd = size_sd(model)
+    z = float(np.log(s) / sd) if sd > 0 else (0.0 if s == 1.0 else float("inf"))
+    info = {"start_scale": s, "model_size_sd": sd, "start_size_sd": z}
+    if settings.pose != "auto":
+        return settings.pose, {**info, "used": settings.pose, "why": "set by [reconstruct] pose"}
+    if abs(z) > settings.max_size_sd:
+        why = (f"the start is {s:.3f} times the mean's size, {z:+.1f} of the model's size SDs ({sd:.3g} relative): "
+               f"more than max_size_sd = {settings.max_size_sd:g} explains, so the rounds fit a scale")
+        return "similarity", {**info, "used": "similarity", "why": why}
+    why = (f"the start is {s:.3f} times the mean's size, {z:+.1f} of the model's size SDs ({sd:.3g} relative): "
+           f"within max_size_sd = {settings.max_size_sd:g}, the model's size modes fit it from there")
+    return "rigid", {**info, "used": "rigid", "why": why}
 
 
 def _centroid(mask: np.ndarray) -> np.ndarray:
@@ -404,16 +489,16 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
         timings["model"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        scale = settings.pose == "similarity"
-        T, how = initial_pose(model, views, contours, landmarks2d=lm2, landmarks3d=lm3, method=settings.initial_pose, scale=scale)
+        model, T, start, how, search, pose_mode = _start(model, views, contours, lm2, lm3, settings)
         timings["initial_pose"] = time.perf_counter() - t
 
-        result = _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, timings)
+        result = _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, timings, mode=pose_mode["used"], start=start)
         prior, post, obs, T, history, converged = result
         t = time.perf_counter()
         mean = Mesh(np.asarray(post.mean), model.reference.faces)
         std = post.vertex_std()
-        diag = _diagnose(prior, post, obs, mean, views, contours, history, converged, settings, how, check_silhouettes=plugin.needs_contours)
+        diag = _diagnose(prior, post, obs, mean, views, contours, history, converged, settings, how, check_silhouettes=plugin.needs_contours,
+                         search=search, pose_mode=pose_mode)
         diag["contour_method"] = cfg.contours.method
         if contour_errors:
             diag["contour_errors"] = contour_errors
@@ -456,9 +541,11 @@ def _detect(cfg, images, views, *, required: bool) -> tuple[dict, dict]:
     return contours, errors
 
 
-def _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, timings):
+def _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, timings, *, mode=None, start=None):
+    """The rounds; ``mode`` is the pose estimated (``settings.pose`` by default), ``start`` the model round 1 observes."""
+    mode = settings.pose if mode is None else mode
     prior = model.transformed(T)
-    current = prior
+    current = prior if start is None else start
     prev = np.asarray(prior.mean)
     history = []
     converged = False
@@ -483,8 +570,8 @@ def _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, ti
                 _check_pose_information(obs, f"correspondence {plugin.name!r}")
         t = time.perf_counter()
         step = 0.0
-        if settings.pose != "fixed":
-            dT, step = pose_step(prior, np.asarray(current.mean), obs, scale=settings.pose == "similarity")
+        if mode != "fixed":
+            dT, step = pose_step(prior, np.asarray(current.mean), obs, scale=mode == "similarity")
             if step > 1e-9:
                 T = dT @ T
                 prior = model.transformed(T)
@@ -500,7 +587,7 @@ def _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, ti
             import sys
 
             print(f"[reconstruct] round {it}: mean moved {change:.3f} mm (pose step {step:.3f} mm), {len(obs)} observations {obs.count()}", file=sys.stderr, flush=True)
-        if change < settings.tolerance_mm or (not plugin.iterative and settings.pose == "fixed"):
+        if change < settings.tolerance_mm or (not plugin.iterative and mode == "fixed"):
             converged = True
             break
     timings["observe"] = observe_s
@@ -586,19 +673,19 @@ def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return vecs[:, keep] @ ((vecs[:, keep].T @ b) / vals[keep])
 
 
-def _diagnose(prior, post, obs, mean, views, contours, history, converged, settings, how, *, check_silhouettes: bool) -> dict:
+def _diagnose(prior, post, obs, mean, views, contours, history, converged, settings, how, *, check_silhouettes: bool,
+              search=None, pose_mode=None) -> dict:
     """Diagnostics and the reliability verdict; the silhouette distance is judged only when the correspondence used the contours."""
     reasons = []
     failed = [h for h in history if "error" in h]
     rounds = [h for h in history if "change_mm" in h]
+    sil = _silhouette_residuals(mean, views, contours)
     if failed:
         reasons.append(f"round {failed[0]['iteration']} found no usable correspondences ({failed[0]['error']}); the result is that of round {len(rounds)}")
     elif not converged:
-        reasons.append(
-            f"not converged: the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} "
-            f"(tolerance {settings.tolerance_mm:g} mm); raise [reconstruct] max_iterations or check the correspondences"
-        )
-    sil = _silhouette_residuals(mean, views, contours)
+        reasons.append(_not_converged(rounds, sil, settings, how, check_silhouettes=check_silhouettes))
+    if search is not None and search["ambiguous"]:
+        reasons.append(_ambiguous(search))
     for name, d in sil.items():
         if check_silhouettes and not d["mean"] <= settings.max_silhouette_px:
             reasons.append(f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} px (mean) from the detected contour (limit {settings.max_silhouette_px:g} px)")
@@ -616,11 +703,39 @@ def _diagnose(prior, post, obs, mean, views, contours, history, converged, setti
         "iterations": len(rounds),
         "history": history,
         "initial_pose": how,
+        **({"pose_search": search} if search is not None else {}),
+        **({"pose_mode": pose_mode} if pose_mode is not None else {}),
         "silhouette_px": sil,
         "residual_sd": {"median": med, "max": float(resid.max()) if len(resid) else 0.0},
         "shape_probability": p,
         "observations": obs.count(),
     }
+
+
+def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> str:
+    """Why the rounds did not converge: a pose the silhouettes do not fit (far off), or too few rounds."""
+    far = {n: d["mean"] for n, d in sil.items() if not d["mean"] <= 2.0 * settings.max_silhouette_px}
+    moved = f"the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} (tolerance {settings.tolerance_mm:g} mm)"
+    if check_silhouettes and far:
+        worst = max(far, key=far.get)
+        return (
+            f"not converged, the silhouettes fit no pose near the start: {moved}, and the mean's silhouette lies {far[worst]:.1f} px "
+            "(mean) "
+            f"from the detected contour in view {worst!r}; the start pose ({how}) is likely wrong: give 3 landmarks, "
+            "widen or narrow the pose search ([reconstruct] search_max_rotation_deg, search_rotations, search_mirror), "
+            "or check the views' calibration"
+        )
+    return f"not converged: {moved}; raise [reconstruct] max_iterations or check the correspondences"
+
+
+def _ambiguous(search: dict) -> str:
+    """The reason for an ambiguous pose search."""
+    return (
+        f"the pose is ambiguous: a pose {search['separation_deg']:.0f} deg from the chosen one fits the silhouettes nearly "
+        f"as well (IoU {search['runner_up_score']:.3f} against {search['score']:.3f}), so the orientation may be wrong "
+        "although the silhouettes fit; give 3 landmarks, or narrow [reconstruct] search_max_rotation_deg around the "
+        "bone's known orientation"
+    )
 
 
 def _start_memory(enabled: bool) -> bool:

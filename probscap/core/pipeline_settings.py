@@ -23,8 +23,49 @@ class ReconstructSettings:
 
     max_iterations: int = option(20, help="most rounds of observe -> condition -> pose update (a correspondence that does not depend on the model needs one, plus pose updates)", check=lambda v: None if v >= 1 else "must be >= 1")
     tolerance_mm: float = option(0.1, help="stop when the RMS change of the posterior mean between rounds falls below this, mm", check=_positive)
-    pose: Literal["fixed", "rigid", "similarity"] = option("rigid", help="pose re-estimated every round, jointly with the shape (a Gauss-Newton step of the MAP pose): 'rigid', 'similarity' (with scale) or 'fixed' (the initial pose only)")
-    initial_pose: Literal["auto", "landmarks", "silhouettes", "identity"] = option("auto", help="initial alignment of the model: from triangulated landmarks, from the silhouettes' centroids (and areas with pose = 'similarity'), or none; 'auto': landmarks when at least 3 are given, else silhouettes")
+    pose: Literal["auto", "fixed", "rigid", "similarity"] = option(
+        "auto",
+        help="pose re-estimated every round, jointly with the shape (a Gauss-Newton step of the MAP pose): 'rigid', "
+        "'similarity' (with scale) or 'fixed' (the initial pose only); 'auto': rigid, or similarity when the start size "
+        "(silhouette areas, or Umeyama on the landmarks) lies more than max_size_sd model size SDs from the mean's",
+    )
+    initial_pose: Literal["auto", "landmarks", "search", "silhouettes", "identity"] = option(
+        "auto",
+        help="initial alignment of the model: 'landmarks' (Kabsch, Umeyama with scale, on the triangulated landmarks); "
+        "'search': a global search over rotations, translation and scale for the pose whose silhouettes best overlap "
+        "the detected ones; 'silhouettes': only the translation (and with pose = 'similarity' the scale) that puts "
+        "the mean's silhouette centroids (areas) on the detected ones; 'identity': none; 'auto': landmarks when at "
+        "least 3 are given, else search",
+    )
+    max_size_sd: float = option(
+        3.0,
+        help="pose = 'auto': a start size more than this many of the model's size SDs from the mean's switches the "
+        "rounds to similarity; nearer, the pose stays rigid and the rounds start from the mean at that size",
+        check=_positive,
+    )
+    search_rotations: int = option(
+        1500,
+        help="pose search: coarse rotation candidates over all of SO(3) (their density within "
+        "search_max_rotation_deg); neighbours are about 12 degrees apart at 1500",
+        check=lambda v: None if v >= 24 else "must be >= 24",
+    )
+    search_max_rotation_deg: float = option(
+        180.0,
+        help="pose search: only rotations within this angle of the model's own orientation, degrees (180: any); "
+        "narrow it when the bone's orientation is roughly known",
+        check=lambda v: None if 0 < v <= 180 else "must lie in (0, 180]",
+    )
+    search_mirror: bool = option(
+        False,
+        help="pose search: also try the model mirrored left-right (a model of one side, a bone of the other); the "
+        "report says which was used",
+    )
+    search_ambiguity: float = option(
+        0.02,
+        help="pose search: flag the result unreliable when a pose at least 30 degrees away fits the silhouettes "
+        "within this much of the best (1 - IoU, mean over views): the silhouettes cannot tell the two apart",
+        check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)",
+    )
     max_silhouette_px: float = option(1.5, help="a result whose projected silhouette lies farther than this from the detected contour (mean distance both ways, px) in any view is flagged unreliable", check=_positive)
     max_residual_sd: float = option(4.0, help="a result whose median noise-whitened observation residual exceeds this is flagged unreliable (the observations and the model disagree)", check=_positive)
     min_shape_probability: float = option(1e-6, help="a result whose shape coefficients are less likely than this under the prior (chi-square tail) is flagged unreliable", check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)")

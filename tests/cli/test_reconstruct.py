@@ -19,7 +19,10 @@ def inputs(tmp_path_factory):
     d = tmp_path_factory.mktemp("reconstruct")
     model, truth, vs, images, lm2, _ = rc.case(2)
     model.save(d / "model.h5")
-    (d / "config.toml").write_text(f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = false\n')
+    # the case is a symmetric ellipsoid at the model's pose: start from the silhouettes' centroids, not the pose search
+    (d / "config.toml").write_text(
+        f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = false\ninitial_pose = "silhouettes"\n'
+    )
     (d / "landmarks.toml").write_text(
         f'[model]\nname = "{d / "model.h5"}"\n\n[correspondence]\nmethod = "landmarks"\nids = ["A", "C", "D", "E"]\n'
     )

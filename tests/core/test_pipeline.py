@@ -15,7 +15,9 @@ from probscap.core.pipeline import Reconstruction, UnreliableReconstructionWarni
 from probscap.errors import DegenerateGeometryError, InputError
 from probscap.plugins import registry
 
-FAST = {"reconstruct": {"measure_memory": False}}
+# the small case is a tilted ellipsoid at the model's pose: its symmetry hides its orientation from the silhouettes
+# (tests/core/geometry/test_pose_search.py), so these tests start from the silhouettes' centroids
+FAST = {"reconstruct": {"measure_memory": False, "initial_pose": "silhouettes"}}
 
 
 def cfg(**tables):
@@ -121,10 +123,10 @@ def test_the_initial_pose_from_silhouettes_finds_a_translation():
     from probscap.plugins.contours.base import Contours
 
     contours = {n: Contours.from_mask(img > 0.5) for n, img in rc.silhouettes(moved, vs).items()}
-    T, how = initial_pose(model, vs, contours)
+    T, how = initial_pose(model, vs, contours, method="silhouettes")
     assert how == "silhouettes"
     assert np.abs(T[:3, 3] - T_true[:3, 3]).max() < 0.3  # mm: centroids of 1 mm pixel masks
-    T, how = initial_pose(model, vs, contours, scale=True)
+    T, how = initial_pose(model, vs, contours, method="silhouettes", scale=True)
     assert abs(np.linalg.det(T[:3, :3]) ** (1 / 3) - 1.0) < 0.02
 
 
@@ -173,7 +175,7 @@ def test_too_few_correspondences_to_fix_the_pose():
 
 def test_a_badly_converged_reconstruction_says_so():
     model, _, vs, images, _, _ = rc.case(2)
-    config = cfg(reconstruct={"max_iterations": 1, "tolerance_mm": 1e-6, "measure_memory": False})
+    config = cfg(reconstruct={**FAST["reconstruct"], "max_iterations": 1, "tolerance_mm": 1e-6})
     with pytest.warns(UnreliableReconstructionWarning, match="not converged"):
         rec = reconstruct(images, vs, config, model=model)
     assert not rec.reliable and not rec.converged

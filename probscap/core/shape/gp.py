@@ -293,6 +293,38 @@ class LowRankGP:
             noise_variance=self._noise_variance * s * s,
         )
 
+    def mirrored(self, center=None) -> "LowRankGP":
+        """The model reflected left-right: ``x -> x - 2 (x - c)_x e_x``, through the plane at ``center`` normal to x.
+
+        A model of one side (a left scapula) becomes one of the other; the
+        faces are reversed so that their normals still point out, and the
+        landmark ids are kept (vertex k stays vertex k).
+
+        Parameters
+        ----------
+        center : ndarray of shape (3,), mm, optional
+            A point of the mirror plane; the mean's centroid (vertex mean) by default.
+        """
+        c = self._mean.mean(axis=0) if center is None else as_array(center, "center", shape=(3,))
+        F = np.array([-1.0, 1.0, 1.0])
+
+        def flip(points):
+            out = points * F
+            out[:, 0] += 2.0 * c[0]
+            return out
+
+        N, r = self.n_vertices, self.rank
+        ref = self._reference
+        info = dict(self.info)
+        if info.pop("mirrored", None) is None:  # mirrored twice is the model as built
+            info["mirrored"] = "left-right"
+        return self._derive(
+            reference=Mesh(flip(ref.vertices), ref.faces[:, ::-1]),
+            mean=flip(self._mean),
+            basis=(self._basis.reshape(N, 3, r) * F[:, None]).reshape(3 * N, r),
+            info=info,
+        )
+
     def without_pose(self, *, scale: bool = False) -> "LowRankGP":
         """The model with its infinitesimal rigid motions (and isotropic scaling with ``scale``) projected out.
 
