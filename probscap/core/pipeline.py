@@ -196,6 +196,7 @@ class _Start:
     scaled: np.ndarray
     how: str
     search: object = None  # PoseSearchResult when the pose search ran
+    mirrored: bool = False  # the poses are of model.mirrored()
 
 
 def _initial_pose(model, views, contours, landmarks2d, landmarks3d, method, search) -> _Start:
@@ -287,25 +288,67 @@ def _searched_pose(model, views, contours, search) -> _Start:
     masks = {n: c.mask for n, c in contours.items() if c is not None and not c.is_empty}
     mesh = Mesh(np.asarray(model.mean), model.reference.faces)
     found = search_pose(mesh, views, masks, **dict(search or {}))
-    S = found.pose
+    return _posed(model, found.pose, found, mirrored=found.mirrored)
+
+
+def _posed(model, S: np.ndarray, found, *, mirrored: bool, what: str = "pose search") -> _Start:
+    """The start at a searched pose ``S`` (4, 4, with scale): the same image of the mean's centroid at scale 1 too."""
     s = float(np.cbrt(np.linalg.det(S[:3, :3])))
-    c = mesh.vertices.mean(axis=0)
+    c = np.asarray(model.mean).mean(axis=0)  # the search's centre; the mirror plane passes through it
     T = np.eye(4)
     T[:3, :3] = S[:3, :3] / s
-    T[:3, 3] = S[:3, :3] @ c + S[:3, 3] - T[:3, :3] @ c  # the same image of the centroid, at scale 1
-    how = f"pose search ({found.rotation_deg:.0f} deg from the model's orientation{', mirrored' if found.mirrored else ''})"
-    return _Start(T, S, how, found)
+    T[:3, 3] = S[:3, :3] @ c + S[:3, 3] - T[:3, :3] @ c
+    angle = np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+    how = f"{what} ({angle:.0f} deg from the model's orientation{', mirrored' if mirrored else ''})"
+    return _Start(T, S, how, found, mirrored)
 
 
-def _start(model, views, contours, lm2, lm3, settings):
-    """The model (mirrored when the search chose that), the rounds' pose, the model round 1 observes, how, the search, the pose mode."""
-    start = _initial_pose(model, views, contours, lm2, lm3, settings.initial_pose, _search_options(settings))
-    if start.search is not None and start.search.mirrored:
+def _begin(model, start: _Start, settings):
+    """The model (mirrored when the start says so), the rounds' pose, the model round 1 observes, the pose mode."""
+    if start.mirrored:
         model = model.mirrored()
     mode, info = _pose_mode(model, start, settings)
     T = start.scaled if mode == "similarity" else start.rigid
-    search = start.search.to_dict() if start.search is not None else None
-    return model, T, model.transformed(start.scaled), start.how, search, info
+    return model, T, model.transformed(start.scaled), info
+
+
+ROUNDS_TO_SETTLE = 3
+
+
+def _settle(plugin, model, views, contours, lm2, lm3, start: _Start, settings) -> tuple[_Start, dict]:
+    """A close call of the pose search settled by a few rounds from the winner and from the runner-up.
+
+    Each start runs ``ROUNDS_TO_SETTLE`` rounds; the one whose mean then
+    fits the silhouettes better (mean distance, px, over the views) is kept.
+    The pose stays ambiguous only when the two end apart (at least half the
+    search's separation) and the worse fit is within 25 % of the better or
+    within ``max_silhouette_px``: two different results the silhouettes accept.
+    """
+    import dataclasses
+
+    found = start.search
+    other = _posed(model, found.runner_up_pose, found, mirrored=found.runner_up_mirrored, what="pose search runner-up")
+    short = dataclasses.replace(settings, max_iterations=ROUNDS_TO_SETTLE)
+    ends = []
+    for s in (start, other):
+        m, T, first, info = _begin(model, s, settings)
+        try:
+            _, post, _, T_end, _, _ = _iterate(plugin, m, views, contours, lm2, lm3, T, short, False, {}, mode=info["used"],
+                                               start=first)
+        except ProbscapError:  # no usable correspondences from this start: it loses
+            ends.append((float("inf"), T[:3, :3]))
+            continue
+        sil = _silhouette_residuals(Mesh(np.asarray(post.mean), m.reference.faces), views, contours)
+        ends.append((float(np.mean([d["mean"] for d in sil.values()])), T_end[:3, :3] / np.cbrt(np.linalg.det(T_end[:3, :3]))))
+    (d_w, R_w), (d_r, R_r) = ends
+    apart = start.mirrored != other.mirrored or np.degrees(
+        np.arccos(np.clip((np.trace(R_w.T @ R_r) - 1.0) / 2.0, -1.0, 1.0))) >= 15.0
+    better, worse = min(d_w, d_r), max(d_w, d_r)
+    ambiguous = bool(apart and worse <= max(1.25 * better, settings.max_silhouette_px))
+    kept = start if d_w <= d_r else other
+    check = {"rounds": ROUNDS_TO_SETTLE, "winner_px": d_w, "runner_up_px": d_r, "ended_apart": bool(apart),
+             "kept": "winner" if kept is start else "runner-up", "ambiguous": ambiguous}
+    return kept, check
 
 
 def _search_options(settings) -> dict:
@@ -489,10 +532,16 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
         timings["model"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        model, T, start, how, search, pose_mode = _start(model, views, contours, lm2, lm3, settings)
+        start = _initial_pose(model, views, contours, lm2, lm3, settings.initial_pose, _search_options(settings))
+        search = start.search.to_dict() if start.search is not None else None
+        if start.search is not None and start.search.ambiguous and start.search.runner_up_pose is not None:
+            start, search["settled"] = _settle(plugin, model, views, contours, lm2, lm3, start, settings)
+            search["ambiguous"] = search["settled"]["ambiguous"]
+        model, T, first, pose_mode = _begin(model, start, settings)
+        how = start.how
         timings["initial_pose"] = time.perf_counter() - t
 
-        result = _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, timings, mode=pose_mode["used"], start=start)
+        result = _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, timings, mode=pose_mode["used"], start=first)
         prior, post, obs, T, history, converged = result
         t = time.perf_counter()
         mean = Mesh(np.asarray(post.mean), model.reference.faces)
@@ -713,28 +762,37 @@ def _diagnose(prior, post, obs, mean, views, contours, history, converged, setti
 
 
 def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> str:
-    """Why the rounds did not converge: a pose the silhouettes do not fit (far off), or too few rounds."""
+    """Why the rounds did not converge: a start pose the silhouettes do not fit (still far off), or too few rounds."""
     far = {n: d["mean"] for n, d in sil.items() if not d["mean"] <= 2.0 * settings.max_silhouette_px}
     moved = f"the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} (tolerance {settings.tolerance_mm:g} mm)"
-    if check_silhouettes and far:
-        worst = max(far, key=far.get)
-        return (
-            f"not converged, the silhouettes fit no pose near the start: {moved}, and the mean's silhouette lies {far[worst]:.1f} px "
-            "(mean) "
-            f"from the detected contour in view {worst!r}; the start pose ({how}) is likely wrong: give 3 landmarks, "
-            "widen or narrow the pose search ([reconstruct] search_max_rotation_deg, search_rotations, search_mirror), "
-            "or check the views' calibration"
-        )
-    return f"not converged: {moved}; raise [reconstruct] max_iterations or check the correspondences"
+    if not (check_silhouettes and far):
+        return f"not converged: {moved}; raise [reconstruct] max_iterations or check the correspondences"
+    if how.startswith("pose search"):
+        fix = ("widen or narrow the pose search ([reconstruct] search_max_rotation_deg, search_rotations, "
+               "search_mirror), give 3 landmarks, or check the views' calibration")
+    elif how.startswith("landmarks"):
+        fix = "check the landmarks (ids, views) or the views' calibration"
+    else:
+        fix = "start from the pose search ([reconstruct] initial_pose = 'auto' or 'search'), or give 3 landmarks"
+    worst = max(far, key=far.get)
+    return (
+        f"not converged, the silhouettes fit no pose near the start: {moved}, and the mean's silhouette lies "
+        f"{far[worst]:.1f} px (mean) from the detected contour in view {worst!r}; the start pose ({how}) is likely "
+        f"wrong: {fix}"
+    )
 
 
 def _ambiguous(search: dict) -> str:
     """The reason for an ambiguous pose search."""
+    settled = search.get("settled") or {}
+    after = (f", also after {settled['rounds']} rounds from each (mean silhouette distance {settled['winner_px']:.2f} "
+             f"against {settled['runner_up_px']:.2f} px)") if settled else ""
+    other = "the mirrored model" if search.get("runner_up_mirrored") != search.get("mirrored") else \
+        f"a pose {search['separation_deg']:.0f} deg from the chosen one"
     return (
-        f"the pose is ambiguous: a pose {search['separation_deg']:.0f} deg from the chosen one fits the silhouettes nearly "
-        f"as well (IoU {search['runner_up_score']:.3f} against {search['score']:.3f}), so the orientation may be wrong "
-        "although the silhouettes fit; give 3 landmarks, or narrow [reconstruct] search_max_rotation_deg around the "
-        "bone's known orientation"
+        f"the pose is ambiguous: {other} fits the silhouettes nearly as well (IoU {search['runner_up_score']:.3f} "
+        f"against {search['score']:.3f}{after}), so the orientation may be wrong although the silhouettes fit; give 3 "
+        "landmarks, or narrow [reconstruct] search_max_rotation_deg around the bone's known orientation"
     )
 
 

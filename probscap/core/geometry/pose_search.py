@@ -48,6 +48,8 @@ from probscap.errors import InputError
 
 __all__ = ["PoseSearchResult", "search_pose", "rotation_candidates", "mirror_matrix"]
 
+#: Points splatted per cell: one per cubic voxel of this fraction of the cell size.
+VOXEL = 1.0
 #: psi of the super-Fibonacci spiral: the real root of psi^4 = psi + 4 (Alexa 2022).
 _PSI = 1.533751168755204288118041
 
@@ -67,6 +69,8 @@ class PoseSearchResult:
         The same for the best pose at least ``separation_deg`` from ``pose`` (or of the other mirror
         state); NaN when there is none (a prior range narrower than the separation).
     runner_up_pose : ndarray of shape (4, 4) or None
+    runner_up_mirrored : bool
+        Whether ``runner_up_pose`` is a pose of the mirrored mesh.
     separation_deg : float
         Rotation angle between ``pose`` and ``runner_up_pose``, degrees (NaN without a runner-up).
     rotation_deg : float
@@ -83,12 +87,15 @@ class PoseSearchResult:
         Poses scored (coarse candidates plus refinement steps).
     seconds : float
         Wall time of the search, s.
+    cpu_seconds : float
+        Processor time of the search (this process, all threads), s: the cost on a busy machine.
     """
 
     pose: np.ndarray
     score: float
     runner_up_score: float
     runner_up_pose: np.ndarray | None
+    runner_up_mirrored: bool
     separation_deg: float
     rotation_deg: float
     scale: float
@@ -97,15 +104,16 @@ class PoseSearchResult:
     view_scores: dict = field(default_factory=dict)
     candidates: int = 0
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
 
     def to_dict(self) -> dict:
         """A JSON-able summary (the report's ``diagnostics["pose_search"]``)."""
-        nan = float("nan")
         return {
             "pose": self.pose.tolist(),
             "score": float(self.score),
             "runner_up_score": float(self.runner_up_score) if np.isfinite(self.runner_up_score) else None,
             "runner_up_pose": None if self.runner_up_pose is None else self.runner_up_pose.tolist(),
+            "runner_up_mirrored": bool(self.runner_up_mirrored),
             "separation_deg": float(self.separation_deg) if np.isfinite(self.separation_deg) else None,
             "rotation_deg": float(self.rotation_deg),
             "scale": float(self.scale),
@@ -113,7 +121,8 @@ class PoseSearchResult:
             "ambiguous": bool(self.ambiguous),
             "view_scores": {k: float(v) for k, v in self.view_scores.items()},
             "candidates": int(self.candidates),
-            "seconds": float(self.seconds if np.isfinite(self.seconds) else nan),
+            "seconds": float(self.seconds),
+            "cpu_seconds": float(self.cpu_seconds),
         }
 
 
@@ -168,6 +177,16 @@ def mirror_matrix(center) -> np.ndarray:
     M[0, 0] = -1.0
     M[0, 3] = 2.0 * c[0]
     return M
+
+
+def _path(Ra: np.ndarray, Rb: np.ndarray, *, step_deg: float) -> np.ndarray:
+    """Rotations (K, 3, 3) strictly between ``Ra`` and ``Rb`` (3, 3) on the geodesic, at most ``step_deg`` apart."""
+    from probscap.core.inference.parameters import rotation_matrices, rotation_vectors
+
+    w = rotation_vectors((Rb @ Ra.T)[None])[0]
+    k = max(int(np.ceil(np.degrees(np.linalg.norm(w)) / step_deg)), 2)
+    t = np.arange(1, k) / k
+    return rotation_matrices(t[:, None] * w) @ Ra
 
 
 def _angles_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
@@ -303,6 +322,26 @@ class _Scorer:
         return T
 
 
+def _surface_points(mesh, spacing_mm: float) -> np.ndarray:
+    """Points (K, 3) mm on the surface of ``mesh`` no farther apart than about ``spacing_mm``.
+
+    The vertices, and on every face with an edge longer than the spacing a
+    barycentric grid of ``ceil(longest edge / spacing)`` steps per edge (a
+    mesh with long thin faces has most of its surface far from a vertex).
+    """
+    X = np.asarray(mesh.vertices, dtype=np.float64)
+    tri = X[np.asarray(mesh.faces)]
+    edge = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+    steps = np.clip(np.ceil(edge / spacing_mm), 1, 64).astype(np.int64)
+    out = [X]
+    for k in np.unique(steps[steps > 1]):
+        i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+        keep = (i + j) <= k
+        w = np.stack([i[keep], j[keep], k - i[keep] - j[keep]], axis=1) / k  # (W, 3) barycentric
+        out.append(np.einsum("wa,fad->fwd", w, tri[steps == k]).reshape(-1, 3))
+    return np.concatenate(out)
+
+
 def _voxel_subsample(points: np.ndarray, voxel_mm: float) -> np.ndarray:
     """One point (the first) per cubic voxel of ``voxel_mm``: an even subsample (K, 3)."""
     keys = np.floor((points - points.min(axis=0)) / voxel_mm).astype(np.int64)
@@ -353,7 +392,7 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
     InputError
         Fewer than two views with a non-empty mask, or a mask whose shape is not its view's.
     """
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     for name, value in (("n_rotations", n_rotations), ("n_refine", n_refine)):
         if not (isinstance(value, (int, np.integer)) and value >= 1):
             raise InputError(f"parameter `{name}` must be a positive integer, got {value!r}")
@@ -381,9 +420,9 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
     cell = float(cell_mm) if cell_mm is not None else 0.1 * rms
     if not cell > 0:
         raise InputError(f"parameter `cell_mm` must be > 0 mm, got {cell_mm!r}")
-    pts = np.concatenate([X, mesh.triangles.mean(axis=1)])
-    coarse = _Scorer(_voxel_subsample(pts, cell), center, vs, ms, cell, scale=scale)
-    fine = _Scorer(_voxel_subsample(pts, 0.5 * cell), center, vs, ms, 0.5 * cell, scale=scale)
+    pts = _surface_points(mesh, VOXEL * 0.5 * cell)
+    coarse = _Scorer(_voxel_subsample(pts, VOXEL * cell), center, vs, ms, cell, scale=scale)
+    fine = _Scorer(_voxel_subsample(pts, VOXEL * 0.5 * cell), center, vs, ms, 0.5 * cell, scale=scale)
 
     # 1. coarse candidates
     R = np.concatenate([np.eye(3)[None], rotation_candidates(int(n_rotations), max_rotation_deg=max_rotation_deg)])
@@ -437,12 +476,25 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
             else:
                 step[h] *= 0.5
 
-    # 4. the winner, the runner-up and the verdict
+    # 4. the winner, and the runner-up: the best refined pose that is another optimum, i.e. of the other mirror state
+    #    or separated from the winner by a dip of more than `ambiguity` along the rotation path between the two (poses
+    #    on one broad ridge, such as spins of an elongated bone about its long axis, are one optimum poorly determined)
     w = int(np.argmax(score_h))
-    others = [h for h in range(len(Rh)) if h != w and (mh[h] != mh[w] or _angles_deg(Rh[h][None], Rh[w])[0] >= separation_deg)]
     pose = fine.matrix(Rh[w], float(s_h[w]), t_h[w])
-    if others:
-        r = max(others, key=lambda h: score_h[h])
+    others = [h for h in np.argsort(-score_h, kind="stable") if h != w
+              and (mh[h] != mh[w] or _angles_deg(Rh[h][None], Rh[w])[0] >= separation_deg)]
+    r = None
+    for h in others:
+        if mh[h] != mh[w]:
+            r = h
+            break
+        path = _path(Rh[w], Rh[h], step_deg=0.5 * separation_deg)
+        pi, _, _ = fine.evaluate(path, np.full(len(path), mh[w]))
+        n_scored += len(path)
+        if pi.mean(axis=1).min() < min(score_h[w], score_h[h]) - ambiguity:
+            r = h
+            break
+    if r is not None:
         runner, runner_pose = float(score_h[r]), fine.matrix(Rh[r], float(s_h[r]), t_h[r])
         sep = float(_angles_deg(Rh[r][None], Rh[w])[0])
         ambiguous = (1.0 - runner) <= (1.0 - float(score_h[w])) + ambiguity
@@ -453,6 +505,7 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
         score=float(score_h[w]),
         runner_up_score=runner,
         runner_up_pose=runner_pose,
+        runner_up_mirrored=bool(r is not None and mh[r]),
         separation_deg=sep,
         rotation_deg=float(_angles_deg(Rh[w][None], np.eye(3))[0]),
         scale=float(s_h[w]),
@@ -461,4 +514,5 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
         view_scores={n: float(v) for n, v in zip(names, iou_h[w])},
         candidates=int(n_scored),
         seconds=time.perf_counter() - t_start,
+        cpu_seconds=time.process_time() - c_start,
     )
