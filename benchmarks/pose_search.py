@@ -103,13 +103,15 @@ def run_case(model, base, scene: str, angle: float, index: int, seed: int, start
     vs = {n: r.view for n, r in rendered.items()}
     rows = []
     for start in starts:
-        row = {"scene": scene, "angle_deg": angle, "index": index, "initial_pose": start, "recentred": recentred, "redraws": redraws}
+        row = {"scene": scene, "angle_deg": angle, "index": index, "initial_pose": start, "recentred": recentred,
+               "redraws": redraws}
         if start == "true pose":  # the model placed at the truth's pose: what the views allow, whatever the start
             Rt, tt, _ = rigid_align(sample.vertices, mesh.vertices)
             used, initial = model.transformed(similarity_matrix(Rt, tt)), "identity"
         else:
             used, initial = model, start
-        row.update(_reconstruct(used, cfg.replace(reconstruct={"measure_memory": False, "initial_pose": initial}), images, vs, mesh, R))
+        run_cfg = cfg.replace(reconstruct={"measure_memory": False, "initial_pose": initial})
+        row.update(_reconstruct(used, run_cfg, images, vs, mesh, R))
         rows.append(row)
     return rows
 
@@ -194,9 +196,9 @@ def _median(rs, key, fmt="{:.2f}"):
 def table(rows: list[dict]) -> str:
     """The markdown tables: per scene and angle, the search start against the true pose; the centroid start."""
     out = [
-        f"| scene | angle (deg) | cases | ASD <= {GOOD_MM:g} mm | ASD (mm, median) | ASD (mm, mean ± SD) | reliable | failed "
-        "| as good as the true pose | search error (deg, median) | search (s, median wall / CPU) | reconstruction (s, median) "
-        f"| true pose: ASD <= {GOOD_MM:g} mm | true pose: ASD (mm, median) |",
+        f"| scene | angle (deg) | cases | ASD <= {GOOD_MM:g} mm | ASD (mm, median) | ASD (mm, mean ± SD) | reliable "
+        "| failed | as good as the true pose | search error (deg, median) | search (s, median wall / CPU) "
+        f"| reconstruction (s, median) | true pose: ASD <= {GOOD_MM:g} mm | true pose: ASD (mm, median) |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     keys = sorted({(r["scene"], r["angle_deg"]) for r in rows}, key=lambda k: (SCENES.index(k[0]), k[1]))
@@ -210,19 +212,22 @@ def table(rows: list[dict]) -> str:
         pairs = [(r, true[r["index"]]) for r in auto if r["index"] in true and "asd_mm" in true[r["index"]]]
         same = sum(1 for r, q in pairs if "asd_mm" in r and r["asd_mm"] <= q["asd_mm"] + 0.1)
         out.append(
-            f"| {scene} | {angle:g} | {a['n']} | {a['good']}/{a['n']} ({100.0 * a['good'] / a['n']:.0f} %) | {a['median']:.2f} "
-            f"| {a['mean']:.2f} ± {a['sd']:.2f} | {a['reliable']}/{a['n']} | {a['failed']} | {same}/{len(pairs)} "
+            f"| {scene} | {angle:g} | {a['n']} | {a['good']}/{a['n']} ({100.0 * a['good'] / a['n']:.0f} %) "
+            f"| {a['median']:.2f} | {a['mean']:.2f} ± {a['sd']:.2f} | {a['reliable']}/{a['n']} | {a['failed']} "
+            f"| {same}/{len(pairs)} "
             f"| {_median(auto, 'search_rotation_error_deg', '{:.1f}')} | {_median(auto, 'search_seconds')} / "
             f"{_median(auto, 'search_cpu_seconds')} | {_median(auto, 'seconds', '{:.1f}')} "
             f"| {t['good']}/{t['n']} | {t['median']:.2f} |"
         )
     base = [r for r in rows if r["initial_pose"] == "silhouettes"]
     if base:
-        out += ["", f"| scene | angle (deg) | centroid start: cases | ASD <= {GOOD_MM:g} mm | ASD (mm, median) | reliable |",
-                "|---|---:|---:|---:|---:|---:|"]
-        for scene, angle in sorted({(r["scene"], r["angle_deg"]) for r in base}, key=lambda k: (SCENES.index(k[0]), k[1])):
+        out += ["", f"| scene | angle (deg) | centroid start: cases | ASD <= {GOOD_MM:g} mm | ASD (mm, median) "
+                "| reliable |", "|---|---:|---:|---:|---:|---:|"]
+        for scene, angle in sorted({(r["scene"], r["angle_deg"]) for r in base},
+                                   key=lambda k: (SCENES.index(k[0]), k[1])):
             b = _stats([r for r in base if (r["scene"], r["angle_deg"]) == (scene, angle)])
-            out.append(f"| {scene} | {angle:g} | {b['n']} | {b['good']}/{b['n']} | {b['median']:.2f} | {b['reliable']}/{b['n']} |")
+            out.append(f"| {scene} | {angle:g} | {b['n']} | {b['good']}/{b['n']} | {b['median']:.2f} "
+                       f"| {b['reliable']}/{b['n']} |")
     return "\n".join(out)
 
 
@@ -231,7 +236,8 @@ def main(argv=None) -> int:
     parser.add_argument("--n", type=int, default=20, help="cases per scene and angle")
     parser.add_argument("--angles", default=",".join(f"{a:g}" for a in ANGLES), help="rotation angles, degrees")
     parser.add_argument("--scenes", default=",".join(SCENES), help=f"comma-separated, of {', '.join(SCENES)}")
-    parser.add_argument("--baseline", action="store_true", help="also run initial_pose = 'silhouettes' (the centroid start)")
+    parser.add_argument("--baseline", action="store_true",
+                        help="also run initial_pose = 'silhouettes' (the centroid start)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="runs/pose_search.jsonl", help="JSON-lines results, appended per case")
     parser.add_argument("--table", action="store_true", help="only print the table of the results in --out")
@@ -266,7 +272,8 @@ def main(argv=None) -> int:
                 rows.extend(new)
                 write_text(out, "".join(json.dumps(r) + "\n" for r in rows))
                 for row in new:
-                    print(f"{scene} {angle:g} deg #{i} from {row['initial_pose']}: ASD {row.get('asd_mm', float('nan')):.2f} mm, "
+                    print(f"{scene} {angle:g} deg #{i} from {row['initial_pose']}: "
+                          f"ASD {row.get('asd_mm', float('nan')):.2f} mm, "
                           f"search error {row.get('search_rotation_error_deg', float('nan')):.1f} deg, "
                           f"{row['seconds']:.1f} s {row.get('error', '')}", flush=True)
     print(table(rows))

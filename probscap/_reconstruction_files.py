@@ -153,6 +153,22 @@ def _fmt(v, digits: int = 2) -> str:
     return str(v)
 
 
+def _start_rows(d: dict) -> list[str]:
+    """Rows of the pose search (its fit and the runner-up's) and of the pose mode (which, and why)."""
+    rows = []
+    s = d.get("pose_search")
+    if s is not None:
+        runner = "none distinct" if s.get("runner_up_score") is None else (
+            f"{_fmt(s['runner_up_score'], 3)} at {_fmt(s['separation_deg'], 0)} deg")
+        rows.append(f"| pose search | IoU {_fmt(s['score'], 3)}, runner-up {runner}; scale {_fmt(s['scale'], 3)}"
+                    f"{', mirrored' if s.get('mirrored') else ''}; {s['candidates']} poses in {_fmt(s['seconds'], 2)} s"
+                    f"{' (ambiguous)' if s.get('ambiguous') else ''} |")
+    m = d.get("pose_mode")
+    if m is not None:
+        rows.append(f"| pose | {m['used']}: {m['why']} |")
+    return rows
+
+
 def report_markdown(report: dict) -> str:
     """The report as a markdown page."""
     d = report["diagnostics"]
@@ -169,6 +185,7 @@ def report_markdown(report: dict) -> str:
         f"| contours | `{d.get('contour_method', '?')}` |",
         f"| correspondence | `{d.get('correspondence_method', '?')}` |",
         f"| initial pose | {d.get('initial_pose', '?')} |",
+        *_start_rows(d),
         f"| rounds | {d['iterations']} ({'converged' if d['converged'] else 'not converged'}) |",
         f"| observations | {', '.join(f'{k}: {v}' for k, v in d['observations'].items())} |",
         f"| median residual | {_fmt(d['residual_sd']['median'])} noise SDs |",

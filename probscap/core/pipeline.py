@@ -7,9 +7,11 @@ plugins the config names:
    silhouette found by the ``[contours]`` plugin;
 2. the ``[model]`` is placed in the world by an initial pose: a rigid (or
    similarity) alignment of its landmarks to the triangulated 2D landmarks
-   when at least three are given, else a translation (and, for
-   ``pose = "similarity"``, a scale) that puts the centroid (and area) of
-   its projected silhouette on the detected one in every view;
+   when at least three are given, else a global search over rotations,
+   translation and scale for the pose whose projected silhouettes best
+   overlap the detected ones (:mod:`probscap.core.geometry.pose_search`;
+   a close call between two poses is settled by a few rounds from each);
+   its size decides whether the rounds fit a scale (``pose = "auto"``);
 3. rounds of: the ``[correspondence]`` plugin observes the current model
    (the posterior so far) -> the prior at the current pose is conditioned
    on the observations in closed form -> the pose is re-estimated as the
@@ -167,8 +169,8 @@ def _kabsch(source, target, *, scale: bool) -> np.ndarray:
     return similarity_matrix(R, t, s)
 
 
-def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, method: str = "auto", scale: bool = False,
-                 search: Mapping | None = None) -> tuple[np.ndarray, str]:
+def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, method: str = "auto",
+                 scale: bool = False, search: Mapping | None = None) -> tuple[np.ndarray, str]:
     """The initial model -> world transform (4, 4) and how it was found.
 
     ``landmarks``: Kabsch (Umeyama with ``scale``) of the model mean's
@@ -208,7 +210,8 @@ def _initial_pose(model, views, contours, landmarks2d, landmarks3d, method, sear
         src = model.mean[[model.landmark_ids[i] for i in ids]]
         dst = np.stack([pts[i] for i in ids])
         try:
-            return _Start(_kabsch(src, dst, scale=False), _kabsch(src, dst, scale=True), f"landmarks ({', '.join(ids)})")
+            rigid, scaled = _kabsch(src, dst, scale=False), _kabsch(src, dst, scale=True)
+            return _Start(rigid, scaled, f"landmarks ({', '.join(ids)})")
         except DegenerateGeometryError as exc:
             raise DegenerateGeometryError(
                 f"the landmarks {ids} cannot fix the pose ({exc}); supply at least 3 non-collinear landmarks seen in two views"
@@ -333,13 +336,14 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: _Start, settings) -
     for s in (start, other):
         m, T, first, info = _begin(model, s, settings)
         try:
-            _, post, _, T_end, _, _ = _iterate(plugin, m, views, contours, lm2, lm3, T, short, False, {}, mode=info["used"],
-                                               start=first)
+            _, post, _, T_end, _, _ = _iterate(plugin, m, views, contours, lm2, lm3, T, short, False, {},
+                                               mode=info["used"], start=first)
         except ProbscapError:  # no usable correspondences from this start: it loses
             ends.append((float("inf"), T[:3, :3]))
             continue
         sil = _silhouette_residuals(Mesh(np.asarray(post.mean), m.reference.faces), views, contours)
-        ends.append((float(np.mean([d["mean"] for d in sil.values()])), T_end[:3, :3] / np.cbrt(np.linalg.det(T_end[:3, :3]))))
+        R_end = T_end[:3, :3] / np.cbrt(np.linalg.det(T_end[:3, :3]))
+        ends.append((float(np.mean([d["mean"] for d in sil.values()])), R_end))
     (d_w, R_w), (d_r, R_r) = ends
     apart = start.mirrored != other.mirrored or np.degrees(
         np.arccos(np.clip((np.trace(R_w.T @ R_r) - 1.0) / 2.0, -1.0, 1.0))) >= 15.0
@@ -541,13 +545,14 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
         how = start.how
         timings["initial_pose"] = time.perf_counter() - t
 
-        result = _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, timings, mode=pose_mode["used"], start=first)
+        result = _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, timings,
+                          mode=pose_mode["used"], start=first)
         prior, post, obs, T, history, converged = result
         t = time.perf_counter()
         mean = Mesh(np.asarray(post.mean), model.reference.faces)
         std = post.vertex_std()
-        diag = _diagnose(prior, post, obs, mean, views, contours, history, converged, settings, how, check_silhouettes=plugin.needs_contours,
-                         search=search, pose_mode=pose_mode)
+        diag = _diagnose(prior, post, obs, mean, views, contours, history, converged, settings, how,
+                         check_silhouettes=plugin.needs_contours, search=search, pose_mode=pose_mode)
         diag["contour_method"] = cfg.contours.method
         if contour_errors:
             diag["contour_errors"] = contour_errors
@@ -591,7 +596,7 @@ def _detect(cfg, images, views, *, required: bool) -> tuple[dict, dict]:
 
 
 def _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, timings, *, mode=None, start=None):
-    """The rounds; ``mode`` is the pose estimated (``settings.pose`` by default), ``start`` the model round 1 observes."""
+    """The rounds; ``mode``: the pose estimated (``settings.pose`` by default); ``start``: what round 1 observes."""
     mode = settings.pose if mode is None else mode
     prior = model.transformed(T)
     current = prior if start is None else start
@@ -764,7 +769,8 @@ def _diagnose(prior, post, obs, mean, views, contours, history, converged, setti
 def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> str:
     """Why the rounds did not converge: a start pose the silhouettes do not fit (still far off), or too few rounds."""
     far = {n: d["mean"] for n, d in sil.items() if not d["mean"] <= 2.0 * settings.max_silhouette_px}
-    moved = f"the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} (tolerance {settings.tolerance_mm:g} mm)"
+    moved = (f"the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} "
+             f"(tolerance {settings.tolerance_mm:g} mm)")
     if not (check_silhouettes and far):
         return f"not converged: {moved}; raise [reconstruct] max_iterations or check the correspondences"
     if how.startswith("pose search"):

@@ -26,8 +26,9 @@ class ReconstructSettings:
     pose: Literal["auto", "fixed", "rigid", "similarity"] = option(
         "auto",
         help="pose re-estimated every round, jointly with the shape (a Gauss-Newton step of the MAP pose): 'rigid', "
-        "'similarity' (with scale) or 'fixed' (the initial pose only); 'auto': rigid, or similarity when the start size "
-        "(silhouette areas, or Umeyama on the landmarks) lies more than max_size_sd model size SDs from the mean's",
+        "'similarity' (with scale) or 'fixed' (the initial pose only); 'auto': rigid, or similarity when the start "
+        "size (silhouette areas, or Umeyama on the landmarks) lies more than max_size_sd model size SDs from the "
+        "mean's",
     )
     initial_pose: Literal["auto", "landmarks", "search", "silhouettes", "identity"] = option(
         "auto",

@@ -36,7 +36,8 @@ def scapula():
 
 
 def views(size=207, spacing=1.0):
-    return {n: View.from_angle(a, name=n, image_shape=(size, size), pixel_spacing=spacing) for n, a in (("AP", 0.0), ("LAT", 90.0))}
+    return {n: View.from_angle(a, name=n, image_shape=(size, size), pixel_spacing=spacing)
+            for n, a in (("AP", 0.0), ("LAT", 90.0))}
 
 
 def rotated(mesh, angle_deg, axis, vs):
@@ -88,6 +89,10 @@ def test_rotated_scapulae_converge_from_the_default_config(scapula, angle, seed)
     assert d["initial_pose"].startswith("pose search") and not d["pose_search"]["ambiguous"]
     assert d["pose_mode"]["used"] == "rigid" and "model's size SDs" in d["pose_mode"]["why"]
     assert rec.timings["initial_pose"] > 0
+    from probscap._reconstruction_files import report_markdown
+
+    md = report_markdown(rec.report())
+    assert "| pose search | IoU " in md and "| pose | rigid: the start is " in md
 
 
 def test_the_old_centroid_start_fails_there_and_says_the_pose_is_wrong(scapula):

@@ -1,4 +1,4 @@
-"""Projective geometry of bi-planar X-rays: views, calibration, triangulation, epipolar geometry."""
+"""Projective geometry of bi-planar X-rays: views, calibration, triangulation, epipolar geometry, pose search."""
 
 from probscap.core.geometry.calibration import CalibrationResult, dlt_calibrate
 from probscap.core.geometry.checks import IllConditionedWarning
@@ -13,6 +13,7 @@ from probscap.core.geometry.epipolar import (
     point_line_distance,
 )
 from probscap.core.geometry.frames import DEFAULT_BOX_SIZE, CalibrationFrame, box_corners
+from probscap.core.geometry.pose_search import PoseSearchResult, search_pose
 from probscap.core.geometry.report import CalibrationReport, calibration_report, reconstruction_errors
 from probscap.core.geometry.triangulation import Triangulation, point_covariance, projection_jacobians, reprojection_errors, triangulate
 from probscap.core.geometry.view import View, as_view, load_views, rotation_about_superior, save_views
@@ -45,4 +46,6 @@ __all__ = [
     "calibration_report",
     "reconstruction_errors",
     "IllConditionedWarning",
+    "search_pose",
+    "PoseSearchResult",
 ]

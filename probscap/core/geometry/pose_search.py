@@ -171,7 +171,10 @@ def rotation_candidates(n: int, *, max_rotation_deg: float = 180.0, min_candidat
 
 
 def mirror_matrix(center) -> np.ndarray:
-    """The 4x4 reflection ``x -> x - 2 ((x - c) · e_x) e_x`` through the plane at ``center`` (3,) mm normal to x (left-right)."""
+    """The 4x4 reflection ``x -> x - 2 ((x - c) · e_x) e_x`` through the plane at ``center`` (3,) mm normal to x.
+
+    x is left-right (LPS), so this turns a bone of one side into one of the other.
+    """
     c = np.asarray(center, dtype=np.float64).reshape(3)
     M = np.eye(4)
     M[0, 0] = -1.0
@@ -253,7 +256,8 @@ class _Raster:
 class _Scorer:
     """Scores poses ``(R, mirrored)`` of the mesh points at one cell size, translation and scale solved per pose."""
 
-    def __init__(self, points: np.ndarray, center: np.ndarray, views: list, masks: list, cell_mm: float, *, scale: bool):
+    def __init__(self, points: np.ndarray, center: np.ndarray, views: list, masks: list, cell_mm: float, *,
+                 scale: bool):
         from probscap.core.geometry.triangulation import projection_jacobians
 
         self.points = points - center  # (M, 3) about the centroid
@@ -270,7 +274,7 @@ class _Scorer:
         self.t0 = self.A_pinv @ b  # the centroid's projection on the detected centroids
         self.base = np.stack([r.view.project((center + self.t0)[None])[0] for r in self.rasters])  # (V, 2) px
 
-    def evaluate(self, R: np.ndarray, mirrored: np.ndarray, chunk: int = 192) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def evaluate(self, R: np.ndarray, mirrored: np.ndarray, chunk: int = 192) -> tuple[np.ndarray, ...]:
         """IoU (C, V), scale (C,) and translation (C, 3) mm of rotations ``R`` (C, 3, 3) of the (mirrored) mesh."""
         C = len(R)
         V = len(self.rasters)
@@ -303,7 +307,8 @@ class _Scorer:
         else:
             s = np.ones(C)
         # pass 2: scaled, translated so the area centroids meet the detected ones
-        rhs = np.concatenate([(r.det_centroid - base) - s[:, None] * np.nan_to_num(off) for r, base, off in zip(self.rasters, self.base, offsets)], axis=1)
+        rhs = np.concatenate([(r.det_centroid - base) - s[:, None] * np.nan_to_num(off)
+                              for r, base, off in zip(self.rasters, self.base, offsets)], axis=1)
         t = self.t0 + rhs @ self.A_pinv.T  # (C, 3)
         RS = R * s[:, None, None]
         iou = np.zeros((C, len(self.rasters)))
@@ -402,7 +407,8 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
     names = [n for n in views if n in masks and np.asarray(masks[n]).any()]
     if len(names) < 2:
         raise InputError(
-            f"the pose search needs the silhouette in two views; found one in {len(names)} ({', '.join(names) or 'none'}): "
+            f"the pose search needs the silhouette in two views; found one in {len(names)} "
+            f"({', '.join(names) or 'none'}): "
             "check the contour detection, or give 3 landmarks"
         )
     vs = [views[n] for n in names]
@@ -410,7 +416,8 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
     for n, v in zip(names, vs):
         m = np.asarray(masks[n], dtype=bool)
         if m.shape != tuple(v.image_shape):
-            raise InputError(f"the mask of view {n!r} has shape {m.shape} but the view's image_shape is {tuple(v.image_shape)}")
+            raise InputError(f"the mask of view {n!r} has shape {m.shape} but the view's image_shape is "
+                             f"{tuple(v.image_shape)}")
         ms.append(m)
     X = np.asarray(mesh.vertices, dtype=np.float64)
     center = X.mean(axis=0)
@@ -447,7 +454,8 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
     # 3. pattern search over rotations at the fine cells
     from probscap.core.inference.parameters import rotation_matrices
 
-    dirs = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)], float)
+    dirs = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
+                    dtype=float)
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     iou_h, s_h, t_h = fine.evaluate(Rh, mh)
     score_h = iou_h.mean(axis=1)
@@ -457,7 +465,8 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
         active = np.flatnonzero(step >= min_step_deg)
         if not len(active):
             break
-        dR = rotation_matrices((np.radians(step[active])[:, None, None] * dirs[None]).reshape(-1, 3)).reshape(len(active), len(dirs), 3, 3)
+        omega = (np.radians(step[active])[:, None, None] * dirs[None]).reshape(-1, 3)
+        dR = rotation_matrices(omega).reshape(len(active), len(dirs), 3, 3)
         cand = np.einsum("adij,ajk->adik", dR, Rh[active]).reshape(-1, 3, 3)
         cm = np.repeat(mh[active], len(dirs))
         if max_rotation_deg < 180.0:

@@ -1,4 +1,4 @@
-"""The global pose search: rotation candidates over SO(3), poses of rotated and mirrored shapes, ambiguity, bad input."""
+"""The global pose search: rotation candidates over SO(3), rotated and mirrored shapes, ambiguity, bad input."""
 
 import numpy as np
 import pytest
@@ -32,7 +32,8 @@ def scapula():
 
 def default_views(kind="parallel"):
     kw = {"source_to_isocenter": 1000.0, "source_to_detector": 1200.0} if kind == "perspective" else {}
-    return {n: View.from_angle(a, name=n, image_shape=(207, 207), pixel_spacing=1.0, kind=kind, **kw) for n, a in (("AP", 0.0), ("LAT", 90.0))}
+    return {n: View.from_angle(a, name=n, image_shape=(207, 207), pixel_spacing=1.0, kind=kind, **kw)
+            for n, a in (("AP", 0.0), ("LAT", 90.0))}
 
 
 def posed(mesh, R, t=(0.0, 0.0, 0.0), s=1.0):
@@ -85,7 +86,8 @@ def test_the_mirrored_model_reflects_mean_basis_and_faces(scapula):
     a = np.random.default_rng(0).normal(size=scapula.rank)
     assert np.abs(m.instance_points(a) - (scapula.instance_points(a) @ M[:3, :3].T + M[:3, 3])).max() < 1e-9
     back = m.mirrored()
-    assert np.abs(back.mean - scapula.mean).max() < 1e-9 and np.array_equal(back.reference.faces, scapula.reference.faces)
+    assert np.abs(back.mean - scapula.mean).max() < 1e-9
+    assert np.array_equal(back.reference.faces, scapula.reference.faces)
     assert m.landmark_ids == scapula.landmark_ids and "mirrored" not in back.info
 
 
