@@ -199,6 +199,7 @@ class _Start:
     how: str
     search: object = None  # PoseSearchResult when the pose search ran
     mirrored: bool = False  # the poses are of model.mirrored()
+    sized: bool = True  # round 1 observes the mean at the start's size (not for landmarks: Kabsch as it was)
 
 
 def _initial_pose(model, views, contours, landmarks2d, landmarks3d, method, search) -> _Start:
@@ -211,7 +212,7 @@ def _initial_pose(model, views, contours, landmarks2d, landmarks3d, method, sear
         dst = np.stack([pts[i] for i in ids])
         try:
             rigid, scaled = _kabsch(src, dst, scale=False), _kabsch(src, dst, scale=True)
-            return _Start(rigid, scaled, f"landmarks ({', '.join(ids)})")
+            return _Start(rigid, scaled, f"landmarks ({', '.join(ids)})", sized=False)
         except DegenerateGeometryError as exc:
             raise DegenerateGeometryError(
                 f"the landmarks {ids} cannot fix the pose ({exc}); supply at least 3 non-collinear landmarks seen in two views"
@@ -312,7 +313,7 @@ def _begin(model, start: _Start, settings):
         model = model.mirrored()
     mode, info = _pose_mode(model, start, settings)
     T = start.scaled if mode == "similarity" else start.rigid
-    return model, T, model.transformed(start.scaled), info
+    return model, T, (model.transformed(start.scaled) if start.sized else None), info
 
 
 ROUNDS_TO_SETTLE = 3

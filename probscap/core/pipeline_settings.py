@@ -63,8 +63,9 @@ class ReconstructSettings:
     )
     search_ambiguity: float = option(
         0.02,
-        help="pose search: flag the result unreliable when a pose at least 30 degrees away fits the silhouettes "
-        "within this much of the best (1 - IoU, mean over views): the silhouettes cannot tell the two apart",
+        help="pose search: another optimum (at least 30 degrees away, or mirrored) within this much of the best "
+        "(1 - IoU, mean over views) is a close call, settled by 3 rounds from each; the result is flagged unreliable "
+        "when both still fit the silhouettes (they cannot tell the two apart)",
         check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)",
     )
     max_silhouette_px: float = option(1.5, help="a result whose projected silhouette lies farther than this from the detected contour (mean distance both ways, px) in any view is flagged unreliable", check=_positive)

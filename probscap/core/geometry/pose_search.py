@@ -15,11 +15,12 @@ a coarse raster, and keeps the best.
    the detected one (least squares over the views, through each view's 2x3
    projection Jacobian at ``c``), the scale ``s`` makes its area the
    detected area (geometric mean of ``sqrt(area ratio)`` over the views).
-3. **Score.** A candidate's silhouette is rasterised by splatting a
-   subsample of the mesh's vertices (one per ``cell/2`` voxel) into cells of
-   ``cell_mm`` at the object; its score is the mean over the views of the
-   IoU with the detected mask on the same cells (both as "the cell holds a
-   point"). All candidates are scored together (numpy, vectorised).
+3. **Score.** A candidate's silhouette is rasterised by splatting an even
+   subsample of points on the mesh's surface (one per voxel of the cell
+   size) into cells of ``cell_mm`` at the object; its score is the mean over
+   the views of the IoU with the detected mask on the same cells (both as
+   "the cell holds a point"). All candidates are scored together (numpy,
+   vectorised).
 4. **Refinement.** The best ``n_refine`` distinct candidates (at least
    ``separation_deg`` apart) are refined by a pattern search over
    rotations (26 directions, the step halved from half the grid spacing down
@@ -44,7 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from probscap.errors import InputError
+from probscap.errors import DegenerateGeometryError, InputError
 
 __all__ = ["PoseSearchResult", "search_pose", "rotation_candidates", "mirror_matrix"]
 
@@ -269,6 +270,12 @@ class _Scorer:
             px_per_mm = float(np.sqrt(np.abs(np.linalg.det(Jv @ Jv.T))) ** 0.5)
             self.rasters.append(_Raster(view, mask, cell_mm * px_per_mm, Jv))
         A = np.concatenate([r.J for r in self.rasters])  # (2V, 3)
+        sv = np.linalg.svd(A, compute_uv=False)
+        if not sv[-1] > 1e-6 * sv[0]:
+            raise DegenerateGeometryError(
+                "the views look along one direction, so the pose search cannot place the bone along it: "
+                "use two views at different angles (AP and LAT, or an oblique pair)"
+            )
         self.A_pinv = np.linalg.pinv(A)
         b = np.concatenate([r.det_centroid - r.view.project(center[None])[0] for r in self.rasters])
         self.t0 = self.A_pinv @ b  # the centroid's projection on the detected centroids
@@ -396,6 +403,8 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
     ------
     InputError
         Fewer than two views with a non-empty mask, or a mask whose shape is not its view's.
+    DegenerateGeometryError
+        The views share their viewing direction (the depth along it is not seen).
     """
     t_start, c_start = time.perf_counter(), time.process_time()
     for name, value in (("n_rotations", n_rotations), ("n_refine", n_refine)):

@@ -9,7 +9,7 @@ from probscap.core.geometry import View
 from probscap.core.geometry.pose_search import mirror_matrix, rotation_candidates, search_pose
 from probscap.core.inference.parameters import rotation_matrices, rotation_vectors
 from probscap.core.mesh import Mesh
-from probscap.errors import InputError
+from probscap.errors import DegenerateGeometryError, InputError
 
 
 def angle_deg(Ra, Rb):
@@ -158,3 +158,6 @@ def test_bad_input_is_named(scapula):
         search_pose(mean, views, {"AP": masks["AP"], "LAT": masks["LAT"][:100]})
     with pytest.raises(InputError, match="n_refine"):
         search_pose(mean, views, masks, n_refine=0)
+    twin = {"AP": views["AP"], "AP2": View.from_angle(0.0, name="AP2", image_shape=(207, 207))}
+    with pytest.raises(DegenerateGeometryError, match="views look along one direction"):
+        search_pose(mean, twin, {"AP": masks["AP"], "AP2": masks["AP"]})
