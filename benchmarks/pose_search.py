@@ -12,7 +12,8 @@ drawn (both counted). Scenes:
 - ``ap-lat``: the default AP (0°) and LAT (90°) parallel views;
 - ``oblique-45``, ``oblique-60``: AP and a view at 45° or 60°;
 - ``perspective``: AP and LAT as perspective views (source 1000 mm from the
-  isocentre, detector at 1200 mm).
+  isocentre, detector at 1200 mm, 256 px of 1 mm: 213 mm at the isocentre,
+  where the parallel views' 207 px cover 207 mm).
 
 ``--baseline`` also runs ``initial_pose = "silhouettes"`` (the centroid
 translation that was the default before the search) on the same cases.
@@ -52,8 +53,9 @@ def scene_table(scene: str) -> dict:
         views = [{"name": "AP", "angle_deg": 0.0}, {"name": "LAT", "angle_deg": 90.0}]
     elif scene.startswith("oblique-"):
         views = [{"name": "AP", "angle_deg": 0.0}, {"name": "OBL", "angle_deg": float(scene.split("-")[1])}]
-    elif scene == "perspective":
-        views = [{"name": n, "angle_deg": a, "kind": "perspective"} for n, a in (("AP", 0.0), ("LAT", 90.0))]
+    elif scene == "perspective":  # 256 px of 1 mm at the detector: 213 mm at the isocentre (magnification 1.2)
+        views = [{"name": n, "angle_deg": a, "kind": "perspective", "image_shape": [256, 256]}
+                 for n, a in (("AP", 0.0), ("LAT", 90.0))]
     else:
         raise SystemExit(f"unknown scene {scene!r}; choose from {', '.join(SCENES)}")
     return {"views": views, "effects": ["binary"]}
@@ -268,7 +270,11 @@ def main(argv=None) -> int:
                 todo = [s for s in starts if (scene, s, angle, i) not in done]
                 if not todo:
                     continue
-                new = run_case(model, base, scene, angle, i, args.seed, todo)
+                try:
+                    new = run_case(model, base, scene, angle, i, args.seed, todo)
+                except RuntimeError as exc:  # the rotated shape fits no view: recorded as failed
+                    new = [{"scene": scene, "angle_deg": angle, "index": i, "initial_pose": s, "error": str(exc),
+                            "seconds": 0.0} for s in todo]
                 rows.extend(new)
                 write_text(out, "".join(json.dumps(r) + "\n" for r in rows))
                 for row in new:
