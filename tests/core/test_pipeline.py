@@ -204,5 +204,5 @@ def test_a_round_that_loses_its_correspondences_keeps_the_last_result_flagged(mo
 
     monkeypatch.setattr(EpipolarCorrespondence, "observe", flaky)
     with pytest.warns(UnreliableReconstructionWarning, match="round 3 found no usable correspondences"):
-        rec = reconstruct(images, vs, cfg(reconstruct={"tolerance_mm": 1e-6, "measure_memory": False}), model=model)
+        rec = reconstruct(images, vs, cfg(reconstruct={**FAST["reconstruct"], "tolerance_mm": 1e-6}), model=model)
     assert rec.diagnostics["iterations"] == 2 and not rec.reliable
