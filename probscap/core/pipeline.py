@@ -41,7 +41,7 @@ import numpy as np
 
 from probscap._util.threads import blas_threads
 from probscap.core.contours import Contours, check_image
-from probscap.core.geometry.pose import check_pose_information, initial_pose, pose_step
+from probscap.core.geometry.pose import StartPose, check_pose_information, pose_mode, pose_step, posed_start, search_options, start_pose
 from probscap.core.geometry.view import View, check_views
 from probscap.core.landmarks.image import landmark_pixels
 from probscap.core.mesh import Mesh
@@ -367,16 +367,21 @@ def fit(
         timings["contours"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        T, how = initial_pose(model, views, contours, landmarks2d=lm2, landmarks3d=lm3, method=settings.initial_pose,
-                              scale=settings.pose == "similarity")
+        start = start_pose(model, views, contours, lm2, lm3, settings.initial_pose, search_options(settings))
+        search = start.search.to_dict() if start.search is not None else None
+        if start.search is not None and start.search.ambiguous and start.search.runner_up_pose is not None:
+            start, search["settled"] = _settle(correspondence, model, views, contours, lm2, lm3, start, settings)
+            search["ambiguous"] = search["settled"]["ambiguous"]
+        model, T, first, mode = _begin(model, start, settings)
         timings["initial_pose"] = time.perf_counter() - t
 
         rounds = _iterate(correspondence, model, views, contours, landmarks2d=lm2, landmarks3d=lm3, pose=T, settings=settings,
-                          progress=progress, timings=timings)
+                          progress=progress, timings=timings, mode=mode["used"], start=first)
         t = time.perf_counter()
         mean = Mesh(np.asarray(rounds.posterior.mean), model.reference.faces)
         std = rounds.posterior.vertex_std()
-        diag = _diagnose(rounds, mean, views, contours, settings, initial_pose=how, check_silhouettes=correspondence.needs_contours)
+        diag = _diagnose(rounds, mean, views, contours, settings, initial_pose=start.how,
+                         check_silhouettes=correspondence.needs_contours, search=search, pose_mode=mode)
         diag["contour_method"] = method
         if contour_errors:
             diag["contour_errors"] = contour_errors
@@ -389,6 +394,59 @@ def fit(
     if not rec.reliable:
         warnings.warn("the reconstruction is unreliable: " + "; ".join(diag["reasons"]), UnreliableReconstructionWarning, stacklevel=2)
     return rec
+
+
+# ---------------------------------------------------------------------- the start
+def _begin(model, start: StartPose, settings):
+    """The model (mirrored when the start says so), the rounds' pose, the model round 1 observes, the pose mode."""
+    if start.mirrored:
+        model = model.mirrored()
+    mode, info = pose_mode(model, start, settings)
+    T = start.scaled if mode == "similarity" else start.rigid
+    return model, T, (model.transformed(start.scaled) if start.sized else None), info
+
+
+
+ROUNDS_TO_SETTLE = 3
+
+
+def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings) -> tuple[StartPose, dict]:
+    """A close call of the pose search settled by a few rounds from the winner and from the runner-up.
+
+    Each start runs ``ROUNDS_TO_SETTLE`` rounds; the one whose mean then
+    fits the silhouettes better (mean distance, px, over the views) is kept.
+    The pose stays ambiguous only when the two end apart (at least half the
+    search's separation) and the worse fit is within 25 % of the better or
+    within ``max_silhouette_px``: two different results the silhouettes accept.
+    """
+    import dataclasses
+
+    found = start.search
+    other = posed_start(model, found.runner_up_pose, found, mirrored=found.runner_up_mirrored, what="pose search runner-up")
+    short = dataclasses.replace(settings, max_iterations=ROUNDS_TO_SETTLE)
+    ends = []
+    for s in (start, other):
+        m, T, first, info = _begin(model, s, settings)
+        try:
+            rounds = _iterate(plugin, m, views, contours, landmarks2d=lm2, landmarks3d=lm3, pose=T, settings=short,
+                              progress=False, timings={}, mode=info["used"], start=first)
+            post, T_end = rounds.posterior, rounds.pose
+        except ProbscapError:  # no usable correspondences from this start: it loses
+            ends.append((float("inf"), T[:3, :3]))
+            continue
+        sil = _silhouette_residuals(Mesh(np.asarray(post.mean), m.reference.faces), views, contours)
+        R_end = T_end[:3, :3] / np.cbrt(np.linalg.det(T_end[:3, :3]))
+        ends.append((float(np.mean([d["mean"] for d in sil.values()])), R_end))
+    (d_w, R_w), (d_r, R_r) = ends
+    apart = start.mirrored != other.mirrored or np.degrees(
+        np.arccos(np.clip((np.trace(R_w.T @ R_r) - 1.0) / 2.0, -1.0, 1.0))) >= 15.0
+    better, worse = min(d_w, d_r), max(d_w, d_r)
+    ambiguous = bool(apart and worse <= max(1.25 * better, settings.max_silhouette_px))
+    kept = start if d_w <= d_r else other
+    check = {"rounds": ROUNDS_TO_SETTLE, "winner_px": d_w, "runner_up_px": d_r, "ended_apart": bool(apart),
+             "kept": "winner" if kept is start else "runner-up", "ambiguous": ambiguous}
+    return kept, check
+
 
 
 def _detect(detector, images, views, *, required: bool) -> tuple[dict, dict]:
@@ -424,10 +482,13 @@ class _Rounds:
     converged: bool
 
 
-def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings) -> _Rounds:
+def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings,
+             mode=None, start=None) -> _Rounds:
+    """The rounds; ``mode``: the pose estimated (``settings.pose`` by default); ``start``: the model round 1 observes."""
     lm2, lm3, T = landmarks2d, landmarks3d, pose
+    mode = settings.pose if mode is None else mode
     prior = model.transformed(T)
-    current = prior
+    current = prior if start is None else start
     prev = np.asarray(prior.mean)
     history = []
     converged = False
@@ -452,8 +513,8 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
                 check_pose_information(obs, f"correspondence {plugin.name!r}")
         t = time.perf_counter()
         step = 0.0
-        if settings.pose != "fixed":
-            dT, step = pose_step(prior, np.asarray(current.mean), obs, scale=settings.pose == "similarity")
+        if mode != "fixed":
+            dT, step = pose_step(prior, np.asarray(current.mean), obs, scale=mode == "similarity")
             if step > 1e-9:
                 T = dT @ T
                 prior = model.transformed(T)
@@ -467,7 +528,7 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
         history.append({"iteration": it, "change_mm": change, "pose_step_mm": step, "observations": obs.count()})
         if progress:
             print(f"[reconstruct] round {it}: mean moved {change:.3f} mm (pose step {step:.3f} mm), {len(obs)} observations {obs.count()}", file=sys.stderr, flush=True)
-        if change < settings.tolerance_mm or (not plugin.iterative and settings.pose == "fixed"):
+        if change < settings.tolerance_mm or (not plugin.iterative and mode == "fixed"):
             converged = True
             break
     timings["observe"] = observe_s
@@ -477,20 +538,19 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
 
 
 def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: ReconstructSettings, *, initial_pose: str,
-              check_silhouettes: bool) -> dict:
+              check_silhouettes: bool, search: dict | None = None, pose_mode: dict | None = None) -> dict:
     """Diagnostics and the reliability verdict; the silhouette distance is judged only when the correspondence used the contours."""
     prior, post, obs, history, converged = rounds.prior, rounds.posterior, rounds.observations, rounds.history, rounds.converged
     reasons = []
     failed = [h for h in history if "error" in h]
     rounds = [h for h in history if "change_mm" in h]
+    sil = _silhouette_residuals(mean, views, contours)
     if failed:
         reasons.append(f"round {failed[0]['iteration']} found no usable correspondences ({failed[0]['error']}); the result is that of round {len(rounds)}")
     elif not converged:
-        reasons.append(
-            f"not converged: the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} "
-            f"(tolerance {settings.tolerance_mm:g} mm); raise [reconstruct] max_iterations or check the correspondences"
-        )
-    sil = _silhouette_residuals(mean, views, contours)
+        reasons.append(_not_converged(rounds, sil, settings, initial_pose, check_silhouettes=check_silhouettes))
+    if search is not None and search["ambiguous"]:
+        reasons.append(_ambiguous(search))
     if check_silhouettes:
         reasons += silhouette_verdict(sil, settings)
     resid = obs.mahalanobis(post.mean[obs.point_ids])
@@ -507,11 +567,50 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
         "iterations": len(rounds),
         "history": history,
         "initial_pose": initial_pose,
+        **({"pose_search": search} if search is not None else {}),
+        **({"pose_mode": pose_mode} if pose_mode is not None else {}),
         "silhouette_px": sil,
         "residual_sd": {"median": med, "max": float(resid.max()) if len(resid) else 0.0},
         "shape_probability": p,
         "observations": obs.count(),
     }
+
+
+def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> str:
+    """Why the rounds did not converge: a start pose the silhouettes do not fit (still far off), or too few rounds."""
+    far = {n: d["mean"] for n, d in sil.items() if not d["mean"] <= 2.0 * settings.max_silhouette_px}
+    moved = (f"the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} "
+             f"(tolerance {settings.tolerance_mm:g} mm)")
+    if not (check_silhouettes and far):
+        return f"not converged: {moved}; raise [reconstruct] max_iterations or check the correspondences"
+    if how.startswith("pose search"):
+        fix = ("widen or narrow the pose search ([reconstruct] search_max_rotation_deg, search_rotations, "
+               "search_mirror), give 3 landmarks, or check the views' calibration")
+    elif how.startswith("landmarks"):
+        fix = "check the landmarks (ids, views) or the views' calibration"
+    else:
+        fix = "start from the pose search ([reconstruct] initial_pose = 'auto' or 'search'), or give 3 landmarks"
+    worst = max(far, key=far.get)
+    return (
+        f"not converged, the silhouettes fit no pose near the start: {moved}, and the mean's silhouette lies "
+        f"{far[worst]:.1f} px (mean) from the detected contour in view {worst!r}; the start pose ({how}) is likely "
+        f"wrong: {fix}"
+    )
+
+
+
+def _ambiguous(search: dict) -> str:
+    """The reason for an ambiguous pose search."""
+    settled = search.get("settled") or {}
+    after = (f", also after {settled['rounds']} rounds from each (mean silhouette distance {settled['winner_px']:.2f} "
+             f"against {settled['runner_up_px']:.2f} px)") if settled else ""
+    other = "the mirrored model" if search.get("runner_up_mirrored") != search.get("mirrored") else \
+        f"a pose {search['separation_deg']:.0f} deg from the chosen one"
+    return (
+        f"the pose is ambiguous: {other} fits the silhouettes nearly as well (IoU {search['runner_up_score']:.3f} "
+        f"against {search['score']:.3f}{after}), so the orientation may be wrong although the silhouettes fit; give 3 "
+        "landmarks, or narrow [reconstruct] search_max_rotation_deg around the bone's known orientation"
+    )
 
 
 class _traced_memory:

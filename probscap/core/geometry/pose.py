@@ -1,9 +1,12 @@
 """Pose maths of the reconstruction: the initial model -> world transform and the joint pose-shape step.
 
-- :func:`initial_pose`: Kabsch (Umeyama with scale) of the model's landmarks
-  onto given or triangulated ones, else the translation (and scale) that puts
-  the centroid (and area) of the mean's projected silhouette on the detected
-  one in every view;
+- :func:`initial_pose` / :func:`start_pose`: Kabsch (Umeyama with scale) of
+  the model's landmarks onto given or triangulated ones, else the global pose
+  search over rotations, translation and scale
+  (:mod:`probscap.core.geometry.pose_search`), or the translation (and scale)
+  that puts the centroid (and area) of the mean's projected silhouette on the
+  detected one in every view; :func:`pose_mode` decides from the start's size
+  whether the rounds fit a scale;
 - :func:`pose_step`: one Gauss-Newton step of the rigid (similarity) pose
   jointly with the GP shape coefficients, the MAP pose increment;
 - :func:`check_pose_information`: whether observations can fix a rigid
@@ -14,6 +17,9 @@ Poses are 4x4 homogeneous matrices, model frame -> world, mm.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
+
 import numpy as np
 
 from probscap.core.mesh import Mesh
@@ -22,6 +28,12 @@ from probscap.errors import DegenerateGeometryError, InputError
 
 __all__ = [
     "initial_pose",
+    "StartPose",
+    "start_pose",
+    "searched_pose",
+    "posed_start",
+    "pose_mode",
+    "search_options",
     "landmark_points",
     "silhouette_pose",
     "kabsch_transform",
@@ -41,26 +53,52 @@ def kabsch_transform(source, target, *, scale: bool) -> np.ndarray:
     return similarity_matrix(R, t, s)
 
 
-def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, method: str = "auto", scale: bool = False) -> tuple[np.ndarray, str]:
+def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, method: str = "auto",
+                 scale: bool = False, search: Mapping | None = None) -> tuple[np.ndarray, str]:
     """The initial model -> world transform (4, 4) and how it was found.
 
     ``landmarks``: Kabsch (Umeyama with ``scale``) of the model mean's
     landmarks onto landmarks given in 3D or triangulated from two or more
-    views; needs 3 landmarks the model knows. ``silhouettes``: the
-    translation (with ``scale``, also the scale about the model's centroid)
-    that puts the centroid (area) of the mean's projected silhouette on the
-    detected one, least squares over the views. ``auto``: landmarks when
-    there are 3, else silhouettes. ``identity``: none.
+    views; needs 3 landmarks the model knows. ``search``: the global pose
+    search over rotations, translation (and with ``scale`` the scale) whose
+    silhouettes best overlap the detected ones
+    (:func:`~probscap.core.geometry.pose_search.search_pose`, keyword
+    arguments from ``search``; a mirrored winner is reported in ``how``, its
+    pose is that of ``model.mirrored()``). ``silhouettes``: the translation
+    (with ``scale``, also the scale about the model's centroid) that puts the
+    centroid (area) of the mean's projected silhouette on the detected one,
+    least squares over the views. ``auto``: landmarks when there are 3, else
+    search. ``identity``: none.
     """
+    start = start_pose(model, views, contours, landmarks2d, landmarks3d, method, search)
+    return (start.scaled if scale else start.rigid), start.how
+
+
+
+@dataclass(frozen=True)
+class StartPose:
+    """Where the rounds start: the rigid pose, the pose with the start's size, how they were found, the search."""
+
+    rigid: np.ndarray
+    scaled: np.ndarray
+    how: str
+    search: object = None  # PoseSearchResult when the pose search ran
+    mirrored: bool = False  # the poses are of model.mirrored()
+    sized: bool = True  # round 1 observes the mean at the start's size (not for landmarks: Kabsch as it was)
+
+
+
+def start_pose(model, views, contours, landmarks2d, landmarks3d, method, search) -> StartPose:
     if method == "identity":
-        return np.eye(4), "identity"
+        return StartPose(np.eye(4), np.eye(4), "identity")
     pts = landmark_points(model, views, landmarks2d, landmarks3d)
     if method in ("auto", "landmarks") and len(pts) >= 3:
         ids = list(pts)
         src = model.mean[[model.landmark_ids[i] for i in ids]]
         dst = np.stack([pts[i] for i in ids])
         try:
-            return kabsch_transform(src, dst, scale=scale), f"landmarks ({', '.join(ids)})"
+            rigid, scaled = kabsch_transform(src, dst, scale=False), kabsch_transform(src, dst, scale=True)
+            return StartPose(rigid, scaled, f"landmarks ({', '.join(ids)})", sized=False)
         except DegenerateGeometryError as exc:
             raise DegenerateGeometryError(
                 f"the landmarks {ids} cannot fix the pose ({exc}); supply at least 3 non-collinear landmarks seen in two views"
@@ -68,9 +106,12 @@ def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, 
     if method == "landmarks":
         raise DegenerateGeometryError(
             f"too few landmarks to fix the pose: {len(pts)} usable ({', '.join(pts) or 'none'}); supply at least 3 landmarks "
-            "the model knows, each seen in two views (or set [reconstruct] initial_pose = 'silhouettes')"
+            "the model knows, each seen in two views (or set [reconstruct] initial_pose = 'search')"
         )
-    return silhouette_pose(model, views, contours, scale=scale), "silhouettes"
+    if method == "silhouettes":
+        return StartPose(*silhouette_pose(model, views, contours), "silhouettes")
+    return searched_pose(model, views, contours, search)
+
 
 
 def landmark_points(model, views, landmarks2d, landmarks3d) -> dict[str, np.ndarray]:
@@ -94,7 +135,7 @@ def landmark_points(model, views, landmarks2d, landmarks3d) -> dict[str, np.ndar
     return out
 
 
-def silhouette_pose(model, views, contours, *, scale: bool) -> np.ndarray:
+def silhouette_pose(model, views, contours) -> tuple[np.ndarray, np.ndarray]:
     from probscap.core.geometry.silhouette import silhouette_mask
     from probscap.core.geometry.triangulation import projection_jacobians
 
@@ -122,12 +163,73 @@ def silhouette_pose(model, views, contours, *, scale: bool) -> np.ndarray:
     A, b = np.vstack(rows), np.concatenate(rhs)
     t = np.linalg.lstsq(A, b, rcond=None)[0]
     T = np.eye(4)
-    if scale:
-        k = float(np.sqrt(np.exp(np.mean(np.log(ratios)))))
-        T[:3, :3] *= k
-        T[:3, 3] = c - k * c
-    T[:3, 3] += t
-    return T
+    T[:3, 3] = t
+    k = float(np.sqrt(np.exp(np.mean(np.log(ratios)))))
+    S = np.eye(4)
+    S[:3, :3] *= k
+    S[:3, 3] = c - k * c + t
+    return T, S
+
+
+
+# ---------------------------------------------------------------------- start pose from anywhere, and its size
+def searched_pose(model, views, contours, search) -> StartPose:
+    """The global pose search's pose (rigid, and with its scale), on the detected silhouette masks."""
+    from probscap.core.geometry.pose_search import search_pose
+
+    masks = {n: c.mask for n, c in contours.items() if c is not None and not c.is_empty}
+    mesh = Mesh(np.asarray(model.mean), model.reference.faces)
+    found = search_pose(mesh, views, masks, **dict(search or {}))
+    return posed_start(model, found.pose, found, mirrored=found.mirrored)
+
+
+
+def posed_start(model, S: np.ndarray, found, *, mirrored: bool, what: str = "pose search") -> StartPose:
+    """The start at a searched pose ``S`` (4, 4, with scale): the same image of the mean's centroid at scale 1 too."""
+    s = float(np.cbrt(np.linalg.det(S[:3, :3])))
+    c = np.asarray(model.mean).mean(axis=0)  # the search's centre; the mirror plane passes through it
+    T = np.eye(4)
+    T[:3, :3] = S[:3, :3] / s
+    T[:3, 3] = S[:3, :3] @ c + S[:3, 3] - T[:3, :3] @ c
+    angle = np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+    how = f"{what} ({angle:.0f} deg from the model's orientation{', mirrored' if mirrored else ''})"
+    return StartPose(T, S, how, found, mirrored)
+
+
+
+def search_options(settings) -> dict:
+    """The ``[reconstruct]`` search settings as :func:`~probscap.core.geometry.pose_search.search_pose` arguments."""
+    return {"n_rotations": settings.search_rotations, "max_rotation_deg": settings.search_max_rotation_deg,
+            "mirror": settings.search_mirror, "ambiguity": settings.search_ambiguity}
+
+
+
+def pose_mode(model, start: StartPose, settings) -> tuple[str, dict]:
+    """The pose the rounds estimate (``rigid``, ``similarity`` or ``fixed``) and why: the report's ``pose_mode``.
+
+    ``auto`` compares the start's size ``s`` (silhouette areas or Umeyama on
+    the landmarks, relative to the mean) with the model's own size SD
+    ``σ`` (first order, :func:`~probscap.core.shape.scapula_model.size_sd`):
+    ``|log s| > max_size_sd σ`` is a size the model does not explain, and the
+    rounds fit a scale (similarity); otherwise they stay rigid and the model's
+    size modes do it, starting from the mean at size ``s``.
+    """
+    from probscap.core.shape.scapula_model import size_sd
+
+    s = float(np.cbrt(np.linalg.det(start.scaled[:3, :3])))
+    sd = size_sd(model)
+    z = float(np.log(s) / sd) if sd > 0 else (0.0 if s == 1.0 else float("inf"))
+    info = {"start_scale": s, "model_size_sd": sd, "start_size_sd": z}
+    if settings.pose != "auto":
+        return settings.pose, {**info, "used": settings.pose, "why": "set by [reconstruct] pose"}
+    if abs(z) > settings.max_size_sd:
+        why = (f"the start is {s:.3f} times the mean's size, {z:+.1f} of the model's size SDs ({sd:.3g} relative): "
+               f"more than max_size_sd = {settings.max_size_sd:g} explains, so the rounds fit a scale")
+        return "similarity", {**info, "used": "similarity", "why": why}
+    why = (f"the start is {s:.3f} times the mean's size, {z:+.1f} of the model's size SDs ({sd:.3g} relative): "
+           f"within max_size_sd = {settings.max_size_sd:g}, the model's size modes fit it from there")
+    return "rigid", {**info, "used": "rigid", "why": why}
+
 
 
 def mask_centroid(mask: np.ndarray) -> np.ndarray:
