@@ -16,7 +16,7 @@ def dicoms(tmp_path_factory):
     d = tmp_path_factory.mktemp("dicom")
     model, truth, vs, images, _, _ = rc.case(2, "perspective")
     model.save(d / "model.h5")
-    (d / "config.toml").write_text(f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = false\n')
+    (d / "config.toml").write_text(f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = false\ninitial_pose = "silhouettes"  # the test model is symmetric: the pose search would call it ambiguous\n')
     # AP: MONOCHROME1, JPEG 2000, bone dark as stored; LAT: MONOCHROME2 with rescale and a calibrated PixelSpacing
     q = quantize(images["AP"] * 0.8 + 0.1)
     write_dicom(d / "ap.dcm", 4095 - q, photometric="MONOCHROME1", syntax="jpeg2000",

@@ -21,8 +21,8 @@ def inputs(tmp_path_factory):
     d = tmp_path_factory.mktemp("result_folder")
     model, truth, vs, images, lm2, _ = rc.case(2)
     model.save(d / "model.h5")
-    (d / "good.toml").write_text(f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = false\n')
-    (d / "short.toml").write_text(f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = false\n'
+    (d / "good.toml").write_text(f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = false\ninitial_pose = "silhouettes"  # the test model is symmetric: the pose search would call it ambiguous\n')
+    (d / "short.toml").write_text(f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = false\ninitial_pose = "silhouettes"  # the test model is symmetric: the pose search would call it ambiguous\n'
                                   "max_iterations = 1\ntolerance_mm = 1e-6\n")
     for name, img in images.items():
         np.save(d / f"{name}.npy", img)
