@@ -50,7 +50,7 @@ def main(argv=None) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             rec = reconstruct(images, renders[a][1], cfg, model=gp)
-        sil = rec.diagnostics["silhouette_px"]
+        sil = rec.diagnostics["silhouette_mm"]
         row = {"first_view_of": a, "others_of": b, "matched": a == b, "reliable": rec.reliable,
                **{f"{v}_{k}": round(x, 3) for v, d in sil.items() for k, x in d.items()},
                "reasons": rec.diagnostics["reasons"], "seconds": round(time.perf_counter() - t, 1)}

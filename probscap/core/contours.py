@@ -102,6 +102,23 @@ class Contours:
 
         return dataclasses.replace(self, error_sd_px=sd_px, error_correlation_px=correlation_px)
 
+    def binned(self, factor: int) -> Contours:
+        """The same contours in the pixels of the image binned by ``factor`` (:meth:`View.binned <probscap.core.geometry.view.View.binned>`).
+
+        Vertices map to ``(p - (f - 1) / 2) / f``, normals stay, the mask is
+        the majority of each block, the probability its mean, and the error
+        model (px) is divided by ``f``.
+        """
+        from probscap.core.geometry.pyramid import bin_image
+
+        f = int(factor)
+        if f == 1:
+            return self
+        polys = tuple((p - 0.5 * (f - 1)) / f for p in self.polylines)
+        mask = bin_image(self.mask, f) >= 0.5
+        prob = None if self.probability is None else bin_image(self.probability, f).astype(np.float32)
+        return Contours(polys, self.normals, mask, prob, self.method, self.error_sd_px / f, self.error_correlation_px / f)
+
     @classmethod
     def from_polylines(
         cls,

@@ -96,7 +96,8 @@ class Reconstruction:
         Model frame -> world (mm).
     diagnostics : dict
         ``converged``, ``iterations``, ``history`` (per round), ``reliable``,
-        ``reasons``, ``silhouette_px`` (per view), ``shape_probability``,
+        ``reasons``, ``silhouette_mm`` (per view: mean, rms, p95 mm at the object,
+        ``mm_per_px``), ``pyramid`` (per level: binning factors, rounds), ``shape_probability``,
         ``residual_sd``, ``observations`` (counts), ``contour_method``,
         ``correspondence_method``.
     timings : dict of str to float, s
@@ -246,24 +247,33 @@ def _unknown_landmarks(model, landmarks2d, landmarks3d, policy: str) -> tuple[di
 
 # ---------------------------------------------------------------------- diagnostics
 def _silhouette_residuals(mesh: Mesh, views: dict[str, View], contours: dict[str, Contours]) -> dict:
-    from probscap.core.geometry.silhouette import silhouette_contours
+    """Distances (mm at the object) between the mean's projected silhouette and the detected contour, both ways, per view.
+
+    The silhouette is rasterised at pixels of at most 0.5 mm at the object
+    (:func:`~probscap.core.geometry.silhouette.supersample_for`: twice the
+    resolution of 1 mm pixels), and the distances in each view's pixels are
+    multiplied by its pixel size at the isocentre (``mm_per_px``).
+    """
+    from probscap.core.geometry.silhouette import silhouette_contours, supersample_for
 
     out = {}
     for name, view in views.items():
         det = contours.get(name)
         if det is None or det.is_empty:
             continue
-        model = silhouette_contours(mesh, view)
+        mm = view.mm_per_pixel()
+        model = silhouette_contours(mesh, view, supersample=supersample_for(view))
         if model.is_empty:
-            out[name] = {"rms": float("inf"), "mean": float("inf"), "p95": float("inf")}
+            out[name] = {"rms": float("inf"), "mean": float("inf"), "p95": float("inf"), "mm_per_px": mm}
             continue
-        d = np.concatenate([det.distance_to(model.points), model.distance_to(det.points)])
-        out[name] = {"rms": float(np.sqrt(np.mean(d**2))), "mean": float(d.mean()), "p95": float(np.percentile(d, 95))}
+        d = np.concatenate([det.distance_to(model.points), model.distance_to(det.points)]) * mm
+        out[name] = {"rms": float(np.sqrt(np.mean(d**2))), "mean": float(d.mean()), "p95": float(np.percentile(d, 95)),
+                     "mm_per_px": mm}
     return out
 
 
 def silhouette_verdict(residuals: Mapping[str, Mapping[str, float]], settings: ReconstructSettings) -> list[str]:
-    """Reasons to distrust a fit from its silhouette misfit per view (``mean`` and ``p95`` of the distances, px).
+    """Reasons to distrust a fit from its silhouette misfit per view (``mean`` and ``p95`` of the distances, mm at the object).
 
     The mean catches a silhouette that is off all round; the 95th
     percentile catches one that fits on average while a part of it misses
@@ -271,13 +281,14 @@ def silhouette_verdict(residuals: Mapping[str, Mapping[str, float]], settings: R
     """
     reasons = []
     for name, d in residuals.items():
-        if not d["mean"] <= settings.max_silhouette_px:
-            reasons.append(f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} px (mean) from the detected contour (limit {settings.max_silhouette_px:g} px)")
-        elif not d["p95"] <= settings.max_silhouette_p95_px:
+        if not d["mean"] <= settings.max_silhouette_mm:
+            reasons.append(f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} mm (mean, at the object) from "
+                           f"the detected contour (limit {settings.max_silhouette_mm:g} mm)")
+        elif not d["p95"] <= settings.max_silhouette_p95_mm:
             reasons.append(
                 f"part of the mean's silhouette in view {name!r} misses the detected contour: 95th percentile "
-                f"{d['p95']:.2f} px (limit {settings.max_silhouette_p95_px:g} px; mean {d['mean']:.2f} px): check "
-                "that the views show one bone and that its contour was matched all round"
+                f"{d['p95']:.2f} mm at the object (limit {settings.max_silhouette_p95_mm:g} mm; mean {d['mean']:.2f} mm): "
+                "check that the views show one bone and that its contour was matched all round"
             )
     return reasons
 
@@ -371,12 +382,22 @@ def fit(
                               scale=settings.pose == "similarity")
         timings["initial_pose"] = time.perf_counter() - t
 
-        rounds = _iterate(correspondence, model, views, contours, landmarks2d=lm2, landmarks3d=lm3, pose=T, settings=settings,
-                          progress=progress, timings=timings)
+        rounds = None
+        levels = _levels(views, contours, lm2, settings.pyramid_mm if correspondence.needs_contours else ())
+        state: dict = {}  # the plugin's scratch space over the rounds of every level
+        for k, (factors, lv_views, lv_contours, lv_lm2) in enumerate(levels):
+            rounds = _iterate(correspondence, model, lv_views, lv_contours, landmarks2d=lv_lm2, landmarks3d=lm3, pose=T,
+                              settings=settings, progress=progress, timings=timings, state=state, start=rounds,
+                              level=(k, factors) if len(levels) > 1 else None)
+            if rounds.history and "error" in rounds.history[-1]:
+                break  # a round lost its correspondences: the finer levels would start from the same place
         t = time.perf_counter()
         mean = Mesh(np.asarray(rounds.posterior.mean), model.reference.faces)
         std = rounds.posterior.vertex_std()
         diag = _diagnose(rounds, mean, views, contours, settings, initial_pose=how, check_silhouettes=correspondence.needs_contours)
+        if len(levels) > 1:
+            diag["pyramid"] = [{"binning": f, "rounds": sum(1 for h in rounds.history if h.get("level") == k)}
+                               for k, (f, *_rest) in enumerate(levels)]
         diag["contour_method"] = method
         if contour_errors:
             diag["contour_errors"] = contour_errors
@@ -424,17 +445,46 @@ class _Rounds:
     converged: bool
 
 
-def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings) -> _Rounds:
+def _levels(views: dict, contours: dict, landmarks2d: dict, levels_mm) -> list[tuple]:
+    """The pyramid of the rounds: ``(binning factor per view, views, contours, 2D landmarks)``, coarsest first, full resolution last.
+
+    A level of ``L`` mm bins each view by the largest whole factor that keeps
+    its pixels at most ``L`` at the isocentre; levels that bin no view, or
+    bin every view as the level before, are dropped.
+    """
+    from probscap.core.geometry.pyramid import binning_factor
+
+    mm = {n: v.mm_per_pixel() for n, v in views.items()}
+    out, prev = [], None
+    for L in sorted({float(x) for x in levels_mm}, reverse=True):
+        f = {n: binning_factor(mm[n], L) for n in views}
+        if all(x == 1 for x in f.values()) or f == prev:
+            continue
+        prev = f
+        lv_views = {n: v.binned(f[n]) for n, v in views.items()}
+        lv_contours = {n: c.binned(f[n]) if n in f else c for n, c in contours.items()}
+        lv_lm2 = {n: {k: (np.asarray(uv, dtype=float) - 0.5 * (f[n] - 1)) / f[n] for k, uv in lms.items()}
+                  for n, lms in landmarks2d.items()}
+        out.append((f, lv_views, lv_contours, lv_lm2))
+    out.append(({n: 1 for n in views}, views, contours, landmarks2d))
+    return out
+
+
+def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings, state,
+             start: _Rounds | None = None, level: tuple | None = None) -> _Rounds:
+    """Rounds of observe -> pose -> condition at one level, from the model at ``pose`` or where ``start`` ended."""
     lm2, lm3, T = landmarks2d, landmarks3d, pose
-    prior = model.transformed(T)
-    current = prior
-    prev = np.asarray(prior.mean)
-    history = []
+    if start is None:
+        prior = model.transformed(T)
+        current, history, obs = prior, [], None
+    else:
+        prior, current, history, obs, T = start.prior, start.posterior, list(start.history), start.observations, start.pose
+    prev = np.asarray(current.mean)
+    first = obs is None
     converged = False
-    obs = None
-    observe_s = pose_s = condition_s = 0.0
-    state: dict = {}  # the plugin's scratch space over the rounds
-    for it in range(1, settings.max_iterations + 1):
+    observe_s, pose_s, condition_s = (timings.get(k, 0.0) for k in ("observe", "pose", "condition"))
+    n_before = len(history)
+    for it in range(n_before + 1, n_before + settings.max_iterations + 1):
         if obs is None or plugin.iterative:
             t = time.perf_counter()
             try:
@@ -448,8 +498,9 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
             finally:
                 observe_s += time.perf_counter() - t
             obs = new
-            if it == 1:
+            if first:
                 check_pose_information(obs, f"correspondence {plugin.name!r}")
+                first = False
         t = time.perf_counter()
         step = 0.0
         if settings.pose != "fixed":
@@ -464,9 +515,13 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
         change = float(np.sqrt(np.mean(np.sum((post.mean - prev) ** 2, axis=1))))
         prev = np.asarray(post.mean)
         current = post
-        history.append({"iteration": it, "change_mm": change, "pose_step_mm": step, "observations": obs.count()})
+        entry = {"iteration": it, "change_mm": change, "pose_step_mm": step, "observations": obs.count()}
+        if level is not None:
+            entry["level"] = level[0]
+        history.append(entry)
         if progress:
-            print(f"[reconstruct] round {it}: mean moved {change:.3f} mm (pose step {step:.3f} mm), {len(obs)} observations {obs.count()}", file=sys.stderr, flush=True)
+            where = "" if level is None else f" (level {level[0]}: binned {', '.join(f'{n} x{f}' for n, f in level[1].items())})"
+            print(f"[reconstruct] round {it}{where}: mean moved {change:.3f} mm (pose step {step:.3f} mm), {len(obs)} observations {obs.count()}", file=sys.stderr, flush=True)
         if change < settings.tolerance_mm or (not plugin.iterative and settings.pose == "fixed"):
             converged = True
             break
@@ -507,7 +562,7 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
         "iterations": len(rounds),
         "history": history,
         "initial_pose": initial_pose,
-        "silhouette_px": sil,
+        "silhouette_mm": sil,
         "residual_sd": {"median": med, "max": float(resid.max()) if len(resid) else 0.0},
         "shape_probability": p,
         "observations": obs.count(),

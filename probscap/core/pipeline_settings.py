@@ -25,12 +25,22 @@ class ReconstructSettings(Params):
     tolerance_mm: float = option(0.1, help="stop when the RMS change of the posterior mean between rounds falls below this, mm", check=_positive)
     pose: Literal["fixed", "rigid", "similarity"] = option("rigid", help="pose re-estimated every round, jointly with the shape (a Gauss-Newton step of the MAP pose): 'rigid', 'similarity' (with scale) or 'fixed' (the initial pose only)")
     initial_pose: Literal["auto", "landmarks", "silhouettes", "identity"] = option("auto", help="initial alignment of the model: from triangulated landmarks, from the silhouettes' centroids (and areas with pose = 'similarity'), or none; 'auto': landmarks when at least 3 are given, else silhouettes")
-    max_silhouette_px: float = option(1.5, help="a result whose projected silhouette lies farther than this from the detected contour (mean distance both ways, px) in any view is flagged unreliable", check=_positive)
-    max_silhouette_p95_px: float = option(
+    max_silhouette_mm: float = option(
+        1.5, check=_positive,
+        help="a result whose projected silhouette lies farther than this from the detected contour (mean distance both "
+             "ways, mm at the object: each view's pixels times its pixel size at the isocentre) in any view is flagged "
+             "unreliable")
+    max_silhouette_p95_mm: float = option(
         3.0, check=_positive,
-        help="... and one whose 95th percentile of that distance exceeds this in any view (px): part of the "
-             "silhouette misses the contour, as when the views do not show one bone (binary scenes: matched pairs stay "
-             "below 1.2 px, cluttered below 1.8)")
+        help="... and one whose 95th percentile of that distance exceeds this in any view (mm at the object): part of "
+             "the silhouette misses the contour, as when the views do not show one bone (binary scenes at 1 mm pixels: "
+             "matched pairs stay below 1.2 mm, cluttered below 1.8)")
+    pyramid_mm: tuple[float, ...] = option(
+        (1.0,), check=lambda v: None if all(x > 0 for x in v) else "every level must be > 0 mm",
+        help="resolution pyramid of the rounds: pixel sizes at the object (mm) of coarser levels, each run until it "
+             "converges (the views binned by whole factors, the contours with them) before the rounds at the views' "
+             "own pixels; a level not coarser than a view's pixels is skipped there (so none at the default 1 mm); "
+             "[]: full resolution only")
     max_residual_sd: float = option(4.0, help="a result whose median noise-whitened observation residual exceeds this is flagged unreliable (the observations and the model disagree)", check=_positive)
     min_shape_probability: float = option(1e-6, help="a result whose shape coefficients are less likely than this under the prior (chi-square tail) is flagged unreliable", check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)")
     blas_threads: int = option(1, help="BLAS threads while reconstructing (threadpoolctl); its matrices are small, so more threads mostly wait on each other, badly on a busy machine; 0 leaves the setting alone", check=lambda v: None if v >= 0 else "must be >= 0")

@@ -26,7 +26,7 @@ def cfg(**tables):
 
 
 def landmark_config(ids="ABCDEF", sd=1.0):
-    return cfg(correspondence={"method": "landmarks", "ids": list(ids), "pixel_sd": sd, "source": "given"})
+    return cfg(correspondence={"method": "landmarks", "ids": list(ids), "sd_mm": sd, "source": "given"})
 
 
 def test_exact_2d_landmarks_give_the_3d_landmark_posterior():
@@ -55,7 +55,7 @@ def test_automatic_contour_matching_recovers_the_shape():
     prior_err = surface_metrics(model.mean_instance(), truth).average_surface_distance
     assert err < 0.5 * prior_err, (err, prior_err)
     assert {"frontier", "rim"} <= set(rec.observations.count())
-    assert all(s["rms"] < 1.5 for s in rec.diagnostics["silhouette_px"].values())
+    assert all(s["rms"] < 1.5 and s["mm_per_px"] == pytest.approx(1.0) for s in rec.diagnostics["silhouette_mm"].values())
     assert rec.vertex_std.shape == (model.n_vertices,) and np.all(rec.vertex_std < np.sqrt(model.vertex_std() ** 2 + 1e-9))
     json.dumps(json_safe(rec.report()))  # the report is plain JSON
 
@@ -281,10 +281,10 @@ def test_the_silhouette_verdict_uses_the_tail_as_well_as_the_mean():
     s = ReconstructSettings()
     assert silhouette_verdict({"AP": {"mean": 0.4, "p95": 1.1}, "LAT": {"mean": 1.2, "p95": 2.9}}, s) == []
     (tail,) = silhouette_verdict({"AP": {"mean": 0.4, "p95": 1.1}, "LAT": {"mean": 1.21, "p95": 5.1}}, s)
-    assert "view 'LAT'" in tail and "95th percentile 5.10 px (limit 3 px" in tail
+    assert "view 'LAT'" in tail and "95th percentile 5.10 mm at the object (limit 3 mm" in tail
     (off,) = silhouette_verdict({"AP": {"mean": 1.7, "p95": 7.0}}, s)
-    assert "lies 1.70 px (mean)" in off  # one reason per view: the mean's, when both fail
-    assert silhouette_verdict({"LAT": {"mean": 1.2, "p95": 5.1}}, ReconstructSettings(max_silhouette_p95_px=6.0)) == []
+    assert "lies 1.70 mm (mean, at the object)" in off  # one reason per view: the mean's, when both fail
+    assert silhouette_verdict({"LAT": {"mean": 1.2, "p95": 5.1}}, ReconstructSettings(max_silhouette_p95_mm=6.0)) == []
 
 
 def test_the_ap_of_one_case_with_the_lat_of_another_is_unreliable():
@@ -296,4 +296,4 @@ def test_the_ap_of_one_case_with_the_lat_of_another_is_unreliable():
     assert any("silhouette" in r for r in rec.diagnostics["reasons"]), rec.diagnostics["reasons"]
     # the matched pair passes the same checks
     good = reconstruct(rc.case(5)[3], vs, cfg(), model=model)
-    assert good.reliable and max(d["p95"] for d in good.diagnostics["silhouette_px"].values()) < 3.0
+    assert good.reliable and max(d["p95"] for d in good.diagnostics["silhouette_mm"].values()) < 3.0

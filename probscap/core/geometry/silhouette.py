@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Topology", "topology", "rim_vertices", "silhouette_mask", "projected_mask", "outer_rim", "silhouette_contours"]
+__all__ = ["Topology", "topology", "rim_vertices", "silhouette_mask", "supersample_for", "projected_mask", "outer_rim",
+           "silhouette_contours"]
 
 
 class Topology:
@@ -70,29 +71,58 @@ def rim_vertices(mesh, view) -> np.ndarray:
     return np.unique(topo.edges[sil].reshape(-1))
 
 
+def _raster(mesh, view, s: int, *, margin: int = 8) -> tuple[np.ndarray, int, int]:
+    """The mask of the projected front faces at ``s`` times the view's resolution, in the box they cover.
+
+    Returns the box's mask (bool) and its first row and column in the
+    supersampled image: the full image's mask is this one at that offset
+    (the rasterisation is the same, the faces shifted by whole pixels), and
+    the box is ``margin`` pixels larger than the faces where the image allows.
+    """
+    import cv2
+
+    rows, cols = view.image_shape[0] * s, view.image_shape[1] * s
+    front = _facing(mesh, view)
+    tri = mesh.faces[front]
+    uv = view.project(mesh.vertices)
+    q = np.round(((uv + 0.5) * s - 0.5) * 16.0).astype(np.int64)  # 4 bits of sub-pixel precision
+    used = q[np.unique(tri)] if len(tri) else np.zeros((0, 2), dtype=np.int64)
+    if len(used) == 0:
+        return np.zeros((0, 0), dtype=bool), 0, 0
+    lo = (used.min(axis=0) >> 4) - margin
+    hi = (used.max(axis=0) >> 4) + margin + 2
+    c0, r0 = (int(np.clip(x, 0, n)) for x, n in zip(lo, (cols, rows)))
+    c1, r1 = (int(np.clip(x, 0, n)) for x, n in zip(hi, (cols, rows)))
+    mask = np.zeros((max(r1 - r0, 0), max(c1 - c0, 0)), dtype=np.uint8)
+    if mask.size:
+        pts = (q - 16 * np.array([c0, r0]))[tri].astype(np.int32)
+        for t in pts:
+            cv2.fillConvexPoly(mask, t, 1, lineType=cv2.LINE_8, shift=4)
+    return mask.astype(bool), r0, c0
+
+
 def silhouette_mask(mesh, view, *, supersample: int = 2) -> tuple[np.ndarray, int]:
     """Mask of the projected mesh, at ``supersample`` times the view's resolution, and that factor.
 
     Pixel ``(r, c)`` of the mask is centred at image ``(u, v) = ((c + 0.5) / s - 0.5, (r + 0.5) / s - 0.5)``.
     """
-    import cv2
-
     s = int(supersample)
     rows, cols = view.image_shape
-    mask = np.zeros((rows * s, cols * s), dtype=np.uint8)
-    front = _facing(mesh, view)
-    tri = mesh.faces[front]
-    uv = view.project(mesh.vertices)
-    q = np.round(((uv + 0.5) * s - 0.5) * 16.0).astype(np.int32)  # 4 bits of sub-pixel precision
-    pts = q[tri]
-    for t in pts:
-        cv2.fillConvexPoly(mask, t, 1, lineType=cv2.LINE_8, shift=4)
-    return mask.astype(bool), s
+    box, r0, c0 = _raster(mesh, view, s)
+    mask = np.zeros((rows * s, cols * s), dtype=bool)
+    mask[r0 : r0 + box.shape[0], c0 : c0 + box.shape[1]] = box
+    return mask, s
 
 
-def _covered(mask: np.ndarray, s: int, uv: np.ndarray) -> np.ndarray:
-    c = np.floor((uv[:, 0] + 0.5) * s).astype(np.int64)
-    r = np.floor((uv[:, 1] + 0.5) * s).astype(np.int64)
+def supersample_for(view, *, raster_mm: float = 0.5) -> int:
+    """The supersampling that rasterises ``view`` at pixels of at most ``raster_mm`` at its isocentre (2 at 1 mm, 1 at 0.5 mm or finer)."""
+    return max(1, int(np.ceil(view.mm_per_pixel() / raster_mm * (1.0 - 1e-9))))
+
+
+def _covered(mask: np.ndarray, s: int, uv: np.ndarray, r0: int = 0, c0: int = 0) -> np.ndarray:
+    """Whether the mask pixel under each point (K, 2) px is set; the mask at ``s`` times the resolution, its first pixel at (r0, c0)."""
+    c = np.floor((uv[:, 0] + 0.5) * s).astype(np.int64) - c0
+    r = np.floor((uv[:, 1] + 0.5) * s).astype(np.int64) - r0
     inside = (r >= 0) & (r < mask.shape[0]) & (c >= 0) & (c < mask.shape[1])
     out = np.zeros(len(uv), dtype=bool)
     out[inside] = mask[r[inside], c[inside]]
@@ -100,7 +130,12 @@ def _covered(mask: np.ndarray, s: int, uv: np.ndarray) -> np.ndarray:
 
 
 def outer_rim(mesh, view, *, offset_px: float = 1.5, supersample: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Outer rim vertices of ``mesh`` in ``view``: ids (R,), pixels (R, 2) and outward 2D unit normals (R, 2)."""
+    """Outer rim vertices of ``mesh`` in ``view``: ids (R,), pixels (R, 2) and outward 2D unit normals (R, 2).
+
+    A rim vertex is outer when the point ``offset_px`` outside it along its
+    normal is not covered by the projected mesh, rasterised at
+    ``supersample`` times the view's resolution in the box it covers.
+    """
     from probscap.core.geometry.triangulation import projection_jacobians
 
     ids = rim_vertices(mesh, view)
@@ -114,21 +149,34 @@ def outer_rim(mesh, view, *, offset_px: float = 1.5, supersample: int = 2) -> tu
     norm = np.linalg.norm(n2, axis=1)
     ok = norm > 1e-9 * np.linalg.norm(J, axis=(1, 2))
     n2 = n2 / np.where(ok, norm, 1.0)[:, None]
-    mask, s = silhouette_mask(mesh, view, supersample=supersample)
-    outer = ok & ~_covered(mask, s, uv + offset_px * n2)
+    s = int(supersample)
+    box, r0, c0 = _raster(mesh, view, s)
+    outer = ok & ~_covered(box, s, uv + offset_px * n2, r0, c0)
     return ids[outer], uv[outer], n2[outer]
 
 
 def silhouette_contours(mesh, view, *, supersample: int = 2):
-    """The outer silhouette of the projected mesh as :class:`~probscap.plugins.contours.base.Contours` in view pixels."""
+    """The outer silhouette of the projected mesh as :class:`~probscap.core.contours.Contours` in view pixels.
+
+    Contoured in the box the projection covers (the same polylines as on the
+    whole image, at a cost that does not grow with the detector).
+    """
     from probscap.core.contours import Contours
 
-    mask, s = silhouette_mask(mesh, view, supersample=supersample)
-    hi = Contours.from_mask(mask)
-    polys = [(p + 0.5) / s - 0.5 for p in hi.polylines]
-    return Contours(tuple(polys), hi.normals, _downsample(mask, s), None, "model")
-
-
+    s = int(supersample)
+    rows, cols = view.image_shape
+    box, r0, c0 = _raster(mesh, view, s)
+    mask = np.zeros((rows, cols), dtype=bool)
+    if not box.any():
+        return Contours((), (), mask, None, "model")
+    hi = Contours.from_mask(box)
+    polys = [(p + (c0, r0) + 0.5) / s - 0.5 for p in hi.polylines]
+    # the box's low-resolution pixels: whole pixels of the image where the box starts on one
+    b0, a0 = -(-r0 // s), -(-c0 // s)
+    sub = box[b0 * s - r0 :, a0 * s - c0 :]
+    small = _downsample(sub, s)
+    mask[b0 : b0 + small.shape[0], a0 : a0 + small.shape[1]] = small[: rows - b0, : cols - a0]
+    return Contours(tuple(polys), hi.normals, mask, None, "model")
 def _downsample(mask: np.ndarray, s: int) -> np.ndarray:
     if s == 1:
         return mask

@@ -229,6 +229,65 @@ class View:
             return None
         return -np.linalg.solve(self.P[:, :3], self.P[:, 3])
 
+    @property
+    def isocenter(self) -> np.ndarray:
+        """The object point (3,) mm at which sizes in mm are read as pixels (:meth:`mm_per_pixel`).
+
+        On the ray through the detector centre ``((cols-1)/2, (rows-1)/2)``:
+        at ``source_to_isocenter`` from the source when the view knows it
+        (:meth:`from_angle`, :meth:`from_pose`: exactly the isocentre they
+        were given), else the ray's point nearest the world origin (a DLT
+        calibration frame sits around the object; for a parallel view the
+        pixel size is the same everywhere).
+        """
+        centre = np.array([[(self.cols - 1) / 2.0, (self.rows - 1) / 2.0]])
+        o, d = self.rays(centre)
+        o, d = o[0], d[0]
+        if self.kind == "perspective" and self.source_to_isocenter is not None:
+            return o + self.source_to_isocenter * d
+        return o - (o @ d) * d
+
+    def mm_per_pixel(self, point=None) -> float:
+        """Size (mm) at ``point`` of one pixel: the inverse RMS singular value of the projection's Jacobian there.
+
+        Parameters
+        ----------
+        point : array_like of shape (3,), mm, optional
+            Where the size is taken; the :attr:`isocenter` by default. For a
+            perspective view it is the detector pixel divided by the
+            magnification of that point (0.25 mm at 1,100 / 800 is 0.18 mm).
+
+        Returns
+        -------
+        float, mm per pixel
+        """
+        X = self.isocenter if point is None else as_array(point, "point", shape=(3,))
+        M, p4 = self.P[:, :3], self.P[:, 3]
+        h = M @ X + p4
+        if self.kind == "perspective" and not h[2] > 0:
+            raise DegenerateGeometryError(f"the point {X.tolist()} mm lies at or behind the source of view {self.name!r}; "
+                                          "pixel sizes are taken in front of it")
+        J = (M[:2] - np.outer(h[:2] / h[2], M[2])) / h[2]
+        s = np.linalg.svd(J, compute_uv=False)
+        return float(1.0 / np.sqrt(np.mean(s**2)))
+
+    def binned(self, factor: int) -> "View":
+        """The view of the image reduced by ``factor`` (each coarse pixel the mean of ``factor`` x ``factor`` pixels).
+
+        Coarse pixel ``(u', v')`` is centred at fine ``(u, v) = (f u' + (f - 1) / 2, f v' + (f - 1) / 2)``;
+        the image shape is ``ceil(rows / f), ceil(cols / f)`` (:func:`probscap.core.geometry.pyramid.bin_image`).
+        """
+        f = int(factor)
+        if f < 1 or f != factor:
+            raise InputError(f"parameter `factor` must be a positive integer, got {factor!r}")
+        if f == 1:
+            return self
+        c = 0.5 / f - 0.5
+        A = np.array([[1.0 / f, 0.0, c], [0.0, 1.0 / f, c], [0.0, 0.0, 1.0]])
+        shape = (-(-self.rows // f), -(-self.cols // f))
+        return View(A @ self.P, self.kind, shape, self.name, self.pixel_spacing * f, self.source_to_detector,
+                    self.source_to_isocenter, dict(self.meta))
+
     def project(self, points) -> np.ndarray:
         """Project 3D points to pixels.
 

@@ -69,12 +69,24 @@ class InferenceSettings(Params):
     relinearize: int = option(1, help="rounds of MAP search -> relinearisation of the terms (rim vertices, the Gaussian of the rest) before sampling", check=_non_negative)
     terms: tuple[str, ...] = option(TERMS, help=f"likelihood terms, each used when its data is there: {', '.join(TERMS)}", check=_terms)
     weights: dict[str, float] = option(default_factory=dict, help="weight (tempering factor) of a term's log-likelihood, e.g. {silhouette = 0.5}; 1 when absent", check=_weights)
-    silhouette_sd_px: float | None = option(None, help="SD of the detected contour about the model's projected silhouette, px; default: the error model the contours carry (their detector's measured `error_sd_px`; `probscap plugins` shows each detector's)", check=lambda v: None if v is None or v > 0 else "must be > 0 (px), or absent for the detector's own")
+    silhouette_sd_mm: float | None = option(
+        None, check=lambda v: None if v is None or v > 0 else "must be > 0 (mm), or absent for the detector's own",
+        help="SD of the detected contour about the model's projected silhouette, mm at the object (converted per view "
+             "by its pixel size at the isocentre: a given SD says how well the model can meet the bone's outline); "
+             "default: the error model the contours carry, in the detector's pixels (its measured `error_sd_px`, "
+             "sub-pixel edge localisation; `probscap plugins` shows each detector's)")
     silhouette_loss: Literal["student_t", "huber", "gaussian"] = option("student_t", help="loss on the signed distance (in SDs) of each projected rim vertex from the detected contour")
     student_df: float = option(5.0, help="degrees of freedom of the Student-t loss", check=_positive)
     huber_threshold: float = option(2.0, help="Huber loss: quadratic below this many SDs, linear beyond", check=_positive)
-    silhouette_correlation_px: float | None = option(None, help="contour errors are independent over this arc length, px; denser rim vertices weigh proportionally less; default: the error model the contours carry (their detector's measured `error_correlation_px`)", check=lambda v: None if v is None or v >= 0 else "must be >= 0 (px), or absent for the detector's own")
-    landmark_sd_px: float = option(1.0, help="SD of each 2D landmark's u and v, px", check=_positive)
+    silhouette_correlation_mm: float | None = option(
+        None, check=lambda v: None if v is None or v >= 0 else "must be >= 0 (mm), or absent for the detector's own",
+        help="contour errors are independent over this arc length, mm at the object; denser rim vertices weigh "
+             "proportionally less; default: the error model the contours carry (their detector's measured "
+             "`error_correlation_px`, in its pixels)")
+    landmark_sd_mm: float = option(1.0, check=_positive,
+                                   help="SD of each 2D landmark's u and v, mm at the object (converted per view by its "
+                                        "pixel size at the isocentre): where a landmark lies on the bone is uncertain "
+                                        "by about a mm, whatever the pixel")
     landmark3d_sd_mm: float = option(1.0, help="SD of each coordinate of a 3D landmark, mm", check=_positive)
     rotation_sd_deg: float = option(5.0, help="prior SD of each rotation-vector component about the starting pose, degrees", check=_positive)
     translation_sd_mm: float = option(10.0, help="prior SD of each translation component about the starting pose, mm", check=_positive)

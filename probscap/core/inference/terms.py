@@ -44,15 +44,18 @@ def inference_settings(config=None) -> InferenceSettings:
     raise InputError(f"cannot read [inference] settings from {type(config).__name__}; pass a Config, InferenceSettings or a dict")
 
 
-def silhouette_error(contours: Contours, settings: InferenceSettings) -> tuple[float, float]:
-    """The contour error model (SD px, correlation length px) of the silhouette term for ``contours``.
+def silhouette_error(contours: Contours, settings: InferenceSettings, view) -> tuple[float, float]:
+    """The contour error model (SD px, correlation length px) of the silhouette term for ``contours`` seen in ``view``.
 
-    ``[inference] silhouette_sd_px`` and ``silhouette_correlation_px`` when
+    ``[inference] silhouette_sd_mm`` and ``silhouette_correlation_mm`` in
+    the view's pixels (divided by its pixel size at the isocentre) when
     given; else the error model the contours carry (their detector's
     measured ``error_sd_px`` and ``error_correlation_px``).
     """
-    sd = settings.silhouette_sd_px if settings.silhouette_sd_px is not None else contours.error_sd_px
-    corr = settings.silhouette_correlation_px if settings.silhouette_correlation_px is not None else contours.error_correlation_px
+    mm = view.mm_per_pixel()
+    sd = settings.silhouette_sd_mm / mm if settings.silhouette_sd_mm is not None else contours.error_sd_px
+    corr = (settings.silhouette_correlation_mm / mm if settings.silhouette_correlation_mm is not None
+            else contours.error_correlation_px)
     return float(sd), float(corr)
 
 
@@ -82,7 +85,7 @@ def build_terms(model, views, contours=None, *, landmarks2d=None, landmarks3d=No
         for name, view in views.items():
             c = (contours or {}).get(name)
             if c is not None and not c.is_empty:
-                sd, corr = silhouette_error(c, s)
+                sd, corr = silhouette_error(c, s, view)
                 terms.append(Silhouette(view, c, sd, loss=s.silhouette_loss, df=s.student_df, threshold=s.huber_threshold,
                                         correlation_px=corr, weight=weight["silhouette"]))
     if "landmarks2d" in s.terms:
@@ -92,7 +95,8 @@ def build_terms(model, views, contours=None, *, landmarks2d=None, landmarks3d=No
             ids = [k for k in lms if k in known]
             if ids:
                 terms.append(Landmarks2D(views[name], [known[k] for k in ids], np.stack([np.asarray(lms[k], float) for k in ids]),
-                                         s.landmark_sd_px, weight=weight["landmarks2d"], labels=ids))
+                                         s.landmark_sd_mm / views[name].mm_per_pixel(), weight=weight["landmarks2d"],
+                                         labels=ids))
     if "landmarks3d" in s.terms and landmarks3d:
         ids = [k for k in landmarks3d if k in known]
         if ids:

@@ -1,20 +1,25 @@
 """From an edge map to ordered sub-pixel silhouette contours (shared by ``canny`` and ``sobel``).
 
-The steps, each on the image normalised to [0, 1] by its robust range:
+Every size is given in mm at the object and converted by the view's pixel
+size at its isocentre (:meth:`~probscap.core.geometry.view.View.mm_per_pixel`;
+without a view, 1 px = 1 mm), so a detector finds the same outline at any
+pixel size. The steps:
 
-1. Gaussian smoothing (``sigma`` px) and the gradient (3x3 Sobel, divided
-   by 8 so it is the derivative per pixel).
-2. The edge map (the detector's own rule: Canny hysteresis or a Sobel
+1. Pyramid: the image is reduced by an integer factor to pixels of about
+   ``coarse_mm`` at the object (area average; none when its pixels are
+   that size or larger), and steps 2 to 4 run on it.
+2. Normalisation to [0, 1], Gaussian smoothing (``sigma_mm``) and the
+   gradient (3x3 Sobel, divided by 8 so it is the derivative per pixel).
+3. The edge map (the detector's own rule: Canny hysteresis or a Sobel
    magnitude threshold), with automatic thresholds from image statistics
    unless given (:func:`auto_thresholds`).
-3. Gaps up to ``close`` px bridged, regions enclosed by edges filled, small
-   regions (< ``min_area`` px²) and regions whose intensity does not differ
+4. Gaps up to ``close_mm`` bridged, regions enclosed by edges filled, small
+   regions (< ``min_area_mm2``) and regions whose intensity does not differ
    from their surroundings by ``min_contrast`` noise standard deviations
-   dropped.
-4. Each region's outer boundary (marching squares), then every vertex moved
-   along its normal, within ``search`` px, to the maximum of the gradient
-   magnitude (parabolic sub-sample peak), and the polyline resampled to
-   ``spacing`` px.
+   dropped; each region's outer boundary (marching squares).
+5. At full resolution, every vertex (resampled to ``spacing_mm``) moved along
+   its normal, within ``search_mm``, to the maximum of the gradient magnitude
+   (parabolic sub-sample peak), which is computed only around the contours.
 """
 
 from __future__ import annotations
@@ -28,7 +33,8 @@ from probscap.core.geometry import polyline as _polyline
 from probscap.core.contours import Contours, normalize_image
 from probscap.plugins.contours.base import ContourDetector
 
-__all__ = ["EdgeParams", "EdgeDetector", "gradients", "auto_thresholds", "noise_sd", "contours_from_edges", "prepare"]
+__all__ = ["EdgeParams", "EdgeDetector", "PixelSizes", "pixel_sizes", "gradients", "auto_thresholds", "noise_sd",
+           "contours_from_edges", "prepare", "refine_full_resolution"]
 
 
 def _positive(v):
@@ -43,20 +49,33 @@ def _optional_positive(v):
     return None if v is None or v > 0 else "must be > 0 (or left out for the automatic threshold)"
 
 
+_AT_OBJECT = "mm at the object (converted by the view's pixel size at its isocentre; px without a view)"
+
+
 @dataclass(frozen=True)
 class EdgeParams(Params):
-    """Parameters shared by the edge-based detectors."""
+    """Parameters shared by the edge-based detectors: sizes in mm at the object, so they hold at any pixel size."""
 
-    sigma: float = option(1.0, help="Gaussian smoothing before the gradient, px", check=_non_negative)
-    low_threshold: float | None = option(
-        None, help="lower edge threshold: gradient magnitude of the [0, 1]-normalised image per px (automatic when absent)", check=_optional_positive
-    )
-    high_threshold: float | None = option(None, help="upper edge threshold, same unit (automatic when absent)", check=_optional_positive)
-    close: int = option(1, help="bridge gaps in the edge map up to this many px before filling", check=_non_negative)
-    min_area: float = option(30.0, help="drop regions enclosing fewer px²", check=_non_negative)
+    sigma_mm: float = option(1.0, help=f"Gaussian smoothing before the gradient, {_AT_OBJECT}: the blur the edge sees "
+                             "is a property of the bone's outline, not of the detector", check=_non_negative)
+    low_threshold_per_mm: float | None = option(
+        None, help="lower edge threshold: gradient magnitude of the [0, 1]-normalised image per mm at the object "
+                   "(automatic when absent)", check=_optional_positive)
+    high_threshold_per_mm: float | None = option(None, help="upper edge threshold, same unit (automatic when absent)",
+                                                 check=_optional_positive)
+    close_mm: float = option(1.0, help=f"bridge gaps in the edge map up to this before filling, {_AT_OBJECT} "
+                             "(rounded to whole pixels; 0: none)", check=_non_negative)
+    min_area_mm2: float = option(30.0, help="drop regions enclosing less, mm² at the object (the smallest bone part "
+                                 "worth an outline)", check=_non_negative)
     min_contrast: float = option(4.0, help="keep a region only if inside and outside differ by this many noise SDs", check=_non_negative)
-    search: float = option(2.0, help="sub-pixel refinement: search the gradient maximum this far along each normal, px (0 = off)", check=_non_negative)
-    spacing: float = option(1.0, help="vertex spacing of the returned polylines, px", check=_positive)
+    search_mm: float = option(2.0, help=f"sub-pixel refinement: search the gradient maximum this far along each normal, "
+                              f"{_AT_OBJECT} (0 = off)", check=_non_negative)
+    spacing_mm: float = option(1.0, help=f"vertex spacing of the returned polylines, {_AT_OBJECT}: the same number of "
+                               "vertices at any pixel size", check=_positive)
+    coarse_mm: float = option(0.5, help="pyramid: find the edges and regions on the image reduced by a whole factor "
+                              "to pixels of about this size at the object (area average), then refine every vertex at "
+                              "full resolution; 0: full resolution throughout (slow on large images)",
+                              check=_non_negative)
 
 
 def gradients(image: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -178,8 +197,33 @@ def _region_contrast_ok(region: np.ndarray, image: np.ndarray, sigma_noise: floa
     return diff > max(min_contrast * sigma_noise, 1e-3)
 
 
-def contours_from_edges(image: np.ndarray, edges: np.ndarray, magnitude: np.ndarray, params: EdgeParams, *, method: str) -> Contours:
-    """Steps 3 and 4 of the module docstring: filled edge regions to refined contours.
+@dataclass(frozen=True)
+class PixelSizes:
+    """The size parameters of :class:`EdgeParams` in the pixels of one image (see :func:`pixel_sizes`)."""
+
+    sigma: float
+    close: int
+    min_area: float
+    search: float
+    spacing: float
+    low_threshold: float | None
+    high_threshold: float | None
+
+
+def pixel_sizes(params: EdgeParams, mm_per_px: float) -> PixelSizes:
+    """``params`` in pixels of ``mm_per_px`` mm at the object (thresholds per px: per mm times mm per px)."""
+
+    def per_px(t):
+        return None if t is None else t * mm_per_px
+
+    return PixelSizes(params.sigma_mm / mm_per_px, int(round(params.close_mm / mm_per_px)),
+                      params.min_area_mm2 / mm_per_px**2, params.search_mm / mm_per_px, params.spacing_mm / mm_per_px,
+                      per_px(params.low_threshold_per_mm), per_px(params.high_threshold_per_mm))
+
+
+def contours_from_edges(image: np.ndarray, edges: np.ndarray, magnitude: np.ndarray, px: PixelSizes, *, method: str,
+                        min_contrast: float, refine: bool = True) -> Contours:
+    """Steps 4 and 5 of the module docstring on one image: filled edge regions to (refined) contours.
 
     Parameters
     ----------
@@ -189,55 +233,86 @@ def contours_from_edges(image: np.ndarray, edges: np.ndarray, magnitude: np.ndar
         The edge map.
     magnitude : ndarray of shape (rows, cols), float64
         Gradient magnitude (for the sub-pixel refinement).
-    params : EdgeParams
+    px : PixelSizes
+        The parameters in this image's pixels.
     method : str
         Name of the detector.
+    min_contrast : float
+        Noise SDs by which a region's inside must differ from its outside.
+    refine : bool
+        Refine the vertices here (False: the caller refines them at full resolution).
     """
     from scipy import ndimage
 
     shape = image.shape
-    grown = ndimage.binary_dilation(edges, iterations=params.close) if params.close else edges
+    grown = ndimage.binary_dilation(edges, iterations=px.close) if px.close else edges
     filled = ndimage.binary_fill_holes(grown)
-    if params.close:
-        filled = ndimage.binary_erosion(filled, iterations=params.close, border_value=1)
+    if px.close:
+        filled = ndimage.binary_erosion(filled, iterations=px.close, border_value=1)
     labels, n = ndimage.label(filled, structure=np.ones((3, 3), dtype=bool))
     sizes = np.bincount(labels.ravel(), minlength=n + 1)
     sigma_noise = noise_sd(image)
     polys = []
     margin = 5
     for k, box in enumerate(ndimage.find_objects(labels), start=1):
-        if box is None or sizes[k] < params.min_area:
+        if box is None or sizes[k] < px.min_area:
             continue
         # work in the region's bounding box (plus a margin): same result, far less work for small regions
         r0, c0 = max(box[0].start - margin, 0), max(box[1].start - margin, 0)
         crop = (slice(r0, min(box[0].stop + margin, shape[0])), slice(c0, min(box[1].stop + margin, shape[1])))
         region = labels[crop] == k
-        if not _region_contrast_ok(region, image[crop], sigma_noise, params.min_contrast):
+        if not _region_contrast_ok(region, image[crop], sigma_noise, min_contrast):
             continue
         found = Contours.from_mask(region, sigma=0.8)
         for p in found.polylines:
             p = p + (c0, r0)
-            if params.search > 0:
-                p = _polyline.resample_closed(p, params.spacing)
-                p = _refine(p, magnitude, params.search)
+            if refine and px.search > 0:
+                p = _polyline.resample_closed(p, px.spacing)
+                p = _refine(p, magnitude, px.search)
             polys.append(p)
     if not polys:
         return Contours.empty(shape, method=method)
-    return Contours.from_polylines(polys, shape, spacing=params.spacing, min_area=params.min_area, method=method)
+    return Contours.from_polylines(polys, shape, spacing=px.spacing, min_area=px.min_area, method=method)
 
 
-def prepare(image: np.ndarray, params: EdgeParams, *, fraction: float):
+def prepare(image: np.ndarray, px: PixelSizes, *, fraction: float):
     """Normalised image, smoothed image, its derivatives, gradient magnitude and (low, high) thresholds."""
     norm = normalize_image(image, low=0.0, high=100.0)
-    smooth, du, dv = gradients(norm, params.sigma)
+    smooth, du, dv = gradients(norm, px.sigma)
     magnitude = np.hypot(du, dv)
-    low, high = auto_thresholds(smooth, magnitude, params.sigma, fraction)
-    if params.high_threshold is not None:
-        high = params.high_threshold
-    if params.low_threshold is not None:
-        low = params.low_threshold
+    low, high = auto_thresholds(smooth, magnitude, px.sigma, fraction)
+    if px.high_threshold is not None:
+        high = px.high_threshold
+    if px.low_threshold is not None:
+        low = px.low_threshold
     low = min(low, high)
     return norm, smooth, du, dv, magnitude, low, high
+
+
+def refine_full_resolution(coarse: Contours, image: np.ndarray, factor: int, px: PixelSizes, *, method: str) -> Contours:
+    """The contours found on the image binned by ``factor`` (:func:`~probscap.core.geometry.pyramid.bin_image`), refined on ``image``.
+
+    Each coarse polyline is mapped to full-resolution pixels, resampled to
+    ``px.spacing`` and every vertex moved to the gradient maximum along its
+    normal within ``px.search`` (:func:`_refine`), the gradient (smoothed by
+    ``px.sigma``) computed only in the polyline's bounding box grown by the
+    search and the smoothing's support. ``px`` is in full-resolution pixels.
+    """
+    polys = []
+    rows, cols = image.shape
+    pad = int(np.ceil(px.search + 4.0 * px.sigma + 2.0 * factor + 3.0))
+    for p in coarse.polylines:
+        p = factor * p + 0.5 * (factor - 1)
+        if px.search > 0:
+            p = _polyline.resample_closed(p, px.spacing)
+            c0, r0 = (max(int(np.floor(p[:, k].min())) - pad, 0) for k in (0, 1))
+            c1, r1 = min(int(np.ceil(p[:, 0].max())) + pad + 1, cols), min(int(np.ceil(p[:, 1].max())) + pad + 1, rows)
+            _, du, dv = gradients(image[r0:r1, c0:c1], px.sigma)  # the scale of the image does not move a maximum
+            p = _refine(p - (c0, r0), np.hypot(du, dv), px.search) + (c0, r0)
+        polys.append(p)
+    if not polys:
+        return Contours.empty(image.shape, method=method)
+    return Contours.from_polylines(polys, image.shape, spacing=px.spacing, min_area=px.min_area, method=method)
 
 
 class EdgeDetector(ContourDetector):
@@ -253,5 +328,17 @@ class EdgeDetector(ContourDetector):
         raise NotImplementedError
 
     def _detect(self, image: np.ndarray, view) -> Contours:
-        norm, _, du, dv, magnitude, low, high = prepare(image, self.params, fraction=self.auto_fraction)
-        return contours_from_edges(norm, self._edges(du, dv, magnitude, low, high), magnitude, self.params, method=self.name)
+        from probscap.core.geometry.pyramid import bin_image, binning_factor
+        from probscap.plugins.contours.base import object_pixel_mm
+
+        p = self.params
+        mm = object_pixel_mm(view)
+        f = binning_factor(mm, p.coarse_mm)
+        level = bin_image(image, f)
+        px = pixel_sizes(p, mm * f)
+        norm, _, du, dv, magnitude, low, high = prepare(level, px, fraction=self.auto_fraction)
+        found = contours_from_edges(norm, self._edges(du, dv, magnitude, low, high), magnitude, px, method=self.name,
+                                    min_contrast=p.min_contrast, refine=f == 1)
+        if f == 1:
+            return found
+        return refine_full_resolution(found, image, f, pixel_sizes(p, mm), method=self.name)

@@ -29,7 +29,15 @@ from probscap.core.contours import (
 from probscap.errors import NoContourWarning
 from probscap.plugins.base import Plugin
 
-__all__ = ["ContourDetector"]
+__all__ = ["ContourDetector", "object_pixel_mm"]
+
+
+def object_pixel_mm(view) -> float:
+    """The pixel size (mm) at the object of ``view`` (at its isocentre), by which detectors convert their sizes in mm.
+
+    1 without a view: the image's pixels are then read as 1 mm at the object.
+    """
+    return 1.0 if view is None else view.mm_per_pixel()
 
 
 class ContourDetector(Plugin):
@@ -42,7 +50,7 @@ class ContourDetector(Plugin):
     #: Whether ``detect`` requires the image to have ``view.image_shape``.
     same_view: bool = True
     #: The detector's contour error about the true silhouette, written onto every Contours it returns
-    #: (``[inference]`` uses it when its ``silhouette_sd_px`` / ``silhouette_correlation_px`` are not
+    #: (``[inference]`` uses it when its ``silhouette_sd_mm`` / ``silhouette_correlation_mm`` are not
     #: given): the RMS signed offset (px) and the correlation length along the contour (px), measured on
     #: held-out simulated images by ``benchmarks/contour_error.py`` (docs/inference.md). Generous
     #: defaults; subclasses set their own.
@@ -58,7 +66,9 @@ class ContourDetector(Plugin):
             One grayscale X-ray image (any intensity scale).
         view : View, optional
             The view the image was taken in; when given, its ``image_shape``
-            must match the image (for same-view detectors).
+            must match the image (for same-view detectors), and its pixel
+            size at the isocentre converts the detector's sizes in mm to
+            pixels (without one, a pixel is taken as 1 mm at the object).
 
         Returns
         -------

@@ -16,14 +16,11 @@ after every update of the posterior and the pose; the others once.
 from __future__ import annotations
 
 from collections.abc import Mapping
-import numpy as np
-
-from probscap.core.geometry.view import View
 from probscap.core.observations import Observations
 from probscap.errors import InputError
 from probscap.plugins.base import Plugin
 
-__all__ = ["Correspondence", "check_contours", "mm_per_pixel"]
+__all__ = ["Correspondence", "check_contours"]
 
 
 class Correspondence(Plugin):
@@ -102,12 +99,3 @@ def check_contours(contours: Mapping, views: Mapping, *, plugin: str) -> None:
                 f"{plugin}: no contour of the bone was found in view {name!r}; check the image of that view, "
                 "or choose another [contours] method or its thresholds"
             )
-
-
-def mm_per_pixel(view: View, point) -> float:
-    """Size (mm) at the 3D ``point`` (3,) mm of one pixel of ``view``: the inverse RMS singular value of the projection Jacobian."""
-    from probscap.core.geometry.triangulation import projection_jacobians
-
-    _, J, _ = projection_jacobians([view], np.asarray(point, dtype=float).reshape(1, 3))
-    s = np.linalg.svd(J[0, 0], compute_uv=False)
-    return float(1.0 / np.sqrt(np.mean(s**2)))

@@ -22,10 +22,14 @@ observation do hold:
     Each match says "this vertex lies on the ray of the matched pixel": a
     precision ``Jᵀ S⁻¹ J`` with a zero eigenvalue along that ray
     (:mod:`._rays`), so it constrains only the two coordinates across the
-    ray. ``S`` has ``pixel_sd`` along the contour normal and the larger
-    ``tangent_sd`` along the contour (a silhouette says little about
-    sliding along itself), both inflated by ``correlation_px / spacing``
+    ray. ``S`` has ``contour_sd_mm`` along the contour normal and the larger
+    ``tangent_sd_mm`` along the contour (a silhouette says little about
+    sliding along itself), both inflated by ``correlation_mm / spacing``
     when matches are denser than the contour noise is independent.
+
+Every size is in mm at the object and converted per view by its pixel
+size at the isocentre (:meth:`~probscap.core.geometry.view.View.mm_per_pixel`),
+so the same bone is matched the same way at any pixel size.
 
 The matches depend on the model, so the pipeline iterates projection,
 matching and conditioning (``iterative = True``) with the pose re-estimated
@@ -43,7 +47,7 @@ from probscap.core.mesh import Mesh
 from probscap.core.observations import Observations
 from probscap.errors import InputError, ProbscapError
 from probscap.core.geometry.view import check_views
-from probscap.plugins.correspondence.base import Correspondence, check_contours, mm_per_pixel
+from probscap.plugins.correspondence.base import Correspondence, check_contours
 
 __all__ = ["EpipolarCorrespondence", "EpipolarParams"]
 
@@ -63,17 +67,35 @@ class EpipolarParams(Params):
     frontier: bool = option(True, help="use frontier points (epipolar tangencies paired between views, triangulated)")
     rim: bool = option(True, help="use model-guided silhouette matches (rim vertices matched along their 2D normals, ray-degenerate precisions)")
     max_points: int | None = option(None, help="at most this many silhouette matches over all views: per view, the match nearest each of as many anchors evenly spaced along the detected contour (spread, and stable between rounds); all when absent", check=lambda v: None if v is None or v >= 2 else "must be >= 2 (or absent for all)")
-    pixel_sd: float = option(1.0, help="standard deviation of a contour point across the contour, px", check=_positive)
-    tangent_sd: float = option(4.0, help="standard deviation of a silhouette match along the contour, px", check=_positive)
-    correlation_px: float = option(3.0, help="contour noise is independent over this arc length, px; denser matches get their noise inflated accordingly", check=_non_negative)
-    search_px: float = option(12.0, help="farthest a detected contour may lie from a model rim point along its normal, px", check=_positive)
+    contour_sd_mm: float = option(
+        1.0, check=_positive,
+        help="SD of a silhouette match across the contour, mm at the object (converted per view by its pixel size at "
+             "the isocentre): mostly how far a rim vertex of the mesh lies from the true contour generator and how well "
+             "the model can follow the outline, which are the bone's, not the detector's sub-pixel edge error")
+    tangent_sd_mm: float = option(4.0, check=_positive,
+                                  help="SD of a silhouette match along the contour, mm at the object: which rim vertex "
+                                       "meets which contour point is uncertain along the bone's outline")
+    correlation_mm: float = option(3.0, check=_non_negative,
+                                   help="contour errors are independent over this arc length, mm at the object (the "
+                                        "outline's own scale); denser matches get their noise inflated accordingly")
+    search_mm: float = option(12.0, check=_positive,
+                              help="farthest a detected contour may lie from a model rim point along its normal, mm at "
+                                   "the object: how far the current model may be from the bone")
     max_angle_deg: float = option(50.0, help="largest angle between the model's and the contour's normals for a match, degrees", check=lambda v: None if 0 < v <= 90 else "must lie in (0, 90]")
     outlier_k: float = option(3.0, help="reject matches whose offset is more than k robust SDs (1.4826 MAD) from the median", check=_positive)
     min_matches: int = option(8, help="fewest silhouette matches per view before the correspondence gives up (too few to fix pose and shape)", check=lambda v: None if v >= 1 else "must be >= 1")
-    prominence_px: float = option(2.0, help="frontier points: smallest prominence of an epipolar extremum along a contour, px", check=_positive)
-    pairing_px: float = option(2.0, help="frontier points: largest difference of the epipolar levels of a pair, px", check=_positive)
-    window_px: float = option(8.0, help="frontier points: arc length of the polynomial (cubic) fit that locates a tangency, px", check=_positive)
-    max_along_sd_px: float = option(15.0, help="frontier points: cap on the along-contour SD of a flat tangency, px", check=_positive)
+    prominence_mm: float = option(2.0, check=_positive,
+                                  help="frontier points: smallest prominence of an epipolar extremum along a contour, mm "
+                                       "at the object (the levels are heights of epipolar planes at the bone)")
+    pairing_mm: float = option(2.0, check=_positive,
+                               help="frontier points: largest difference of the epipolar levels of a pair, mm at the "
+                                    "object")
+    window_mm: float = option(8.0, check=_positive,
+                              help="frontier points: arc length of the polynomial (cubic) fit that locates a tangency, "
+                                   "mm at the object (the scale of the outline's curvature)")
+    max_along_sd_mm: float = option(15.0, check=_positive,
+                                    help="frontier points: cap on the along-contour SD of a flat tangency, mm at the "
+                                         "object")
     slip_mm: float = option(1.5, help="frontier points: SD of the offset between the frontier point and its model vertex in the tangent plane, mm", check=_non_negative)
     max_frontier_distance_mm: float = option(15.0, help="frontier points: farthest a triangulated frontier point may lie from a compatible model vertex, mm", check=_positive)
 
@@ -135,14 +157,15 @@ class EpipolarCorrespondence(Correspondence):
 
         p = self.params
         pencil = EpipolarPencil(v1, v2, center)
-        mm = [mm_per_pixel(v, center) for v in (v1, v2)]
+        mm = [v.mm_per_pixel() for v in (v1, v2)]  # the views' pixel sizes at the isocentre
+        sd_px = [p.contour_sd_mm / m for m in mm]
         found = []
         for w, (v, c) in enumerate(((v1, c1), (v2, c2))):
             found.append(
                 tangencies(
                     c.polylines, c.normals, lambda uv, w=w: pencil.level_of_pixels(w, uv),
-                    prominence_mm=p.prominence_px * mm[w], window_px=p.window_px, level_sd_mm=p.pixel_sd * mm[w],
-                    normal_sd_px=p.pixel_sd, max_sd_px=p.max_along_sd_px,
+                    prominence_mm=p.prominence_mm, window_px=p.window_mm / mm[w], level_sd_mm=p.contour_sd_mm,
+                    normal_sd_px=sd_px[w], max_sd_px=p.max_along_sd_mm / mm[w],
                 )
             )
         X = mesh.vertices
@@ -157,8 +180,8 @@ class EpipolarCorrespondence(Correspondence):
             if (i, j) not in cache:
                 t1, t2 = found[0][i], found[1][j]
                 S = np.stack([
-                    pixel_covariance(t1.normal[None], p.pixel_sd, t1.sd_along),
-                    pixel_covariance(t2.normal[None], p.pixel_sd, t2.sd_along),
+                    pixel_covariance(t1.normal[None], sd_px[0], t1.sd_along),
+                    pixel_covariance(t2.normal[None], sd_px[1], t2.sd_along),
                 ])
                 try:
                     tri = triangulate([v1, v2], [t1.position[None], t2.position[None]], refine=True, pixel_covariance=S)
@@ -175,7 +198,7 @@ class EpipolarCorrespondence(Correspondence):
                 cache[(i, j)] = (pt, tri.covariance[0], int(cand[k]), float(d[k]))
             return cache[(i, j)]
 
-        tol = p.pairing_px * 0.5 * (mm[0] + mm[1])
+        tol = p.pairing_mm
 
         def score(i, j):
             t = triangulated(i, j)
@@ -209,14 +232,18 @@ class EpipolarCorrespondence(Correspondence):
 
     # ------------------------------------------------------------------ (b) silhouette constraints
     def _rim(self, mesh, view, contours, quota, names, memory):
-        from probscap.core.geometry.silhouette import outer_rim
+        from probscap.core.geometry.silhouette import outer_rim, supersample_for
         from probscap.plugins.correspondence._rays import closest_on_rays, pixel_covariance, ray_precision
         from probscap.plugins.correspondence._rim import match_along_normals, robust_inliers, spread_subset
 
         p = self.params
-        ids, uv, n2 = outer_rim(mesh, view)
-        matched, offset, _ = match_along_normals(uv, n2, contours.polylines, search_px=p.search_px, max_angle_deg=p.max_angle_deg)
-        inl = robust_inliers(offset, k=p.outlier_k, floor=p.pixel_sd)
+        mm = view.mm_per_pixel()  # at the isocentre
+        search_px, sd_px, tangent_px = p.search_mm / mm, p.contour_sd_mm / mm, p.tangent_sd_mm / mm
+        # outer: 1.5 px outside the vertex is not covered by the mesh rasterised at <= 0.5 mm (2x at 1 mm pixels); the
+        # offset is the raster's tolerance, so px: 1.5 mm at 1 mm pixels rejected more true outer vertices at 0.11 mm
+        ids, uv, n2 = outer_rim(mesh, view, supersample=supersample_for(view))
+        matched, offset, _ = match_along_normals(uv, n2, contours.polylines, search_px=search_px, max_angle_deg=p.max_angle_deg)
+        inl = robust_inliers(offset, k=p.outlier_k, floor=sd_px)
         info = {"rim_vertices": int(len(ids)), "matched": int(np.count_nonzero(np.isfinite(offset))), "inliers": int(inl.sum())}
         if inl.sum():
             info["offset_px"] = {"median": float(np.median(offset[inl])), "rms": float(np.sqrt(np.mean(offset[inl] ** 2)))}
@@ -232,16 +259,17 @@ class EpipolarCorrespondence(Correspondence):
         if inl.sum() < need:
             raise InputError(
                 f"epipolar: only {int(inl.sum())} of the model's {len(ids)} outer rim points in view {view.name!r} match the detected contour "
-                f"within {p.search_px:g} px (at least {need} are needed to fix the pose and shape): the model is too far from the contour "
-                "or the contour is wrong; give landmarks for the initial pose, raise [correspondence] search_px, or check the contour detection of that view"
+                f"within {p.search_mm:g} mm ({search_px:.3g} px; at least {need} are needed to fix the pose and shape): the model is "
+                "too far from the contour or the contour is wrong; give landmarks for the initial pose, raise [correspondence] "
+                "search_mm, or check the contour detection of that view"
             )
         ids, q, nrm = ids[inl], matched[inl], n2[inl]
         K = len(ids)
         spacing = contour_spacing(q)
-        inflate = max(1.0, p.correlation_px / spacing) if spacing > 0 else 1.0
+        inflate = max(1.0, p.correlation_mm / mm / spacing) if spacing > 0 else 1.0
         info["noise_inflation"] = float(inflate)
         targets = closest_on_rays(view, q, mesh.vertices[ids])
-        S = pixel_covariance(nrm, p.pixel_sd * np.sqrt(inflate), p.tangent_sd * np.sqrt(inflate))
+        S = pixel_covariance(nrm, sd_px * np.sqrt(inflate), tangent_px * np.sqrt(inflate))
         prec = ray_precision(view, targets, S)
         pixels = {name: (q if name == view.name else np.full((K, 2), np.nan)) for name in names}
         obs = Observations.from_precision(ids, targets, prec, kinds=("rim",) * K, labels=(f"{view.name}:rim",) * K, pixels=pixels)

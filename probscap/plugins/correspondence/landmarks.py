@@ -7,7 +7,8 @@ six of the dissertation. For each landmark:
 - seen in two or more views: DLT triangulation
   (:func:`probscap.core.geometry.triangulate`, refined for perspective
   views) with the first-order covariance ``(Σ_i J_iᵀ S⁻¹ J_i)⁻¹`` of the
-  pixel noise ``S = pixel_sd² I`` (how pixel error becomes 3D error);
+  pixel noise ``S = sd² I`` of each view (``sd_mm`` at the object in that view's pixels;
+  how pixel error becomes 3D error);
 - seen in one view only: a ray observation, its precision ``Jᵀ S⁻¹ J``
   zero along the ray;
 - known in 3D (``landmarks3d``): used as it is, with the covariance the
@@ -17,7 +18,7 @@ six of the dissertation. For each landmark:
 Landmarks are ``given`` (by the caller: files, clicks, a data set) or
 ``detected``: each landmark of the current model is projected into every
 view and moved to the nearest point of the detected contour when that lies
-within ``snap_px`` (meaningful for landmarks on the silhouette, such as the
+within ``snap_mm`` at the object (meaningful for landmarks on the silhouette, such as the
 inferior angle A, the coracoid C and the acromion D); ``auto`` uses the
 given ones when there are any.
 """
@@ -59,9 +60,22 @@ class LandmarkParams(Params):
 
     ids: tuple[str, ...] = option(DEFAULT_IDS, help=f"landmark ids to use ({', '.join(f'{k} {v}' for k, v in SCAPULA_LANDMARKS.items())}); A, C, D are the three visible on real radiographs", check=_ids_check)
     source: Literal["given", "detected", "auto"] = option("auto", help="'given': 2D landmarks from the caller; 'detected': the model's landmarks projected and moved to the nearest detected contour point; 'auto': given when supplied, else detected")
-    pixel_sd: float = option(1.0, help="standard deviation of each landmark's u and v, px (0: exact)", check=lambda v: None if v >= 0 else "must be >= 0")
-    snap_px: float = option(8.0, help="'detected': farthest a contour point may lie from the projected landmark, px", check=lambda v: None if v > 0 else "must be > 0")
+    sd_mm: float = option(
+        1.0, check=lambda v: None if v >= 0 else "must be >= 0",
+        help="standard deviation of each landmark's u and v, mm at the object (converted per view by its pixel size at "
+             "the isocentre; 0: exact): where an anatomical landmark lies on the bone is uncertain by about a mm, "
+             "whatever the pixel")
+    snap_mm: float = option(8.0, check=lambda v: None if v > 0 else "must be > 0",
+                            help="'detected': farthest a contour point may lie from the projected landmark, mm at the "
+                                 "object (how far the current model may be from the bone)")
     refine: bool = option(True, help="minimise the reprojection error after the linear triangulation (changes perspective views only)")
+
+
+def _pixel_noise(sds: list[float]) -> dict:
+    """The triangulation's pixel noise for per-view SDs (px): one ``pixel_sd`` when they agree, else covariances."""
+    if all(sd == sds[0] for sd in sds):
+        return {"pixel_sd": sds[0]}
+    return {"pixel_covariance": np.stack([sd**2 * np.eye(2) for sd in sds])}
 
 
 class LandmarkCorrespondence(Correspondence):
@@ -122,7 +136,8 @@ class LandmarkCorrespondence(Correspondence):
         for vname, view in views.items():
             uv = view.project(X)
             near, dist = contours[vname].closest_points(uv)
-            out[vname] = {i: near[k] for k, i in enumerate(ids) if dist[k] <= self.params.snap_px}
+            snap = self.params.snap_mm / view.mm_per_pixel()
+            out[vname] = {i: near[k] for k, i in enumerate(ids) if dist[k] <= snap}
         return out
 
     # ------------------------------------------------------------------ observations
@@ -130,8 +145,9 @@ class LandmarkCorrespondence(Correspondence):
         from probscap.core.geometry.triangulation import point_covariance, triangulate
         from probscap.plugins.correspondence._rays import closest_on_rays, pixel_covariance, ray_precision
 
-        sd = float(self.params.pixel_sd)
+        sd_mm = float(self.params.sd_mm)
         names = list(views)
+        sd_of = {v: sd_mm / views[v].mm_per_pixel() for v in names}  # px per view
         parts = []
         seen_in: dict[str, list[str]] = {}
         for lid in ids:
@@ -140,7 +156,7 @@ class LandmarkCorrespondence(Correspondence):
         direct = [i for i in ids if i in lm3d]
         if direct:
             X = np.stack([lm3d[i] for i in direct])
-            cov = np.zeros((len(direct), 3, 3)) if sd == 0 else point_covariance([views[v] for v in names], X, pixel_sd=sd)
+            cov = np.zeros((len(direct), 3, 3)) if sd_mm == 0 else point_covariance([views[v] for v in names], X, **_pixel_noise([sd_of[v] for v in names]))
             parts.append(self._make(model, direct, X, cov, views, {}))
         # triangulated, grouped by the set of views each landmark is seen in
         groups: dict[tuple, list[str]] = {}
@@ -152,16 +168,17 @@ class LandmarkCorrespondence(Correspondence):
         for vset, lids in groups.items():
             vs = [views[v] for v in vset]
             uv = np.stack([np.stack([pix[v][i] for i in lids]) for v in vset])
-            tri = triangulate(vs, uv, refine=self.params.refine, pixel_sd=sd if sd > 0 else None)
-            cov = tri.covariance if sd > 0 else np.zeros((len(lids), 3, 3))
+            noise = _pixel_noise([sd_of[v] for v in vset]) if sd_mm > 0 else {}
+            tri = triangulate(vs, uv, refine=self.params.refine, **noise)
+            cov = tri.covariance if sd_mm > 0 else np.zeros((len(lids), 3, 3))
             pixels = {v: uv[k] for k, v in enumerate(vset)}
             parts.append(self._make(model, lids, tri.points, cov, views, pixels))
         # seen in one view: a ray observation
         single = [i for i in ids if i not in lm3d and len(seen_in[i]) == 1]
-        if single and sd == 0:
+        if single and sd_mm == 0:
             raise InputError(
                 f"landmarks: {single} are seen in one view only, which fixes them only up to their ray; "
-                "with pixel_sd = 0 that has no finite precision: give pixel_sd > 0 or the landmark in a second view"
+                "with sd_mm = 0 that has no finite precision: give sd_mm > 0 or the landmark in a second view"
             )
         for lid in single:
             vname = seen_in[lid][0]
@@ -170,7 +187,7 @@ class LandmarkCorrespondence(Correspondence):
             X = model.mean[vid][None]
             uv = pix[vname][lid][None]
             target = closest_on_rays(view, uv, X)
-            prec = ray_precision(view, target, pixel_covariance(np.array([[1.0, 0.0]]), sd, sd))
+            prec = ray_precision(view, target, pixel_covariance(np.array([[1.0, 0.0]]), sd_of[vname], sd_of[vname]))
             parts.append(
                 Observations.from_precision(
                     [vid], target, prec, kinds=("landmark",), labels=(lid,), pixels={vname: uv},
@@ -185,7 +202,8 @@ class LandmarkCorrespondence(Correspondence):
             "used": list(obs.labels),
             "unseen": unseen,
             "single_view": single,
-            "pixel_sd_px": sd,
+            "sd_mm": sd_mm,
+            "sd_px": sd_of,
             "in_3d": direct,
         }
         return Observations(obs.point_ids, obs.targets, obs.axes, obs.variances, obs.kinds, obs.labels, obs.pixels, prov)

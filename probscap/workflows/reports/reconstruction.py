@@ -282,11 +282,14 @@ def report_markdown(report: dict) -> str:
         "",
         "## Silhouette fit",
         "",
-        "| view | RMS px | mean px | 95th percentile px |",
-        "|---|---|---|---|",
+        "Distances between the mean's projected silhouette and the detected contour, both ways, in mm at the object "
+        "(each view's pixels times its pixel size at the isocentre).",
+        "",
+        "| view | RMS mm | mean mm | 95th percentile mm | mm per px |",
+        "|---|---|---|---|---|",
     ]
-    for name, s in d["silhouette_px"].items():
-        lines.append(f"| {name} | {_fmt(s['rms'])} | {_fmt(s['mean'])} | {_fmt(s['p95'])} |")
+    for name, s in d["silhouette_mm"].items():
+        lines.append(f"| {name} | {_fmt(s['rms'])} | {_fmt(s['mean'])} | {_fmt(s['p95'])} | {_fmt(s['mm_per_px'], 3)} |")
     if "errors_mm" in report:
         e = report["errors_mm"]
         s = e["surface"]

@@ -211,7 +211,7 @@ def _run_case(setup: EvaluationSetup, scene: str, conf: Configuration, sample, t
         "reasons": rec.diagnostics["reasons"],
         "iterations": rec.diagnostics["iterations"],
         "observations": rec.observations.count(),
-        "silhouette_px": rec.diagnostics["silhouette_px"],
+        "silhouette_mm": rec.diagnostics["silhouette_mm"],
     }
 
 

@@ -167,14 +167,20 @@ def test_silhouette_at_a_mesh_scores_its_outer_rim():
 
 
 def test_the_silhouette_error_model_is_the_contours_own_unless_given():
-    """Contours carry their detector's error model (generous 0.5 px / 3 px by default); explicit [inference] values win."""
+    """Contours carry their detector's error model (generous 0.5 px / 3 px by default, in their own pixels);
+    explicit [inference] values are mm at the object, in each view's pixels by its pixel size at the isocentre."""
     from probscap.core.inference.settings import InferenceSettings
     from probscap.core.inference.terms import silhouette_error
 
+    one_mm = View.from_angle(0.0, image_shape=(16, 16), pixel_spacing=1.0)
+    # 0.25 mm detector pixels, magnification 1100 / 800: 0.25 * 800 / 1100 mm at the isocentre
+    clinical = View.from_angle(0.0, kind="perspective", image_shape=(16, 16), pixel_spacing=0.25,
+                               source_to_isocenter=800.0, source_to_detector=1100.0)
     auto = InferenceSettings()
     plain = Contours.empty((16, 16))
-    assert silhouette_error(plain, auto) == (0.5, 3.0)
+    assert silhouette_error(plain, auto, clinical) == (0.5, 3.0)
     measured = plain.with_error_model(0.8, 15.0)
-    assert silhouette_error(measured, auto) == (0.8, 15.0)
-    given = InferenceSettings(silhouette_sd_px=1.2, silhouette_correlation_px=0.0)
-    assert silhouette_error(measured, given) == (1.2, 0.0)
+    assert silhouette_error(measured, auto, clinical) == (0.8, 15.0)
+    given = InferenceSettings(silhouette_sd_mm=1.2, silhouette_correlation_mm=0.0)
+    assert silhouette_error(measured, given, one_mm) == pytest.approx((1.2, 0.0), rel=1e-12)
+    assert silhouette_error(measured, given, clinical) == pytest.approx((1.2 * 1100 / 200, 0.0), rel=1e-12)

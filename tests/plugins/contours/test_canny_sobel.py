@@ -86,10 +86,10 @@ def test_noise_alone_gives_no_contour(name):
 @pytest.mark.parametrize("name", EDGE)
 def test_thresholds_are_configurable(name):
     img = synth.render([synth.blob(1, center=(32, 32), radius=16)], (64, 64))
-    too_high = registry.select("contours", name, {"low_threshold": 5.0, "high_threshold": 10.0})
+    too_high = registry.select("contours", name, {"low_threshold_per_mm": 5.0, "high_threshold_per_mm": 10.0})
     with pytest.warns(NoContourWarning):
         assert too_high.detect(img).is_empty
-    unrefined = registry.select("contours", name, {"search": 0.0, "spacing": 2.0})
+    unrefined = registry.select("contours", name, {"search_mm": 0.0, "spacing_mm": 2.0})
     c = unrefined.detect(img)
     assert len(c) == 1
     step = np.linalg.norm(np.diff(c.outer, axis=0), axis=1)

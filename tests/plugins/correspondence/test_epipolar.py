@@ -51,7 +51,7 @@ def test_an_outlier_contour_blob_is_rejected():
     bump = np.linalg.norm(ap - top, axis=1) < 12  # push a stretch of the top outwards by 9 px
     ap[bump] += 9.0 * contours["AP"].normals[0][bump]
     contours["AP"] = Contours.from_polylines([ap], vs["AP"].image_shape)
-    obs = EpipolarCorrespondence(frontier=False, search_px=12.0).observe(contours, vs, model)
+    obs = EpipolarCorrespondence(frontier=False, search_mm=12.0).observe(contours, vs, model)
     sel = np.array([lab == "AP:rim" for lab in obs.labels])
     matched = obs.pixels["AP"][sel]
     dist_to_bump = np.linalg.norm(matched[:, None] - ap[bump][None], axis=2).min(axis=1)
@@ -64,7 +64,7 @@ def test_a_model_far_from_the_contours_is_an_error_naming_the_view():
     far = model.transformed(np.array([[1, 0, 0, 40.0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]))
     contours = rc.analytic_contours(vs, rc.ellipsoid_matrix())
     with pytest.raises(InputError, match=r"in view 'AP' match the detected contour"):
-        EpipolarCorrespondence(frontier=False, search_px=5.0).observe(contours, vs, far)
+        EpipolarCorrespondence(frontier=False, search_mm=5.0).observe(contours, vs, far)
 
 
 def test_an_empty_contour_is_an_error_naming_the_view():

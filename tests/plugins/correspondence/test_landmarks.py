@@ -17,12 +17,14 @@ def test_it_is_registered():
 @pytest.mark.parametrize("kind", ["parallel", "perspective"])
 def test_exact_2d_landmarks_triangulate_to_the_3d_ones_with_the_dlt_covariance(kind):
     model, truth, vs, images, lm2, lm3 = rc.case(1, kind)
-    plug = LandmarkCorrespondence(ids=["A", "C", "D"], pixel_sd=0.7)
+    plug = LandmarkCorrespondence(ids=["A", "C", "D"], sd_mm=0.7)
     obs = plug.observe({}, vs, model, landmarks2d=lm2)
     assert obs.labels == ("A", "C", "D") and set(obs.kinds) == {"landmark"}
     X = np.stack([lm3[k] for k in obs.labels])
     assert np.abs(obs.targets - X).max() < 1e-8
-    assert np.allclose(obs.covariance, point_covariance(list(vs.values()), X, pixel_sd=0.7), rtol=1e-6, atol=1e-12)
+    # 0.7 mm at the object in each view's pixels: 0.7 px at 1 mm, 0.7 / (800 / 900) px for the perspective pair
+    sd_px = 0.7 / (1.0 if kind == "parallel" else 800.0 / 900.0)
+    assert np.allclose(obs.covariance, point_covariance(list(vs.values()), X, pixel_sd=sd_px), rtol=1e-6, atol=1e-12)
     assert obs.point_ids.tolist() == [model.landmark_ids[k] for k in "ACD"]
     # given directly in 3D: the same targets and covariance
     obs3 = plug.observe({}, vs, model, landmarks3d=lm3)
@@ -32,7 +34,7 @@ def test_exact_2d_landmarks_triangulate_to_the_3d_ones_with_the_dlt_covariance(k
 
 def test_zero_pixel_noise_makes_exact_observations():
     model, _, vs, _, lm2, _ = rc.case()
-    obs = LandmarkCorrespondence(pixel_sd=0.0).observe({}, vs, model, landmarks2d=lm2)
+    obs = LandmarkCorrespondence(sd_mm=0.0).observe({}, vs, model, landmarks2d=lm2)
     assert obs.exact.all() and len(obs) == 6
 
 
@@ -51,7 +53,7 @@ def test_a_landmark_seen_in_one_view_constrains_only_across_its_ray():
 def test_detected_landmarks_are_the_models_snapped_to_the_contour():
     model, truth, vs, _, _, _ = rc.case()
     contours = rc.analytic_contours(vs, rc.ellipsoid_matrix())
-    plug = LandmarkCorrespondence(ids=["A", "E"], source="detected", snap_px=10.0)
+    plug = LandmarkCorrespondence(ids=["A", "E"], source="detected", snap_mm=10.0)
     assert plug.iterative and plug.needs_contours
     obs = plug.observe(contours, vs, model)
     for name in vs:

@@ -45,8 +45,11 @@ class UNetParams(Params):
     base_width: int | None = option(None, help="expected base width (channels of the first level); checked when given", check=_positive_or_none)
     input_size: int | None = option(None, help="expected network input size, px; checked when given", check=_positive_or_none)
     threshold: float = option(0.5, help="probability above which a pixel is scapula", check=_open_unit)
-    min_area: float = option(30.0, help="drop predicted regions smaller than this, px²", check=lambda v: None if v >= 0 else "must be >= 0")
-    spacing: float = option(1.0, help="vertex spacing of the returned polylines, px", check=lambda v: None if v > 0 else "must be > 0")
+    min_area_mm2: float = option(30.0, help="drop predicted regions smaller than this, mm² at the object (converted by "
+                                 "the view's pixel size at its isocentre; px² without a view)",
+                                 check=lambda v: None if v >= 0 else "must be >= 0")
+    spacing_mm: float = option(1.0, help="vertex spacing of the returned polylines, mm at the object (px without a view): "
+                               "the same number of vertices at any pixel size", check=lambda v: None if v > 0 else "must be > 0")
     device: Literal["cpu", "cuda", "auto"] = option("cpu", help="where the network runs (auto: cuda when available)")
     threads: int | None = option(
         None, help="torch CPU threads while the network runs (restored after; default torch's own). 1 is fastest on a busy machine", check=_positive_or_none
@@ -199,12 +202,16 @@ class UNetContours(ContourDetector):
                 ProbscapWarning,
                 stacklevel=3,
             )
+        from probscap.plugins.contours.base import object_pixel_mm
+
+        mm = object_pixel_mm(view)
+        min_area, spacing = p.min_area_mm2 / mm**2, p.spacing_mm / mm
         prob = self._probability(image, view)
         region = prob >= p.threshold
         labels, n = ndimage.label(region, structure=np.ones((3, 3), dtype=bool))
         if n:
             sizes = np.bincount(labels.ravel(), minlength=n + 1)
-            keep = sizes >= max(p.min_area, 1.0)
+            keep = sizes >= max(min_area, 1.0)
             keep[0] = False
             region = keep[labels]
         if not region.any():
@@ -212,5 +219,6 @@ class UNetContours(ContourDetector):
         # contour the probability only where it belongs to a kept region (small blobs are removed from both)
         grown = ndimage.binary_dilation(region, iterations=2)
         field_ = np.where(grown, prob, 0.0)
-        found = Contours.from_mask(field_, level=p.threshold, sigma=0.0, min_area=p.min_area, spacing=p.spacing, binary=False, method=self.name)
+        found = Contours.from_mask(field_, level=p.threshold, sigma=0.0, min_area=min_area, spacing=spacing, binary=False,
+                                   method=self.name)
         return Contours(found.polylines, found.normals, region, prob, self.name)
