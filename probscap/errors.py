@@ -93,7 +93,7 @@ class InconsistentConstraintsWarning(ProbscapWarning):
 
 
 class NoContourWarning(ProbscapWarning):
-    """A detector found no scapula in an image and returned empty contours."""
+    """A detector found no bone in an image and returned empty contours."""
 
 
 class UnknownLandmarkWarning(ProbscapWarning):

@@ -131,8 +131,12 @@ def spiky_model(path=None):
     return model
 
 
-def dataset_config(tmp_path, *, model="tiny", effects=(), renderer="mesh", shape=(24, 20), spacing=4.0, extra="", views=("AP", "LAT")):
-    """A small data-set config (TOML file) on a statismo copy of a test model; returns its path."""
+def dataset_config(tmp_path, *, model="tiny", effects=(), renderer="mesh", shape=(36, 28), spacing=4.0, extra="",
+                   views=("AP", "LAT")):
+    """A small data-set config (TOML file) on a statismo copy of a test model; returns its path.
+
+    The default detector (144 x 112 mm) holds the tiny model's 120 x 80 mm AP silhouette (simulate refuses a crop).
+    """
     h5 = tmp_path / f"{model}.h5"
     if not h5.exists():
         (spiky_model if model == "spiky" else tiny_model)(h5)

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-HELP = "sample a scapula, render and reconstruct it end to end, and report its errors against the truth"
+HELP = ("sample a bone (the scapula by default), render and reconstruct it end to end, and report its errors against "
+        "the truth")
 DESCRIPTION = (
-    "Sample a scapula from the default shape model, render it in AP and LAT in the default scene, detect its "
+    "Sample a bone from the shape model (--model; the default scapula), render it in AP and LAT in the default scene "
+    "(views sized to the model when the config gives no image_shape), detect its "
     "silhouettes, match them automatically between the views, pose and condition the model on them, and write "
     "the posterior mean mesh, the per-vertex std map (PLY with colours, VTK, PNG with a colour bar in mm), the "
     "error map, contour overlays and a report (JSON, markdown) of the errors against the sample."
@@ -13,7 +15,7 @@ DESCRIPTION = (
 
 def add_arguments(parser) -> None:
     parser.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the sampled scapula and the noise (default: 0)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sampled bone and the noise (default: 0)")
     parser.add_argument("--config", default=None, metavar="FILE", help="TOML config ([scene], [contours], [correspondence], [reconstruct]); defaults when absent")
     parser.add_argument("--model", default="scapula", help="registered model name or statismo .h5 path (default: scapula)")
 
@@ -29,7 +31,7 @@ def run(args) -> int:
     s = report["errors_mm"]
     m = s["surface"]
     print(
-        f"posterior mean vs sampled scapula: average surface distance {m['average_surface_distance']:.2f} mm, "
+        f"posterior mean vs the sampled bone: average surface distance {m['average_surface_distance']:.2f} mm, "
         f"Hausdorff {m['hausdorff']:.2f} mm, mean vertex error {s['vertex_mean']:.2f} mm; "
         f"mean posterior std {report['posterior_std_mm']['mean']:.2f} mm ({report['seconds']['total']:.1f} s)"
     )

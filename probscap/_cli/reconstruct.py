@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-HELP = "reconstruct a scapula from AP and LAT images (PNG, TIFF, .npy, DICOM) and their views (mesh, uncertainty map, overlays, report)"
+HELP = ("reconstruct a bone (the [model]; the scapula by default) from AP and LAT images (PNG, TIFF, .npy, DICOM) "
+        "and their views (mesh, uncertainty map, overlays, report)")
 DESCRIPTION = (
-    "Detect the scapula's silhouette in each image ([contours]), find correspondences ([correspondence]: "
+    "Detect the bone's silhouette in each image ([contours]), find correspondences ([correspondence]: "
     "automatic contour matching by default, or landmarks), estimate the pose and condition the shape model "
     "([model]) on them, and write into --out: the posterior mean mesh (mean_mesh.ply, mean_mesh.stl), the "
     "per-vertex posterior standard deviation (uncertainty.ply with colours, uncertainty.vtk with a scalar "

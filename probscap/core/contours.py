@@ -41,13 +41,13 @@ class Contours:
         Closed polylines (the last vertex joins the first, which is not
         repeated), positively oriented (positive shoelace area in (u, v)),
         sorted by enclosed area, largest first: ``polylines[0]`` is the
-        outer silhouette of the scapula.
+        outer silhouette of the bone.
     normals : tuple of ndarray of shape (M_i, 2), float64
         Outward unit normal at every vertex.
     mask : ndarray of shape (rows, cols), bool
-        Pixels the detector judged to be scapula.
+        Pixels the detector judged to be bone.
     probability : ndarray of shape (rows, cols), float32, optional
-        Per-pixel probability of scapula, for detectors that have one.
+        Per-pixel probability of bone, for detectors that have one.
     method : str
         Name of the detector that made them.
     error_sd_px : float, px

@@ -387,7 +387,7 @@ def fit(
         state: dict = {}  # the plugin's scratch space over the rounds of every level
         for k, (factors, lv_views, lv_contours, lv_lm2) in enumerate(levels):
             rounds = _iterate(correspondence, model, lv_views, lv_contours, landmarks2d=lv_lm2, landmarks3d=lm3, pose=T,
-                              settings=settings, progress=progress, timings=timings, state=state, start=rounds,
+                              settings=settings, progress=progress, timings=timings, state=state, resume=rounds,
                               level=(k, factors) if len(levels) > 1 else None)
             if rounds.history and "error" in rounds.history[-1]:
                 break  # a round lost its correspondences: the finer levels would start from the same place
@@ -471,14 +471,14 @@ def _levels(views: dict, contours: dict, landmarks2d: dict, levels_mm) -> list[t
 
 
 def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings, state,
-             start: _Rounds | None = None, level: tuple | None = None) -> _Rounds:
-    """Rounds of observe -> pose -> condition at one level, from the model at ``pose`` or where ``start`` ended."""
+             resume: _Rounds | None = None, level: tuple | None = None) -> _Rounds:
+    """Rounds of observe -> pose -> condition at one level, from the model at ``pose`` or where ``resume`` ended."""
     lm2, lm3, T = landmarks2d, landmarks3d, pose
-    if start is None:
+    if resume is None:
         prior = model.transformed(T)
         current, history, obs = prior, [], None
     else:
-        prior, current, history, obs, T = start.prior, start.posterior, list(start.history), start.observations, start.pose
+        prior, current, history, obs, T = resume.prior, resume.posterior, list(resume.history), resume.observations, resume.pose
     prev = np.asarray(current.mean)
     first = obs is None
     converged = False

@@ -1,6 +1,6 @@
-"""The demo run behind ``probscap demo``: the whole pipeline on a scapula whose truth is known.
+"""The demo run behind ``probscap demo``: the whole pipeline on a bone whose truth is known.
 
-A scapula is sampled from the default shape model, rendered in AP and LAT
+A bone is sampled from the shape model (the scapula by default), rendered in AP and LAT
 in the default scene (the dissertation's binary silhouette images of the
 default views) or the scene a config gives, its
 silhouettes are found by the ``[contours]`` plugin,
@@ -21,7 +21,7 @@ import numpy as np
 
 from probscap._util.validation import as_rng
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "bone_name"]
 
 
 
@@ -47,6 +47,10 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
         ``[scene]``, ``[renderer]``, ``[contours]``, ``[correspondence]``
         and ``[reconstruct]``; every table at its default when None (the default scene:
         the dissertation's binary AP/LAT silhouettes; canny contours, epipolar matching).
+
+    Views without an ``image_shape`` are sized to the model (a large bone
+    gets a larger detector); a bone the detector crops is an
+    :class:`~probscap.errors.InputError` naming the view and the edge.
     """
     import warnings
 
@@ -57,6 +61,7 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
     from probscap.workflows.reconstruct import reconstruct
     from probscap.workflows.reports.reconstruction import write_reconstruction
     from probscap.core.scene import Scene
+    from probscap.core.scene.projection import check_not_cropped
     from probscap.plugins.models import load_model
 
     out = check_result_dir(out)
@@ -73,6 +78,7 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
     _say(progress, f"rendering {', '.join(v.name for v in scene.views)} ({', '.join(scene.effects) or 'no effects'}) with the {cfg.renderer.method!r} renderer")
     renderer, mask_renderer = scene_renderers(cfg)
     rendered = scene.render(renderer, rng=rng, landmarks=lm3d, mask_renderer=mask_renderer)
+    check_not_cropped({name: rv.masks[_target(cfg)] for name, rv in rendered.items()}, what=bone_name(model))
     images = {name: rv.image for name, rv in rendered.items()}
     views = {name: rv.view for name, rv in rendered.items()}
     t_render = time.perf_counter()
@@ -100,6 +106,11 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
                              "write": time.perf_counter() - t_rec, "total": time.perf_counter() - t0}
         write_json(stage.path / "report.json", report)
     return report
+
+
+def bone_name(model: str) -> str:
+    """How messages name the bone of ``model`` (a registered name or a statismo file)."""
+    return f"the bone of model {Path(str(model)).name!r}"
 
 
 def _target(cfg) -> str:

@@ -229,6 +229,8 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
     call in any process: the shared context is built once per process.
     """
     from probscap.core.geometry.view import save_views
+    from probscap.core.scene.projection import check_not_cropped
+    from probscap.workflows.demo import bone_name
     from probscap.core.landmarks.io import Landmark, write_landmarks
     from probscap.core.mesh.mesh import write_mesh
 
@@ -256,6 +258,8 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
     lm3d = {k: mesh.vertices[int(v)] for k, v in ids.items()}
     scene = ctx.scene.with_mesh(ctx.target, mesh)
     rendered = scene.render(ctx.renderer, rng=np.random.default_rng(noise_ss), landmarks=lm3d, mask_renderer=ctx.mask_renderer)
+    masks = {name: rv.masks[ctx.target] for name, rv in rendered.items() if ctx.target in rv.masks}
+    check_not_cropped(masks, what=f"{bone_name(ctx.config.model.name)} in sample {index}")
     files = ["mesh.ply", "landmarks.json", "coefficients.npy", "views.json"]
     write_mesh(mesh, folder / "mesh.ply")
     write_landmarks(folder / "landmarks.json", [Landmark(k, p) for k, p in lm3d.items()])

@@ -66,7 +66,7 @@ def test_simulate_makes_a_complete_data_set(tmp_path, capsys):
 
 
 def test_kill_9_mid_way_then_rerun_finishes_with_every_file_valid(tmp_path):
-    cfg = dataset_config(tmp_path, effects=["noise", "blur"], shape=(64, 64), spacing=1.5)
+    cfg = dataset_config(tmp_path, effects=["noise", "blur"], shape=(64, 64), spacing=2.5)  # 160 mm: no crop
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "probscap.cli", "simulate", "--config", str(cfg), "--n", str(N), "--out", str(out), "--workers", "1", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)

@@ -22,7 +22,7 @@ def test_a_small_data_set_reads_back(tmp_path):
     lm3 = sample.landmarks_3d()
     for name in ("AP", "LAT"):
         img = sample.image(name)
-        assert img.dtype == np.float32 and img.shape == (24, 20)
+        assert img.dtype == np.float32 and img.shape == (36, 28)
         png = sample.png(name)
         assert png.dtype == np.uint16 and png.max() == 65535
         top = sample.record["png_max"][name]
@@ -55,7 +55,9 @@ def test_a_sample_made_alone_is_byte_identical(tmp_path):
 
 @pytest.mark.parametrize("policy, expect", [("reject", {"ok"}), ("repair", {"ok", "repaired"}), ("keep", {"ok", "faulty"})])
 def test_faulty_meshes_never_enter_silently(tmp_path, policy, expect):
-    cfg = dataset_config(tmp_path, model="spiky", extra=f"\n[simulate]\nseed = 3\ncoefficient_sd = 2.0\non_faulty = \"{policy}\"\n")
+    # a wide detector (640 mm): the spike reaches far out along x, and simulate refuses a cropped bone
+    cfg = dataset_config(tmp_path, model="spiky", shape=(24, 80), spacing=8.0,
+                         extra=f"\n[simulate]\nseed = 3\ncoefficient_sd = 2.0\non_faulty = \"{policy}\"\n")
     s = simulate(cfg, tmp_path / "out", 12, workers=1, progress=False)
     assert set(s.statuses) == expect, s.statuses
     manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())

@@ -17,6 +17,8 @@ before they are found.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from probscap._util.validation import as_array, check_positive
@@ -29,6 +31,10 @@ __all__ = [
     "box_corners",
     "detector_footprint",
     "check_view_sees",
+    "MIN_FIELD_MM",
+    "shape_to_fit",
+    "cropped_edges",
+    "check_not_cropped",
     "fiducial_values",
     "sphere_line_integrals",
     "fiducial_line_integrals",
@@ -99,6 +105,66 @@ def check_view_sees(view: View, lo, hi, *, what: str) -> None:
             f"but the detector spans u -0.5..{cols - 0.5}, v -0.5..{rows - 0.5}; move the view's isocenter onto the object "
             "or enlarge its image_shape or pixel_spacing"
         )
+
+
+#: Smallest field of a view sized to its scene: the dissertation's 207 mm square (207 x 207 px at 1 mm).
+MIN_FIELD_MM = 207.0
+
+
+def shape_to_fit(view: View, box, *, min_field_mm: float = MIN_FIELD_MM, margin_px: int = 2) -> tuple[int, int]:
+    """A detector (rows, cols) for ``view`` that holds the projection of ``box`` (2, 3) mm centred on its isocentre.
+
+    The view's own ``image_shape`` is ignored (only its projection and
+    pixel size count): each side is the box's projected extent on either
+    side of the detector centre, doubled, plus ``margin_px``, and at least
+    ``min_field_mm`` at the isocentre (:meth:`View.mm_per_pixel`), so the
+    scapula's scene keeps the dissertation's 207 x 207 px at 1 mm and a
+    larger bone gets a larger detector.
+    """
+    b = as_array(box, "box", shape=(2, 3))
+    rows, cols = view.image_shape
+    h = box_corners(b) @ view.P[:, :3].T + view.P[:, 3]
+    if view.kind == "perspective" and np.any(h[:, 2] <= 0):
+        raise InputError(f"the scene box reaches behind the source of view {view.name!r}; move the source farther away "
+                         "(source_to_isocenter) or give the view's image_shape")
+    uv = h[:, :2] / h[:, 2:3] - np.array([(cols - 1) / 2.0, (rows - 1) / 2.0])
+    half = np.abs(uv).max(axis=0)  # (u, v) px from the detector centre
+    least = int(np.ceil(min_field_mm / view.mm_per_pixel() - 1e-9))
+    need_cols, need_rows = (int(np.ceil(2.0 * x - 1e-9)) + int(margin_px) for x in half)
+    return max(least, need_rows), max(least, need_cols)
+
+
+_EDGES = ("top (row 0)", "bottom (last row)", "left (column 0)", "right (last column)")
+
+
+def cropped_edges(mask: np.ndarray) -> list[str]:
+    """The image edges (top, bottom, left, right) that a silhouette mask (rows, cols) bool touches."""
+    m = np.asarray(mask, dtype=bool)
+    if m.ndim != 2 or m.size == 0:
+        return []
+    touch = (m[0].any(), m[-1].any(), m[:, 0].any(), m[:, -1].any())
+    return [e for e, t in zip(_EDGES, touch) if t]
+
+
+def check_not_cropped(masks: Mapping, *, what: str) -> None:
+    """Raise :class:`InputError` when a view's silhouette mask of the bone touches the image border (the detector crops it).
+
+    Parameters
+    ----------
+    masks : dict of str to ndarray of shape (rows, cols), bool
+        View name -> the bone's rendered silhouette.
+    what : str
+        The bone, as the message names it (e.g. ``"the bone of model 'femur.h5'"``).
+    """
+    for name, mask in masks.items():
+        edges = cropped_edges(mask)
+        if edges:
+            raise InputError(
+                f"{what} is cropped by the detector of view {name!r} at its {' and '.join(edges)} "
+                f"edge{'s' if len(edges) > 1 else ''}: its silhouette reaches the image border, so its contour would "
+                "be cut there; leave that view's image_shape out of [[scene.views]] (then the view is sized to the "
+                "model), or enlarge image_shape or pixel_spacing, or move its isocenter onto the bone"
+            )
 
 
 def fiducial_values(n: int, *, base_mu: float = FIDUCIAL_BASE_MU) -> np.ndarray:

@@ -46,7 +46,7 @@ from probscap.core.mesh.mesh import Mesh
 from probscap.core.scene import effects as fx
 from probscap.core.scene import voxelize as vox
 from probscap.core.scene.materials import Material, material as named_material
-from probscap.core.scene.projection import check_view_sees, fiducial_line_integrals, project_landmarks
+from probscap.core.scene.projection import check_view_sees, fiducial_line_integrals, project_landmarks, shape_to_fit
 from probscap.core.scene.renderer import Renderer, check_renderer
 from probscap.core.scene.settings import EFFECTS, SceneSettings, _effects
 from probscap.core.scene.volume import Volume, check_volume_memory
@@ -332,19 +332,14 @@ class Scene:
             b = np.stack([o.bounds() for o in objects])
             box = np.stack([b[:, 0].min(axis=0) - 5.0, b[:, 1].max(axis=0) + 5.0])
         center = 0.5 * (box[0] + box[1])
-        views = [
-            View.from_angle(
-                vs.angle_deg,
-                kind=vs.kind,
-                image_shape=tuple(vs.image_shape),
-                pixel_spacing=vs.pixel_spacing,
-                isocenter=center if vs.isocenter is None else vs.isocenter,
-                source_to_isocenter=vs.source_to_isocenter,
-                source_to_detector=vs.source_to_detector,
-                name=vs.name,
-            )
-            for vs in settings.views
-        ]
+        views = []
+        for vs in settings.views:
+            kw = dict(kind=vs.kind, pixel_spacing=vs.pixel_spacing, isocenter=center if vs.isocenter is None else vs.isocenter,
+                      source_to_isocenter=vs.source_to_isocenter, source_to_detector=vs.source_to_detector, name=vs.name)
+            shape = vs.image_shape
+            if shape is None:  # sized to the scene box, as large as the bone needs
+                shape = shape_to_fit(View.from_angle(vs.angle_deg, image_shape=(1, 1), **kw), box)
+            views.append(View.from_angle(vs.angle_deg, image_shape=tuple(shape), **kw))
         phantom = None
         if settings.phantom is not None:
             from probscap.core.geometry.markers import load_phantom

@@ -83,7 +83,10 @@ class ViewSpec(Params):
     name: str = option(help="label of the view, e.g. 'AP'; image files are named after it")
     angle_deg: float = option(0.0, help="rotation about the superior axis, degrees (AP 0, LAT 90; any angle)")
     kind: Literal["parallel", "perspective"] = option("parallel", help="orthographic (parallel rays) or a point source")
-    image_shape: tuple[int, ...] = option((207, 207), help="detector (rows, cols), pixels", check=lambda v: None if len(v) == 2 and min(v) > 0 else "must be two positive integers (rows, cols)")
+    image_shape: tuple[int, ...] | None = option(
+        None, check=lambda v: None if v is None or (len(v) == 2 and min(v) > 0) else "must be two positive integers (rows, cols)",
+        help="detector (rows, cols), pixels; absent: sized to the scene box (its projection around the isocentre plus "
+             "2 px, at least the dissertation's 207 mm field at the isocentre: 207 x 207 px at 1 mm for the scapula)")
     pixel_spacing: float = option(1.0, help="detector pixel size, mm", check=_positive)
     isocenter: tuple[float, ...] | None = option(None, help="world point imaged at the detector centre, mm (default: the centre of the scene box)", check=_vector3)
     source_to_isocenter: float = option(1000.0, help="perspective only: source to isocentre, mm", check=_positive)

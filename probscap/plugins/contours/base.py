@@ -1,9 +1,9 @@
 """The contour-detector interface: ``detect(image, view) -> Contours``.
 
-A detector finds the outer silhouette of the scapula in one X-ray image and
+A detector finds the outer silhouette of the bone in one X-ray image and
 returns it as closed sub-pixel polylines in (u, v) pixels (u = column,
 v = row, pixel centres at integer indices) with outward unit normals, plus
-the binary mask of the pixels it judged to be scapula. Every detector is a
+the binary mask of the pixels it judged to be bone. Every detector is a
 :class:`ContourDetector` plugin in the ``probscap.contours`` entry-point
 group, chosen by name in the ``[contours]`` table of the config.
 
@@ -58,7 +58,7 @@ class ContourDetector(Plugin):
     error_correlation_px: float = DEFAULT_ERROR_CORRELATION_PX
 
     def detect(self, image, view=None) -> Contours:
-        """Find the outer silhouette of the scapula.
+        """Find the outer silhouette of the bone.
 
         Parameters
         ----------

@@ -107,3 +107,35 @@ def test_automatic_thresholds_follow_contrast_and_noise():
     noise = rng.normal(0.0, 0.2, (200, 200))
     assert noise_sd(noise) == pytest.approx(0.2, rel=0.05)
     assert noise_sd(noise + img.repeat(4, 0).repeat(4, 1)[:200, :200]) == pytest.approx(0.2, rel=0.1)
+
+
+@pytest.mark.parametrize("name", EDGE)
+def test_sizes_in_mm_find_the_same_outline_at_any_pixel_size_and_the_pyramid_loses_nothing(name):
+    """One 90 x 70 mm blob imaged at 1 mm and at 0.1 mm pixels (binary, so the edge is known to +-0.5 px).
+
+    Every size is in mm at the object, so both give about one vertex per mm of outline (spacing_mm = 1). At 0.1 mm
+    the regions are found on the image binned to 0.5 mm and refined at full resolution, which must stay within the
+    binary image's +-0.5 px as the full-resolution detection does.
+    """
+    from probscap.core.geometry import View
+
+    lengths, errors = {}, {}
+    for pixel in (1.0, 0.1):
+        n = int(round(120 / pixel))
+        exact = synth.blob(7, center=(0.5 * n, 0.5 * n), radius=40 / pixel, harmonics=3, amplitude=0.2)
+        img = _polyline.fill_polygons([exact], (n, n)).astype(np.uint8)  # pixel centres inside
+        view = View.from_angle(0.0, image_shape=(n, n), pixel_spacing=pixel)
+        runs = {"pyramid": {}} if pixel == 1.0 else {"pyramid": {}, "full resolution": {"coarse_mm": 0.0}}
+        for run, params in runs.items():
+            c = registry.select("contours", name, params).detect(img, view)
+            assert len(c) == 1, run
+            d_det, d_exact = mean_errors(c, exact)
+            assert d_det < 0.5 and d_exact < 0.5, (pixel, run, d_det, d_exact)
+            lengths[(pixel, run)] = len(c.outer)
+            errors[(pixel, run)] = d_det
+    perimeter_mm = float(np.sum(np.linalg.norm(np.diff(np.vstack([exact, exact[:1]]), axis=0), axis=1))) * 0.1
+    for key, m in lengths.items():
+        assert abs(m - perimeter_mm) < 0.03 * perimeter_mm, (key, m, perimeter_mm)
+    # both refine onto the same gradient ridge, sampled at other points along it: the staircase's 0.29 px SD over
+    # ~260 vertices leaves their means within a few hundredths of a pixel
+    assert abs(errors[(0.1, "pyramid")] - errors[(0.1, "full resolution")]) < 0.05

@@ -44,7 +44,7 @@ class UNetParams(Params):
     depth: int | None = option(None, help="expected U-Net depth; checked against the weights when given", check=_positive_or_none)
     base_width: int | None = option(None, help="expected base width (channels of the first level); checked when given", check=_positive_or_none)
     input_size: int | None = option(None, help="expected network input size, px; checked when given", check=_positive_or_none)
-    threshold: float = option(0.5, help="probability above which a pixel is scapula", check=_open_unit)
+    threshold: float = option(0.5, help="probability above which a pixel is bone", check=_open_unit)
     min_area_mm2: float = option(30.0, help="drop predicted regions smaller than this, mm² at the object (converted by "
                                  "the view's pixel size at its isocentre; px² without a view)",
                                  check=lambda v: None if v >= 0 else "must be >= 0")
