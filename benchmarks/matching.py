@@ -17,8 +17,8 @@ median of ``--repeat`` runs:
   (``Contours.distance_to``), both views;
 - ``observe``: one whole round of the ``epipolar`` correspondence.
 
-The ``[correspondence]`` parameters in px are the defaults divided by the
-pixel size (their 1 mm values read as mm), so every row does the same
+The ``[correspondence]`` parameters are in mm at the object (each view's
+pixel size at its isocentre converts them), so every row does the same
 matching. Run it against another tree to compare (same script)::
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/matching.py --json runs/bench-matching.json
@@ -27,8 +27,8 @@ matching. Run it against another tree to compare (same script)::
 
 ``--reconstruct`` also times the whole pipeline on the perspective pair
 (rendered with the ``mesh`` renderer, isocentre at the scene's default; the
-default config but the scaled ``[correspondence]``), with its average
-surface distance to the truth. Prints a markdown table and writes JSON.
+default config), with its average surface distance to the truth. Prints a
+markdown table and writes JSON.
 """
 
 from __future__ import annotations
@@ -40,11 +40,6 @@ import time
 import warnings
 
 import numpy as np
-
-#: [correspondence] parameters in px, scaled with the pixel size.
-PX_PARAMS = ("pixel_sd", "tangent_sd", "correlation_px", "search_px", "prominence_px", "pairing_px", "window_px",
-             "max_along_sd_px")
-
 
 def _median_ms(fn, repeat: int) -> float:
     times = []
@@ -82,7 +77,6 @@ def main(argv=None) -> int:
     from probscap.plugins.correspondence._frontier import tangencies
     from probscap.plugins.correspondence._pencil import EpipolarPencil
     from probscap.plugins.correspondence._rim import match_along_normals
-    from probscap.plugins.correspondence.base import mm_per_pixel
     from probscap.plugins.correspondence.epipolar import EpipolarCorrespondence, EpipolarParams
     from probscap.plugins.models import load_model
 
@@ -96,9 +90,8 @@ def main(argv=None) -> int:
     for kind, pixel in cases:
         views = _views(kind, pixel, center)
         contours = {n: silhouette_contours(truth, v) for n, v in views.items()}
-        mm = mm_per_pixel(views["AP"], center)  # at the object: the perspective pair's 0.18 mm
-        params = {k: getattr(defaults, k) / mm for k in PX_PARAMS}
-        plug = EpipolarCorrespondence(**params)
+        mm = views["AP"].mm_per_pixel()  # at the object: the perspective pair's 0.18 mm
+        plug = EpipolarCorrespondence()
         pencil = EpipolarPencil(views["AP"], views["LAT"], mean.vertices.mean(axis=0))
         rims = {n: outer_rim(mean, v) for n, v in views.items()}
         model_sil = {n: silhouette_contours(mean, v) for n, v in views.items()}
@@ -107,14 +100,14 @@ def main(argv=None) -> int:
             for w, n in enumerate(views):
                 c = contours[n]
                 tangencies(c.polylines, c.normals, lambda uv, w=w: pencil.level_of_pixels(w, uv),
-                           prominence_mm=defaults.prominence_px, window_px=params["window_px"],
-                           level_sd_mm=defaults.pixel_sd, normal_sd_px=params["pixel_sd"],
-                           max_sd_px=params["max_along_sd_px"])
+                           prominence_mm=defaults.prominence_mm, window_px=defaults.window_mm / mm,
+                           level_sd_mm=defaults.contour_sd_mm, normal_sd_px=defaults.contour_sd_mm / mm,
+                           max_sd_px=defaults.max_along_sd_mm / mm)
 
         def run_rim():
             for n in views:
                 _, uv, n2 = rims[n]
-                match_along_normals(uv, n2, contours[n].polylines, search_px=params["search_px"],
+                match_along_normals(uv, n2, contours[n].polylines, search_px=defaults.search_mm / mm,
                                     max_angle_deg=defaults.max_angle_deg)
 
         def run_distances():
@@ -156,14 +149,9 @@ def _reconstruct(model, truth, seed: int) -> dict:
     from probscap.errors import UnreliableReconstructionWarning
     from probscap.workflows.reconstruct import reconstruct
     from probscap.core.scene import Scene
-    from probscap.plugins.correspondence.epipolar import EpipolarParams
-
     views = [{"name": n, "angle_deg": a, "kind": "perspective", "image_shape": [1000, 1000], "pixel_spacing": 0.25,
               "source_to_isocenter": 800.0, "source_to_detector": 1100.0} for n, a in (("AP", 0), ("LAT", 90))]
-    defaults = EpipolarParams()
-    mm = 0.25 * 800.0 / 1100.0
-    cfg = load_config({"scene": {"effects": ["binary"], "views": views}, "reconstruct": {"measure_memory": False},
-                       "correspondence": {"method": "epipolar", **{k: getattr(defaults, k) / mm for k in PX_PARAMS}}})
+    cfg = load_config({"scene": {"effects": ["binary"], "views": views}, "reconstruct": {"measure_memory": False}})
     scene = Scene.from_settings(cfg.scene, model=model)
     rendered = scene.with_mesh("scapula", truth).render("mesh")
     images = {n: r.image for n, r in rendered.items()}

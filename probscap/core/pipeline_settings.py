@@ -36,11 +36,11 @@ class ReconstructSettings(Params):
              "the silhouette misses the contour, as when the views do not show one bone (binary scenes at 1 mm pixels: "
              "matched pairs stay below 1.2 mm, cluttered below 1.8)")
     pyramid_mm: tuple[float, ...] = option(
-        (1.0,), check=lambda v: None if all(x > 0 for x in v) else "every level must be > 0 mm",
+        (), check=lambda v: None if all(x > 0 for x in v) else "every level must be > 0 mm",
         help="resolution pyramid of the rounds: pixel sizes at the object (mm) of coarser levels, each run until it "
              "converges (the views binned by whole factors, the contours with them) before the rounds at the views' "
-             "own pixels; a level not coarser than a view's pixels is skipped there (so none at the default 1 mm); "
-             "[]: full resolution only")
+             "own pixels; a level not coarser than a view's pixels is skipped; [] (default): full resolution only, "
+             "since with every size in mm a round costs about the same at any pixel size (docs/benchmarks.md)")
     max_residual_sd: float = option(4.0, help="a result whose median noise-whitened observation residual exceeds this is flagged unreliable (the observations and the model disagree)", check=_positive)
     min_shape_probability: float = option(1e-6, help="a result whose shape coefficients are less likely than this under the prior (chi-square tail) is flagged unreliable", check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)")
     blas_threads: int = option(1, help="BLAS threads while reconstructing (threadpoolctl); its matrices are small, so more threads mostly wait on each other, badly on a busy machine; 0 leaves the setting alone", check=lambda v: None if v >= 0 else "must be >= 0")

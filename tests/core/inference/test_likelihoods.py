@@ -51,12 +51,17 @@ def test_landmarks2d_reprojection_and_its_linearisation(kind):
 
 def test_signed_distance_field_of_a_circle():
     f = SignedDistanceField([circle()], (80, 100))
+    # the grid covers the circle's box (30..70, 20..60) grown by pad = 24 px, within the image grown by 24 px
+    assert f.origin == (6.0, -4.0) and f.shape == ((84 - -4) * 2 + 1, (94 - 6) * 2 + 1)
     rng = np.random.default_rng(2)
-    uv = rng.uniform([-10, -10], [110, 90], (500, 2))
+    uv = rng.uniform([6, -4], [94, 84], (500, 2))
     rho = np.linalg.norm(uv - [50, 40], axis=1)
     far = np.abs(rho - 20) > 0.0
     # bilinear on a half-pixel grid: error ~ h²/(8 r) near the circle, and h²/8 / distance elsewhere
     assert np.abs(f(uv) - (rho - 20))[far].max() < 0.01
+    # beyond the grid the value at its border: at least pad px from the contour, so a gross outlier for any SD
+    outside = np.array([[-10.0, 40.0], [110.0, 80.0], [50.0, -30.0]])
+    assert np.all(f(outside) >= f.pad - 1e-9)
     g = f.gradient(uv[np.abs(rho - 20) < 8])
     radial = (uv - [50, 40])[np.abs(rho - 20) < 8] / rho[np.abs(rho - 20) < 8, None]
     assert np.abs(g - radial).max() < 0.05
@@ -82,7 +87,7 @@ def test_signed_distance_field_grid_is_the_distance_to_the_polylines_within_its_
     rng = np.random.default_rng(7)
     i = rng.integers(0, f.shape[0], 4000)
     j = rng.integers(0, f.shape[1], 4000)
-    uv = np.stack([j / f.s - f.pad, i / f.s - f.pad], axis=1)
+    uv = np.stack([j / f.s + f.origin[0], i / f.s + f.origin[1]], axis=1)
     exact = distances_to_polylines(uv, polys)
     over = np.abs(f.values_grid[i, j]) - exact
     near = exact < f.NEAR_PX + 0.5  # the field's own split is on the coarse distance, up to 0.25 px over the exact one
