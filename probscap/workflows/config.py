@@ -8,7 +8,7 @@ parameters beside it::
 
     [contours]
     method = "canny"
-    sigma = 1.5
+    sigma_mm = 1.5
 
 Unknown tables or keys, wrong types and unknown plugin names fail with
 :class:`~probscap.errors.ConfigError` naming the file, the key, the value
