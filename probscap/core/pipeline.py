@@ -96,7 +96,8 @@ class Reconstruction:
         Model frame -> world (mm).
     diagnostics : dict
         ``converged``, ``iterations``, ``history`` (per round), ``reliable``,
-        ``reasons``, ``silhouette_px`` (per view), ``shape_probability``,
+        ``reasons``, ``silhouette_mm`` (per view: mean, rms, p95 mm at the object,
+        ``mm_per_px``), ``pyramid`` (per level: binning factors, rounds), ``shape_probability``,
         ``residual_sd``, ``observations`` (counts), ``contour_method``,
         ``correspondence_method``.
     timings : dict of str to float, s
@@ -246,24 +247,33 @@ def _unknown_landmarks(model, landmarks2d, landmarks3d, policy: str) -> tuple[di
 
 # ---------------------------------------------------------------------- diagnostics
 def _silhouette_residuals(mesh: Mesh, views: dict[str, View], contours: dict[str, Contours]) -> dict:
-    from probscap.core.geometry.silhouette import silhouette_contours
+    """Distances (mm at the object) between the mean's projected silhouette and the detected contour, both ways, per view.
+
+    The silhouette is rasterised at pixels of at most 0.5 mm at the object
+    (:func:`~probscap.core.geometry.silhouette.supersample_for`: twice the
+    resolution of 1 mm pixels), and the distances in each view's pixels are
+    multiplied by its pixel size at the isocentre (``mm_per_px``).
+    """
+    from probscap.core.geometry.silhouette import silhouette_contours, supersample_for
 
     out = {}
     for name, view in views.items():
         det = contours.get(name)
         if det is None or det.is_empty:
             continue
-        model = silhouette_contours(mesh, view)
+        mm = view.mm_per_pixel()
+        model = silhouette_contours(mesh, view, supersample=supersample_for(view))
         if model.is_empty:
-            out[name] = {"rms": float("inf"), "mean": float("inf"), "p95": float("inf")}
+            out[name] = {"rms": float("inf"), "mean": float("inf"), "p95": float("inf"), "mm_per_px": mm}
             continue
-        d = np.concatenate([det.distance_to(model.points), model.distance_to(det.points)])
-        out[name] = {"rms": float(np.sqrt(np.mean(d**2))), "mean": float(d.mean()), "p95": float(np.percentile(d, 95))}
+        d = np.concatenate([det.distance_to(model.points), model.distance_to(det.points)]) * mm
+        out[name] = {"rms": float(np.sqrt(np.mean(d**2))), "mean": float(d.mean()), "p95": float(np.percentile(d, 95)),
+                     "mm_per_px": mm}
     return out
 
 
 def silhouette_verdict(residuals: Mapping[str, Mapping[str, float]], settings: ReconstructSettings) -> list[str]:
-    """Reasons to distrust a fit from its silhouette misfit per view (``mean`` and ``p95`` of the distances, px).
+    """Reasons to distrust a fit from its silhouette misfit per view (``mean`` and ``p95`` of the distances, mm at the object).
 
     The mean catches a silhouette that is off all round; the 95th
     percentile catches one that fits on average while a part of it misses
@@ -271,13 +281,14 @@ def silhouette_verdict(residuals: Mapping[str, Mapping[str, float]], settings: R
     """
     reasons = []
     for name, d in residuals.items():
-        if not d["mean"] <= settings.max_silhouette_px:
-            reasons.append(f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} px (mean) from the detected contour (limit {settings.max_silhouette_px:g} px)")
-        elif not d["p95"] <= settings.max_silhouette_p95_px:
+        if not d["mean"] <= settings.max_silhouette_mm:
+            reasons.append(f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} mm (mean, at the object) from "
+                           f"the detected contour (limit {settings.max_silhouette_mm:g} mm)")
+        elif not d["p95"] <= settings.max_silhouette_p95_mm:
             reasons.append(
                 f"part of the mean's silhouette in view {name!r} misses the detected contour: 95th percentile "
-                f"{d['p95']:.2f} px (limit {settings.max_silhouette_p95_px:g} px; mean {d['mean']:.2f} px): check "
-                "that the views show one bone and that its contour was matched all round"
+                f"{d['p95']:.2f} mm at the object (limit {settings.max_silhouette_p95_mm:g} mm; mean {d['mean']:.2f} mm): "
+                "check that the views show one bone and that its contour was matched all round"
             )
     return reasons
 
@@ -375,13 +386,23 @@ def fit(
         model, T, first, mode = _begin(model, start, settings)
         timings["initial_pose"] = time.perf_counter() - t
 
-        rounds = _iterate(correspondence, model, views, contours, landmarks2d=lm2, landmarks3d=lm3, pose=T, settings=settings,
-                          progress=progress, timings=timings, mode=mode["used"], start=first)
+        rounds = None
+        levels = _levels(views, contours, lm2, settings.pyramid_mm if correspondence.needs_contours else ())
+        state: dict = {}  # the plugin's scratch space over the rounds of every level
+        for k, (factors, lv_views, lv_contours, lv_lm2) in enumerate(levels):
+            rounds = _iterate(correspondence, model, lv_views, lv_contours, landmarks2d=lv_lm2, landmarks3d=lm3, pose=T,
+                              settings=settings, progress=progress, timings=timings, state=state, resume=rounds,
+                              level=(k, factors) if len(levels) > 1 else None, mode=mode["used"], start=first)
+            if rounds.history and "error" in rounds.history[-1]:
+                break  # a round lost its correspondences: the finer levels would start from the same place
         t = time.perf_counter()
         mean = Mesh(np.asarray(rounds.posterior.mean), model.reference.faces)
         std = rounds.posterior.vertex_std()
         diag = _diagnose(rounds, mean, views, contours, settings, initial_pose=start.how,
                          check_silhouettes=correspondence.needs_contours, search=search, pose_mode=mode)
+        if len(levels) > 1:
+            diag["pyramid"] = [{"binning": f, "rounds": sum(1 for h in rounds.history if h.get("level") == k)}
+                               for k, (f, *_rest) in enumerate(levels)]
         diag["contour_method"] = method
         if contour_errors:
             diag["contour_errors"] = contour_errors
@@ -414,10 +435,10 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
     """A close call of the pose search settled by a few rounds from the winner and from the runner-up.
 
     Each start runs ``ROUNDS_TO_SETTLE`` rounds; the one whose mean then
-    fits the silhouettes better (mean distance, px, over the views) is kept.
+    fits the silhouettes better (mean distance, mm at the object, over the views) is kept.
     The pose stays ambiguous only when the two end apart (at least half the
     search's separation) and the worse fit is within 25 % of the better or
-    within ``max_silhouette_px``: two different results the silhouettes accept.
+    within ``max_silhouette_mm``: two different results the silhouettes accept.
     """
     import dataclasses
 
@@ -441,9 +462,9 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
     apart = start.mirrored != other.mirrored or np.degrees(
         np.arccos(np.clip((np.trace(R_w.T @ R_r) - 1.0) / 2.0, -1.0, 1.0))) >= 15.0
     better, worse = min(d_w, d_r), max(d_w, d_r)
-    ambiguous = bool(apart and worse <= max(1.25 * better, settings.max_silhouette_px))
+    ambiguous = bool(apart and worse <= max(1.25 * better, settings.max_silhouette_mm))
     kept = start if d_w <= d_r else other
-    check = {"rounds": ROUNDS_TO_SETTLE, "winner_px": d_w, "runner_up_px": d_r, "ended_apart": bool(apart),
+    check = {"rounds": ROUNDS_TO_SETTLE, "winner_mm": d_w, "runner_up_mm": d_r, "ended_apart": bool(apart),
              "kept": "winner" if kept is start else "runner-up", "ambiguous": ambiguous}
     return kept, check
 
@@ -482,20 +503,52 @@ class _Rounds:
     converged: bool
 
 
-def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings,
-             mode=None, start=None) -> _Rounds:
-    """The rounds; ``mode``: the pose estimated (``settings.pose`` by default); ``start``: the model round 1 observes."""
+def _levels(views: dict, contours: dict, landmarks2d: dict, levels_mm) -> list[tuple]:
+    """The pyramid of the rounds: ``(binning factor per view, views, contours, 2D landmarks)``, coarsest first, full resolution last.
+
+    A level of ``L`` mm bins each view by the largest whole factor that keeps
+    its pixels at most ``L`` at the isocentre; levels that bin no view, or
+    bin every view as the level before, are dropped.
+    """
+    from probscap.core.geometry.pyramid import binning_factor
+
+    mm = {n: v.mm_per_pixel() for n, v in views.items()}
+    out, prev = [], None
+    for L in sorted({float(x) for x in levels_mm}, reverse=True):
+        f = {n: binning_factor(mm[n], L) for n in views}
+        if all(x == 1 for x in f.values()) or f == prev:
+            continue
+        prev = f
+        lv_views = {n: v.binned(f[n]) for n, v in views.items()}
+        lv_contours = {n: c.binned(f[n]) if n in f else c for n, c in contours.items()}
+        lv_lm2 = {n: {k: (np.asarray(uv, dtype=float) - 0.5 * (f[n] - 1)) / f[n] for k, uv in lms.items()}
+                  for n, lms in landmarks2d.items()}
+        out.append((f, lv_views, lv_contours, lv_lm2))
+    out.append(({n: 1 for n in views}, views, contours, landmarks2d))
+    return out
+
+
+def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings, state,
+             resume: _Rounds | None = None, level: tuple | None = None, mode: str | None = None,
+             start=None) -> _Rounds:
+    """Rounds of observe -> pose -> condition at one level, from the model at ``pose`` or where ``resume`` ended.
+
+    ``mode``: the pose estimated (``settings.pose`` by default); ``start``: the model round 1 observes (the prior at
+    ``pose`` by default).
+    """
     lm2, lm3, T = landmarks2d, landmarks3d, pose
     mode = settings.pose if mode is None else mode
-    prior = model.transformed(T)
-    current = prior if start is None else start
-    prev = np.asarray(prior.mean)
-    history = []
+    if resume is None:
+        prior = model.transformed(T)
+        current, history, obs = (prior if start is None else start), [], None
+    else:
+        prior, current, history, obs, T = resume.prior, resume.posterior, list(resume.history), resume.observations, resume.pose
+    prev = np.asarray(current.mean)
+    first = obs is None
     converged = False
-    obs = None
-    observe_s = pose_s = condition_s = 0.0
-    state: dict = {}  # the plugin's scratch space over the rounds
-    for it in range(1, settings.max_iterations + 1):
+    observe_s, pose_s, condition_s = (timings.get(k, 0.0) for k in ("observe", "pose", "condition"))
+    n_before = len(history)
+    for it in range(n_before + 1, n_before + settings.max_iterations + 1):
         if obs is None or plugin.iterative:
             t = time.perf_counter()
             try:
@@ -509,8 +562,9 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
             finally:
                 observe_s += time.perf_counter() - t
             obs = new
-            if it == 1:
+            if first:
                 check_pose_information(obs, f"correspondence {plugin.name!r}")
+                first = False
         t = time.perf_counter()
         step = 0.0
         if mode != "fixed":
@@ -525,9 +579,13 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
         change = float(np.sqrt(np.mean(np.sum((post.mean - prev) ** 2, axis=1))))
         prev = np.asarray(post.mean)
         current = post
-        history.append({"iteration": it, "change_mm": change, "pose_step_mm": step, "observations": obs.count()})
+        entry = {"iteration": it, "change_mm": change, "pose_step_mm": step, "observations": obs.count()}
+        if level is not None:
+            entry["level"] = level[0]
+        history.append(entry)
         if progress:
-            print(f"[reconstruct] round {it}: mean moved {change:.3f} mm (pose step {step:.3f} mm), {len(obs)} observations {obs.count()}", file=sys.stderr, flush=True)
+            where = "" if level is None else f" (level {level[0]}: binned {', '.join(f'{n} x{f}' for n, f in level[1].items())})"
+            print(f"[reconstruct] round {it}{where}: mean moved {change:.3f} mm (pose step {step:.3f} mm), {len(obs)} observations {obs.count()}", file=sys.stderr, flush=True)
         if change < settings.tolerance_mm or (not plugin.iterative and mode == "fixed"):
             converged = True
             break
@@ -569,7 +627,7 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
         "initial_pose": initial_pose,
         **({"pose_search": search} if search is not None else {}),
         **({"pose_mode": pose_mode} if pose_mode is not None else {}),
-        "silhouette_px": sil,
+        "silhouette_mm": sil,
         "residual_sd": {"median": med, "max": float(resid.max()) if len(resid) else 0.0},
         "shape_probability": p,
         "observations": obs.count(),
@@ -578,7 +636,7 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
 
 def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> str:
     """Why the rounds did not converge: a start pose the silhouettes do not fit (still far off), or too few rounds."""
-    far = {n: d["mean"] for n, d in sil.items() if not d["mean"] <= 2.0 * settings.max_silhouette_px}
+    far = {n: d["mean"] for n, d in sil.items() if not d["mean"] <= 2.0 * settings.max_silhouette_mm}
     moved = (f"the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} "
              f"(tolerance {settings.tolerance_mm:g} mm)")
     if not (check_silhouettes and far):
@@ -593,7 +651,7 @@ def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> st
     worst = max(far, key=far.get)
     return (
         f"not converged, the silhouettes fit no pose near the start: {moved}, and the mean's silhouette lies "
-        f"{far[worst]:.1f} px (mean) from the detected contour in view {worst!r}; the start pose ({how}) is likely "
+        f"{far[worst]:.1f} mm (mean, at the object) from the detected contour in view {worst!r}; the start pose ({how}) is likely "
         f"wrong: {fix}"
     )
 
@@ -602,8 +660,8 @@ def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> st
 def _ambiguous(search: dict) -> str:
     """The reason for an ambiguous pose search."""
     settled = search.get("settled") or {}
-    after = (f", also after {settled['rounds']} rounds from each (mean silhouette distance {settled['winner_px']:.2f} "
-             f"against {settled['runner_up_px']:.2f} px)") if settled else ""
+    after = (f", also after {settled['rounds']} rounds from each (mean silhouette distance {settled['winner_mm']:.2f} "
+             f"against {settled['runner_up_mm']:.2f} mm)") if settled else ""
     other = "the mirrored model" if search.get("runner_up_mirrored") != search.get("mirrored") else \
         f"a pose {search['separation_deg']:.0f} deg from the chosen one"
     return (

@@ -68,12 +68,22 @@ class ReconstructSettings(Params):
         "when both still fit the silhouettes (they cannot tell the two apart)",
         check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)",
     )
-    max_silhouette_px: float = option(1.5, help="a result whose projected silhouette lies farther than this from the detected contour (mean distance both ways, px) in any view is flagged unreliable", check=_positive)
-    max_silhouette_p95_px: float = option(
+    max_silhouette_mm: float = option(
+        1.5, check=_positive,
+        help="a result whose projected silhouette lies farther than this from the detected contour (mean distance both "
+             "ways, mm at the object: each view's pixels times its pixel size at the isocentre) in any view is flagged "
+             "unreliable")
+    max_silhouette_p95_mm: float = option(
         3.0, check=_positive,
-        help="... and one whose 95th percentile of that distance exceeds this in any view (px): part of the "
-             "silhouette misses the contour, as when the views do not show one bone (binary scenes: matched pairs stay "
-             "below 1.2 px, cluttered below 1.8)")
+        help="... and one whose 95th percentile of that distance exceeds this in any view (mm at the object): part of "
+             "the silhouette misses the contour, as when the views do not show one bone (binary scenes at 1 mm pixels: "
+             "matched pairs stay below 1.2 mm, cluttered below 1.8)")
+    pyramid_mm: tuple[float, ...] = option(
+        (), check=lambda v: None if all(x > 0 for x in v) else "every level must be > 0 mm",
+        help="resolution pyramid of the rounds: pixel sizes at the object (mm) of coarser levels, each run until it "
+             "converges (the views binned by whole factors, the contours with them) before the rounds at the views' "
+             "own pixels; a level not coarser than a view's pixels is skipped; [] (default): full resolution only, "
+             "since with every size in mm a round costs about the same at any pixel size (docs/benchmarks.md)")
     max_residual_sd: float = option(4.0, help="a result whose median noise-whitened observation residual exceeds this is flagged unreliable (the observations and the model disagree)", check=_positive)
     min_shape_probability: float = option(1e-6, help="a result whose shape coefficients are less likely than this under the prior (chi-square tail) is flagged unreliable", check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)")
     blas_threads: int = option(1, help="BLAS threads while reconstructing (threadpoolctl); its matrices are small, so more threads mostly wait on each other, badly on a busy machine; 0 leaves the setting alone", check=lambda v: None if v >= 0 else "must be >= 0")

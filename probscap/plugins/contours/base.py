@@ -1,9 +1,9 @@
 """The contour-detector interface: ``detect(image, view) -> Contours``.
 
-A detector finds the outer silhouette of the scapula in one X-ray image and
+A detector finds the outer silhouette of the bone in one X-ray image and
 returns it as closed sub-pixel polylines in (u, v) pixels (u = column,
 v = row, pixel centres at integer indices) with outward unit normals, plus
-the binary mask of the pixels it judged to be scapula. Every detector is a
+the binary mask of the pixels it judged to be bone. Every detector is a
 :class:`ContourDetector` plugin in the ``probscap.contours`` entry-point
 group, chosen by name in the ``[contours]`` table of the config.
 
@@ -29,7 +29,15 @@ from probscap.core.contours import (
 from probscap.errors import NoContourWarning
 from probscap.plugins.base import Plugin
 
-__all__ = ["ContourDetector"]
+__all__ = ["ContourDetector", "object_pixel_mm"]
+
+
+def object_pixel_mm(view) -> float:
+    """The pixel size (mm) at the object of ``view`` (at its isocentre), by which detectors convert their sizes in mm.
+
+    1 without a view: the image's pixels are then read as 1 mm at the object.
+    """
+    return 1.0 if view is None else view.mm_per_pixel()
 
 
 class ContourDetector(Plugin):
@@ -42,7 +50,7 @@ class ContourDetector(Plugin):
     #: Whether ``detect`` requires the image to have ``view.image_shape``.
     same_view: bool = True
     #: The detector's contour error about the true silhouette, written onto every Contours it returns
-    #: (``[inference]`` uses it when its ``silhouette_sd_px`` / ``silhouette_correlation_px`` are not
+    #: (``[inference]`` uses it when its ``silhouette_sd_mm`` / ``silhouette_correlation_mm`` are not
     #: given): the RMS signed offset (px) and the correlation length along the contour (px), measured on
     #: held-out simulated images by ``benchmarks/contour_error.py`` (docs/inference.md). Generous
     #: defaults; subclasses set their own.
@@ -50,7 +58,7 @@ class ContourDetector(Plugin):
     error_correlation_px: float = DEFAULT_ERROR_CORRELATION_PX
 
     def detect(self, image, view=None) -> Contours:
-        """Find the outer silhouette of the scapula.
+        """Find the outer silhouette of the bone.
 
         Parameters
         ----------
@@ -58,7 +66,9 @@ class ContourDetector(Plugin):
             One grayscale X-ray image (any intensity scale).
         view : View, optional
             The view the image was taken in; when given, its ``image_shape``
-            must match the image (for same-view detectors).
+            must match the image (for same-view detectors), and its pixel
+            size at the isocentre converts the detector's sizes in mm to
+            pixels (without one, a pixel is taken as 1 mm at the object).
 
         Returns
         -------
