@@ -30,6 +30,7 @@ per-vertex standard deviation is the uncertainty map.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 import warnings
@@ -86,7 +87,7 @@ class Reconstruction:
     mean_mesh : Mesh
         The posterior mean.
     vertex_std : ndarray of shape (N,), float64, mm
-        Posterior standard deviation of each vertex (``√trace`` of its covariance).
+        Posterior standard deviation of each vertex (``√trace`` of its covariance, with the unresolved model error).
     observations : Observations
         What the last round conditioned on.
     contours : dict of str to Contours
@@ -105,6 +106,12 @@ class Reconstruction:
     config : dict or None
         The effective configuration as plain tables, when the run was made
         from one (:func:`probscap.workflows.reconstruct.reconstruct` sets it).
+    unresolved_sd : float, mm
+        The model error along the surface normal that the prior's blocks do
+        not resolve (:attr:`HierarchicalGP.unresolved_sd` at the fitted
+        amplitudes; 0 for other models): independent at every vertex, not in
+        ``posterior`` (whose samples are smooth), in ``vertex_std`` and
+        :meth:`vertex_covariance`.
     """
 
     posterior: LowRankGP
@@ -119,6 +126,15 @@ class Reconstruction:
     timings: dict[str, float] = field(default_factory=dict)
     peak_memory_bytes: int | None = None
     config: dict[str, Any] | None = None
+    unresolved_sd: float = 0.0
+
+    def vertex_covariance(self) -> np.ndarray:
+        """Posterior covariance (N, 3, 3) mm² of every vertex: the posterior's plus ``unresolved_sd² n nᵀ`` along the mean's normals."""
+        cov = self.posterior.vertex_covariance()
+        if self.unresolved_sd > 0:
+            n = self.mean_mesh.vertex_normals()
+            cov = cov + self.unresolved_sd**2 * np.einsum("ka,kb->kab", n, n)
+        return cov
 
     @property
     def reliable(self) -> bool:
@@ -138,6 +154,7 @@ class Reconstruction:
             "diagnostics": self.diagnostics,
             "pose": self.pose.tolist(),
             "posterior_std_mm": {"mean": float(std.mean()), "median": float(np.median(std)), "max": float(std.max()), "min": float(std.min())},
+            "unresolved_sd_mm": self.unresolved_sd,
             "observations": self.observations.summary(),
             "timings_s": dict(self.timings),
             "peak_memory_mb": None if self.peak_memory_bytes is None else self.peak_memory_bytes / 2**20,
@@ -301,7 +318,8 @@ def fit(
                           progress=progress, timings=timings)
         t = time.perf_counter()
         mean = Mesh(np.asarray(rounds.posterior.mean), model.reference.faces)
-        std = rounds.posterior.vertex_std()
+        unresolved = float(getattr(rounds.prior, "unresolved_sd", 0.0))
+        std = np.sqrt(rounds.posterior.vertex_std() ** 2 + unresolved**2)
         diag = _diagnose(rounds, mean, views, contours, settings, initial_pose=how, check_silhouettes=correspondence.needs_contours)
         diag["contour_method"] = method
         if contour_errors:
@@ -310,7 +328,7 @@ def fit(
         timings["diagnostics"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t_start
     rec = Reconstruction(rounds.posterior, rounds.prior, mean, std, rounds.observations, contours, views, rounds.pose, diag, timings,
-                         memory.peak)
+                         memory.peak, unresolved_sd=unresolved)
     if not rec.reliable:
         warnings.warn("the reconstruction is unreliable: " + "; ".join(diag["reasons"]), UnreliableReconstructionWarning, stacklevel=2)
     return rec
@@ -337,6 +355,11 @@ def _detect(detector, images, views, *, required: bool) -> tuple[dict, dict]:
     return contours, errors
 
 
+def _noise_groups(obs: Observations) -> list[str]:
+    """The group of each observation whose noise scale the evidence fits: the view of a rim match, else its kind."""
+    return [label.split(":", 1)[0] if kind == "rim" and ":" in label else kind for kind, label in zip(obs.kinds, obs.labels)]
+
+
 @dataclass
 class _Rounds:
     """Where the rounds of observe -> pose -> condition ended."""
@@ -347,6 +370,7 @@ class _Rounds:
     pose: np.ndarray
     history: list[dict]
     converged: bool
+    evidence: Any = None  # the last round's EvidenceFit, for a model with amplitudes
 
 
 def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings) -> _Rounds:
@@ -357,8 +381,10 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
     history = []
     converged = False
     obs = None
-    observe_s = pose_s = condition_s = 0.0
+    observe_s = pose_s = condition_s = evidence_s = 0.0
     state: dict = {}  # the plugin's scratch space over the rounds
+    refit = settings.hyperparameters == "evidence" and callable(getattr(model, "evidence_fit", None))
+    fit = None
     for it in range(1, settings.max_iterations + 1):
         if obs is None or plugin.iterative:
             t = time.perf_counter()
@@ -384,27 +410,46 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
                 prior = model.transformed(T)
         pose_s += time.perf_counter() - t
         t = time.perf_counter()
-        post = obs.condition(prior)
+        used = obs
+        if refit and not obs.exact.any():  # amplitudes and noise scales by the evidence of this round's observations, at the new pose
+            noise = {"precision": obs.precision} if obs.ray_degenerate.any() else {"noise": obs.covariance}
+            groups = _noise_groups(obs)
+            fit = prior.evidence_fit(obs.point_ids, obs.targets, **noise, noise_groups=groups,
+                                     noise_scale_bounds=(1.0, settings.max_noise_scale))
+            model = model.with_amplitudes(fit.amplitudes)
+            prior = model.transformed(T)
+            kappa2 = np.array([fit.noise_scales[g] ** 2 for g in groups])
+            used = dataclasses.replace(obs, variances=obs.variances * kappa2[:, None])
+        evidence_s += time.perf_counter() - t
+        t = time.perf_counter()
+        post = used.condition(prior)
         condition_s += time.perf_counter() - t
         change = float(np.sqrt(np.mean(np.sum((post.mean - prev) ** 2, axis=1))))
         prev = np.asarray(post.mean)
         current = post
         history.append({"iteration": it, "change_mm": change, "pose_step_mm": step, "observations": obs.count()})
+        if fit is not None:
+            history[-1]["amplitudes"] = fit.amplitudes
         if progress:
             print(f"[reconstruct] round {it}: mean moved {change:.3f} mm (pose step {step:.3f} mm), {len(obs)} observations {obs.count()}", file=sys.stderr, flush=True)
         if change < settings.tolerance_mm or (not plugin.iterative and settings.pose == "fixed"):
             converged = True
             break
+    if fit is not None:
+        obs = used
     timings["observe"] = observe_s
     timings["pose"] = pose_s
     timings["condition"] = condition_s
-    return _Rounds(prior, current, obs, T, history, converged)
+    if refit:
+        timings["evidence"] = evidence_s
+    return _Rounds(prior, current, obs, T, history, converged, fit)
 
 
 def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: ReconstructSettings, *, initial_pose: str,
               check_silhouettes: bool) -> dict:
     """Diagnostics and the reliability verdict; the silhouette distance is judged only when the correspondence used the contours."""
     prior, post, obs, history, converged = rounds.prior, rounds.posterior, rounds.observations, rounds.history, rounds.converged
+    evidence = rounds.evidence
     reasons = []
     failed = [h for h in history if "error" in h]
     rounds = [h for h in history if "change_mm" in h]
@@ -426,7 +471,11 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
     p = _shape_probability(prior, post.mean)
     if p < settings.min_shape_probability:
         reasons.append(f"the shape is implausible under the prior (chi-square tail probability {p:.2g} < {settings.min_shape_probability:g}): the fit forced the model far from its training shapes")
-    return {
+    if evidence is not None and evidence.at_upper_bound:
+        limits = ", ".join(f"{b} = {evidence.amplitudes[b]:.3g}" for b in evidence.at_upper_bound)
+        reasons.append(f"the evidence pushed {limits} to the upper bound: the observations disagree with anything the model can express "
+                       "(the bone lies outside it, or the contours are not the bone's), so neither the shape nor its SD can be trusted")
+    out = {
         "reliable": not reasons,
         "reasons": reasons,
         "converged": converged,
@@ -438,6 +487,9 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
         "shape_probability": p,
         "observations": obs.count(),
     }
+    if evidence is not None:
+        out["hyperparameters"] = evidence.to_dict()
+    return out
 
 
 class _traced_memory:

@@ -34,7 +34,7 @@ def _positive(v) -> str | None:
 class ScapulaParams(Params):
     """Parameters of the default scapula model."""
 
-    rank: int = option(100, help="number of components of the low-rank approximation", check=_positive)
+    rank: int = option(100, help="components of the shape block (the model adds its regional and model-error blocks: docs/shape_model.md)", check=_positive)
     n_inducing: int = option(1200, help="Nyström inducing points (farthest-point sample of the reference vertices)", check=_positive)
 
 

@@ -77,7 +77,7 @@ def test_default_model_variability_is_plausible_for_adult_scapulae(scapula):
 def test_default_model_is_deterministic(scapula):
     from probscap.core.shape.scapula_model import build_scapula_model
 
-    again = build_scapula_model(rank=scapula.rank)  # not the cached one: built again from scratch
+    again = build_scapula_model()  # not the cached one: built again from scratch
     assert again is not scapula
     assert np.array_equal(again.basis, scapula.basis) and np.array_equal(again.eigenvalues, scapula.eigenvalues)
 

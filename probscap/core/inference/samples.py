@@ -19,6 +19,18 @@ at every ``q``.
 
 **The per-vertex SD** is ``sqrt(trace Σ_i)`` (mm), the RMS distance of the
 vertex from its mean, as :meth:`LowRankGP.vertex_std`.
+
+**Surface bands** (for truths not in correspondence with the model, such as
+a real bone): the *surface PIT* of a point of the true surface is
+``erf(d / (√2 σ_n))``, ``d`` its distance to the posterior mean surface and
+``σ_n = sqrt(nᵀ Σ_i n)`` the posterior SD along the normal ``n`` at the
+closest mean vertex ``i``: the point lies in the 95 % band when ``d <= 1.96 σ_n``.
+
+**Unresolved model error.** A model whose blocks leave part of the model
+error unresolved (:attr:`HierarchicalGP.unresolved_sd`, ``τ`` mm) adds an
+independent ``N(0, τ²)`` displacement along the mean's normal at every
+vertex: ``τ² n nᵀ`` in the covariance, and in the band radii and PIT values
+(for samples, one such draw per sample and vertex, seeded).
 """
 
 from __future__ import annotations
@@ -32,7 +44,7 @@ from probscap._util.validation import as_array, as_rng, check_probability
 from probscap.core.mesh import Mesh
 from probscap.errors import InputError
 
-__all__ = ["LEVELS", "PosteriorSamples", "GaussianPosterior", "coverage_from_pit"]
+__all__ = ["LEVELS", "PosteriorSamples", "GaussianPosterior", "coverage_from_pit", "surface_pit"]
 
 #: Nominal levels of the calibration study and the reliability plot.
 LEVELS = (0.5, 0.68, 0.8, 0.9, 0.95, 0.99)
@@ -46,10 +58,53 @@ def coverage_from_pit(pit, levels=LEVELS) -> dict[float, float]:
     return {float(q): float(np.mean(u <= q)) for q in levels}
 
 
+def surface_pit(mean: Mesh, covariance, truth) -> np.ndarray:
+    """Surface PIT values (M,) of the points of a true surface: ``erf(d / (√2 σ_n))`` (see the module text).
+
+    Parameters
+    ----------
+    mean : Mesh
+        The posterior mean surface (world frame, mm).
+    covariance : ndarray of shape (N, 3, 3), mm²
+        Posterior covariance of each mean vertex.
+    truth : Mesh or ndarray of shape (M, 3), mm
+        The true surface (any vertex layout): its vertices are scored.
+    """
+    from scipy.spatial import cKDTree
+    from scipy.special import erf
+
+    from probscap.core.mesh.metrics import point_to_surface_distance
+
+    pts = truth.vertices if isinstance(truth, Mesh) else as_array(truth, "truth", shape=(None, 3))
+    C = as_array(covariance, "covariance", shape=(mean.n_vertices, 3, 3))
+    n = mean.vertex_normals()
+    d = point_to_surface_distance(pts, mean)
+    _, i = cKDTree(mean.vertices).query(pts)
+    sd = np.sqrt(np.clip(np.einsum("ka,kab,kb->k", n[i], C[i], n[i]), 0.0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(sd > 0, erf(d / (np.sqrt(2.0) * np.where(sd > 0, sd, 1.0))), np.where(d > 0, 1.0, 0.0))
+
+
 class _Summary:
     """Shared API of the two posteriors: needs ``mean_points``, ``vertex_covariance``, ``faces`` and ``pit``."""
 
     faces: np.ndarray
+    unresolved_sd: float = 0.0
+
+    def _unresolved_covariance(self) -> np.ndarray | float:
+        """``τ² n nᵀ`` (N, 3, 3) along the mean's normals, or 0 without unresolved model error."""
+        if not self.unresolved_sd > 0:
+            return 0.0
+        n = self.mean_mesh().vertex_normals()
+        return self.unresolved_sd**2 * np.einsum("ka,kb->kab", n, n)
+
+    def surface_pit(self, truth) -> np.ndarray:
+        """Surface PIT values (M,) of the vertices of a true surface in any vertex layout (:func:`surface_pit`)."""
+        return surface_pit(self.mean_mesh(), self.vertex_covariance(), truth)
+
+    def surface_coverage(self, truth, levels=LEVELS) -> dict[float, float]:
+        """Fraction of the true surface's vertices within each level's band along the normal (e.g. 1.96 σ_n at 0.95)."""
+        return coverage_from_pit(self.surface_pit(truth), levels)
 
     def mean_mesh(self) -> Mesh:
         """The posterior mean mesh (world frame, mm)."""
@@ -87,9 +142,13 @@ class PosteriorSamples(_Summary):
     rest_noise : ndarray of shape (S, r - k), optional
         Standard-normal draws for the rest (zeros when absent: the rest at its conditional mean).
     log_prob : ndarray of shape (S,), optional
+    unresolved_sd : float, mm
+        Unresolved model error along the normal (module text), 0 by default.
+    seed : int
+        Seed of the draws of the unresolved model error in the band radii and PIT values.
     """
 
-    def __init__(self, parameterization, theta, *, rest_noise=None, log_prob=None):
+    def __init__(self, parameterization, theta, *, rest_noise=None, log_prob=None, unresolved_sd: float = 0.0, seed: int = 0):
         self.parameterization = parameterization
         self.theta = as_array(theta, "theta", shape=(None, parameterization.dim), copy=True)
         S = len(self.theta)
@@ -99,6 +158,8 @@ class PosteriorSamples(_Summary):
         self.rest_noise = np.zeros((S, n_rest)) if rest_noise is None else as_array(rest_noise, "rest_noise", shape=(S, n_rest), copy=True)
         self.log_prob = None if log_prob is None else as_array(log_prob, "log_prob", shape=(S,), finite=False, copy=True)
         self.faces = parameterization.model.reference.faces
+        self.unresolved_sd = float(unresolved_sd)
+        self._seed = int(seed)
         self._mean = self._cov = self._dist = None
 
     def __len__(self) -> int:
@@ -149,14 +210,23 @@ class PosteriorSamples(_Summary):
         return self._moments()[0]
 
     def vertex_covariance(self) -> np.ndarray:
-        """Sample covariance of every vertex (N, 3, 3), mm²."""
-        return self._moments()[1]
+        """Sample covariance of every vertex (N, 3, 3), mm² (plus the unresolved model error's ``τ² n nᵀ``)."""
+        return self._moments()[1] + self._unresolved_covariance()
 
     def distances(self) -> np.ndarray:
-        """Distance (S, N) float32 mm of every sample's vertex from the posterior mean."""
+        """Distance (S, N) float32 mm of every sample's vertex from the posterior mean (with a draw of the unresolved error)."""
         if self._dist is None:
             mean = self.mean_points
-            self._dist = np.vstack([np.linalg.norm(X - mean, axis=2).astype(np.float32) for X in self._chunks()])
+            tau = self.unresolved_sd
+            n = self.mean_mesh().vertex_normals() if tau > 0 else None
+            gen = np.random.default_rng([self._seed, 11])
+            rows = []
+            for X in self._chunks():
+                d = X - mean
+                if tau > 0:
+                    d = d + tau * gen.standard_normal(d.shape[:2])[:, :, None] * n
+                rows.append(np.linalg.norm(d, axis=2).astype(np.float32))
+            self._dist = np.vstack(rows)
         return self._dist
 
     def radius(self, level: float = 0.95) -> np.ndarray:
@@ -208,11 +278,14 @@ class GaussianPosterior(_Summary):
     n_draws : int
         Standard-normal draws behind the band radii and PIT values (shared by every vertex).
     rng : Generator, int or None
+    unresolved_sd : float, mm
+        Unresolved model error along the normal (module text; a Reconstruction's ``unresolved_sd``), 0 by default.
     """
 
-    def __init__(self, model, *, n_draws: int = 4000, rng=0):
+    def __init__(self, model, *, n_draws: int = 4000, rng=0, unresolved_sd: float = 0.0):
         self.model = model
         self.faces = model.reference.faces
+        self.unresolved_sd = float(unresolved_sd)
         self.mean_points = np.asarray(model.mean)
         self._cov = None
         z = as_rng(rng).standard_normal((int(n_draws), 3))
@@ -224,11 +297,11 @@ class GaussianPosterior(_Summary):
 
     def vertex_covariance(self) -> np.ndarray:
         if self._cov is None:
-            self._cov = self.model.vertex_covariance()
+            self._cov = self.model.vertex_covariance() + self._unresolved_covariance()
         return self._cov
 
     def vertex_std(self) -> np.ndarray:
-        return self.model.vertex_std()
+        return np.sqrt(self.model.vertex_std() ** 2 + self.unresolved_sd**2)
 
     def _eigenvalues(self) -> np.ndarray:
         if self._ev is None:

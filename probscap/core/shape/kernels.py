@@ -14,6 +14,9 @@ scale by a non-negative number (``4.0 * k``). Three kinds are built in:
 - :class:`AffineKernel` (whole-bone linear maps): ``u(x) = R A Rᵀ (x - c)``
   with independent entries ``A_ij ~ N(0, S_ij²)`` in the frame whose axes
   are the columns of ``R``; exactly rank ≤ 9.
+- :class:`WindowedKernel` (spatially varying amplitude): a scalar kernel
+  seen through a Gaussian window about a centre, ``w(x) w(y) s(x, y) I``,
+  for variability concentrated in one region (a process, an angle).
 
 Finite-rank kernels expose their feature map (``k(x, y) = Φ(x) Φ(y)ᵀ``), and
 scalar kernels their scalar part, so :mod:`probscap.core.shape.lowrank`
@@ -39,6 +42,7 @@ __all__ = [
     "SumKernel",
     "ProductKernel",
     "ScaledKernel",
+    "WindowedKernel",
     "multiscale_gaussian",
 ]
 
@@ -204,6 +208,47 @@ def multiscale_gaussian(scales) -> Kernel:
             raise InputError(f"parameter `scales[{k}]` must be a (length_scale, sd) pair, got {pair!r}") from exc
         kernels.append(GaussianKernel(ls, sd))
     return kernels[0] if len(kernels) == 1 else SumKernel(kernels)
+
+
+class WindowedKernel(ScalarKernel):
+    """A scalar kernel localised about a centre: ``w(x) w(y) s(x, y) I``, ``w(x) = exp(-|x - c|² / (2 radius²))``.
+
+    The displacement field is ``u(x) = w(x) v(x)`` with ``v`` a field of the
+    scalar kernel ``s``: its SD is ``w(x) sd`` (full at the centre, 61 % at
+    one radius, 14 % at two), so variability can be concentrated where it
+    is (the processes and angles of a bone) without changing it elsewhere.
+    The Gram matrix is ``D S D`` with ``D = diag(w)``: positive
+    semi-definite whenever ``S`` is (a congruence).
+
+    Parameters
+    ----------
+    kernel : ScalarKernel
+        The field inside the window (a :class:`GaussianKernel`, a sum of them, ...).
+    center : ndarray of shape (3,), float64, mm
+    radius : float, mm
+        SD of the Gaussian window (> 0).
+    """
+
+    def __init__(self, kernel: Kernel, center, radius: float):
+        if not isinstance(kernel, Kernel) or not kernel.is_scalar:
+            raise InputError(f"parameter `kernel` must be a scalar kernel (s(x, y) I, e.g. GaussianKernel), got {kernel!r}")
+        self.kernel = kernel
+        self.center = _center(center)
+        self.radius = check_positive(radius, "radius")
+
+    def window(self, x) -> np.ndarray:
+        """``w(x)`` (n,) for points (n, 3) mm."""
+        d = (_points(x, "x") - self.center) / self.radius
+        return np.exp(-0.5 * np.einsum("ij,ij->i", d, d))
+
+    def scalar(self, x, y) -> np.ndarray:
+        return self.window(x)[:, None] * self.kernel.scalar(x, y) * self.window(y)[None, :]
+
+    def scalar_diagonal(self, x) -> np.ndarray:
+        return self.window(x) ** 2 * self.kernel.scalar_diagonal(x)
+
+    def __repr__(self) -> str:
+        return f"WindowedKernel({self.kernel!r}, center={np.round(self.center, 3).tolist()}, radius={self.radius:g})"
 
 
 def _center(center) -> np.ndarray:

@@ -1,21 +1,36 @@
-"""The default scapula shape model: a kernel on the reference scapula (see docs/shape_model.md).
+"""The default scapula shape model: kernels on the reference scapula, with amplitudes the evidence refits (docs/shape_model.md).
 
 No CT training set ships with probscap, so the prior is a Gaussian process
-whose kernel encodes what is known of adult scapula variability:
+whose kernel encodes what is known of adult scapula variability, in three
+blocks whose amplitudes are hyperparameters
+(:class:`~probscap.core.shape.hierarchical.HierarchicalGP`):
 
-- whole-bone size: isotropic scaling about the centroid, SD ``SIZE_SD``
-  (6 %; adult scapula height and breadth vary with a coefficient of
-  variation of about 6-8 %);
-- proportions: independent stretches along the bone's three principal
-  axes, SD ``STRETCH_SD`` each (so height, breadth and thickness vary
-  partly independently);
-- local shape: smooth Gaussian deformations at three length scales
-  (``LOCAL_SCALES``, mm): processes, borders and the blade's curvature
-  move by a few millimetres, coherently over centimetres.
+- ``shape`` (amplitude 1 to 3): the whole-bone part.
+  - size: isotropic scaling about the centroid, SD ``SIZE_SD`` (6 %; adult
+    scapula height and breadth vary with a coefficient of variation of
+    about 6-8 %);
+  - proportions: independent stretches along the bone's three principal
+    axes, SD ``STRETCH_SD`` each (height, breadth and thickness vary
+    partly independently);
+  - local shape: smooth Gaussian deformations at three length scales
+    (``LOCAL_SCALES``, mm): processes, borders and the blade's curvature
+    move by a few millimetres, coherently over centimetres.
+- ``regions`` (amplitude 0.05 to 4): where people differ most, Gaussian
+  fields seen through windows about the coracoid and acromion tips, the
+  superior and the inferior angle (``REGIONS``): the processes' length,
+  hook and tilt and the angles' shape vary more than the blade.
+- ``model_error`` (amplitude 0.05 to 4): a residual Gaussian field at
+  ``MODEL_ERROR_SCALE`` everywhere, for what neither block expresses; where
+  the bone departs from the model the evidence raises it and the posterior
+  SD grows there.
+
+Every amplitude multiplies its block's nominal SDs; the pipeline fits them
+per case by the evidence of its observations (bounded below by the nominal
+``shape`` and by nearly nothing for the others: the model only widens).
 
 Pose is not shape: the infinitesimal rigid motions (translations and
 rotations about the centroid, mostly brought in by the 60 mm Gaussian) are
-projected out of the covariance (:meth:`LowRankGP.without_pose`), so the
+projected out of every block (:meth:`LowRankGP.without_pose`), so the
 model's components describe shape and size only and pose is fitted
 separately. Everything is deterministic: farthest-point inducing points from
 a fixed start, and no random numbers otherwise.
@@ -28,9 +43,11 @@ import dataclasses
 import numpy as np
 
 from probscap.core.mesh import Mesh
+from probscap.errors import InputError
 
-__all__ = ["SIZE_SD", "STRETCH_SD", "LOCAL_SCALES", "DEFAULT_RANK", "DEFAULT_INDUCING", "principal_frame",
-           "scapula_kernel", "build_scapula_model", "size_sd", "exact_pose_variance"]
+__all__ = ["SIZE_SD", "STRETCH_SD", "LOCAL_SCALES", "DEFAULT_RANK", "DEFAULT_INDUCING", "REGIONS", "REGION_RANK",
+           "MODEL_ERROR_SCALE", "MODEL_ERROR_RANK", "MODEL_ERROR_UNRESOLVED_SD", "BLOCKS", "principal_frame", "scapula_kernel", "region_kernel",
+           "model_error_kernel", "build_scapula_model", "size_sd", "exact_pose_variance"]
 
 #: SD of the isotropic size factor (relative).
 SIZE_SD = 0.06
@@ -44,6 +61,20 @@ DEFAULT_RANK = 100
 DEFAULT_INDUCING = 1200
 #: Extra components computed before the rigid motions are projected out (they remove at most 6).
 POSE_MARGIN = 10
+#: Regional terms: landmark, window radius mm, length scale mm, SD mm per coordinate at the window's centre.
+REGIONS = (("C", 15.0, 12.0, 1.5), ("D", 15.0, 12.0, 1.5), ("E", 15.0, 12.0, 1.5), ("A", 15.0, 12.0, 1.5))
+#: Components of the regional block (90 % of its variance).
+REGION_RANK = 50
+#: (length scale mm, SD mm per coordinate) of the model-error block.
+MODEL_ERROR_SCALE = (20.0, 1.0)
+#: Components of the model-error block (90 % of its variance).
+MODEL_ERROR_RANK = 60
+#: Nyström inducing points of the regional and model-error blocks (their length scales need fewer than the shape block).
+BLOCK_INDUCING = 600
+#: SD (mm, at amplitude 1) of the model error finer than the model-error block resolves (along the normal, per vertex).
+MODEL_ERROR_UNRESOLVED_SD = 0.5
+#: The blocks of the default model: name -> (bounds of the amplitude, SD of log amplitude under the hyperprior).
+BLOCKS = {"shape": ((1.0, 3.0), 1.0), "regions": ((0.05, 4.0), 1.0), "model_error": ((0.05, 4.0), 1.0)}
 
 
 def principal_frame(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -73,6 +104,24 @@ def scapula_kernel(reference: Mesh):
     )
 
 
+def region_kernel(reference: Mesh, landmark_ids: dict):
+    """The ``regions`` block's kernel: windowed Gaussians about the landmarks of :data:`REGIONS`."""
+    from probscap.core.shape.kernels import GaussianKernel, SumKernel, WindowedKernel
+
+    missing = [site for site, *_ in REGIONS if site not in landmark_ids]
+    if missing:
+        raise InputError(f"the regional kernel needs landmarks {', '.join(s for s, *_ in REGIONS)}; the reference lacks {', '.join(missing)}")
+    X = reference.vertices
+    return SumKernel([WindowedKernel(GaussianKernel(ls, sd), X[landmark_ids[site]], radius) for site, radius, ls, sd in REGIONS])
+
+
+def model_error_kernel():
+    """The ``model_error`` block's kernel: a Gaussian at :data:`MODEL_ERROR_SCALE`."""
+    from probscap.core.shape.kernels import GaussianKernel
+
+    return GaussianKernel(*MODEL_ERROR_SCALE)
+
+
 def size_sd(model) -> float:
     """Relative SD of the centroid size ``sqrt(mean |x - c|²)`` under ``model`` (first order)."""
     X = model.mean - model.mean.mean(axis=0)
@@ -82,16 +131,22 @@ def size_sd(model) -> float:
 
 
 def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_INDUCING, reference: Mesh | None = None,
-                        landmark_ids: dict | None = None):
+                        landmark_ids: dict | None = None, hierarchical: bool = True):
     """Build the default scapula model (a few seconds).
 
     Parameters
     ----------
     rank : int
+        Components of the ``shape`` block (the whole model without ``hierarchical``).
     n_inducing : int
         Nyström inducing points (farthest-point sample of the vertices).
     reference, landmark_ids : optional
         The shipped reference scapula and its landmarks by default.
+    hierarchical : bool
+        The three blocks with their amplitudes (a :class:`HierarchicalGP` of
+        rank ``rank + REGION_RANK + MODEL_ERROR_RANK``); False: the ``shape``
+        block alone, a plain :class:`LowRankGP` (probscap's model before the
+        blocks, kept for comparisons).
     """
     from probscap.core.shape.alignment import pose_basis
     from probscap.core.shape.gp import LowRankGP
@@ -102,6 +157,7 @@ def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_I
         reference = reference_scapula()
         if landmark_ids is None:
             landmark_ids = reference_landmark_ids()
+    m = min(n_inducing, reference.n_vertices)
     info = {
         "model": "probscap default scapula",
         "size_sd": f"{SIZE_SD:g}",
@@ -110,8 +166,7 @@ def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_I
         "n_inducing": str(n_inducing),
     }
     kernel = scapula_kernel(reference)
-    full = LowRankGP.from_kernel(reference, kernel, rank=rank + POSE_MARGIN, n_inducing=min(n_inducing, reference.n_vertices),
-                                 landmark_ids=landmark_ids, info=info, rng=0)
+    full = LowRankGP.from_kernel(reference, kernel, rank=rank + POSE_MARGIN, n_inducing=m, landmark_ids=landmark_ids, info=info, rng=0)
     model = full.without_pose().truncate(rank)
     # variance of the pose-free kernel: trace((I - QQᵀ) K (I - QQᵀ)) = trace(K) - trace(Qᵀ K Q). The pose term is
     # taken from the approximation K̃ <= K (it differs from the exact one by ~2e-6 relative; benchmarks/shape.py
@@ -120,9 +175,26 @@ def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_I
     pose = float(np.sum((Q.T @ full.scaled_basis) ** 2))
     rep = full.approximation
     total = rep.total_variance - pose
-    model.approximation = dataclasses.replace(rep, rank=rank, total_variance=total, retained_variance=model.total_variance() / total,
-                                              pose_removed_fraction=pose / rep.total_variance)
-    return model
+    approximation = dataclasses.replace(rep, rank=rank, total_variance=total, retained_variance=model.total_variance() / total,
+                                        pose_removed_fraction=pose / rep.total_variance)
+    if not hierarchical:
+        model.approximation = approximation
+        return model
+    from probscap.core.shape.hierarchical import Block, HierarchicalGP
+
+    factors = {"shape": model.scaled_basis}
+    for name, k, r in (("regions", region_kernel(reference, landmark_ids), REGION_RANK), ("model_error", model_error_kernel(), MODEL_ERROR_RANK)):
+        F = LowRankGP.from_kernel(reference, k, rank=r, n_inducing=min(BLOCK_INDUCING, m), rng=0).scaled_basis
+        factors[name] = F - Q @ (Q.T @ F)  # pose removed, as from the shape block
+    info.update(regions="; ".join(f"{site}: window {rad:g} mm, {ls:g} mm at {sd:g} mm" for site, rad, ls, sd in REGIONS),
+                model_error=f"{MODEL_ERROR_SCALE[0]:g} mm at {MODEL_ERROR_SCALE[1]:g} mm")
+    blocks = [Block(name, bounds, sd, description, unresolved_sd=MODEL_ERROR_UNRESOLVED_SD if name == "model_error" else 0.0)
+              for (name, (bounds, sd)), description in zip(BLOCKS.items(), ("size, proportions and multi-scale shape",
+                                                                             "processes and angles (windowed Gaussians)", "residual Gaussian field"))]
+    start = {"shape": 1.0, "regions": 1.0, "model_error": BLOCKS["model_error"][0][0]}
+    out = HierarchicalGP.from_factors(reference, None, factors, blocks, amplitudes=start, landmark_ids=landmark_ids, info=info)
+    out.approximation = approximation
+    return out
 
 
 def exact_pose_variance(reference: Mesh | None = None) -> tuple[float, float]:
