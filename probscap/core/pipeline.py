@@ -19,9 +19,11 @@ makes them from a config by name and calls it.
    pose is conditioned on the observations in closed form; until the
    posterior mean moves less than ``tolerance_mm``;
 4. the result is judged: not converged, a projected silhouette far from the
-   detected contour, observations the posterior cannot meet, or a shape
-   the prior finds implausible make it *unreliable*, with the reasons in
-   its diagnostics and a :class:`~probscap.errors.UnreliableReconstructionWarning`.
+   detected contour (in every view with a contour, whatever drove the fit),
+   observations the posterior cannot meet, a shape the prior finds
+   implausible, or hyperparameters the evidence pushed to their limits make
+   it *unreliable*, with the reasons in its diagnostics and a
+   :class:`~probscap.errors.UnreliableReconstructionWarning`.
 
 The posterior is exact for the observations of the last round (a
 :class:`~probscap.core.shape.LowRankGP`, in the world frame), so its
@@ -320,7 +322,7 @@ def fit(
         mean = Mesh(np.asarray(rounds.posterior.mean), model.reference.faces)
         unresolved = float(getattr(rounds.prior, "unresolved_sd", 0.0))
         std = np.sqrt(rounds.posterior.vertex_std() ** 2 + unresolved**2)
-        diag = _diagnose(rounds, mean, views, contours, settings, initial_pose=how, check_silhouettes=correspondence.needs_contours)
+        diag = _diagnose(rounds, mean, views, contours, settings, initial_pose=how, check_silhouettes=True)
         diag["contour_method"] = method
         if contour_errors:
             diag["contour_errors"] = contour_errors
@@ -447,7 +449,11 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
 
 def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: ReconstructSettings, *, initial_pose: str,
               check_silhouettes: bool) -> dict:
-    """Diagnostics and the reliability verdict; the silhouette distance is judged only when the correspondence used the contours."""
+    """Diagnostics and the reliability verdict.
+
+    The silhouette distance is judged in every view with a detected contour, also when landmarks drove the fit: a
+    reliable result means a good fit of what the images show, not only of the observations it was conditioned on.
+    """
     prior, post, obs, history, converged = rounds.prior, rounds.posterior, rounds.observations, rounds.history, rounds.converged
     evidence = rounds.evidence
     reasons = []

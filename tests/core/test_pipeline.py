@@ -226,3 +226,22 @@ def test_fit_takes_objects_and_gives_what_reconstruct_gives_from_their_names():
         fit(images, vs, model, None, correspondence, config.reconstruct)
     with pytest.raises(InputError, match="must be a ReconstructSettings"):
         fit(images, vs, model, detector, correspondence, {"max_iterations": 3})
+
+
+def test_a_landmark_fit_is_judged_by_the_silhouettes_too():
+    """Landmarks drive the fit, the images show a bone the fit misses: the verdict says so (the silhouettes are checked)."""
+    from probscap.core.mesh import Mesh
+    from probscap.core.shape.out_of_model import bump_field
+
+    model, truth, vs, _, _, lm3 = rc.case(1)
+    far = int(np.argmax(np.min([np.linalg.norm(truth.vertices - lm3[k], axis=1) for k in lm3], axis=0)))  # away from every landmark
+    n = truth.vertex_normals()[far]
+    bent = Mesh(truth.vertices + bump_field(truth.vertices, truth.vertices[far][None], 15.0 * n[None], [25.0]), truth.faces)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnreliableReconstructionWarning)
+        good = reconstruct(rc.silhouettes(truth, vs), vs, landmark_config(), model=model, landmarks3d=lm3)
+        bad = reconstruct(rc.silhouettes(bent, vs), vs, landmark_config(), model=model, landmarks3d=lm3)
+    assert set(good.diagnostics["silhouette_px"]) == {"AP", "LAT"}  # judged although the contours did not drive the fit
+    worst = max(d["mean"] for d in bad.diagnostics["silhouette_px"].values())
+    assert worst > max(d["mean"] for d in good.diagnostics["silhouette_px"].values()) + 1.0
+    assert not bad.reliable and any("silhouette" in r for r in bad.diagnostics["reasons"])

@@ -82,3 +82,50 @@ def test_bad_kernel_arguments():
         multiscale_gaussian([(1.0, 2.0, 3.0)])
     with pytest.raises(InputError, match="center"):
         ScalingKernel(0.1, [np.nan, 0, 0])
+
+
+def test_windowed_kernel_is_the_window_times_the_field():
+    from probscap.core.shape.kernels import WindowedKernel
+
+    x, y = _pts(6, 5), _pts(8, 6)
+    c = np.array([10.0, -5.0, 3.0])
+    g = GaussianKernel(15.0, 2.0)
+    k = WindowedKernel(g, c, 12.0)
+    wx = np.exp(-np.sum((x - c) ** 2, axis=1) / (2 * 12.0**2))
+    wy = np.exp(-np.sum((y - c) ** 2, axis=1) / (2 * 12.0**2))
+    assert np.allclose(k.scalar(x, y), wx[:, None] * g.scalar(x, y) * wy[None, :], rtol=1e-13, atol=0)
+    assert np.allclose(k.scalar_diagonal(x), 4.0 * wx**2, rtol=1e-13)
+    assert k.window(c[None])[0] == 1.0 and k.window((c + [12.0, 0, 0])[None])[0] == pytest.approx(np.exp(-0.5))
+    with pytest.raises(InputError, match="scalar kernel"):
+        WindowedKernel(ScalingKernel(0.1, c), c, 5.0)
+    with pytest.raises(InputError, match="radius"):
+        WindowedKernel(g, c, 0.0)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_windowed_kernels_are_positive_semidefinite_on_random_point_sets(seed):
+    from probscap.core.shape.kernels import SumKernel, WindowedKernel
+
+    rng = np.random.default_rng(seed)
+    x = rng.normal(0, 40.0, (40, 3))
+    k = SumKernel([WindowedKernel(GaussianKernel(rng.uniform(5, 30), rng.uniform(0.5, 3)), rng.normal(0, 30, 3), rng.uniform(5, 25))
+                   for _ in range(4)]) + GaussianKernel(20.0, 1.0)
+    ev = np.linalg.eigvalsh(k.matrix(x))
+    assert ev.min() > -1e-10 * ev.max()
+
+
+def test_the_default_models_blocks_are_approximated_within_their_reports():
+    """The regional (windowed) and model-error kernels of the default model, low-rank on the ellipsoid: the reported
+    retained variance is a true fraction and the held-out error small."""
+    from probscap.core.shape.kernels import SumKernel, WindowedKernel
+    from probscap.core.shape.lowrank import low_rank
+
+    mesh = ellipsoid(3)
+    X = mesh.vertices
+    k = SumKernel([WindowedKernel(GaussianKernel(12.0, 1.5), X[i], 15.0) for i in (0, 100, 300)])
+    B, ev, rep = low_rank(k, X, retained_variance=0.99, n_inducing=400)
+    K = k.matrix(X)
+    approx = (B * ev) @ B.T
+    assert np.linalg.eigvalsh(K - approx).min() > -1e-8 * np.abs(K).max()  # Nyström stays below K (Loewner order)
+    assert rep.retained_variance == pytest.approx(np.trace(approx) / np.trace(K), rel=1e-10)
+    assert rep.retained_variance >= 0.99 and np.linalg.norm(K - approx) / np.linalg.norm(K) < 0.05
