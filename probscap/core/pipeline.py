@@ -409,7 +409,7 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
             dT, step = pose_step(prior, np.asarray(current.mean), obs, scale=settings.pose == "similarity")
             if step > 1e-9:
                 T = dT @ T
-                prior = model.transformed(T)
+                prior = prior.transformed(dT) if refit else model.transformed(T)  # (a refit prior keeps its amplitudes)
         pose_s += time.perf_counter() - t
         t = time.perf_counter()
         used = obs
@@ -418,8 +418,10 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
             groups = _noise_groups(obs)
             fit = prior.evidence_fit(obs.point_ids, obs.targets, **noise, noise_groups=groups,
                                      noise_scale_bounds=(1.0, settings.max_noise_scale))
-            model = model.with_amplitudes(fit.amplitudes)
-            prior = model.transformed(T)
+            if max(abs(np.log(fit.amplitudes[k] / a)) for k, a in prior.amplitudes.items()) > 0.01:
+                prior = prior.with_amplitudes(fit.amplitudes)
+            else:  # within 1 % of the last round's: keep those (and skip rebuilding the model)
+                fit = dataclasses.replace(fit, amplitudes=prior.amplitudes)
             kappa2 = np.array([fit.noise_scales[g] ** 2 for g in groups])
             used = dataclasses.replace(obs, variances=obs.variances * kappa2[:, None])
         evidence_s += time.perf_counter() - t

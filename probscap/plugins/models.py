@@ -49,7 +49,8 @@ class ScapulaModel(Plugin):
     """The default adult scapula model: a Gaussian-process prior on the reference scapula."""
 
     name = "scapula"
-    description = "adult scapula: size (6 %), proportions and multi-scale smooth shape GP on the reference scapula, pose removed (A-F landmarks)"
+    description = ("adult scapula: size (6 %), proportions and multi-scale shape, regional terms at the processes and angles and a "
+                   "model-error term, amplitudes fit per case by the evidence; pose removed (A-F landmarks)")
     url = "docs/shape_model.md"
     requires = ("scipy",)
     Params = ScapulaParams

@@ -105,6 +105,12 @@ def farthest_point_sampling(points, n: int, *, start: int = 0) -> np.ndarray:
         raise InputError(f"parameter `n` must lie in [1, {N}], got {n}")
     if not 0 <= start < N:
         raise InputError(f"parameter `start` must lie in [0, {N}), got {start}")
+    import hashlib
+
+    key = (hashlib.sha1(np.ascontiguousarray(P).tobytes()).hexdigest(), int(start))
+    known = _FPS_CACHE.get(key)
+    if known is not None and len(known) >= n:  # a shorter sample from the same start is a prefix of a longer one
+        return known[:n].copy()
     chosen = np.empty(n, dtype=np.int64)
     chosen[0] = start
     dist = np.sum((P - P[start]) ** 2, axis=1)
@@ -112,7 +118,14 @@ def farthest_point_sampling(points, n: int, *, start: int = 0) -> np.ndarray:
         i = int(np.argmax(dist))
         chosen[k] = i
         np.minimum(dist, np.sum((P - P[i]) ** 2, axis=1), out=dist)
+    if len(_FPS_CACHE) >= 4:
+        _FPS_CACHE.pop(next(iter(_FPS_CACHE)))
+    _FPS_CACHE[key] = chosen.copy()
     return chosen
+
+
+#: Farthest-point samples already made, by (points' digest, start): the default model's blocks share theirs.
+_FPS_CACHE: dict = {}
 
 
 def orthonormal_factor(factor, *, rtol: float = EIGEN_RTOL) -> tuple[np.ndarray, np.ndarray]:
