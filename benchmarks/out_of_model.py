@@ -67,11 +67,22 @@ def run_case(cfg, model, truth_model, family: str, index: int, seed: int) -> dic
     n = rec.mean_mesh.vertex_normals()
     sd_n = np.sqrt(np.einsum("ka,kab,kb->k", n, cov, n))
     pit = surface_pit(rec.mean_mesh, cov, truth)
-    out = {"family": family, "index": index, "asd_mm": m.average_surface_distance, "hausdorff_mm": m.hausdorff,
-           "coverage95": float(np.mean(pit <= 0.95)), "coverage68": float(np.mean(pit <= 0.68)), "sd_normal_mm": float(sd_n.mean()),
-           "vertex_std_mm": float(rec.vertex_std.mean()), "unresolved_sd_mm": rec.unresolved_sd, "reliable": rec.reliable,
-           "reasons": rec.diagnostics["reasons"], "iterations": rec.diagnostics["iterations"], "reconstruct_s": seconds,
-           "total_s": time.perf_counter() - t0}
+    out = {
+        "family": family,
+        "index": index,
+        "asd_mm": m.average_surface_distance,
+        "hausdorff_mm": m.hausdorff,
+        "coverage95": float(np.mean(pit <= 0.95)),
+        "coverage68": float(np.mean(pit <= 0.68)),
+        "sd_normal_mm": float(sd_n.mean()),
+        "vertex_std_mm": float(rec.vertex_std.mean()),
+        "unresolved_sd_mm": rec.unresolved_sd,
+        "reliable": rec.reliable,
+        "reasons": rec.diagnostics["reasons"],
+        "iterations": rec.diagnostics["iterations"],
+        "reconstruct_s": seconds,
+        "total_s": time.perf_counter() - t0,
+    }
     if "hyperparameters" in rec.diagnostics:
         out["amplitudes"] = rec.diagnostics["hyperparameters"]["amplitudes"]
         out["noise_scales"] = rec.diagnostics["hyperparameters"]["noise_scales"]
@@ -79,8 +90,12 @@ def run_case(cfg, model, truth_model, family: str, index: int, seed: int) -> dic
 
 
 def table(rows: list[dict], models, families) -> str:
-    lines = ["| model | truth | cases | ASD (mm) | Hausdorff (mm) | 95 % band coverage (10-90 %) | 68 % | mean SD along normal (mm) | "
-             "reliable | reconstruct (s) |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| model | truth | cases | ASD (mm) | Hausdorff (mm) | 95 % band coverage (10-90 %) | 68 % | mean SD along "
+        "normal (mm) | "
+        "reliable | reconstruct (s) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for mname in models:
         for fam in families:
             r = [x for x in rows if x["model"] == mname and x["family"] == fam]
@@ -89,10 +104,13 @@ def table(rows: list[dict], models, families) -> str:
             a = np.array([x["asd_mm"] for x in r])
             c = np.array([x["coverage95"] for x in r])
             lines.append(
-                f"| {mname} | {fam} | {len(r)} | {a.mean():.2f} ± {a.std():.2f} | {np.mean([x['hausdorff_mm'] for x in r]):.1f} | "
-                f"{c.mean():.3f} ({np.percentile(c, 10):.2f}-{np.percentile(c, 90):.2f}) | {np.mean([x['coverage68'] for x in r]):.3f} | "
+                f"| {mname} | {fam} | {len(r)} | {a.mean():.2f} ± {a.std():.2f} | "
+                f"{np.mean([x['hausdorff_mm'] for x in r]):.1f} | "
+                f"{c.mean():.3f} ({np.percentile(c, 10):.2f}-{np.percentile(c, 90):.2f}) | "
+                f"{np.mean([x['coverage68'] for x in r]):.3f} | "
                 f"{np.mean([x['sd_normal_mm'] for x in r]):.2f} | {sum(x['reliable'] for x in r)}/{len(r)} | "
-                f"{np.median([x['reconstruct_s'] for x in r]):.1f} |")
+                f"{np.median([x['reconstruct_s'] for x in r]):.1f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -130,8 +148,11 @@ def main(argv=None) -> int:
                 rows.append(r)
                 with path.open("a") as f:  # one line per case: a killed run resumes
                     f.write(json.dumps(r) + "\n")
-                print(f"{mname} {fam} {i}: ASD {r['asd_mm']:.2f} mm, 95 % band {r['coverage95']:.3f}, "
-                      f"{'reliable' if r['reliable'] else 'unreliable'}, {r['reconstruct_s']:.1f} s", flush=True)
+                print(
+                    f"{mname} {fam} {i}: ASD {r['asd_mm']:.2f} mm, 95 % band {r['coverage95']:.3f}, "
+                    f"{'reliable' if r['reliable'] else 'unreliable'}, {r['reconstruct_s']:.1f} s",
+                    flush=True,
+                )
     text = table(rows, models, families)
     write_text(out / "table.md", f"Machine: {platform.platform()}, Python {platform.python_version()}\n\n" + text)
     print(text)

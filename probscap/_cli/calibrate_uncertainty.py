@@ -9,9 +9,9 @@ DESCRIPTION = (
     "--config), reconstruct each with the default pipeline (analytic GP posterior) and sample it with emcee ([inference]), and "
     "count the vertices whose true position lies inside each posterior's credible band at several levels. Writes "
     "OUT/coverage.md, OUT/coverage.json, OUT/reliability.png (nominal vs observed coverage), OUT/cases/NNNN.json per case "
-    "(rerun the same command to resume) and the maps of the first cases under OUT/maps/. --truth takes the truths from outside "
-    "the reconstructing model (another kernel's GP, bumps at the processes, size and proportion changes, the held-out real "
-    "scapula, or all four) and scores the bands along the surface normal as well."
+    "(rerun the same command to resume) and the maps of the first cases under OUT/maps/. --truth takes the truths "
+    "from outside the reconstructing model (another kernel's GP, bumps at the processes, size and proportion "
+    "changes, the held-out real scapula, or all four) and scores the bands along the surface normal as well."
 )
 
 
@@ -26,9 +26,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--pose-sd-deg", type=float, default=2.0, help="SD of the true rotation about the model's frame, degrees (default 2)")
     parser.add_argument("--pose-sd-mm", type=float, default=2.0, help="SD of the true translation, mm (default 2)")
     parser.add_argument("--landmark-sd-px", type=float, default=1.0, help="SD of the noise on the 2D landmarks, px (default 1)")
-    parser.add_argument("--truth", default="model", choices=("model", "kernel", "bumps", "proportions", "opensim", "mixed"),
-                        help="where the truths come from: 'model' (its prior, default), an out-of-model family, or 'mixed' (the four in turn); "
-                        "docs/inference.md")
+    parser.add_argument("--truth", default="model",
+                        choices=("model", "kernel", "bumps", "proportions", "opensim", "mixed"),
+                        help="where the truths come from: 'model' (its prior, default), an out-of-model family, or "
+                        "'mixed' (the four in turn); docs/inference.md")
     parser.add_argument("--maps", type=int, default=1, help="write the uncertainty and error maps of the first MAPS cases (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -46,8 +47,8 @@ def run(args) -> int:
         overrides["inference"] = {"max_steps": args.max_steps}
     cfg = load_config(args.config, overrides=overrides or None)
     summary = calibrate(args.n, args.out, config=cfg, seed=args.seed, methods=methods, pose_sd_deg=args.pose_sd_deg,
-                        pose_sd_mm=args.pose_sd_mm, landmark_sd_px=args.landmark_sd_px, maps=args.maps, progress=not args.quiet,
-                        truth=args.truth)
+                        pose_sd_mm=args.pose_sd_mm, landmark_sd_px=args.landmark_sd_px, maps=args.maps,
+                        progress=not args.quiet, truth=args.truth)
     parts = []
     for m, e in summary["methods"].items():
         for key, label in (("coverage", ""), ("surface_coverage", " (surface)")):

@@ -131,7 +131,7 @@ class Reconstruction:
     unresolved_sd: float = 0.0
 
     def vertex_covariance(self) -> np.ndarray:
-        """Posterior covariance (N, 3, 3) mm² of every vertex: the posterior's plus ``unresolved_sd² n nᵀ`` along the mean's normals."""
+        """Posterior covariance (N, 3, 3) mm² of every vertex: the posterior's plus ``unresolved_sd² n nᵀ``."""
         cov = self.posterior.vertex_covariance()
         if self.unresolved_sd > 0:
             n = self.mean_mesh.vertex_normals()
@@ -359,7 +359,8 @@ def _detect(detector, images, views, *, required: bool) -> tuple[dict, dict]:
 
 def _noise_groups(obs: Observations) -> list[str]:
     """The group of each observation whose noise scale the evidence fits: the view of a rim match, else its kind."""
-    return [label.split(":", 1)[0] if kind == "rim" and ":" in label else kind for kind, label in zip(obs.kinds, obs.labels)]
+    return [label.split(":", 1)[0] if kind == "rim" and ":" in label else kind
+            for kind, label in zip(obs.kinds, obs.labels)]
 
 
 @dataclass
@@ -413,7 +414,8 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
         pose_s += time.perf_counter() - t
         t = time.perf_counter()
         used = obs
-        if refit and not obs.exact.any():  # amplitudes and noise scales by the evidence of this round's observations, at the new pose
+        # amplitudes and noise scales by the evidence of this round's observations, at the new pose
+        if refit and not obs.exact.any():
             noise = {"precision": obs.precision} if obs.ray_degenerate.any() else {"noise": obs.covariance}
             groups = _noise_groups(obs)
             fit = prior.evidence_fit(obs.point_ids, obs.targets, **noise, noise_groups=groups,
@@ -481,8 +483,9 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
         reasons.append(f"the shape is implausible under the prior (chi-square tail probability {p:.2g} < {settings.min_shape_probability:g}): the fit forced the model far from its training shapes")
     if evidence is not None and evidence.at_upper_bound:
         limits = ", ".join(f"{b} = {evidence.amplitudes[b]:.3g}" for b in evidence.at_upper_bound)
-        reasons.append(f"the evidence pushed {limits} to the upper bound: the observations disagree with anything the model can express "
-                       "(the bone lies outside it, or the contours are not the bone's), so neither the shape nor its SD can be trusted")
+        reasons.append(f"the evidence pushed {limits} to the upper bound: the observations disagree with anything "
+                       "the model can express (the bone lies outside it, or the contours are not the bone's), so "
+                       "neither the shape nor its SD can be trusted")
     out = {
         "reliable": not reasons,
         "reasons": reasons,

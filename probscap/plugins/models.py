@@ -34,7 +34,8 @@ def _positive(v) -> str | None:
 class ScapulaParams(Params):
     """Parameters of the default scapula model."""
 
-    rank: int = option(100, help="components of the shape block (the model adds its regional and model-error blocks: docs/shape_model.md)", check=_positive)
+    rank: int = option(100, help="components of the shape block (the model adds its regional and model-error blocks: "
+                       "docs/shape_model.md)", check=_positive)
     n_inducing: int = option(1200, help="Nyström inducing points (farthest-point sample of the reference vertices)", check=_positive)
 
 
@@ -49,8 +50,9 @@ class ScapulaModel(Plugin):
     """The default adult scapula model: a Gaussian-process prior on the reference scapula."""
 
     name = "scapula"
-    description = ("adult scapula: size (6 %), proportions and multi-scale shape, regional terms at the processes and angles and a "
-                   "model-error term, amplitudes fit per case by the evidence; pose removed (A-F landmarks)")
+    description = ("adult scapula: size (6 %), proportions and multi-scale shape, regional terms at the processes "
+                   "and angles and a model-error term, amplitudes fit per case by the evidence; pose removed "
+                   "(A-F landmarks)")
     url = "docs/shape_model.md"
     requires = ("scipy",)
     Params = ScapulaParams

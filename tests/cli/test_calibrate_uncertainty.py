@@ -81,13 +81,14 @@ def test_calibrate_uncertainty_rejects_bad_arguments(config, tmp_path, capsys):
 
 def test_out_of_model_truths_are_scored_along_the_surface(config, tmp_path):
     out = tmp_path / "oom"
-    argv = ["calibrate-uncertainty", "--n", "2", "--out", str(out), "--config", str(config), "--truth", "bumps", "--methods", "analytic",
-            "--maps", "0", "--quiet"]
+    argv = ["calibrate-uncertainty", "--n", "2", "--out", str(out), "--config", str(config), "--truth", "bumps",
+            "--methods", "analytic", "--maps", "0", "--quiet"]
     assert main(argv) == 0
     summary = json.loads((out / "coverage.json").read_text())
     e = summary["methods"]["analytic"]
     assert summary["parameters"]["truth"] == "bumps" and set(summary["families"]) == {"bumps"}
-    for key in ("coverage", "surface_coverage"):  # the bumps are made on the model's reference: in correspondence, both scores
+    # the bumps are made on the model's reference: in correspondence, so both scores
+    for key in ("coverage", "surface_coverage"):
         values = [e[key][q]["pooled"] for q in sorted(e[key], key=float)]
         assert all(0 <= v <= 1 for v in values) and values == sorted(values)
     case = json.loads((out / "cases" / "0000.json").read_text())
@@ -100,8 +101,8 @@ def test_a_truth_without_correspondence_is_summarised_by_its_surface_bands():
     from probscap.workflows.studies.uncertainty import coverage_markdown, summarize
 
     levels = (0.5, 0.95)
-    row = {"surface_coverage": {"0.5": 0.4, "0.95": 0.9}, "surface_pit_histogram": [1, 1], "asd_mm": 1.2, "std_mean_mm": 1.0,
-           "normal_sd_mean_mm": 0.7, "band95_mean_mm": 2.0, "time_s": 3.0}
+    row = {"surface_coverage": {"0.5": 0.4, "0.95": 0.9}, "surface_pit_histogram": [1, 1], "asd_mm": 1.2,
+           "std_mean_mm": 1.0, "normal_sd_mean_mm": 0.7, "band95_mean_mm": 2.0, "time_s": 3.0}
     records = [{"index": i, "family": "opensim", "reliable": True, "methods": {"analytic": row}} for i in range(2)]
     s = summarize(records, levels=levels, methods=("analytic",))
     assert s["methods"]["analytic"]["n_paired"] == 0 and "coverage" not in s["methods"]["analytic"]

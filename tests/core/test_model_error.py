@@ -1,4 +1,5 @@
-"""A model with amplitude hyperparameters in the pipeline: the evidence widens the bands where the bone leaves the model."""
+"""A model with amplitude hyperparameters in the pipeline: the evidence widens the bands where the bone leaves the "
+"model."""
 
 import functools
 import warnings
@@ -18,21 +19,30 @@ from probscap.workflows.reconstruct import reconstruct
 
 @functools.lru_cache(maxsize=None)
 def hierarchical() -> HierarchicalGP:
-    """A smooth ``shape`` block (40 mm Gaussian, amplitude 1 to 3) plus a 10 mm ``model_error`` block (0.05 to 4) on the test ellipsoid."""
+    """A smooth ``shape`` block (40 mm Gaussian, amplitude 1 to 3) plus a 10 mm ``model_error`` block (0.05 to 4) on "
+    "the test ellipsoid."""
     base = rc.small_model()
-    shape = LowRankGP.from_kernel(base.reference, GaussianKernel(40.0, 3.0), rank=20, n_inducing=200, rng=0).scaled_basis
+    shape = LowRankGP.from_kernel(
+        base.reference, GaussianKernel(40.0, 3.0), rank=20, n_inducing=200, rng=0
+    ).scaled_basis
     err = LowRankGP.from_kernel(base.reference, GaussianKernel(10.0, 1.0), rank=80, n_inducing=300, rng=0).scaled_basis
     blocks = [Block("shape", (1.0, 3.0), 1.0), Block("model_error", (0.05, 4.0), 1.0, unresolved_sd=0.3)]
-    return HierarchicalGP.from_factors(base.reference, base.mean, {"shape": shape, "model_error": err}, blocks,
-                                       amplitudes={"shape": 1.0, "model_error": 0.05}, landmark_ids=base.landmark_ids)
+    return HierarchicalGP.from_factors(
+        base.reference,
+        base.mean,
+        {"shape": shape, "model_error": err},
+        blocks,
+        amplitudes={"shape": 1.0, "model_error": 0.05},
+        landmark_ids=base.landmark_ids,
+    )
 
 
 SITE = "B"  # the +x extreme of the tilted ellipsoid: on the outline of the AP view
 
 
 def truths():
-    """An in-model sample (of the shape block), and the same shape plus a field of the model-error block at amplitude 2.5:
-    out of the model at its start (0.05), everywhere."""
+    """An in-model sample (of the shape block), and the same shape plus a field of the model-error block at
+    amplitude 2.5: out of the model at its start (0.05), everywhere."""
     base = hierarchical()
     inside = base.sample(np.random.default_rng(1))
     e = (base.block_factor("model_error") @ np.random.default_rng(2).standard_normal(80)).reshape(-1, 3)
@@ -51,7 +61,13 @@ def run(truth, mode="evidence"):
 @pytest.fixture(scope="module")
 def runs():
     inside, out, i = truths()
-    return {"inside": run(inside), "outside": run(out), "outside_fixed": run(out, "fixed"), "truths": (inside, out), "site": i}
+    return {
+        "inside": run(inside),
+        "outside": run(out),
+        "outside_fixed": run(out, "fixed"),
+        "truths": (inside, out),
+        "site": i,
+    }
 
 
 def test_the_evidence_raises_the_model_error_where_the_bone_leaves_the_model(runs):
@@ -69,8 +85,10 @@ def test_bands_are_wider_where_it_misfits_and_cover_more_of_the_truth(runs):
     near = np.linalg.norm(ref - ref[runs["site"]], axis=1) < 15.0
     sd_in, sd_out, sd_fixed = (runs[k].vertex_std[near].mean() for k in ("inside", "outside", "outside_fixed"))
     assert sd_out > 1.2 * sd_in and sd_out > 1.2 * sd_fixed, (sd_in, sd_out, sd_fixed)
-    cover = {k: GaussianPosterior(runs[k].posterior, unresolved_sd=runs[k].unresolved_sd).surface_coverage(out, [0.95])[0.95]
-             for k in ("outside", "outside_fixed")}
+    cover = {
+        k: GaussianPosterior(runs[k].posterior, unresolved_sd=runs[k].unresolved_sd).surface_coverage(out, [0.95])[0.95]
+        for k in ("outside", "outside_fixed")
+    }
     assert cover["outside"] > cover["outside_fixed"], cover
 
 

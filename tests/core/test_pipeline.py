@@ -229,14 +229,16 @@ def test_fit_takes_objects_and_gives_what_reconstruct_gives_from_their_names():
 
 
 def test_a_landmark_fit_is_judged_by_the_silhouettes_too():
-    """Landmarks drive the fit, the images show a bone the fit misses: the verdict says so (the silhouettes are checked)."""
+    """Landmarks drive the fit, the images show a bone the fit misses: the verdict says so (silhouettes checked)."""
     from probscap.core.mesh import Mesh
     from probscap.core.shape.out_of_model import bump_field
 
     model, truth, vs, _, _, lm3 = rc.case(1)
-    far = int(np.argmax(np.min([np.linalg.norm(truth.vertices - lm3[k], axis=1) for k in lm3], axis=0)))  # away from every landmark
+    # the vertex farthest from every landmark, pushed out by 15 mm over 25 mm
+    far = int(np.argmax(np.min([np.linalg.norm(truth.vertices - lm3[k], axis=1) for k in lm3], axis=0)))
     n = truth.vertex_normals()[far]
-    bent = Mesh(truth.vertices + bump_field(truth.vertices, truth.vertices[far][None], 15.0 * n[None], [25.0]), truth.faces)
+    bump = bump_field(truth.vertices, truth.vertices[far][None], 15.0 * n[None], [25.0])
+    bent = Mesh(truth.vertices + bump, truth.faces)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnreliableReconstructionWarning)
         good = reconstruct(rc.silhouettes(truth, vs), vs, landmark_config(), model=model, landmarks3d=lm3)

@@ -464,7 +464,7 @@ def _sample_posterior(model, terms, pose, coefficients, s, progress) -> Sampling
     timings["sampling"] = time.perf_counter() - t
     theta_s, lp_s = chain.flat(s.n_samples)
     z = np.random.default_rng([int(s.seed), 2]).standard_normal((len(theta_s), param.rest.n_rest))
-    samples = PosteriorSamples(param, theta_s, rest_noise=z, log_prob=lp_s, unresolved_sd=float(getattr(model, "unresolved_sd", 0.0)),
-                               seed=s.seed)
+    unresolved = float(getattr(model, "unresolved_sd", 0.0))  # a HierarchicalGP's model error no block resolves
+    samples = PosteriorSamples(param, theta_s, rest_noise=z, log_prob=lp_s, unresolved_sd=unresolved, seed=s.seed)
     return SamplingResult(samples, chain, map_result, np.asarray(theta_map), np.asarray(cov), lp, T_total, timings, s)
 

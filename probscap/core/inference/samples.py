@@ -103,7 +103,7 @@ class _Summary:
         return surface_pit(self.mean_mesh(), self.vertex_covariance(), truth)
 
     def surface_coverage(self, truth, levels=LEVELS) -> dict[float, float]:
-        """Fraction of the true surface's vertices within each level's band along the normal (e.g. 1.96 σ_n at 0.95)."""
+        """Fraction of the true surface's vertices within each level's band along the normal (1.96 σ_n at 0.95)."""
         return coverage_from_pit(self.surface_pit(truth), levels)
 
     def mean_mesh(self) -> Mesh:
@@ -148,7 +148,8 @@ class PosteriorSamples(_Summary):
         Seed of the draws of the unresolved model error in the band radii and PIT values.
     """
 
-    def __init__(self, parameterization, theta, *, rest_noise=None, log_prob=None, unresolved_sd: float = 0.0, seed: int = 0):
+    def __init__(self, parameterization, theta, *, rest_noise=None, log_prob=None, unresolved_sd: float = 0.0,
+                 seed: int = 0):
         self.parameterization = parameterization
         self.theta = as_array(theta, "theta", shape=(None, parameterization.dim), copy=True)
         S = len(self.theta)
@@ -214,7 +215,7 @@ class PosteriorSamples(_Summary):
         return self._moments()[1] + self._unresolved_covariance()
 
     def distances(self) -> np.ndarray:
-        """Distance (S, N) float32 mm of every sample's vertex from the posterior mean (with a draw of the unresolved error)."""
+        """Distance (S, N) float32 mm of every sample's vertex from the posterior mean (unresolved error drawn)."""
         if self._dist is None:
             mean = self.mean_points
             tau = self.unresolved_sd

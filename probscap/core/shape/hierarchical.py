@@ -82,9 +82,13 @@ class Block:
         if not (0 < lo <= hi < np.inf):
             raise InputError(f"block {self.name!r}: `bounds` must satisfy 0 < lo <= hi < inf, got {self.bounds!r}")
         if not self.prior_sd > 0:
-            raise InputError(f"block {self.name!r}: `prior_sd` must be > 0 (inf for a flat hyperprior), got {self.prior_sd!r}")
+            raise InputError(
+                f"block {self.name!r}: `prior_sd` must be > 0 (inf for a flat hyperprior), got {self.prior_sd!r}"
+            )
         if not 0 <= self.unresolved_sd < np.inf:
-            raise InputError(f"block {self.name!r}: `unresolved_sd` must be finite and >= 0 (mm), got {self.unresolved_sd!r}")
+            raise InputError(
+                f"block {self.name!r}: `unresolved_sd` must be finite and >= 0 (mm), got {self.unresolved_sd!r}"
+            )
         object.__setattr__(self, "bounds", (lo, hi))
 
 
@@ -102,7 +106,8 @@ class EvidenceFit:
     log_hyperprior : float
         ``Σ log N(log a_j; 0, prior_sd_j²)`` up to its constant (0 for flat ones).
     at_upper_bound : tuple of str
-        Blocks whose amplitude (or ``noise:GROUP`` whose noise scale) ended at its upper bound (the data asked for more).
+        Blocks whose amplitude (or ``noise:GROUP`` whose noise scale) ended at its upper bound (the data asked for
+        more).
     evaluations : int
     noise_scales : dict
         The factor ``κ`` on the noise SDs of each observation group (empty without groups).
@@ -117,9 +122,15 @@ class EvidenceFit:
     noise_scales: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return {"amplitudes": dict(self.amplitudes), "noise_scales": {str(k): v for k, v in self.noise_scales.items()},
-                "log_evidence": self.log_evidence, "log_evidence_start": self.log_evidence_start,
-                "log_hyperprior": self.log_hyperprior, "at_upper_bound": list(self.at_upper_bound), "evaluations": self.evaluations}
+        return {
+            "amplitudes": dict(self.amplitudes),
+            "noise_scales": {str(k): v for k, v in self.noise_scales.items()},
+            "log_evidence": self.log_evidence,
+            "log_evidence_start": self.log_evidence_start,
+            "log_hyperprior": self.log_hyperprior,
+            "at_upper_bound": list(self.at_upper_bound),
+            "evaluations": self.evaluations,
+        }
 
 
 def _view(Q: np.ndarray, C: list[np.ndarray], amps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -141,8 +152,20 @@ class HierarchicalGP(LowRankGP):
     every other derived model (posterior, truncation, marginal) a plain LowRankGP.
     """
 
-    def __init__(self, reference, mean, q_basis, coefficients, blocks, amplitudes, *, noise_variance: float = 0.0,
-                 landmark_ids: dict | None = None, info: dict | None = None, _view_cache=None):
+    def __init__(
+        self,
+        reference,
+        mean,
+        q_basis,
+        coefficients,
+        blocks,
+        amplitudes,
+        *,
+        noise_variance: float = 0.0,
+        landmark_ids: dict | None = None,
+        info: dict | None = None,
+        _view_cache=None,
+    ):
         self._q = q_basis
         self._c = [np.asarray(c) for c in coefficients]
         self._blocks = tuple(blocks)
@@ -150,12 +173,32 @@ class HierarchicalGP(LowRankGP):
         basis, ev = _view(self._q, self._c, self._amps) if _view_cache is None else _view_cache
         meta = dict(info or {})
         meta["amplitudes"] = ", ".join(f"{b.name}={a:.4g}" for b, a in zip(self._blocks, self._amps))
-        super().__init__(reference, mean, basis, ev, noise_variance=noise_variance, landmark_ids=landmark_ids, info=meta, _check=False)
+        super().__init__(
+            reference,
+            mean,
+            basis,
+            ev,
+            noise_variance=noise_variance,
+            landmark_ids=landmark_ids,
+            info=meta,
+            _check=False,
+        )
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_factors(cls, reference, mean, factors: dict, blocks, *, amplitudes: dict | None = None, noise_variance: float = 0.0,
-                     landmark_ids=None, info=None, rtol: float = 1e-10) -> "HierarchicalGP":
+    def from_factors(
+        cls,
+        reference,
+        mean,
+        factors: dict,
+        blocks,
+        *,
+        amplitudes: dict | None = None,
+        noise_variance: float = 0.0,
+        landmark_ids=None,
+        info=None,
+        rtol: float = 1e-10,
+    ) -> "HierarchicalGP":
         """A model from block factors at their nominal SDs.
 
         Parameters
@@ -176,16 +219,24 @@ class HierarchicalGP(LowRankGP):
         blocks = list(blocks)
         names = [b.name for b in blocks]
         if sorted(names) != sorted(factors) or len(set(names)) != len(names):
-            raise InputError(f"`blocks` ({names}) and `factors` ({sorted(factors)}) must name the same blocks, once each")
+            raise InputError(
+                f"`blocks` ({names}) and `factors` ({sorted(factors)}) must name the same blocks, once each"
+            )
         N = reference.n_vertices
         F = [as_array(factors[n], f"factors[{n!r}]", shape=(3 * N, None)) for n in names]
         U, s, _ = svd(np.concatenate(F, axis=1), full_matrices=False, lapack_driver="gesdd", check_finite=False)
         keep = s**2 > rtol * s[0] ** 2
         Q = np.ascontiguousarray(U[:, keep])
         C = [Q.T @ f for f in F]
-        amps = {b.name: float(np.clip(1.0 if amplitudes is None or b.name not in amplitudes else amplitudes[b.name], *b.bounds))
-                for b in blocks}
-        return cls(reference, mean, Q, C, blocks, amps, noise_variance=noise_variance, landmark_ids=landmark_ids, info=info)
+        amps = {
+            b.name: float(
+                np.clip(1.0 if amplitudes is None or b.name not in amplitudes else amplitudes[b.name], *b.bounds)
+            )
+            for b in blocks
+        }
+        return cls(
+            reference, mean, Q, C, blocks, amps, noise_variance=noise_variance, landmark_ids=landmark_ids, info=info
+        )
 
     # ------------------------------------------------------------------ attributes
     @property
@@ -223,8 +274,19 @@ class HierarchicalGP(LowRankGP):
         amps = ", ".join(f"{k}={v:.3g}" for k, v in self.amplitudes.items())
         return f"HierarchicalGP(n_vertices={self.n_vertices}, rank={self.rank}, amplitudes=({amps}))"
 
-    def _like(self, *, reference=None, mean=None, q_basis=None, coefficients=None, amplitudes=None, landmark_ids=None, info=None,
-              noise_variance=None, view=None) -> "HierarchicalGP":
+    def _like(
+        self,
+        *,
+        reference=None,
+        mean=None,
+        q_basis=None,
+        coefficients=None,
+        amplitudes=None,
+        landmark_ids=None,
+        info=None,
+        noise_variance=None,
+        view=None,
+    ) -> "HierarchicalGP":
         return HierarchicalGP(
             self._reference if reference is None else reference,
             self._mean if mean is None else mean,
@@ -238,16 +300,36 @@ class HierarchicalGP(LowRankGP):
             _view_cache=view,
         )
 
-    def _derive(self, *, reference=None, mean=None, basis=None, eigenvalues=None, landmark_ids=None, noise_variance=None, info=None):
-        if reference is None and mean is None and basis is None and eigenvalues is None:  # same covariance: keep the blocks
+    def _derive(
+        self,
+        *,
+        reference=None,
+        mean=None,
+        basis=None,
+        eigenvalues=None,
+        landmark_ids=None,
+        noise_variance=None,
+        info=None,
+    ):
+        if (
+            reference is None and mean is None and basis is None and eigenvalues is None
+        ):  # same covariance: keep the blocks
             view = (self._basis, self._eigenvalues)
             return self._like(landmark_ids=landmark_ids, noise_variance=noise_variance, info=info, view=view)
-        return super()._derive(reference=reference, mean=mean, basis=basis, eigenvalues=eigenvalues, landmark_ids=landmark_ids,
-                               noise_variance=noise_variance, info=info)
+        return super()._derive(
+            reference=reference,
+            mean=mean,
+            basis=basis,
+            eigenvalues=eigenvalues,
+            landmark_ids=landmark_ids,
+            noise_variance=noise_variance,
+            info=info,
+        )
 
     # ------------------------------------------------------------------ amplitudes
     def with_amplitudes(self, amplitudes: dict) -> "HierarchicalGP":
-        """The same blocks at other amplitudes (names not given keep theirs); each must lie within its block's bounds."""
+        """The same blocks at other amplitudes (names not given keep theirs); each must lie within its block's "
+        "bounds."""
         amps = self.amplitudes
         for name, a in dict(amplitudes).items():
             b = self._blocks[self._index(name)]
@@ -266,8 +348,14 @@ class HierarchicalGP(LowRankGP):
         R = T[:3, :3] / s
         N, q = self.n_vertices, self._q.shape[1]
         Q = np.einsum("ab,nbr->nar", R, self._q.reshape(N, 3, q)).reshape(3 * N, q)
-        return self._like(reference=moved.reference, mean=moved.mean, q_basis=Q, coefficients=[s * c for c in self._c],
-                          noise_variance=moved.noise_variance, view=(moved.basis, moved.eigenvalues))
+        return self._like(
+            reference=moved.reference,
+            mean=moved.mean,
+            q_basis=Q,
+            coefficients=[s * c for c in self._c],
+            noise_variance=moved.noise_variance,
+            view=(moved.basis, moved.eigenvalues),
+        )
 
     def _statistics(self, point_ids, targets, noise, precision) -> tuple:
         """Whitened sufficient statistics of observations: H (q, q), b (q,), c, n, Σ log s."""
@@ -287,7 +375,9 @@ class HierarchicalGP(LowRankGP):
         G, z, s = G[ok], z[ok], s[ok]
         GL = G @ np.concatenate([a * c for a, c in zip(self._amps, self._c)], axis=1)
         if np.any(s <= HARD_RTOL * np.maximum(np.einsum("ij,ij->i", GL, GL), 1e-300)):
-            raise InputError("the evidence of the amplitudes needs noisy observations; some have zero noise: give them noise > 0")
+            raise InputError(
+                "the evidence of the amplitudes needs noisy observations; some have zero noise: give them noise > 0"
+            )
         w = 1.0 / np.sqrt(s)
         Gw, zw = G * w[:, None], z * w
         return Gw.T @ Gw, Gw.T @ zw, float(zw @ zw), len(s), float(np.sum(np.log(s)))
@@ -340,17 +430,31 @@ class HierarchicalGP(LowRankGP):
             for (_, _, c, n, _), l, P, v in zip(stats, lam, Ps, vs) if groups is not None else ():
                 # d log p / d log κ_g = -n_g + l_g [c_g - 2 wᵀ D v_g + wᵀ D P_g D w + tr(S D P_g D)]
                 dw = d * w
-                grad.append(-n + l * (c - 2.0 * float(dw @ v) + float(dw @ P @ dw) + float(np.sum(S * (d[:, None] * P * d[None, :])))))
+                grad.append(
+                    -n
+                    + l
+                    * (c - 2.0 * float(dw @ v) + float(dw @ P @ dw) + float(np.sum(S * (d[:, None] * P * d[None, :]))))
+                )
             return logp, np.array(grad)
 
         return f
 
-    def log_evidence(self, point_ids, targets, noise=None, *, precision=None, amplitudes: dict | None = None,
-                     noise_groups=None, noise_scales: dict | None = None) -> float:
+    def log_evidence(
+        self,
+        point_ids,
+        targets,
+        noise=None,
+        *,
+        precision=None,
+        amplitudes: dict | None = None,
+        noise_groups=None,
+        noise_scales: dict | None = None,
+    ) -> float:
         """``log p(targets | amplitudes)`` (nats), at this model's amplitudes or at ``amplitudes``.
 
         Same as :meth:`LowRankGP.log_marginal_likelihood` of the model at those amplitudes, computed without forming
-        it. With ``noise_groups`` (a label per observation), ``noise_scales`` (label -> κ) multiplies each group's noise SDs.
+        it. With ``noise_groups`` (a label per observation), ``noise_scales`` (label -> κ) multiplies each group's
+        noise SDs.
         """
         amps = self.amplitudes if amplitudes is None else {**self.amplitudes, **dict(amplitudes)}
         theta = list(np.log([max(float(amps[b.name]), 1e-300) for b in self._blocks]))
@@ -359,8 +463,17 @@ class HierarchicalGP(LowRankGP):
             theta += [float(np.log((noise_scales or {}).get(g, 1.0))) for g in labels]
         return self._evidence_function(point_ids, targets, noise, precision, noise_groups)(np.array(theta))[0]
 
-    def evidence_fit(self, point_ids, targets, noise=None, *, precision=None, noise_groups=None, noise_scale_bounds=(1.0, 5.0),
-                     max_evaluations: int = 200) -> EvidenceFit:
+    def evidence_fit(
+        self,
+        point_ids,
+        targets,
+        noise=None,
+        *,
+        precision=None,
+        noise_groups=None,
+        noise_scale_bounds=(1.0, 5.0),
+        max_evaluations: int = 200,
+    ) -> EvidenceFit:
         """The amplitudes maximising ``log p(targets | a) + log hyperprior(a)`` within the blocks' bounds.
 
         Same observation arguments as :meth:`LowRankGP.posterior` (noise SDs
@@ -383,11 +496,23 @@ class HierarchicalGP(LowRankGP):
         if noise_groups is not None:
             lo_k, hi_k = (float(b) for b in noise_scale_bounds)
             if not 0 < lo_k <= hi_k < np.inf:
-                raise InputError(f"parameter `noise_scale_bounds` must satisfy 0 < lo <= hi < inf, got {noise_scale_bounds!r}")
+                raise InputError(
+                    f"parameter `noise_scale_bounds` must satisfy 0 < lo <= hi < inf, got {noise_scale_bounds!r}"
+                )
         f = self._evidence_function(point_ids, targets, noise, precision, noise_groups)
-        lo = np.log([b.bounds[0] for b in self._blocks] + [lo_k] * len(labels)) if labels else np.log([b.bounds[0] for b in self._blocks])
-        hi = np.log([b.bounds[1] for b in self._blocks] + [hi_k] * len(labels)) if labels else np.log([b.bounds[1] for b in self._blocks])
-        inv_var = np.array([0.0 if not np.isfinite(b.prior_sd) else 1.0 / b.prior_sd**2 for b in self._blocks] + [0.0] * len(labels))
+        lo = (
+            np.log([b.bounds[0] for b in self._blocks] + [lo_k] * len(labels))
+            if labels
+            else np.log([b.bounds[0] for b in self._blocks])
+        )
+        hi = (
+            np.log([b.bounds[1] for b in self._blocks] + [hi_k] * len(labels))
+            if labels
+            else np.log([b.bounds[1] for b in self._blocks])
+        )
+        inv_var = np.array(
+            [0.0 if not np.isfinite(b.prior_sd) else 1.0 / b.prior_sd**2 for b in self._blocks] + [0.0] * len(labels)
+        )
         theta0 = np.clip(np.concatenate([np.log(self._amps), np.zeros(len(labels))]), lo, hi)
         count = [0]
 
@@ -399,8 +524,14 @@ class HierarchicalGP(LowRankGP):
         start = f(theta0)[0]
         free = hi > lo
         if np.any(free):
-            res = minimize(objective, theta0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
-                           options={"maxfun": int(max_evaluations), "ftol": 1e-10, "gtol": 1e-6})
+            res = minimize(
+                objective,
+                theta0,
+                jac=True,
+                method="L-BFGS-B",
+                bounds=list(zip(lo, hi)),
+                options={"maxfun": int(max_evaluations), "ftol": 1e-10, "gtol": 1e-6},
+            )
             theta = np.clip(res.x, lo, hi)
         else:
             theta = theta0
@@ -409,8 +540,15 @@ class HierarchicalGP(LowRankGP):
         amps = {b.name: float(np.exp(t)) for b, t in zip(self._blocks, theta[:m])}
         names = [b.name for b in self._blocks] + [f"noise:{g}" for g in labels]
         top = tuple(nm for nm, t, h, fr in zip(names, theta, hi, free) if fr and t >= h - 1e-6)
-        return EvidenceFit(amps, float(logp), float(start), float(-0.5 * np.sum(inv_var * theta * theta)), top, count[0],
-                           {g: float(np.exp(t)) for g, t in zip(labels, theta[m:])})
+        return EvidenceFit(
+            amps,
+            float(logp),
+            float(start),
+            float(-0.5 * np.sum(inv_var * theta * theta)),
+            top,
+            count[0],
+            {g: float(np.exp(t)) for g, t in zip(labels, theta[m:])},
+        )
 
     def fit_amplitudes(self, point_ids, targets, noise=None, *, precision=None) -> "HierarchicalGP":
         """This model at the amplitudes :meth:`evidence_fit` finds (its result in ``model.last_fit``)."""

@@ -231,7 +231,8 @@ class WindowedKernel(ScalarKernel):
 
     def __init__(self, kernel: Kernel, center, radius: float):
         if not isinstance(kernel, Kernel) or not kernel.is_scalar:
-            raise InputError(f"parameter `kernel` must be a scalar kernel (s(x, y) I, e.g. GaussianKernel), got {kernel!r}")
+            raise InputError(f"parameter `kernel` must be a scalar kernel (s(x, y) I, e.g. GaussianKernel), "
+                             f"got {kernel!r}")
         self.kernel = kernel
         self.center = _center(center)
         self.radius = check_positive(radius, "radius")

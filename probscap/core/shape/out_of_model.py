@@ -34,8 +34,15 @@ from probscap._util.validation import as_rng
 from probscap.core.mesh import Mesh
 from probscap.errors import InputError
 
-__all__ = ["FAMILIES", "OutOfModelShape", "out_of_model_shape", "bump_field", "opensim_scapula", "rigid_icp",
-           "OPENSIM_STL"]
+__all__ = [
+    "FAMILIES",
+    "OutOfModelShape",
+    "out_of_model_shape",
+    "bump_field",
+    "opensim_scapula",
+    "rigid_icp",
+    "OPENSIM_STL",
+]
 
 #: Families :func:`out_of_model_shape` makes.
 FAMILIES = ("kernel", "bumps", "proportions", "opensim")
@@ -99,15 +106,20 @@ def _other_kernel(reference: Mesh):
     from probscap.core.shape.scapula_model import principal_frame
 
     center, axes = principal_frame(reference)
-    return (multiscale_gaussian([(45.0, 3.0), (18.0, 2.0), (7.0, 0.7)]) + ScalingKernel(0.08, center)
-            + AffineKernel(np.full((3, 3), 0.04), center, axes=axes))
+    return (
+        multiscale_gaussian([(45.0, 3.0), (18.0, 2.0), (7.0, 0.7)])
+        + ScalingKernel(0.08, center)
+        + AffineKernel(np.full((3, 3), 0.04), center, axes=axes)
+    )
 
 
 @functools.lru_cache(maxsize=2)
 def _other_model(reference: Mesh):
     from probscap.core.shape.gp import LowRankGP
 
-    return LowRankGP.from_kernel(reference, _other_kernel(reference), rank=200, n_inducing=min(1000, reference.n_vertices), rng=0)
+    return LowRankGP.from_kernel(
+        reference, _other_kernel(reference), rank=200, n_inducing=min(1000, reference.n_vertices), rng=0
+    )
 
 
 def _model_points(model, rng) -> np.ndarray:
@@ -136,7 +148,9 @@ def out_of_model_shape(family: str, model, rng=None) -> OutOfModelShape:
     lm_ids = model.landmark_ids
     info: dict = {"family": family}
     if family == "opensim":
-        return OutOfModelShape(opensim_scapula(ref), family, {}, {**info, "source": f"myo-sim {OPENSIM_STL}, right scapula"})
+        return OutOfModelShape(
+            opensim_scapula(ref), family, {}, {**info, "source": f"myo-sim {OPENSIM_STL}, right scapula"}
+        )
     if family == "kernel":
         other = _other_model(ref)
         X = np.asarray(model.mean) + (other.instance_points(other.sample_coefficients(gen, 1)[0]) - other.mean)
@@ -146,7 +160,10 @@ def out_of_model_shape(family: str, model, rng=None) -> OutOfModelShape:
         if family == "bumps":
             missing = [k for k in BUMP_SITES if k not in lm_ids]
             if missing:
-                raise InputError(f"the 'bumps' family needs landmarks {', '.join(BUMP_SITES)} on the model; it lacks {', '.join(missing)}")
+                raise InputError(
+                    f"the 'bumps' family needs landmarks {', '.join(BUMP_SITES)} on the model; it lacks "
+                    f"{', '.join(missing)}"
+                )
             n = int(gen.integers(1, len(BUMP_SITES) + 1))
             sites = sorted(gen.choice(len(BUMP_SITES), size=n, replace=False).tolist())
             amp = gen.uniform(3.0, 10.0, n)
@@ -155,7 +172,12 @@ def out_of_model_shape(family: str, model, rng=None) -> OutOfModelShape:
             d /= np.linalg.norm(d, axis=1, keepdims=True)
             centers = X[[lm_ids[BUMP_SITES[s]] for s in sites]]
             X = X + bump_field(X, centers, amp[:, None] * d, width)
-            info.update(sites=[BUMP_SITES[s] for s in sites], amplitude_mm=amp.tolist(), width_mm=width.tolist(), direction=d.tolist())
+            info.update(
+                sites=[BUMP_SITES[s] for s in sites],
+                amplitude_mm=amp.tolist(),
+                width_mm=width.tolist(),
+                direction=d.tolist(),
+            )
         else:  # proportions
             from probscap.core.shape.scapula_model import principal_frame
 
@@ -187,7 +209,9 @@ def rigid_icp(source: Mesh, target: Mesh, *, starts: int = 12, iterations: int =
     tree = cKDTree(Y)
     c_src, c_tgt = V.mean(axis=0), Y.mean(axis=0)
     gen = as_rng(rng)
-    rots = [np.eye(3)] + [Rotation.from_rotvec(r).as_matrix() for r in gen.normal(0.0, np.deg2rad(30.0), (int(starts), 3))]
+    rots = [np.eye(3)] + [
+        Rotation.from_rotvec(r).as_matrix() for r in gen.normal(0.0, np.deg2rad(30.0), (int(starts), 3))
+    ]
     best = None
     for R0 in rots:
         T = similarity_matrix(R0, c_tgt - R0 @ c_src)
@@ -216,13 +240,17 @@ def _opensim_scapula(models_dir: str) -> Mesh:
     m = read_mesh(path)
     F, N = m.faces, m.n_vertices
     edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    n, lab = connected_components(coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(N, N)), directed=False)
+    n, lab = connected_components(
+        coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(N, N)), directed=False
+    )
     sizes = np.bincount(lab, minlength=n)
     # OpenSim's ground frame: x anterior, y superior, z to the right; the right scapula lies at z > 0
     picks = [k for k in range(n) if sizes[k] == _OPENSIM_VERTICES and m.vertices[lab == k, 2].mean() > 0]
     if len(picks) != 1:
-        raise InputError(f"{path}: expected one {_OPENSIM_VERTICES}-vertex piece on the right (the scapula), found {len(picks)}; "
-                         "the myo-sim version differs from the one probscap was made with (0.2.x)")
+        raise InputError(
+            f"{path}: expected one {_OPENSIM_VERTICES}-vertex piece on the right (the scapula), found {len(picks)}; "
+            "the myo-sim version differs from the one probscap was made with (0.2.x)"
+        )
     k = picks[0]
     idx = np.flatnonzero(lab == k)
     remap = np.full(N, -1, dtype=np.int64)

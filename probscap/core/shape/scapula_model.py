@@ -1,4 +1,6 @@
-"""The default scapula shape model: kernels on the reference scapula, with amplitudes the evidence refits (docs/shape_model.md).
+"""The default scapula shape model: kernels on the reference scapula, their amplitudes refit by the evidence.
+
+See docs/shape_model.md.
 
 No CT training set ships with probscap, so the prior is a Gaussian process
 whose kernel encodes what is known of adult scapula variability, in three
@@ -46,8 +48,9 @@ from probscap.core.mesh import Mesh
 from probscap.errors import InputError
 
 __all__ = ["SIZE_SD", "STRETCH_SD", "LOCAL_SCALES", "DEFAULT_RANK", "DEFAULT_INDUCING", "REGIONS", "REGION_RANK",
-           "MODEL_ERROR_SCALE", "MODEL_ERROR_RANK", "MODEL_ERROR_UNRESOLVED_SD", "BLOCKS", "principal_frame", "scapula_kernel", "region_kernel",
-           "model_error_kernel", "build_scapula_model", "size_sd", "exact_pose_variance"]
+           "MODEL_ERROR_SCALE", "MODEL_ERROR_RANK", "MODEL_ERROR_UNRESOLVED_SD", "BLOCKS", "principal_frame",
+           "scapula_kernel", "region_kernel", "model_error_kernel", "build_scapula_model", "size_sd",
+           "exact_pose_variance"]
 
 #: SD of the isotropic size factor (relative).
 SIZE_SD = 0.06
@@ -69,7 +72,7 @@ REGION_RANK = 50
 MODEL_ERROR_SCALE = (20.0, 1.0)
 #: Components of the model-error block (90 % of its variance).
 MODEL_ERROR_RANK = 60
-#: Nyström inducing points of the regional and model-error blocks (their length scales need fewer than the shape block).
+#: Nyström inducing points of the regional and model-error blocks (their length scales need fewer than the shape's).
 BLOCK_INDUCING = 600
 #: SD (mm, at amplitude 1) of the model error finer than the model-error block resolves (along the normal, per vertex).
 MODEL_ERROR_UNRESOLVED_SD = 0.5
@@ -110,9 +113,11 @@ def region_kernel(reference: Mesh, landmark_ids: dict):
 
     missing = [site for site, *_ in REGIONS if site not in landmark_ids]
     if missing:
-        raise InputError(f"the regional kernel needs landmarks {', '.join(s for s, *_ in REGIONS)}; the reference lacks {', '.join(missing)}")
+        raise InputError(f"the regional kernel needs landmarks {', '.join(s for s, *_ in REGIONS)}; "
+                         f"the reference lacks {', '.join(missing)}")
     X = reference.vertices
-    return SumKernel([WindowedKernel(GaussianKernel(ls, sd), X[landmark_ids[site]], radius) for site, radius, ls, sd in REGIONS])
+    return SumKernel([WindowedKernel(GaussianKernel(ls, sd), X[landmark_ids[site]], radius)
+                      for site, radius, ls, sd in REGIONS])
 
 
 def model_error_kernel():
@@ -166,7 +171,8 @@ def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_I
         "n_inducing": str(n_inducing),
     }
     kernel = scapula_kernel(reference)
-    full = LowRankGP.from_kernel(reference, kernel, rank=rank + POSE_MARGIN, n_inducing=m, landmark_ids=landmark_ids, info=info, rng=0)
+    full = LowRankGP.from_kernel(reference, kernel, rank=rank + POSE_MARGIN, n_inducing=m, landmark_ids=landmark_ids,
+                                 info=info, rng=0)
     model = full.without_pose().truncate(rank)
     # variance of the pose-free kernel: trace((I - QQᵀ) K (I - QQᵀ)) = trace(K) - trace(Qᵀ K Q). The pose term is
     # taken from the approximation K̃ <= K (it differs from the exact one by ~2e-6 relative; benchmarks/shape.py
@@ -175,7 +181,8 @@ def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_I
     pose = float(np.sum((Q.T @ full.scaled_basis) ** 2))
     rep = full.approximation
     total = rep.total_variance - pose
-    approximation = dataclasses.replace(rep, rank=rank, total_variance=total, retained_variance=model.total_variance() / total,
+    approximation = dataclasses.replace(rep, rank=rank, total_variance=total,
+                                        retained_variance=model.total_variance() / total,
                                         pose_removed_fraction=pose / rep.total_variance)
     if not hierarchical:
         model.approximation = approximation
@@ -183,16 +190,22 @@ def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_I
     from probscap.core.shape.hierarchical import Block, HierarchicalGP
 
     factors = {"shape": model.scaled_basis}
-    for name, k, r in (("regions", region_kernel(reference, landmark_ids), REGION_RANK), ("model_error", model_error_kernel(), MODEL_ERROR_RANK)):
+    extra = (("regions", region_kernel(reference, landmark_ids), REGION_RANK),
+             ("model_error", model_error_kernel(), MODEL_ERROR_RANK))
+    for name, k, r in extra:
         F = LowRankGP.from_kernel(reference, k, rank=r, n_inducing=min(BLOCK_INDUCING, m), rng=0).scaled_basis
         factors[name] = F - Q @ (Q.T @ F)  # pose removed, as from the shape block
-    info.update(regions="; ".join(f"{site}: window {rad:g} mm, {ls:g} mm at {sd:g} mm" for site, rad, ls, sd in REGIONS),
+    info.update(regions="; ".join(f"{site}: window {rad:g} mm, {ls:g} mm at {sd:g} mm"
+                                  for site, rad, ls, sd in REGIONS),
                 model_error=f"{MODEL_ERROR_SCALE[0]:g} mm at {MODEL_ERROR_SCALE[1]:g} mm")
-    blocks = [Block(name, bounds, sd, description, unresolved_sd=MODEL_ERROR_UNRESOLVED_SD if name == "model_error" else 0.0)
-              for (name, (bounds, sd)), description in zip(BLOCKS.items(), ("size, proportions and multi-scale shape",
-                                                                             "processes and angles (windowed Gaussians)", "residual Gaussian field"))]
+    what = {"shape": "size, proportions and multi-scale shape", "regions": "processes and angles (windowed Gaussians)",
+            "model_error": "residual Gaussian field"}
+    blocks = [Block(name, bounds, sd, what[name],
+                    unresolved_sd=MODEL_ERROR_UNRESOLVED_SD if name == "model_error" else 0.0)
+              for name, (bounds, sd) in BLOCKS.items()]
     start = {"shape": 1.0, "regions": 1.0, "model_error": BLOCKS["model_error"][0][0]}
-    out = HierarchicalGP.from_factors(reference, None, factors, blocks, amplitudes=start, landmark_ids=landmark_ids, info=info)
+    out = HierarchicalGP.from_factors(reference, None, factors, blocks, amplitudes=start, landmark_ids=landmark_ids,
+                                      info=info)
     out.approximation = approximation
     return out
 

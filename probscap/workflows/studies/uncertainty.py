@@ -53,7 +53,8 @@ import numpy as np
 from probscap.core.inference.samples import LEVELS
 from probscap.errors import InputError
 
-__all__ = ["calibrate", "simulate_case", "run_case", "summarize", "coverage_markdown", "reliability_plot", "PIT_BINS", "TRUTHS"]
+__all__ = ["calibrate", "simulate_case", "run_case", "summarize", "coverage_markdown", "reliability_plot", "PIT_BINS",
+           "TRUTHS"]
 
 #: PIT values are stored as a histogram of this many equal bins (coverage at any level can be read off it).
 PIT_BINS = 200
@@ -80,7 +81,8 @@ def _config(config):
 
 def simulate_case(cfg, model, index: int, *, seed: int = 0, pose_sd_deg: float = 2.0, pose_sd_mm: float = 2.0,
                   landmark_sd_px: float = 1.0, truth: str = "model") -> dict:
-    """Case ``index``: a shape (from the prior, or from outside the model) at a random pose, its images, views and noisy 2D landmarks.
+    """Case ``index``: a shape (from the prior, or from outside the model) at a random pose, its images, views and
+    noisy 2D landmarks.
 
     Returns
     -------
@@ -115,8 +117,9 @@ def simulate_case(cfg, model, index: int, *, seed: int = 0, pose_sd_deg: float =
     if lms:
         lm2 = {name: {k: np.asarray(uv) + lm_rng.normal(0.0, landmark_sd_px, 2) for k, uv in r.landmarks.items()}
                for name, r in rendered.items()}
-    return {"truth": truth_mesh, "family": family, "coefficients": alpha, "pose": T, "images": {n: r.image for n, r in rendered.items()},
-            "views": {n: r.view for n, r in rendered.items()}, "landmarks2d": lm2, "info": info}
+    return {"truth": truth_mesh, "family": family, "coefficients": alpha, "pose": T,
+            "images": {n: r.image for n, r in rendered.items()}, "views": {n: r.view for n, r in rendered.items()},
+            "landmarks2d": lm2, "info": info}
 
 
 def _model_object(cfg) -> str:
@@ -170,8 +173,8 @@ def run_case(cfg, model, index: int, *, seed: int = 0, methods=METHODS, levels=L
     from probscap.workflows.reconstruct import reconstruct
 
     t0 = time.perf_counter()
-    case = simulate_case(cfg, model, index, seed=seed, pose_sd_deg=pose_sd_deg, pose_sd_mm=pose_sd_mm, landmark_sd_px=landmark_sd_px,
-                         truth=truth)
+    case = simulate_case(cfg, model, index, seed=seed, pose_sd_deg=pose_sd_deg, pose_sd_mm=pose_sd_mm,
+                         landmark_sd_px=landmark_sd_px, truth=truth)
     record: dict = {"index": int(index), "seed": int(seed), "family": case["family"], "info": case["info"],
                     "simulate_s": time.perf_counter() - t0, "methods": {}}
     t = time.perf_counter()
@@ -188,7 +191,8 @@ def run_case(cfg, model, index: int, *, seed: int = 0, methods=METHODS, levels=L
     paired = truth.n_vertices == model.n_vertices and np.array_equal(truth.faces, model.reference.faces)
     g = res = None
     if "analytic" in methods:
-        g = GaussianPosterior(rec.posterior, rng=np.random.default_rng([int(seed), int(index), 7]), unresolved_sd=rec.unresolved_sd)
+        g = GaussianPosterior(rec.posterior, rng=np.random.default_rng([int(seed), int(index), 7]),
+                              unresolved_sd=rec.unresolved_sd)
         record["methods"]["analytic"] = {**_summary_of(g, truth, levels, correspondence=paired), "time_s": analytic_s}
     if "emcee" in methods:
         t = time.perf_counter()
@@ -231,7 +235,8 @@ def _key(cfg, settings: dict) -> str:
 
 
 def calibrate(n: int, out, *, config=None, seed: int = 0, methods=METHODS, levels=LEVELS, pose_sd_deg: float = 2.0, pose_sd_mm: float = 2.0,
-              landmark_sd_px: float = 1.0, maps: int = 1, progress: bool = False, model=None, truth: str = "model") -> dict:
+              landmark_sd_px: float = 1.0, maps: int = 1, progress: bool = False, model=None,
+              truth: str = "model") -> dict:
     """Run (or resume) the calibration study over cases ``0 .. n-1`` and write its table and plot into ``out``.
 
     Parameters
@@ -302,15 +307,16 @@ def calibrate(n: int, out, *, config=None, seed: int = 0, methods=METHODS, level
         t = time.perf_counter()
         try:
             rec = run_case(cfg, model, i, seed=seed, methods=methods, levels=levels, pose_sd_deg=pose_sd_deg, pose_sd_mm=pose_sd_mm,
-                           landmark_sd_px=landmark_sd_px, maps_dir=(out / "maps" / f"{i:04d}") if i < maps else None, truth=truth)
+                           landmark_sd_px=landmark_sd_px, maps_dir=(out / "maps" / f"{i:04d}") if i < maps else None,
+                           truth=truth)
         except Exception as exc:  # noqa: BLE001 - a failed case is recorded and reported, the study goes on
             rec = {"index": i, "seed": int(seed), "failed": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=6)}
         rec["key"] = key
         write_json(path, _json(rec))
         records.append(rec)
         if progress:
-            line = rec.get("failed") or " ".join(f"{m} {rec['methods'][m]['surface_coverage'].get('0.95', float('nan')):.3f} (surface)"
-                                                 for m in rec["methods"])
+            cov = {m: rec["methods"][m]["surface_coverage"].get("0.95", float("nan")) for m in rec.get("methods", {})}
+            line = rec.get("failed") or " ".join(f"{m} {c:.3f} (surface)" for m, c in cov.items())
             print(f"[calibrate] case {i + 1}/{n} ({time.perf_counter() - t:.1f} s): 95 % coverage {line}", file=sys.stderr, flush=True)
     summary = summarize(records, levels=levels, methods=methods)
     summary["parameters"] = {**params, "n": int(n), "config": cfg.to_mapping()}
@@ -338,16 +344,19 @@ def summarize(records, *, levels=LEVELS, methods=METHODS) -> dict:
             continue
         paired = [r for r in rows if "coverage" in r]  # truths in correspondence with the model: vertex PIT too
         entry = {"n": len(rows), "n_paired": len(paired)}
-        for key, hist_key, sub in (("coverage", "pit_histogram", paired), ("surface_coverage", "surface_pit_histogram", rows)):
+        for key, hist_key, sub in (("coverage", "pit_histogram", paired),
+                                   ("surface_coverage", "surface_pit_histogram", rows)):
             sub = [r for r in sub if key in r]
             if not sub:
                 continue
-            hist = np.sum([np.asarray(r[hist_key], dtype=float) / max(1, sum(r[hist_key])) for r in sub], axis=0) / len(sub)
+            hist = np.sum([np.asarray(r[hist_key], dtype=float) / max(1, sum(r[hist_key])) for r in sub], axis=0)
+            hist /= len(sub)
             per_level = {}
             for q in levels:
                 c = np.array([r[key][f"{q:g}"] for r in sub])
-                per_level[f"{q:g}"] = {"pooled": float(c.mean()), "se": float(c.std(ddof=1) / np.sqrt(len(c))) if len(c) > 1 else None,
-                                       "p10": float(np.percentile(c, 10)), "p90": float(np.percentile(c, 90))}
+                se = float(c.std(ddof=1) / np.sqrt(len(c))) if len(c) > 1 else None
+                per_level[f"{q:g}"] = {"pooled": float(c.mean()), "se": se, "p10": float(np.percentile(c, 10)),
+                                       "p90": float(np.percentile(c, 90))}
             entry[key] = per_level
             entry[hist_key] = hist.tolist()
         for key in ("error_mean_mm", "z_rms"):
@@ -378,8 +387,9 @@ def summarize(records, *, levels=LEVELS, methods=METHODS) -> dict:
                 continue
             c = np.array([r["surface_coverage"]["0.95"] for r in rows if "0.95" in r.get("surface_coverage", {})])
             v = np.array([r["coverage"]["0.95"] for r in rows if "0.95" in r.get("coverage", {})])
+            spread = [float(np.percentile(c, 10)), float(np.percentile(c, 90))] if len(c) else None
             per["methods"][m] = {"surface_coverage_95": float(c.mean()) if len(c) else None,
-                                 "surface_coverage_95_p10_p90": [float(np.percentile(c, 10)), float(np.percentile(c, 90))] if len(c) else None,
+                                 "surface_coverage_95_p10_p90": spread,
                                  "coverage_95": float(v.mean()) if len(v) else None,
                                  "asd_mm": float(np.mean([r["asd_mm"] for r in rows])),
                                  "normal_sd_mean_mm": float(np.mean([r["normal_sd_mean_mm"] for r in rows]))}
@@ -398,19 +408,20 @@ def coverage_markdown(summary: dict) -> str:
     keys = [(k, label) for k, label in (("coverage", "vertices"), ("surface_coverage", "surface"))
             if any(k in summary["methods"][m] for m in methods)]
     lines = ["# Coverage of the credible bands", "",
-             f"{summary['succeeded']} of {summary['cases']} simulated cases. *vertices*: a vertex is covered at level q when its true "
-             "position lies within the posterior's ball about the mean that holds a fraction q of that vertex's posterior mass (truths "
-             "in correspondence with the model). *surface*: a vertex of the true surface is covered when its distance to the mean "
-             "surface is within the level's quantile of the posterior SD along the normal at the closest mean vertex (1.96 SD at 0.95; "
-             "any truth).", ""]
+             f"{summary['succeeded']} of {summary['cases']} simulated cases. *vertices*: a vertex is covered at "
+             "level q when its true position lies within the posterior's ball about the mean that holds a fraction q "
+             "of that vertex's posterior mass (truths in correspondence with the model). *surface*: a vertex of the "
+             "true surface is covered when its distance to the mean surface is within the level's quantile of the "
+             "posterior SD along the normal at the closest mean vertex (1.96 SD at 0.95; any truth).", ""]
     head = "| nominal | " + " | ".join(f"{m}, {label} (10-90 % of cases)" for m in methods for _, label in keys) + " |"
     lines += [head, "|---:|" + "---:|" * (len(methods) * len(keys))]
     for q in summary["levels"]:
-        lines.append(f"| {q:g} | " + " | ".join(_cell(summary["methods"][m], k, q) for m in methods for k, _ in keys) + " |")
+        cells = [_cell(summary["methods"][m], k, q) for m in methods for k, _ in keys]
+        lines.append(f"| {q:g} | " + " | ".join(cells) + " |")
     families = summary.get("families", {})
     if families:
-        lines += ["", "| truth | cases | reliable | " + " | ".join(f"{m}: surface 95 % (10-90 %) | {m}: ASD (mm)" for m in methods) + " |",
-                  "|---|---:|---:|" + "---:|---:|" * len(methods)]
+        heads = " | ".join(f"{m}: surface 95 % (10-90 %) | {m}: ASD (mm)" for m in methods)
+        lines += ["", "| truth | cases | reliable | " + heads + " |", "|---|---:|---:|" + "---:|---:|" * len(methods)]
         for fam, per in families.items():
             cells = []
             for m in methods:
@@ -422,8 +433,10 @@ def coverage_markdown(summary: dict) -> str:
                     cells += [f"{e['surface_coverage_95']:.3f} ({lo:.2f}-{hi:.2f})", f"{e['asd_mm']:.2f}"]
             lines.append(f"| {fam} | {per['n']} | {per['reliable']} | " + " | ".join(cells) + " |")
     lines += ["", "| | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
-    for key, label, fmt in (("error_mean_mm", "mean vertex error (mm)", "{:.3f}"), ("asd_mm", "average surface distance (mm)", "{:.3f}"),
-                            ("std_mean_mm", "mean vertex std (mm)", "{:.3f}"), ("normal_sd_mean_mm", "mean SD along the normal (mm)", "{:.3f}"),
+    for key, label, fmt in (("error_mean_mm", "mean vertex error (mm)", "{:.3f}"),
+                            ("asd_mm", "average surface distance (mm)", "{:.3f}"),
+                            ("std_mean_mm", "mean vertex std (mm)", "{:.3f}"),
+                            ("normal_sd_mean_mm", "mean SD along the normal (mm)", "{:.3f}"),
                             ("band95_mean_mm", "mean 95 % band radius (mm)", "{:.3f}"), ("z_rms", "RMS error / std", "{:.3f}"),
                             ("time_s_mean", "time per case (s)", "{:.1f}")):
         vals = [summary["methods"][m].get(key) for m in methods]
@@ -463,7 +476,8 @@ def reliability_plot(summary: dict, path) -> Path:
         grid = np.linspace(0, 1, len(hist) + 1)
         line, = ax.plot(grid, np.concatenate([[0], np.cumsum(hist)]), "-", lw=0.8, alpha=0.6)
         ax.errorbar(q, y, yerr=[y - lo, hi - y], fmt=style, color=line.get_color(), ms=4, capsize=2,
-                    label=f"{m}, {'vertices' if key == 'coverage' else 'surface'} ({e['n']} cases; bars: 10-90 % of cases, line: all levels)")
+                    label=f"{m}, {'vertices' if key == 'coverage' else 'surface'} ({e['n']} cases; "
+                    "bars: 10-90 % of cases, line: all levels)")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_xlabel("nominal coverage")

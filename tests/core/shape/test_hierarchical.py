@@ -1,4 +1,5 @@
-"""HierarchicalGP: the model at any amplitudes, its exact evidence and gradient, and the evidence fit, against dense numpy."""
+"""HierarchicalGP: the model at any amplitudes, its exact evidence and gradient, and the evidence fit, against dense "
+"numpy."""
 
 import functools
 
@@ -55,7 +56,8 @@ def test_the_evidence_is_the_dense_gaussian_density_also_through_rays_and_noise_
     # at other amplitudes, without forming that model
     other = model({"smooth": 0.5, "rough": 2.0})
     assert h.log_evidence(ids, y, 0.3, amplitudes={"smooth": 0.5, "rough": 2.0}) == pytest.approx(
-        other.log_marginal_likelihood(ids, y, 0.3), abs=1e-8)
+        other.log_marginal_likelihood(ids, y, 0.3), abs=1e-8
+    )
     # noise groups: the second half's noise SD scaled by κ = 2.5
     groups = np.repeat([0, 1], 25)
     sd = np.where(groups == 0, 0.3, 0.75)
@@ -65,7 +67,9 @@ def test_the_evidence_is_the_dense_gaussian_density_also_through_rays_and_noise_
     d = rng.normal(size=(50, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     P = (np.eye(3) - np.einsum("ka,kb->kab", d, d)) / 0.09
-    assert h.log_evidence(ids, y, precision=P) == pytest.approx(h.log_marginal_likelihood(ids, y, precision=P), abs=1e-8)
+    assert h.log_evidence(ids, y, precision=P) == pytest.approx(
+        h.log_marginal_likelihood(ids, y, precision=P), abs=1e-8
+    )
 
 
 def test_the_evidence_gradient_is_exact():
@@ -84,7 +88,8 @@ def test_the_evidence_gradient_is_exact():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_the_evidence_fit_recovers_the_amplitudes_of_synthetic_data(seed):
-    """Every vertex observed with 0.1 mm noise: each amplitude is known to ~1/sqrt(2 r) in log (a chi-square with r dof)."""
+    """Every vertex observed with 0.1 mm noise: each amplitude is known to ~1/sqrt(2 r) in log (a chi-square with r "
+    "dof)."""
     truth = model({"smooth": 2.0, "rough": 0.5})
     start = model({"smooth": 1.0, "rough": 1.0})
     rng = np.random.default_rng(seed)

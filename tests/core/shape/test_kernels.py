@@ -108,8 +108,9 @@ def test_windowed_kernels_are_positive_semidefinite_on_random_point_sets(seed):
 
     rng = np.random.default_rng(seed)
     x = rng.normal(0, 40.0, (40, 3))
-    k = SumKernel([WindowedKernel(GaussianKernel(rng.uniform(5, 30), rng.uniform(0.5, 3)), rng.normal(0, 30, 3), rng.uniform(5, 25))
-                   for _ in range(4)]) + GaussianKernel(20.0, 1.0)
+    windows = [WindowedKernel(GaussianKernel(rng.uniform(5, 30), rng.uniform(0.5, 3)), rng.normal(0, 30, 3),
+                              rng.uniform(5, 25)) for _ in range(4)]
+    k = SumKernel(windows) + GaussianKernel(20.0, 1.0)
     ev = np.linalg.eigvalsh(k.matrix(x))
     assert ev.min() > -1e-10 * ev.max()
 
