@@ -150,6 +150,21 @@ class HierarchicalGP(LowRankGP):
     ``eigenvalues``, ...) are those of ``K(a)``; :meth:`with_amplitudes`,
     :meth:`fit_amplitudes` and :meth:`transformed` return HierarchicalGPs,
     every other derived model (posterior, truncation, marginal) a plain LowRankGP.
+
+    Parameters
+    ----------
+    reference : Mesh
+    mean : ndarray of shape (N, 3), float64, mm, or None (the reference's vertices)
+    q_basis : ndarray of shape (3N, q)
+        Orthonormal basis of the blocks' joint span (rows interleaved x1, y1, z1, ...).
+    coefficients : sequence of ndarray of shape (q, r_j), mm
+        ``C_j``: block j's factor is ``q_basis @ C_j`` at amplitude 1.
+    blocks : sequence of Block
+        One per entry of ``coefficients``, in the same order.
+    amplitudes : dict of str to float
+        The amplitude of every block.
+    noise_variance, landmark_ids, info
+        As :class:`LowRankGP`.
     """
 
     def __init__(

@@ -17,7 +17,7 @@ blocks whose amplitudes are hyperparameters
   - local shape: smooth Gaussian deformations at three length scales
     (``LOCAL_SCALES``, mm): processes, borders and the blade's curvature
     move by a few millimetres, coherently over centimetres.
-- ``regions`` (amplitude 0.05 to 4): where people differ most, Gaussian
+- ``regions`` (amplitude 1 to 4): where people differ most, Gaussian
   fields seen through windows about the coracoid and acromion tips, the
   superior and the inferior angle (``REGIONS``): the processes' length,
   hook and tilt and the angles' shape vary more than the blade.
@@ -27,8 +27,10 @@ blocks whose amplitudes are hyperparameters
   SD grows there.
 
 Every amplitude multiplies its block's nominal SDs; the pipeline fits them
-per case by the evidence of its observations (bounded below by the nominal
-``shape`` and by nearly nothing for the others: the model only widens).
+per case by the evidence of its observations, bounded below by the
+amplitudes the model is sampled at (1 for ``shape`` and ``regions``, 0.05 for
+``model_error``): the evidence of model-guided matches is biased low, so the
+fit only widens the model.
 
 Pose is not shape: the infinitesimal rigid motions (translations and
 rotations about the centroid, mostly brought in by the 60 mm Gaussian) are
@@ -77,7 +79,7 @@ BLOCK_INDUCING = 600
 #: SD (mm, at amplitude 1) of the model error finer than the model-error block resolves (along the normal, per vertex).
 MODEL_ERROR_UNRESOLVED_SD = 0.5
 #: The blocks of the default model: name -> (bounds of the amplitude, SD of log amplitude under the hyperprior).
-BLOCKS = {"shape": ((1.0, 3.0), 1.0), "regions": ((0.05, 4.0), 1.0), "model_error": ((0.05, 4.0), 1.0)}
+BLOCKS = {"shape": ((1.0, 3.0), 1.0), "regions": ((1.0, 4.0), 1.0), "model_error": ((0.05, 4.0), 1.0)}
 
 
 def principal_frame(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
