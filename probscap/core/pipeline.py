@@ -19,9 +19,11 @@ makes them from a config by name and calls it.
    pose is conditioned on the observations in closed form; until the
    posterior mean moves less than ``tolerance_mm``;
 4. the result is judged: not converged, a projected silhouette far from the
-   detected contour, observations the posterior cannot meet, or a shape
-   the prior finds implausible make it *unreliable*, with the reasons in
-   its diagnostics and a :class:`~probscap.errors.UnreliableReconstructionWarning`.
+   detected contour (in every view with a contour, whatever drove the fit),
+   observations the posterior cannot meet, a shape the prior finds
+   implausible, or hyperparameters the evidence pushed to their limits make
+   it *unreliable*, with the reasons in its diagnostics and a
+   :class:`~probscap.errors.UnreliableReconstructionWarning`.
 
 The posterior is exact for the observations of the last round (a
 :class:`~probscap.core.shape.LowRankGP`, in the world frame), so its
@@ -30,6 +32,7 @@ per-vertex standard deviation is the uncertainty map.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 import warnings
@@ -86,7 +89,7 @@ class Reconstruction:
     mean_mesh : Mesh
         The posterior mean.
     vertex_std : ndarray of shape (N,), float64, mm
-        Posterior standard deviation of each vertex (``√trace`` of its covariance).
+        Posterior standard deviation of each vertex (``√trace`` of its covariance, with the unresolved model error).
     observations : Observations
         What the last round conditioned on.
     contours : dict of str to Contours
@@ -106,6 +109,12 @@ class Reconstruction:
     config : dict or None
         The effective configuration as plain tables, when the run was made
         from one (:func:`probscap.workflows.reconstruct.reconstruct` sets it).
+    unresolved_sd : float, mm
+        The model error along the surface normal that the prior's blocks do
+        not resolve (:attr:`HierarchicalGP.unresolved_sd` at the fitted
+        amplitudes; 0 for other models): independent at every vertex, not in
+        ``posterior`` (whose samples are smooth), in ``vertex_std`` and
+        :meth:`vertex_covariance`.
     """
 
     posterior: LowRankGP
@@ -120,6 +129,15 @@ class Reconstruction:
     timings: dict[str, float] = field(default_factory=dict)
     peak_memory_bytes: int | None = None
     config: dict[str, Any] | None = None
+    unresolved_sd: float = 0.0
+
+    def vertex_covariance(self) -> np.ndarray:
+        """Posterior covariance (N, 3, 3) mm² of every vertex: the posterior's plus ``unresolved_sd² n nᵀ``."""
+        cov = self.posterior.vertex_covariance()
+        if self.unresolved_sd > 0:
+            n = self.mean_mesh.vertex_normals()
+            cov = cov + self.unresolved_sd**2 * np.einsum("ka,kb->kab", n, n)
+        return cov
 
     @property
     def reliable(self) -> bool:
@@ -139,6 +157,7 @@ class Reconstruction:
             "diagnostics": self.diagnostics,
             "pose": self.pose.tolist(),
             "posterior_std_mm": {"mean": float(std.mean()), "median": float(np.median(std)), "max": float(std.max()), "min": float(std.min())},
+            "unresolved_sd_mm": self.unresolved_sd,
             "observations": self.observations.summary(),
             "timings_s": dict(self.timings),
             "peak_memory_mb": None if self.peak_memory_bytes is None else self.peak_memory_bytes / 2**20,
@@ -397,9 +416,10 @@ def fit(
                 break  # a round lost its correspondences: the finer levels would start from the same place
         t = time.perf_counter()
         mean = Mesh(np.asarray(rounds.posterior.mean), model.reference.faces)
-        std = rounds.posterior.vertex_std()
-        diag = _diagnose(rounds, mean, views, contours, settings, initial_pose=start.how,
-                         check_silhouettes=correspondence.needs_contours, search=search, pose_mode=mode)
+        unresolved = float(getattr(rounds.prior, "unresolved_sd", 0.0))
+        std = np.sqrt(rounds.posterior.vertex_std() ** 2 + unresolved**2)
+        diag = _diagnose(rounds, mean, views, contours, settings, initial_pose=start.how, check_silhouettes=True,
+                         search=search, pose_mode=mode)
         if len(levels) > 1:
             diag["pyramid"] = [{"binning": f, "rounds": sum(1 for h in rounds.history if h.get("level") == k)}
                                for k, (f, *_rest) in enumerate(levels)]
@@ -411,7 +431,7 @@ def fit(
         timings["diagnostics"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t_start
     rec = Reconstruction(rounds.posterior, rounds.prior, mean, std, rounds.observations, contours, views, rounds.pose, diag, timings,
-                         memory.peak)
+                         memory.peak, unresolved_sd=unresolved)
     if not rec.reliable:
         warnings.warn("the reconstruction is unreliable: " + "; ".join(diag["reasons"]), UnreliableReconstructionWarning, stacklevel=2)
     return rec
@@ -440,7 +460,6 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
     search's separation) and the worse fit is within 25 % of the better or
     within ``max_silhouette_mm``: two different results the silhouettes accept.
     """
-    import dataclasses
 
     found = start.search
     other = posed_start(model, found.runner_up_pose, found, mirrored=found.runner_up_mirrored, what="pose search runner-up")
@@ -491,6 +510,12 @@ def _detect(detector, images, views, *, required: bool) -> tuple[dict, dict]:
     return contours, errors
 
 
+def _noise_groups(obs: Observations) -> list[str]:
+    """The group of each observation whose noise scale the evidence fits: the view of a rim match, else its kind."""
+    return [label.split(":", 1)[0] if kind == "rim" and ":" in label else kind
+            for kind, label in zip(obs.kinds, obs.labels)]
+
+
 @dataclass
 class _Rounds:
     """Where the rounds of observe -> pose -> condition ended."""
@@ -501,6 +526,7 @@ class _Rounds:
     pose: np.ndarray
     history: list[dict]
     converged: bool
+    evidence: Any = None  # the last round's EvidenceFit, for a model with amplitudes
 
 
 def _levels(views: dict, contours: dict, landmarks2d: dict, levels_mm) -> list[tuple]:
@@ -528,8 +554,8 @@ def _levels(views: dict, contours: dict, landmarks2d: dict, levels_mm) -> list[t
     return out
 
 
-def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings, state,
-             resume: _Rounds | None = None, level: tuple | None = None, mode: str | None = None,
+def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings,
+             state: dict | None = None, resume: _Rounds | None = None, level: tuple | None = None, mode: str | None = None,
              start=None) -> _Rounds:
     """Rounds of observe -> pose -> condition at one level, from the model at ``pose`` or where ``resume`` ended.
 
@@ -546,7 +572,10 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
     prev = np.asarray(current.mean)
     first = obs is None
     converged = False
-    observe_s, pose_s, condition_s = (timings.get(k, 0.0) for k in ("observe", "pose", "condition"))
+    observe_s, pose_s, condition_s, evidence_s = (timings.get(k, 0.0) for k in ("observe", "pose", "condition", "evidence"))
+    state = {} if state is None else state
+    refit = settings.hyperparameters == "evidence" and callable(getattr(model, "evidence_fit", None))
+    fit = None if resume is None else resume.evidence
     n_before = len(history)
     for it in range(n_before + 1, n_before + settings.max_iterations + 1):
         if obs is None or plugin.iterative:
@@ -571,10 +600,25 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
             dT, step = pose_step(prior, np.asarray(current.mean), obs, scale=mode == "similarity")
             if step > 1e-9:
                 T = dT @ T
-                prior = model.transformed(T)
+                prior = prior.transformed(dT) if refit else model.transformed(T)  # (a refit prior keeps its amplitudes)
         pose_s += time.perf_counter() - t
         t = time.perf_counter()
-        post = obs.condition(prior)
+        used = obs
+        # amplitudes and noise scales by the evidence of this round's observations, at the new pose
+        if refit and not obs.exact.any():
+            noise = {"precision": obs.precision} if obs.ray_degenerate.any() else {"noise": obs.covariance}
+            groups = _noise_groups(obs)
+            fit = prior.evidence_fit(obs.point_ids, obs.targets, **noise, noise_groups=groups,
+                                     noise_scale_bounds=(1.0, settings.max_noise_scale))
+            if max(abs(np.log(fit.amplitudes[k] / a)) for k, a in prior.amplitudes.items()) > 0.01:
+                prior = prior.with_amplitudes(fit.amplitudes)
+            else:  # within 1 % of the last round's: keep those (and skip rebuilding the model)
+                fit = dataclasses.replace(fit, amplitudes=prior.amplitudes)
+            kappa2 = np.array([fit.noise_scales[g] ** 2 for g in groups])
+            used = dataclasses.replace(obs, variances=obs.variances * kappa2[:, None])
+        evidence_s += time.perf_counter() - t
+        t = time.perf_counter()
+        post = used.condition(prior)
         condition_s += time.perf_counter() - t
         change = float(np.sqrt(np.mean(np.sum((post.mean - prev) ** 2, axis=1))))
         prev = np.asarray(post.mean)
@@ -582,6 +626,8 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
         entry = {"iteration": it, "change_mm": change, "pose_step_mm": step, "observations": obs.count()}
         if level is not None:
             entry["level"] = level[0]
+        if fit is not None:
+            entry["amplitudes"] = fit.amplitudes
         history.append(entry)
         if progress:
             where = "" if level is None else f" (level {level[0]}: binned {', '.join(f'{n} x{f}' for n, f in level[1].items())})"
@@ -589,16 +635,25 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
         if change < settings.tolerance_mm or (not plugin.iterative and mode == "fixed"):
             converged = True
             break
+    if fit is not None:
+        obs = used
     timings["observe"] = observe_s
     timings["pose"] = pose_s
     timings["condition"] = condition_s
-    return _Rounds(prior, current, obs, T, history, converged)
+    if refit:
+        timings["evidence"] = evidence_s
+    return _Rounds(prior, current, obs, T, history, converged, fit)
 
 
 def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: ReconstructSettings, *, initial_pose: str,
               check_silhouettes: bool, search: dict | None = None, pose_mode: dict | None = None) -> dict:
-    """Diagnostics and the reliability verdict; the silhouette distance is judged only when the correspondence used the contours."""
+    """Diagnostics and the reliability verdict.
+
+    The silhouette distance is judged in every view with a detected contour, also when landmarks drove the fit: a
+    reliable result means a good fit of what the images show, not only of the observations it was conditioned on.
+    """
     prior, post, obs, history, converged = rounds.prior, rounds.posterior, rounds.observations, rounds.history, rounds.converged
+    evidence = rounds.evidence
     reasons = []
     failed = [h for h in history if "error" in h]
     rounds = [h for h in history if "change_mm" in h]
@@ -618,7 +673,12 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
     p = _shape_probability(prior, post.mean)
     if p < settings.min_shape_probability:
         reasons.append(f"the shape is implausible under the prior (chi-square tail probability {p:.2g} < {settings.min_shape_probability:g}): the fit forced the model far from its training shapes")
-    return {
+    if evidence is not None and evidence.at_upper_bound:
+        limits = ", ".join(f"{b} = {evidence.amplitudes[b]:.3g}" for b in evidence.at_upper_bound)
+        reasons.append(f"the evidence pushed {limits} to the upper bound: the observations disagree with anything "
+                       "the model can express (the bone lies outside it, or the contours are not the bone's), so "
+                       "neither the shape nor its SD can be trusted")
+    out = {
         "reliable": not reasons,
         "reasons": reasons,
         "converged": converged,
@@ -632,6 +692,9 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
         "shape_probability": p,
         "observations": obs.count(),
     }
+    if evidence is not None:
+        out["hyperparameters"] = evidence.to_dict()
+    return out
 
 
 def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> str:

@@ -84,6 +84,14 @@ class ReconstructSettings(Params):
              "converges (the views binned by whole factors, the contours with them) before the rounds at the views' "
              "own pixels; a level not coarser than a view's pixels is skipped; [] (default): full resolution only, "
              "since with every size in mm a round costs about the same at any pixel size (docs/benchmarks.md)")
+    hyperparameters: Literal["evidence", "fixed"] = option(
+        "evidence", help="a model with amplitude hyperparameters (the default scapula model's shape, regions and "
+        "model-error blocks): 'evidence' refits them every round to the evidence of that round's observations; "
+        "'fixed' keeps the model's")
+    max_noise_scale: float = option(
+        5.0, help="largest factor by which the evidence may inflate the observations' noise SDs of a view (its "
+        "silhouette misfit) with hyperparameters = 'evidence'; a fit that needs it is flagged unreliable",
+        check=lambda v: None if v >= 1 else "must be >= 1")
     max_residual_sd: float = option(4.0, help="a result whose median noise-whitened observation residual exceeds this is flagged unreliable (the observations and the model disagree)", check=_positive)
     min_shape_probability: float = option(1e-6, help="a result whose shape coefficients are less likely than this under the prior (chi-square tail) is flagged unreliable", check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)")
     blas_threads: int = option(1, help="BLAS threads while reconstructing (threadpoolctl); its matrices are small, so more threads mostly wait on each other, badly on a busy machine; 0 leaves the setting alone", check=lambda v: None if v >= 0 else "must be >= 0")

@@ -299,3 +299,24 @@ def test_the_ap_of_one_case_with_the_lat_of_another_is_unreliable():
     # the matched pair passes the same checks
     good = reconstruct(rc.case(5)[3], vs, cfg(), model=model)
     assert good.reliable and max(d["p95"] for d in good.diagnostics["silhouette_mm"].values()) < 3.0
+
+
+def test_a_landmark_fit_is_judged_by_the_silhouettes_too():
+    """Landmarks drive the fit, the images show a bone the fit misses: the verdict says so (silhouettes checked)."""
+    from probscap.core.mesh import Mesh
+    from probscap.core.shape.out_of_model import bump_field
+
+    model, truth, vs, _, _, lm3 = rc.case(1)
+    # the vertex farthest from every landmark, pushed out by 15 mm over 25 mm
+    far = int(np.argmax(np.min([np.linalg.norm(truth.vertices - lm3[k], axis=1) for k in lm3], axis=0)))
+    n = truth.vertex_normals()[far]
+    bump = bump_field(truth.vertices, truth.vertices[far][None], 15.0 * n[None], [25.0])
+    bent = Mesh(truth.vertices + bump, truth.faces)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnreliableReconstructionWarning)
+        good = reconstruct(rc.silhouettes(truth, vs), vs, landmark_config(), model=model, landmarks3d=lm3)
+        bad = reconstruct(rc.silhouettes(bent, vs), vs, landmark_config(), model=model, landmarks3d=lm3)
+    assert set(good.diagnostics["silhouette_mm"]) == {"AP", "LAT"}  # judged although the contours did not drive the fit
+    worst = max(d["mean"] for d in bad.diagnostics["silhouette_mm"].values())
+    assert worst > max(d["mean"] for d in good.diagnostics["silhouette_mm"].values()) + 1.0
+    assert not bad.reliable and any("silhouette" in r for r in bad.diagnostics["reasons"])
