@@ -56,8 +56,18 @@ PYRAMID = [
 def room(pixel_mm: float) -> dict:
     """The [scene] of the room at detector pixels of ``pixel_mm``."""
     shape = [int(round(FIELD_MM[0] / pixel_mm)), int(round(FIELD_MM[1] / pixel_mm))]
-    views = [{"name": n, "angle_deg": a, "kind": "perspective", "image_shape": shape, "pixel_spacing": pixel_mm,
-              "source_to_isocenter": SID, "source_to_detector": SDD} for n, a in (("AP", 0.0), ("LAT", 90.0))]
+    views = [
+        {
+            "name": n,
+            "angle_deg": a,
+            "kind": "perspective",
+            "image_shape": shape,
+            "pixel_spacing": pixel_mm,
+            "source_to_isocenter": SID,
+            "source_to_detector": SDD,
+        }
+        for n, a in (("AP", 0.0), ("LAT", 90.0))
+    ]
     return {"effects": ["binary"], "views": views}
 
 
@@ -83,21 +93,35 @@ def _run(model, truth, images, views, scene_table, tables: dict) -> dict:
         t = time.perf_counter()
         rec = reconstruct(images, views, cfg, model=model)
         seconds = time.perf_counter() - t
-    return {"seconds": seconds, "stages_s": {k: float(v) for k, v in rec.timings.items()}, "rounds": rec.diagnostics["iterations"],
-            "reliable": bool(rec.reliable), "reasons": list(rec.diagnostics["reasons"]),
-            "asd_mm": float(surface_metrics(rec.mean_mesh, truth).average_surface_distance),
-            "mm_per_px": float(next(iter(views.values())).mm_per_pixel()),
-            "image_px": list(next(iter(views.values())).image_shape)}
+    return {
+        "seconds": seconds,
+        "stages_s": {k: float(v) for k, v in rec.timings.items()},
+        "rounds": rec.diagnostics["iterations"],
+        "reliable": bool(rec.reliable),
+        "reasons": list(rec.diagnostics["reasons"]),
+        "asd_mm": float(surface_metrics(rec.mean_mesh, truth).average_surface_distance),
+        "mm_per_px": float(next(iter(views.values())).mm_per_pixel()),
+        "image_px": list(next(iter(views.values())).image_shape),
+    }
 
 
 def summarise(runs: list[dict]) -> dict:
     asd = np.array([r["asd_mm"] for r in runs])
-    stages = {k: float(np.median([r["stages_s"].get(k, 0.0) for r in runs])) for k in ("contours", "observe", "diagnostics")}
-    return {"n": len(runs), "seconds_median": float(np.median([r["seconds"] for r in runs])),
-            "seconds_max": float(np.max([r["seconds"] for r in runs])), "stages_s_median": stages,
-            "rounds_median": float(np.median([r["rounds"] for r in runs])), "asd_mean": float(asd.mean()),
-            "asd_sd": float(asd.std(ddof=1)) if len(asd) > 1 else 0.0, "reliable": int(sum(r["reliable"] for r in runs)),
-            "mm_per_px": runs[0]["mm_per_px"], "image_px": runs[0]["image_px"]}
+    stages = {
+        k: float(np.median([r["stages_s"].get(k, 0.0) for r in runs])) for k in ("contours", "observe", "diagnostics")
+    }
+    return {
+        "n": len(runs),
+        "seconds_median": float(np.median([r["seconds"] for r in runs])),
+        "seconds_max": float(np.max([r["seconds"] for r in runs])),
+        "stages_s_median": stages,
+        "rounds_median": float(np.median([r["rounds"] for r in runs])),
+        "asd_mean": float(asd.mean()),
+        "asd_sd": float(asd.std(ddof=1)) if len(asd) > 1 else 0.0,
+        "reliable": int(sum(r["reliable"] for r in runs)),
+        "mm_per_px": runs[0]["mm_per_px"],
+        "image_px": runs[0]["image_px"],
+    }
 
 
 def main(argv=None) -> int:
@@ -122,7 +146,8 @@ def main(argv=None) -> int:
         truth = model.sample(np.random.default_rng(seed))
         images, views = _render(model, truth, {"effects": ["binary"]})  # the default scene: 207 x 207 px at 1 mm
         rows["pixels"].setdefault("default scene (parallel, 1 mm)", []).append(
-            _run(model, truth, images, views, {"effects": ["binary"]}, {}))
+            _run(model, truth, images, views, {"effects": ["binary"]}, {})
+        )
         for pixel in pixels:
             table = room(pixel)
             images, views = _render(model, truth, table)
@@ -130,15 +155,23 @@ def main(argv=None) -> int:
             if pixel == finest:
                 for label, tables in pyramid:
                     rows["pyramid"].setdefault(label, []).append(
-                        rows["pixels"][pixel][-1] if not tables else _run(model, truth, images, views, table, tables))
+                        rows["pixels"][pixel][-1] if not tables else _run(model, truth, images, views, table, tables)
+                    )
             del images
             last = rows["pixels"][pixel][-1]
-            print(f"  case {seed}, {pixel:g} mm: {last['seconds']:.1f} s, ASD {last['asd_mm']:.3f} mm, "
-                  f"reliable {last['reliable']}", file=sys.stderr, flush=True)
-    out = {"machine": {"platform": platform.platform(), "python": platform.python_version()}, "cases": n,
-           "room": {"source_to_detector_mm": SDD, "source_to_isocenter_mm": SID, "field_mm": FIELD_MM},
-           "pixels": {str(k): {"summary": summarise(v), "runs": v} for k, v in rows["pixels"].items()},
-           "pyramid": {k: {"summary": summarise(v), "runs": v} for k, v in rows["pyramid"].items()}}
+            print(
+                f"  case {seed}, {pixel:g} mm: {last['seconds']:.1f} s, ASD {last['asd_mm']:.3f} mm, "
+                f"reliable {last['reliable']}",
+                file=sys.stderr,
+                flush=True,
+            )
+    out = {
+        "machine": {"platform": platform.platform(), "python": platform.python_version()},
+        "cases": n,
+        "room": {"source_to_detector_mm": SDD, "source_to_isocenter_mm": SID, "field_mm": FIELD_MM},
+        "pixels": {str(k): {"summary": summarise(v), "runs": v} for k, v in rows["pixels"].items()},
+        "pyramid": {k: {"summary": summarise(v), "runs": v} for k, v in rows["pyramid"].items()},
+    }
     print(markdown(out))
     if args.json:
         from probscap._util.atomic import write_json
@@ -149,14 +182,19 @@ def main(argv=None) -> int:
 
 def _row(label: str, s: dict) -> str:
     st = s["stages_s_median"]
-    return (f"| {label} | {s['image_px'][0]} x {s['image_px'][1]} | {s['mm_per_px']:.3g} | {s['seconds_median']:.1f} "
-            f"({s['seconds_max']:.1f}) | {st['contours']:.1f} | {st['observe']:.1f} | {st['diagnostics']:.1f} | "
-            f"{s['rounds_median']:g} | {s['asd_mean']:.3f} ± {s['asd_sd']:.3f} | {s['reliable']}/{s['n']} |")
+    return (
+        f"| {label} | {s['image_px'][0]} x {s['image_px'][1]} | {s['mm_per_px']:.3g} | {s['seconds_median']:.1f} "
+        f"({s['seconds_max']:.1f}) | {st['contours']:.1f} | {st['observe']:.1f} | {st['diagnostics']:.1f} | "
+        f"{s['rounds_median']:g} | {s['asd_mean']:.3f} ± {s['asd_sd']:.3f} | {s['reliable']}/{s['n']} |"
+    )
 
 
 def markdown(out: dict) -> str:
-    head = ("| {} | image (px) | pixel at the bone (mm) | s per case, median (max) | contours (s) | rounds' observe (s) "
-            "| diagnostics (s) | rounds | average surface distance (mm) | reliable |")
+    head = (
+        "| {} | image (px) | pixel at the bone (mm) | s per case, median (max) | contours (s) | rounds' observe "
+        "(s) "
+        "| diagnostics (s) | rounds | average surface distance (mm) | reliable |"
+    )
     rule = "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"
     lines = [head.format("detector pixel (mm)"), rule]
     for k, v in out["pixels"].items():

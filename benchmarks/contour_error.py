@@ -70,17 +70,29 @@ def main(argv=None) -> int:
                 rows.append({"sample": k, "view": v, "empty": True})
                 continue
             r, spacing = offsets(c, s.mask(v))
-            rows.append({"sample": k, "view": v, "rms_px": float(np.sqrt(np.mean(r**2))), "mean_px": float(r.mean()),
-                         "correlation_px": correlation_length(r, spacing)})
+            rows.append(
+                {
+                    "sample": k,
+                    "view": v,
+                    "rms_px": float(np.sqrt(np.mean(r**2))),
+                    "mean_px": float(r.mean()),
+                    "correlation_px": correlation_length(r, spacing),
+                }
+            )
     ok = [r for r in rows if not r.get("empty")]
     for v in args.views.split(","):
         sel = [r for r in ok if r["view"] == v]
         if sel:
-            print(f"{args.model} {v}: n {len(sel)}, RMS offset median {np.median([r['rms_px'] for r in sel]):.2f} px, "
-                  f"mean offset {np.mean([r['mean_px'] for r in sel]):+.2f} px, correlation length median "
-                  f"{np.nanmedian([r['correlation_px'] for r in sel]):.1f} px")
-    print(f"{args.model} all: RMS offset median {np.median([r['rms_px'] for r in ok]):.2f} px, correlation length median "
-          f"{np.nanmedian([r['correlation_px'] for r in ok]):.1f} px; {len(rows) - len(ok)} images without a contour")
+            print(
+                f"{args.model} {v}: n {len(sel)}, RMS offset median {np.median([r['rms_px'] for r in sel]):.2f} px, "
+                f"mean offset {np.mean([r['mean_px'] for r in sel]):+.2f} px, correlation length median "
+                f"{np.nanmedian([r['correlation_px'] for r in sel]):.1f} px"
+            )
+    print(
+        f"{args.model} all: RMS offset median {np.median([r['rms_px'] for r in ok]):.2f} px, correlation length "
+        f"median "
+        f"{np.nanmedian([r['correlation_px'] for r in ok]):.1f} px; {len(rows) - len(ok)} images without a contour"
+    )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

@@ -40,11 +40,38 @@ import numpy as np
 def train_at_size(data: Path, test: Path, out: Path, size: int, args) -> dict:
     run_dir = out / f"segment-{size}"
     cmd = [
-        sys.executable, "-m", "probscap.cli", "train", "--task", "segment", "--data", str(data), "--val-data", str(test),
-        "--out", str(run_dir), "--epochs", str(args.epochs), "--patience", str(args.epochs), "--input-size", str(size),
-        "--depth", str(args.depth), "--base-width", str(args.base_width), "--batch-size", str(args.batch_size),
-        "--seed", str(args.seed), "--device", args.device, "--lr", str(args.lr), "--quiet",
-    ]  # fmt: skip
+        sys.executable,
+        "-m",
+        "probscap.cli",
+        "train",
+        "--task",
+        "segment",
+        "--data",
+        str(data),
+        "--val-data",
+        str(test),
+        "--out",
+        str(run_dir),
+        "--epochs",
+        str(args.epochs),
+        "--patience",
+        str(args.epochs),
+        "--input-size",
+        str(size),
+        "--depth",
+        str(args.depth),
+        "--base-width",
+        str(args.base_width),
+        "--batch-size",
+        str(args.batch_size),
+        "--seed",
+        str(args.seed),
+        "--device",
+        args.device,
+        "--lr",
+        str(args.lr),
+        "--quiet",
+    ]
     if args.batch_norm:
         cmd += ["--batch-norm"]
     if args.limit:
@@ -64,7 +91,9 @@ def train_at_size(data: Path, test: Path, out: Path, size: int, args) -> dict:
         "wall_seconds": wall,
         "seconds_per_epoch": float(np.median([h["seconds"] for h in hist])),
         "peak_memory_mb": float(max(h["peak_memory_mb"] for h in hist)),
-        "curve": [{"epoch": h["epoch"], "train_seconds": float(t), "val_dice": h["val_dice"]} for h, t in zip(hist, elapsed)],
+        "curve": [
+            {"epoch": h["epoch"], "train_seconds": float(t), "val_dice": h["val_dice"]} for h, t in zip(hist, elapsed)
+        ],
         "best_val_dice": float(max(h["val_dice"] for h in hist)),
     }
 
@@ -96,19 +125,31 @@ def time_detector(name: str, detector, test: Path, n_images: int) -> dict:
 
 
 def markdown(results: dict) -> str:
-    lines = [f"Machine: {results['machine']}; torch threads {results['torch_threads']}; device {results['device']}.", ""]
+    lines = [
+        f"Machine: {results['machine']}; torch threads {results['torch_threads']}; device {results['device']}.",
+        "",
+    ]
     lines += [
-        "| input size | epochs | s per epoch | peak memory (MB) | best held-out Dice | Dice after each epoch (cumulative training s) |",
+        "| input size | epochs | s per epoch | peak memory (MB) | best held-out Dice | Dice after each epoch "
+        "(cumulative training s) |",
         "|---|---|---|---|---|---|",
     ]
     for r in results["training"]:
         curve = ", ".join(f"{c['val_dice']:.3f} ({c['train_seconds']:.0f})" for c in r["curve"])
         lines.append(
-            f"| {r['input_size']} | {len(r['curve'])} | {r['seconds_per_epoch']:.1f} | {r['peak_memory_mb']:.0f} | {r['best_val_dice']:.4f} | {curve} |"
+            f"| {r['input_size']} | {len(r['curve'])} | {r['seconds_per_epoch']:.1f} | {r['peak_memory_mb']:.0f} | "
+            f"{r['best_val_dice']:.4f} | {curve} |"
         )
-    lines += ["", "| detector | images | median ms per image | p90 ms | Dice mean | Dice min |", "|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "| detector | images | median ms per image | p90 ms | Dice mean | Dice min |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in results["detection"]:
-        lines.append(f"| {r['detector']} | {r['images']} | {r['ms_median']:.1f} | {r['ms_p90']:.1f} | {r['dice_mean']:.4f} | {r['dice_min']:.4f} |")
+        lines.append(
+            f"| {r['detector']} | {r['images']} | {r['ms_median']:.1f} | {r['ms_p90']:.1f} | "
+            f"{r['dice_mean']:.4f} | {r['dice_min']:.4f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -123,14 +164,21 @@ def main(argv=None) -> int:
     p.add_argument("--base-width", type=int, default=8)
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3, as the shipped weights)")
-    p.add_argument("--no-batch-norm", dest="batch_norm", action="store_false", help="train without batch normalisation (the shipped weights use it)")
+    p.add_argument(
+        "--no-batch-norm",
+        dest="batch_norm",
+        action="store_false",
+        help="train without batch normalisation (the shipped weights use it)",
+    )
     p.add_argument("--limit", type=int, help="use only the first N training samples")
     p.add_argument("--images", type=int, default=50, help="held-out samples timed per detector")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int)
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
     p.add_argument("--json", type=Path, help="write the results here")
-    p.add_argument("--quick", action="store_true", help="tiny synthetic data, two epochs, sizes 32 and 64: checks the script only")
+    p.add_argument(
+        "--quick", action="store_true", help="tiny synthetic data, two epochs, sizes 32 and 64: checks the script only"
+    )
     args = p.parse_args(argv)
 
     if args.quick:
@@ -151,7 +199,8 @@ def main(argv=None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     results = {
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {platform.system()} {platform.release()}",
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {platform.system()} "
+        f"{platform.release()}",
         "torch_threads": torch.get_num_threads(),
         "device": args.device,
         "settings": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
@@ -165,15 +214,20 @@ def main(argv=None) -> int:
     for name in registry.names("contours"):
         try:
             detectors.append((name, registry.select("contours", name)))
-        except Exception as exc:  # noqa: BLE001 - a plugin that cannot start is reported, not fatal
+        except Exception as exc:
             print(f"skipping {name}: {exc}", file=sys.stderr)
     for r in results["training"]:
-        detectors.append((f"unet {r['input_size']} px (part 1)", registry.select("contours", "unet", {"weights": r["model"], "device": args.device})))
+        detectors.append(
+            (
+                f"unet {r['input_size']} px (part 1)",
+                registry.select("contours", "unet", {"weights": r["model"], "device": args.device}),
+            )
+        )
     for name, det in detectors:
         print(f"timing {name} ...", file=sys.stderr, flush=True)
         try:
             results["detection"].append(time_detector(name, det, args.test_data, args.images))
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             print(f"skipping {name}: {type(exc).__name__}: {exc}", file=sys.stderr)
     if args.json:
         from probscap._util.atomic import write_json

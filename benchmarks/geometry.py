@@ -46,8 +46,15 @@ def main(argv=None) -> int:
         args.points, args.repeat, args.trials = 2000, 1, 5
 
     from probscap._util.atomic import write_json
-    from probscap.core.geometry import CalibrationFrame, calibration_report, dlt_calibrate, epipolar_distances
-    from probscap.core.geometry import fundamental_8point, fundamental_from_views, triangulate
+    from probscap.core.geometry import (
+        CalibrationFrame,
+        calibration_report,
+        dlt_calibrate,
+        epipolar_distances,
+        fundamental_8point,
+        fundamental_from_views,
+        triangulate,
+    )
     from probscap.errors import IllConditionedWarning
     from probscap.workflows.studies.calibration_report import default_views
 
@@ -61,12 +68,21 @@ def main(argv=None) -> int:
         for refine in (False, True):
             t = best_time(lambda: triangulate(views, noisy, refine=refine), args.repeat)
             err = np.linalg.norm(triangulate(views, noisy, refine=refine).points - X, axis=1).mean()
-            rows.append({"operation": f"triangulate {kind} pair, {'refined' if refine else 'linear'}", "n": args.points,
-                         "seconds": t, "us_per_item": 1e6 * t / args.points, "accuracy": f"E = {err:.4f} mm at 1 px"})  # fmt: skip
+            rows.append(
+                {
+                    "operation": f"triangulate {kind} pair, {'refined' if refine else 'linear'}",
+                    "n": args.points,
+                    "seconds": t,
+                    "us_per_item": 1e6 * t / args.points,
+                    "accuracy": f"E = {err:.4f} mm at 1 px",
+                }
+            )
         truth = views[0]
-        for name, frame in (("8 box corners", CalibrationFrame.centred_box()),
-                            ("3x3x3 lattice", CalibrationFrame.lattice([-103.5, -44.5, -67.5], [103.5, 44.5, 67.5])),
-                            ("5x5x5 lattice", CalibrationFrame.lattice([-103.5, -44.5, -67.5], [103.5, 44.5, 67.5], (5, 5, 5)))):  # fmt: skip
+        for name, frame in (
+            ("8 box corners", CalibrationFrame.centred_box()),
+            ("3x3x3 lattice", CalibrationFrame.lattice([-103.5, -44.5, -67.5], [103.5, 44.5, 67.5])),
+            ("5x5x5 lattice", CalibrationFrame.lattice([-103.5, -44.5, -67.5], [103.5, 44.5, 67.5], (5, 5, 5))),
+        ):
             uv = truth.project(frame.points)
             t = best_time(lambda: [dlt_calibrate(frame.points, uv) for _ in range(100)], args.repeat) / 100
             test = rng.uniform([-100, -40, -65], [100, 40, 65], (200, 3))
@@ -75,8 +91,15 @@ def main(argv=None) -> int:
                 cal = frame.calibrate(views, noise_sd=1.0, rng=rng)
                 px = [v.project(test) + rng.normal(0, 1.0, (200, 2)) for v in views]
                 errs.append(np.linalg.norm(triangulate([c.view for c in cal], px).points - test, axis=1).mean())
-            rows.append({"operation": f"dlt_calibrate {kind}, {name}", "n": len(frame.points), "seconds": t,
-                         "us_per_item": 1e6 * t, "accuracy": f"test E = {np.mean(errs):.4f} mm at 1 px"})  # fmt: skip
+            rows.append(
+                {
+                    "operation": f"dlt_calibrate {kind}, {name}",
+                    "n": len(frame.points),
+                    "seconds": t,
+                    "us_per_item": 1e6 * t,
+                    "accuracy": f"test E = {np.mean(errs):.4f} mm at 1 px",
+                }
+            )
         Y = rng.uniform(-80, 80, (200, 3))
         uv1 = views[0].project(Y) + rng.normal(0, 1.0, (200, 2))
         uv2 = views[1].project(Y) + rng.normal(0, 1.0, (200, 2))
@@ -84,13 +107,30 @@ def main(argv=None) -> int:
         exact = [v.project(Y) for v in views]
         d2, _ = epipolar_distances(fundamental_8point(uv1, uv2), *exact)
         d2x, _ = epipolar_distances(fundamental_from_views(*views), *exact)
-        rows.append({"operation": f"fundamental_8point {kind}, 200 pairs at 1 px", "n": 200, "seconds": t, "us_per_item": 1e6 * t,
-                     "accuracy": f"epipolar distance of exact points {d2.mean():.3f} px (exact F: {d2x.mean():.1e})"})  # fmt: skip
+        rows.append(
+            {
+                "operation": f"fundamental_8point {kind}, 200 pairs at 1 px",
+                "n": 200,
+                "seconds": t,
+                "us_per_item": 1e6 * t,
+                "accuracy": f"epipolar distance of exact points {d2.mean():.3f} px (exact F: {d2x.mean():.1e})",
+            }
+        )
     t = best_time(lambda: calibration_report(noise_sd=(0.0, 0.5, 1.0, 2.0), trials=args.trials), 1)
-    rows.append({"operation": f"calibration_report, default pair, {args.trials} trials x 4 levels", "n": args.trials, "seconds": t,
-                 "us_per_item": 1e6 * t / args.trials, "accuracy": "-"})  # fmt: skip
+    rows.append(
+        {
+            "operation": f"calibration_report, default pair, {args.trials} trials x 4 levels",
+            "n": args.trials,
+            "seconds": t,
+            "us_per_item": 1e6 * t / args.trials,
+            "accuracy": "-",
+        }
+    )
 
-    print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, numpy {np.__version__}\n")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, numpy "
+        f"{np.__version__}\n"
+    )
     print("| operation | n | time per call (s) | per item (us) | accuracy |")
     print("|---|---|---|---|---|")
     for r in rows:

@@ -43,8 +43,14 @@ import warnings
 import numpy as np
 
 #: (label, settings over the defaults): the rows, run on every case.
-OLD = {"pilot_steps": 0, "adapt_rounds": 0, "moves": {"stretch": 0.4, "de": 0.2, "laplace": 0.4},
-       "autocorr_rtol": 0.01, "min_ess": 0.0, "check_every": 100}
+OLD = {
+    "pilot_steps": 0,
+    "adapt_rounds": 0,
+    "moves": {"stretch": 0.4, "de": 0.2, "laplace": 0.4},
+    "autocorr_rtol": 0.01,
+    "min_ess": 0.0,
+    "check_every": 100,
+}
 FIXED = {"autocorr_factor": 1e9, "min_ess": 0.0}  # never converged: runs its max_steps
 ROWS = [
     ("ensemble, own stopping rule (before)", OLD),
@@ -69,13 +75,13 @@ def main(argv=None) -> int:
     if args.quick:
         args.cases, args.reference_steps = 1, 500
 
-    from probscap.workflows.config import load_config
-    from probscap.workflows.studies.uncertainty import simulate_case
-    from probscap.core.inference.terms import sample_reconstruction
     from probscap.core.inference.samples import GaussianPosterior
+    from probscap.core.inference.terms import sample_reconstruction
     from probscap.errors import UnreliableReconstructionWarning
-    from probscap.workflows.reconstruct import reconstruct
     from probscap.plugins.models import load_model
+    from probscap.workflows.config import load_config
+    from probscap.workflows.reconstruct import reconstruct
+    from probscap.workflows.studies.uncertainty import simulate_case
 
     cfg = load_config(None)
     t = time.perf_counter()
@@ -95,31 +101,49 @@ def main(argv=None) -> int:
         t_analytic_summary = time.perf_counter() - t
         # the sampler's setup, once: terms, rounds of MAP and relinearisation, Laplace (a 10-step chain, thrown away)
         t = time.perf_counter()
-        setup = sample_reconstruction(rec, {**OLD, "max_steps": 10, "check_every": 10, "n_samples": 10},
-                                      landmarks2d=case["landmarks2d"])
+        setup = sample_reconstruction(
+            rec, {**OLD, "max_steps": 10, "check_every": 10, "n_samples": 10}, landmarks2d=case["landmarks2d"]
+        )
         t_setup = time.perf_counter() - t
         ref_t = time.perf_counter()
         ref = _chain(setup, {**FIXED, "walkers": 128, "max_steps": args.reference_steps}, seed=999)
-        print(f"case {index}: reference {time.perf_counter() - ref_t:.0f} s, min ESS {ref['ess_min']:.0f}",
-              file=sys.stderr, flush=True)
+        print(
+            f"case {index}: reference {time.perf_counter() - ref_t:.0f} s, min ESS {ref['ess_min']:.0f}",
+            file=sys.stderr,
+            flush=True,
+        )
         out_rows = []
         for label, conf in rows:
             r = _chain(setup, conf, seed=1)
             r.update(_versus(r.pop("samples"), ref["samples"]))
             r["label"] = label
             out_rows.append(r)
-            print(f"  {label}: {r['seconds']:.1f} s, {r['steps']} + {r['adaptation_steps']} steps, "
-                  f"ESS/s min {r['ess_per_s_min']:.0f}, mean vs reference {r['mean_error_mm']:.3f} mm",
-                  file=sys.stderr, flush=True)
+            print(
+                f"  {label}: {r['seconds']:.1f} s, {r['steps']} + {r['adaptation_steps']} steps, "
+                f"ESS/s min {r['ess_per_s_min']:.0f}, mean vs reference {r['mean_error_mm']:.3f} mm",
+                file=sys.stderr,
+                flush=True,
+            )
         rs = ref.pop("samples")
         g_vs = _versus(g, rs)
-        cases.append({"index": index, "reliable": rec.reliable, "rows": out_rows,
-                      "reference": {k: v for k, v in ref.items() if k != "samples"},
-                      "costs_s": {"analytic_reconstruct": t_analytic, "analytic_std_and_band": t_analytic_summary,
-                                  "sampler_setup": t_setup},
-                      "analytic_vs_reference": g_vs,
-                      "vertex_error_mm": {"analytic": float(g.errors(case["truth"]).mean()),
-                                          "reference": float(rs.errors(case["truth"]).mean())}})
+        cases.append(
+            {
+                "index": index,
+                "reliable": rec.reliable,
+                "rows": out_rows,
+                "reference": {k: v for k, v in ref.items() if k != "samples"},
+                "costs_s": {
+                    "analytic_reconstruct": t_analytic,
+                    "analytic_std_and_band": t_analytic_summary,
+                    "sampler_setup": t_setup,
+                },
+                "analytic_vs_reference": g_vs,
+                "vertex_error_mm": {
+                    "analytic": float(g.errors(case["truth"]).mean()),
+                    "reference": float(rs.errors(case["truth"]).mean()),
+                },
+            }
+        )
     machine = {"platform": platform.platform(), "python": platform.python_version(), "processor": platform.machine()}
     out = {"machine": machine, "seed": args.seed, "model_build_s": t_model, "cases": cases}
     print(markdown(out))
@@ -134,37 +158,60 @@ def _chain(setup, conf: dict, *, seed: int) -> dict:
     """One chain from a sampling setup with settings ``conf`` over its own; its samples, cost and diagnostics."""
     import dataclasses
 
-    from probscap.core.inference.samples import PosteriorSamples
     from probscap.core.inference.sampler import default_walkers, run_ensemble, sampler_adaptation
+    from probscap.core.inference.samples import PosteriorSamples
     from probscap.core.inference.settings import InferenceSettings
 
     s = dataclasses.replace(InferenceSettings(), **conf)  # the defaults, and the row's changes
     lp, param = setup.log_posterior, setup.parameterization
     W = s.walkers or default_walkers(param.dim)
-    init = np.random.default_rng([seed, W]).multivariate_normal(setup.map_theta, setup.laplace_covariance, size=W,
-                                                                method="cholesky")
+    init = np.random.default_rng([seed, W]).multivariate_normal(
+        setup.map_theta, setup.laplace_covariance, size=W, method="cholesky"
+    )
     evaluations = lp.n_evaluations
     t = time.perf_counter()
     adaptation = sampler_adaptation(s, setup.map_theta, setup.laplace_covariance)
-    ch = run_ensemble(lp, init, adaptation=adaptation, seed=seed, max_steps=s.max_steps, check_every=s.check_every,
-                      autocorr_factor=s.autocorr_factor, autocorr_rtol=s.autocorr_rtol, min_ess=s.min_ess,
-                      names=param.names, blas_threads=1)
+    ch = run_ensemble(
+        lp,
+        init,
+        adaptation=adaptation,
+        seed=seed,
+        max_steps=s.max_steps,
+        check_every=s.check_every,
+        autocorr_factor=s.autocorr_factor,
+        autocorr_rtol=s.autocorr_rtol,
+        min_ess=s.min_ess,
+        names=param.names,
+        blas_threads=1,
+    )
     seconds = time.perf_counter() - t
     theta, lpv = ch.flat(s.n_samples)
     z = np.random.default_rng([seed, 2]).standard_normal((len(theta), param.rest.n_rest))
     d = ch.diagnostics
-    return {"samples": PosteriorSamples(param, theta, rest_noise=z, log_prob=lpv), "seconds": seconds, "walkers": W,
-            "steps": d.steps, "adaptation_steps": d.adaptation_steps, "stopped_by": d.stopped_by,
-            "tau_max": float(np.max(d.tau)), "ess_min": float(np.min(d.ess)), "ess_median": float(np.median(d.ess)),
-            "ess_per_s_min": float(np.min(d.ess)) / seconds, "ess_per_s_median": float(np.median(d.ess)) / seconds,
-            "acceptance": d.acceptance_fraction, "evaluations": int(lp.n_evaluations - evaluations)}
+    return {
+        "samples": PosteriorSamples(param, theta, rest_noise=z, log_prob=lpv),
+        "seconds": seconds,
+        "walkers": W,
+        "steps": d.steps,
+        "adaptation_steps": d.adaptation_steps,
+        "stopped_by": d.stopped_by,
+        "tau_max": float(np.max(d.tau)),
+        "ess_min": float(np.min(d.ess)),
+        "ess_median": float(np.median(d.ess)),
+        "ess_per_s_min": float(np.min(d.ess)) / seconds,
+        "ess_per_s_median": float(np.median(d.ess)) / seconds,
+        "acceptance": d.acceptance_fraction,
+        "evaluations": int(lp.n_evaluations - evaluations),
+    }
 
 
 def _versus(post, ref) -> dict:
     m, r = post.mean_points, ref.mean_points
-    return {"mean_error_mm": float(np.sqrt(np.mean(np.sum((m - r) ** 2, axis=1)))),
-            "std_rel_error": float(np.sqrt(np.mean((post.vertex_std() / ref.vertex_std() - 1.0) ** 2))),
-            "band95_rel_error": float(np.sqrt(np.mean((post.radius(0.95) / ref.radius(0.95) - 1.0) ** 2)))}
+    return {
+        "mean_error_mm": float(np.sqrt(np.mean(np.sum((m - r) ** 2, axis=1)))),
+        "std_rel_error": float(np.sqrt(np.mean((post.vertex_std() / ref.vertex_std() - 1.0) ** 2))),
+        "band95_rel_error": float(np.sqrt(np.mean((post.radius(0.95) / ref.radius(0.95) - 1.0) ** 2))),
+    }
 
 
 def markdown(out: dict) -> str:
@@ -185,12 +232,14 @@ def markdown(out: dict) -> str:
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for lab in labels:
-        lines.append(f"| {lab} | {med(lab, 'walkers'):.0f} | {med(lab, 'steps'):.0f} "
-                     f"(+ {med(lab, 'adaptation_steps'):.0f}) "
-                     f"| {med(lab, 'seconds'):.1f} | {med(lab, 'ess_min'):.0f} | {med(lab, 'ess_median'):.0f} "
-                     f"| {med(lab, 'ess_per_s_min'):.0f} | {med(lab, 'ess_per_s_median'):.0f} "
-                     f"| {med(lab, 'mean_error_mm'):.3f} | {100 * med(lab, 'std_rel_error'):.1f} % "
-                     f"| {100 * med(lab, 'band95_rel_error'):.1f} % |")
+        lines.append(
+            f"| {lab} | {med(lab, 'walkers'):.0f} | {med(lab, 'steps'):.0f} "
+            f"(+ {med(lab, 'adaptation_steps'):.0f}) "
+            f"| {med(lab, 'seconds'):.1f} | {med(lab, 'ess_min'):.0f} | {med(lab, 'ess_median'):.0f} "
+            f"| {med(lab, 'ess_per_s_min'):.0f} | {med(lab, 'ess_per_s_median'):.0f} "
+            f"| {med(lab, 'mean_error_mm'):.3f} | {100 * med(lab, 'std_rel_error'):.1f} % "
+            f"| {100 * med(lab, 'band95_rel_error'):.1f} % |"
+        )
     c = {k: float(np.median([x["costs_s"][k] for x in cases])) for k in cases[0]["costs_s"]}
     a = {k: float(np.median([x["analytic_vs_reference"][k] for x in cases])) for k in cases[0]["analytic_vs_reference"]}
     lines += [
@@ -201,8 +250,7 @@ def markdown(out: dict) -> str:
         f"| analytic: the whole pipeline (contours, correspondence, pose, GP posterior) "
         f"| {c['analytic_reconstruct']:.1f} |",
         f"| analytic: per-vertex SD and 95 % band from the GP posterior | {c['analytic_std_and_band']:.2f} |",
-        f"| sampled: terms (distance fields), relinearisation, MAP (nlopt) and Laplace "
-        f"| {c['sampler_setup']:.1f} |",
+        f"| sampled: terms (distance fields), relinearisation, MAP (nlopt) and Laplace | {c['sampler_setup']:.1f} |",
         "| sampled: the chain | see the table above |",
         "",
         f"The analytic posterior's mean lies {a['mean_error_mm']:.3f} mm (RMS) from the reference chain's, its "

@@ -41,6 +41,7 @@ import warnings
 
 import numpy as np
 
+
 def _median_ms(fn, repeat: int) -> float:
     times = []
     for _ in range(repeat):
@@ -55,12 +56,24 @@ def _views(kind: str, pixel: float, center):
 
     angles = (("AP", 0), ("LAT", 90))
     if kind == "perspective":
-        return {n: View.from_angle(a, kind="perspective", image_shape=(1000, 1000), pixel_spacing=0.25,
-                                   isocenter=center, source_to_isocenter=800.0, source_to_detector=1100.0, name=n)
-                for n, a in angles}
+        return {
+            n: View.from_angle(
+                a,
+                kind="perspective",
+                image_shape=(1000, 1000),
+                pixel_spacing=0.25,
+                isocenter=center,
+                source_to_isocenter=800.0,
+                source_to_detector=1100.0,
+                name=n,
+            )
+            for n, a in angles
+        }
     side = int(round(207 / pixel))
-    return {n: View.from_angle(a, image_shape=(side, side), pixel_spacing=pixel, isocenter=center, name=n)
-            for n, a in angles}
+    return {
+        n: View.from_angle(a, image_shape=(side, side), pixel_spacing=pixel, isocenter=center, name=n)
+        for n, a in angles
+    }
 
 
 def main(argv=None) -> int:
@@ -99,16 +112,27 @@ def main(argv=None) -> int:
         def run_tangencies():
             for w, n in enumerate(views):
                 c = contours[n]
-                tangencies(c.polylines, c.normals, lambda uv, w=w: pencil.level_of_pixels(w, uv),
-                           prominence_mm=defaults.prominence_mm, window_px=defaults.window_mm / mm,
-                           level_sd_mm=defaults.contour_sd_mm, normal_sd_px=defaults.contour_sd_mm / mm,
-                           max_sd_px=defaults.max_along_sd_mm / mm)
+                tangencies(
+                    c.polylines,
+                    c.normals,
+                    lambda uv, w=w: pencil.level_of_pixels(w, uv),
+                    prominence_mm=defaults.prominence_mm,
+                    window_px=defaults.window_mm / mm,
+                    level_sd_mm=defaults.contour_sd_mm,
+                    normal_sd_px=defaults.contour_sd_mm / mm,
+                    max_sd_px=defaults.max_along_sd_mm / mm,
+                )
 
         def run_rim():
             for n in views:
                 _, uv, n2 = rims[n]
-                match_along_normals(uv, n2, contours[n].polylines, search_px=defaults.search_mm / mm,
-                                    max_angle_deg=defaults.max_angle_deg)
+                match_along_normals(
+                    uv,
+                    n2,
+                    contours[n].polylines,
+                    search_px=defaults.search_mm / mm,
+                    max_angle_deg=defaults.max_angle_deg,
+                )
 
         def run_distances():
             for n in views:
@@ -120,19 +144,35 @@ def main(argv=None) -> int:
                 warnings.simplefilter("ignore")
                 plug.observe(contours, views, model)
 
-        row = {"views": kind, "pixel_mm": pixel, "mm_per_px_at_object": mm, "image_px": list(views["AP"].image_shape),
-               "contour_vertices": [int(sum(len(p) for p in contours[n].polylines)) for n in views],
-               "rim_vertices": [int(len(rims[n][0])) for n in views]}
-        timed = (("tangencies", run_tangencies), ("rim_matching", run_rim), ("distances", run_distances),
-                 ("observe", run_observe))
+        row = {
+            "views": kind,
+            "pixel_mm": pixel,
+            "mm_per_px_at_object": mm,
+            "image_px": list(views["AP"].image_shape),
+            "contour_vertices": [int(sum(len(p) for p in contours[n].polylines)) for n in views],
+            "rim_vertices": [int(len(rims[n][0])) for n in views],
+        }
+        timed = (
+            ("tangencies", run_tangencies),
+            ("rim_matching", run_rim),
+            ("distances", run_distances),
+            ("observe", run_observe),
+        )
         for name, fn in timed:
             fn()  # warm-up (imports, caches)
             row[f"{name}_ms"] = _median_ms(fn, args.repeat)
         rows.append(row)
-        print(f"  {kind} {pixel:g} mm: {row['contour_vertices']} vertices, observe {row['observe_ms']:.0f} ms",
-              file=sys.stderr, flush=True)
-    out = {"machine": {"platform": platform.platform(), "python": platform.python_version()}, "seed": args.seed,
-           "repeat": args.repeat, "rows": rows}
+        print(
+            f"  {kind} {pixel:g} mm: {row['contour_vertices']} vertices, observe {row['observe_ms']:.0f} ms",
+            file=sys.stderr,
+            flush=True,
+        )
+    out = {
+        "machine": {"platform": platform.platform(), "python": platform.python_version()},
+        "seed": args.seed,
+        "repeat": args.repeat,
+        "rows": rows,
+    }
     if args.reconstruct:
         out["reconstruct"] = _reconstruct(model, truth, args.seed)
     print(markdown(out))
@@ -144,13 +184,24 @@ def main(argv=None) -> int:
 
 
 def _reconstruct(model, truth, seed: int) -> dict:
-    from probscap.workflows.config import load_config
     from probscap.core.mesh import surface_metrics
-    from probscap.errors import UnreliableReconstructionWarning
-    from probscap.workflows.reconstruct import reconstruct
     from probscap.core.scene import Scene
-    views = [{"name": n, "angle_deg": a, "kind": "perspective", "image_shape": [1000, 1000], "pixel_spacing": 0.25,
-              "source_to_isocenter": 800.0, "source_to_detector": 1100.0} for n, a in (("AP", 0), ("LAT", 90))]
+    from probscap.errors import UnreliableReconstructionWarning
+    from probscap.workflows.config import load_config
+    from probscap.workflows.reconstruct import reconstruct
+
+    views = [
+        {
+            "name": n,
+            "angle_deg": a,
+            "kind": "perspective",
+            "image_shape": [1000, 1000],
+            "pixel_spacing": 0.25,
+            "source_to_isocenter": 800.0,
+            "source_to_detector": 1100.0,
+        }
+        for n, a in (("AP", 0), ("LAT", 90))
+    ]
     cfg = load_config({"scene": {"effects": ["binary"], "views": views}, "reconstruct": {"measure_memory": False}})
     scene = Scene.from_settings(cfg.scene, model=model)
     rendered = scene.with_mesh("scapula", truth).render("mesh")
@@ -161,8 +212,13 @@ def _reconstruct(model, truth, seed: int) -> dict:
         t = time.perf_counter()
         rec = reconstruct(images, vs, cfg, model=model)
         total = time.perf_counter() - t
-    return {"seconds": total, "stages_s": {k: float(v) for k, v in rec.timings.items()}, "reliable": bool(rec.reliable),
-            "asd_mm": float(surface_metrics(rec.mean_mesh, truth).average_surface_distance), "seed": seed}
+    return {
+        "seconds": total,
+        "stages_s": {k: float(v) for k, v in rec.timings.items()},
+        "reliable": bool(rec.reliable),
+        "asd_mm": float(surface_metrics(rec.mean_mesh, truth).average_surface_distance),
+        "seed": seed,
+    }
 
 
 def markdown(out: dict) -> str:
@@ -173,17 +229,22 @@ def markdown(out: dict) -> str:
     ]
     for r in out["rows"]:
         v = r["contour_vertices"]
-        lines.append(f"| {r['views']} | {r['mm_per_px_at_object']:.3g} | {r['image_px'][0]} | {v[0]}, {v[1]} | "
-                     f"{r['tangencies_ms']:.1f} | {r['rim_matching_ms']:.1f} | {r['distances_ms']:.1f} | "
-                     f"{r['observe_ms']:.0f} |")
+        lines.append(
+            f"| {r['views']} | {r['mm_per_px_at_object']:.3g} | {r['image_px'][0]} | {v[0]}, {v[1]} | "
+            f"{r['tangencies_ms']:.1f} | {r['rim_matching_ms']:.1f} | {r['distances_ms']:.1f} | "
+            f"{r['observe_ms']:.0f} |"
+        )
     rec = out.get("reconstruct")
     if rec:
         s = rec["stages_s"]
-        lines += ["", f"Whole pipeline on the perspective pair: {rec['seconds']:.1f} s "
-                  f"(contours {s.get('contours', 0):.1f}, "
-                  f"observe {s.get('observe', 0):.1f}, condition {s.get('condition', 0):.1f}, "
-                  f"diagnostics {s.get('diagnostics', 0):.1f}); average surface distance {rec['asd_mm']:.2f} mm, "
-                  f"reliable: {rec['reliable']}."]
+        lines += [
+            "",
+            f"Whole pipeline on the perspective pair: {rec['seconds']:.1f} s "
+            f"(contours {s.get('contours', 0):.1f}, "
+            f"observe {s.get('observe', 0):.1f}, condition {s.get('condition', 0):.1f}, "
+            f"diagnostics {s.get('diagnostics', 0):.1f}); average surface distance {rec['asd_mm']:.2f} mm, "
+            f"reliable: {rec['reliable']}.",
+        ]
     return "\n".join(lines)
 
 

@@ -48,8 +48,8 @@ def _model(name: str):
 
 
 def run_case(cfg, model, truth_model, family: str, index: int, seed: int) -> dict:
-    from probscap.core.mesh import surface_metrics
     from probscap.core.inference.samples import surface_pit
+    from probscap.core.mesh import surface_metrics
     from probscap.errors import UnreliableReconstructionWarning
     from probscap.workflows.reconstruct import reconstruct
     from probscap.workflows.studies.uncertainty import simulate_case

@@ -54,8 +54,10 @@ def scene_table(scene: str) -> dict:
     elif scene.startswith("oblique-"):
         views = [{"name": "AP", "angle_deg": 0.0}, {"name": "OBL", "angle_deg": float(scene.split("-")[1])}]
     elif scene == "perspective":  # 256 px of 1 mm at the detector: 213 mm at the isocentre (magnification 1.2)
-        views = [{"name": n, "angle_deg": a, "kind": "perspective", "image_shape": [256, 256]}
-                 for n, a in (("AP", 0.0), ("LAT", 90.0))]
+        views = [
+            {"name": n, "angle_deg": a, "kind": "perspective", "image_shape": [256, 256]}
+            for n, a in (("AP", 0.0), ("LAT", 90.0))
+        ]
     else:
         raise SystemExit(f"unknown scene {scene!r}; choose from {', '.join(SCENES)}")
     return {"views": views, "effects": ["binary"]}
@@ -105,8 +107,14 @@ def run_case(model, base, scene: str, angle: float, index: int, seed: int, start
     vs = {n: r.view for n, r in rendered.items()}
     rows = []
     for start in starts:
-        row = {"scene": scene, "angle_deg": angle, "index": index, "initial_pose": start, "recentred": recentred,
-               "redraws": redraws}
+        row = {
+            "scene": scene,
+            "angle_deg": angle,
+            "index": index,
+            "initial_pose": start,
+            "recentred": recentred,
+            "redraws": redraws,
+        }
         if start == "true pose":  # the model placed at the truth's pose: what the views allow, whatever the start
             Rt, tt, _ = rigid_align(sample.vertices, mesh.vertices)
             used, initial = model.transformed(similarity_matrix(Rt, tt)), "identity"
@@ -128,7 +136,7 @@ def _reconstruct(model, cfg, images, vs, truth, R) -> dict:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UnreliableReconstructionWarning)
             rec = reconstruct(images, vs, cfg, model=model)
-    except Exception as exc:  # noqa: BLE001 - a benchmark records a failed case and goes on
+    except Exception as exc:
         return {"error": f"{type(exc).__name__}: {exc}", "seconds": time.perf_counter() - t}
     m = surface_metrics(rec.mean_mesh, truth)
     d = rec.diagnostics
@@ -224,13 +232,19 @@ def table(rows: list[dict]) -> str:
         )
     base = [r for r in rows if r["initial_pose"] == "silhouettes"]
     if base:
-        out += ["", f"| scene | angle (deg) | centroid start: cases | ASD <= {GOOD_MM:g} mm | ASD (mm, median) "
-                "| reliable |", "|---|---:|---:|---:|---:|---:|"]
-        for scene, angle in sorted({(r["scene"], r["angle_deg"]) for r in base},
-                                   key=lambda k: (SCENES.index(k[0]), k[1])):
+        out += [
+            "",
+            f"| scene | angle (deg) | centroid start: cases | ASD <= {GOOD_MM:g} mm | ASD (mm, median) | reliable |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
+        for scene, angle in sorted(
+            {(r["scene"], r["angle_deg"]) for r in base}, key=lambda k: (SCENES.index(k[0]), k[1])
+        ):
             b = _stats([r for r in base if (r["scene"], r["angle_deg"]) == (scene, angle)])
-            out.append(f"| {scene} | {angle:g} | {b['n']} | {b['good']}/{b['n']} | {b['median']:.2f} "
-                       f"| {b['reliable']}/{b['n']} |")
+            out.append(
+                f"| {scene} | {angle:g} | {b['n']} | {b['good']}/{b['n']} | {b['median']:.2f} "
+                f"| {b['reliable']}/{b['n']} |"
+            )
     return "\n".join(out)
 
 
@@ -239,8 +253,9 @@ def main(argv=None) -> int:
     parser.add_argument("--n", type=int, default=20, help="cases per scene and angle")
     parser.add_argument("--angles", default=",".join(f"{a:g}" for a in ANGLES), help="rotation angles, degrees")
     parser.add_argument("--scenes", default=",".join(SCENES), help=f"comma-separated, of {', '.join(SCENES)}")
-    parser.add_argument("--baseline", action="store_true",
-                        help="also run initial_pose = 'silhouettes' (the centroid start)")
+    parser.add_argument(
+        "--baseline", action="store_true", help="also run initial_pose = 'silhouettes' (the centroid start)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="runs/pose_search.jsonl", help="JSON-lines results, appended per case")
     parser.add_argument("--table", action="store_true", help="only print the table of the results in --out")
@@ -248,8 +263,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     from probscap._util.atomic import write_text
-    from probscap.workflows.config import load_config
     from probscap.plugins.models import load_model
+    from probscap.workflows.config import load_config
 
     out = Path(args.out)
     rows = _read(out)
@@ -266,7 +281,7 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     print(f"{platform.platform()}; results in {out} ({len(rows)} already)", flush=True)
     for scene in scenes:
-        for angle in (angles if scene == "ap-lat" else tuple(a for a in angles if a in EXTRA_ANGLES) or angles):
+        for angle in angles if scene == "ap-lat" else tuple(a for a in angles if a in EXTRA_ANGLES) or angles:
             for i in range(n):
                 todo = [s for s in starts if (scene, s, angle, i) not in done]
                 if not todo:
@@ -274,15 +289,27 @@ def main(argv=None) -> int:
                 try:
                     new = run_case(model, base, scene, angle, i, args.seed, todo)
                 except RuntimeError as exc:  # the rotated shape fits no view: recorded as failed
-                    new = [{"scene": scene, "angle_deg": angle, "index": i, "initial_pose": s, "error": str(exc),
-                            "seconds": 0.0} for s in todo]
+                    new = [
+                        {
+                            "scene": scene,
+                            "angle_deg": angle,
+                            "index": i,
+                            "initial_pose": s,
+                            "error": str(exc),
+                            "seconds": 0.0,
+                        }
+                        for s in todo
+                    ]
                 rows.extend(new)
                 write_text(out, "".join(json.dumps(r) + "\n" for r in rows))
                 for row in new:
-                    print(f"{scene} {angle:g} deg #{i} from {row['initial_pose']}: "
-                          f"ASD {row.get('asd_mm', float('nan')):.2f} mm, "
-                          f"search error {row.get('search_rotation_error_deg', float('nan')):.1f} deg, "
-                          f"{row['seconds']:.1f} s {row.get('error', '')}", flush=True)
+                    print(
+                        f"{scene} {angle:g} deg #{i} from {row['initial_pose']}: "
+                        f"ASD {row.get('asd_mm', float('nan')):.2f} mm, "
+                        f"search error {row.get('search_rotation_error_deg', float('nan')):.1f} deg, "
+                        f"{row['seconds']:.1f} s {row.get('error', '')}",
+                        flush=True,
+                    )
     print(table(rows))
     return 0
 

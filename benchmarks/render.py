@@ -97,8 +97,14 @@ def view(kind, angle, size, pixel=None):
 
     if kind == "parallel":
         return View.from_angle(angle, image_shape=(size, size), pixel_spacing=pixel or 1.0)
-    return View.from_angle(angle, kind="perspective", image_shape=(size, size), pixel_spacing=pixel or 1.2,
-                           source_to_isocenter=SID, source_to_detector=SDD)
+    return View.from_angle(
+        angle,
+        kind="perspective",
+        image_shape=(size, size),
+        pixel_spacing=pixel or 1.2,
+        source_to_isocenter=SID,
+        source_to_detector=SDD,
+    )
 
 
 def run_probscap(cfg, size, repeat, fine_step=0.05):
@@ -139,8 +145,13 @@ def run_probscap(cfg, size, repeat, fine_step=0.05):
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base
     extra = {"device": r.device_name} if cfg["backend"] == "opencl" else {}
     if cfg.get("subject") == "scapula":  # no analytic reference
-        return {"ms": 1000 * float(np.median(times)), "cpu_ms": 1000 * float(np.median(cpu)), "peak_mb": peak / 1024.0,
-                "rel_l2": float("nan"), **extra}
+        return {
+            "ms": 1000 * float(np.median(times)),
+            "cpu_ms": 1000 * float(np.median(cpu)),
+            "peak_mb": peak / 1024.0,
+            "rel_l2": float("nan"),
+            **extra,
+        }
     err = float("nan")
     if cfg.get("subject") != "dense":
         o, d = v.rays()
@@ -150,8 +161,13 @@ def run_probscap(cfg, size, repeat, fine_step=0.05):
         # the same volume integrated with a 0.05 mm step: what the step alone costs
         fine = registry.select("renderers", "opencl", {"step": fine_step}).render(subject, v)
         extra["rel_l2_fine"] = float(np.linalg.norm(img - fine) / np.linalg.norm(fine))
-    return {"ms": 1000 * float(np.median(times)), "cpu_ms": 1000 * float(np.median(cpu)), "peak_mb": peak / 1024.0,
-            "rel_l2": err, **extra}
+    return {
+        "ms": 1000 * float(np.median(times)),
+        "cpu_ms": 1000 * float(np.median(cpu)),
+        "peak_mb": peak / 1024.0,
+        "rel_l2": err,
+        **extra,
+    }
 
 
 def run_diffdrr(cfg, size, repeat, fine_points=4000):
@@ -191,14 +207,23 @@ def run_diffdrr(cfg, size, repeat, fine_points=4000):
     exact = chords(s, seg / L[:, None], L)
     got = img.reshape(-1).numpy().astype(np.float64)
     err = float(np.linalg.norm(got - exact) / np.linalg.norm(exact))
-    out = {"ms": 1000 * float(np.median(times)), "cpu_ms": 1000 * float(np.median(cpu)), "peak_mb": peak / 1024.0,
-           "rel_l2": err}
+    out = {
+        "ms": 1000 * float(np.median(times)),
+        "cpu_ms": 1000 * float(np.median(cpu)),
+        "peak_mb": peak / 1024.0,
+        "rel_l2": err,
+    }
     if cfg["renderer"] == "trilinear" and fine_points:
         # the same renderer with many points: what the sample count alone costs
         # in 64 x 64 patches, so the many points fit in memory
         fine_drr = DRR(subject, sdd=SDD, height=size, delx=1.2, renderer="trilinear", patch_size=min(64, size))
         with torch.no_grad():
-            fine = fine_drr(rot, xyz, parameterization="euler_angles", convention="ZXY", n_points=fine_points).reshape(-1).numpy().astype(np.float64)
+            fine = (
+                fine_drr(rot, xyz, parameterization="euler_angles", convention="ZXY", n_points=fine_points)
+                .reshape(-1)
+                .numpy()
+                .astype(np.float64)
+            )
         out["rel_l2_fine"] = float(np.linalg.norm(got - fine) / np.linalg.norm(fine))
     return out
 
@@ -206,39 +231,125 @@ def run_diffdrr(cfg, size, repeat, fine_points=4000):
 def configurations(quick: bool):
     cfgs = []
     for kind, angle in [("parallel", 0.0), ("parallel", 90.0), ("parallel", 30.0), ("perspective", 0.0)]:
-        cfgs.append({"name": "numpy", "backend": "numpy", "kind": kind, "angle": angle, "step": "slice" + (" (exact sum)" if kind == "parallel" and angle in (0.0, 90.0) else "")})
+        cfgs.append(
+            {
+                "name": "numpy",
+                "backend": "numpy",
+                "kind": kind,
+                "angle": angle,
+                "step": "slice" + (" (exact sum)" if kind == "parallel" and angle in (0.0, 90.0) else ""),
+            }
+        )
         if kind == "parallel" and angle == 0.0:
-            cfgs.append({"name": "numpy", "backend": "numpy", "kind": kind, "angle": angle, "params": {"exact_axis_aligned": False}, "step": "slice (walk)"})
+            cfgs.append(
+                {
+                    "name": "numpy",
+                    "backend": "numpy",
+                    "kind": kind,
+                    "angle": angle,
+                    "params": {"exact_axis_aligned": False},
+                    "step": "slice (walk)",
+                }
+            )
         steps = [None] if quick else [None, 2.0, 0.5, 0.25]
         aligned = kind == "parallel" and angle in (0.0, 90.0)  # the beam runs along a volume axis
         for st in steps:
             params = {} if st is None else {"step": st}
             if aligned and st is None:
-                cfgs.append({"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "params": params, "step": "slice (exact sum)"})
-                cfgs.append({"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "params": params, "fresh": True, "step": "slice (exact sum, new volume each image)"})
+                cfgs.append(
+                    {
+                        "name": "opencl",
+                        "backend": "opencl",
+                        "kind": kind,
+                        "angle": angle,
+                        "params": params,
+                        "step": "slice (exact sum)",
+                    }
+                )
+                cfgs.append(
+                    {
+                        "name": "opencl",
+                        "backend": "opencl",
+                        "kind": kind,
+                        "angle": angle,
+                        "params": params,
+                        "fresh": True,
+                        "step": "slice (exact sum, new volume each image)",
+                    }
+                )
             if aligned:  # the walk itself, as at any other angle (the exact sum gives its numbers for every step)
                 params = {**params, "exact_axis_aligned": False}
             label = ("slice" if st is None else f"{st:g} mm") + (" (walk)" if aligned else "")
-            cfgs.append({"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "params": params, "step": label})
+            cfgs.append(
+                {"name": "opencl", "backend": "opencl", "kind": kind, "angle": angle, "params": params, "step": label}
+            )
         if not quick and angle == 30.0:
-            cfgs.append({"name": "numpy", "backend": "numpy", "kind": kind, "angle": angle, "params": {"step": 0.25}, "step": "0.25 mm"})
+            cfgs.append(
+                {
+                    "name": "numpy",
+                    "backend": "numpy",
+                    "kind": kind,
+                    "angle": angle,
+                    "params": {"step": 0.25},
+                    "step": "0.25 mm",
+                }
+            )
         if angle == 30.0 or kind == "perspective":  # the general walk: a new volume each image; no empty space to skip
             at = {"kind": kind, "angle": angle}
-            cfgs.append({"name": "opencl", "backend": "opencl", **at, "fresh": True,
-                         "step": "slice (new volume each image)"})
+            cfgs.append(
+                {"name": "opencl", "backend": "opencl", **at, "fresh": True, "step": "slice (new volume each image)"}
+            )
             for name in ("numpy", "opencl"):
                 cfgs.append({"name": name, "backend": name, **at, "subject": "dense", "step": "slice (dense)"})
         if kind == "perspective":  # four times the rays over the same field
             for subject in ("sphere", "dense"):
                 label = "slice (512 x 512, 0.6 mm" + (", dense)" if subject == "dense" else ")")
-                cfgs.append({"name": "numpy", "backend": "numpy", "kind": kind, "angle": angle, "subject": subject,
-                             "size": 512, "pixel": 0.6, "step": label})
+                cfgs.append(
+                    {
+                        "name": "numpy",
+                        "backend": "numpy",
+                        "kind": kind,
+                        "angle": angle,
+                        "subject": subject,
+                        "size": 512,
+                        "pixel": 0.6,
+                        "step": label,
+                    }
+                )
         cfgs.append({"name": "mesh", "backend": "mesh", "kind": kind, "angle": angle, "step": "exact (10k vertices)"})
         if kind == "parallel" and angle in (0.0, 90.0):
-            cfgs.append({"name": "mesh", "backend": "mesh", "subject": "scapula", "kind": kind, "angle": angle, "step": "exact (reference scapula, 6937 vertices)"})
-    cfgs.append({"name": "DiffDRR siddon", "diffdrr": True, "renderer": "siddon", "kind": "perspective", "angle": 0.0, "step": "exact (voxels)"})
+            cfgs.append(
+                {
+                    "name": "mesh",
+                    "backend": "mesh",
+                    "subject": "scapula",
+                    "kind": kind,
+                    "angle": angle,
+                    "step": "exact (reference scapula, 6937 vertices)",
+                }
+            )
+    cfgs.append(
+        {
+            "name": "DiffDRR siddon",
+            "diffdrr": True,
+            "renderer": "siddon",
+            "kind": "perspective",
+            "angle": 0.0,
+            "step": "exact (voxels)",
+        }
+    )
     for n in [250] if quick else [100, 250, 500, 1000]:
-        cfgs.append({"name": "DiffDRR trilinear", "diffdrr": True, "renderer": "trilinear", "n_points": n, "kind": "perspective", "angle": 0.0, "step": f"{n} points"})
+        cfgs.append(
+            {
+                "name": "DiffDRR trilinear",
+                "diffdrr": True,
+                "renderer": "trilinear",
+                "n_points": n,
+                "kind": "perspective",
+                "angle": 0.0,
+                "step": f"{n} points",
+            }
+        )
     return cfgs
 
 
@@ -271,8 +382,14 @@ def scapula_views(center):
         View.from_angle(0.0, name="AP", **par),
         View.from_angle(90.0, name="LAT", **par),
         View.from_angle(40.0, name="oblique 40", **par),
-        View.from_angle(20.0, kind="perspective", name="perspective 20", source_to_isocenter=SID,
-                        source_to_detector=SDD, **{**par, "pixel_spacing": 1.2}),
+        View.from_angle(
+            20.0,
+            kind="perspective",
+            name="perspective 20",
+            source_to_isocenter=SID,
+            source_to_detector=SDD,
+            **{**par, "pixel_spacing": 1.2},
+        ),
     ]
 
 
@@ -328,8 +445,10 @@ def scapula_configurations(quick: bool):
     if quick:
         return [{"scapula": True, "spacing": 1.0, "supersample": 1, "steps": [None], "shapes": ["reference"]}]
     grid = [(1.0, 1), (1.0, 2), (1.0, 3), (0.75, 1), (0.75, 2), (0.5, 1), (0.5, 2), (0.35, 1), (0.25, 1)]
-    return [{"scapula": True, "spacing": h, "supersample": s, "steps": [None, 0.25], "shapes": list(SCAPULA_SHAPES)}
-            for h, s in grid]
+    return [
+        {"scapula": True, "spacing": h, "supersample": s, "steps": [None, 0.25], "shapes": list(SCAPULA_SHAPES)}
+        for h, s in grid
+    ]
 
 
 def child(cfg_json: str, size: int, repeat: int) -> None:
@@ -364,8 +483,9 @@ def main(argv=None) -> int:
             res = _run_child(cfg, args)
             rows.append({**cfg, **res})
             got = f"{res['ms']:9.1f} ms  err {res['rel_l2']:.2e}" if "ms" in res else res["error"]
-            print(f"  {cfg['name']:18s} {cfg['kind']:11s} {cfg['angle']:5.0f}  {cfg['step']:22s} {got}",
-                  file=sys.stderr)
+            print(
+                f"  {cfg['name']:18s} {cfg['kind']:11s} {cfg['angle']:5.0f}  {cfg['step']:22s} {got}", file=sys.stderr
+            )
     if args.only in (None, "scapula"):
         for cfg in scapula_configurations(args.quick):
             res = _run_child(cfg, args)
@@ -375,10 +495,14 @@ def main(argv=None) -> int:
             print(f"  scapula spacing {cfg['spacing']:4.2f} supersample {cfg['supersample']}: {got}", file=sys.stderr)
     machine = f"{os.cpu_count()} CPU(s), {platform.processor() or platform.machine()}"
     if rows:
-        print(f"\nDetector {args.size} x {args.size}, volume {BOX_MM[0]} x {BOX_MM[1]} x {BOX_MM[2]} mm at 1 mm, "
-              f"sphere r = {RADIUS:g} mm; {machine}, median of {args.repeat}.\n")
-        print("| renderer | view | step | ms / image | CPU ms / image | images / s | peak MB "
-              "| rel. L2 vs analytic sphere | rel. L2 vs fine step |")
+        print(
+            f"\nDetector {args.size} x {args.size}, volume {BOX_MM[0]} x {BOX_MM[1]} x {BOX_MM[2]} mm at 1 mm, "
+            f"sphere r = {RADIUS:g} mm; {machine}, median of {args.repeat}.\n"
+        )
+        print(
+            "| renderer | view | step | ms / image | CPU ms / image | images / s | peak MB "
+            "| rel. L2 vs analytic sphere | rel. L2 vs fine step |"
+        )
         print("|---|---|---|---:|---:|---:|---:|---:|---:|")
         for r in rows:
             v = f"{r['kind']} {r['angle']:g}°"
@@ -387,14 +511,20 @@ def main(argv=None) -> int:
                 continue
             err = "–" if r["rel_l2"] != r["rel_l2"] else f"{r['rel_l2']:.2e}"
             fine = f"{r['rel_l2_fine']:.1e}" if "rel_l2_fine" in r else "–"
-            print(f"| {r['name']} | {v} | {r['step']} | {r['ms']:.1f} | {r['cpu_ms']:.1f} | {1000 / r['ms']:.1f} "
-                  f"| {r['peak_mb']:.0f} | {err} | {fine} |")
+            print(
+                f"| {r['name']} | {v} | {r['step']} | {r['ms']:.1f} | {r['cpu_ms']:.1f} | {1000 / r['ms']:.1f} "
+                f"| {r['peak_mb']:.0f} | {err} | {fine} |"
+            )
     if scapula_rows:
-        shapes = ", ".join(map(str, [c for c in scapula_rows[0]["shapes"]]))
-        print(f"\nVoxel renderers (opencl) against the exact mesh renderer on the scapula: shapes {shapes}; "
-              f"views AP, LAT, oblique 40°, perspective 20°, 207 x 207; {machine}.\n")
-        print("| spacing (mm) | supersample | voxels (mean) | voxelize (s) | peak MB | step | rel. L2 mean "
-              "| rel. L2 worst | ms oblique | ms perspective |")
+        shapes = ", ".join(map(str, scapula_rows[0]["shapes"]))
+        print(
+            f"\nVoxel renderers (opencl) against the exact mesh renderer on the scapula: shapes {shapes}; "
+            f"views AP, LAT, oblique 40°, perspective 20°, 207 x 207; {machine}.\n"
+        )
+        print(
+            "| spacing (mm) | supersample | voxels (mean) | voxelize (s) | peak MB | step | rel. L2 mean "
+            "| rel. L2 worst | ms oblique | ms perspective |"
+        )
         print("|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|")
         for r in scapula_rows:
             if "steps" not in r:
@@ -402,9 +532,11 @@ def main(argv=None) -> int:
                 continue
             for st, x in r["steps"].items():
                 label = "slice" if st == "None" else f"{float(st):g} mm"
-                print(f"| {r['spacing']:g} | {r['supersample']} | {r['voxels'] / 1e6:.1f} M | {r['voxelize_s']:.2f} "
-                      f"| {r['peak_mb']:.0f} | {label} | {100 * x['rel_l2_mean']:.2f} % "
-                      f"| {100 * x['rel_l2_max']:.2f} % | {x['ms_oblique']:.1f} | {x['ms_perspective']:.1f} |")
+                print(
+                    f"| {r['spacing']:g} | {r['supersample']} | {r['voxels'] / 1e6:.1f} M | {r['voxelize_s']:.2f} "
+                    f"| {r['peak_mb']:.0f} | {label} | {100 * x['rel_l2_mean']:.2f} % "
+                    f"| {100 * x['rel_l2_max']:.2f} % | {x['ms_oblique']:.1f} | {x['ms_perspective']:.1f} |"
+                )
     if args.json:
         from probscap._util.atomic import write_json
 
@@ -429,6 +561,7 @@ def _run_child(cfg, args) -> dict:
     if line:
         return json.loads(line[-1][7:])
     return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output"}
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -60,11 +60,21 @@ def part_build(mesh, landmarks, ranks, repeat, n_inducing):
 
     rows = []
     for r in ranks:
-        t, model = best_time(lambda: build_scapula_model(rank=r, n_inducing=n_inducing, reference=mesh, landmark_ids=landmarks), repeat)
+        t, model = best_time(
+            lambda: build_scapula_model(rank=r, n_inducing=n_inducing, reference=mesh, landmark_ids=landmarks), repeat
+        )
         a = model.approximation
-        rows.append({"rank": r, "build_s": t, "retained_variance": a.retained_variance, "n_inducing": a.n_inducing,
-                     "heldout_relative_error": a.heldout_relative_error, "heldout_retained_variance": a.heldout_retained_variance,
-                     "n_heldout": a.n_heldout})
+        rows.append(
+            {
+                "rank": r,
+                "build_s": t,
+                "retained_variance": a.retained_variance,
+                "n_inducing": a.n_inducing,
+                "heldout_relative_error": a.heldout_relative_error,
+                "heldout_retained_variance": a.heldout_retained_variance,
+                "n_heldout": a.n_heldout,
+            }
+        )
     return rows, model
 
 
@@ -81,34 +91,60 @@ def part_posterior(model, counts, repeat, seed, noise_sd):
         elif k == 6 and all(n in lm for n in "ABCDEF"):
             ids, what = np.array([lm[n] for n in "ABCDEF"]), "landmarks A-F"
         else:
-            ids, what = farthest_point_sampling(model.mean, min(k, model.n_vertices), start=0), "farthest-point vertices"
+            ids, what = (
+                farthest_point_sampling(model.mean, min(k, model.n_vertices), start=0),
+                ("farthest-point vertices"),
+            )
         Y = truth[ids] + rng.normal(0.0, noise_sd, (len(ids), 3))
         t_post, post = best_time(lambda: model.posterior(ids, Y, noise_sd), repeat)
         t_std, std = best_time(post.vertex_std, repeat)
         err = np.linalg.norm(post.mean - truth, axis=1)
-        rows.append({"observations": len(ids), "which": what, "posterior_s": t_post, "vertex_std_s": t_std,
-                     "mean_error_mm": float(err.mean()), "mean_std_mm": float(std.mean())})
+        rows.append(
+            {
+                "observations": len(ids),
+                "which": what,
+                "posterior_s": t_post,
+                "vertex_std_s": t_std,
+                "mean_error_mm": float(err.mean()),
+                "mean_std_mm": float(std.mean()),
+            }
+        )
     t_prior, prior_std = best_time(model.vertex_std, repeat)
-    prior = {"vertex_std_s": t_prior, "mean_std_mm": float(prior_std.mean()),
-             "mean_error_mm": float(np.linalg.norm(model.mean - truth, axis=1).mean())}
+    prior = {
+        "vertex_std_s": t_prior,
+        "mean_std_mm": float(prior_std.mean()),
+        "mean_error_mm": float(np.linalg.norm(model.mean - truth, axis=1).mean()),
+    }
     return rows, prior
 
 
 def markdown(build, post, prior, meta) -> str:
-    lines = [f"Machine: {meta['machine']}; {meta['n_vertices']} vertices; best of {meta['repeat']}.", "",
-             "| rank | build (s) | retained variance | held-out covariance error | held-out variance kept |",
-             "|---:|---:|---:|---:|---:|"]
+    lines = [
+        f"Machine: {meta['machine']}; {meta['n_vertices']} vertices; best of {meta['repeat']}.",
+        "",
+        "| rank | build (s) | retained variance | held-out covariance error | held-out variance kept |",
+        "|---:|---:|---:|---:|---:|",
+    ]
     for r in build:
         err = "n/a" if r["heldout_relative_error"] is None else f"{r['heldout_relative_error']:.2e}"
         kept = "n/a" if r["heldout_retained_variance"] is None else f"{r['heldout_retained_variance']:.4f}"
         lines.append(f"| {r['rank']} | {r['build_s']:.2f} | {r['retained_variance']:.4f} | {err} | {kept} |")
-    lines += ["", f"Conditioning the rank-{meta['posterior_rank']} model ({meta['noise_sd']:g} mm noise, on a shape sampled from it):", "",
-              "| observations | which | posterior (ms) | vertex_std (ms) | mean error (mm) | mean std (mm) |",
-              "|---:|---|---:|---:|---:|---:|",
-              f"| 0 | prior | - | {1e3 * prior['vertex_std_s']:.1f} | {prior['mean_error_mm']:.2f} | {prior['mean_std_mm']:.2f} |"]
+    lines += [
+        "",
+        f"Conditioning the rank-{meta['posterior_rank']} model ({meta['noise_sd']:g} mm noise, on a shape "
+        f"sampled from it):",
+        "",
+        "| observations | which | posterior (ms) | vertex_std (ms) | mean error (mm) | mean std (mm) |",
+        "|---:|---|---:|---:|---:|---:|",
+        f"| 0 | prior | - | {1e3 * prior['vertex_std_s']:.1f} | {prior['mean_error_mm']:.2f} | "
+        f"{prior['mean_std_mm']:.2f} |",
+    ]
     for r in post:
-        lines.append(f"| {r['observations']} | {r['which']} | {1e3 * r['posterior_s']:.1f} | {1e3 * r['vertex_std_s']:.1f} | "
-                     f"{r['mean_error_mm']:.2f} | {r['mean_std_mm']:.2f} |")
+        lines.append(
+            f"| {r['observations']} | {r['which']} | {1e3 * r['posterior_s']:.1f} | "
+            f"{1e3 * r['vertex_std_s']:.1f} | "
+            f"{r['mean_error_mm']:.2f} | {r['mean_std_mm']:.2f} |"
+        )
     return "\n".join(lines)
 
 
@@ -117,7 +153,9 @@ def main(argv=None) -> int:
     p.add_argument("--ranks", default="50,100,200", help="model ranks to build (comma separated)")
     p.add_argument("--observations", default="3,6,50,500", help="numbers of observed vertices (comma separated)")
     p.add_argument("--posterior-rank", type=int, default=100, help="rank of the model that is conditioned")
-    p.add_argument("--n-inducing", type=int, default=None, help="Nyström inducing points (the default model's by default)")
+    p.add_argument(
+        "--n-inducing", type=int, default=None, help="Nyström inducing points (the default model's by default)"
+    )
     p.add_argument("--noise-sd", type=float, default=1.0, help="observation noise, mm")
     p.add_argument("--repeat", type=int, default=3, help="timing repeats (best is reported)")
     p.add_argument("--seed", type=int, default=0)
@@ -137,22 +175,38 @@ def main(argv=None) -> int:
 
     total, pose = exact_pose_variance(mesh)
     exact_retained = last.total_variance() / (total - pose)
-    pose_check = {"rank": last.rank, "exact_pose_fraction": pose / total, "bound_pose_fraction": last.approximation.pose_removed_fraction,
-                  "exact_retained_variance": exact_retained, "bound_retained_variance": last.approximation.retained_variance}
+    pose_check = {
+        "rank": last.rank,
+        "exact_pose_fraction": pose / total,
+        "bound_pose_fraction": last.approximation.pose_removed_fraction,
+        "exact_retained_variance": exact_retained,
+        "bound_retained_variance": last.approximation.retained_variance,
+    }
     model = build_scapula_model(rank=args.posterior_rank, n_inducing=n_inducing, reference=mesh, landmark_ids=landmarks)
     post, prior = part_posterior(model, counts, repeat, args.seed, args.noise_sd)
-    meta = {"machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPUs, {platform.system()}, "
-                       f"numpy {np.__version__}".replace("  ", " "),
-            "n_vertices": mesh.n_vertices, "repeat": repeat, "posterior_rank": args.posterior_rank, "noise_sd": args.noise_sd,
-            "n_inducing": n_inducing, "quick": args.quick}
+    meta = {
+        "machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPUs, {platform.system()}, "
+        f"numpy {np.__version__}".replace("  ", " "),
+        "n_vertices": mesh.n_vertices,
+        "repeat": repeat,
+        "posterior_rank": args.posterior_rank,
+        "noise_sd": args.noise_sd,
+        "n_inducing": n_inducing,
+        "quick": args.quick,
+    }
     print(markdown(build, post, prior, meta))
-    print(f"\nPose removed (rank {pose_check['rank']}): exact {pose_check['exact_pose_fraction']:.6f} of trace(K), "
-          f"load-time bound {pose_check['bound_pose_fraction']:.6f}; retained variance exact {pose_check['exact_retained_variance']:.6f}, "
-          f"reported (lower bound) {pose_check['bound_retained_variance']:.6f}.")
+    print(
+        f"\nPose removed (rank {pose_check['rank']}): exact {pose_check['exact_pose_fraction']:.6f} of trace(K), "
+        f"load-time bound {pose_check['bound_pose_fraction']:.6f}; retained variance exact "
+        f"{pose_check['exact_retained_variance']:.6f}, "
+        f"reported (lower bound) {pose_check['bound_retained_variance']:.6f}."
+    )
     if args.json:
         from probscap._util.atomic import write_json
 
-        write_json(args.json, {"meta": meta, "build": build, "posterior": post, "prior": prior, "pose_check": pose_check})
+        write_json(
+            args.json, {"meta": meta, "build": build, "posterior": post, "prior": prior, "pose_check": pose_check}
+        )
     return 0
 
 

@@ -53,8 +53,21 @@ def tree_rss(proc) -> int:
 
 def run_simulate(config: Path, n: int, workers: int) -> dict:
     out = Path(tempfile.mkdtemp(prefix="bench-simulate-"))
-    cmd = [sys.executable, "-m", "probscap.cli", "simulate", "--config", str(config), "--n", str(n), "--out", str(out / "ds"),
-           "--workers", str(workers), "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "probscap.cli",
+        "simulate",
+        "--config",
+        str(config),
+        "--n",
+        str(n),
+        "--out",
+        str(out / "ds"),
+        "--workers",
+        str(workers),
+        "--no-progress",
+    ]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peak = 0
@@ -96,8 +109,8 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 def faulty_rates(draws: int, seed: int) -> list[dict]:
     from probscap.core.mesh.quality import check_mesh
-    from probscap.workflows.simulate import _reason_kind
     from probscap.plugins.models import load_model
+    from probscap.workflows.simulate import _reason_kind
 
     model = load_model("scapula")
     rows = []
@@ -112,15 +125,31 @@ def faulty_rates(draws: int, seed: int) -> list[dict]:
                 for r in report.reasons:
                     reasons[_reason_kind(r)] = reasons.get(_reason_kind(r), 0) + 1
         lo, hi = wilson(bad, draws)
-        rows.append({"sd": sd, "draws": draws, "faulty": bad, "rate": bad / draws, "ci95": [lo, hi], "reasons": reasons, "check_s": (time.perf_counter() - t) / draws})
+        rows.append(
+            {
+                "sd": sd,
+                "draws": draws,
+                "faulty": bad,
+                "rate": bad / draws,
+                "ci95": [lo, hi],
+                "reasons": reasons,
+                "check_s": (time.perf_counter() - t) / draws,
+            }
+        )
     return rows
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--n", type=int, nargs="+", default=[50, 200], help="data-set sizes to run (peak memory should not grow with n)")
+    ap.add_argument(
+        "--n", type=int, nargs="+", default=[50, 200], help="data-set sizes to run (peak memory should not grow with n)"
+    )
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--configs", nargs="+", default=[str(ROOT / "examples" / "scene_binary.toml"), str(ROOT / "examples" / "scene_cluttered.toml")])
+    ap.add_argument(
+        "--configs",
+        nargs="+",
+        default=[str(ROOT / "examples" / "scene_binary.toml"), str(ROOT / "examples" / "scene_cluttered.toml")],
+    )
     ap.add_argument("--draws", type=int, default=200, help="shapes per SD for the faulty-mesh rate (0 skips part 2)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="n = 6, 10 draws")
@@ -130,7 +159,10 @@ def main(argv=None) -> int:
         args.n, args.draws = [6], 10
     results = {"cpus": os.cpu_count(), "simulate": [], "faulty": []}
     print(f"## probscap simulate ({os.cpu_count()} CPUs, {args.workers} workers)\n")
-    print("| config | n | start-up s | samples / min (after start-up) | samples / min (overall) | peak MB (all processes) | faulty draws |")
+    print(
+        "| config | n | start-up s | samples / min (after start-up) | samples / min (overall) | peak MB (all "
+        "processes) | faulty draws |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|")
     for cfg in args.configs:
         for n in args.n:
@@ -139,7 +171,10 @@ def main(argv=None) -> int:
             if "error" in r:
                 print(f"| {Path(cfg).name} | {n} | – | – | – | – | {r['error']} |")
                 continue
-            print(f"| {Path(cfg).name} | {n} | {r['startup_s']:.1f} | {r['samples_per_min']:.1f} | {r['samples_per_min_overall']:.1f} | {r['peak_mb']:.0f} | {r['faulty_rate']:.3f} |")
+            print(
+                f"| {Path(cfg).name} | {n} | {r['startup_s']:.1f} | {r['samples_per_min']:.1f} | "
+                f"{r['samples_per_min_overall']:.1f} | {r['peak_mb']:.0f} | {r['faulty_rate']:.3f} |"
+            )
     if args.draws <= 0:
         if args.json:
             from probscap._util.atomic import write_json
@@ -152,7 +187,10 @@ def main(argv=None) -> int:
     for r in faulty_rates(args.draws, args.seed):
         results["faulty"].append(r)
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(r["reasons"].items())) or "–"
-        print(f"| {r['sd']:g} | {r['faulty']} / {r['draws']} | {r['rate']:.3f} | {r['ci95'][0]:.3f}-{r['ci95'][1]:.3f} | {reasons} | {r['check_s']:.2f} |")
+        print(
+            f"| {r['sd']:g} | {r['faulty']} / {r['draws']} | {r['rate']:.3f} | "
+            f"{r['ci95'][0]:.3f}-{r['ci95'][1]:.3f} | {reasons} | {r['check_s']:.2f} |"
+        )
     if args.json:
         from probscap._util.atomic import write_json
 

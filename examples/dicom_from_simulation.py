@@ -27,7 +27,12 @@ def _letters(direction) -> str:
 
 def write(path: Path, image: np.ndarray, view, *, bits: int = 14) -> None:
     from pydicom.dataset import Dataset, FileMetaDataset
-    from pydicom.uid import DigitalXRayImageStorageForPresentation, ExplicitVRLittleEndian, JPEG2000Lossless, generate_uid
+    from pydicom.uid import (
+        DigitalXRayImageStorageForPresentation,
+        ExplicitVRLittleEndian,
+        JPEG2000Lossless,
+        generate_uid,
+    )
 
     top = (1 << bits) - 1
     lo, hi = np.percentile(image, [0.0, 100.0])

@@ -1,4 +1,5 @@
-"""Draw the pictures of docs/scenes.md: the mean scapula alone, as a silhouette, among the myo-sim anatomy, and cluttered.
+"""Draw the pictures of docs/scenes.md: the mean scapula alone, as a silhouette, among the myo-sim anatomy, and
+cluttered.
 
     python examples/scene_pictures.py            # writes docs/images/scene_*.png (about a minute)
 
@@ -27,24 +28,32 @@ CASES = {
 def main() -> int:
     import cv2
 
-    from probscap.workflows.config import load_config
     from probscap.core.scene import Scene
+    from probscap.plugins import registry
     from probscap.plugins.models import load_model
+    from probscap.workflows.config import load_config
 
     model = load_model("scapula")
     landmarks = {k: model.mean[v] for k, v in model.landmark_ids.items()}
-    views = [{"name": "AP", "angle_deg": 0, "image_shape": [300, 300]}, {"name": "LAT", "angle_deg": 90, "image_shape": [300, 300]}]
+    views = [
+        {"name": "AP", "angle_deg": 0, "image_shape": [300, 300]},
+        {"name": "LAT", "angle_deg": 90, "image_shape": [300, 300]},
+    ]
     tiles = []
     for name, effects in CASES.items():
         cfg = load_config({"scene": {"effects": effects, "views": views, "noise": {"photons_per_pixel": 3e5}}})
-        out = Scene.from_settings(cfg.scene, model=model).render(registry.select("renderers", "mesh"), rng=0, landmarks=landmarks)
+        out = Scene.from_settings(cfg.scene, model=model).render(
+            registry.select("renderers", "mesh"), rng=0, landmarks=landmarks
+        )
         row = []
         for rv in out.values():
             img = rv.image
             top = float(np.percentile(img, 99.9)) or 1.0
             gray = np.clip(img / top * 255, 0, 255).astype(np.uint8)
             pic = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
-            contours, _ = cv2.findContours(rv.masks["scapula"].astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            contours, _ = cv2.findContours(
+                rv.masks["scapula"].astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+            )
             cv2.drawContours(pic, contours, -1, (0, 0, 255), 1)
             for lid, (u, v) in rv.landmarks.items():
                 cv2.circle(pic, (int(round(u)), int(round(v))), 3, (0, 200, 0), 1)

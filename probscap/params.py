@@ -53,7 +53,7 @@ __all__ = [
 _MISSING = dataclasses.MISSING
 
 
-def option(default=_MISSING, *, help: str, check=None, default_factory=_MISSING):  # noqa: A002
+def option(default=_MISSING, *, help: str, check=None, default_factory=_MISSING):
     """A dataclass field with its meaning (``help``) and an optional ``check``.
 
     ``check(value)`` returns an error text (or ``None`` when the value is fine).
@@ -86,7 +86,10 @@ def at_least(low, unit: str = ""):
 
 def in_range(low, high, *, low_open: bool = False, high_open: bool = False, unit: str = ""):
     """Check: the value lies in the interval from ``low`` to ``high`` (closed unless said open)."""
-    text = f"must lie in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}{' ' + unit if unit else ''}"
+    text = (
+        f"must lie in {'(' if low_open else '['}{low:g}, "
+        f"{high:g}{')' if high_open else ']'}{' ' + unit if unit else ''}"
+    )
 
     def check(value) -> str | None:
         above = value > low if low_open else value >= low
@@ -146,7 +149,9 @@ def _convert(value, tp, where: str, file):
     if origin is Literal:
         allowed = get_args(tp)
         if value not in allowed:
-            raise ConfigError(f"`{where}` = {value!r} is not allowed; choose one of {', '.join(map(repr, allowed))}", file=file)
+            raise ConfigError(
+                f"`{where}` = {value!r} is not allowed; choose one of {', '.join(map(repr, allowed))}", file=file
+            )
         return value
     if origin in (list, tuple):
         if not isinstance(value, (list, tuple)):
@@ -301,7 +306,9 @@ def describe(cls, where: str = "") -> list[tuple[str, str, Any, str]]:
         if item is not None:  # an array of tables: the array, then each key of one table
             default = _default_of(f)
             summary = f"{len(default)} table(s)" if isinstance(default, tuple) else default
-            rows.append((prefix + f.name, f"array of [[{prefix + f.name}]] tables", summary, f.metadata.get("help", "")))
+            rows.append(
+                (prefix + f.name, f"array of [[{prefix + f.name}]] tables", summary, f.metadata.get("help", ""))
+            )
             rows.extend(describe(item, prefix + f.name + "[]"))
             continue
         rows.append((prefix + f.name, type_name(tp), _default_of(f), f.metadata.get("help", "")))

@@ -33,9 +33,9 @@ import numpy as np
 
 def hat_scapula():
     """The scapula of myo-sim's hat_ribs_scap.stl that has the reference's side, in mm (the file's frame)."""
-    import trimesh
-
     from importlib import resources
+
+    import trimesh
 
     from probscap.core.mesh import Mesh
     from probscap.core.mesh.metrics import sample_surface

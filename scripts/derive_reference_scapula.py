@@ -107,17 +107,21 @@ def myosim_root() -> tuple[Path, str]:
     try:
         import myo_sim
     except ImportError as exc:
-        raise MissingDependencyError("myo-sim is not installed; install it with `pip install 'myo-sim>=0.2.3,<0.3'`") from exc
+        raise MissingDependencyError(
+            "myo-sim is not installed; install it with `pip install 'myo-sim>=0.2.3,<0.3'`"
+        ) from exc
     return Path(myo_sim.__file__).resolve().parent, importlib.metadata.version("myo-sim")
 
 
 def _quat_matrix(q) -> np.ndarray:
     w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _axis_rotation(axis: int, angle: float) -> np.ndarray:
@@ -137,7 +141,10 @@ def element_pose(el: ET.Element) -> np.ndarray:
     """
     for unsupported in ("axisangle", "xyaxes", "zaxis"):
         if el.get(unsupported) is not None:
-            raise InputError(f"MJCF element {el.get('name')!r} uses `{unsupported}`, which this script does not compose; extend element_pose")
+            raise InputError(
+                f"MJCF element {el.get('name')!r} uses `{unsupported}`, which this script does not "
+                f"compose; extend element_pose"
+            )
     T = np.eye(4)
     T[:3, 3] = [float(v) for v in el.get("pos", "0 0 0").split()]
     if el.get("quat") is not None:
@@ -179,21 +186,46 @@ def body_chain(pkg: Path) -> dict:
     to_site = _path_to(torso, ARM_ATTACH_SITE, "site")
     to_scap = _path_to(arm, SCAPULA_BODY, "body")
     if to_site is None or to_scap is None:
-        raise InputError(f"myo-sim XMLs no longer hold site {ARM_ATTACH_SITE!r} or body {SCAPULA_BODY!r}; update this script for myo-sim's new layout")
+        raise InputError(
+            f"myo-sim XMLs no longer hold site {ARM_ATTACH_SITE!r} or body {SCAPULA_BODY!r}; update this "
+            f"script for myo-sim's new layout"
+        )
     for el in to_site + to_scap:
         if el.tag == "body" and any(j.get("ref") not in (None, "0") for j in el.findall("joint")):
-            raise InputError(f"body {el.get('name')!r} has a joint with a non-zero `ref`; zero joint angles no longer mean the XML pose")
+            raise InputError(
+                f"body {el.get('name')!r} has a joint with a non-zero `ref`; zero joint angles no longer "
+                f"mean the XML pose"
+            )
     gh = [c for c in to_scap[-1] if c.tag == "body" and c.get("name") == GLENOHUMERAL_BODY]
     if not gh:
         raise InputError(f"body {SCAPULA_BODY!r} has no child {GLENOHUMERAL_BODY!r}")
     T = np.eye(4)
-    chain = [{"element": "body", "name": ROOT_BODY, "file": "(root body added by myo_sim.build.compose)", "pos": [0.0, 0.0, 0.0]}]
+    chain = [
+        {
+            "element": "body",
+            "name": ROOT_BODY,
+            "file": "(root body added by myo_sim.build.compose)",
+            "pos": [0.0, 0.0, 0.0],
+        }
+    ]
     for el, file in [(e, TORSO_CHAIN) for e in to_site] + [(e, ARM_CHAIN) for e in to_scap]:
         T = T @ element_pose(el)
         if el is to_scap[0]:
-            chain.append({"element": "body", "name": "myoarm_r_root", "pos": [0.0, 0.0, 0.0],
-                          "file": "(root body of the right-arm fragment, added by myo_sim.build.compose and attached at the site)"})
-        entry = {"element": el.tag, "name": el.get("name"), "file": file, "pos": [float(v) for v in el.get("pos", "0 0 0").split()]}
+            chain.append(
+                {
+                    "element": "body",
+                    "name": "myoarm_r_root",
+                    "pos": [0.0, 0.0, 0.0],
+                    "file": "(root body of the right-arm fragment, added by myo_sim.build.compose and attached "
+                    "at the site)",
+                }
+            )
+        entry = {
+            "element": el.tag,
+            "name": el.get("name"),
+            "file": file,
+            "pos": [float(v) for v in el.get("pos", "0 0 0").split()],
+        }
         for key in ("euler", "quat"):
             if el.get(key) is not None:
                 entry[key] = [float(v) for v in el.get(key).split()]
@@ -258,7 +290,12 @@ def exact_winding_number(points: np.ndarray, tri: np.ndarray, *, chunk: int = 25
         lb = np.sqrt(bx * bx + by * by + bz * bz)
         lc = np.sqrt(cx * cx + cy * cy + cz * cz)
         det = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
-        den = la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (bx * cx + by * cy + bz * cz) * la + (cx * ax + cy * ay + cz * az) * lb
+        den = (
+            la * lb * lc
+            + (ax * bx + ay * by + az * bz) * lc
+            + (bx * cx + by * cy + bz * cz) * la
+            + (cx * ax + cy * ay + cz * az) * lb
+        )
         out[s : s + chunk] = np.arctan2(det, den).sum(axis=1)
     return out / (2.0 * np.pi)
 
@@ -278,7 +315,9 @@ def winding_grid(soup: Mesh, grid: Grid) -> np.ndarray:
     try:
         import gpytoolbox as gpy
     except ImportError as exc:
-        raise MissingDependencyError("the repair needs gpytoolbox; install it with `pip install 'gpytoolbox>=0.3.8,<0.4'`") from exc
+        raise MissingDependencyError(
+            "the repair needs gpytoolbox; install it with `pip install 'gpytoolbox>=0.3.8,<0.4'`"
+        ) from exc
     v, f = np.array(soup.vertices), np.array(soup.faces, dtype=np.int32)  # writeable copies for the bindings
     bvh = gpy.fast_winding_number_precompute(v, f)
     n = grid.n
@@ -299,7 +338,9 @@ def _scene(mesh: Mesh, origin: np.ndarray):
     import open3d as o3d
 
     s = o3d.t.geometry.RaycastingScene()
-    s.add_triangles(np.ascontiguousarray(mesh.vertices - origin, np.float32), np.ascontiguousarray(mesh.faces, np.uint32))
+    s.add_triangles(
+        np.ascontiguousarray(mesh.vertices - origin, np.float32), np.ascontiguousarray(mesh.faces, np.uint32)
+    )
     return s
 
 
@@ -388,7 +429,10 @@ def repair_field(soup: Mesh, grid: Grid, W: np.ndarray, p: dict) -> tuple[np.nda
     # close only around the defects, one zone component at a time
     labels, n_zones = ndi.label(zone)
     r = int(np.ceil(p["closing_radius"] / h))
-    ball = np.sum(np.stack(np.meshgrid(*[np.arange(-r, r + 1)] * 3, indexing="ij")) ** 2, axis=0) <= (p["closing_radius"] / h) ** 2
+    ball = (
+        np.sum(np.stack(np.meshgrid(*[np.arange(-r, r + 1)] * 3, indexing="ij")) ** 2, axis=0)
+        <= (p["closing_radius"] / h) ** 2
+    )
     added = np.zeros_like(inside)
     for j, sl in enumerate(ndi.find_objects(labels)):
         box = tuple(slice(max(s.start - r - 2, 0), min(s.stop + r + 2, n[i])) for i, s in enumerate(sl))
@@ -426,7 +470,9 @@ def repair_field(soup: Mesh, grid: Grid, W: np.ndarray, p: dict) -> tuple[np.nda
         "voxels_added_by_closing": int(added.sum()),
         "cavity_voxels_filled": cavities,
         "inside_pieces_before_keeping_largest": int(n_pieces),
-        "face_thickness_mm_percentiles_0_1_5_50": [float(x) for x in np.percentile(thick[np.isfinite(thick)], [0, 1, 5, 50])],
+        "face_thickness_mm_percentiles_0_1_5_50": [
+            float(x) for x in np.percentile(thick[np.isfinite(thick)], [0, 1, 5, 50])
+        ],
     }
     return phi, stats
 
@@ -467,7 +513,9 @@ def surface_from_field(phi: np.ndarray, grid: Grid, p: dict) -> Mesh:
     # Botsch-Kobbelt remeshing straight from the smoothed marching-cubes surface (about a minute): quadric
     # decimation first (Open3D, fast-simplification, libigl's qslim) leaves non-manifold edges or
     # self-intersections where the blade is thin
-    v3, f3 = gpy.remesh_botsch(np.array(v), np.ascontiguousarray(f), i=p["remesh_iterations"], h=p["edge"], project=True)
+    v3, f3 = gpy.remesh_botsch(
+        np.array(v), np.ascontiguousarray(f), i=p["remesh_iterations"], h=p["edge"], project=True
+    )
     v3, f3 = _largest_component(np.asarray(v3, np.float64), np.asarray(f3, np.int64))
     log(f"  remeshed: {len(v3)} vertices, {len(f3)} faces")
     return Mesh(v3 + origin + grid.lo, f3)
@@ -477,12 +525,17 @@ def mesh_report(mesh: Mesh) -> dict:
     """Topology and edge statistics; raises when the mesh is not a closed, outward, genus-0 manifold."""
     report = check_mesh(mesh)
     if not report.passed:
-        raise ConvergenceError("the repaired mesh fails check_mesh: " + "; ".join(report.reasons) + "; change the repair parameters")
+        raise ConvergenceError(
+            "the repaired mesh fails check_mesh: " + "; ".join(report.reasons) + "; change the repair parameters"
+        )
     edges = mesh.edges()
     lengths = np.linalg.norm(mesh.vertices[edges[:, 0]] - mesh.vertices[edges[:, 1]], axis=1)
     euler = mesh.n_vertices - len(edges) + mesh.n_faces
     if euler != 2 or not mesh.is_watertight():
-        raise ConvergenceError(f"the repaired mesh has Euler characteristic {euler} (genus {(2 - euler) // 2}); raise --closing-radius or --min-half-thickness")
+        raise ConvergenceError(
+            f"the repaired mesh has Euler characteristic {euler} (genus {(2 - euler) // 2}); raise "
+            f"--closing-radius or --min-half-thickness"
+        )
     return {
         "n_vertices": mesh.n_vertices,
         "n_faces": mesh.n_faces,
@@ -565,7 +618,9 @@ def pick_landmarks(mesh: Mesh, glenohumeral: np.ndarray) -> tuple[dict, dict]:
     facing = -np.einsum("ij,ij->i", nrm, r) / dist
     glenoid = (dist < dist.min() + 10.0) & (facing > 0.8) & (nrm[:, 0] < -0.5)
     if glenoid.sum() < 20:
-        raise DegenerateGeometryError(f"only {int(glenoid.sum())} vertices face the glenohumeral centre; the glenoid was not found")
+        raise DegenerateGeometryError(
+            f"only {int(glenoid.sum())} vertices face the glenohumeral centre; the glenoid was not found"
+        )
     gi = np.flatnonzero(glenoid)
     ids["B"] = int(gi[np.argmin(z[gi])])
     above = np.flatnonzero(z > z[gi].max() + 5.0)
@@ -582,7 +637,9 @@ def pick_landmarks(mesh: Mesh, glenohumeral: np.ndarray) -> tuple[dict, dict]:
     m_border = m[border].max()
     spine = crest[(h[crest] >= 0.5 * h[crest].max()) & (m[crest] > m_g + 25.0) & (m[crest] < m_border)]
     if len(spine) < 5:
-        raise DegenerateGeometryError(f"only {len(spine)} points of the spine crest found; the spine rule needs a visible spine")
+        raise DegenerateGeometryError(
+            f"only {len(spine)} points of the spine crest found; the spine rule needs a visible spine"
+        )
     slope, intercept = np.polyfit(m[spine], s[spine], 1)
     upper = border[s[border] > np.median(s)]
     ids["F"] = int(upper[np.argmin(np.abs(s[upper] - (intercept + slope * m[upper])))])
@@ -599,20 +656,26 @@ def pick_landmarks(mesh: Mesh, glenohumeral: np.ndarray) -> tuple[dict, dict]:
 
 LANDMARK_RULES = {
     "A": "inferior angle: the most inferior vertex (smallest z).",
-    "B": "infraglenoid rim: the most inferior vertex of the glenoid fossa, the fossa being the vertices within 10 mm of the nearest "
-    "approach to the glenohumeral centre (body scapphant_r) whose normals face that centre (cosine > 0.8) and point laterally (n_x < -0.5).",
+    "B": "infraglenoid rim: the most inferior vertex of the glenoid fossa, the fossa being the vertices within 10 mm "
+    "of the nearest "
+    "approach to the glenohumeral centre (body scapphant_r) whose normals face that centre (cosine > 0.8) and point "
+    "laterally (n_x < -0.5).",
     "C": "coracoid tip: the most anterior vertex (smallest y).",
     "D": "acromion tip: the most lateral vertex (smallest x) more than 5 mm above the top of the glenoid fossa.",
     "E": "superior angle: the most superior vertex (largest z).",
-    "F": "root of the spine: the medial-border vertex (the most medial vertex of each 2 mm band along the blade's superior axis, upper half) "
-    "nearest to the spine-crest line, a straight line fit (in the blade plane) to the most posterior vertex of each 3 mm band along the "
-    "blade's medial axis above the glenohumeral centre, keeping crest points at least half the crest's height and 25 mm medial of that "
+    "F": "root of the spine: the medial-border vertex (the most medial vertex of each 2 mm band along the blade's "
+    "superior axis, upper half) "
+    "nearest to the spine-crest line, a straight line fit (in the blade plane) to the most posterior vertex of each 3 "
+    "mm band along the "
+    "blade's medial axis above the glenohumeral centre, keeping crest points at least half the crest's height and 25 "
+    "mm medial of that "
     "centre (the acromion left out).",
 }
 
 
 def check_anatomy(mesh: Mesh, ids: dict, glenohumeral: np.ndarray) -> dict:
-    """Verify the world frame on the bone: glenoid lateral (-x), acromion superior, coracoid and costal surface anterior (-y)."""
+    """Verify the world frame on the bone: glenoid lateral (-x), acromion superior, coracoid and costal surface "
+    "anterior (-y)."""
     v = mesh.vertices
     p = {k: v[i] for k, i in ids.items()}
     frame = blade_frame(v)
@@ -621,7 +684,8 @@ def check_anatomy(mesh: Mesh, ids: dict, glenohumeral: np.ndarray) -> dict:
         "B and D lateral of A, E and F": max(p["B"][0], p["D"][0]) < min(p["A"][0], p["E"][0], p["F"][0]),
         "E above F above A": p["E"][2] > p["F"][2] > p["A"][2],
         "D above B": p["D"][2] > p["B"][2],
-        "coracoid tip C anterior (y smaller) of B, F and the centroid": p["C"][1] < min(p["B"][1], p["F"][1], v[:, 1].mean()),
+        "coracoid tip C anterior (y smaller) of B, F and the centroid": p["C"][1]
+        < min(p["B"][1], p["F"][1], v[:, 1].mean()),
         "spine side posterior: blade normal towards the spine has y > 0": frame["normal"][1] > 0
         and ((p["F"] - frame["centre"]) @ frame["normal"]) > -5.0,
     }
@@ -640,8 +704,14 @@ VIEWS = {  # name: (direction the camera looks along, image-up direction), world
     "superior": ((0, 0, -1), (0, -1, 0)),
     "inferior": ((0, 0, 1), (0, -1, 0)),
 }
-AXIS_NAMES = {(1, 0, 0): "+x medial (L)", (-1, 0, 0): "-x lateral (R)", (0, 1, 0): "+y posterior", (0, -1, 0): "-y anterior",
-              (0, 0, 1): "+z superior", (0, 0, -1): "-z inferior"}
+AXIS_NAMES = {
+    (1, 0, 0): "+x medial (L)",
+    (-1, 0, 0): "-x lateral (R)",
+    (0, 1, 0): "+y posterior",
+    (0, -1, 0): "-y anterior",
+    (0, 0, 1): "+z superior",
+    (0, 0, -1): "-z inferior",
+}
 
 
 class Camera:
@@ -665,8 +735,12 @@ class Camera:
         t = a["t_hit"].numpy()
         n = a["primitive_normals"].numpy()
         hit = np.isfinite(t)
-        return {"t": t, "hit": hit, "face": np.where(hit, a["primitive_ids"].numpy().astype(np.int64), -1),
-                "shade": np.where(hit, 0.3 + 0.7 * np.abs(n @ self.view), 1.0)}
+        return {
+            "t": t,
+            "hit": hit,
+            "face": np.where(hit, a["primitive_ids"].numpy().astype(np.int64), -1),
+            "shade": np.where(hit, 0.3 + 0.7 * np.abs(n @ self.view), 1.0),
+        }
 
     def project(self, p: np.ndarray) -> tuple[float, float, float]:
         d = np.asarray(p) - self.centre
@@ -703,19 +777,33 @@ def render_views(mesh: Mesh, ids: dict, glenohumeral: np.ndarray, out_dir: Path)
             col, row, depth = cam.project(mesh.vertices[vid])
             ri, ci = int(round(row)), int(round(col))
             win = r["t"][max(ri - 2, 0) : ri + 3, max(ci - 2, 0) : ci + 3]
-            visible = depth <= np.min(np.where(np.isfinite(win), win, np.inf)) + 2.5  # mm: a silhouette vertex counts as seen
+            # mm: a silhouette vertex counts as seen
+            visible = depth <= np.min(np.where(np.isfinite(win), win, np.inf)) + 2.5
             colour = "#c00000" if visible else "#2060c0"
             ax.plot(col, row, "o", ms=8, mfc=colour if visible else "none", mec=colour, mew=2)
             dx, dy = offsets[key]
-            ax.annotate(f"{key}" + ("" if visible else " (behind)"), (col, row), xytext=(dx, dy), textcoords="offset points",
-                        color=colour, fontsize=12, fontweight="bold")
+            ax.annotate(
+                f"{key}" + ("" if visible else " (behind)"),
+                (col, row),
+                xytext=(dx, dy),
+                textcoords="offset points",
+                color=colour,
+                fontsize=12,
+                fontweight="bold",
+            )
         col, row, _ = cam.project(glenohumeral)
         ax.plot(col, row, "+", color="#208020", ms=12, mew=2)
         ax.set_title(f"reference scapula (right), {name} view", fontsize=11)
         ax.set_xticks([])
         ax.set_yticks([])
         _axes_note(ax, cam)
-        fig.text(0.5, 0.02, "red: landmark in view, blue ring: behind the bone, green +: glenohumeral centre", ha="center", fontsize=8)
+        fig.text(
+            0.5,
+            0.02,
+            "red: landmark in view, blue ring: behind the bone, green +: glenohumeral centre",
+            ha="center",
+            fontsize=8,
+        )
         path = out_dir / f"reference_scapula_{name}.png"
         with atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=100, bbox_inches="tight")
@@ -734,7 +822,9 @@ def render_repair(soup: Mesh, mesh: Mesh, soup_stats: dict, out_dir: Path) -> Pa
     d_face = d_vert[mesh.faces].mean(axis=1)
     cmap = plt.get_cmap("YlOrRd")
     vmax = 1.0
-    edges, counts = np.unique(np.sort(soup.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0, return_counts=True)
+    edges, counts = np.unique(
+        np.sort(soup.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0, return_counts=True
+    )
     fig, axes = plt.subplots(2, 3, figsize=(15, 10.5), dpi=80, gridspec_kw={"wspace": 0.05, "hspace": 0.12})
     for j, name in enumerate(("anterior", "posterior", "lateral")):
         cam = Camera(*VIEWS[name])
@@ -747,22 +837,32 @@ def render_repair(soup: Mesh, mesh: Mesh, soup_stats: dict, out_dir: Path) -> Pa
             for a, b in e:
                 (c1, r1, _), (c2, r2, _) = cam.project(soup.vertices[a]), cam.project(soup.vertices[b])
                 ax.plot([c1, c2], [r1, r2], color=colour, lw=2.5)
-        ax.set_title(f"myo-sim scapula.stl, {name}" + ("\nred: open edges, blue: non-manifold edges" if j == 0 else ""), fontsize=10)
+        ax.set_title(
+            f"myo-sim scapula.stl, {name}" + ("\nred: open edges, blue: non-manifold edges" if j == 0 else ""),
+            fontsize=10,
+        )
         r = cam.cast(mesh)
         col = cmap(np.clip(d_face / vmax, 0, 1))[:, :3]
         img = np.ones(r["t"].shape + (3,))
         img[r["hit"]] = col[r["face"][r["hit"]]] * r["shade"][r["hit"]][:, None]
         axes[1, j].imshow(img, interpolation="bilinear")
-        axes[1, j].set_title(f"repaired, {name}" + ("\ncolour: distance of each vertex to scapula.stl" if j == 0 else ""), fontsize=10)
+        axes[1, j].set_title(
+            f"repaired, {name}" + ("\ncolour: distance of each vertex to scapula.stl" if j == 0 else ""), fontsize=10
+        )
         for ax in axes[:, j]:
             ax.set_xticks([])
             ax.set_yticks([])
             _axes_note(ax, cam)
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, vmax))
-    fig.colorbar(sm, ax=axes.ravel().tolist(), shrink=0.5, pad=0.02, label=f"distance to scapula.stl, mm (clipped at {vmax:g})")
-    fig.suptitle(f"{soup_stats['stl_triangles']} STL triangles, {soup_stats['welded_vertices']} welded vertices, "
-                 f"{soup_stats['boundary_edges']} open and {soup_stats['non_manifold_edges']} non-manifold edges  ->  "
-                 f"closed genus-0 manifold of {mesh.n_vertices} vertices", fontsize=11)
+    fig.colorbar(
+        sm, ax=axes.ravel().tolist(), shrink=0.5, pad=0.02, label=f"distance to scapula.stl, mm (clipped at {vmax:g})"
+    )
+    fig.suptitle(
+        f"{soup_stats['stl_triangles']} STL triangles, {soup_stats['welded_vertices']} welded vertices, "
+        f"{soup_stats['boundary_edges']} open and {soup_stats['non_manifold_edges']} non-manifold edges  ->  "
+        f"closed genus-0 manifold of {mesh.n_vertices} vertices",
+        fontsize=11,
+    )
     path = out_dir / "reference_scapula_repair.png"
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=80, bbox_inches="tight")
@@ -802,21 +902,51 @@ def _versions() -> dict:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=ROOT / "probscap" / "data", help="folder for the mesh, landmark and metadata files")
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--out", type=Path, default=ROOT / "probscap" / "data", help="folder for the mesh, landmark and metadata files"
+    )
     ap.add_argument("--images", type=Path, default=ROOT / "docs" / "images", help="folder for the pictures")
-    ap.add_argument("--work", type=Path, default=ROOT / "build" / "reference_scapula", help="cache of the stages (resumable)")
-    ap.add_argument("--voxel", type=float, default=DEFAULTS["voxel"], help="grid spacing of the winding-number classification, mm")
-    ap.add_argument("--min-half-thickness", type=float, default=DEFAULTS["min_half_thickness"],
-                    help="sheets thinner than twice this (mm) are thickened to twice this")
-    ap.add_argument("--defect-radius", type=float, default=DEFAULTS["defect_radius"], help="reach of the defect zones, mm")
-    ap.add_argument("--closing-radius", type=float, default=DEFAULTS["closing_radius"], help="ball of the morphological closing, mm")
-    ap.add_argument("--defect-winding", type=float, default=DEFAULTS["defect_winding"], help="inside threshold of the winding number in defect zones")
+    ap.add_argument(
+        "--work", type=Path, default=ROOT / "build" / "reference_scapula", help="cache of the stages (resumable)"
+    )
+    ap.add_argument(
+        "--voxel", type=float, default=DEFAULTS["voxel"], help="grid spacing of the winding-number classification, mm"
+    )
+    ap.add_argument(
+        "--min-half-thickness",
+        type=float,
+        default=DEFAULTS["min_half_thickness"],
+        help="sheets thinner than twice this (mm) are thickened to twice this",
+    )
+    ap.add_argument(
+        "--defect-radius", type=float, default=DEFAULTS["defect_radius"], help="reach of the defect zones, mm"
+    )
+    ap.add_argument(
+        "--closing-radius", type=float, default=DEFAULTS["closing_radius"], help="ball of the morphological closing, mm"
+    )
+    ap.add_argument(
+        "--defect-winding",
+        type=float,
+        default=DEFAULTS["defect_winding"],
+        help="inside threshold of the winding number in defect zones",
+    )
     ap.add_argument("--taubin-iterations", type=int, default=DEFAULTS["taubin_iterations"])
-    ap.add_argument("--edge", type=float, default=DEFAULTS["edge"], help="target edge length of the isotropic remeshing, mm")
+    ap.add_argument(
+        "--edge", type=float, default=DEFAULTS["edge"], help="target edge length of the isotropic remeshing, mm"
+    )
     ap.add_argument("--remesh-iterations", type=int, default=DEFAULTS["remesh_iterations"])
-    ap.add_argument("--distance-samples", type=int, default=DEFAULTS["distance_samples"], help="surface samples for the distance report")
-    ap.add_argument("--seed", type=int, default=DEFAULTS["seed"], help="seed of the surface samples of the distance report")
+    ap.add_argument(
+        "--distance-samples",
+        type=int,
+        default=DEFAULTS["distance_samples"],
+        help="surface samples for the distance report",
+    )
+    ap.add_argument(
+        "--seed", type=int, default=DEFAULTS["seed"], help="seed of the surface samples of the distance report"
+    )
     return ap
 
 
@@ -841,20 +971,19 @@ def main(argv=None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     key_w = hashlib.sha256(f"{sha}{h}{chain['T_root_from_scapula'].tobytes().hex()}".encode()).hexdigest()[:12]
     log(f"grid {grid.n} = {np.prod(n) / 1e6:.0f} M voxels of {h} mm")
-    W = _cached(args.work, "winding", key_w, lambda: {"W": winding_grid(soup, grid)})
-    t_wind = float(W["seconds"])
-    W = W["W"]
+    winding = _cached(args.work, "winding", key_w, lambda: {"W": winding_grid(soup, grid)})
+    t_wind = float(winding["seconds"])
     key_r = hashlib.sha256(f"{key_w}{sorted(p.items())}".encode()).hexdigest()[:12]
 
     def repair():
-        phi, stats = repair_field(soup, grid, W, p)
+        phi, stats = repair_field(soup, grid, winding["W"], p)
         log(f"  field: {stats}")
         mesh = surface_from_field(phi, grid, p)
         return {"v": mesh.vertices, "f": mesh.faces, "stats": np.array(json.dumps(stats))}
 
     rep = _cached(args.work, "repair", key_r, repair)
     t_rep = float(rep["seconds"])
-    del W
+    winding.clear()  # the grid's memory
     repair_stats = json.loads(str(rep["stats"]))
     root_mesh = Mesh(rep["v"], rep["f"])
 
@@ -864,7 +993,9 @@ def main(argv=None) -> int:
     T_world_from_root[:3, :3] = R_WORLD_FROM_ROOT
     T_world_from_root[:3, 3] = -centre
     # the PLY stores float32 coordinates: round now, so the landmarks and statistics describe the shipped file exactly
-    mesh = Mesh(root_mesh.transformed(T_world_from_root).vertices.astype(np.float32).astype(np.float64), root_mesh.faces)
+    mesh = Mesh(
+        root_mesh.transformed(T_world_from_root).vertices.astype(np.float32).astype(np.float64), root_mesh.faces
+    )
     soup_w = soup.transformed(T_world_from_root)
     gh = T_world_from_root[:3, :3] @ gh_root_mm + T_world_from_root[:3, 3]
 
@@ -873,7 +1004,10 @@ def main(argv=None) -> int:
     quality = mesh_report(mesh)
     if not 4000 <= mesh.n_vertices <= 10000:
         raise ConvergenceError(f"{mesh.n_vertices} vertices, outside 4000-10000; change --edge (now {p['edge']} mm)")
-    log(f"  {quality['n_vertices']} vertices, edge {quality['edge_length_mm']['mean']:.3f} mm, cv {quality['edge_length_mm']['cv']:.3f}")
+    log(
+        f"  {quality['n_vertices']} vertices, edge {quality['edge_length_mm']['mean']:.3f} mm, cv "
+        f"{quality['edge_length_mm']['cv']:.3f}"
+    )
     distances = repair_distances(mesh, soup_w, p["distance_samples"], p["seed"])
     log(f"  repaired->original {distances['repaired_to_original']}")
     log(f"  original->repaired {distances['original_to_repaired']}")
@@ -883,18 +1017,25 @@ def main(argv=None) -> int:
 
     T_world_from_scapula = T_world_from_root.copy()
     T_world_from_scapula[:3, :3] = T_world_from_root[:3, :3] @ chain["T_root_from_scapula"][:3, :3]
-    T_world_from_scapula[:3, 3] = T_world_from_root[:3, :3] @ (chain["T_root_from_scapula"][:3, 3] * 1000.0) + T_world_from_root[:3, 3]
+    T_world_from_scapula[:3, 3] = (
+        T_world_from_root[:3, :3] @ (chain["T_root_from_scapula"][:3, 3] * 1000.0) + T_world_from_root[:3, 3]
+    )
 
     out = args.out
     ply = write_mesh(mesh, out / "scapula_reference.ply")
-    lms = [Landmark(k, mesh.vertices[i], f"{SCAPULA_LANDMARKS[k]} (vertex {i} of scapula_reference.ply)") for k, i in ids.items()]
+    lms = [
+        Landmark(k, mesh.vertices[i], f"{SCAPULA_LANDMARKS[k]} (vertex {i} of scapula_reference.ply)")
+        for k, i in ids.items()
+    ]
     write_landmarks(out / "scapula_landmarks.json", lms)
     log("rendering pictures")
     images = render_views(mesh, ids, gh, args.images)
     images.append(render_repair(soup_w, mesh, soup_stats, args.images))
     meta = {
-        "description": "probscap reference scapula (right): the myo-sim scapula.stl repaired into a closed genus-0 2-manifold, "
-        "in probscap's world frame (LPS mm: x patient-left, y posterior, z superior; origin at the centre of this mesh's bounding box)",
+        "description": "probscap reference scapula (right): the myo-sim scapula.stl repaired into a closed genus-0 "
+        "2-manifold, "
+        "in probscap's world frame (LPS mm: x patient-left, y posterior, z superior; origin at the centre of this "
+        "mesh's bounding box)",
         "files": {"mesh": ply.name, "landmarks": "scapula_landmarks.json"},
         "landmark_ids": ids,
         "landmark_names": {k: SCAPULA_LANDMARKS[k] for k in ids},
@@ -912,35 +1053,49 @@ def main(argv=None) -> int:
         },
         "frame": {
             "world": "probscap LPS, mm",
-            "myosim_root": f"frame of the root body {ROOT_BODY!r} of the myo-sim torso chain (named 'Full Body' in models composed by "
-            "myo_sim.build.compose, which place it at ROOT_POS = (0, 0, 1) m in their world); its axes are x left, y posterior, z up",
+            "myosim_root": f"frame of the root body {ROOT_BODY!r} of the myo-sim torso chain (named 'Full Body' in "
+            f"models composed by "
+            "myo_sim.build.compose, which place it at ROOT_POS = (0, 0, 1) m in their world); its axes are x left, y "
+            "posterior, z up",
             "T_world_from_myosim_root": T_world_from_root,
-            "T_world_from_myosim_root_usage": "p_world_mm = T[:3, :3] @ (1000 * p_root_m) + T[:3, 3]; i.e. scale the myo-sim root-frame "
+            "T_world_from_myosim_root_usage": "p_world_mm = T[:3, :3] @ (1000 * p_root_m) + T[:3, 3]; i.e. scale the "
+            "myo-sim root-frame "
             "coordinates (metres) to mm, then apply this rigid 4x4 transform",
             "scale_myosim_to_mm": 1000.0,
             "T_myosim_root_from_scapula_body_m": chain["T_root_from_scapula"],
             "T_world_from_scapula_stl": T_world_from_scapula,
-            "T_world_from_scapula_stl_usage": "p_world_mm = T[:3, :3] @ (1000 * p_stl_m) + T[:3, 3] for the vertices of scapula.stl",
+            "T_world_from_scapula_stl_usage": "p_world_mm = T[:3, :3] @ (1000 * p_stl_m) + T[:3, 3] for the vertices "
+            "of scapula.stl",
             "joint_angles": "all zero (MuJoCo qpos0); no joint of the chain has a ref",
             "body_chain": chain["chain"],
             "glenohumeral_centre_world_mm": gh,
             "glenohumeral_centre_source": f"origin of body {GLENOHUMERAL_BODY!r}, child of {SCAPULA_BODY!r}",
-            "rotation_root_to_world": "identity: myo-sim's world already has x = patient left, y = posterior, z = superior "
+            "rotation_root_to_world": "identity: myo-sim's world already has x = patient left, y = posterior, z = "
+            "superior "
             "(checked on the bone: see anatomical_checks)",
         },
         "mesh": quality,
         "repair": {
-            "method": "winding-number inside/outside on a grid, closing only around the defects, thin sheets thickened, marching cubes, "
+            "method": "winding-number inside/outside on a grid, closing only around the defects, thin sheets "
+            "thickened, marching cubes, "
             "Taubin smoothing, Botsch-Kobbelt isotropic remeshing",
             "parameters": p,
             "grid": {"lower_corner_root_mm": grid.lo, "shape": list(grid.n), "voxel_mm": h},
             "field": repair_stats,
             "distance_mm": distances,
-            "distance_note": "repaired_to_original: area-uniform samples of the repaired surface to the STL surface; original_to_repaired: "
-            "samples of the STL surface to the repaired one. The STL has surface inside the bone (the glued-on coracoid patch runs "
-            "into the process), which the closed surface cannot follow; those samples give the large maxima of original_to_repaired.",
-            "seconds": {"winding_numbers": t_wind, "rest_of_repair": t_rep, "checks_landmarks_pictures": time.perf_counter() - t_checks,
-                        "note": "measured on the run that filled the stage cache (2 shared cores); a cached rerun takes seconds"},
+            "distance_note": "repaired_to_original: area-uniform samples of the repaired surface to the STL surface; "
+            "original_to_repaired: "
+            "samples of the STL surface to the repaired one. The STL has surface inside the bone (the glued-on "
+            "coracoid patch runs "
+            "into the process), which the closed surface cannot follow; those samples give the large maxima of "
+            "original_to_repaired.",
+            "seconds": {
+                "winding_numbers": t_wind,
+                "rest_of_repair": t_rep,
+                "checks_landmarks_pictures": time.perf_counter() - t_checks,
+                "note": "measured on the run that filled the stage cache (2 shared cores); a cached rerun "
+                "takes seconds",
+            },
         },
         "script": "scripts/derive_reference_scapula.py",
         "command": "python scripts/derive_reference_scapula.py " + " ".join(sys.argv[1:] if argv is None else argv),
@@ -948,8 +1103,10 @@ def main(argv=None) -> int:
         "images": [str(Path("docs/images") / q.name) for q in images],
     }
     write_json(out / "scapula_reference.json", meta)
-    log(f"wrote {ply}, {out / 'scapula_landmarks.json'}, {out / 'scapula_reference.json'} and {len(images)} pictures "
-        f"in {time.perf_counter() - t_start:.0f} s")
+    log(
+        f"wrote {ply}, {out / 'scapula_landmarks.json'}, {out / 'scapula_reference.json'} and {len(images)} pictures "
+        f"in {time.perf_counter() - t_start:.0f} s"
+    )
     return 0
 
 

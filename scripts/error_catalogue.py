@@ -65,8 +65,12 @@ def _rows(path: Path):
         if not isinstance(func, ast.FunctionDef) or not func.name.startswith("test"):
             continue
         for node in ast.walk(func):
-            if isinstance(node, ast.Call) and getattr(node.func, "attr", "") in ("raises", "warns") \
-                    and getattr(getattr(node.func, "value", None), "id", "") == "pytest" and node.args:
+            if (
+                isinstance(node, ast.Call)
+                and getattr(node.func, "attr", "") in ("raises", "warns")
+                and getattr(getattr(node.func, "value", None), "id", "") == "pytest"
+                and node.args
+            ):
                 what = _text(node.args[0], source)
                 if what == "SystemExit":  # --help and argparse exits, not bad inputs
                     continue
@@ -79,8 +83,13 @@ def _rows(path: Path):
                     patterns = [_text(match, source)]
                 for pat in patterns:
                     yield func.name, what, pat
-            if isinstance(node, ast.Compare) and len(node.ops) == 1 and isinstance(node.ops[0], ast.Eq) \
-                    and isinstance(node.left, ast.Call) and getattr(node.left.func, "id", "") == "main":
+            if (
+                isinstance(node, ast.Compare)
+                and len(node.ops) == 1
+                and isinstance(node.ops[0], ast.Eq)
+                and isinstance(node.left, ast.Call)
+                and getattr(node.left.func, "id", "") == "main"
+            ):
                 code = node.comparators[0]
                 if isinstance(code, ast.Constant) and code.value in (2, 3):
                     yield func.name, f"exit {code.value}", " ... ".join(_stderr_texts(func, source))
@@ -90,12 +99,20 @@ def _stderr_texts(func, source: str) -> list[str]:
     """What a command-line test looks for in the error output: ``"text" in err`` and ``re.search(pattern, ...err)``."""
     out = []
     for node in ast.walk(func):
-        if isinstance(node, ast.Compare) and len(node.ops) == 1 and isinstance(node.ops[0], ast.In) \
-                and isinstance(node.left, (ast.Constant, ast.JoinedStr)) \
-                and "err" in (ast.get_source_segment(source, node.comparators[0]) or ""):
+        if (
+            isinstance(node, ast.Compare)
+            and len(node.ops) == 1
+            and isinstance(node.ops[0], ast.In)
+            and isinstance(node.left, (ast.Constant, ast.JoinedStr))
+            and "err" in (ast.get_source_segment(source, node.comparators[0]) or "")
+        ):
             out.append(_text(node.left, source))
-        if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "search" and node.args \
-                and "err" in (ast.get_source_segment(source, node.args[-1]) or ""):
+        if (
+            isinstance(node, ast.Call)
+            and getattr(node.func, "attr", "") == "search"
+            and node.args
+            and "err" in (ast.get_source_segment(source, node.args[-1]) or "")
+        ):
             pattern = node.args[0]
             values = _parametrized(func, pattern.id, source) if isinstance(pattern, ast.Name) else []
             out.extend(values or [_text(pattern, source)])
@@ -110,8 +127,12 @@ def catalogue(tests: Path) -> str:
         if not rows:
             continue
         total += len(rows)
-        lines += [f"### `{path.relative_to(tests.parent).as_posix()}`", "",
-                  "| test | gives | message (regular expression) |", "|---|---|---|"]
+        lines += [
+            f"### `{path.relative_to(tests.parent).as_posix()}`",
+            "",
+            "| test | gives | message (regular expression) |",
+            "|---|---|---|",
+        ]
         lines += [f"| `{name}` | {_cell(what)} | {_cell(pat)} |" for name, what, pat in rows]
         lines.append("")
     head = [f"{total} checks in the tests' own words (made by `python scripts/error_catalogue.py`).", ""]

@@ -62,7 +62,9 @@ def mode_figure(model, k: int, sd: float, path):
             axes[row, c].set_xlim(min(x[0] for x in xs), max(x[1] for x in xs))
             axes[row, c].set_ylim(min(y[0] for y in ys), max(y[1] for y in ys))
     sm = plt.cm.ScalarMappable(norm=norm, cmap="coolwarm")
-    fig.colorbar(sm, ax=axes.ravel().tolist(), fraction=0.025, pad=0.02).set_label("displacement along the outward normal (mm)")
+    fig.colorbar(sm, ax=axes.ravel().tolist(), fraction=0.025, pad=0.02).set_label(
+        "displacement along the outward normal (mm)"
+    )
     rms = np.sqrt(model.eigenvalues[k] / model.n_vertices)
     fig.suptitle(f"Mode {k + 1} at ±{sd:g} SD: RMS vertex displacement {rms:.2f} mm per SD", fontsize=12)
     with atomic_path(path) as tmp:
@@ -91,7 +93,9 @@ def samples_figure(model, n: int, path, seed: int):
         axes[0, c].set_title(f"sample {c + 1}", fontsize=10)
     axes[0, 0].set_ylabel("AP (0°)")
     axes[1, 0].set_ylabel("LAT (90°)")
-    fig.suptitle(f"Random instances of the default model (seed {seed}), coloured by distance from the mean (mm)", fontsize=11)
+    fig.suptitle(
+        f"Random instances of the default model (seed {seed}), coloured by distance from the mean (mm)", fontsize=11
+    )
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
@@ -118,16 +122,29 @@ def main(argv=None) -> int:
         mode_figure(model, k, args.sd, out / f"shape_model_mode{k + 1}.png")
     samples_figure(model, args.samples, out / "shape_model_samples.png", args.seed)
     std = model.vertex_std()
-    save_vertex_map(out / "shape_model_prior_std.png", model.mean_instance(), std, label="prior SD (mm)", vmin=0.0,
-                    title=f"Prior per-vertex SD of the default model (rank {model.rank})")
+    save_vertex_map(
+        out / "shape_model_prior_std.png",
+        model.mean_instance(),
+        std,
+        label="prior SD (mm)",
+        vmin=0.0,
+        title=f"Prior per-vertex SD of the default model (rank {model.rank})",
+    )
     ext = np.ptp(model.mean, axis=0)
     stats = {
         "n_vertices": model.n_vertices,
         "rank": model.rank,
         "approximation": model.approximation.as_dict() if model.approximation else None,
         "size_sd": size_sd(model),
-        "vertex_std_mm": {"min": float(std.min()), "median": float(np.median(std)), "mean": float(std.mean()), "max": float(std.max())},
-        "landmark_std_mm": {k: float(s) for k, s in zip(sorted(model.landmark_ids), model.vertex_std(sorted(model.landmark_ids)))},
+        "vertex_std_mm": {
+            "min": float(std.min()),
+            "median": float(np.median(std)),
+            "mean": float(std.mean()),
+            "max": float(std.max()),
+        },
+        "landmark_std_mm": {
+            k: float(s) for k, s in zip(sorted(model.landmark_ids), model.vertex_std(sorted(model.landmark_ids)))
+        },
         "mode_sd_mm": [float(v) for v in np.sqrt(model.eigenvalues[:10])],
         "extent_mm": [float(v) for v in ext],
     }

@@ -27,10 +27,10 @@ def main(argv=None) -> int:
     parser.add_argument("--config", default=None, help="a TOML config (default: every table at its default)")
     args = parser.parse_args(argv)
 
-    from probscap.workflows.config import load_config
-    from probscap.workflows.reconstruct import reconstruct
     from probscap.core.scene import Scene
     from probscap.plugins.models import load_model
+    from probscap.workflows.config import load_config
+    from probscap.workflows.reconstruct import reconstruct
 
     cfg = load_config(args.config)
     gp = load_model(cfg.model.name, rank=cfg.model.rank)
@@ -51,9 +51,15 @@ def main(argv=None) -> int:
             warnings.simplefilter("ignore")
             rec = reconstruct(images, renders[a][1], cfg, model=gp)
         sil = rec.diagnostics["silhouette_mm"]
-        row = {"first_view_of": a, "others_of": b, "matched": a == b, "reliable": rec.reliable,
-               **{f"{v}_{k}": round(x, 3) for v, d in sil.items() for k, x in d.items()},
-               "reasons": rec.diagnostics["reasons"], "seconds": round(time.perf_counter() - t, 1)}
+        row = {
+            "first_view_of": a,
+            "others_of": b,
+            "matched": a == b,
+            "reliable": rec.reliable,
+            **{f"{v}_{k}": round(x, 3) for v, d in sil.items() for k, x in d.items()},
+            "reasons": rec.diagnostics["reasons"],
+            "seconds": round(time.perf_counter() - t, 1),
+        }
         print(json.dumps(row), flush=True)
     return 0
 

@@ -29,7 +29,7 @@ def _radius(d: np.ndarray) -> np.ndarray:
     )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def bumpy(subdivisions: int = 2) -> Mesh:
     """The bumpy surface (about 80 x 60 x 55 mm, no mirror symmetry).
 
@@ -76,7 +76,7 @@ def normal_warp(
     return (np.exp(-0.5 * d2 / length**2) @ heights)[:, None] * mesh.vertex_normals()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def small_scapula(n_faces: int = 1000) -> Mesh:
     """probscap's reference scapula decimated (quadric error, Open3D) to ``n_faces`` triangles.
 

@@ -1,4 +1,5 @@
-"""A tiny data set in the ``probscap simulate`` layout (read by ``open_dataset``), for the U-Net, train and evaluate tests.
+"""A tiny data set in the ``probscap simulate`` layout (read by ``open_dataset``), for the U-Net, train and evaluate
+tests.
 
 Each sample is a random ellipsoid seen in a parallel AP view (its x-z
 ellipse) and LAT view (its y-z ellipse), so the two views share the vertical
@@ -12,9 +13,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-
 import _contour_synthetic as _synthetic
+import numpy as np
 
 IDS = ["A", "B", "C", "D", "E", "F"]
 
@@ -60,5 +60,7 @@ def write_dataset(root, n=12, size=32, *, seed=0, clutter=True) -> Path:
 if __name__ == "__main__":  # pragma: no cover - handy for trying the CLI by hand
     import sys
 
-    write_dataset(sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 12, int(sys.argv[3]) if len(sys.argv) > 3 else 32)
+    write_dataset(
+        sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 12, int(sys.argv[3]) if len(sys.argv) > 3 else 32
+    )
     print(json.dumps({"written": sys.argv[1]}))

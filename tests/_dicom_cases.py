@@ -10,8 +10,22 @@ import numpy as np
 from probscap.core.geometry import View
 
 
-def write_dicom(path, stored, *, modality="DX", photometric="MONOCHROME2", bits_stored=12, signed=False, slope=None,
-                intercept=None, window=None, voi_function=None, syntax="explicit", tags=None, frames=None):
+def write_dicom(
+    path,
+    stored,
+    *,
+    modality="DX",
+    photometric="MONOCHROME2",
+    bits_stored=12,
+    signed=False,
+    slope=None,
+    intercept=None,
+    window=None,
+    voi_function=None,
+    syntax="explicit",
+    tags=None,
+    frames=None,
+):
     """Write ``stored`` (rows, cols) integer pixels (or (frames, rows, cols)) as a DICOM file.
 
     ``window``: (center, width); ``syntax``: "explicit", "implicit", "jpeg2000", "jpegls" or "rle";

@@ -29,7 +29,7 @@ def rotation(ax: float, ay: float, az: float) -> np.ndarray:
 TILT = rotation(20.0, -15.0, 30.0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def tilted_ellipsoid(subdivisions: int = 3) -> Mesh:
     """The tilted ellipsoid mesh (642 vertices at subdivision 3)."""
     import trimesh
@@ -44,9 +44,10 @@ def ellipsoid_matrix() -> np.ndarray:
     return TILT @ np.diag(1.0 / SEMI_AXES**2) @ TILT.T
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def small_model(rank: int = 20) -> LowRankGP:
-    """Mixed kernel (multi-scale Gaussian + scaling + stretch) on the tilted ellipsoid, landmarks A-F at its extremes."""
+    """Mixed kernel (multi-scale Gaussian + scaling + stretch) on the tilted ellipsoid, landmarks A-F at its "
+    "extremes."""
     from _shape_models import mixed_kernel
 
     mesh = tilted_ellipsoid()
@@ -72,7 +73,7 @@ def silhouettes(mesh: Mesh, vs: dict) -> dict[str, np.ndarray]:
     return {name: silhouette_mask(mesh, v, supersample=1)[0].astype(float) for name, v in vs.items()}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def case(seed: int = 1, kind: str = "parallel"):
     """(model, truth mesh, views, images, exact 2D landmarks, 3D landmarks) of one sampled shape."""
     model = small_model()
@@ -94,14 +95,17 @@ def ellipse_polyline(center, M, n: int = 720) -> np.ndarray:
     return _polyline.orient_positive(pts)
 
 
-def analytic_contours(vs: dict, A: np.ndarray, center=np.zeros(3), n: int = 720) -> dict:
-    """Exact silhouettes of the ellipsoid {x: (x - c)ᵀ A (x - c) <= 1} in parallel views, as Contours."""
+def analytic_contours(vs: dict, A: np.ndarray, center=None, n: int = 720) -> dict:
+    """Exact silhouettes of the ellipsoid {x: (x - c)ᵀ A (x - c) <= 1} in parallel views, as Contours.
+
+    ``c`` is ``center`` (3,) mm, the origin by default.
+    """
     from probscap.core.contours import Contours
 
     out = {}
     Ainv = np.linalg.inv(A)
     for name, v in vs.items():
         M = v.P[:2, :3]
-        c2 = v.project(np.asarray(center, float)[None])[0]
+        c2 = v.project(np.zeros((1, 3)) if center is None else np.asarray(center, float)[None])[0]
         out[name] = Contours.from_polylines([ellipse_polyline(c2, M @ Ainv @ M.T, n)], v.image_shape)
     return out

@@ -46,7 +46,9 @@ def sphere_volume(center, radius: float, spacing: float) -> Volume:
     y = (origin[1] + g - c[1])[None, :, None]
     z = (origin[2] + g - c[2])[None, None, :]
     sd = np.sqrt(x * x + y * y + z * z) - radius
-    return Volume(np.clip(0.5 - sd / spacing, 0.0, 1.0).astype(np.float32), np.full(3, spacing), origin, unit="fraction")
+    return Volume(
+        np.clip(0.5 - sd / spacing, 0.0, 1.0).astype(np.float32), np.full(3, spacing), origin, unit="fraction"
+    )
 
 
 def box_volume(lo, hi, spacing: float, *, pad: int = 2) -> Volume:
@@ -78,14 +80,25 @@ def box_mesh(lo, hi) -> Mesh:
     return Mesh(np.asarray(tm.vertices) + (lo + hi) / 2, np.asarray(tm.faces))
 
 
-def tilted_view(kind: str, *, shape=(64, 64), spacing=1.0, center=(0.0, 0.0, 0.0), sid=600.0, sdd=900.0, name="tilted") -> View:
+def tilted_view(
+    kind: str, *, shape=(64, 64), spacing=1.0, center=(0.0, 0.0, 0.0), sid=600.0, sdd=900.0, name="tilted"
+) -> View:
     """A view with the beam tilted out of the axial plane (not a rotation about z alone)."""
     a, b = np.radians(37.0), np.radians(23.0)
     Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
     Rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
     base = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # rows u, v, beam of the AP view
     R = base @ (Rz @ Rx).T
-    return View.from_pose(R, kind=kind, image_shape=shape, pixel_spacing=spacing, isocenter=center, source_to_isocenter=sid, source_to_detector=sdd, name=name)
+    return View.from_pose(
+        R,
+        kind=kind,
+        image_shape=shape,
+        pixel_spacing=spacing,
+        isocenter=center,
+        source_to_isocenter=sid,
+        source_to_detector=sdd,
+        name=name,
+    )
 
 
 def tiny_model(path=None, *, subdivisions: int = 2):
@@ -131,8 +144,9 @@ def spiky_model(path=None):
     return model
 
 
-def dataset_config(tmp_path, *, model="tiny", effects=(), renderer="mesh", shape=(36, 28), spacing=4.0, extra="",
-                   views=("AP", "LAT")):
+def dataset_config(
+    tmp_path, *, model="tiny", effects=(), renderer="mesh", shape=(36, 28), spacing=4.0, extra="", views=("AP", "LAT")
+):
     """A small data-set config (TOML file) on a statismo copy of a test model; returns its path.
 
     The default detector (144 x 112 mm) holds the tiny model's 120 x 80 mm AP silhouette (simulate refuses a crop).
@@ -143,7 +157,10 @@ def dataset_config(tmp_path, *, model="tiny", effects=(), renderer="mesh", shape
     angles = {"AP": 0.0, "LAT": 90.0, "OBL": 40.0}
     text = f'[model]\nname = "{h5}"\n\n[renderer]\nmethod = "{renderer}"\n\n'
     for v in views:
-        text += f'[[scene.views]]\nname = "{v}"\nangle_deg = {angles[v]}\nimage_shape = [{shape[0]}, {shape[1]}]\npixel_spacing = {spacing}\n\n'
+        text += (
+            f'[[scene.views]]\nname = "{v}"\nangle_deg = {angles[v]}\nimage_shape = [{shape[0]}, '
+            f'{shape[1]}]\npixel_spacing = {spacing}\n\n'
+        )
     text += f"[scene]\neffects = {list(effects)!r}\n".replace("'", '"')
     text += extra
     p = tmp_path / "sim.toml"

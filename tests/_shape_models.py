@@ -12,7 +12,7 @@ from probscap.core.mesh import Mesh
 from probscap.core.shape import AffineKernel, GaussianKernel, LowRankGP, ScalingKernel, multiscale_gaussian
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def ellipsoid(subdivisions: int = 2) -> Mesh:
     """An ellipsoid (semi-axes 50, 30, 20 mm), 162 vertices at subdivision 2."""
     import trimesh
@@ -23,17 +23,21 @@ def ellipsoid(subdivisions: int = 2) -> Mesh:
 
 def mixed_kernel(mesh: Mesh):
     c = mesh.centroid()
-    return multiscale_gaussian([(40.0, 3.0), (15.0, 1.0)]) + ScalingKernel(0.06, c) + AffineKernel([0.03, 0.02, 0.01], c)
+    return (
+        multiscale_gaussian([(40.0, 3.0), (15.0, 1.0)]) + ScalingKernel(0.06, c) + AffineKernel([0.03, 0.02, 0.01], c)
+    )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def mixed_model(rank: int = 40) -> LowRankGP:
     """Gaussian + scaling + stretch kernel on the ellipsoid: not isotropic, not axis-separable."""
     mesh = ellipsoid()
-    return LowRankGP.from_kernel(mesh, mixed_kernel(mesh), rank=rank, n_inducing=120, landmark_ids={"A": 0, "B": 5, "C": 40})
+    return LowRankGP.from_kernel(
+        mesh, mixed_kernel(mesh), rank=rank, n_inducing=120, landmark_ids={"A": 0, "B": 5, "C": 40}
+    )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def isotropic_model(rank: int = 45) -> LowRankGP:
     """A pure Gaussian kernel: covariance exactly K_s ⊗ I3."""
     mesh = ellipsoid()

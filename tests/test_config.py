@@ -4,9 +4,9 @@ import tomllib
 
 import pytest
 
-from probscap.workflows import config
 from probscap.errors import ConfigError
 from probscap.plugins import registry
+from probscap.workflows import config
 
 
 @pytest.fixture
@@ -16,8 +16,12 @@ def fake_contours(monkeypatch):
 
     eps = [md.EntryPoint("good", "_fakes:GoodPlugin", "probscap.contours")]
     real = registry._iter_entry_points
-    monkeypatch.setattr(registry, "_iter_entry_points", lambda g: [*real(g), *eps] if g == "probscap.contours" else real(g))
-    monkeypatch.setitem(config.SECTIONS, "fakecontours", config.Section("a test table", group="contours", default_method="good"))
+    monkeypatch.setattr(
+        registry, "_iter_entry_points", lambda g: [*real(g), *eps] if g == "probscap.contours" else real(g)
+    )
+    monkeypatch.setitem(
+        config.SECTIONS, "fakecontours", config.Section("a test table", group="contours", default_method="good")
+    )
     registry.refresh()
     yield
     registry.refresh()

@@ -9,8 +9,17 @@ def test_demo_runs_the_pipeline_end_to_end(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--seed", "0"]) == 0
     report = json.loads((out / "report.json").read_text())
-    for name in ("mean_mesh.ply", "mean_mesh.stl", "uncertainty.ply", "uncertainty.vtk", "uncertainty.png",
-                 "error_map.png", "overlay_AP.png", "overlay_LAT.png", "report.md"):
+    for name in (
+        "mean_mesh.ply",
+        "mean_mesh.stl",
+        "uncertainty.ply",
+        "uncertainty.vtk",
+        "uncertainty.png",
+        "error_map.png",
+        "overlay_AP.png",
+        "overlay_LAT.png",
+        "report.md",
+    ):
         assert (out / name).is_file(), name
     assert report["reliable"], report["reasons"]
     assert report["diagnostics"]["correspondence_method"] == "epipolar"

@@ -3,7 +3,20 @@
 import subprocess
 import sys
 
-HEAVY = ["torch", "cv2", "open3d", "pyopencl", "matplotlib", "trimesh", "h5py", "nibabel", "emcee", "nlopt", "skimage", "dask"]
+HEAVY = [
+    "torch",
+    "cv2",
+    "open3d",
+    "pyopencl",
+    "matplotlib",
+    "trimesh",
+    "h5py",
+    "nibabel",
+    "emcee",
+    "nlopt",
+    "skimage",
+    "dask",
+]
 
 
 def _loaded_after(code: str) -> set[str]:

@@ -43,11 +43,25 @@ def test_stock_checks_say_what_is_allowed():
 @pytest.mark.parametrize(
     "make, match",
     [
-        (lambda: __import__("probscap.backends.numpy_backend", fromlist=["NumpyParams"]).NumpyParams(step=-1.0), "step"),
+        (
+            lambda: __import__("probscap.backends.numpy_backend", fromlist=["NumpyParams"]).NumpyParams(step=-1.0),
+            "step",
+        ),
         (lambda: __import__("probscap.core.inference.settings", fromlist=["x"]).InferenceSettings(k=-3), "k"),
-        (lambda: __import__("probscap.core.inference.settings", fromlist=["x"]).InferenceSettings(moves={"bogus": 1.0}), "unknown move"),
-        (lambda: __import__("probscap.core.pipeline_settings", fromlist=["x"]).ReconstructSettings(tolerance_mm=0.0), "tolerance_mm"),
-        (lambda: __import__("probscap.core.scene.settings", fromlist=["x"]).SceneSettings(energy_kev=1.0), "energy_kev"),
+        (
+            lambda: __import__("probscap.core.inference.settings", fromlist=["x"]).InferenceSettings(
+                moves={"bogus": 1.0}
+            ),
+            "unknown move",
+        ),
+        (
+            lambda: __import__("probscap.core.pipeline_settings", fromlist=["x"]).ReconstructSettings(tolerance_mm=0.0),
+            "tolerance_mm",
+        ),
+        (
+            lambda: __import__("probscap.core.scene.settings", fromlist=["x"]).SceneSettings(energy_kev=1.0),
+            "energy_kev",
+        ),
     ],
 )
 def test_every_settings_record_checks_its_values_when_made_in_python(make, match):
@@ -61,5 +75,7 @@ def test_every_plugin_params_class_is_a_checked_params_record():
     for group in registry.GROUPS:
         for name in registry.names(group):
             cls = registry.load(group, name)
-            assert issubclass(cls.Params, Params), f"{group} plugin {name!r}: its Params must derive from probscap.params.Params"
+            assert issubclass(cls.Params, Params), (
+                f"{group} plugin {name!r}: its Params must derive from probscap.params.Params"
+            )
             cls.Params()  # the defaults pass their own checks

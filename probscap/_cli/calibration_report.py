@@ -14,18 +14,72 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--kind", choices=["parallel", "perspective"], default="parallel", help="projection of the default views (default: parallel)")
-    parser.add_argument("--angles", type=float, nargs="+", default=[0.0, 90.0], metavar="DEG", help="view angles about the superior axis (default: 0 90)")
-    parser.add_argument("--views", metavar="FILE", help="a views JSON file (probscap.core.geometry.save_views) instead of --kind/--angles")
-    parser.add_argument("--image-shape", type=int, nargs=2, default=[256, 256], metavar=("ROWS", "COLS"), help="detector size of the default views (default: 256 256)")
-    parser.add_argument("--pixel-spacing", type=float, default=None, metavar="MM", help="detector pixel size of the default views (default: 1 mm per pixel at the isocentre)")
-    parser.add_argument("--box", type=float, nargs=3, metavar=("X", "Y", "Z"), help="use a box of this size (mm) centred on the origin, and random test points in it")
-    parser.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.5, 1.0, 2.0], metavar="PX", help="pixel noise levels, sd per coordinate (default: 0 0.5 1 2)")
+    parser.add_argument(
+        "--kind",
+        choices=["parallel", "perspective"],
+        default="parallel",
+        help="projection of the default views (default: parallel)",
+    )
+    parser.add_argument(
+        "--angles",
+        type=float,
+        nargs="+",
+        default=[0.0, 90.0],
+        metavar="DEG",
+        help="view angles about the superior axis (default: 0 90)",
+    )
+    parser.add_argument(
+        "--views",
+        metavar="FILE",
+        help="a views JSON file (probscap.core.geometry.save_views) instead of --kind/--angles",
+    )
+    parser.add_argument(
+        "--image-shape",
+        type=int,
+        nargs=2,
+        default=[256, 256],
+        metavar=("ROWS", "COLS"),
+        help="detector size of the default views (default: 256 256)",
+    )
+    parser.add_argument(
+        "--pixel-spacing",
+        type=float,
+        default=None,
+        metavar="MM",
+        help="detector pixel size of the default views (default: 1 mm per pixel at the isocentre)",
+    )
+    parser.add_argument(
+        "--box",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        help="use a box of this size (mm) centred on the origin, and random test points in it",
+    )
+    parser.add_argument(
+        "--noise",
+        type=float,
+        nargs="+",
+        default=[0.0, 0.5, 1.0, 2.0],
+        metavar="PX",
+        help="pixel noise levels, sd per coordinate (default: 0 0.5 1 2)",
+    )
     parser.add_argument("--trials", type=int, default=100, help="noise draws per level (default: 100)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the noise and of random test points (default: 0)")
-    parser.add_argument("--fit", choices=["auto", "parallel", "perspective"], default="auto", help="DLT camera model (default: auto, the 11-parameter DLT)")
-    parser.add_argument("--refine", action="store_true", help="refine calibration and triangulation by minimising reprojection error")
-    parser.add_argument("--round", action="store_true", dest="round_to_pixel", help="round measured pixels to pixel centres after the noise")
+    parser.add_argument(
+        "--fit",
+        choices=["auto", "parallel", "perspective"],
+        default="auto",
+        help="DLT camera model (default: auto, the 11-parameter DLT)",
+    )
+    parser.add_argument(
+        "--refine", action="store_true", help="refine calibration and triangulation by minimising reprojection error"
+    )
+    parser.add_argument(
+        "--round",
+        action="store_true",
+        dest="round_to_pixel",
+        help="round measured pixels to pixel centres after the noise",
+    )
     parser.add_argument("--brief", action="store_true", help="print only the summary table, not the per-point tables")
     parser.add_argument("--out", metavar="DIR", help="also write report.json and report.md there (atomically)")
 
@@ -47,7 +101,9 @@ def run(args) -> int:
     if args.views:
         views = load_views(args.views)
     else:
-        views = default_views(args.kind, args.angles, image_shape=tuple(args.image_shape), pixel_spacing=args.pixel_spacing)
+        views = default_views(
+            args.kind, args.angles, image_shape=tuple(args.image_shape), pixel_spacing=args.pixel_spacing
+        )
     frame = test = labels = None
     if args.box:
         frame = CalibrationFrame.centred_box(args.box, name=f"{' x '.join(f'{x:g}' for x in args.box)} mm box")

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-HELP = ("sample a bone (the scapula by default), render and reconstruct it end to end, and report its errors against "
-        "the truth")
+HELP = (
+    "sample a bone (the scapula by default), render and reconstruct it end to end, and report its errors against "
+    "the truth"
+)
 DESCRIPTION = (
     "Sample a bone from the shape model (--model; the default scapula), render it in AP and LAT in the default scene "
     "(views sized to the model when the config gives no image_shape), detect its "
@@ -16,8 +18,15 @@ DESCRIPTION = (
 def add_arguments(parser) -> None:
     parser.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampled bone and the noise (default: 0)")
-    parser.add_argument("--config", default=None, metavar="FILE", help="TOML config ([scene], [contours], [correspondence], [reconstruct]); defaults when absent")
-    parser.add_argument("--model", default="scapula", help="registered model name or statismo .h5 path (default: scapula)")
+    parser.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="TOML config ([scene], [contours], [correspondence], [reconstruct]); defaults when absent",
+    )
+    parser.add_argument(
+        "--model", default="scapula", help="registered model name or statismo .h5 path (default: scapula)"
+    )
 
 
 def run(args) -> int:

@@ -15,15 +15,47 @@ DESCRIPTION = (
 def add_arguments(parser) -> None:
     from probscap.workflows.studies.evaluation import CONFIGURATIONS, SCENES
 
-    parser.add_argument("--config", metavar="FILE", help="TOML config: [model], [renderer], [contours], [correspondence] parameters, [reconstruct]")
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="TOML config: [model], [renderer], [contours], [correspondence] parameters, [reconstruct]",
+    )
     parser.add_argument("--n", type=int, default=30, help="cases per scene (default 30, as the dissertation's tables)")
-    parser.add_argument("--out", required=True, metavar="DIR", help="output folder (data sets, per-case results, tables); rerun to resume")
-    parser.add_argument("--scenes", default=",".join(SCENES), help=f"comma-separated scenes (default {','.join(SCENES)})")
-    parser.add_argument("--configurations", default="", help=f"comma-separated subset of: {', '.join(c.name for c in CONFIGURATIONS)} (default all)")
+    parser.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="output folder (data sets, per-case results, tables); rerun to resume",
+    )
+    parser.add_argument(
+        "--scenes", default=",".join(SCENES), help=f"comma-separated scenes (default {','.join(SCENES)})"
+    )
+    parser.add_argument(
+        "--configurations",
+        default="",
+        help=f"comma-separated subset of: {', '.join(c.name for c in CONFIGURATIONS)} (default all)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="base seed of the simulated cases (default 0)")
-    parser.add_argument("--landmark-sd-px", type=float, default=0.0, help="noise added to the 2D landmarks and contour points, px (default 0: exact)")
-    parser.add_argument("--scene", action="append", default=[], metavar="NAME=FILE", help="a scene from the [scene] table of a TOML file (overrides or adds a scene)")
-    parser.add_argument("--contours", action="append", default=[], metavar="SCENE=METHOD", help="contour method for one scene (default: the config's; unet for cluttered)")
+    parser.add_argument(
+        "--landmark-sd-px",
+        type=float,
+        default=0.0,
+        help="noise added to the 2D landmarks and contour points, px (default 0: exact)",
+    )
+    parser.add_argument(
+        "--scene",
+        action="append",
+        default=[],
+        metavar="NAME=FILE",
+        help="a scene from the [scene] table of a TOML file (overrides or adds a scene)",
+    )
+    parser.add_argument(
+        "--contours",
+        action="append",
+        default=[],
+        metavar="SCENE=METHOD",
+        help="contour method for one scene (default: the config's; unet for cluttered)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -43,9 +75,9 @@ def run(args) -> int:
     import tomllib
     from pathlib import Path
 
-    from probscap.workflows.studies.evaluation import evaluate
     from probscap._util.out import check_out_dir
     from probscap.errors import ConfigError
+    from probscap.workflows.studies.evaluation import evaluate
 
     check_out_dir(args.out)
     tables = {}
@@ -73,5 +105,8 @@ def run(args) -> int:
     for r in summary["rows"]:
         asd = r["average_surface_distance"]
         txt = "–" if asd["mean"] is None else f"{asd['mean']:.2f} ± {asd['sd']:.2f} mm"
-        print(f"  {r['scene']:>10} {r['configuration']:<15} average surface distance {txt} ({r['ok']} ok, {r['failed']} failed)")
+        print(
+            f"  {r['scene']:>10} {r['configuration']:<15} average surface distance {txt} ({r['ok']} ok, "
+            f"{r['failed']} failed)"
+        )
     return 0

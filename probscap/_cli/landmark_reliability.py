@@ -39,14 +39,22 @@ def add_arguments(parser) -> None:
         default="observer_means",
         help="inter-observer distances of the observer means (eq. 4.4, default) or of every attempt to the global mean",
     )
-    parser.add_argument("--ddof", type=int, default=1, help="delta degrees of freedom of the SDs (default 1: sample SD)")
-    parser.add_argument("--confidence", type=float, default=0.95, help="level of the ICC's confidence interval (default 0.95)")
+    parser.add_argument(
+        "--ddof", type=int, default=1, help="delta degrees of freedom of the SDs (default 1: sample SD)"
+    )
+    parser.add_argument(
+        "--confidence", type=float, default=0.95, help="level of the ICC's confidence interval (default 0.95)"
+    )
     parser.add_argument("--json", action="store_true", help="print JSON instead of markdown tables")
 
 
 def run(args) -> int:
-    from probscap.workflows.studies.landmark_reliability import landmark_reliability, reliability_markdown, save_reliability
     from probscap.errors import InputError
+    from probscap.workflows.studies.landmark_reliability import (
+        landmark_reliability,
+        reliability_markdown,
+        save_reliability,
+    )
 
     if args.out:
         from probscap._util.out import check_out_dir
@@ -55,7 +63,9 @@ def run(args) -> int:
     observers = {}
     for name, files in args.observers:
         if name in observers:
-            raise InputError(f"observer {name!r} is given twice; use one --observer {name} FILE... with all their files")
+            raise InputError(
+                f"observer {name!r} is given twice; use one --observer {name} FILE... with all their files"
+            )
         observers[name] = files
     result = landmark_reliability(observers, ddof=args.ddof, inter_from=args.inter_from, confidence=args.confidence)
     print(result.to_json() if args.json else reliability_markdown(result), end="")

@@ -12,11 +12,22 @@ DESCRIPTION = (
 
 def add_arguments(parser) -> None:
     parser.add_argument("files", nargs="+", metavar="FILE", help="mesh files to check")
-    parser.add_argument("--max-aspect-ratio", type=float, default=None, metavar="Q", help="largest acceptable aspect ratio (default 20)")
     parser.add_argument(
-        "--aspect-definition", choices=["radius_ratio", "edge_ratio"], default=None, help="R/(2r) (default) or longest/shortest edge"
+        "--max-aspect-ratio", type=float, default=None, metavar="Q", help="largest acceptable aspect ratio (default 20)"
     )
-    parser.add_argument("--max-bad-aspect-faces", type=int, default=None, metavar="N", help="faces allowed above the aspect limit (default 0)")
+    parser.add_argument(
+        "--aspect-definition",
+        choices=["radius_ratio", "edge_ratio"],
+        default=None,
+        help="R/(2r) (default) or longest/shortest edge",
+    )
+    parser.add_argument(
+        "--max-bad-aspect-faces",
+        type=int,
+        default=None,
+        metavar="N",
+        help="faces allowed above the aspect limit (default 0)",
+    )
     for flag, what in (
         ("self-intersections", "intersecting faces (also skips that test)"),
         ("degenerate-faces", "zero-area faces"),
@@ -77,5 +88,8 @@ def run(args) -> int:
             print(f"{path}: {'passed' if report.passed else 'FAILED'}")
             print(report.to_text())
             print()
-        print(f"{len(results) - len(failed)} of {len(results)} mesh(es) passed" + (f"; failed: {', '.join(failed)}" if failed else ""))
+        print(
+            f"{len(results) - len(failed)} of {len(results)} mesh(es) passed"
+            + (f"; failed: {', '.join(failed)}" if failed else "")
+        )
     return 1 if failed else 0

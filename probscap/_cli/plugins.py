@@ -32,6 +32,10 @@ def run(args) -> int:
             print("  (none installed)")
         for row in rows:
             mark = {"ok": "", "missing": "  [missing dependency] ", "broken": "  [failed to load] "}[row.state]
-            text = row.description + _extra(group, row.info.name) if row.state == "ok" else (mark.strip() + " " + row.detail)
+            text = (
+                row.description + _extra(group, row.info.name)
+                if row.state == "ok"
+                else (mark.strip() + " " + row.detail)
+            )
             print(f"  {row.info.name:<14} {text}  ({row.info.distribution})")
     return 0

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-HELP = ("reconstruct a bone (the [model]; the scapula by default) from AP and LAT images (PNG, TIFF, .npy, DICOM) "
-        "and their views (mesh, uncertainty map, overlays, report)")
+HELP = (
+    "reconstruct a bone (the [model]; the scapula by default) from AP and LAT images (PNG, TIFF, .npy, DICOM) "
+    "and their views (mesh, uncertainty map, overlays, report)"
+)
 DESCRIPTION = (
     "Detect the bone's silhouette in each image ([contours]), find correspondences ([correspondence]: "
     "automatic contour matching by default, or landmarks), estimate the pose and condition the shape model "
@@ -20,19 +22,58 @@ UNRELIABLE_STATUS = 3
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--config", metavar="FILE", help="TOML config ([model], [contours], [correspondence], [reconstruct]); defaults when absent")
-    parser.add_argument("--image", action="append", default=[], metavar="VIEW=FILE", required=True,
-                        help="the image of one view (PNG, TIFF, .npy or a DICOM radiograph; grayscale), named after a view of --views; repeat per view")
-    parser.add_argument("--views", metavar="FILE", help="the views' calibration, JSON {\"views\": [...]} as written by probscap (each with its 3x4 P; "
-                        "probscap calibrate writes one); without it every image must be DICOM and the views are built, nominally, from its tags")
-    parser.add_argument("--angle", action="append", default=[], metavar="VIEW=DEG",
-                        help="without --views: the view's angle about the superior axis (AP 0, LAT 90), overriding the DICOM positioner angle and ViewPosition")
-    parser.add_argument("--landmarks", action="append", default=[], metavar="VIEW=FILE",
-                        help="2D landmarks of one view (Scalismo landmark JSON, (u, v) px); repeat per view")
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="TOML config ([model], [contours], [correspondence], [reconstruct]); defaults when absent",
+    )
+    parser.add_argument(
+        "--image",
+        action="append",
+        default=[],
+        metavar="VIEW=FILE",
+        required=True,
+        help="the image of one view (PNG, TIFF, .npy or a DICOM radiograph; grayscale), named after a "
+        "view of --views; repeat per view",
+    )
+    parser.add_argument(
+        "--views",
+        metavar="FILE",
+        help="the views' calibration, JSON {\"views\": [...]} as written "
+        "by probscap (each with its 3x4 P; "
+        "probscap calibrate writes one); without it every image must be DICOM and the views are "
+        "built, nominally, from its tags",
+    )
+    parser.add_argument(
+        "--angle",
+        action="append",
+        default=[],
+        metavar="VIEW=DEG",
+        help="without --views: the view's angle about the superior axis (AP 0, LAT 90), overriding "
+        "the DICOM positioner angle and ViewPosition",
+    )
+    parser.add_argument(
+        "--landmarks",
+        action="append",
+        default=[],
+        metavar="VIEW=FILE",
+        help="2D landmarks of one view (Scalismo landmark JSON, (u, v) px); repeat per view",
+    )
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
-    parser.add_argument("--sample", action="store_true", help="also sample pose and shape with emcee ([inference], docs/inference.md) and write the sampled maps beside the analytic ones (sampled_*)")
-    parser.add_argument("--sample-seconds", type=float, default=None, metavar="S", help="with --sample: stop the chain after S seconds (overrides [inference] max_seconds)")
+    parser.add_argument(
+        "--sample",
+        action="store_true",
+        help="also sample pose and shape with emcee ([inference], "
+        "docs/inference.md) and write the sampled maps beside the analytic ones (sampled_*)",
+    )
+    parser.add_argument(
+        "--sample-seconds",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --sample: stop the chain after S seconds (overrides [inference] max_seconds)",
+    )
 
 
 def _pairs(items, flag: str) -> dict:
@@ -75,12 +116,11 @@ def run(args) -> int:
     import sys
 
     from probscap._util.out import check_result_dir, result_folder
-    from probscap.errors import UnreliableReconstructionWarning
+    from probscap.errors import InputError, UnreliableReconstructionWarning
     from probscap.workflows.config import load_config
+    from probscap.workflows.inputs import read_inputs, write_geometry_report
     from probscap.workflows.reconstruct import reconstruct
     from probscap.workflows.reports.reconstruction import add_sampling, write_reconstruction
-    from probscap.errors import InputError
-    from probscap.workflows.inputs import read_inputs, write_geometry_report
 
     check_result_dir(args.out)
     cfg = load_config(args.config)
@@ -111,13 +151,17 @@ def run(args) -> int:
         if args.sample:
             from probscap.workflows.sample import sample_and_write
 
-            sampled = sample_and_write(rec, stage, cfg, landmarks2d=landmarks2d, progress=not args.quiet,
-                                       max_seconds=args.sample_seconds)
+            sampled = sample_and_write(
+                rec, stage, cfg, landmarks2d=landmarks2d, progress=not args.quiet, max_seconds=args.sample_seconds
+            )
             report = add_sampling(report, sampled, stage)
         write_geometry_report(inputs, stage.path)  # appended to report.md last: the sampling rewrites it
     print(f"wrote {report['files']['report_md']} and the meshes, maps and overlays beside it")
     std = report["posterior_std_mm"]
-    print(f"{report['diagnostics']['iterations']} rounds, {len(rec.observations)} observations, posterior std mean {std['mean']:.2f} mm, max {std['max']:.2f} mm ({report['timings_s']['total']:.1f} s)")
+    print(
+        f"{report['diagnostics']['iterations']} rounds, {len(rec.observations)} observations, posterior std mean "
+        f"{std['mean']:.2f} mm, max {std['max']:.2f} mm ({report['timings_s']['total']:.1f} s)"
+    )
     if sampled is not None:
         print(sampled["summary"])
     if not report["reliable"]:

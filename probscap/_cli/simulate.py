@@ -12,13 +12,34 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--config", default=None, help="TOML config with [model], [scene], [renderer] and [simulate] tables (default: every table at its default, the default scene)")
+    parser.add_argument(
+        "--config",
+        default=None,
+        help="TOML config with [model], [scene], [renderer] and [simulate] "
+        "tables (default: every table at its default, the default scene)",
+    )
     parser.add_argument("--n", type=int, required=True, help="number of samples (indices 0..n-1)")
-    parser.add_argument("--out", required=True, help="data-set folder (created; resumed when it holds a run of the same config)")
-    parser.add_argument("--workers", type=int, default=None, help="local worker processes (default: the CPU count; 1 runs in this process)")
-    parser.add_argument("--executor", choices=["process", "dask"], default="process", help="run on a local process pool or on a dask.distributed cluster")
-    parser.add_argument("--scheduler", default=None, help="dask scheduler address, e.g. tcp://10.0.0.5:8786 (with --executor dask)")
-    parser.add_argument("--indices", default=None, help="remake only these samples, e.g. 3,7,10-12 (each regenerates from its own seed)")
+    parser.add_argument(
+        "--out", required=True, help="data-set folder (created; resumed when it holds a run of the same config)"
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="local worker processes (default: the CPU count; 1 runs in this process)",
+    )
+    parser.add_argument(
+        "--executor",
+        choices=["process", "dask"],
+        default="process",
+        help="run on a local process pool or on a dask.distributed cluster",
+    )
+    parser.add_argument(
+        "--scheduler", default=None, help="dask scheduler address, e.g. tcp://10.0.0.5:8786 (with --executor dask)"
+    )
+    parser.add_argument(
+        "--indices", default=None, help="remake only these samples, e.g. 3,7,10-12 (each regenerates from its own seed)"
+    )
     parser.add_argument("--seed", type=int, default=None, help="override [simulate] seed")
     parser.add_argument("--renderer", default=None, help="override [renderer] method (numpy, opencl, mesh, ...)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -47,9 +68,9 @@ def _indices(text: str | None):
 
 def run(args) -> int:
     from probscap._util.out import check_out_dir
+    from probscap.errors import InputError
     from probscap.workflows.config import load_config
     from probscap.workflows.simulate import simulate
-    from probscap.errors import InputError
 
     check_out_dir(args.out)
     if args.workers is not None and args.workers < 1:
@@ -72,5 +93,8 @@ def run(args) -> int:
     )
     counts = ", ".join(f"{k} {v}" for k, v in sorted(summary.statuses.items()))
     rate = f", {summary.samples_per_minute:.1f} samples/min" if summary.made else ""
-    print(f"{summary.out}: {summary.made} made, {summary.skipped} already finished ({counts}) in {summary.seconds:.1f} s{rate}")
+    print(
+        f"{summary.out}: {summary.made} made, {summary.skipped} already finished ({counts}) in "
+        f"{summary.seconds:.1f} s{rate}"
+    )
     return 1 if summary.failed else 0

@@ -29,8 +29,12 @@ LOCK_NAME = ".probscap.lock"
 
 
 def _describe() -> dict:
-    return {"pid": os.getpid(), "host": socket.gethostname(), "command": " ".join(sys.argv) or "python",
-            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    return {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "command": " ".join(sys.argv) or "python",
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
 
 
 def read_holder(folder) -> dict | None:
@@ -45,8 +49,9 @@ def read_holder(folder) -> dict | None:
 def _in_use(folder: Path, holder: dict | None, what: str) -> FolderInUseError:
     lock = folder / LOCK_NAME
     if holder:
-        who = (f"pid {holder.get('pid')} on {holder.get('host')}, started {holder.get('started')}: "
-               f"{holder.get('command')}")
+        who = (
+            f"pid {holder.get('pid')} on {holder.get('host')}, started {holder.get('started')}: {holder.get('command')}"
+        )
     else:
         who = "a process that has not written its pid yet"
     return FolderInUseError(

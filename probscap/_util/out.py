@@ -57,8 +57,9 @@ def _probe(folder: Path, shown: Path, flag: str) -> None:
         fd, tmp = tempfile.mkstemp(prefix=".probscap-write-test-", dir=folder)
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
-        raise InputError(f"{flag} {shown}: cannot write in {folder} ({reason}); choose a folder you can write to"
-                         ) from None
+        raise InputError(
+            f"{flag} {shown}: cannot write in {folder} ({reason}); choose a folder you can write to"
+        ) from None
     os.close(fd)
     with contextlib.suppress(OSError):
         os.unlink(tmp)
@@ -127,8 +128,10 @@ def check_result_dir(path, *, flag: str = "--out") -> Path:
     p = check_out_dir(path, flag=flag)
     here = Path.cwd().resolve()
     if p.is_dir() and (here == p.resolve() or p.resolve() in here.parents):
-        raise InputError(f"{flag} {p}: holds the current folder, and a result replaces its folder as a whole; give a "
-                         "folder of its own, e.g. --out result")
+        raise InputError(
+            f"{flag} {p}: holds the current folder, and a result replaces its folder as a whole; give a "
+            "folder of its own, e.g. --out result"
+        )
     if p.is_dir():
         entries = sorted(e.name for e in p.iterdir())
         if entries and not _is_result(p):
@@ -149,7 +152,7 @@ def _remove_stale_siblings(final: Path) -> None:
         return
     for prefix in (f".{final.name}.partial-", f".{final.name}.old-"):
         for p in parent.glob(prefix + "*"):
-            pid = p.name[len(prefix):].split("-", 1)[0]
+            pid = p.name[len(prefix) :].split("-", 1)[0]
             if p.is_dir() and pid.isdigit() and not pid_runs(int(pid)):
                 shutil.rmtree(p, ignore_errors=True)
 
@@ -224,15 +227,24 @@ class StagedFolder:
         for p in sorted(self.path.rglob("*")):
             if p.is_file() and p.name != MANIFEST_NAME:
                 files[p.relative_to(self.path).as_posix()] = {"bytes": p.stat().st_size, "sha256": _sha256(p)}
-        write_json(self.path / MANIFEST_NAME, {"format": RESULT_FORMAT, "kind": self.kind, "run_id": self.run_id,
-                                               "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "files": files})
+        write_json(
+            self.path / MANIFEST_NAME,
+            {
+                "format": RESULT_FORMAT,
+                "kind": self.kind,
+                "run_id": self.run_id,
+                "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "files": files,
+            },
+        )
         final = self._target
         if not final.exists():
             os.rename(self.path, final)
             return self.final
         if not final.is_dir() or (any(final.iterdir()) and not _is_result(final)):
-            raise InputError(f"{self.final}: now holds files that are not a probscap result; the new result stays "
-                             f"in {self.path}")
+            raise InputError(
+                f"{self.final}: now holds files that are not a probscap result; the new result stays in {self.path}"
+            )
         if _exchange(self.path, final):
             shutil.rmtree(self.path, ignore_errors=True)  # it holds the earlier result now
             return self.final
@@ -280,8 +292,10 @@ def verify_result_folder(folder) -> dict:
     try:
         manifest = json.loads(mp.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise InputError(f"{folder}: no {MANIFEST_NAME}, so not a complete probscap result (cut short, or written "
-                         "by an older probscap); run the command again") from None
+        raise InputError(
+            f"{folder}: no {MANIFEST_NAME}, so not a complete probscap result (cut short, or written "
+            "by an older probscap); run the command again"
+        ) from None
     except (OSError, ValueError) as exc:
         raise InputError(f"{mp}: not a readable result manifest ({exc}); run the command again") from None
     if not isinstance(manifest, dict) or manifest.get("format") != RESULT_FORMAT:
@@ -290,11 +304,15 @@ def verify_result_folder(folder) -> dict:
     for name, entry in manifest.get("files", {}).items():
         p = folder / name
         if not p.is_file():
-            raise InputError(f"{folder}: {name} is listed in its manifest but missing; the result is incomplete, "
-                             "run the command again")
+            raise InputError(
+                f"{folder}: {name} is listed in its manifest but missing; the result is incomplete, "
+                "run the command again"
+            )
         if p.stat().st_size != entry.get("bytes") or _sha256(p) != entry.get("sha256"):
-            raise InputError(f"{p}: changed since the result was written (run {manifest.get('run_id')}); it does "
-                             "not belong to this result, run the command again")
+            raise InputError(
+                f"{p}: changed since the result was written (run {manifest.get('run_id')}); it does "
+                "not belong to this result, run the command again"
+            )
     return manifest
 
 

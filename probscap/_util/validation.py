@@ -16,7 +16,7 @@ from probscap.errors import InputError
 __all__ = ["as_array", "as_rng", "check_positive", "check_in", "check_probability"]
 
 
-def _shape_text(shape: Sequence[int | None | str]) -> str:
+def _shape_text(shape: Sequence[int | str | None]) -> str:
     parts = []
     for s in shape:
         parts.append(str(s) if isinstance(s, (int, str)) else "any")
@@ -27,7 +27,7 @@ def as_array(
     value,
     name: str,
     *,
-    shape: Sequence[int | None | str] | None = None,
+    shape: Sequence[int | str | None] | None = None,
     ndim: int | None = None,
     dtype=np.float64,
     finite: bool = True,
@@ -74,9 +74,7 @@ def as_array(
                     if letters.setdefault(want, got) != got:
                         ok = False
         if not ok:
-            raise InputError(
-                f"parameter `{name}` must have shape {_shape_text(shape)}, got {tuple(arr.shape)}"
-            )
+            raise InputError(f"parameter `{name}` must have shape {_shape_text(shape)}, got {tuple(arr.shape)}")
     elif ndim is not None and arr.ndim != ndim:
         raise InputError(f"parameter `{name}` must be {ndim}-dimensional, got {arr.ndim} dimensions")
     if finite and np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):

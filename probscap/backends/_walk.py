@@ -38,7 +38,8 @@ __all__ = ["aligned_axis", "dominant_axis", "support_box", "walk_ranges"]
 
 
 def aligned_axis(e: np.ndarray) -> int | None:
-    """The volume axis a parallel beam runs along (index-space direction ``e`` (3,)), or None when it runs along none."""
+    """The volume axis a parallel beam runs along (index-space direction ``e`` (3,)), or None when it runs along "
+    "none."""
     a = int(np.argmax(np.abs(e)))
     others = np.delete(np.abs(e), a)
     if np.all(others <= 1e-12 * abs(e[a])):
@@ -79,7 +80,8 @@ def support_box(data: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def walk_ranges(o: np.ndarray, e: np.ndarray, shape, axis: int, step: float | None, *, forward_only: bool, box=None):
-    """Per ray: the first and last plane index ``j`` (inclusive), the planes per slice ``m`` and the length per sample (mm).
+    """Per ray: the first and last plane index ``j`` (inclusive), the planes per slice ``m`` and the length per sample
+    (mm).
 
     Parameters
     ----------

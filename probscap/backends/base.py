@@ -47,7 +47,9 @@ class WeightedMesh:
 
 def as_weighted_meshes(subject) -> list[WeightedMesh]:
     """Normalise a Mesh, a WeightedMesh, a (mesh, weight) pair or a sequence of those to a list of WeightedMesh."""
-    if isinstance(subject, (Mesh, WeightedMesh)) or (isinstance(subject, tuple) and len(subject) == 2 and isinstance(subject[0], Mesh)):
+    if isinstance(subject, (Mesh, WeightedMesh)) or (
+        isinstance(subject, tuple) and len(subject) == 2 and isinstance(subject[0], Mesh)
+    ):
         subject = [subject]
     if not isinstance(subject, Sequence) or isinstance(subject, (str, bytes)):
         raise InputError(f"expected a Mesh, a WeightedMesh or a sequence of them, got {type(subject).__name__}")
@@ -93,7 +95,8 @@ class Renderer(Plugin):
         if isinstance(subject, Volume):
             if "volume" not in self.accepts:
                 raise InputError(
-                    f"renderer {self.name!r} integrates closed meshes only, not voxel volumes; use a renderer whose `accepts` "
+                    f"renderer {self.name!r} integrates closed meshes only, not voxel volumes; use a renderer whose "
+                    f"`accepts` "
                     "lists 'volume' for volumes (`probscap plugins` lists them)"
                 )
             return self._render_volume(subject, view)
@@ -114,7 +117,9 @@ class Renderer(Plugin):
         """
         meshes = as_weighted_meshes(meshes)
         if "mesh" not in self.accepts:
-            raise InputError(f"renderer {self.name!r} integrates voxel volumes only, so it has no chords through meshes")
+            raise InputError(
+                f"renderer {self.name!r} integrates voxel volumes only, so it has no chords through meshes"
+            )
         if not isinstance(view, View):
             raise InputError(f"parameter `view` must be a probscap View, got {type(view).__name__}")
         return np.stack([self._render_meshes([WeightedMesh(m.mesh, 1.0, m.name)], view) for m in meshes])
@@ -208,7 +213,9 @@ def ray_grid(view: View, volume: Volume | None = None) -> RayGrid:
     )
 
 
-def slab_interval(origins: np.ndarray, steps: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, forward_only: bool) -> tuple[np.ndarray, np.ndarray]:
+def slab_interval(
+    origins: np.ndarray, steps: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, forward_only: bool
+) -> tuple[np.ndarray, np.ndarray]:
     """Where rays ``origins + t * steps`` lie inside the box ``[lo, hi]`` (Kay-Kajiya slabs).
 
     Parameters
@@ -239,4 +246,3 @@ def slab_interval(origins: np.ndarray, steps: np.ndarray, lo: np.ndarray, hi: np
     if forward_only:
         t0 = np.maximum(t0, 0.0)
     return t0, t1
-

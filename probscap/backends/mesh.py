@@ -34,22 +34,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap.params import Params, option
 from probscap.backends.base import Renderer, WeightedMesh, ray_grid
 from probscap.core.scene.projection import detector_footprint
 from probscap.errors import InputError
+from probscap.params import Params, option
 
 __all__ = ["MeshRenderer", "MeshParams", "chord_lengths"]
 
 
 @dataclass(frozen=True)
 class MeshParams(Params):
-    merge_tolerance: float = option(1e-4, help="hits of one ray on one mesh closer than this (mm) with the same sign count once (edge and vertex hits)", check=lambda v: None if v >= 0 else "must be >= 0")
+    merge_tolerance: float = option(
+        1e-4,
+        help="hits of one ray on one mesh closer than this (mm) with the same sign count once (edge and vertex hits)",
+        check=lambda v: None if v >= 0 else "must be >= 0",
+    )
     check_closed: bool = option(True, help="refuse meshes that are not closed (their chord lengths are undefined)")
-    threads: int = option(0, help="Embree threads; 0 lets Open3D choose", check=lambda v: None if v >= 0 else "must be >= 0")
+    threads: int = option(
+        0, help="Embree threads; 0 lets Open3D choose", check=lambda v: None if v >= 0 else "must be >= 0"
+    )
 
 
-_CLOSED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_CLOSED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _is_closed(mesh) -> bool:
@@ -73,8 +79,10 @@ def _check_closed(meshes: list[WeightedMesh]) -> None:
         label = wm.name or f"mesh {k}"
         raise InputError(
             f"the `mesh` renderer needs closed meshes, but {label!r} is not closed "
-            f"({boundary} boundary edge(s), {nonmanifold} edge(s) shared by more than two faces, or edges not used once each way); "
-            "use a voxel renderer (one whose `accepts` lists 'volume': the scene voxelizes the mesh for it), or repair it first "
+            f"({boundary} boundary edge(s), {nonmanifold} edge(s) shared by more than two faces, or edges not used "
+            f"once each way); "
+            "use a voxel renderer (one whose `accepts` lists 'volume': the scene voxelizes the mesh for it), or "
+            "repair it first "
             "(probscap.core.scene.anatomy.close_holes)"
         )
 
@@ -227,7 +235,8 @@ def _exact_chord(tri: np.ndarray, origin: np.ndarray, direction: np.ndarray, tol
     order = np.lexsort((th, sign))
     sign, th = sign[order], th[order]
     keep = np.ones(len(th), dtype=bool)
-    keep[1:] = ~((sign[1:] == sign[:-1]) & (np.abs(th[1:] - th[:-1]) < max(tol, 1e-9)))  # an edge hit counted by both faces
+    # an edge hit counted by both faces
+    keep[1:] = ~((sign[1:] == sign[:-1]) & (np.abs(th[1:] - th[:-1]) < max(tol, 1e-9)))
     return float(np.sum(sign[keep] * th[keep]))
 
 

@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap.params import Params, option
 from probscap.backends._walk import aligned_axis, dominant_axis, support_box, walk_ranges
 from probscap.backends.base import Renderer, ray_grid
+from probscap.params import Params, option
 
 __all__ = ["NumpyRenderer", "NumpyParams"]
 
@@ -40,8 +40,17 @@ def _positive_or_none(v):
 
 @dataclass(frozen=True)
 class NumpyParams(Params):
-    step: float | None = option(None, help="largest distance between samples along a ray, mm (default: one sample per slice of the dominant axis, Joseph's method)", check=_positive_or_none)
-    exact_axis_aligned: bool = option(True, help="integrate parallel views along a volume axis exactly by a sum along the axis (the walk gives the same numbers, slower)")
+    step: float | None = option(
+        None,
+        help="largest distance between samples along a ray, mm (default: one sample per "
+        "slice of the dominant axis, Joseph's method)",
+        check=_positive_or_none,
+    )
+    exact_axis_aligned: bool = option(
+        True,
+        help="integrate parallel views along a volume axis exactly by a sum along "
+        "the axis (the walk gives the same numbers, slower)",
+    )
     chunk_samples: int = option(
         262_144,
         help="rays walked at once, each with one sample in flight (bounds the memory: about 300 bytes per ray, "

@@ -42,10 +42,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap.params import Params, option
 from probscap.backends._walk import aligned_axis, dominant_axis, support_box
 from probscap.backends.base import Renderer, ray_grid
 from probscap.errors import InputError, MissingDependencyError
+from probscap.params import Params, option
 
 __all__ = ["OpenCLRenderer", "OpenCLParams", "KERNEL_SOURCE"]
 
@@ -205,10 +205,28 @@ def _positive_or_none(v):
 
 @dataclass(frozen=True)
 class OpenCLParams(Params):
-    step: float | None = option(None, help="largest distance between samples along a ray, mm (default: one sample per slice of the dominant axis, Joseph's method)", check=_positive_or_none)
-    device: str = option("auto", help="'auto' (a GPU when one is present, else the CPU), 'gpu' or 'cpu'", check=lambda v: None if v in ("auto", "gpu", "cpu") else "choose 'auto', 'gpu' or 'cpu'")
-    exact_axis_aligned: bool = option(True, help="render parallel views whose beam runs along a volume axis (AP and LAT of an axis-aligned volume) as column sums and one bilinear lookup per pixel: the walk's numbers, several times faster")
-    work_group: tuple[int, ...] = option((), help="local work size along (fast, slow) pixel axes, e.g. [64, 1]; empty lets the driver choose", check=lambda v: None if len(v) in (0, 2) and all(x > 0 for x in v) else "give two positive integers or none")
+    step: float | None = option(
+        None,
+        help="largest distance between samples along a ray, mm (default: one sample per "
+        "slice of the dominant axis, Joseph's method)",
+        check=_positive_or_none,
+    )
+    device: str = option(
+        "auto",
+        help="'auto' (a GPU when one is present, else the CPU), 'gpu' or 'cpu'",
+        check=lambda v: None if v in ("auto", "gpu", "cpu") else "choose 'auto', 'gpu' or 'cpu'",
+    )
+    exact_axis_aligned: bool = option(
+        True,
+        help="render parallel views whose beam runs along a volume axis (AP and "
+        "LAT of an axis-aligned volume) as column sums and one bilinear lookup per pixel: the walk's numbers, several "
+        "times faster",
+    )
+    work_group: tuple[int, ...] = option(
+        (),
+        help="local work size along (fast, slow) pixel axes, e.g. [64, 1]; empty lets the driver choose",
+        check=lambda v: None if len(v) in (0, 2) and all(x > 0 for x in v) else "give two positive integers or none",
+    )
 
 
 _UNSET = object()  # a cached value not computed yet
@@ -222,7 +240,8 @@ class _Device:
         self.device = device
         self.context = cl.Context([device])
         self.queue = cl.CommandQueue(self.context)
-        self.program = cl.Program(self.context, KERNEL_SOURCE).build(options=["-cl-mad-enable"])  # no fast-relaxed-math: it would undo the Kahan sum
+        # no fast-relaxed-math: it would undo the Kahan sum
+        self.program = cl.Program(self.context, KERNEL_SOURCE).build(options=["-cl-mad-enable"])
         self.kernel = cl.Kernel(self.program, "walk")
         self.axis_sum = cl.Kernel(self.program, "axis_sum")
         self.sample_columns = cl.Kernel(self.program, "sample_columns")
@@ -244,7 +263,9 @@ def _import_cl():
     try:
         import pyopencl as cl
     except ImportError as exc:  # pragma: no cover - pyopencl is a dependency
-        raise MissingDependencyError("the `opencl` renderer needs pyopencl; install it with: pip install 'pyopencl[pocl]'") from exc
+        raise MissingDependencyError(
+            "the `opencl` renderer needs pyopencl; install it with: pip install 'pyopencl[pocl]'"
+        ) from exc
     return cl
 
 
@@ -256,7 +277,9 @@ def _get_device(kind: str) -> _Device:
         try:
             platforms = cl.get_platforms()
         except cl.Error as exc:
-            raise MissingDependencyError(f"no OpenCL platform is installed ({exc}); install a driver, e.g. pip install 'pyopencl[pocl]'") from exc
+            raise MissingDependencyError(
+                f"no OpenCL platform is installed ({exc}); install a driver, e.g. pip install 'pyopencl[pocl]'"
+            ) from exc
         found = {"gpu": [], "cpu": []}
         for p in platforms:
             for d in p.get_devices():
@@ -271,7 +294,10 @@ def _get_device(kind: str) -> _Device:
                 _DEVICES[kind] = dev
                 return dev
         have = ", ".join(f"{k}: {len(v)}" for k, v in found.items())
-        raise InputError(f"the `opencl` renderer found no {kind} OpenCL device ({have}); set device = 'auto' or install a driver (pocl for CPUs)")
+        raise InputError(
+            f"the `opencl` renderer found no {kind} OpenCL device ({have}); set device = 'auto' or "
+            f"install a driver (pocl for CPUs)"
+        )
 
 
 class OpenCLRenderer(Renderer):
@@ -346,8 +372,18 @@ class OpenCLRenderer(Renderer):
                 # slices sums to the same (a partition of unity), so these are the walk's numbers for any step
                 sums = self._column_sums(dev, vol_buf, pshape, strides, ax, c_ax, b_ax)
                 scale = np.float32(np.linalg.norm(grid.f0) / abs(grid.e0[ax]))  # world mm per slice
-                args = (sums, np.int32(pshape[c_ax]), np.int32(pshape[b_ax]), np.int32(c_ax), np.int32(b_ax), geo_buf, scale,
-                        np.int32(rows), np.int32(cols), np.int32(1 if u_fast else 0))  # fmt: skip
+                args = (
+                    sums,
+                    np.int32(pshape[c_ax]),
+                    np.int32(pshape[b_ax]),
+                    np.int32(c_ax),
+                    np.int32(b_ax),
+                    geo_buf,
+                    scale,
+                    np.int32(rows),
+                    np.int32(cols),
+                    np.int32(1 if u_fast else 0),
+                )
                 return self._launch(dev, dev.sample_columns, args, gsize, None, rows, cols)
             local = tuple(self.params.work_group) or (_DEFAULT_LOCAL if dev.device.type & cl.device_type.CPU else None)
             if local is not None:
@@ -355,34 +391,51 @@ class OpenCLRenderer(Renderer):
             step = np.float32(self.params.step if self.params.step is not None else 0.0)
             args = (
                 vol_buf,
-                np.int32(strides[ax]), np.int32(strides[c_ax]), np.int32(strides[b_ax]),
-                np.int32(pshape[ax]), np.int32(pshape[c_ax]), np.int32(pshape[b_ax]),
-                np.int32(ax), np.int32(c_ax), np.int32(b_ax),
+                np.int32(strides[ax]),
+                np.int32(strides[c_ax]),
+                np.int32(strides[b_ax]),
+                np.int32(pshape[ax]),
+                np.int32(pshape[c_ax]),
+                np.int32(pshape[b_ax]),
+                np.int32(ax),
+                np.int32(c_ax),
+                np.int32(b_ax),
                 geo_buf,
-                np.int32(rows), np.int32(cols), np.int32(1 if grid.parallel else 0),
-                step, np.int32(1 if u_fast else 0),
-            )  # fmt: skip
+                np.int32(rows),
+                np.int32(cols),
+                np.int32(1 if grid.parallel else 0),
+                step,
+                np.int32(1 if u_fast else 0),
+            )
             return self._launch(dev, dev.kernel, args, gsize, local, rows, cols)
 
     @staticmethod
     def _column_sums(dev: _Device, vol_buf, pshape, strides, ax: int, c_ax: int, b_ax: int):
-        """Buffer of the padded volume's voxel-column sums along ``ax``, (pc, pb) float32; cached per uploaded volume and axis."""
+        """Buffer of the padded volume's voxel-column sums along ``ax``, (pc, pb) float32; cached per uploaded volume "
+        "and axis."""
         sums = dev.columns.get(ax)
         if sums is None:
             cl = dev.cl
             pc, pb = pshape[c_ax], pshape[b_ax]
             sums = cl.Buffer(dev.context, cl.mem_flags.READ_WRITE, 4 * pc * pb)
             dev.axis_sum.set_args(
-                vol_buf, np.int32(strides[ax]), np.int32(strides[c_ax]), np.int32(strides[b_ax]),
-                np.int32(pshape[ax]), np.int32(pc), np.int32(pb), sums,
-            )  # fmt: skip
+                vol_buf,
+                np.int32(strides[ax]),
+                np.int32(strides[c_ax]),
+                np.int32(strides[b_ax]),
+                np.int32(pshape[ax]),
+                np.int32(pc),
+                np.int32(pb),
+                sums,
+            )
             cl.enqueue_nd_range_kernel(dev.queue, dev.axis_sum, (pb, pc), None)
             dev.columns[ax] = sums
         return sums
 
     @staticmethod
     def _launch(dev: _Device, kernel, args: tuple, gsize, local, rows: int, cols: int) -> np.ndarray:
-        """Run a pixel kernel whose last argument is the (rows * cols) float32 output; the image (rows, cols) float64."""
+        """Run a pixel kernel whose last argument is the (rows * cols) float32 output; the image (rows, cols) "
+        "float64."""
         cl = dev.cl
         out = np.empty(rows * cols, dtype=np.float32)
         out_buf = cl.Buffer(dev.context, cl.mem_flags.WRITE_ONLY, out.nbytes)

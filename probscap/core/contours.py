@@ -20,8 +20,15 @@ import numpy as np
 from probscap.core.geometry import polyline as _polyline
 from probscap.errors import InputError
 
-__all__ = ["Contours", "check_image", "check_view_shape", "normalize_image", "MIN_SIDE",
-           "DEFAULT_ERROR_SD_PX", "DEFAULT_ERROR_CORRELATION_PX"]
+__all__ = [
+    "Contours",
+    "check_image",
+    "check_view_shape",
+    "normalize_image",
+    "MIN_SIDE",
+    "DEFAULT_ERROR_SD_PX",
+    "DEFAULT_ERROR_CORRELATION_PX",
+]
 
 #: Smallest image side a detector accepts, px.
 MIN_SIDE = 8
@@ -69,7 +76,9 @@ class Contours:
         if not (np.isfinite(self.error_sd_px) and self.error_sd_px > 0):
             raise InputError(f"Contours.error_sd_px must be a finite number > 0 (px), got {self.error_sd_px!r}")
         if not (np.isfinite(self.error_correlation_px) and self.error_correlation_px >= 0):
-            raise InputError(f"Contours.error_correlation_px must be a finite number >= 0 (px), got {self.error_correlation_px!r}")
+            raise InputError(
+                f"Contours.error_correlation_px must be a finite number >= 0 (px), got {self.error_correlation_px!r}"
+            )
         object.__setattr__(self, "error_sd_px", float(self.error_sd_px))
         object.__setattr__(self, "error_correlation_px", float(self.error_correlation_px))
         polys = tuple(np.array(p, dtype=np.float64).reshape(-1, 2) for p in self.polylines)
@@ -78,7 +87,9 @@ class Contours:
             raise InputError("Contours needs one (M_i, 2) array of normals per polyline, with one normal per vertex")
         mask = np.asarray(self.mask)
         if mask.ndim != 2 or mask.dtype != bool:
-            raise InputError(f"Contours.mask must be a 2-dimensional bool array, got {mask.dtype} of shape {mask.shape}")
+            raise InputError(
+                f"Contours.mask must be a 2-dimensional bool array, got {mask.dtype} of shape {mask.shape}"
+            )
         for a in (*polys, *normals, mask):
             a.setflags(write=False)
         object.__setattr__(self, "polylines", polys)
@@ -103,7 +114,8 @@ class Contours:
         return dataclasses.replace(self, error_sd_px=sd_px, error_correlation_px=correlation_px)
 
     def binned(self, factor: int) -> Contours:
-        """The same contours in the pixels of the image binned by ``factor`` (:meth:`View.binned <probscap.core.geometry.view.View.binned>`).
+        """The same contours in the pixels of the image binned by ``factor`` (:meth:`View.binned
+        <probscap.core.geometry.view.View.binned>`).
 
         Vertices map to ``(p - (f - 1) / 2) / f``, normals stay, the mask is
         the majority of each block, the probability its mean, and the error
@@ -117,7 +129,9 @@ class Contours:
         polys = tuple((p - 0.5 * (f - 1)) / f for p in self.polylines)
         mask = bin_image(self.mask, f) >= 0.5
         prob = None if self.probability is None else bin_image(self.probability, f).astype(np.float32)
-        return Contours(polys, self.normals, mask, prob, self.method, self.error_sd_px / f, self.error_correlation_px / f)
+        return Contours(
+            polys, self.normals, mask, prob, self.method, self.error_sd_px / f, self.error_correlation_px / f
+        )
 
     @classmethod
     def from_polylines(
@@ -130,7 +144,7 @@ class Contours:
         spacing: float | None = None,
         min_area: float = 0.0,
         method: str = "",
-    ) -> "Contours":
+    ) -> Contours:
         """Contours from closed polylines of any orientation.
 
         Parameters
@@ -179,7 +193,7 @@ class Contours:
         keep_probability: bool = False,
         binary: bool | None = None,
         method: str = "",
-    ) -> "Contours":
+    ) -> Contours:
         """Sub-pixel outer contours of a binary mask or a probability map (marching squares).
 
         A binary mask is first smoothed with a Gaussian of ``sigma`` px, which
@@ -252,7 +266,9 @@ class Contours:
                 continue
             polys.append(uv)
         prob = values if (keep_probability and not binary) else None
-        return cls.from_polylines(polys, arr.shape, mask=region, probability=prob, spacing=spacing, min_area=min_area, method=method)
+        return cls.from_polylines(
+            polys, arr.shape, mask=region, probability=prob, spacing=spacing, min_area=min_area, method=method
+        )
 
     # ------------------------------------------------------------------ queries
     @property
@@ -338,7 +354,11 @@ def check_image(image, *, name: str = "image", view=None, min_side: int = MIN_SI
             "convert it with numpy.asarray(image, dtype=float)"
         )
     if arr.ndim != 2:
-        hint = " (a colour or multi-channel image: convert it to grayscale first, e.g. image.mean(axis=-1))" if arr.ndim == 3 else ""
+        hint = (
+            " (a colour or multi-channel image: convert it to grayscale first, e.g. image.mean(axis=-1))"
+            if arr.ndim == 3
+            else ""
+        )
         raise InputError(f"parameter `{name}` must be 2-dimensional (rows, cols), got shape {arr.shape}{hint}")
     if min(arr.shape) < min_side:
         raise InputError(f"parameter `{name}` must be at least {min_side}x{min_side} pixels, got shape {arr.shape}")
@@ -349,15 +369,20 @@ def check_image(image, *, name: str = "image", view=None, min_side: int = MIN_SI
         raise InputError(f"parameter `{name}` must be finite, got {bad} NaN or infinite pixels")
     lo, hi = float(out.min()), float(out.max())
     if hi - lo <= 1e-12 * max(1.0, abs(hi), abs(lo)):
-        raise InputError(f"parameter `{name}` is constant (every pixel is {lo:g}): there is nothing to detect; check how it was rendered or loaded")
+        raise InputError(
+            f"parameter `{name}` is constant (every pixel is {lo:g}): there is nothing to detect; check "
+            f"how it was rendered or loaded"
+        )
     return out
 
 
 def check_view_shape(image: np.ndarray, view, *, name: str = "image") -> None:
-    """Raise :class:`InputError` unless ``image`` (rows, cols) has ``view.image_shape`` (no check when ``view`` is None)."""
+    """Raise :class:`InputError` unless ``image`` (rows, cols) has ``view.image_shape`` (no check when ``view`` is "
+    "None)."""
     if view is not None and tuple(image.shape) != tuple(view.image_shape):
         raise InputError(
-            f"parameter `{name}` has shape {tuple(image.shape)} but view {view.name!r} has image_shape {tuple(view.image_shape)}; "
+            f"parameter `{name}` has shape {tuple(image.shape)} but view {view.name!r} has image_shape "
+            f"{tuple(view.image_shape)}; "
             "pass the image rendered for that view"
         )
 
@@ -379,5 +404,3 @@ def normalize_image(image: np.ndarray, *, low: float = 0.5, high: float = 99.5) 
     if hi <= lo:
         return np.zeros_like(image, dtype=np.float64)
     return np.clip((image - lo) / (hi - lo), 0.0, 1.0)
-
-

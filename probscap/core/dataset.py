@@ -71,7 +71,9 @@ class Sample:
 
     @property
     def view_names(self) -> list[str]:
-        return [f[: -len(".npy")] for f in self.record.get("files", []) if f.endswith(".npy") and f != "coefficients.npy"]
+        return [
+            f[: -len(".npy")] for f in self.record.get("files", []) if f.endswith(".npy") and f != "coefficients.npy"
+        ]
 
     def image(self, view: str) -> np.ndarray:
         """The float32 image (rows, cols) of ``view`` (``-ln I/I0`` or a 0/1 silhouette)."""
@@ -118,7 +120,9 @@ class Sample:
     def _file(self, name: str) -> Path:
         p = self.folder / name
         if not p.is_file():
-            raise InputError(f"{p}: missing in sample {self.index} (status {self.status!r}); it holds {self.record.get('files', [])}")
+            raise InputError(
+                f"{p}: missing in sample {self.index} (status {self.status!r}); it holds {self.record.get('files', [])}"
+            )
         return p
 
 
@@ -129,7 +133,9 @@ class Dataset:
         self.path = Path(path)
         mp = self.path / "manifest.json"
         if not mp.is_file():
-            raise InputError(f"{self.path}: no manifest.json; not a probscap data set (make one with probscap simulate)")
+            raise InputError(
+                f"{self.path}: no manifest.json; not a probscap data set (make one with probscap simulate)"
+            )
         self.manifest = json.loads(mp.read_text(encoding="utf-8"))
         found = []
         samples = self.path / "samples"

@@ -44,11 +44,16 @@ def _eig_psd(matrices: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
     asym = np.abs(matrices - np.swapaxes(matrices, 1, 2)).max(axis=(1, 2)) / scale
     bad = np.flatnonzero(asym > 1e-9)
     if len(bad):
-        raise InputError(f"parameter `{name}`[{bad[0]}] is not symmetric (relative asymmetry {asym[bad[0]]:.2g}); give symmetric 3x3 matrices")
+        raise InputError(
+            f"parameter `{name}`[{bad[0]}] is not symmetric (relative asymmetry {asym[bad[0]]:.2g}); "
+            f"give symmetric 3x3 matrices"
+        )
     w, Q = np.linalg.eigh(0.5 * (matrices + np.swapaxes(matrices, 1, 2)))
     neg = np.flatnonzero((w < -1e-9 * scale[:, None]).any(axis=1))
     if len(neg):
-        raise InputError(f"parameter `{name}`[{neg[0]}] is not positive semi-definite (eigenvalues {w[neg[0]].tolist()})")
+        raise InputError(
+            f"parameter `{name}`[{neg[0]}] is not positive semi-definite (eigenvalues {w[neg[0]].tolist()})"
+        )
     return np.clip(w, 0.0, None), Q
 
 
@@ -90,7 +95,10 @@ class Observations:
     def __post_init__(self):
         ids = np.asarray(self.point_ids)
         if ids.ndim != 1 or (ids.size and ids.dtype.kind not in "iu"):
-            raise InputError(f"parameter `point_ids` must be a 1-dimensional array of vertex ids (int), got dtype {ids.dtype} and shape {ids.shape}")
+            raise InputError(
+                f"parameter `point_ids` must be a 1-dimensional array of vertex ids (int), got dtype "
+                f"{ids.dtype} and shape {ids.shape}"
+            )
         ids = ids.astype(np.int64)
         if np.any(ids < 0):
             raise InputError(f"parameter `point_ids` must be >= 0, got {int(ids[ids < 0][0])}")
@@ -99,7 +107,9 @@ class Observations:
         axes = as_array(self.axes, "axes", shape=(K, 3, 3), copy=True)
         var = as_array(self.variances, "variances", shape=(K, 3), finite=False, copy=True)
         if np.any(np.isnan(var)) or np.any(var < 0):
-            raise InputError("parameter `variances` must be >= 0 (mm²; inf for an unobserved direction), got NaN or a negative value")
+            raise InputError(
+                "parameter `variances` must be >= 0 (mm²; inf for an unobserved direction), got NaN or a negative value"
+            )
         if K and np.any(np.all(np.isinf(var), axis=1)):
             k = int(np.flatnonzero(np.all(np.isinf(var), axis=1))[0])
             raise InputError(f"observation {k} has infinite variance on every axis: it constrains nothing; drop it")
@@ -110,7 +120,10 @@ class Observations:
         kinds = tuple(str(k) for k in self.kinds) if self.kinds else ("other",) * K
         labels = tuple(str(k) for k in self.labels) if self.labels else ("",) * K
         if len(kinds) != K or len(labels) != K:
-            raise InputError(f"Observations needs one kind and one label per observation ({K}), got {len(kinds)} kinds and {len(labels)} labels")
+            raise InputError(
+                f"Observations needs one kind and one label per observation ({K}), got {len(kinds)} "
+                f"kinds and {len(labels)} labels"
+            )
         unknown = sorted(set(kinds) - set(KINDS))
         if unknown:
             raise InputError(f"unknown observation kind(s) {unknown}; kinds are: {', '.join(KINDS)}")
@@ -130,12 +143,14 @@ class Observations:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def empty(cls, *, provenance: dict | None = None) -> "Observations":
+    def empty(cls, *, provenance: dict | None = None) -> Observations:
         """No observation."""
-        return cls(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), provenance=provenance or {})
+        return cls(
+            np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), provenance=provenance or {}
+        )
 
     @classmethod
-    def from_covariance(cls, point_ids, targets, covariance, **kwargs) -> "Observations":
+    def from_covariance(cls, point_ids, targets, covariance, **kwargs) -> Observations:
         """Observations with noise covariances.
 
         Parameters
@@ -155,7 +170,9 @@ class Observations:
         if cov.ndim == 0:
             sd = float(cov)
             if not sd >= 0 or not np.isfinite(sd):
-                raise InputError(f"parameter `covariance` (a standard deviation, mm) must be finite and >= 0, got {sd!r}")
+                raise InputError(
+                    f"parameter `covariance` (a standard deviation, mm) must be finite and >= 0, got {sd!r}"
+                )
             axes, var = np.broadcast_to(np.eye(3), (K, 3, 3)).copy(), np.full((K, 3), sd * sd)
         elif cov.ndim == 2:
             sd = as_array(cov, "covariance", shape=(K, 3))
@@ -168,7 +185,7 @@ class Observations:
         return cls(ids, targets, axes, var, **kwargs)
 
     @classmethod
-    def from_precision(cls, point_ids, targets, precision, **kwargs) -> "Observations":
+    def from_precision(cls, point_ids, targets, precision, **kwargs) -> Observations:
         """Observations with noise precisions (inverse covariances, 1/mm²), possibly singular.
 
         A zero eigenvalue of a precision is a direction that is not observed
@@ -216,7 +233,10 @@ class Observations:
         """Noise covariances (K, 3, 3) mm²; raises for observations with an unobserved direction."""
         if np.any(self.ray_degenerate):
             k = int(np.flatnonzero(self.ray_degenerate)[0])
-            raise InputError(f"observation {k} ({self.kinds[k]} {self.labels[k]!r}) has an unobserved direction (infinite variance): it has a precision, not a covariance")
+            raise InputError(
+                f"observation {k} ({self.kinds[k]} {self.labels[k]!r}) has an unobserved direction "
+                f"(infinite variance): it has a precision, not a covariance"
+            )
         return np.einsum("kai,ki,kbi->kab", self.axes, self.variances, self.axes)
 
     @property
@@ -224,7 +244,10 @@ class Observations:
         """Noise precisions (K, 3, 3) 1/mm², zero along unobserved directions; raises for exact observations."""
         if np.any(self.exact):
             k = int(np.flatnonzero(self.exact)[0])
-            raise InputError(f"observation {k} ({self.kinds[k]} {self.labels[k]!r}) is exact (zero variance): its precision is infinite")
+            raise InputError(
+                f"observation {k} ({self.kinds[k]} {self.labels[k]!r}) is exact (zero variance): its "
+                f"precision is infinite"
+            )
         with np.errstate(divide="ignore"):
             inv = np.where(np.isinf(self.variances), 0.0, 1.0 / self.variances)
         return np.einsum("kai,ki,kbi->kab", self.axes, inv, self.axes)
@@ -237,7 +260,7 @@ class Observations:
         return out
 
     # ------------------------------------------------------------------ combination
-    def subset(self, index) -> "Observations":
+    def subset(self, index) -> Observations:
         """The observations selected by a boolean mask (K,) or an index array."""
         idx = np.asarray(index)
         if idx.dtype == bool:
@@ -257,7 +280,7 @@ class Observations:
         )
 
     @classmethod
-    def concatenate(cls, parts, *, provenance: dict | None = None) -> "Observations":
+    def concatenate(cls, parts, *, provenance: dict | None = None) -> Observations:
         """All observations of ``parts`` (a sequence of Observations) in order.
 
         Pixels of views that a part does not have are NaN for its rows; the
@@ -284,12 +307,12 @@ class Observations:
             provenance if provenance is not None else {"parts": [p.provenance for p in parts]},
         )
 
-    def __add__(self, other: "Observations") -> "Observations":
+    def __add__(self, other: Observations) -> Observations:
         if not isinstance(other, Observations):
             return NotImplemented
         return Observations.concatenate([self, other])
 
-    def transformed(self, matrix) -> "Observations":
+    def transformed(self, matrix) -> Observations:
         """The observations moved by a rigid or similarity 4x4 transform (targets, axes; variances scale by s²)."""
         T = as_array(matrix, "matrix", shape=(4, 4))
         A = T[:3, :3]
@@ -299,7 +322,10 @@ class Observations:
         s = det ** (1.0 / 3.0)
         R = A / s
         if float(np.abs(R.T @ R - np.eye(3)).max()) > 1e-9:
-            raise InputError("parameter `matrix` has shear or anisotropic scale; only rigid or similarity transforms keep the noise model")
+            raise InputError(
+                "parameter `matrix` has shear or anisotropic scale; only rigid or similarity transforms "
+                "keep the noise model"
+            )
         return Observations(
             self.point_ids,
             self.targets @ A.T + T[:3, 3],
@@ -343,7 +369,8 @@ class Observations:
         return first.condition(model).posterior(second.point_ids, second.targets, precision=second.precision)
 
     def mahalanobis(self, points) -> np.ndarray:
-        """Noise-whitened distance (K,) of model positions ``points`` (K, 3) mm from the targets (unobserved directions ignored).
+        """Noise-whitened distance (K,) of model positions ``points`` (K, 3) mm from the targets (unobserved directions
+        ignored).
 
         Exact directions count as variance 1e-12 mm².
         """
@@ -355,7 +382,12 @@ class Observations:
 
     def summary(self) -> dict:
         """A JSON-able summary: counts by kind, and the provenance."""
-        return {"n": len(self), "by_kind": self.count(), "ray_degenerate": int(np.count_nonzero(self.ray_degenerate)), "provenance": self.provenance}
+        return {
+            "n": len(self),
+            "by_kind": self.count(),
+            "ray_degenerate": int(np.count_nonzero(self.ray_degenerate)),
+            "provenance": self.provenance,
+        }
 
     def __repr__(self) -> str:
         counts = ", ".join(f"{k}={n}" for k, n in self.count().items())

@@ -21,8 +21,15 @@ def _positive(v):
 class ReconstructSettings(Params):
     """The ``[reconstruct]`` table."""
 
-    max_iterations: int = option(20, help="most rounds of observe -> condition -> pose update (a correspondence that does not depend on the model needs one, plus pose updates)", check=lambda v: None if v >= 1 else "must be >= 1")
-    tolerance_mm: float = option(0.1, help="stop when the RMS change of the posterior mean between rounds falls below this, mm", check=_positive)
+    max_iterations: int = option(
+        20,
+        help="most rounds of observe -> condition -> pose update (a correspondence that "
+        "does not depend on the model needs one, plus pose updates)",
+        check=lambda v: None if v >= 1 else "must be >= 1",
+    )
+    tolerance_mm: float = option(
+        0.1, help="stop when the RMS change of the posterior mean between rounds falls below this, mm", check=_positive
+    )
     pose: Literal["auto", "fixed", "rigid", "similarity"] = option(
         "auto",
         help="pose re-estimated every round, jointly with the shape (a Gauss-Newton step of the MAP pose): 'rigid', "
@@ -69,33 +76,62 @@ class ReconstructSettings(Params):
         check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)",
     )
     max_silhouette_mm: float = option(
-        1.5, check=_positive,
+        1.5,
+        check=_positive,
         help="a result whose projected silhouette lies farther than this from the detected contour (mean distance both "
-             "ways, mm at the object: each view's pixels times its pixel size at the isocentre) in any view is flagged "
-             "unreliable")
+        "ways, mm at the object: each view's pixels times its pixel size at the isocentre) in any view is flagged "
+        "unreliable",
+    )
     max_silhouette_p95_mm: float = option(
-        3.0, check=_positive,
+        3.0,
+        check=_positive,
         help="... and one whose 95th percentile of that distance exceeds this in any view (mm at the object): part of "
-             "the silhouette misses the contour, as when the views do not show one bone (binary scenes at 1 mm pixels: "
-             "matched pairs stay below 1.2 mm, cluttered below 1.8)")
+        "the silhouette misses the contour, as when the views do not show one bone (binary scenes at 1 mm pixels: "
+        "matched pairs stay below 1.2 mm, cluttered below 1.8)",
+    )
     pyramid_mm: tuple[float, ...] = option(
-        (), check=lambda v: None if all(x > 0 for x in v) else "every level must be > 0 mm",
+        (),
+        check=lambda v: None if all(x > 0 for x in v) else "every level must be > 0 mm",
         help="resolution pyramid of the rounds: pixel sizes at the object (mm) of coarser levels, each run until it "
-             "converges (the views binned by whole factors, the contours with them) before the rounds at the views' "
-             "own pixels; a level not coarser than a view's pixels is skipped; [] (default): full resolution only, "
-             "since with every size in mm a round costs about the same at any pixel size (docs/benchmarks.md)")
+        "converges (the views binned by whole factors, the contours with them) before the rounds at the views' "
+        "own pixels; a level not coarser than a view's pixels is skipped; [] (default): full resolution only, "
+        "since with every size in mm a round costs about the same at any pixel size (docs/benchmarks.md)",
+    )
     hyperparameters: Literal["evidence", "fixed"] = option(
-        "evidence", help="a model with amplitude hyperparameters (the default scapula model's shape, regions and "
+        "evidence",
+        help="a model with amplitude hyperparameters (the default scapula model's shape, regions and "
         "model-error blocks): 'evidence' refits them every round to the evidence of that round's observations; "
-        "'fixed' keeps the model's")
+        "'fixed' keeps the model's",
+    )
     max_noise_scale: float = option(
-        5.0, help="largest factor by which the evidence may inflate the observations' noise SDs of a view (its "
+        5.0,
+        help="largest factor by which the evidence may inflate the observations' noise SDs of a view (its "
         "silhouette misfit) with hyperparameters = 'evidence'; a fit that needs it is flagged unreliable",
-        check=lambda v: None if v >= 1 else "must be >= 1")
-    max_residual_sd: float = option(4.0, help="a result whose median noise-whitened observation residual exceeds this is flagged unreliable (the observations and the model disagree)", check=_positive)
-    min_shape_probability: float = option(1e-6, help="a result whose shape coefficients are less likely than this under the prior (chi-square tail) is flagged unreliable", check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)")
-    blas_threads: int = option(1, help="BLAS threads while reconstructing (threadpoolctl); its matrices are small, so more threads mostly wait on each other, badly on a busy machine; 0 leaves the setting alone", check=lambda v: None if v >= 0 else "must be >= 0")
+        check=lambda v: None if v >= 1 else "must be >= 1",
+    )
+    max_residual_sd: float = option(
+        4.0,
+        help="a result whose median noise-whitened observation residual exceeds this "
+        "is flagged unreliable (the observations and the model disagree)",
+        check=_positive,
+    )
+    min_shape_probability: float = option(
+        1e-6,
+        help="a result whose shape coefficients are less likely than this "
+        "under the prior (chi-square tail) is flagged unreliable",
+        check=lambda v: None if 0 <= v < 1 else "must lie in [0, 1)",
+    )
+    blas_threads: int = option(
+        1,
+        help="BLAS threads while reconstructing (threadpoolctl); its matrices are small, so "
+        "more threads mostly wait on each other, badly on a busy machine; 0 leaves the setting alone",
+        check=lambda v: None if v >= 0 else "must be >= 0",
+    )
     unknown_landmarks: Literal["error", "warn"] = option(
-        "error", help="given landmark ids the model does not have: 'error' names them and the model's ids; 'warn' "
-                      "drops them with a warning recorded in the report")
-    measure_memory: bool = option(True, help="trace the peak memory of the reconstruction (tracemalloc; slows it by a few per cent)")
+        "error",
+        help="given landmark ids the model does not have: 'error' names them and the model's ids; 'warn' "
+        "drops them with a warning recorded in the report",
+    )
+    measure_memory: bool = option(
+        True, help="trace the peak memory of the reconstruction (tracemalloc; slows it by a few per cent)"
+    )

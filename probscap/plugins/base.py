@@ -44,11 +44,15 @@ class Plugin:
         if params is not None and kwargs:
             from probscap.errors import InputError
 
-            raise InputError(f"give the parameters of plugin {self.name!r} either as one Params object or as keywords, not both")
+            raise InputError(
+                f"give the parameters of plugin {self.name!r} either as one Params object or as keywords, not both"
+            )
         if isinstance(params, self.Params):
             self.params = params
         else:
-            self.params = build(self.Params, params if params is not None else kwargs, where=self.name or type(self).__name__)
+            self.params = build(
+                self.Params, params if params is not None else kwargs, where=self.name or type(self).__name__
+            )
 
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in to_mapping(self.params).items())

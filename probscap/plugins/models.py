@@ -16,8 +16,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from probscap.params import Params, option
 from probscap.errors import InputError
+from probscap.params import Params, option
 from probscap.plugins.base import Plugin
 
 __all__ = ["ScapulaModel", "load_model", "landmark_vertex_ids", "STATISMO_SUFFIXES"]
@@ -34,9 +34,14 @@ def _positive(v) -> str | None:
 class ScapulaParams(Params):
     """Parameters of the default scapula model."""
 
-    rank: int = option(100, help="components of the shape block (the model adds its regional and model-error blocks: "
-                       "docs/shape_model.md)", check=_positive)
-    n_inducing: int = option(1200, help="Nyström inducing points (farthest-point sample of the reference vertices)", check=_positive)
+    rank: int = option(
+        100,
+        help="components of the shape block (the model adds its regional and model-error blocks: docs/shape_model.md)",
+        check=_positive,
+    )
+    n_inducing: int = option(
+        1200, help="Nyström inducing points (farthest-point sample of the reference vertices)", check=_positive
+    )
 
 
 @functools.lru_cache(maxsize=4)
@@ -50,9 +55,11 @@ class ScapulaModel(Plugin):
     """The default adult scapula model: a Gaussian-process prior on the reference scapula."""
 
     name = "scapula"
-    description = ("adult scapula: size (6 %), proportions and multi-scale shape, regional terms at the processes "
-                   "and angles and a model-error term, amplitudes fit per case by the evidence; pose removed "
-                   "(A-F landmarks)")
+    description = (
+        "adult scapula: size (6 %), proportions and multi-scale shape, regional terms at the processes "
+        "and angles and a model-error term, amplitudes fit per case by the evidence; pose removed "
+        "(A-F landmarks)"
+    )
     url = "docs/shape_model.md"
     requires = ("scipy",)
     Params = ScapulaParams
@@ -98,8 +105,10 @@ def landmark_vertex_ids(vertices, path) -> dict[str, int]:
     far = [(lm.id, d) for lm, d in zip(lms, dist) if d > 0.05 * diag]
     if far:
         name, d = far[0]
-        raise InputError(f"{path}: landmark {name!r} lies {d:.1f} mm from the model's reference surface; "
-                         "the landmarks must be given on the reference (same frame and units)")
+        raise InputError(
+            f"{path}: landmark {name!r} lies {d:.1f} mm from the model's reference surface; "
+            "the landmarks must be given on the reference (same frame and units)"
+        )
     return {lm.id: int(i) for lm, i in zip(lms, idx)}
 
 

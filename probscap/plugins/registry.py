@@ -161,7 +161,7 @@ def load(group: str, name: str) -> type:
         raise PluginNotFoundError(f"{meta.label} failed to load: {_broken[key]}")
     try:
         cls = _entry_objects[key].load()
-    except Exception as exc:  # noqa: BLE001 - any import failure makes the plugin unusable
+    except Exception as exc:
         _broken[key] = f"{type(exc).__name__}: {exc}"
         warnings.warn(f"skipping {meta.label}: it failed to load ({_broken[key]})", RuntimeWarning, stacklevel=2)
         raise PluginNotFoundError(f"{meta.label} failed to load: {_broken[key]}") from exc

@@ -1,4 +1,5 @@
-"""Calibrating views from the beads of a phantom in the images: detection, matching, DLT, the files of ``probscap calibrate``.
+"""Calibrating views from the beads of a phantom in the images: detection, matching, DLT, the files of ``probscap
+calibrate``.
 
 1. :func:`detect_beads` finds bright round blobs of about a bead's size:
    a morphological white top-hat (OpenCV) takes away everything wider than
@@ -29,11 +30,18 @@ from pathlib import Path
 import numpy as np
 
 from probscap._util.validation import as_array, check_positive
-from probscap.core.geometry.markers import MarkerMatch, Phantom, match_markers
+from probscap.core.geometry.markers import Phantom, match_markers
 from probscap.core.geometry.view import View
 from probscap.errors import DegenerateGeometryError, InputError
 
-__all__ = ["BeadDetections", "detect_beads", "bead_radius_px", "CalibrationOutcome", "calibrate_views", "write_calibration"]
+__all__ = [
+    "BeadDetections",
+    "detect_beads",
+    "bead_radius_px",
+    "CalibrationOutcome",
+    "calibrate_views",
+    "write_calibration",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,8 +83,15 @@ def bead_radius_px(view: View, radius_mm: float) -> float:
     return float(np.linalg.norm(uv[1] - uv[0]))
 
 
-def detect_beads(image, *, radius_px: float, threshold_sd: float = 6.0, min_relative_peak: float = 0.25,
-                 max_elongation: float = 2.0, expected: int | None = None) -> BeadDetections:
+def detect_beads(
+    image,
+    *,
+    radius_px: float,
+    threshold_sd: float = 6.0,
+    min_relative_peak: float = 0.25,
+    max_elongation: float = 2.0,
+    expected: int | None = None,
+) -> BeadDetections:
     """Bright, round blobs of about a bead's size, with sub-pixel centres.
 
     Parameters
@@ -216,9 +231,21 @@ class CalibrationOutcome:
         }
 
 
-def calibrate_views(images: dict, phantom: Phantom, guesses: dict, *, threshold_sd: float = 6.0, yaw_range_deg: float = 180.0,
-                    tilt_range_deg: float = 5.0, depth_range_mm: float = 200.0, kind: str = "auto", report: bool = True,
-                    report_trials: int = 100, rng=0, sources: dict | None = None) -> CalibrationOutcome:
+def calibrate_views(
+    images: dict,
+    phantom: Phantom,
+    guesses: dict,
+    *,
+    threshold_sd: float = 6.0,
+    yaw_range_deg: float = 180.0,
+    tilt_range_deg: float = 5.0,
+    depth_range_mm: float = 200.0,
+    kind: str = "auto",
+    report: bool = True,
+    report_trials: int = 100,
+    rng=0,
+    sources: dict | None = None,
+) -> CalibrationOutcome:
     """Detect the phantom's beads in every image, match them, calibrate each view by the DLT, and report.
 
     Parameters
@@ -241,19 +268,41 @@ def calibrate_views(images: dict, phantom: Phantom, guesses: dict, *, threshold_
     """
     missing = [n for n in images if n not in guesses]
     if missing:
-        raise InputError(f"view {missing[0]!r} has no rough geometry to start from: give a DICOM file or a --guess views file with it")
+        raise InputError(
+            f"view {missing[0]!r} has no rough geometry to start from: give a DICOM file or a --guess "
+            f"views file with it"
+        )
     views, matches, detections = {}, {}, {}
     for name, image in images.items():
         guess = guesses[name]
         if tuple(np.shape(image)) != tuple(guess.image_shape):
-            raise InputError(f"view {name!r}: the image is {np.shape(image)} px, its guessed view {tuple(guess.image_shape)}")
-        det = detect_beads(image, radius_px=bead_radius_px(guess, float(np.median(phantom.radii))), threshold_sd=threshold_sd,
-                           expected=len(phantom))
+            raise InputError(
+                f"view {name!r}: the image is {np.shape(image)} px, its guessed view {tuple(guess.image_shape)}"
+            )
+        det = detect_beads(
+            image,
+            radius_px=bead_radius_px(guess, float(np.median(phantom.radii))),
+            threshold_sd=threshold_sd,
+            expected=len(phantom),
+        )
         detections[name] = det
-        match = match_markers(det.centers, phantom, guess, yaw_range_deg=yaw_range_deg, tilt_range_deg=tilt_range_deg,
-                              depth_range_mm=depth_range_mm, kind=kind)
+        match = match_markers(
+            det.centers,
+            phantom,
+            guess,
+            yaw_range_deg=yaw_range_deg,
+            tilt_range_deg=tilt_range_deg,
+            depth_range_mm=depth_range_mm,
+            kind=kind,
+        )
         matches[name] = match
-        meta = {"calibration": {"method": "phantom beads (probscap calibrate)", "source": (sources or {}).get(name), **match.to_dict()}}
+        meta = {
+            "calibration": {
+                "method": "phantom beads (probscap calibrate)",
+                "source": (sources or {}).get(name),
+                **match.to_dict(),
+            }
+        }
         v = match.view
         views[name] = View(v.P, v.kind, v.image_shape, name, v.pixel_spacing, meta=meta)
     dof = sum(2 * m.n_matched - (11 if m.calibration.kind == "perspective" else 8) for m in matches.values())
@@ -262,7 +311,9 @@ def calibrate_views(images: dict, phantom: Phantom, guesses: dict, *, threshold_
     rep = None
     if report and len(views) >= 2:
         rep = _report(views, matches, phantom, noise, report_trials, rng)
-    return CalibrationOutcome(views, matches, detections, dict(guesses), phantom, rep, noise, dict(sources or {}), dict(images))
+    return CalibrationOutcome(
+        views, matches, detections, dict(guesses), phantom, rep, noise, dict(sources or {}), dict(images)
+    )
 
 
 def _report(views: dict, matches: dict, phantom: Phantom, noise: float, trials: int, rng):
@@ -279,14 +330,22 @@ def _report(views: dict, matches: dict, phantom: Phantom, noise: float, trials: 
     test = lo + gen.uniform(0.2, 0.8, (6, 3)) * (hi - lo)
     levels = sorted({0.0, 0.5, 1.0, round(float(noise), 3)} if np.isfinite(noise) else {0.0, 0.5, 1.0})
     try:
-        return calibration_report(list(views.values()), frame=frame, test_points=test, noise_sd=levels, trials=int(trials),
-                                  rng=int(rng), fit="auto")
+        return calibration_report(
+            list(views.values()),
+            frame=frame,
+            test_points=test,
+            noise_sd=levels,
+            trials=int(trials),
+            rng=int(rng),
+            fit="auto",
+        )
     except DegenerateGeometryError:
         return None
 
 
 def write_calibration(outcome: CalibrationOutcome, views_path, *, folder=None) -> dict:
-    """Write the views file, a picture per view (``<stem>_markers_<VIEW>.png``) and the report (``<stem>_report.md/json``).
+    """Write the views file, a picture per view (``<stem>_markers_<VIEW>.png``) and the report
+    (``<stem>_report.md/json``).
 
     Parameters
     ----------
@@ -300,8 +359,7 @@ def write_calibration(outcome: CalibrationOutcome, views_path, *, folder=None) -
     -------
     dict of str to Path
     """
-    from probscap._util.atomic import write_json, write_text
-    from probscap._util.atomic import json_safe
+    from probscap._util.atomic import json_safe, write_json, write_text
     from probscap.core.geometry.view import save_views
     from probscap.workflows.reports.pictures import save_contour_overlay
 
@@ -315,17 +373,25 @@ def write_calibration(outcome: CalibrationOutcome, views_path, *, folder=None) -
         view = outcome.views[name]
         image = outcome.images.get(name, np.zeros(view.image_shape))
         hidden = match.hidden
-        title = (f"{name}: {match.n_matched} of {len(outcome.phantom)} beads matched, RMS {match.calibration.rms:.2f} px"
-                 + (f"; hidden {', '.join(hidden[:6])}{'...' if len(hidden) > 6 else ''}" if hidden else ""))
+        title = (
+            f"{name}: {match.n_matched} of {len(outcome.phantom)} beads matched, RMS {match.calibration.rms:.2f} "
+            f"px" + (f"; hidden {', '.join(hidden[:6])}{'...' if len(hidden) > 6 else ''}" if hidden else "")
+        )
         ring = max(3.0, 2.5 * outcome.detections[name].radius_px)
         t = np.linspace(0.0, 2.0 * np.pi, 24, endpoint=False)
         circle = ring * np.stack([np.cos(t), np.sin(t)], axis=1)
         circles = {f"detected, matched ({match.n_matched})": [c + circle for c in match.blobs[match.blob_index]]}
         if len(match.unmatched_blobs):
-            circles[f"blobs matched to no bead ({len(match.unmatched_blobs)})"] = [c + circle for c in match.blobs[match.unmatched_blobs]]
+            circles[f"blobs matched to no bead ({len(match.unmatched_blobs)})"] = [
+                c + circle for c in match.blobs[match.unmatched_blobs]
+            ]
         points = {"beads reprojected by the calibrated view": _project_inside(view, outcome.phantom.points)}
-        files[f"markers_{name}"] = save_contour_overlay(folder / f"{stem}_markers_{name}.png", image, circles, points=points, title=title)
-    summary = json_safe({**outcome.summary(), "report": outcome.report.to_dict() if outcome.report is not None else None})
+        files[f"markers_{name}"] = save_contour_overlay(
+            folder / f"{stem}_markers_{name}.png", image, circles, points=points, title=title
+        )
+    summary = json_safe(
+        {**outcome.summary(), "report": outcome.report.to_dict() if outcome.report is not None else None}
+    )
     files["report_json"] = write_json(folder / f"{stem}_report.json", summary)
     files["report_md"] = write_text(folder / f"{stem}_report.md", calibration_markdown(outcome))
     return files
@@ -339,28 +405,48 @@ def _project_inside(view: View, points: np.ndarray) -> np.ndarray:
 def calibration_markdown(outcome: CalibrationOutcome) -> str:
     """The calibration as a markdown page: matches per view, residuals, and what pixel error costs in 3D."""
     p = outcome.phantom
-    lines = ["# Calibration from phantom beads", "",
-             f"Phantom: {p.name} ({len(p)} beads; {p.description})." if p.description else f"Phantom: {p.name} ({len(p)} beads).", "",
-             "| view | beads matched | hidden | false blobs | model | RMS (px) | max (px) | condition number | ambiguous |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Calibration from phantom beads",
+        "",
+        f"Phantom: {p.name} ({len(p)} beads; {p.description})."
+        if p.description
+        else f"Phantom: {p.name} ({len(p)} beads).",
+        "",
+        "| view | beads matched | hidden | false blobs | model | RMS (px) | max (px) | condition number | ambiguous |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, m in outcome.matches.items():
         hidden = ", ".join(m.hidden) or "–"
-        lines.append(f"| {name} | {m.n_matched} of {len(p)} | {hidden} | {len(m.unmatched_blobs)} | {m.calibration.kind} | "
-                     f"{m.calibration.rms:.3f} | {m.calibration.max_error:.3f} | {m.calibration.condition_number:.3g} | "
-                     f"{m.ambiguous or 'no'} |")
-    lines += ["", f"Pixel noise estimated from the residuals: {outcome.noise_px:.3f} px per coordinate "
-              "(sqrt of the residual sum of squares over 2K - 11 per perspective view).", ""]
+        lines.append(
+            f"| {name} | {m.n_matched} of {len(p)} | {hidden} | {len(m.unmatched_blobs)} | "
+            f"{m.calibration.kind} | "
+            f"{m.calibration.rms:.3f} | {m.calibration.max_error:.3f} | {m.calibration.condition_number:.3g} "
+            f"| "
+            f"{m.ambiguous or 'no'} |"
+        )
+    lines += [
+        "",
+        f"Pixel noise estimated from the residuals: {outcome.noise_px:.3f} px per coordinate "
+        "(sqrt of the residual sum of squares over 2K - 11 per perspective view).",
+        "",
+    ]
     if any(m.ambiguous for m in outcome.matches.values()):
-        lines += ["Ambiguous: the phantom is symmetric, and other labellings of its beads fit as well; the one nearest "
-                  "the guessed orientation was kept (set the phantom up with its axes along the patient's).", ""]
+        lines += [
+            "Ambiguous: the phantom is symmetric, and other labellings of its beads fit as well; the one nearest "
+            "the guessed orientation was kept (set the phantom up with its axes along the patient's).",
+            "",
+        ]
     for name, m in outcome.matches.items():
         lines += [f"Residuals in {name} (reprojected minus detected, px):", "", "| bead | du | dv |", "|---|---|---|"]
         for k, r in zip(m.bead_index, m.residuals):
             lines.append(f"| {p.ids[k]} | {r[0]:+.3f} | {r[1]:+.3f} |")
         lines.append("")
     if outcome.report is not None:
-        lines += ["What pixel error costs in 3D with these views (control points: the beads; test points: 6 seeded "
-                  "points inside the phantom):", ""]
+        lines += [
+            "What pixel error costs in 3D with these views (control points: the beads; test points: 6 seeded "
+            "points inside the phantom):",
+            "",
+        ]
         body = outcome.report.to_markdown(per_point=False).splitlines()
         lines += [ln for ln in body if not ln.startswith("# ")]
     return "\n".join(lines).rstrip("\n") + "\n"

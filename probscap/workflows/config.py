@@ -29,11 +29,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from probscap.params import Params, _MISSING, build, describe, option, to_mapping, type_name
-from probscap.core.scene.settings import SceneSettings, SimulateSettings
-from probscap.core.pipeline_settings import ReconstructSettings
 from probscap.core.inference.settings import InferenceSettings
+from probscap.core.pipeline_settings import ReconstructSettings
+from probscap.core.scene.settings import SceneSettings, SimulateSettings
 from probscap.errors import ConfigError, PluginNotFoundError
+from probscap.params import _MISSING, Params, build, describe, option, to_mapping
 
 if TYPE_CHECKING:
     from probscap.core.scene import Scene
@@ -67,7 +67,9 @@ class PluginChoice:
         """Make the plugin instance (imports its module and checks its dependencies)."""
         from probscap.plugins import registry
 
-        return registry.select(self.group, self.method, dataclasses.asdict(self.params) if self.params is not None else None)
+        return registry.select(
+            self.group, self.method, dataclasses.asdict(self.params) if self.params is not None else None
+        )
 
     def as_table(self) -> dict:
         table = {"method": self.method}
@@ -91,8 +93,16 @@ def _check_model_name(value: str) -> str | None:
 class ModelSection(Params):
     """The shape model."""
 
-    name: str = option("scapula", help="a registered model (probscap.models group) or a path to a statismo .h5 file", check=_check_model_name)
-    rank: int | None = option(None, help="keep only the leading `rank` components (all when absent)", check=lambda v: None if v is None or v > 0 else "must be > 0")
+    name: str = option(
+        "scapula",
+        help="a registered model (probscap.models group) or a path to a statismo .h5 file",
+        check=_check_model_name,
+    )
+    rank: int | None = option(
+        None,
+        help="keep only the leading `rank` components (all when absent)",
+        check=lambda v: None if v is None or v > 0 else "must be > 0",
+    )
 
 
 @dataclass(frozen=True)
@@ -112,9 +122,19 @@ SECTIONS: dict[str, Section] = {
     "scene": Section("the imaged scene: objects, views, effects (docs/scenes.md)", settings=SceneSettings),
     "renderer": Section("the DRR renderer", group="renderers", default_method="mesh"),
     "simulate": Section("the data-set generator of probscap simulate", settings=SimulateSettings),
-    "correspondence": Section("the correspondence method: contours and landmarks -> observations (docs/reconstruction.md)", group="correspondence", default_method="epipolar"),
-    "reconstruct": Section("the reconstruction pipeline: iterations, pose, reliability checks (docs/reconstruction.md)", settings=ReconstructSettings),
-    "inference": Section("posterior sampling of pose and shape with emcee: terms, sampler, stopping rule (docs/inference.md)", settings=InferenceSettings),
+    "correspondence": Section(
+        "the correspondence method: contours and landmarks -> observations (docs/reconstruction.md)",
+        group="correspondence",
+        default_method="epipolar",
+    ),
+    "reconstruct": Section(
+        "the reconstruction pipeline: iterations, pose, reliability checks (docs/reconstruction.md)",
+        settings=ReconstructSettings,
+    ),
+    "inference": Section(
+        "posterior sampling of pose and shape with emcee: terms, sampler, stopping rule (docs/inference.md)",
+        settings=InferenceSettings,
+    ),
 }
 
 
@@ -141,7 +161,7 @@ class Config:
             out[name] = value.as_table() if isinstance(value, PluginChoice) else to_mapping(value)
         return out
 
-    def replace(self, **tables) -> "Config":
+    def replace(self, **tables) -> Config:
         """A copy with some tables replaced by mappings (validated like a file's)."""
         merged = self.to_mapping()
         for k, v in tables.items():
@@ -160,7 +180,7 @@ def _plugin_choice(name: str, section: Section, table: dict, file) -> PluginChoi
         cls = registry.load(section.group, method)
     except PluginNotFoundError as exc:
         raise ConfigError(f"`{name}.method` = {method!r}: {exc}", file=file) from exc
-    params = build(getattr(cls, "Params"), table, file=file, where=name)
+    params = build(cls.Params, table, file=file, where=name)
     return PluginChoice(section.group, method, params)
 
 
@@ -188,8 +208,10 @@ def load_config(source: str | os.PathLike | dict | None = None, *, overrides: di
         data = source.to_mapping()
         file = source.source
     elif not isinstance(source, (str, os.PathLike)):
-        raise ConfigError("a config is a TOML file path, a dict of tables, a Config or None (the defaults), "
-                          f"got {type(source).__name__}: {source!r}")
+        raise ConfigError(
+            "a config is a TOML file path, a dict of tables, a Config or None (the defaults), "
+            f"got {type(source).__name__}: {source!r}"
+        )
     else:
         file = str(source)
         path = Path(source)
@@ -240,7 +262,14 @@ def schema_rows() -> list[tuple[str, str, str, str]]:
                 rows.append((key, tp, _default_text(default), help_))
             continue
         installed = registry.names(section.group)
-        rows.append((f"{name}.method", "str", repr(section.default_method), f"{section.help}: one of the installed {section.group} plugins ({', '.join(installed)})"))
+        rows.append(
+            (
+                f"{name}.method",
+                "str",
+                repr(section.default_method),
+                f"{section.help}: one of the installed {section.group} plugins ({', '.join(installed)})",
+            )
+        )
         for method in installed:
             try:
                 cls = registry.load(section.group, method)
@@ -273,10 +302,20 @@ def schema_markdown() -> str:
         "",
     ]
     for name, section in SECTIONS.items():
-        lines += [f"## [{name}]", "", section.help[0].upper() + section.help[1:] + ".", "", "| key | type | default | meaning |", "|---|---|---|---|"]
+        lines += [
+            f"## [{name}]",
+            "",
+            section.help[0].upper() + section.help[1:] + ".",
+            "",
+            "| key | type | default | meaning |",
+            "|---|---|---|---|",
+        ]
         for key, tp, default, help_ in schema_rows():
             if key.split(".", 1)[0] == name:
-                lines.append(f"| `{key}` | {tp.replace('|', chr(92) + '|')} | `{default}` | {help_.replace('|', chr(92) + '|')} |")
+                lines.append(
+                    f"| `{key}` | {tp.replace('|', chr(92) + '|')} | `{default}` | "
+                    f"{help_.replace('|', chr(92) + '|')} |"
+                )
         lines.append("")
     return "\n".join(lines)
 
@@ -324,7 +363,8 @@ def to_toml(mapping: dict) -> str:
 
 
 def as_config(config: Config | str | os.PathLike | Mapping | None) -> Config:
-    """``config`` as a :class:`Config`: a Config as it is, a TOML path or a mapping read and validated, None the defaults."""
+    """``config`` as a :class:`Config`: a Config as it is, a TOML path or a mapping read and validated, None the "
+    "defaults."""
     if isinstance(config, Config):
         return config
     return load_config(dict(config) if isinstance(config, Mapping) else config)
@@ -338,7 +378,9 @@ def model_from_config(config: Config | str | os.PathLike | Mapping | None) -> Lo
     return load_model(cfg.model.name, rank=cfg.model.rank)
 
 
-def scene_from_config(config: Config | str | os.PathLike | Mapping | None, *, model: LowRankGP | None = None, **kwargs) -> Scene:
+def scene_from_config(
+    config: Config | str | os.PathLike | Mapping | None, *, model: LowRankGP | None = None, **kwargs
+) -> Scene:
     """The :class:`~probscap.core.scene.Scene` of the ``[scene]`` table.
 
     The ``[model]`` is loaded when an object is an instance of it and no

@@ -24,7 +24,6 @@ from probscap._util.validation import as_rng
 __all__ = ["run_demo", "bone_name"]
 
 
-
 def _say(progress: bool, text: str) -> None:
     if progress:
         import sys
@@ -56,13 +55,13 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
 
     from probscap import __version__
     from probscap._util.out import check_result_dir, result_folder
+    from probscap.core.scene import Scene
+    from probscap.core.scene.projection import check_not_cropped
     from probscap.errors import UnreliableReconstructionWarning
+    from probscap.plugins.models import load_model
     from probscap.workflows.config import Config, load_config, scene_renderers
     from probscap.workflows.reconstruct import reconstruct
     from probscap.workflows.reports.reconstruction import write_reconstruction
-    from probscap.core.scene import Scene
-    from probscap.core.scene.projection import check_not_cropped
-    from probscap.plugins.models import load_model
 
     out = check_result_dir(out)
     cfg = config if isinstance(config, Config) else load_config(config)
@@ -75,7 +74,11 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
     truth = gp.sample(rng)
     scene = Scene.from_settings(cfg.scene, model=gp).with_mesh(_target(cfg), truth)
     lm3d = {k: truth.vertices[v] for k, v in gp.landmark_ids.items()}
-    _say(progress, f"rendering {', '.join(v.name for v in scene.views)} ({', '.join(scene.effects) or 'no effects'}) with the {cfg.renderer.method!r} renderer")
+    _say(
+        progress,
+        f"rendering {', '.join(v.name for v in scene.views)} ({', '.join(scene.effects) or 'no effects'}) "
+        f"with the {cfg.renderer.method!r} renderer",
+    )
     renderer, mask_renderer = scene_renderers(cfg)
     rendered = scene.render(renderer, rng=rng, landmarks=lm3d, mask_renderer=mask_renderer)
     check_not_cropped({name: rv.masks[_target(cfg)] for name, rv in rendered.items()}, what=bone_name(model))
@@ -92,18 +95,28 @@ def run_demo(out: str | Path, *, seed: int = 0, model: str = "scapula", config=N
         "probscap_version": __version__,
         "seed": seed,
         "model": {"name": model, "rank": gp.rank, "n_vertices": gp.n_vertices},
-        "scene": {"views": [v.name for v in scene.views], "effects": list(scene.effects), "renderer": cfg.renderer.method},
+        "scene": {
+            "views": [v.name for v in scene.views],
+            "effects": list(scene.effects),
+            "renderer": cfg.renderer.method,
+        },
         "prior_std_mm": {"mean": float(gp.vertex_std().mean()), "max": float(gp.vertex_std().max())},
     }
     from probscap._util.atomic import write_json
 
     with result_folder(out, kind="demo") as stage:  # written as a set, replacing an earlier demo in one step
-        report = write_reconstruction(rec, stage, images=images, truth=truth, extra=extra,
-                                      title=f"probscap demo (seed {seed})")
+        report = write_reconstruction(
+            rec, stage, images=images, truth=truth, extra=extra, title=f"probscap demo (seed {seed})"
+        )
         err = np.linalg.norm(gp.mean - truth.vertices, axis=1)
         report["prior_mean_errors_mm"] = {"vertex_mean": float(err.mean()), "vertex_max": float(err.max())}
-        report["seconds"] = {"load_model": t_load - t0, "render": t_render - t_load, "reconstruct": t_rec - t_render,
-                             "write": time.perf_counter() - t_rec, "total": time.perf_counter() - t0}
+        report["seconds"] = {
+            "load_model": t_load - t0,
+            "render": t_render - t_load,
+            "reconstruct": t_rec - t_render,
+            "write": time.perf_counter() - t_rec,
+            "total": time.perf_counter() - t0,
+        }
         write_json(stage.path / "report.json", report)
     return report
 
@@ -118,5 +131,8 @@ def _target(cfg) -> str:
     if len(specs) != 1:
         from probscap.errors import ConfigError
 
-        raise ConfigError(f"the demo images one shape-model object; the [scene] lists {len(specs)} with source = 'model'", key="scene.objects")
+        raise ConfigError(
+            f"the demo images one shape-model object; the [scene] lists {len(specs)} with source = 'model'",
+            key="scene.objects",
+        )
     return specs[0].name

@@ -1,4 +1,5 @@
-"""``probscap.reconstruct``: a config (file, mapping or Config) becomes the model, detector and correspondence of :func:`~probscap.core.pipeline.fit`."""
+"""``probscap.reconstruct``: a config (file, mapping or Config) becomes the model, detector and correspondence of "
+":func:`~probscap.core.pipeline.fit`."""
 
 from __future__ import annotations
 
@@ -71,11 +72,21 @@ def reconstruct(
     elif not isinstance(model, LowRankGP):
         raise InputError(f"parameter `model` must be a LowRankGP (probscap.load_model), got {type(model).__name__}")
     t_model = time.perf_counter() - t
-    rec = fit(images, views, model, detector, correspondence, cfg.reconstruct, landmarks2d=landmarks2d, landmarks3d=landmarks3d,
-              contours=contours, progress=progress)
+    rec = fit(
+        images,
+        views,
+        model,
+        detector,
+        correspondence,
+        cfg.reconstruct,
+        landmarks2d=landmarks2d,
+        landmarks3d=landmarks3d,
+        contours=contours,
+        progress=progress,
+    )
     if detector_error is not None:
         rec.diagnostics["contour_method"] = cfg.contours.method
-        rec.diagnostics["contour_errors"] = {name: detector_error for name in rec.views}
+        rec.diagnostics["contour_errors"] = dict.fromkeys(rec.views, detector_error)
     rec.timings["model"] = t_model
     rec.timings["total"] = time.perf_counter() - t0
     rec.config = cfg.to_mapping()

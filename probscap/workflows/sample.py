@@ -15,7 +15,9 @@ from probscap.core.inference.terms import inference_settings, sample_reconstruct
 __all__ = ["write_sampling", "sample_and_write"]
 
 
-def write_sampling(result, out, *, truth=None, n_meshes: int = 5, prefix: str = "sampled", vmax: float | None = None) -> dict:
+def write_sampling(
+    result, out, *, truth=None, n_meshes: int = 5, prefix: str = "sampled", vmax: float | None = None
+) -> dict:
     """Write the sampled posterior's maps, a few sample meshes and its report into folder ``out``; returns the report.
 
     Files (beside the analytic ``uncertainty.*`` of ``probscap reconstruct``):
@@ -29,8 +31,8 @@ def write_sampling(result, out, *, truth=None, n_meshes: int = 5, prefix: str = 
     """
     from probscap._util.atomic import write_json
     from probscap._util.out import StagedFolder
-    from probscap.workflows.reports.maps import write_uncertainty_maps
     from probscap.core.mesh import write_mesh
+    from probscap.workflows.reports.maps import write_uncertainty_maps
 
     shown = out.shown if isinstance(out, StagedFolder) else Path
     out = out.path if isinstance(out, StagedFolder) else Path(out)
@@ -38,8 +40,18 @@ def write_sampling(result, out, *, truth=None, n_meshes: int = 5, prefix: str = 
     S = result.samples
     mesh = S.mean_mesh()
     files = {"mean_mesh": write_mesh(mesh, out / f"{prefix}_mean_mesh.ply")}
-    files.update(write_uncertainty_maps(out, mesh, S.vertex_std(), band=S.radius(0.95), truth=truth, prefix=prefix,
-                                        title=f"emcee posterior ({len(S)} samples, {result.chain.diagnostics.stopped_by})", vmax=vmax))
+    files.update(
+        write_uncertainty_maps(
+            out,
+            mesh,
+            S.vertex_std(),
+            band=S.radius(0.95),
+            truth=truth,
+            prefix=prefix,
+            title=f"emcee posterior ({len(S)} samples, {result.chain.diagnostics.stopped_by})",
+            vmax=vmax,
+        )
+    )
     for i, p in enumerate(S.write_meshes(out / f"{prefix}_samples", n_meshes)):
         files[f"sample_{i}"] = p
     files["samples_npz"] = S.save(out / f"{prefix}_samples.npz")
@@ -56,9 +68,19 @@ def write_sampling(result, out, *, truth=None, n_meshes: int = 5, prefix: str = 
     return report
 
 
-def sample_and_write(rec, out, config=None, *, landmarks2d=None, landmarks3d=None, truth=None, progress: bool = False,
-                     max_seconds: float | None = None) -> dict:
-    """``probscap reconstruct --sample``: sample from ``rec`` and write the sampled maps into ``out``; the report, with a one-line ``summary``."""
+def sample_and_write(
+    rec,
+    out,
+    config=None,
+    *,
+    landmarks2d=None,
+    landmarks3d=None,
+    truth=None,
+    progress: bool = False,
+    max_seconds: float | None = None,
+) -> dict:
+    """``probscap reconstruct --sample``: sample from ``rec`` and write the sampled maps into ``out``; the report, "
+    "with a one-line ``summary``."""
     import dataclasses
 
     s = inference_settings(config if config is not None else rec.config)
@@ -70,9 +92,12 @@ def sample_and_write(rec, out, config=None, *, landmarks2d=None, landmarks3d=Non
     report = write_sampling(result, out, truth=truth)
     d = result.chain.diagnostics
     std = report["posterior_std_mm"]
-    report["summary"] = (f"emcee: {d.steps} steps x {d.walkers} walkers after {d.adaptation_steps} of adaptation "
-                         f"({d.stopped_by}: {d.reason}); acceptance {d.acceptance_fraction:.2f}, "
-                         f"max τ {float(np.max(d.tau)):.1f}, min ESS {float(np.min(d.ess)):.0f}; sampled std mean {std['mean']:.2f} mm, "
-                         f"max {std['max']:.2f} mm -> {report['files']['uncertainty_png']} "
-                         f"({sum(result.timings.values()):.1f} s)")
+    report["summary"] = (
+        f"emcee: {d.steps} steps x {d.walkers} walkers after {d.adaptation_steps} of adaptation "
+        f"({d.stopped_by}: {d.reason}); acceptance {d.acceptance_fraction:.2f}, "
+        f"max τ {float(np.max(d.tau)):.1f}, min ESS {float(np.min(d.ess)):.0f}; sampled std mean "
+        f"{std['mean']:.2f} mm, "
+        f"max {std['max']:.2f} mm -> {report['files']['uncertainty_png']} "
+        f"({sum(result.timings.values()):.1f} s)"
+    )
     return report

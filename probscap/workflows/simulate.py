@@ -38,8 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from probscap._util.atomic import atomic_path, write_json, write_text
-from probscap.core.dataset import is_finished as _is_finished
 from probscap.core.dataset import SAMPLE_DIGITS, sample_dir
+from probscap.core.dataset import is_finished as _is_finished
 from probscap.errors import ConfigError, InputError
 
 __all__ = [
@@ -49,6 +49,7 @@ __all__ = [
     "SimulationSummary",
     "smooth_faulty_region",
 ]
+
 
 # ---------------------------------------------------------------- seeds and context
 def sample_seeds(seed: int, index: int) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
@@ -96,15 +97,16 @@ def _context(mapping: dict, base_dir: str | None) -> _Context:
     ctx = _CONTEXTS.get(key)
     if ctx is not None:
         return ctx
-    from probscap.workflows.config import load_config, scene_renderers
     from probscap.core.scene.scene import Scene
     from probscap.plugins.models import load_model
+    from probscap.workflows.config import load_config, scene_renderers
 
     cfg = load_config(mapping)
     specs = [s for s in cfg.scene.objects if s.source == "model"]
     if len(specs) != 1:
         raise ConfigError(
-            f"probscap simulate samples one shape-model object per image; the [scene] lists {len(specs)} objects with source = 'model'",
+            f"probscap simulate samples one shape-model object per image; the [scene] lists {len(specs)} objects with "
+            f"source = 'model'",
             key="scene.objects",
         )
     model = _PRELOADED_MODELS.get(key)
@@ -164,7 +166,11 @@ def _faulty_faces(report) -> np.ndarray:
     parts = [report.bad_aspect_faces, report.degenerate_faces, report.duplicate_faces]
     if report.intersecting_faces is not None:
         parts.append(report.intersecting_faces)
-    return np.unique(np.concatenate([np.asarray(p, dtype=np.int64).ravel() for p in parts])) if parts else np.zeros(0, np.int64)
+    return (
+        np.unique(np.concatenate([np.asarray(p, dtype=np.int64).ravel() for p in parts]))
+        if parts
+        else np.zeros(0, np.int64)
+    )
 
 
 def _draw_shape(ctx: _Context, rng: np.random.Generator):
@@ -188,7 +194,14 @@ def _draw_shape(ctx: _Context, rng: np.random.Generator):
                 report = check_mesh(fixed, thresholds=sim.quality)
                 if report.passed:
                     shift = float(np.linalg.norm(fixed.vertices - mesh.vertices, axis=1).max())
-                    return fixed, c, "repaired", report, rejected + [{"attempt": attempt + 1, "repaired_max_shift_mm": shift}], attempt + 1
+                    return (
+                        fixed,
+                        c,
+                        "repaired",
+                        report,
+                        rejected + [{"attempt": attempt + 1, "repaired_max_shift_mm": shift}],
+                        attempt + 1,
+                    )
         rejected.append({"attempt": attempt + 1, "reasons": list(report.reasons)})
     return None, None, "failed", report, rejected, sim.max_attempts
 
@@ -229,10 +242,10 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
     call in any process: the shared context is built once per process.
     """
     from probscap.core.geometry.view import save_views
-    from probscap.core.scene.projection import check_not_cropped
-    from probscap.workflows.demo import bone_name
     from probscap.core.landmarks.io import Landmark, write_landmarks
     from probscap.core.mesh.mesh import write_mesh
+    from probscap.core.scene.projection import check_not_cropped
+    from probscap.workflows.demo import bone_name
 
     t0 = time.perf_counter()
     ctx = _context(mapping, base_dir)
@@ -257,7 +270,9 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
     ids = ctx.model.landmark_ids
     lm3d = {k: mesh.vertices[int(v)] for k, v in ids.items()}
     scene = ctx.scene.with_mesh(ctx.target, mesh)
-    rendered = scene.render(ctx.renderer, rng=np.random.default_rng(noise_ss), landmarks=lm3d, mask_renderer=ctx.mask_renderer)
+    rendered = scene.render(
+        ctx.renderer, rng=np.random.default_rng(noise_ss), landmarks=lm3d, mask_renderer=ctx.mask_renderer
+    )
     masks = {name: rv.masks[ctx.target] for name, rv in rendered.items() if ctx.target in rv.masks}
     check_not_cropped(masks, what=f"{bone_name(ctx.config.model.name)} in sample {index}")
     files = ["mesh.ply", "landmarks.json", "coefficients.npy", "views.json"]
@@ -289,7 +304,8 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
 
 
 def _write_hu_volume(ctx: _Context, mesh, folder: Path) -> str:
-    """The sample's HU volume on the common grid (the dissertation's NIfTI volumes): air outside, the material inside."""
+    """The sample's HU volume on the common grid (the dissertation's NIfTI volumes): air outside, the material "
+    "inside."""
     from probscap.core.scene.volume_io import write_volume
     from probscap.core.scene.voxelize import occupancy_to_hu, voxelize_meshes
 
@@ -328,7 +344,19 @@ def _versions() -> dict:
     import importlib.metadata as md
 
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
-    for dist in ("probscap", "numpy", "scipy", "open3d", "trimesh", "pyopencl", "opencv-contrib-python-headless", "myo-sim", "nibabel", "dask", "distributed"):
+    for dist in (
+        "probscap",
+        "numpy",
+        "scipy",
+        "open3d",
+        "trimesh",
+        "pyopencl",
+        "opencv-contrib-python-headless",
+        "myo-sim",
+        "nibabel",
+        "dask",
+        "distributed",
+    ):
         try:
             out[dist] = md.version(dist)
         except md.PackageNotFoundError:
@@ -363,7 +391,9 @@ def _prepare(mapping: dict, out: Path) -> None:
         try:
             old = json.loads(manifest_path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as exc:
-            raise InputError(f"{manifest_path}: not a readable manifest ({exc}); remove it or use another --out") from exc
+            raise InputError(
+                f"{manifest_path}: not a readable manifest ({exc}); remove it or use another --out"
+            ) from exc
         if json.loads(_canonical(old.get("config", {}))) != json.loads(_canonical(mapping)):
             raise InputError(
                 f"{out} holds a data set made with another config (see {out / 'scene.toml'}); "
@@ -380,12 +410,18 @@ def _calibration(ctx: _Context) -> dict:
         "box_mm": ctx.scene.box.tolist(),
         "corners_mm": corners.tolist(),
         "corner_order": "corner k takes max x if k & 1, max y if k & 2, max z if k & 4",
-        "views": {v.name: {"view": v.to_dict(), "corners_px": project_points(v, corners).tolist()} for v in ctx.scene.views},
+        "views": {
+            v.name: {"view": v.to_dict(), "corners_px": project_points(v, corners).tolist()} for v in ctx.scene.views
+        },
     }
     phantom = ctx.scene.phantom
     if phantom is not None:  # the beads rendered into every image: world mm and their exact pixels
-        out["phantom"] = {**phantom.to_dict(), "beads_px": {v.name: dict(zip(phantom.ids, project_points(v, phantom.points).tolist()))
-                                                            for v in ctx.scene.views}}
+        out["phantom"] = {
+            **phantom.to_dict(),
+            "beads_px": {
+                v.name: dict(zip(phantom.ids, project_points(v, phantom.points).tolist())) for v in ctx.scene.views
+            },
+        }
     return out
 
 
@@ -434,7 +470,10 @@ def _manifest(out: Path, mapping: dict, n: int, statuses: dict, *, state: str, s
             "started": started,
             "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "executor": executor,
-            "seeds": {"seed": mapping["simulate"]["seed"], "per_sample": "numpy SeedSequence([seed, index]).spawn(2): shape, noise"},
+            "seeds": {
+                "seed": mapping["simulate"]["seed"],
+                "per_sample": "numpy SeedSequence([seed, index]).spawn(2): shape, noise",
+            },
             "versions": _versions(),
             "config": mapping,
             "counts": counts,
@@ -445,7 +484,11 @@ def _manifest(out: Path, mapping: dict, n: int, statuses: dict, *, state: str, s
                 "reasons": reasons,
                 "policy": mapping["simulate"]["on_faulty"],
             },
-            "samples": {f"{i:0{SAMPLE_DIGITS}d}": {k: rec.get(k) for k in ("status", "attempts", "rejected")} | {"passed": (rec.get("quality") or {}).get("passed")} for i, rec in sorted(statuses.items())},
+            "samples": {
+                f"{i:0{SAMPLE_DIGITS}d}": {k: rec.get(k) for k in ("status", "attempts", "rejected")}
+                | {"passed": (rec.get("quality") or {}).get("passed")}
+                for i, rec in sorted(statuses.items())
+            },
         },
     )
 
@@ -557,7 +600,8 @@ def _simulate(out, cfg, mapping, base_dir, n, workers, executor, scheduler, indi
                 bar.update(1)
             if summary.made % 50 == 0:
                 _manifest(out, mapping, n, statuses, state="running", started=started, executor=executor)
-    except KeyboardInterrupt:  # Ctrl-C or SIGTERM (probscap._util.workers.sigterm_as_interrupt): record what is finished
+    # Ctrl-C or SIGTERM (probscap._util.workers.sigterm_as_interrupt): record what is finished
+    except KeyboardInterrupt:
         _manifest(out, mapping, n, statuses, state="interrupted", started=started, executor=executor)
         raise
     finally:
@@ -603,8 +647,9 @@ def _execute(jobs, *, workers, executor, scheduler, preload=None):
         key, model_bytes = preload[0], pickle.dumps(preload[1].model, protocol=pickle.HIGHEST_PROTOCOL)
     reader, writer = lifeline(ctx)
     try:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(key, model_bytes, reader)) as pool:
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(key, model_bytes, reader)
+        ) as pool:
             running = set()
             try:
                 while pending or running:
@@ -630,7 +675,9 @@ def _execute_dask(jobs, scheduler):
     except ImportError as exc:
         from probscap.errors import MissingDependencyError
 
-        raise MissingDependencyError("the dask executor needs dask.distributed; install it with: pip install 'probscap[dask]'") from exc
+        raise MissingDependencyError(
+            "the dask executor needs dask.distributed; install it with: pip install 'probscap[dask]'"
+        ) from exc
     client = scheduler if hasattr(scheduler, "submit") else Client(scheduler)
     try:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})))

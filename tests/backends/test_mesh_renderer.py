@@ -38,7 +38,9 @@ def test_rays_through_edges_and_vertices_count_once():
 
 def test_a_source_inside_the_mesh_integrates_from_the_source():
     ball = sphere_mesh((0, 0, 0), 30.0, subdivisions=5)
-    view = View.from_angle(0, kind="perspective", image_shape=(9, 9), pixel_spacing=20.0, source_to_isocenter=10.0, source_to_detector=40.0)
+    view = View.from_angle(
+        0, kind="perspective", image_shape=(9, 9), pixel_spacing=20.0, source_to_isocenter=10.0, source_to_detector=40.0
+    )
     img = MeshRenderer().render(ball, view)
     assert np.allclose(img, sphere_chords(view, (0, 0, 0), 30.0), rtol=2e-3)
 
@@ -48,7 +50,11 @@ def test_chords_per_mesh_and_the_scene_cache():
     r = MeshRenderer()
     view = View.from_angle(0, image_shape=(32, 64), pixel_spacing=1.5)
     c = r.chords([a, b], view)
-    assert c.shape == (2, 32, 64) and c[0].max() == pytest.approx(20.0, rel=0.01) and c[1].max() == pytest.approx(30.0, rel=0.01)
+    assert (
+        c.shape == (2, 32, 64)
+        and c[0].max() == pytest.approx(20.0, rel=0.01)
+        and c[1].max() == pytest.approx(30.0, rel=0.01)
+    )
     first = r._cache.scene
     r.chords([a, b], View.from_angle(90, image_shape=(32, 64), pixel_spacing=1.5))
     assert r._cache.scene is first  # same meshes: the ray-casting scene is reused

@@ -64,7 +64,15 @@ def _views(kind):
             tilted_view("parallel", shape=SHAPE, spacing=PX, center=CENTER),
         ]
     return [
-        View.from_angle(90.0, kind="perspective", image_shape=SHAPE, pixel_spacing=PX, isocenter=CENTER, source_to_isocenter=600.0, source_to_detector=900.0),
+        View.from_angle(
+            90.0,
+            kind="perspective",
+            image_shape=SHAPE,
+            pixel_spacing=PX,
+            isocenter=CENTER,
+            source_to_isocenter=600.0,
+            source_to_detector=900.0,
+        ),
         tilted_view("perspective", shape=SHAPE, spacing=PX, center=CENTER),
     ]
 
@@ -86,7 +94,8 @@ def test_sphere_matches_the_analytic_line_integrals(name, kind, sphere):
 @pytest.mark.parametrize("kind", ["parallel", "perspective"])
 def test_box_matches_the_analytic_line_integrals(name, kind, box):
     r = registry.select("renderers", name)
-    views = _views(kind) if kind == "parallel" else _views(kind)[1:]  # an aligned perspective view magnifies faces onto pixel centres
+    # an aligned perspective view magnifies faces onto pixel centres
+    views = _views(kind) if kind == "parallel" else _views(kind)[1:]
     for view in views:
         img = r.render(_subject(r, box), view)
         exact = box_chords(view, BOX_LO, BOX_HI)
@@ -108,14 +117,18 @@ def test_nothing_in_view_gives_zeros_and_weights_scale(name, sphere):
 
 
 def test_renderers_agree_on_the_same_scene():
-    """Every pair of installed renderers on one scene (a bone sphere and a water box, voxelized at 0.5 mm for voxel renderers)."""
+    """Every pair of installed renderers on one scene (a bone sphere and a water box, voxelized at 0.5 mm for voxel "
+    "renderers)."""
     from probscap.core.scene import MATERIALS, Scene, SceneObject
 
     ball = sphere_mesh(CENTER, 25.0, subdivisions=5)
     rod = box_mesh(CENTER + [10.0, -8.0, -30.0], CENTER + [22.0, 8.0, 30.0])
     scene = Scene(
         [SceneObject("ball", ball, MATERIALS["bone"]), SceneObject("rod", rod, MATERIALS["water"])],
-        [tilted_view("parallel", shape=(48, 48), spacing=1.5, center=CENTER), tilted_view("perspective", shape=(48, 48), spacing=1.5, center=CENTER, name="persp")],
+        [
+            tilted_view("parallel", shape=(48, 48), spacing=1.5, center=CENTER),
+            tilted_view("perspective", shape=(48, 48), spacing=1.5, center=CENTER, name="persp"),
+        ],
         spacing=0.5,
         supersample=2,
     )
@@ -125,6 +138,9 @@ def test_renderers_agree_on_the_same_scene():
             for view in ("tilted", "persp"):
                 d = _rel(images[a][view].image, images[b][view].image)
                 print(f"relative L2 {a} vs {b} ({view}): {d:.5f}")
-                voxel_pair = "mesh" not in registry.select("renderers", a).accepts and "mesh" not in registry.select("renderers", b).accepts
+                voxel_pair = (
+                    "mesh" not in registry.select("renderers", a).accepts
+                    and "mesh" not in registry.select("renderers", b).accepts
+                )
                 # same algorithm on the same voxels: float32 rounding only; mesh vs voxels: the voxelization
                 assert d < (1e-4 if voxel_pair else 0.02), (a, b, view, d)

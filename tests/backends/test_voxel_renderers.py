@@ -27,7 +27,9 @@ def test_axis_aligned_parallel_view_is_a_sum_along_the_axis(vol):
     # a pixel centre on a voxel column: the plain column sum times the spacing along the beam
     col = vol.index_to_world([[7.0, 0.0, 11.0]])[0]
     one = View.from_angle(90.0, image_shape=(1, 1), pixel_spacing=0.7, isocenter=col)
-    assert NumpyRenderer().render(vol, one)[0, 0] == pytest.approx(0.8 * vol.data[7, :, 11].sum(dtype=np.float64), rel=1e-6)
+    assert NumpyRenderer().render(vol, one)[0, 0] == pytest.approx(
+        0.8 * vol.data[7, :, 11].sum(dtype=np.float64), rel=1e-6
+    )
 
 
 @pytest.mark.parametrize("step", [None, 0.3])
@@ -67,7 +69,12 @@ def test_opencl_runs_the_numpy_algorithm(vol, kind):
     a = NumpyRenderer(exact_axis_aligned=False).render(vol, view)
     b = OpenCLRenderer().render(vol, view)
     assert np.abs(b - a).max() < 1e-4 * a.max()
-    assert np.allclose(OpenCLRenderer(step=0.3).render(vol, view), NumpyRenderer(step=0.3, exact_axis_aligned=False).render(vol, view), rtol=1e-4, atol=1e-4 * a.max())
+    assert np.allclose(
+        OpenCLRenderer(step=0.3).render(vol, view),
+        NumpyRenderer(step=0.3, exact_axis_aligned=False).render(vol, view),
+        rtol=1e-4,
+        atol=1e-4 * a.max(),
+    )
 
 
 def test_opencl_builds_once_and_caches_the_volume(vol):
@@ -185,8 +192,13 @@ def _scapula_views(center):
         View.from_angle(0.0, **par),
         View.from_angle(90.0, **par),
         View.from_angle(40.0, **par),
-        View.from_angle(20.0, kind="perspective", source_to_isocenter=1000.0, source_to_detector=1200.0,
-                        **{**par, "pixel_spacing": 1.2}),
+        View.from_angle(
+            20.0,
+            kind="perspective",
+            source_to_isocenter=1000.0,
+            source_to_detector=1200.0,
+            **{**par, "pixel_spacing": 1.2},
+        ),
     ]
 
 

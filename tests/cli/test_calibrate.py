@@ -2,10 +2,10 @@
 
 import json
 
-import numpy as np
-
 import _phantom_cases
+import numpy as np
 from _dicom_cases import geometry_tags, quantize, write_dicom
+
 from probscap.cli import main
 from probscap.core.geometry import load_views
 
@@ -16,9 +16,22 @@ def test_calibrate_from_dicom_images_of_the_cylinder(tmp_path, capsys):
         q = quantize(images[name], bits=16)
         tags = geometry_tags(views[name], position=position)
         tags["DistanceSourceToPatient"] = "950"  # the header's distance is the table's, not the phantom's
-        write_dicom(tmp_path / f"{name}.dcm", 65535 - q if kw.get("photometric") else q, bits_stored=16, tags=tags, **kw)
-    argv = ["calibrate", "--image", f"AP={tmp_path / 'AP.dcm'}", "--image", f"LAT={tmp_path / 'LAT.dcm'}", "--phantom", "cylinder",
-            "--out", str(tmp_path / "cal" / "views.json"), "--trials", "10"]
+        write_dicom(
+            tmp_path / f"{name}.dcm", 65535 - q if kw.get("photometric") else q, bits_stored=16, tags=tags, **kw
+        )
+    argv = [
+        "calibrate",
+        "--image",
+        f"AP={tmp_path / 'AP.dcm'}",
+        "--image",
+        f"LAT={tmp_path / 'LAT.dcm'}",
+        "--phantom",
+        "cylinder",
+        "--out",
+        str(tmp_path / "cal" / "views.json"),
+        "--trials",
+        "10",
+    ]
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "AP: " in out and "of 60 beads matched" in out and "wrote" in out

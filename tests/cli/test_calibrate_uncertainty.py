@@ -1,10 +1,11 @@
-"""``probscap calibrate-uncertainty``: the table, the plot and per-case files, resumable; on the small ellipsoid model."""
+"""``probscap calibrate-uncertainty``: the table, the plot and per-case files, resumable; on the small ellipsoid "
+"model."""
 
 import json
 
+import _reconstruction_cases as rc
 import pytest
 
-import _reconstruction_cases as rc
 from probscap.cli import main
 
 CONFIG = """
@@ -47,7 +48,20 @@ def config(tmp_path_factory):
 
 def test_calibrate_uncertainty_writes_table_plot_and_cases_and_resumes(config, tmp_path, capsys, monkeypatch):
     out = tmp_path / "cal"
-    argv = ["calibrate-uncertainty", "--n", "2", "--out", str(out), "--config", str(config), "--seed", "3", "--maps", "1", "--quiet"]
+    argv = [
+        "calibrate-uncertainty",
+        "--n",
+        "2",
+        "--out",
+        str(out),
+        "--config",
+        str(config),
+        "--seed",
+        "3",
+        "--maps",
+        "1",
+        "--quiet",
+    ]
     assert main(argv) == 0
     summary = json.loads((out / "coverage.json").read_text())
     assert summary["succeeded"] == 2 and set(summary["methods"]) == {"analytic", "emcee"}
@@ -61,7 +75,9 @@ def test_calibrate_uncertainty_writes_table_plot_and_cases_and_resumes(config, t
     assert "| 0.95 |" in md and "emcee" in md
     assert (out / "reliability.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "cases" / "0000.json").is_file() and (out / "cases" / "0001.json").is_file()
-    assert (out / "maps" / "0000" / "sampled_uncertainty.png").is_file() and (out / "maps" / "0000" / "analytic_error_map.png").is_file()
+    assert (out / "maps" / "0000" / "sampled_uncertainty.png").is_file() and (
+        out / "maps" / "0000" / "analytic_error_map.png"
+    ).is_file()
     assert "coverage of the 95 % band" in capsys.readouterr().out
 
     # a second run finds every case done: nothing is recomputed
@@ -75,14 +91,33 @@ def test_calibrate_uncertainty_writes_table_plot_and_cases_and_resumes(config, t
 def test_calibrate_uncertainty_rejects_bad_arguments(config, tmp_path, capsys):
     assert main(["calibrate-uncertainty", "--n", "0", "--out", str(tmp_path), "--config", str(config)]) == 2
     assert "positive integer" in capsys.readouterr().err
-    assert main(["calibrate-uncertainty", "--n", "1", "--out", str(tmp_path), "--config", str(config), "--methods", "bayes"]) == 2
+    assert (
+        main(
+            ["calibrate-uncertainty", "--n", "1", "--out", str(tmp_path), "--config", str(config), "--methods", "bayes"]
+        )
+        == 2
+    )
     assert "analytic, emcee" in capsys.readouterr().err
 
 
 def test_out_of_model_truths_are_scored_along_the_surface(config, tmp_path):
     out = tmp_path / "oom"
-    argv = ["calibrate-uncertainty", "--n", "2", "--out", str(out), "--config", str(config), "--truth", "bumps",
-            "--methods", "analytic", "--maps", "0", "--quiet"]
+    argv = [
+        "calibrate-uncertainty",
+        "--n",
+        "2",
+        "--out",
+        str(out),
+        "--config",
+        str(config),
+        "--truth",
+        "bumps",
+        "--methods",
+        "analytic",
+        "--maps",
+        "0",
+        "--quiet",
+    ]
     assert main(argv) == 0
     summary = json.loads((out / "coverage.json").read_text())
     e = summary["methods"]["analytic"]
@@ -101,8 +136,15 @@ def test_a_truth_without_correspondence_is_summarised_by_its_surface_bands():
     from probscap.workflows.studies.uncertainty import coverage_markdown, summarize
 
     levels = (0.5, 0.95)
-    row = {"surface_coverage": {"0.5": 0.4, "0.95": 0.9}, "surface_pit_histogram": [1, 1], "asd_mm": 1.2,
-           "std_mean_mm": 1.0, "normal_sd_mean_mm": 0.7, "band95_mean_mm": 2.0, "time_s": 3.0}
+    row = {
+        "surface_coverage": {"0.5": 0.4, "0.95": 0.9},
+        "surface_pit_histogram": [1, 1],
+        "asd_mm": 1.2,
+        "std_mean_mm": 1.0,
+        "normal_sd_mean_mm": 0.7,
+        "band95_mean_mm": 2.0,
+        "time_s": 3.0,
+    }
     records = [{"index": i, "family": "opensim", "reliable": True, "methods": {"analytic": row}} for i in range(2)]
     s = summarize(records, levels=levels, methods=("analytic",))
     assert s["methods"]["analytic"]["n_paired"] == 0 and "coverage" not in s["methods"]["analytic"]

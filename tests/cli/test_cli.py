@@ -53,7 +53,10 @@ def test_plugins_lists_every_group(capsys):
     from probscap.plugins.contours.unet.plugin import UNetContours
 
     line = next(x for x in out.splitlines() if x.strip().startswith("unet"))
-    assert f"contour error {UNetContours.error_sd_px:g} px, correlated over {UNetContours.error_correlation_px:g} px" in line
+    assert (
+        f"contour error {UNetContours.error_sd_px:g} px, correlated over {UNetContours.error_correlation_px:g} px"
+        in line
+    )
 
 
 def test_config_show_and_schema(capsys):

@@ -3,9 +3,9 @@
 import json
 import os
 
+import _reconstruction_cases as rc
 import pytest
 
-import _reconstruction_cases as rc
 from probscap.cli import main
 
 CONFIGS = "landmarks-6,landmarks-6-3d,epipolar-8,auto-16"
@@ -16,7 +16,20 @@ def run(tmp_path_factory):
     d = tmp_path_factory.mktemp("evaluate")
     rc.small_model().save(d / "model.h5")
     (d / "config.toml").write_text(f'[model]\nname = "{d / "model.h5"}"\n')
-    argv = ["evaluate", "--config", str(d / "config.toml"), "--n", "2", "--out", str(d / "out"), "--scenes", "binary", "--configurations", CONFIGS, "--quiet"]
+    argv = [
+        "evaluate",
+        "--config",
+        str(d / "config.toml"),
+        "--n",
+        "2",
+        "--out",
+        str(d / "out"),
+        "--scenes",
+        "binary",
+        "--configurations",
+        CONFIGS,
+        "--quiet",
+    ]
     assert main(argv) == 0
     return d, argv
 
@@ -36,7 +49,9 @@ def test_the_tables_and_case_files_are_written(run):
         assert abs(rows["landmarks-6"][m]["mean"] - rows["landmarks-6-3d"][m]["mean"]) < 1e-6
     assert len(summary["contour_points"]) == 8
     md = (out / "evaluation.md").read_text()
-    assert "8 contour points on epipolar lines" in md and "Table 7.1: 8 manual contour points | 6.23 | 1.42 | 1.40" in md
+    assert (
+        "8 contour points on epipolar lines" in md and "Table 7.1: 8 manual contour points | 6.23 | 1.42 | 1.40" in md
+    )
     assert len(list((out / "cases" / "binary" / "canny" / "auto-16").glob("*.json"))) == 2
 
 

@@ -79,6 +79,9 @@ def test_bad_file_is_a_one_line_error(tmp_path, capsys):
     assert main(["mesh-check", str(tmp_path / "x.ply"), "--max-aspect-ratio", "0.5"]) == 2
 
 
-@pytest.mark.skipif(not REFERENCE.is_file(), reason="probscap/data/scapula_reference.ply is not in the tree yet (a teammate is making it)")
+@pytest.mark.skipif(
+    not REFERENCE.is_file(),
+    reason="probscap/data/scapula_reference.ply is not in the tree yet (a teammate is making it)",
+)
 def test_reference_scapula_passes(capsys):
     assert main(["mesh-check", str(REFERENCE)]) == 0

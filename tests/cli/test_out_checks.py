@@ -15,24 +15,48 @@ from probscap.cli import main
 COMMANDS = {
     "demo": (["demo"], "--out", "probscap.workflows.demo:run_demo"),
     "simulate": (["simulate", "--n", "2"], "--out", "probscap.workflows.simulate:simulate"),
-    "calibration-report": (["calibration-report", "--trials", "2"], "--out",
-                           "probscap.workflows.studies.calibration_report:calibration_report"),
-    "train": (["train", "--task", "segment", "--data", "nowhere"], "--out",
-              "probscap.plugins.contours.unet.train:train"),
-    "reconstruct": (["reconstruct", "--image", "AP=a.png", "--views", "views.json"], "--out",
-                    "probscap.workflows.reconstruct:reconstruct"),
+    "calibration-report": (
+        ["calibration-report", "--trials", "2"],
+        "--out",
+        "probscap.workflows.studies.calibration_report:calibration_report",
+    ),
+    "train": (
+        ["train", "--task", "segment", "--data", "nowhere"],
+        "--out",
+        "probscap.plugins.contours.unet.train:train",
+    ),
+    "reconstruct": (
+        ["reconstruct", "--image", "AP=a.png", "--views", "views.json"],
+        "--out",
+        "probscap.workflows.reconstruct:reconstruct",
+    ),
     "evaluate": (["evaluate", "--n", "1"], "--out", "probscap.workflows.studies.evaluation:evaluate"),
-    "evaluate-contours --json": (["evaluate-contours", "--data", "d", "--model", "canny"], "--json",
-                                 "probscap.plugins.contours.unet.evaluate:evaluate"),
-    "evaluate-contours --overlays": (["evaluate-contours", "--data", "d", "--model", "canny"], "--overlays",
-                                     "probscap.plugins.contours.unet.evaluate:evaluate"),
-    "landmark-reliability": (["landmark-reliability", "--observer", "a", "a1.json", "a2.json"], "--out",
-                             "probscap.workflows.studies.landmark_reliability:landmark_reliability"),
+    "evaluate-contours --json": (
+        ["evaluate-contours", "--data", "d", "--model", "canny"],
+        "--json",
+        "probscap.plugins.contours.unet.evaluate:evaluate",
+    ),
+    "evaluate-contours --overlays": (
+        ["evaluate-contours", "--data", "d", "--model", "canny"],
+        "--overlays",
+        "probscap.plugins.contours.unet.evaluate:evaluate",
+    ),
+    "landmark-reliability": (
+        ["landmark-reliability", "--observer", "a", "a1.json", "a2.json"],
+        "--out",
+        "probscap.workflows.studies.landmark_reliability:landmark_reliability",
+    ),
     "build-model": (["build-model", "--bones", "bones"], "--out", "probscap.workflows.build_model:build_model"),
-    "calibrate": (["calibrate", "--image", "AP=a.dcm", "--image", "LAT=b.dcm", "--phantom", "box"], "--out",
-                  "probscap.workflows.calibrate:calibrate_views"),
-    "calibrate-uncertainty": (["calibrate-uncertainty", "--n", "1"], "--out",
-                              "probscap.workflows.studies.uncertainty:calibrate"),
+    "calibrate": (
+        ["calibrate", "--image", "AP=a.dcm", "--image", "LAT=b.dcm", "--phantom", "box"],
+        "--out",
+        "probscap.workflows.calibrate:calibrate_views",
+    ),
+    "calibrate-uncertainty": (
+        ["calibrate-uncertainty", "--n", "1"],
+        "--out",
+        "probscap.workflows.studies.uncertainty:calibrate",
+    ),
 }
 
 
@@ -48,8 +72,10 @@ def _no_work(monkeypatch, target):
 def _bad_outputs(tmp_path):
     a_file = tmp_path / "a_file"
     a_file.write_text("x")
-    cases = {"a file": (a_file, "is a file"),
-             "under a file": (a_file / "sub", "is a file, so no folder can be made under it")}
+    cases = {
+        "a file": (a_file, "is a file"),
+        "under a file": (a_file / "sub", "is a file, so no folder can be made under it"),
+    }
     if sys.platform.startswith("linux") and Path("/sys").is_dir():
         cases["read-only (sysfs)"] = (Path("/sys/probscap-out"), "cannot write in /sys")
     return cases
@@ -105,6 +131,9 @@ def test_every_command_with_an_output_path_is_checked_here():
     outputs = {"--out", "--json", "--overlays", "--report", "--report-dir"}
     listed = {key.split()[0] for key in COMMANDS}
     for name, parser in sub.choices.items():
-        flags = {opt for a in parser._actions if a.nargs != 0 for opt in a.option_strings} & outputs  # paths, not switches
+        # paths, not switches
+        flags = {opt for a in parser._actions if a.nargs != 0 for opt in a.option_strings} & outputs
         if flags:
-            assert name in listed, f"probscap {name} writes to {sorted(flags)} but is not in tests/cli/test_out_checks.py"
+            assert name in listed, (
+                f"probscap {name} writes to {sorted(flags)} but is not in tests/cli/test_out_checks.py"
+            )

@@ -2,10 +2,10 @@
 
 import json
 
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _reconstruction_cases as rc
 from probscap.cli import main
 from probscap.core.geometry import save_views
 from probscap.core.landmarks.io import Landmark, write_landmarks
@@ -34,15 +34,37 @@ def inputs(tmp_path_factory):
 
 
 def args(d, out, *extra, config="config.toml"):
-    return ["reconstruct", "--config", str(d / config), "--image", f"AP={d / 'AP.png'}", "--image", f"LAT={d / 'LAT.png'}",
-            "--views", str(d / "views.json"), "--out", str(out), "--quiet", *extra]
+    return [
+        "reconstruct",
+        "--config",
+        str(d / config),
+        "--image",
+        f"AP={d / 'AP.png'}",
+        "--image",
+        f"LAT={d / 'LAT.png'}",
+        "--views",
+        str(d / "views.json"),
+        "--out",
+        str(out),
+        "--quiet",
+        *extra,
+    ]
 
 
 def test_reconstruct_writes_the_mesh_maps_overlays_and_report(inputs, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(args(inputs, out)) == 0
-    for name in ("mean_mesh.ply", "mean_mesh.stl", "uncertainty.ply", "uncertainty.vtk", "uncertainty.png",
-                 "overlay_AP.png", "overlay_LAT.png", "report.json", "report.md"):
+    for name in (
+        "mean_mesh.ply",
+        "mean_mesh.stl",
+        "uncertainty.ply",
+        "uncertainty.vtk",
+        "uncertainty.png",
+        "overlay_AP.png",
+        "overlay_LAT.png",
+        "report.json",
+        "report.md",
+    ):
         assert (out / name).is_file(), name
     report = json.loads((out / "report.json").read_text())
     assert report["reliable"] and report["converged"]
@@ -57,7 +79,17 @@ def test_reconstruct_writes_the_mesh_maps_overlays_and_report(inputs, tmp_path, 
 
 def test_reconstruct_from_landmark_files(inputs, tmp_path):
     out = tmp_path / "lm"
-    code = main(args(inputs, out, "--landmarks", f"AP={inputs / 'AP_landmarks.json'}", "--landmarks", f"LAT={inputs / 'LAT_landmarks.json'}", config="landmarks.toml"))
+    code = main(
+        args(
+            inputs,
+            out,
+            "--landmarks",
+            f"AP={inputs / 'AP_landmarks.json'}",
+            "--landmarks",
+            f"LAT={inputs / 'LAT_landmarks.json'}",
+            config="landmarks.toml",
+        )
+    )
     assert code == 0
     report = json.loads((out / "report.json").read_text())
     assert report["observations"]["by_kind"] == {"landmark": 4}
@@ -65,7 +97,9 @@ def test_reconstruct_from_landmark_files(inputs, tmp_path):
 
 
 def test_an_unreliable_result_is_written_flagged_and_exits_3(inputs, tmp_path, capsys):
-    (inputs / "short.toml").write_text(f'[model]\nname = "{inputs / "model.h5"}"\n\n[reconstruct]\nmax_iterations = 1\ntolerance_mm = 1e-6\n')
+    (inputs / "short.toml").write_text(
+        f'[model]\nname = "{inputs / "model.h5"}"\n\n[reconstruct]\nmax_iterations = 1\ntolerance_mm = 1e-6\n'
+    )
     out = tmp_path / "bad"
     assert main(args(inputs, out, config="short.toml")) == 3
     assert "UNRELIABLE" in capsys.readouterr().err
@@ -87,9 +121,20 @@ def test_a_views_file_without_calibration_names_the_file(inputs, tmp_path, capsy
 @pytest.mark.parametrize(
     "change, match",
     [
-        (lambda a, d: a.__delitem__(slice(a.index("--image") + 2, a.index("--image") + 4)), "views.json: view 'LAT' has no image; supply one \\(--image LAT=FILE\\)"),
-        (lambda a, d: a.__setitem__(a.index("--image") + 1, "PA=x.png"), r"views.json: an image was given for view 'PA', but the views are AP, LAT"),
-        (lambda a, d: a.__setitem__(a.index("--image") + 1, f"AP={d / 'missing.png'}"), r"missing.png: no such image file"),
+        (
+            lambda a, d: a.__delitem__(slice(a.index("--image") + 2, a.index("--image") + 4)),
+            "views.json: view 'LAT' has no image; supply one \\(--image LAT=FILE\\)",
+        ),
+        (
+            lambda a, d: a.__setitem__(a.index("--image") + 1, "PA=x.png"),
+            r"views.json: an image was given for view "
+            r"'PA', but the views are AP, LAT",
+        ),
+        (
+            lambda a, d: a.__setitem__(a.index("--image") + 1, f"AP={d / 'missing.png'}"),
+            r"missing.png: no such image "
+            r"file",
+        ),
         (lambda a, d: a.__setitem__(a.index("--image") + 1, "AP"), r"give it as VIEW=FILE"),
     ],
 )
@@ -137,8 +182,8 @@ def test_a_channels_first_array_is_called_by_its_shape(inputs, tmp_path, capsys)
 
 
 def test_the_api_refuses_a_config_of_the_wrong_type():
-    from probscap.workflows.reconstruct import reconstruct
     from probscap.errors import ConfigError
+    from probscap.workflows.reconstruct import reconstruct
 
     with pytest.raises(ConfigError, match=r"a config is a TOML file path, a dict of tables, a Config or None .*int: 5"):
         reconstruct({}, {}, config=5)

@@ -2,9 +2,9 @@
 
 import json
 
+import _reconstruction_cases as rc
 import numpy as np
 
-import _reconstruction_cases as rc
 from probscap.cli import main
 from probscap.core.geometry import save_views
 from probscap.core.landmarks.io import Landmark, write_landmarks
@@ -22,17 +22,39 @@ def _inputs(tmp_path, inference: str):
         write_landmarks(tmp_path / f"{name}_lm.json", [Landmark(k, p) for k, p in lm2[name].items()])
     save_views(tmp_path / "views.json", list(vs.values()))
     out = tmp_path / "out"
-    argv = ["reconstruct", "--config", str(tmp_path / "c.toml"), "--views", str(tmp_path / "views.json"), "--out", str(out), "--quiet", "--sample"]
+    argv = [
+        "reconstruct",
+        "--config",
+        str(tmp_path / "c.toml"),
+        "--views",
+        str(tmp_path / "views.json"),
+        "--out",
+        str(out),
+        "--quiet",
+        "--sample",
+    ]
     for name in images:
-        argv += ["--image", f"{name}={tmp_path / f'{name}.npy'}", "--landmarks", f"{name}={tmp_path / f'{name}_lm.json'}"]
+        argv += [
+            "--image",
+            f"{name}={tmp_path / f'{name}.npy'}",
+            "--landmarks",
+            f"{name}={tmp_path / f'{name}_lm.json'}",
+        ]
     return argv, out
 
 
 def test_reconstruct_sample_writes_the_sampled_maps_and_an_unconverged_chain_exits_3(tmp_path, capsys):
     argv, out = _inputs(tmp_path, "max_steps = 100\n")
     assert main(argv) == 3  # 100 steps are far too few for the autocorrelation rule: the chain's verdict decides
-    for name in ("uncertainty.png", "sampled_uncertainty.png", "sampled_uncertainty.ply", "sampled_uncertainty.vtk", "sampled_mean_mesh.ply",
-                 "sampled_samples.npz", "sampled_report.json"):
+    for name in (
+        "uncertainty.png",
+        "sampled_uncertainty.png",
+        "sampled_uncertainty.ply",
+        "sampled_uncertainty.vtk",
+        "sampled_mean_mesh.ply",
+        "sampled_samples.npz",
+        "sampled_report.json",
+    ):
         assert (out / name).is_file(), name
     assert len(list((out / "sampled_samples").glob("sample_*.ply"))) == 5
     report = json.loads((out / "sampled_report.json").read_text())
@@ -51,7 +73,8 @@ def test_reconstruct_sample_writes_the_sampled_maps_and_an_unconverged_chain_exi
 
 
 def test_a_converged_chain_keeps_the_result_reliable(tmp_path, capsys):
-    # a lax stopping rule (1 autocorrelation time, any change of τ, no ESS floor) converges at the second check (step 100)
+    # a lax stopping rule (1 autocorrelation time, any change of τ, no ESS floor) converges at the second check (step
+    # 100)
     argv, out = _inputs(tmp_path, "max_steps = 400\nautocorr_factor = 1.0\nautocorr_rtol = 100.0\nmin_ess = 0\n")
     assert main(argv) == 0
     report = json.loads((out / "report.json").read_text())

@@ -7,10 +7,10 @@ import os
 import subprocess
 import sys
 
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _reconstruction_cases as rc
 from probscap.cli import main
 from probscap.core.geometry import save_views
 from probscap.errors import InputError
@@ -21,9 +21,17 @@ def inputs(tmp_path_factory):
     d = tmp_path_factory.mktemp("result_folder")
     model, truth, vs, images, lm2, _ = rc.case(2)
     model.save(d / "model.h5")
-    (d / "good.toml").write_text(f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = false\ninitial_pose = "silhouettes"  # the test model is symmetric: the pose search would call it ambiguous\n')
-    (d / "short.toml").write_text(f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = false\ninitial_pose = "silhouettes"  # the test model is symmetric: the pose search would call it ambiguous\n'
-                                  "max_iterations = 1\ntolerance_mm = 1e-6\n")
+    (d / "good.toml").write_text(
+        f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = '
+        f'false\ninitial_pose = "silhouettes"  # the test model is symmetric: the pose search would call it '
+        f'ambiguous\n'
+    )
+    (d / "short.toml").write_text(
+        f'[model]\nname = "{d / "model.h5"}"\n\n[reconstruct]\nmeasure_memory = '
+        f'false\ninitial_pose = "silhouettes"  # the test model is symmetric: the pose search would call it '
+        f'ambiguous\n'
+        "max_iterations = 1\ntolerance_mm = 1e-6\n"
+    )
     for name, img in images.items():
         np.save(d / f"{name}.npy", img)
     save_views(d / "views.json", list(vs.values()))
@@ -31,8 +39,20 @@ def inputs(tmp_path_factory):
 
 
 def _argv(d, out, config):
-    return ["reconstruct", "--config", str(d / config), "--image", f"AP={d / 'AP.npy'}",
-            "--image", f"LAT={d / 'LAT.npy'}", "--views", str(d / "views.json"), "--out", str(out), "--quiet"]
+    return [
+        "reconstruct",
+        "--config",
+        str(d / config),
+        "--image",
+        f"AP={d / 'AP.npy'}",
+        "--image",
+        f"LAT={d / 'LAT.npy'}",
+        "--views",
+        str(d / "views.json"),
+        "--out",
+        str(out),
+        "--quiet",
+    ]
 
 
 def _files(folder):

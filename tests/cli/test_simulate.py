@@ -55,7 +55,23 @@ def _assert_valid(out: Path, n: int) -> None:
 
 def test_simulate_makes_a_complete_data_set(tmp_path, capsys):
     cfg = dataset_config(tmp_path, effects=["noise"])
-    assert main(["simulate", "--config", str(cfg), "--n", "4", "--out", str(tmp_path / "out"), "--workers", "1", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--config",
+                str(cfg),
+                "--n",
+                "4",
+                "--out",
+                str(tmp_path / "out"),
+                "--workers",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert "4 made, 0 already finished (ok 4)" in capsys.readouterr().out
     _assert_valid(tmp_path / "out", 4)
     # a rerun finds everything finished
@@ -68,7 +84,21 @@ def test_simulate_makes_a_complete_data_set(tmp_path, capsys):
 def test_kill_9_mid_way_then_rerun_finishes_with_every_file_valid(tmp_path):
     cfg = dataset_config(tmp_path, effects=["noise", "blur"], shape=(64, 64), spacing=2.5)  # 160 mm: no crop
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "probscap.cli", "simulate", "--config", str(cfg), "--n", str(N), "--out", str(out), "--workers", "1", "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "probscap.cli",
+        "simulate",
+        "--config",
+        str(cfg),
+        "--n",
+        str(N),
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 120
@@ -89,19 +119,68 @@ def test_kill_9_mid_way_then_rerun_finishes_with_every_file_valid(tmp_path):
     partial.mkdir(parents=True, exist_ok=True)
     (partial / ".AP.abc123.tmp.npy").write_bytes(b"half a file")
     (partial / "AP.npy").write_bytes(b"torn")
-    assert main(["simulate", "--config", str(cfg), "--n", str(N), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    assert (
+        main(["simulate", "--config", str(cfg), "--n", str(N), "--out", str(out), "--workers", "1", "--no-progress"])
+        == 0
+    )
     _assert_valid(out, N)
     # the resumed data set equals one made in a single run
-    main(["simulate", "--config", str(cfg), "--n", str(N), "--out", str(tmp_path / "clean"), "--workers", "1", "--no-progress"])
+    main(
+        [
+            "simulate",
+            "--config",
+            str(cfg),
+            "--n",
+            str(N),
+            "--out",
+            str(tmp_path / "clean"),
+            "--workers",
+            "1",
+            "--no-progress",
+        ]
+    )
     assert _sample_files(out) == _sample_files(tmp_path / "clean")
 
 
 def test_dask_gives_byte_identical_samples(tmp_path):
     distributed = pytest.importorskip("distributed")
     cfg = dataset_config(tmp_path, effects=["noise"])
-    assert main(["simulate", "--config", str(cfg), "--n", "6", "--out", str(tmp_path / "pool"), "--workers", "2", "--no-progress"]) == 0
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
-        code = main(["simulate", "--config", str(cfg), "--n", "6", "--out", str(tmp_path / "dask"), "--executor", "dask", "--scheduler", cluster.scheduler_address, "--no-progress"])
+    assert (
+        main(
+            [
+                "simulate",
+                "--config",
+                str(cfg),
+                "--n",
+                "6",
+                "--out",
+                str(tmp_path / "pool"),
+                "--workers",
+                "2",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as cluster:
+        code = main(
+            [
+                "simulate",
+                "--config",
+                str(cfg),
+                "--n",
+                "6",
+                "--out",
+                str(tmp_path / "dask"),
+                "--executor",
+                "dask",
+                "--scheduler",
+                cluster.scheduler_address,
+                "--no-progress",
+            ]
+        )
     assert code == 0
     assert _sample_files(tmp_path / "pool") == _sample_files(tmp_path / "dask")
     assert json.loads((tmp_path / "dask" / "manifest.json").read_text())["executor"] == "dask"
@@ -115,7 +194,9 @@ def test_one_sample_is_regenerated_alone(tmp_path, capsys):
     import shutil
 
     shutil.rmtree(out / "samples" / "000003")
-    assert main(["simulate", "--config", str(cfg), "--n", "5", "--out", str(out), "--indices", "3", "--no-progress"]) == 0
+    assert (
+        main(["simulate", "--config", str(cfg), "--n", "5", "--out", str(out), "--indices", "3", "--no-progress"]) == 0
+    )
     assert "1 made, 4 already finished" in capsys.readouterr().out
     assert _sample_files(out) == before
 
@@ -148,8 +229,8 @@ def test_arguments_refused_before_anything_is_written(tmp_path, capsys, extra, m
 
 
 def test_a_run_that_fails_before_its_first_sample_leaves_no_folder(tmp_path, capsys, monkeypatch):
-    from probscap.workflows import simulate as dataset
     from probscap.errors import InputError
+    from probscap.workflows import simulate as dataset
 
     def fail(ctx):
         raise InputError("the scene cannot be calibrated")

@@ -29,8 +29,21 @@ def _dead_pid() -> int:
 def test_a_second_run_on_a_busy_folder_names_the_holder_and_a_killed_holder_leaves_no_obstacle(tmp_path, capsys):
     cfg = dataset_config(tmp_path)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "probscap.cli", "simulate", "--config", str(cfg), "--n", "400", "--out", str(out),
-           "--workers", "1", "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "probscap.cli",
+        "simulate",
+        "--config",
+        str(cfg),
+        "--n",
+        "400",
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 120
@@ -67,8 +80,11 @@ def test_without_flock_a_stale_pid_file_is_taken_over_and_a_live_one_refused(tmp
     with folder_lock(tmp_path):
         assert read_holder(tmp_path)["pid"] == os.getpid()
     assert not lock.exists()
-    lock.write_text(json.dumps({"pid": os.getppid(), "host": socket.gethostname(), "command": "probscap simulate",
-                                "started": "then"}))
+    lock.write_text(
+        json.dumps(
+            {"pid": os.getppid(), "host": socket.gethostname(), "command": "probscap simulate", "started": "then"}
+        )
+    )
     with pytest.raises(FolderInUseError, match=rf"pid {os.getppid()} .*started then: probscap simulate"):
         with folder_lock(tmp_path):
             pass

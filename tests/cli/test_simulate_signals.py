@@ -20,8 +20,21 @@ pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 
 
 def _start(cfg, out, n=400, workers=2):
-    cmd = [sys.executable, "-m", "probscap.cli", "simulate", "--config", str(cfg), "--n", str(n), "--out", str(out),
-           "--workers", str(workers), "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "probscap.cli",
+        "simulate",
+        "--config",
+        str(cfg),
+        "--n",
+        str(n),
+        "--out",
+        str(out),
+        "--workers",
+        str(workers),
+        "--no-progress",
+    ]
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
 
 

@@ -4,10 +4,10 @@
 import functools
 import warnings
 
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _reconstruction_cases as rc
 from probscap.core.inference.samples import GaussianPosterior
 from probscap.core.mesh import Mesh
 from probscap.core.shape import GaussianKernel, LowRankGP
@@ -17,7 +17,7 @@ from probscap.workflows.config import load_config
 from probscap.workflows.reconstruct import reconstruct
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def hierarchical() -> HierarchicalGP:
     """A smooth ``shape`` block (40 mm Gaussian, amplitude 1 to 3) plus a 10 mm ``model_error`` block (0.05 to 4) on "
     "the test ellipsoid."""

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from _shape_models import dense, mixed_model, obs_index
+
 from probscap.core.observations import Observations
 from probscap.errors import InputError
 
@@ -16,7 +16,9 @@ def random_spd(rng, k, scale=1.0):
 def test_covariance_round_trip_and_precision_is_its_inverse():
     rng = np.random.default_rng(0)
     C = random_spd(rng, 5)
-    obs = Observations.from_covariance(np.arange(5), rng.normal(size=(5, 3)), C, kinds=("landmark",) * 5, labels=tuple("abcde"))
+    obs = Observations.from_covariance(
+        np.arange(5), rng.normal(size=(5, 3)), C, kinds=("landmark",) * 5, labels=tuple("abcde")
+    )
     assert np.allclose(obs.covariance, C, rtol=1e-12, atol=1e-12)
     assert np.allclose(obs.precision, np.linalg.inv(C), rtol=1e-10, atol=1e-12)
     assert not obs.ray_degenerate.any() and not obs.exact.any()
@@ -41,7 +43,7 @@ def test_singular_precision_has_infinite_variance_along_its_null_space():
     assert np.allclose(np.sort(obs.variances[0])[:2], 0.25)
     assert np.allclose(obs.precision[0], P, atol=1e-12)
     with pytest.raises(InputError, match="precision, not a covariance"):
-        obs.covariance
+        _ = obs.covariance
 
 
 @pytest.mark.parametrize(
@@ -58,15 +60,24 @@ def test_singular_precision_has_infinite_variance_along_its_null_space():
     ],
 )
 def test_invalid_observations_are_refused(kwargs, match):
-    base = dict(point_ids=np.array([0, 1]), targets=np.zeros((2, 3)), axes=np.broadcast_to(np.eye(3), (2, 3, 3)), variances=np.ones((2, 3)))
+    base = dict(
+        point_ids=np.array([0, 1]),
+        targets=np.zeros((2, 3)),
+        axes=np.broadcast_to(np.eye(3), (2, 3, 3)),
+        variances=np.ones((2, 3)),
+    )
     base.update(kwargs)
     with pytest.raises(InputError, match=match):
         Observations(**base)
 
 
 def test_concatenate_subset_and_pixels():
-    a = Observations.from_covariance([0, 1], np.zeros((2, 3)), 1.0, kinds=("landmark",) * 2, labels=("A", "B"), pixels={"AP": np.ones((2, 2))})
-    b = Observations.from_covariance([5], np.ones((1, 3)), 2.0, kinds=("frontier",), labels=("f",), pixels={"LAT": np.zeros((1, 2))})
+    a = Observations.from_covariance(
+        [0, 1], np.zeros((2, 3)), 1.0, kinds=("landmark",) * 2, labels=("A", "B"), pixels={"AP": np.ones((2, 2))}
+    )
+    b = Observations.from_covariance(
+        [5], np.ones((1, 3)), 2.0, kinds=("frontier",), labels=("f",), pixels={"LAT": np.zeros((1, 2))}
+    )
     c = a + b
     assert len(c) == 3 and c.labels == ("A", "B", "f") and c.kinds == ("landmark", "landmark", "frontier")
     assert np.all(np.isnan(c.pixels["LAT"][:2])) and np.all(np.isnan(c.pixels["AP"][2]))

@@ -1,9 +1,9 @@
 """Silhouettes of meshes: rim vertices, the projected mask, the outer rim and its normals."""
 
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _reconstruction_cases as rc
 from probscap.core.geometry.silhouette import outer_rim, rim_vertices, silhouette_contours, silhouette_mask, topology
 
 

@@ -9,15 +9,15 @@ first mode is size (20 % per SD), like the statismo femur of the issue.
 import functools
 import warnings
 
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _reconstruction_cases as rc
-from probscap.workflows.config import load_config
 from probscap.core.geometry import View
 from probscap.core.inference.parameters import rotation_matrices
 from probscap.core.mesh import Mesh, surface_metrics
 from probscap.errors import UnreliableReconstructionWarning
+from probscap.workflows.config import load_config
 from probscap.workflows.reconstruct import reconstruct
 
 FAST = {"measure_memory": False}
@@ -37,8 +37,10 @@ def scapula():
 
 
 def views(size=207, spacing=1.0):
-    return {n: View.from_angle(a, name=n, image_shape=(size, size), pixel_spacing=spacing)
-            for n, a in (("AP", 0.0), ("LAT", 90.0))}
+    return {
+        n: View.from_angle(a, name=n, image_shape=(size, size), pixel_spacing=spacing)
+        for n, a in (("AP", 0.0), ("LAT", 90.0))
+    }
 
 
 def rotated(mesh, angle_deg, axis, vs):
@@ -65,9 +67,11 @@ def rotation_error_deg(T, R):
     return float(np.degrees(np.arccos(np.clip((np.trace(Rt.T @ R) - 1.0) / 2.0, -1.0, 1.0))))
 
 
-@pytest.mark.parametrize("angle, seed", [(30.0, 1), (60.0, 2), (120.0, 3)])
-def test_rotated_scapulae_converge_from_the_default_config(scapula, angle, seed):
+@pytest.mark.parametrize("angle, seed, size", [(30.0, 1, 207), (60.0, 2, 207), (120.0, 3, 240)])
+def test_rotated_scapulae_converge_from_the_default_config(scapula, angle, seed, size):
     """From the default config the rotated bone is reconstructed as well as from its true pose.
+
+    (Seed 3's sample turned by 120 deg spans more than the default 207 px: its views are 240 px.)
 
     Two silhouettes of a rotated bone constrain some shapes less than those at the model's pose (the true pose
     itself reaches 1.1 mm at 60 deg, seed 2): so "converges" is within GOOD_MM, or within 0.05 mm of the true pose's.
@@ -75,7 +79,7 @@ def test_rotated_scapulae_converge_from_the_default_config(scapula, angle, seed)
     from probscap.core.shape.alignment import rigid_align, similarity_matrix
 
     rng = np.random.default_rng(seed)
-    vs = views()
+    vs = views(size)
     sample = scapula.sample(rng)
     truth, R = rotated(sample, angle, rng.normal(size=3), vs)
     images = rc.silhouettes(truth, vs)
@@ -116,7 +120,9 @@ def test_a_bone_of_the_other_side_is_reconstructed_with_the_mirrored_model(scapu
     # the fit is good in 3D; the only complaint allowed is the silhouette tail check of issue 17, which a part of the
     # LAT silhouette the mirrored model does not follow (a notch, 7 px at the 95th percentile) trips here
     assert all("95th percentile" in r for r in rec.diagnostics["reasons"]), rec.diagnostics["reasons"]
-    assert rec.converged and rec.diagnostics["pose_search"]["mirrored"] and "mirrored" in rec.diagnostics["initial_pose"]
+    assert (
+        rec.converged and rec.diagnostics["pose_search"]["mirrored"] and "mirrored" in rec.diagnostics["initial_pose"]
+    )
     assert surface_metrics(rec.mean_mesh, truth).average_surface_distance <= GOOD_MM
     assert rec.mean_mesh.volume() > 0  # the mirrored model's faces still face out
 
@@ -162,7 +168,7 @@ def _femur_like(rng, size: float) -> Mesh:
     return Mesh(size * v, np.asarray(tm.faces))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def femur_model():
     """PCA (rigid Procrustes: size kept) of 30 femur-like bones whose log-size has SD 0.3: mode 1 is size."""
     from probscap.core.shape.pca import pca_model

@@ -24,7 +24,11 @@ def _files() -> dict[str, str]:
 def test_the_page_holds_three_plugins_each_under_40_lines():
     files = _files()
     plugins = {p: code for p, code in files.items() if p.endswith(".py")}
-    assert set(plugins) == {"probscap_docs_examples/threshold.py", "probscap_docs_examples/points3d.py", "probscap_docs_examples/midpoint.py"}
+    assert set(plugins) == {
+        "probscap_docs_examples/threshold.py",
+        "probscap_docs_examples/points3d.py",
+        "probscap_docs_examples/midpoint.py",
+    }
     for path, code in plugins.items():
         assert len(code.strip().splitlines()) < 40, path
 
@@ -35,13 +39,23 @@ def installed(tmp_path_factory):
     for path, code in _files().items():
         (src / path).parent.mkdir(parents=True, exist_ok=True)
         (src / path).write_text(code, encoding="utf-8")
-    (src / "probscap_docs_examples" / "__init__.py").write_text('"""The plugin examples of probscap\'s docs/plugins.md."""\n')
+    (src / "probscap_docs_examples" / "__init__.py").write_text(
+        '"""The plugin examples of probscap\'s docs/plugins.md."""\n'
+    )
     wheels, target = tmp_path_factory.mktemp("wheels"), tmp_path_factory.mktemp("site")
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
-    res = subprocess.run([*pip, "wheel", "--no-deps", "--no-build-isolation", "--wheel-dir", str(wheels), str(src)], capture_output=True, text=True)
+    res = subprocess.run(
+        [*pip, "wheel", "--no-deps", "--no-build-isolation", "--wheel-dir", str(wheels), str(src)],
+        capture_output=True,
+        text=True,
+    )
     assert res.returncode == 0, res.stderr
     (wheel,) = wheels.glob("probscap_docs_examples-0.1.0-*.whl")
-    res = subprocess.run([*pip, "install", "--no-deps", "--no-index", "--target", str(target), str(wheel)], capture_output=True, text=True)
+    res = subprocess.run(
+        [*pip, "install", "--no-deps", "--no-index", "--target", str(target), str(wheel)],
+        capture_output=True,
+        text=True,
+    )
     assert res.returncode == 0, res.stderr
     sys.path.insert(0, str(target))
     registry.refresh()
@@ -90,8 +104,15 @@ def test_the_midpoint_renderer_meets_the_renderer_contract(installed):
     volume = sphere_volume(center, radius, 0.4)
     for view in (
         View.from_angle(37.0, image_shape=(64, 64), pixel_spacing=1.5, isocenter=center),
-        View.from_angle(90.0, kind="perspective", image_shape=(64, 64), pixel_spacing=1.5, isocenter=center,
-                        source_to_isocenter=600.0, source_to_detector=900.0),
+        View.from_angle(
+            90.0,
+            kind="perspective",
+            image_shape=(64, 64),
+            pixel_spacing=1.5,
+            isocenter=center,
+            source_to_isocenter=600.0,
+            source_to_detector=900.0,
+        ),
     ):
         exact = sphere_chords(view, center, radius)
         img = r.render(volume, view)
@@ -104,7 +125,9 @@ def test_an_installed_plugin_is_listed_by_the_cli(installed):
     import os
 
     env = dict(os.environ, PYTHONPATH=str(installed) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    out = subprocess.run([sys.executable, "-m", "probscap.cli", "plugins"], capture_output=True, text=True, env=env, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "probscap.cli", "plugins"], capture_output=True, text=True, env=env, check=True
+    ).stdout
     for name in ("threshold", "points3d", "midpoint"):
         line = next(ln for ln in out.splitlines() if ln.strip().startswith(name))
         assert "probscap-docs-examples" in line

@@ -114,7 +114,9 @@ def test_duplicate_names_warn_which_wins(monkeypatch):
     monkeypatch.setattr(registry, "_iter_entry_points", lambda g: eps if g == "probscap.contours" else [])
     registry.refresh()
     try:
-        with pytest.warns(RuntimeWarning, match=r"2 contours plugins are named 'good'; using _fakes:GoodPlugin from aaa"):
+        with pytest.warns(
+            RuntimeWarning, match=r"2 contours plugins are named 'good'; using _fakes:GoodPlugin from aaa"
+        ):
             registry.names("contours")
         from _fakes import GoodPlugin
 
@@ -142,7 +144,12 @@ def test_unknown_group():
 
 def test_builtins_register_through_probscaps_own_metadata():
     registry.refresh()
-    builtin = [ep for g in registry.GROUPS.values() for ep in md.entry_points(group=g) if ep.dist and ep.dist.name == "probscap"]
+    builtin = [
+        ep
+        for g in registry.GROUPS.values()
+        for ep in md.entry_points(group=g)
+        if ep.dist and ep.dist.name == "probscap"
+    ]
     for ep in builtin:
         group = next(k for k, v in registry.GROUPS.items() if v == ep.group)
         assert ep.name in registry.names(group)

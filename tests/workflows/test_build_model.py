@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from _bones import scapula_bone, small_scapula
+
 from probscap.core.landmarks import Landmark, write_landmarks
 from probscap.core.mesh import Mesh, write_mesh
 from probscap.errors import InputError

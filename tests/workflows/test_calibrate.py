@@ -1,12 +1,13 @@
-"""Calibration from a rendered bead phantom: detection, matching under a rotation, hidden beads and stray ones, accuracy."""
+"""Calibration from a rendered bead phantom: detection, matching under a rotation, hidden beads and stray ones, "
+"accuracy."""
 
 import json
 
+import _phantom_cases
 import numpy as np
 import pytest
-
-import _phantom_cases
 from _phantom_cases import HIDDEN, STRAYS
+
 from probscap.core.geometry import load_views, triangulate
 from probscap.core.geometry.markers import match_markers
 from probscap.workflows.calibrate import bead_radius_px, calibrate_views, detect_beads, write_calibration
@@ -25,10 +26,12 @@ def test_detected_centres_are_sub_pixel(rendered):
         d = np.linalg.norm(det.centers[:, None, :] - truth[None, :, :], axis=2)
         near = d.min(axis=1)
         beads = near < 1.0
-        assert np.sqrt(np.mean(near[beads] ** 2)) < 0.1  # the quantum noise moves a centre by a few hundredths of a pixel
+        # the quantum noise moves a centre by a few hundredths of a pixel
+        assert np.sqrt(np.mean(near[beads] ** 2)) < 0.1
         assert np.count_nonzero(beads) >= len(cyl) - len(HIDDEN) - 6  # a few beads overlap in projection
         strays = view.project(np.array(STRAYS))
-        assert (np.linalg.norm(det.centers[:, None] - strays[None], axis=2).min(axis=0) < 1.0).sum() >= 3  # found, to be rejected
+        # found, to be rejected
+        assert (np.linalg.norm(det.centers[:, None] - strays[None], axis=2).min(axis=0) < 1.0).sum() >= 3
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +57,11 @@ def test_calibrate_views_matches_the_rotated_phantom_and_rejects_strays(rendered
 
 
 def test_half_a_pixel_of_noise_costs_under_a_third_of_a_pixel_and_a_third_of_a_millimetre(rendered):
-    # the issue's acceptance: bead centres with 0.5 px of Gaussian noise on top of the detection, hidden beads and strays;
+    # the issue's acceptance: bead centres with 0.5 px of Gaussian noise on top of the detection, hidden beads and
+    # strays;
     # reprojection error = RMS over all 60 beads of calibrated minus true pixels; 3D error = beads triangulated from the
-    # two calibrated views and their noisy pixels, against the phantom (mean Euclidean, mm). Expected at K matched beads:
+    # two calibrated views and their noisy pixels, against the phantom (mean Euclidean, mm). Expected at K matched
+    # beads:
     # RMS sqrt(2 * 0.5^2 * 11 / (2K)) = 0.23 px for K = 52; 3D about 0.6 * 1.45 * 0.5 px * 0.33 mm/px = 0.15 mm.
     cyl, world, views, images, guesses = rendered
     gen = np.random.default_rng(7)
@@ -91,8 +96,10 @@ def test_write_calibration_files(outcome, tmp_path):
 
 def test_wires_and_large_structures_are_no_beads():
     yy, xx = np.mgrid[0:120, 0:120].astype(float)
-    img = np.clip(20.0 - np.hypot(xx - 85, yy - 35), 0.0, 1.0)  # a bone-like disk far wider than a bead, edge anti-aliased
-    img += 1.5 * np.clip(1.5 - np.abs(yy - 0.3 * xx - 70), 0.0, 1.0) * (xx < 60)  # a thin wire: bright, narrow, but long
+    # a bone-like disk far wider than a bead, edge anti-aliased
+    img = np.clip(20.0 - np.hypot(xx - 85, yy - 35), 0.0, 1.0)
+    # a thin wire: bright, narrow, but long
+    img += 1.5 * np.clip(1.5 - np.abs(yy - 0.3 * xx - 70), 0.0, 1.0) * (xx < 60)
     img += 2.0 * np.clip(1 - ((xx - 30.3) ** 2 + (yy - 40.6) ** 2) / 9.0, 0, None) ** 0.5  # one bead of radius 3 px
     det = detect_beads(img, radius_px=3.0)
     assert len(det) == 1

@@ -2,24 +2,26 @@
 
 import numpy as np
 import pytest
-
 from _dicom_cases import quantize, write_dicom
+from _renderers import renderer
 from _scene_helpers import box_mesh, sphere_mesh
+
 from probscap.core.geometry import View
 from probscap.core.scene import Scene
 from probscap.core.scene.materials import material
 from probscap.core.scene.scene import SceneObject
 from probscap.errors import InputError
 from probscap.workflows.inputs import is_dicom, read_image, read_radiograph
-from _renderers import renderer
 
 
 @pytest.fixture(scope="module")
 def drr():
     """A perspective DRR (line integrals) of a bone sphere in a water box: the exposure every encoding stores."""
     view = View.from_angle(0, kind="perspective", image_shape=(48, 64), pixel_spacing=1.2, name="AP")
-    objects = [SceneObject("body", box_mesh((-30, -20, -25), (30, 20, 25)), material("water")),
-               SceneObject("bone", sphere_mesh((5, 0, -3), 12.0, subdivisions=3), material("bone"))]
+    objects = [
+        SceneObject("body", box_mesh((-30, -20, -25), (30, 20, 25)), material("water")),
+        SceneObject("bone", sphere_mesh((5, 0, -3), 12.0, subdivisions=3), material("bone")),
+    ]
     return Scene(objects, [view], effects=[]).render(renderer("mesh"))["AP"].image
 
 
@@ -95,11 +97,20 @@ def test_jpeg2000_monochrome1_with_window_reads_like_its_uncompressed_twin(drr, 
 
 def test_pixel_spacing_comes_from_the_detector_tag_and_says_which(tmp_path):
     q = np.arange(64 * 64, dtype=np.uint16).reshape(64, 64) % 4096
-    both = _read(tmp_path, q, tags={"ImagerPixelSpacing": ["0.15", "0.15"], "PixelSpacing": ["0.125", "0.125"],
-                                    "PixelSpacingCalibrationType": "GEOMETRY"})
+    both = _read(
+        tmp_path,
+        q,
+        tags={
+            "ImagerPixelSpacing": ["0.15", "0.15"],
+            "PixelSpacing": ["0.125", "0.125"],
+            "PixelSpacingCalibrationType": "GEOMETRY",
+        },
+    )
     assert both.meta["pixel_spacing"]["tag"] == "ImagerPixelSpacing (0018,1164)"
     assert both.meta["pixel_spacing"]["plane"] == "detector" and both.meta["pixel_spacing"]["row_mm"] == 0.15
-    calibrated = _read(tmp_path, q, tags={"PixelSpacing": ["0.125", "0.125"], "PixelSpacingCalibrationType": "GEOMETRY"})
+    calibrated = _read(
+        tmp_path, q, tags={"PixelSpacing": ["0.125", "0.125"], "PixelSpacingCalibrationType": "GEOMETRY"}
+    )
     assert calibrated.meta["pixel_spacing"]["tag"] == "PixelSpacing (0028,0030)"
     assert calibrated.meta["pixel_spacing"]["plane"] == "patient"
     plain = _read(tmp_path, q, tags={"PixelSpacing": ["0.2", "0.1"]})
@@ -111,7 +122,16 @@ def test_pixel_spacing_comes_from_the_detector_tag_and_says_which(tmp_path):
 def test_orientation_and_laterality_are_kept(tmp_path):
     q = np.ones((64, 64), dtype=np.uint16)
     q[10, 10] = 7
-    r = _read(tmp_path, q, tags={"PatientOrientation": ["L", "F"], "ImageLaterality": "R", "ViewPosition": "AP", "BodyPartExamined": "SHOULDER"})
+    r = _read(
+        tmp_path,
+        q,
+        tags={
+            "PatientOrientation": ["L", "F"],
+            "ImageLaterality": "R",
+            "ViewPosition": "AP",
+            "BodyPartExamined": "SHOULDER",
+        },
+    )
     assert r.meta["patient_orientation"] == ["L", "F"] and r.meta["image_laterality"] == "R"
     assert r.meta["view_position"] == "AP" and r.meta["body_part"] == "SHOULDER"
 

@@ -1,9 +1,10 @@
-"""Nominal views from DICOM geometry tags: recovered to 1e-6 of the views that made the images, and the errors that name the tag."""
+"""Nominal views from DICOM geometry tags: recovered to 1e-6 of the views that made the images, and the errors that "
+"name the tag."""
 
 import numpy as np
 import pytest
-
 from _dicom_cases import geometry_tags, quantize, write_dicom
+
 from probscap.core.geometry import View
 from probscap.errors import InputError
 from probscap.workflows.inputs import nominal_geometry_cost, nominal_view, nominal_views, read_radiograph
@@ -37,16 +38,24 @@ def assert_same_projection(P_got, P_want):
 
 
 def _view(angle, **kw):
-    kw = {"kind": "perspective", "image_shape": SHAPE, "pixel_spacing": 0.5, "source_to_isocenter": 1100.0,
-          "source_to_detector": 1500.0, **kw}
+    kw = {
+        "kind": "perspective",
+        "image_shape": SHAPE,
+        "pixel_spacing": 0.5,
+        "source_to_isocenter": 1100.0,
+        "source_to_detector": 1500.0,
+        **kw,
+    }
     return View.from_angle(angle, **kw)
 
 
 @pytest.mark.parametrize("spacing", ["imager", "calibrated", "plain"])
 def test_ap_and_rl_lateral_are_the_rendering_views(tmp_path, spacing):
     truth = {"AP": _view(0, name="AP"), "LAT": _view(90, name="LAT")}
-    rads = {name: _radiograph(tmp_path, name, geometry_tags(v, position={"AP": "AP", "LAT": "RL"}[name], spacing=spacing))
-            for name, v in truth.items()}
+    rads = {
+        name: _radiograph(tmp_path, name, geometry_tags(v, position={"AP": "AP", "LAT": "RL"}[name], spacing=spacing))
+        for name, v in truth.items()
+    }
     views = nominal_views(rads)
     for name, v in truth.items():
         assert_same_projection(views[name].P, v.P)
@@ -87,11 +96,13 @@ def test_an_angle_option_overrides_view_position_as_for_the_cadaver_pair(tmp_pat
     v = nominal_view(_radiograph(tmp_path, "LAT", tags), "LAT", angle_deg=75.0)
     assert_same_projection(v.P, truth.P)
     assert v.meta["nominal"]["angle_from"] == "--angle (given)"
-    assert tags["PatientOrientation"] == ["PL", "F"]  # oblique rows: the letters are approximate, the beam makes them exact
+    # oblique rows: the letters are approximate, the beam makes them exact
+    assert tags["PatientOrientation"] == ["PL", "F"]
 
 
 def test_c_arm_positioner_angles_give_the_beam(tmp_path):
-    # PositionerPrimaryAngle: the detector's direction about the patient, LAO positive; -90 is RAO 90 = probscap's 90 deg
+    # PositionerPrimaryAngle: the detector's direction about the patient, LAO positive; -90 is RAO 90 = probscap's 90
+    # deg
     truth = _view(90, name="LAT")
     tags = geometry_tags(truth, position="LATERAL")
     tags.update({"PositionerPrimaryAngle": "-90", "PositionerSecondaryAngle": "0"})
@@ -113,7 +124,8 @@ def test_anisotropic_pixels(tmp_path):
     v = nominal_view(_radiograph(tmp_path, "AP", tags), "AP")
     K = np.diag([1500 / 0.5, 1500 / 0.6, 1.0])
     K[0, 2], K[1, 2] = (SHAPE[1] - 1) / 2, (SHAPE[0] - 1) / 2
-    Rt = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 1100.0]])  # u = x, v = -z, beam = +y, source at y = -1100
+    # u = x, v = -z, beam = +y, source at y = -1100
+    Rt = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 1100.0]])
     assert_same_projection(v.P, K @ Rt)
 
 
@@ -121,10 +133,18 @@ def test_anisotropic_pixels(tmp_path):
     "change, message",
     [
         ({"DistanceSourceToDetector": None}, r"DistanceSourceToDetector \(0018,1110\) is missing"),
-        ({"DistanceSourceToPatient": None}, r"DistanceSourceToPatient \(0018,1111\) and EstimatedRadiographicMagnificationFactor \(0018,1114\)"),
+        (
+            {"DistanceSourceToPatient": None},
+            r"DistanceSourceToPatient \(0018,1111\) and "
+            r"EstimatedRadiographicMagnificationFactor \(0018,1114\)",
+        ),
         ({"ImagerPixelSpacing": None}, r"neither ImagerPixelSpacing \(0018,1164\) nor PixelSpacing \(0028,0030\)"),
         ({"ViewPosition": "LAO"}, r"ViewPosition \(0018,5101\) is 'LAO'.*--angle AP=DEG"),
-        ({"PatientOrientation": ["A", "F"]}, r"PatientOrientation \(0020,0020\) \['A', 'F'\] puts the image rows along the beam"),
+        (
+            {"PatientOrientation": ["A", "F"]},
+            r"PatientOrientation \(0020,0020\) \['A', 'F'\] puts the image rows "
+            r"along the beam",
+        ),
         ({"DistanceSourceToPatient": "1600"}, r"must lie between 0 and DistanceSourceToDetector"),
     ],
 )
@@ -146,10 +166,13 @@ def test_two_views_along_one_line_are_refused(tmp_path):
 
 
 def test_the_cost_of_nominal_geometry(tmp_path):
-    views = [nominal_view(_radiograph(tmp_path, n, geometry_tags(_view(a, name=n), position=p)), n)
-             for n, a, p in (("AP", 0, "AP"), ("LAT", 90, "RL"))]
+    views = [
+        nominal_view(_radiograph(tmp_path, n, geometry_tags(_view(a, name=n), position=p)), n)
+        for n, a, p in (("AP", 0, "AP"), ("LAT", 90, "RL"))
+    ]
     test = np.random.default_rng(5).uniform(-40, 40, (6, 3))
-    zero = {k: 0.0 for k in ("angle_deg", "tilt_deg", "source_to_isocenter_mm", "source_to_detector_mm", "isocenter_mm")}
+    keys = ("angle_deg", "tilt_deg", "source_to_isocenter_mm", "source_to_detector_mm", "isocenter_mm")
+    zero = dict.fromkeys(keys, 0.0)
     exact = nominal_geometry_cost(views, sd=zero, test_points=test, trials=3, rng=0)
     assert all(r["E"] < 1e-9 for r in exact["rows"])  # no error in the geometry: the points come back exactly
     # an offset of the isocentre alone: AP then measures x and z of the point shifted by its offset d1, LAT y and z
@@ -164,8 +187,11 @@ def test_the_cost_of_nominal_geometry(tmp_path):
     # the same shift for every point leaves the shape alone, but for the magnification an offset along a beam changes:
     # a relative d / SID, i.e. |x| / SID ~ 40 / 1100 ~ 4 % of E at the test points
     assert row["E_shape"] < 0.1 * row["E"]
-    angle = next(r for r in nominal_geometry_cost(views, sd={**zero, "angle_deg": 2.0}, test_points=test, trials=50, rng=2)["rows"]
-                 if r["varied"] == "angle_deg")
+    angle = next(
+        r
+        for r in nominal_geometry_cost(views, sd={**zero, "angle_deg": 2.0}, test_points=test, trials=50, rng=2)["rows"]
+        if r["varied"] == "angle_deg"
+    )
     assert angle["E_shape"] > 0.2 * angle["E"]  # a wrong angle between the views distorts the shape itself
     # errors grow linearly for small perturbations: half the SDs, half the error
     half = nominal_geometry_cost(views, sd={**zero, "isocenter_mm": 1.0}, test_points=test, trials=200, rng=1)

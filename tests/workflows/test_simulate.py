@@ -7,8 +7,8 @@ import pytest
 from _scene_helpers import dataset_config
 
 from probscap.core.dataset import open_dataset, sample_dir
-from probscap.workflows.simulate import make_sample, simulate, smooth_faulty_region
 from probscap.errors import InputError
+from probscap.workflows.simulate import make_sample, simulate, smooth_faulty_region
 
 
 def test_a_small_data_set_reads_back(tmp_path):
@@ -26,7 +26,8 @@ def test_a_small_data_set_reads_back(tmp_path):
         png = sample.png(name)
         assert png.dtype == np.uint16 and png.max() == 65535
         top = sample.record["png_max"][name]
-        assert np.allclose(png / 65535.0 * top, np.clip(img, 0, None), atol=top / 65535)  # noise can dip below 0: clipped
+        # noise can dip below 0: clipped
+        assert np.allclose(png / 65535.0 * top, np.clip(img, 0, None), atol=top / 65535)
         mask = sample.mask(name)
         assert mask.dtype == bool and 0 < mask.sum() < mask.size
         lm2 = sample.landmarks_2d(name)
@@ -53,11 +54,18 @@ def test_a_sample_made_alone_is_byte_identical(tmp_path):
     assert not np.array_equal(other, np.load(sample_dir(tmp_path / "a", 2) / "AP.npy"))
 
 
-@pytest.mark.parametrize("policy, expect", [("reject", {"ok"}), ("repair", {"ok", "repaired"}), ("keep", {"ok", "faulty"})])
+@pytest.mark.parametrize(
+    "policy, expect", [("reject", {"ok"}), ("repair", {"ok", "repaired"}), ("keep", {"ok", "faulty"})]
+)
 def test_faulty_meshes_never_enter_silently(tmp_path, policy, expect):
     # a wide detector (640 mm): the spike reaches far out along x, and simulate refuses a cropped bone
-    cfg = dataset_config(tmp_path, model="spiky", shape=(24, 80), spacing=8.0,
-                         extra=f"\n[simulate]\nseed = 3\ncoefficient_sd = 2.0\non_faulty = \"{policy}\"\n")
+    cfg = dataset_config(
+        tmp_path,
+        model="spiky",
+        shape=(24, 80),
+        spacing=8.0,
+        extra=f"\n[simulate]\nseed = 3\ncoefficient_sd = 2.0\non_faulty = \"{policy}\"\n",
+    )
     s = simulate(cfg, tmp_path / "out", 12, workers=1, progress=False)
     assert set(s.statuses) == expect, s.statuses
     manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())

@@ -22,19 +22,29 @@ FIELD_MM = 240.0  # at the object: the scapula with room to spare
 def room_config(object_pixel_mm: float, **tables) -> dict:
     detector = object_pixel_mm * SDD / SID
     n = int(np.ceil(FIELD_MM / object_pixel_mm))
-    views = [{"name": name, "angle_deg": angle, "kind": "perspective", "image_shape": [n, n], "pixel_spacing": detector,
-              "source_to_isocenter": SID, "source_to_detector": SDD} for name, angle in (("AP", 0.0), ("LAT", 90.0))]
+    views = [
+        {
+            "name": name,
+            "angle_deg": angle,
+            "kind": "perspective",
+            "image_shape": [n, n],
+            "pixel_spacing": detector,
+            "source_to_isocenter": SID,
+            "source_to_detector": SDD,
+        }
+        for name, angle in (("AP", 0.0), ("LAT", 90.0))
+    ]
     return {"scene": {"effects": ["binary"], "views": views}, "reconstruct": {"measure_memory": False}, **tables}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def scapula():
     from probscap.plugins.models import load_model
 
     return load_model("scapula")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def rendered(object_pixel_mm: float, seed: int = 1):
     """(truth, images, views) of scapula ``seed`` in the room at ``object_pixel_mm`` (mesh renderer, binary)."""
     from probscap.core.scene import Scene
@@ -42,7 +52,9 @@ def rendered(object_pixel_mm: float, seed: int = 1):
 
     model = scapula()
     truth = model.sample(np.random.default_rng(seed))
-    scene = Scene.from_settings(load_config(room_config(object_pixel_mm)).scene, model=model).with_mesh("scapula", truth)
+    scene = Scene.from_settings(load_config(room_config(object_pixel_mm)).scene, model=model).with_mesh(
+        "scapula", truth
+    )
     out = scene.render(registry.select("renderers", "mesh"))
     return truth, {n: r.image for n, r in out.items()}, {n: r.view for n, r in out.items()}
 
@@ -63,8 +75,10 @@ def test_the_same_case_at_1_mm_and_at_0_18_mm_object_pixels_gives_the_same_resul
 
     The inputs differ by the contours' error at each pixel size: canny lies 0.17-0.18 px (mean) from the exact
     outline of a binary silhouette (docs/contours.md), about 0.2 mm at 1 mm pixels and 0.03 mm at 0.18 mm. A shape
-    fitted to the contours moves no more than they do, so the two average surface distances, and the two mean
-    silhouette misfits, agree within 0.2 mm. With the former px parameters the 0.18 mm case searched only 2.2 mm
+    fitted to the contours moves no more than they do, so the two average surface distances agree within 0.2 mm.
+    The mean silhouette misfits add the verdict raster's own error (a quarter pixel on average, at 0.5 and 0.18 mm:
+    0.125 against 0.045 mm) to the contours' difference (0.2 against 0.03 mm): they agree within
+    0.17 + 0.08 = 0.25 mm, so within 0.3 mm. With the former px parameters the 0.18 mm case searched only 2.2 mm
     for its contour and judged its silhouette to 0.27 mm (issue 16: 3 of 5 such cases unreliable).
     """
     coarse, asd_coarse = reconstructed(1.0)
@@ -75,7 +89,7 @@ def test_the_same_case_at_1_mm_and_at_0_18_mm_object_pixels_gives_the_same_resul
     for name in ("AP", "LAT"):
         a, b = coarse.diagnostics["silhouette_mm"][name], fine.diagnostics["silhouette_mm"][name]
         assert a["mm_per_px"] == pytest.approx(1.0, rel=1e-9) and b["mm_per_px"] == pytest.approx(0.18, rel=1e-9)
-        assert abs(a["mean"] - b["mean"]) < 0.2, (name, a, b)
+        assert abs(a["mean"] - b["mean"]) < 0.3, (name, a, b)
 
 
 @pytest.mark.slow
@@ -115,8 +129,21 @@ def test_views_without_a_shape_are_sized_to_the_model():
 
         uv = v.project(box_corners(scene.box))
         assert uv.min() >= 0.0 and np.all(uv.max(axis=0) <= np.array(v.image_shape)[::-1] - 1.0)
-    persp = load_config({"scene": {"views": [{"name": "AP", "kind": "perspective", "pixel_spacing": 0.5,
-                                              "source_to_isocenter": SID, "source_to_detector": SDD}]}})
+    persp = load_config(
+        {
+            "scene": {
+                "views": [
+                    {
+                        "name": "AP",
+                        "kind": "perspective",
+                        "pixel_spacing": 0.5,
+                        "source_to_isocenter": SID,
+                        "source_to_detector": SDD,
+                    }
+                ]
+            }
+        }
+    )
     (v,) = Scene.from_settings(persp.scene, model=model).views
     assert v.image_shape == (int(np.ceil(207.0 / (0.5 * SID / SDD))),) * 2  # the 207 mm field at the isocentre
 
@@ -130,12 +157,20 @@ def test_a_bone_the_detector_crops_is_an_error_naming_the_view_and_the_edge(tmp_
     assert cropped_edges(mask) == []
     mask[5, 2] = mask[3, 0] = True
     assert cropped_edges(mask) == ["bottom (last row)", "left (column 0)"]
-    with pytest.raises(InputError, match=r"the bone is cropped by the detector of view 'LAT' at its bottom \(last row\) "
-                                         r"and left \(column 0\) edges"):
+    with pytest.raises(
+        InputError,
+        match=r"the bone is cropped by the detector of view 'LAT' at its bottom \(last "
+        r"row\) "
+        r"and left \(column 0\) edges",
+    ):
         check_not_cropped({"AP": np.zeros((4, 4), bool), "LAT": mask}, what="the bone")
     small = {"scene": {"views": [{"name": "AP", "image_shape": [100, 207]}, {"name": "LAT", "angle_deg": 90.0}]}}
-    with pytest.raises(InputError, match=r"model 'scapula' is cropped by the detector of view 'AP' at its top \(row 0\) "
-                                         r"and bottom \(last row\) edges.*leave that view's image_shape out"):
+    with pytest.raises(
+        InputError,
+        match=r"model 'scapula' is cropped by the detector of view 'AP' at its top \(row "
+        r"0\) "
+        r"and bottom \(last row\) edges.*leave that view's image_shape out",
+    ):
         run_demo(tmp_path / "demo", config=small)
 
 

@@ -13,7 +13,13 @@ from probscap.core.geometry.epipolar import (
 )
 from probscap.core.geometry.frames import DEFAULT_BOX_SIZE, CalibrationFrame, box_corners
 from probscap.core.geometry.pose_search import PoseSearchResult, search_pose
-from probscap.core.geometry.triangulation import Triangulation, point_covariance, projection_jacobians, reprojection_errors, triangulate
+from probscap.core.geometry.triangulation import (
+    Triangulation,
+    point_covariance,
+    projection_jacobians,
+    reprojection_errors,
+    triangulate,
+)
 from probscap.core.geometry.view import View, as_view, load_views, rotation_about_superior, save_views
 
 __all__ = [

@@ -164,7 +164,9 @@ def dlt_calibrate(
     X = finite_points(points3d, "points3d", 3)
     uv = finite_points(points2d, "points2d", 2)
     if len(X) != len(uv):
-        raise InputError(f"parameters `points3d` and `points2d` must have the same number of points, got {len(X)} and {len(uv)}")
+        raise InputError(
+            f"parameters `points3d` and `points2d` must have the same number of points, got {len(X)} and {len(uv)}"
+        )
     affine = kind == "parallel"
     check_count(X, 4 if affine else 6, "points3d", "the affine (parallel) DLT" if affine else "the 11-parameter DLT")
     check_spread(X, "points3d", need=3, what="calibration")
@@ -188,8 +190,10 @@ def dlt_calibrate(
                 Pn, w = -Pn, -w
             if np.any(w <= 0):
                 raise DegenerateGeometryError(
-                    f"view {name!r}: the fitted source lies among the control points ({int(np.count_nonzero(w <= 0))} of "
-                    f"{len(w)} behind it): the pixels do not belong to these 3D points; check that both lists are in the same order"
+                    f"view {name!r}: the fitted source lies among the control points ({int(np.count_nonzero(w <= 0))} "
+                    f"of "
+                    f"{len(w)} behind it): the pixels do not belong to these 3D points; check that both lists are in "
+                    f"the same order"
                 )
             if refine:
                 Pn = _refine(Pn, Xn, uvn)

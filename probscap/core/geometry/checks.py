@@ -111,11 +111,14 @@ def check_spread(points: np.ndarray, name: str, *, need: int, what: str, rtol: f
     centred = points - points.mean(axis=0)
     s = np.linalg.svd(centred, compute_uv=False)
     if s[0] == 0:
-        raise DegenerateGeometryError(f"parameter `{name}`: all {len(points)} points coincide; {what} needs points spread out in space")
+        raise DegenerateGeometryError(
+            f"parameter `{name}`: all {len(points)} points coincide; {what} needs points spread out in space"
+        )
     rel = s / s[0]
     if need >= 2 and (len(rel) < 2 or rel[1] < rtol):
         raise DegenerateGeometryError(
-            f"parameter `{name}`: the {len(points)} points are collinear (spread ratio {rel[1] if len(rel) > 1 else 0:.2g}); "
+            f"parameter `{name}`: the {len(points)} points are collinear (spread ratio "
+            f"{rel[1] if len(rel) > 1 else 0:.2g}); "
             f"{what} needs points off one line: use points spanning all axes, e.g. the 8 corners of a box"
         )
     if need >= 3 and rel[2] < rtol:
@@ -126,7 +129,9 @@ def check_spread(points: np.ndarray, name: str, *, need: int, what: str, rtol: f
     return rel
 
 
-def check_condition(cond: float, what: str, advice: str, *, warn_above: float, fail_above: float, stacklevel: int = 3) -> float:
+def check_condition(
+    cond: float, what: str, advice: str, *, warn_above: float, fail_above: float, stacklevel: int = 3
+) -> float:
     """Raise if ``cond`` exceeds ``fail_above`` (or is not finite); warn if it exceeds ``warn_above``.
 
     Parameters
@@ -140,10 +145,13 @@ def check_condition(cond: float, what: str, advice: str, *, warn_above: float, f
     """
     cond = float(cond)
     if not np.isfinite(cond) or cond > fail_above:
-        raise DegenerateGeometryError(f"{what} is degenerate (condition number {cond:.3g} > {fail_above:.0e}): {advice}")
+        raise DegenerateGeometryError(
+            f"{what} is degenerate (condition number {cond:.3g} > {fail_above:.0e}): {advice}"
+        )
     if cond > warn_above:
         warnings.warn(
-            f"{what} is ill-conditioned (condition number {cond:.3g} > {warn_above:.0e}); the answer is sensitive to input errors: {advice}",
+            f"{what} is ill-conditioned (condition number {cond:.3g} > {warn_above:.0e}); the answer is sensitive to "
+            f"input errors: {advice}",
             IllConditionedWarning,
             stacklevel=stacklevel,
         )

@@ -89,7 +89,8 @@ def fundamental_from_views(view1, view2) -> np.ndarray:
     if np.linalg.norm(F) <= 1e-12:
         raise DegenerateGeometryError(
             f"views {v1.name!r} and {v2.name!r} share their source (or, parallel, their beam direction): "
-            "every ray of one is a ray of the other, so there is no epipolar geometry; use views from different positions"
+            "every ray of one is a ray of the other, so there is no epipolar geometry; use views from different "
+            "positions"
         )
     return _canonical(F)
 
@@ -141,7 +142,8 @@ def fundamental_8point(uv1, uv2) -> np.ndarray:
     check_condition(
         cond,
         "the 8-point system",
-        "the correspondences do not pin down F (are the scene points on one plane, or the views related by a pure rotation?); "
+        "the correspondences do not pin down F (are the scene points on one plane, or the views related by a pure "
+        "rotation?); "
         "add correspondences of points at different depths",
         warn_above=EIGHT_POINT_WARN_CONDITION,
         fail_above=EIGHT_POINT_FAIL_CONDITION,
@@ -239,7 +241,8 @@ def epipolar_lines(F, uv, *, image: int = 1) -> np.ndarray:
     bad = np.flatnonzero(norm <= 1e-12 * np.linalg.norm(F) * np.linalg.norm(x, axis=1))
     if len(bad):
         raise DegenerateGeometryError(
-            f"point {int(bad[0])} of `uv` lies at the epipole of image {image}: every line through it is an epipolar line; "
+            f"point {int(bad[0])} of `uv` lies at the epipole of image {image}: every line through it is an epipolar "
+            f"line; "
             "pick points away from the epipole"
         )
     return lines / norm[:, None]
@@ -296,7 +299,9 @@ def epipoles(F) -> tuple[np.ndarray, np.ndarray]:
     F = _as_F(F)
     U, s, Vt = np.linalg.svd(F)
     if s[1] <= 1e-9 * s[0]:
-        raise DegenerateGeometryError(f"F has rank 1 (singular values {s.tolist()}): its epipoles are not points; F is not a fundamental matrix")
+        raise DegenerateGeometryError(
+            f"F has rank 1 (singular values {s.tolist()}): its epipoles are not points; F is not a fundamental matrix"
+        )
     if s[2] > 1e-6 * s[0]:
         raise DegenerateGeometryError(
             f"F has full rank (smallest singular value {s[2] / s[0]:.2g} of the largest): it has no epipoles; "

@@ -53,7 +53,9 @@ def box_corners(lower, upper) -> np.ndarray:
         set (x slowest): (lo, lo, lo), (lo, lo, hi), (lo, hi, lo), ...
     """
     lo, hi = _box(lower, upper)
-    return np.array([[(lo, hi)[b][axis] for axis, b in enumerate(bits)] for bits in itertools.product((0, 1), repeat=3)])
+    return np.array(
+        [[(lo, hi)[b][axis] for axis, b in enumerate(bits)] for bits in itertools.product((0, 1), repeat=3)]
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,20 +78,24 @@ class CalibrationFrame:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def box(cls, lower, upper, *, name: str = "box corners") -> "CalibrationFrame":
+    def box(cls, lower, upper, *, name: str = "box corners") -> CalibrationFrame:
         """The 8 corners of the box from ``lower`` to ``upper`` (mm), as in the dissertation."""
         return cls(box_corners(lower, upper), name)
 
     @classmethod
-    def centred_box(cls, size=DEFAULT_BOX_SIZE, center=(0.0, 0.0, 0.0), *, name: str = "box corners") -> "CalibrationFrame":
-        """The 8 corners of a box of ``size`` (x, y, z) mm centred on ``center`` (default: 207 x 89 x 135 mm at the origin)."""
+    def centred_box(
+        cls, size=DEFAULT_BOX_SIZE, center=(0.0, 0.0, 0.0), *, name: str = "box corners"
+    ) -> CalibrationFrame:
+        """The 8 corners of a box of ``size`` (x, y, z) mm centred on ``center`` (default: 207 x 89 x 135 mm at the "
+        "origin)."""
         half = as_array(size, "size", shape=(3,)) / 2.0
         c = as_array(center, "center", shape=(3,))
         return cls.box(c - half, c + half, name=name)
 
     @classmethod
-    def around(cls, points, *, margin: float = 0.0, name: str = "bounding box corners") -> "CalibrationFrame":
-        """The corners of the axis-aligned bounding box of ``points`` (K, 3) mm, grown by ``margin`` mm on every side."""
+    def around(cls, points, *, margin: float = 0.0, name: str = "bounding box corners") -> CalibrationFrame:
+        """The corners of the axis-aligned bounding box of ``points`` (K, 3) mm, grown by ``margin`` mm on every "
+        "side."""
         pts = as_array(points, "points", shape=(None, 3))
         if len(pts) == 0:
             raise InputError("parameter `points` is empty: a bounding box needs at least one point")
@@ -97,7 +103,7 @@ class CalibrationFrame:
         return cls.box(pts.min(axis=0) - m, pts.max(axis=0) + m, name=name)
 
     @classmethod
-    def lattice(cls, lower, upper, shape=(3, 3, 3), *, name: str = "lattice") -> "CalibrationFrame":
+    def lattice(cls, lower, upper, shape=(3, 3, 3), *, name: str = "lattice") -> CalibrationFrame:
         """A regular lattice of ``shape`` (nx, ny, nz) points through the box, corners included.
 
         Each count must be at least 2; ``(2, 2, 2)`` gives the 8 corners.
@@ -185,10 +191,18 @@ class CalibrationFrame:
         if pixels is None:
             pixels = self.observe(views, noise_sd=noise_sd, round_to_pixel=round_to_pixel, rng=rng)
         elif len(pixels) != len(views):
-            raise InputError(f"parameter `pixels` must hold one (K, 2) array per view ({len(views)}), got {len(pixels)}")
+            raise InputError(
+                f"parameter `pixels` must hold one (K, 2) array per view ({len(views)}), got {len(pixels)}"
+            )
         return [
             dlt_calibrate(
-                self.points, uv, kind=kind, refine=refine, image_shape=view.image_shape, name=view.name, pixel_spacing=view.pixel_spacing
+                self.points,
+                uv,
+                kind=kind,
+                refine=refine,
+                image_shape=view.image_shape,
+                name=view.name,
+                pixel_spacing=view.pixel_spacing,
             )
             for view, uv in zip(views, pixels)
         ]

@@ -79,9 +79,14 @@ class Phantom:
         if len(ids) != len(pts):
             raise InputError(f"phantom {self.name!r}: {len(ids)} bead ids for {len(pts)} bead centres")
         if len(set(ids)) != len(ids):
-            raise InputError(f"phantom {self.name!r}: bead ids must be distinct, got {[i for i in ids if ids.count(i) > 1][:3]} twice")
+            raise InputError(
+                f"phantom {self.name!r}: bead ids must be distinct, got "
+                f"{[i for i in ids if ids.count(i) > 1][:3]} twice"
+            )
         if len(pts) < 6:
-            raise InputError(f"phantom {self.name!r} has {len(pts)} beads; calibrating a view by the DLT needs at least 6")
+            raise InputError(
+                f"phantom {self.name!r} has {len(pts)} beads; calibrating a view by the DLT needs at least 6"
+            )
         if np.any(radii <= 0):
             raise InputError(f"phantom {self.name!r}: bead radii must be > 0 mm")
         pts.setflags(write=False)
@@ -103,7 +108,7 @@ class Phantom:
         """Largest distance (mm) of a bead centre from the centroid."""
         return float(np.linalg.norm(self.points - self.center, axis=1).max())
 
-    def transformed(self, T) -> "Phantom":
+    def transformed(self, T) -> Phantom:
         """The phantom moved by a rigid 4x4 transform (mm)."""
         T = as_array(T, "T", shape=(4, 4))
         R = T[:3, :3]
@@ -112,8 +117,9 @@ class Phantom:
         return Phantom(self.ids, self.points @ R.T + T[:3, 3], self.radii, self.name, self.description)
 
     @classmethod
-    def from_dict(cls, d: dict, *, source: str | None = None) -> "Phantom":
-        """From ``{"name", "description", "bead_radius_mm", "beads": [{"id", "x", "y", "z", "radius_mm"?}, ...]}`` (mm)."""
+    def from_dict(cls, d: dict, *, source: str | None = None) -> Phantom:
+        """From ``{"name", "description", "bead_radius_mm", "beads": [{"id", "x", "y", "z", "radius_mm"?}, ...]}`` "
+        "(mm)."""
         where = f"{source}: " if source else ""
         if not isinstance(d, dict) or not isinstance(d.get("beads"), list):
             raise InputError(f"{where}a phantom file needs a list 'beads' of {{'id', 'x', 'y', 'z'}} (mm)")
@@ -126,16 +132,22 @@ class Phantom:
                 ids.append(str(b["id"]))
                 pts.append([float(b["x"]), float(b["y"]), float(b["z"])])
             except (KeyError, TypeError, ValueError) as exc:
-                raise InputError(f"{where}bead {k} must have an 'id' and numbers 'x', 'y', 'z' (mm): {exc!r} in {b!r}") from exc
+                raise InputError(
+                    f"{where}bead {k} must have an 'id' and numbers 'x', 'y', 'z' (mm): {exc!r} in {b!r}"
+                ) from exc
             r = b.get("radius_mm", default_r) if isinstance(b, dict) else None
             if r is None:
-                raise InputError(f"{where}bead {ids[-1]!r} has no radius: give it 'radius_mm', or the file 'bead_radius_mm' (mm)")
+                raise InputError(
+                    f"{where}bead {ids[-1]!r} has no radius: give it 'radius_mm', or the file 'bead_radius_mm' (mm)"
+                )
             try:
                 radii.append(float(r))
             except (TypeError, ValueError) as exc:
                 raise InputError(f"{where}bead {ids[-1]!r}: radius {r!r} is not a number (mm)") from exc
         try:
-            return cls(tuple(ids), np.array(pts), np.array(radii), str(d.get("name", "phantom")), str(d.get("description", "")))
+            return cls(
+                tuple(ids), np.array(pts), np.array(radii), str(d.get("name", "phantom")), str(d.get("description", ""))
+            )
         except InputError as exc:
             raise InputError(f"{where}{exc}") from exc
 
@@ -144,13 +156,16 @@ class Phantom:
             "name": self.name,
             "description": self.description,
             "units": "mm",
-            "beads": [{"id": i, "x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "radius_mm": float(r)}
-                      for i, p, r in zip(self.ids, self.points, self.radii)],
+            "beads": [
+                {"id": i, "x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "radius_mm": float(r)}
+                for i, p, r in zip(self.ids, self.points, self.radii)
+            ],
         }
 
 
 def load_phantom(name_or_path, *, base_dir=None) -> Phantom:
-    """A shipped phantom by name (``"box"``: the dissertation's calibration box; ``"cylinder"``) or a phantom JSON file."""
+    """A shipped phantom by name (``"box"``: the dissertation's calibration box; ``"cylinder"``) or a phantom JSON "
+    "file."""
     key = str(name_or_path)
     if key in SHIPPED_PHANTOMS:
         from importlib.resources import files
@@ -163,7 +178,9 @@ def load_phantom(name_or_path, *, base_dir=None) -> Phantom:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as exc:
-        raise InputError(f"{path}: no such phantom file; give a phantom JSON file or one of {', '.join(SHIPPED_PHANTOMS)}") from exc
+        raise InputError(
+            f"{path}: no such phantom file; give a phantom JSON file or one of {', '.join(SHIPPED_PHANTOMS)}"
+        ) from exc
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: not a JSON phantom file: {exc}") from exc
     return Phantom.from_dict(data, source=str(path))
@@ -281,7 +298,8 @@ def _rot_y(deg: float) -> np.ndarray:
 
 
 def _central_point(view: View) -> np.ndarray:
-    """The point of the guessed view's central ray where the phantom is placed first: its isocentre, else the ray's point nearest the origin."""
+    """The point of the guessed view's central ray where the phantom is placed first: its isocentre, else the ray's "
+    "point nearest the origin."""
     rows, cols = view.image_shape
     o, d = view.rays(np.array([[(cols - 1) / 2.0, (rows - 1) / 2.0]]))
     o, d = o[0], d[0]
@@ -291,7 +309,8 @@ def _central_point(view: View) -> np.ndarray:
 
 
 def _vote(q: np.ndarray, blobs: np.ndarray, cell: float, reach: float) -> tuple[np.ndarray, np.ndarray]:
-    """Hough votes over the image shift: for each pose (H, M, 2) the most votes a shift window of ``cell`` px gets, and its centre (H, 2).
+    """Hough votes over the image shift: for each pose (H, M, 2) the most votes a shift window of ``cell`` px gets, and
+    its centre (H, 2).
 
     Every (bead, blob) difference within ``reach`` px votes in a grid of
     half-cells; the votes of each 2 x 2 block of half-cells (one cell, at
@@ -346,9 +365,20 @@ def _fit(phantom: Phantom, blobs: np.ndarray, bi: np.ndarray, ki: np.ndarray, gu
         return None
 
 
-def _refine(phantom: Phantom, blobs: np.ndarray, pred: np.ndarray, gate: float, guess: View, *, kind: str, min_markers: int,
-            final_gate: float, max_iter: int = 40):
-    """Pair, calibrate, reproject, with a gate that shrinks to ``final_gate`` px (or 4 residual SDs), until the pairing settles.
+def _refine(
+    phantom: Phantom,
+    blobs: np.ndarray,
+    pred: np.ndarray,
+    gate: float,
+    guess: View,
+    *,
+    kind: str,
+    min_markers: int,
+    final_gate: float,
+    max_iter: int = 40,
+):
+    """Pair, calibrate, reproject, with a gate that shrinks to ``final_gate`` px (or 4 residual SDs), until the pairing
+    settles.
 
     Returns (result, beads, blobs) or None when fewer than ``min_markers``
     pairs survive: a wrong pose loses its pairs as the gate closes.
@@ -439,7 +469,8 @@ def match_markers(
     n_min = int(min_markers) if min_markers is not None else max(6, (len(phantom) + 1) // 2)
     if len(uv) < n_min:
         raise DegenerateGeometryError(
-            f"view {guess.name!r}: {len(uv)} blob(s) found, but matching phantom {phantom.name!r} ({len(phantom)} beads) needs at "
+            f"view {guess.name!r}: {len(uv)} blob(s) found, but matching phantom {phantom.name!r} ({len(phantom)} "
+            f"beads) needs at "
             f"least {n_min}; check the bead radius, the detection threshold and that the phantom is in the image"
         )
     rotations = pose_grid(yaw_range_deg=yaw_range_deg, tilt_range_deg=tilt_range_deg, step_deg=step_deg)
@@ -485,7 +516,9 @@ def match_markers(
     for h in order:
         if votes[h] < n_min:
             break
-        out = _refine(phantom, uv, preds[h] + shifts[h], 2.0 * cell, guess, kind=kind, min_markers=n_min, final_gate=final_gate_px)
+        out = _refine(
+            phantom, uv, preds[h] + shifts[h], 2.0 * cell, guess, kind=kind, min_markers=n_min, final_gate=final_gate_px
+        )
         if out is None or out[0].rms > max_rms_px:
             continue
         R = poses[h][0]
@@ -493,8 +526,10 @@ def match_markers(
         found.append((out, angle, h))
     if not found:
         raise DegenerateGeometryError(
-            f"view {guess.name!r}: no pose of phantom {phantom.name!r} puts {n_min} of its {len(phantom)} beads on the {len(uv)} "
-            f"blob(s) found (best vote {int(votes.max()) if len(votes) else 0}); check that the phantom file is the one imaged, "
+            f"view {guess.name!r}: no pose of phantom {phantom.name!r} puts {n_min} of its {len(phantom)} beads on "
+            f"the {len(uv)} "
+            f"blob(s) found (best vote {int(votes.max()) if len(votes) else 0}); check that the phantom file is the "
+            f"one imaged, "
             "the guessed geometry (pixel size, distances, view angle) and the bead detection picture"
         )
     best_n = max(len(f[0][1]) for f in found)
@@ -506,10 +541,25 @@ def match_markers(
     labellings = {tuple(sorted(zip(f[0][1].tolist(), f[0][2].tolist()))) for f in good}
     order_b = np.argsort(bi, kind="stable")
     bi, ki = bi[order_b], ki[order_b]
-    result = dlt_calibrate(phantom.points[bi], uv[ki], kind=kind, refine=refine, image_shape=guess.image_shape, name=guess.name,
-                           pixel_spacing=guess.pixel_spacing)
-    return MarkerMatch(result, bi, ki, uv, phantom, ambiguous=len(labellings) - 1, pose_rotation_deg=angle,
-                       meta={"poses_searched": len(poses), "cell_px": cell, "votes": int(votes[good[0][2]])})
+    result = dlt_calibrate(
+        phantom.points[bi],
+        uv[ki],
+        kind=kind,
+        refine=refine,
+        image_shape=guess.image_shape,
+        name=guess.name,
+        pixel_spacing=guess.pixel_spacing,
+    )
+    return MarkerMatch(
+        result,
+        bi,
+        ki,
+        uv,
+        phantom,
+        ambiguous=len(labellings) - 1,
+        pose_rotation_deg=angle,
+        meta={"poses_searched": len(poses), "cell_px": cell, "votes": int(votes[good[0][2]])},
+    )
 
 
 def _project_or_nan(view: View, X: np.ndarray) -> np.ndarray:

@@ -53,8 +53,17 @@ def kabsch_transform(source, target, *, scale: bool) -> np.ndarray:
     return similarity_matrix(R, t, s)
 
 
-def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, method: str = "auto",
-                 scale: bool = False, search: Mapping | None = None) -> tuple[np.ndarray, str]:
+def initial_pose(
+    model,
+    views,
+    contours,
+    *,
+    landmarks2d=None,
+    landmarks3d=None,
+    method: str = "auto",
+    scale: bool = False,
+    search: Mapping | None = None,
+) -> tuple[np.ndarray, str]:
     """The initial model -> world transform (4, 4) and how it was found.
 
     ``landmarks``: Kabsch (Umeyama with ``scale``) of the model mean's
@@ -74,7 +83,6 @@ def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, 
     return (start.scaled if scale else start.rigid), start.how
 
 
-
 @dataclass(frozen=True)
 class StartPose:
     """Where the rounds start: the rigid pose, the pose with the start's size, how they were found, the search."""
@@ -85,7 +93,6 @@ class StartPose:
     search: object = None  # PoseSearchResult when the pose search ran
     mirrored: bool = False  # the poses are of model.mirrored()
     sized: bool = True  # round 1 observes the mean at the start's size (not for landmarks: Kabsch as it was)
-
 
 
 def start_pose(model, views, contours, landmarks2d, landmarks3d, method, search) -> StartPose:
@@ -101,17 +108,18 @@ def start_pose(model, views, contours, landmarks2d, landmarks3d, method, search)
             return StartPose(rigid, scaled, f"landmarks ({', '.join(ids)})", sized=False)
         except DegenerateGeometryError as exc:
             raise DegenerateGeometryError(
-                f"the landmarks {ids} cannot fix the pose ({exc}); supply at least 3 non-collinear landmarks seen in two views"
+                f"the landmarks {ids} cannot fix the pose ({exc}); supply at least 3 non-collinear landmarks seen in "
+                f"two views"
             ) from exc
     if method == "landmarks":
         raise DegenerateGeometryError(
-            f"too few landmarks to fix the pose: {len(pts)} usable ({', '.join(pts) or 'none'}); supply at least 3 landmarks "
+            f"too few landmarks to fix the pose: {len(pts)} usable ({', '.join(pts) or 'none'}); supply at least 3 "
+            f"landmarks "
             "the model knows, each seen in two views (or set [reconstruct] initial_pose = 'search')"
         )
     if method == "silhouettes":
         return StartPose(*silhouette_pose(model, views, contours), "silhouettes")
     return searched_pose(model, views, contours, search)
-
 
 
 def landmark_points(model, views, landmarks2d, landmarks3d) -> dict[str, np.ndarray]:
@@ -131,7 +139,7 @@ def landmark_points(model, views, landmarks2d, landmarks3d) -> dict[str, np.ndar
     for vs, lids in groups.items():
         uv = np.stack([np.stack([landmarks2d[v][i] for i in lids]) for v in vs])
         tri = triangulate([views[v] for v in vs], uv)
-        out.update({i: p for i, p in zip(lids, tri.points)})
+        out.update(zip(lids, tri.points))
     return out
 
 
@@ -148,7 +156,10 @@ def silhouette_pose(model, views, contours) -> tuple[np.ndarray, np.ndarray]:
             continue
         mask, s = silhouette_mask(mesh, view, supersample=1)
         if not mask.any():
-            raise InputError(f"the model's mean does not project into view {name!r} at the initial pose; check the view's calibration (isocentre, angle)")
+            raise InputError(
+                f"the model's mean does not project into view {name!r} at the initial pose; check the "
+                f"view's calibration (isocentre, angle)"
+            )
         m_c, m_a = mask_centroid(mask), float(mask.sum())
         d_c, d_a = mask_centroid(det.mask), float(det.mask.sum())
         _, J, _ = projection_jacobians([view], c[None])
@@ -171,7 +182,6 @@ def silhouette_pose(model, views, contours) -> tuple[np.ndarray, np.ndarray]:
     return T, S
 
 
-
 # ---------------------------------------------------------------------- start pose from anywhere, and its size
 def searched_pose(model, views, contours, search) -> StartPose:
     """The global pose search's pose (rigid, and with its scale), on the detected silhouette masks."""
@@ -181,7 +191,6 @@ def searched_pose(model, views, contours, search) -> StartPose:
     mesh = Mesh(np.asarray(model.mean), model.reference.faces)
     found = search_pose(mesh, views, masks, **dict(search or {}))
     return posed_start(model, found.pose, found, mirrored=found.mirrored)
-
 
 
 def posed_start(model, S: np.ndarray, found, *, mirrored: bool, what: str = "pose search") -> StartPose:
@@ -196,12 +205,14 @@ def posed_start(model, S: np.ndarray, found, *, mirrored: bool, what: str = "pos
     return StartPose(T, S, how, found, mirrored)
 
 
-
 def search_options(settings) -> dict:
     """The ``[reconstruct]`` search settings as :func:`~probscap.core.geometry.pose_search.search_pose` arguments."""
-    return {"n_rotations": settings.search_rotations, "max_rotation_deg": settings.search_max_rotation_deg,
-            "mirror": settings.search_mirror, "ambiguity": settings.search_ambiguity}
-
+    return {
+        "n_rotations": settings.search_rotations,
+        "max_rotation_deg": settings.search_max_rotation_deg,
+        "mirror": settings.search_mirror,
+        "ambiguity": settings.search_ambiguity,
+    }
 
 
 def pose_mode(model, start: StartPose, settings) -> tuple[str, dict]:
@@ -223,13 +234,16 @@ def pose_mode(model, start: StartPose, settings) -> tuple[str, dict]:
     if settings.pose != "auto":
         return settings.pose, {**info, "used": settings.pose, "why": "set by [reconstruct] pose"}
     if abs(z) > settings.max_size_sd:
-        why = (f"the start is {s:.3f} times the mean's size, {z:+.1f} of the model's size SDs ({sd:.3g} relative): "
-               f"more than max_size_sd = {settings.max_size_sd:g} explains, so the rounds fit a scale")
+        why = (
+            f"the start is {s:.3f} times the mean's size, {z:+.1f} of the model's size SDs ({sd:.3g} relative): "
+            f"more than max_size_sd = {settings.max_size_sd:g} explains, so the rounds fit a scale"
+        )
         return "similarity", {**info, "used": "similarity", "why": why}
-    why = (f"the start is {s:.3f} times the mean's size, {z:+.1f} of the model's size SDs ({sd:.3g} relative): "
-           f"within max_size_sd = {settings.max_size_sd:g}, the model's size modes fit it from there")
+    why = (
+        f"the start is {s:.3f} times the mean's size, {z:+.1f} of the model's size SDs ({sd:.3g} relative): "
+        f"within max_size_sd = {settings.max_size_sd:g}, the model's size modes fit it from there"
+    )
     return "rigid", {**info, "used": "rigid", "why": why}
-
 
 
 def mask_centroid(mask: np.ndarray) -> np.ndarray:
@@ -266,7 +280,8 @@ def check_pose_information(obs: Observations, where: str) -> None:
     if not ev[0] > 1e-10 * max(ev[-1], 1e-300):
         raise DegenerateGeometryError(
             f"{where}: too few correspondences to fix the pose ({len(obs)} observation(s): {obs.count()}): "
-            "they leave a rotation or translation undetermined; supply at least 3 non-collinear landmarks in two views, "
+            "they leave a rotation or translation undetermined; supply at least 3 non-collinear landmarks in two "
+            "views, "
             "or use the epipolar correspondence on both views' contours"
         )
 

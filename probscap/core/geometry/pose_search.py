@@ -257,8 +257,9 @@ class _Raster:
 class _Scorer:
     """Scores poses ``(R, mirrored)`` of the mesh points at one cell size, translation and scale solved per pose."""
 
-    def __init__(self, points: np.ndarray, center: np.ndarray, views: list, masks: list, cell_mm: float, *,
-                 scale: bool):
+    def __init__(
+        self, points: np.ndarray, center: np.ndarray, views: list, masks: list, cell_mm: float, *, scale: bool
+    ):
         from probscap.core.geometry.triangulation import projection_jacobians
 
         self.points = points - center  # (M, 3) about the centroid
@@ -314,8 +315,13 @@ class _Scorer:
         else:
             s = np.ones(C)
         # pass 2: scaled, translated so the area centroids meet the detected ones
-        rhs = np.concatenate([(r.det_centroid - base) - s[:, None] * np.nan_to_num(off)
-                              for r, base, off in zip(self.rasters, self.base, offsets)], axis=1)
+        rhs = np.concatenate(
+            [
+                (r.det_centroid - base) - s[:, None] * np.nan_to_num(off)
+                for r, base, off in zip(self.rasters, self.base, offsets)
+            ],
+            axis=1,
+        )
         t = self.t0 + rhs @ self.A_pinv.T  # (C, 3)
         RS = R * s[:, None, None]
         iou = np.zeros((C, len(self.rasters)))
@@ -362,9 +368,21 @@ def _voxel_subsample(points: np.ndarray, voxel_mm: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- the search
-def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500, max_rotation_deg: float = 180.0,
-                scale: bool = True, mirror: bool = False, n_refine: int = 6, separation_deg: float = 30.0,
-                min_step_deg: float = 1.0, ambiguity: float = 0.02, cell_mm: float | None = None) -> PoseSearchResult:
+def search_pose(
+    mesh,
+    views: Mapping,
+    masks: Mapping,
+    *,
+    n_rotations: int = 1500,
+    max_rotation_deg: float = 180.0,
+    scale: bool = True,
+    mirror: bool = False,
+    n_refine: int = 6,
+    separation_deg: float = 30.0,
+    min_step_deg: float = 1.0,
+    ambiguity: float = 0.02,
+    cell_mm: float | None = None,
+) -> PoseSearchResult:
     """The pose of ``mesh`` whose silhouettes best match the detected ``masks``, searched over all orientations.
 
     Parameters
@@ -425,8 +443,9 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
     for n, v in zip(names, vs):
         m = np.asarray(masks[n], dtype=bool)
         if m.shape != tuple(v.image_shape):
-            raise InputError(f"the mask of view {n!r} has shape {m.shape} but the view's image_shape is "
-                             f"{tuple(v.image_shape)}")
+            raise InputError(
+                f"the mask of view {n!r} has shape {m.shape} but the view's image_shape is {tuple(v.image_shape)}"
+            )
         ms.append(m)
     X = np.asarray(mesh.vertices, dtype=np.float64)
     center = X.mean(axis=0)
@@ -463,8 +482,9 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
     # 3. pattern search over rotations at the fine cells
     from probscap.core.inference.parameters import rotation_matrices
 
-    dirs = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
-                    dtype=float)
+    dirs = np.array(
+        [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)], dtype=float
+    )
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     iou_h, s_h, t_h = fine.evaluate(Rh, mh)
     score_h = iou_h.mean(axis=1)
@@ -499,8 +519,11 @@ def search_pose(mesh, views: Mapping, masks: Mapping, *, n_rotations: int = 1500
     #    on one broad ridge, such as spins of an elongated bone about its long axis, are one optimum poorly determined)
     w = int(np.argmax(score_h))
     pose = fine.matrix(Rh[w], float(s_h[w]), t_h[w])
-    others = [h for h in np.argsort(-score_h, kind="stable") if h != w
-              and (mh[h] != mh[w] or _angles_deg(Rh[h][None], Rh[w])[0] >= separation_deg)]
+    others = [
+        h
+        for h in np.argsort(-score_h, kind="stable")
+        if h != w and (mh[h] != mh[w] or _angles_deg(Rh[h][None], Rh[w])[0] >= separation_deg)
+    ]
     r = None
     for h in others:
         if mh[h] != mh[w]:

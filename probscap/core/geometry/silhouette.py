@@ -17,8 +17,16 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Topology", "topology", "rim_vertices", "silhouette_mask", "supersample_for", "projected_mask", "outer_rim",
-           "silhouette_contours"]
+__all__ = [
+    "Topology",
+    "topology",
+    "rim_vertices",
+    "silhouette_mask",
+    "supersample_for",
+    "projected_mask",
+    "outer_rim",
+    "silhouette_contours",
+]
 
 
 class Topology:
@@ -115,12 +123,14 @@ def silhouette_mask(mesh, view, *, supersample: int = 2) -> tuple[np.ndarray, in
 
 
 def supersample_for(view, *, raster_mm: float = 0.5) -> int:
-    """The supersampling that rasterises ``view`` at pixels of at most ``raster_mm`` at its isocentre (2 at 1 mm, 1 at 0.5 mm or finer)."""
+    """The supersampling that rasterises ``view`` at pixels of at most ``raster_mm`` at its isocentre (2 at 1 mm, 1 "
+    "at 0.5 mm or finer)."""
     return max(1, int(np.ceil(view.mm_per_pixel() / raster_mm * (1.0 - 1e-9))))
 
 
 def _covered(mask: np.ndarray, s: int, uv: np.ndarray, r0: int = 0, c0: int = 0) -> np.ndarray:
-    """Whether the mask pixel under each point (K, 2) px is set; the mask at ``s`` times the resolution, its first pixel at (r0, c0)."""
+    """Whether the mask pixel under each point (K, 2) px is set; the mask at ``s`` times the resolution, its first "
+    "pixel at (r0, c0)."""
     c = np.floor((uv[:, 0] + 0.5) * s).astype(np.int64) - c0
     r = np.floor((uv[:, 1] + 0.5) * s).astype(np.int64) - r0
     inside = (r >= 0) & (r < mask.shape[0]) & (c >= 0) & (c < mask.shape[1])
@@ -177,6 +187,8 @@ def silhouette_contours(mesh, view, *, supersample: int = 2):
     small = _downsample(sub, s)
     mask[b0 : b0 + small.shape[0], a0 : a0 + small.shape[1]] = small[: rows - b0, : cols - a0]
     return Contours(tuple(polys), hi.normals, mask, None, "model")
+
+
 def _downsample(mask: np.ndarray, s: int) -> np.ndarray:
     if s == 1:
         return mask
@@ -185,7 +197,8 @@ def _downsample(mask: np.ndarray, s: int) -> np.ndarray:
 
 
 def projected_mask(mesh, view, *, chunk: int = 4_000_000) -> np.ndarray:
-    """Pixels (rows, cols) bool whose centre lies inside the projection of closed ``mesh``: exactly the rays that hit it.
+    """Pixels (rows, cols) bool whose centre lies inside the projection of closed ``mesh``: exactly the rays that hit
+    it.
 
     Every pixel centre in the bounding box of a projected front face is
     tested against the face's three edge functions (ties on an edge count
@@ -202,7 +215,9 @@ def projected_mask(mesh, view, *, chunk: int = 4_000_000) -> np.ndarray:
     w, h = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
     keep = (w > 0) & (h > 0)
     uv, lo, w, h = uv[keep], lo[keep], w[keep], h[keep]
-    area = (uv[:, 1, 0] - uv[:, 0, 0]) * (uv[:, 2, 1] - uv[:, 0, 1]) - (uv[:, 1, 1] - uv[:, 0, 1]) * (uv[:, 2, 0] - uv[:, 0, 0])
+    area = (uv[:, 1, 0] - uv[:, 0, 0]) * (uv[:, 2, 1] - uv[:, 0, 1]) - (uv[:, 1, 1] - uv[:, 0, 1]) * (
+        uv[:, 2, 0] - uv[:, 0, 0]
+    )
     sign = np.where(area < 0, -1.0, 1.0)
     counts = w * h
     start = 0

@@ -44,7 +44,10 @@ TRIANGULATION_WARN_CONDITION = 1e2
 #: Above this the rays count as parallel (about 1e-6 degrees apart).
 TRIANGULATION_FAIL_CONDITION = 1e8
 
-_ADVICE = "the rays through this point are (nearly) parallel, so its depth is undetermined; use views at clearly different angles"
+_ADVICE = (
+    "the rays through this point are (nearly) parallel, so its depth is undetermined; use views at clearly "
+    "different angles"
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,7 +137,8 @@ def triangulate(
     X = _linear(views, uv, None, None)
     _, _, w = projection_jacobians(views, X)
     w = np.abs(w)
-    w = np.where(w > 1e-12 * w.max(axis=0, keepdims=True), w, 1.0)  # a first guess on a source plane: leave its rows as they are
+    # a first guess on a source plane: leave its rows as they are
+    w = np.where(w > 1e-12 * w.max(axis=0, keepdims=True), w, 1.0)
     X = _linear(views, uv, w, whiten)
     if refine:
         X = _levenberg_marquardt(views, uv, X, whiten, int(max_iterations))
@@ -143,7 +147,13 @@ def triangulate(
     Jw = J if whiten is None else np.einsum("vkab,vkbj->vkaj", whiten, J)
     cond = _stacked_condition(Jw)
     worst = int(np.argmax(cond))
-    check_condition(cond[worst], f"triangulation of point {worst} (of {K})", _ADVICE, warn_above=TRIANGULATION_WARN_CONDITION, fail_above=TRIANGULATION_FAIL_CONDITION)
+    check_condition(
+        cond[worst],
+        f"triangulation of point {worst} (of {K})",
+        _ADVICE,
+        warn_above=TRIANGULATION_WARN_CONDITION,
+        fail_above=TRIANGULATION_FAIL_CONDITION,
+    )
     cov = None
     if whiten is not None:
         cov = _spd_inverse(np.einsum("vkai,vkaj->kij", Jw, Jw))
@@ -181,7 +191,13 @@ def point_covariance(views, points3d, *, pixel_sd: float | None = 1.0, pixel_cov
     Jw = np.einsum("vkab,vkbj->vkaj", whiten, J)
     cond = _stacked_condition(Jw)
     worst = int(np.argmax(cond))
-    check_condition(cond[worst], f"the covariance of point {worst}", _ADVICE, warn_above=np.inf, fail_above=TRIANGULATION_FAIL_CONDITION)
+    check_condition(
+        cond[worst],
+        f"the covariance of point {worst}",
+        _ADVICE,
+        warn_above=np.inf,
+        fail_above=TRIANGULATION_FAIL_CONDITION,
+    )
     return _spd_inverse(np.einsum("vkai,vkaj->kij", Jw, Jw))
 
 
@@ -230,7 +246,8 @@ def _inputs(views, points2d) -> tuple[list[View], np.ndarray]:
     views = _views(views)
     if len(views) < 2:
         raise DegenerateGeometryError(
-            f"triangulation needs at least 2 views, got {len(views)}: a point seen in one view is known only up to its ray; add a second view"
+            f"triangulation needs at least 2 views, got {len(views)}: a point seen in one view is known only up to "
+            f"its ray; add a second view"
         )
     if isinstance(points2d, np.ndarray) and points2d.ndim == 3:
         items = list(points2d)
@@ -238,9 +255,13 @@ def _inputs(views, points2d) -> tuple[list[View], np.ndarray]:
         try:
             items = list(points2d)
         except TypeError as exc:
-            raise InputError("parameter `points2d` must be an array (V, K, 2) or a sequence of V arrays (K, 2)") from exc
+            raise InputError(
+                "parameter `points2d` must be an array (V, K, 2) or a sequence of V arrays (K, 2)"
+            ) from exc
     if len(items) != len(views):
-        raise InputError(f"parameter `points2d` must hold one (K, 2) array per view ({len(views)} views), got {len(items)}")
+        raise InputError(
+            f"parameter `points2d` must hold one (K, 2) array per view ({len(views)} views), got {len(items)}"
+        )
     uv = [finite_points(p, f"points2d[{i}]", 2) for i, p in enumerate(items)]
     counts = {len(p) for p in uv}
     if len(counts) != 1:
@@ -263,18 +284,23 @@ def _whitening(V: int, K: int, pixel_sd, pixel_covariance) -> np.ndarray | None:
     elif S.shape == (V, 2, 2):
         S = np.broadcast_to(S[:, None], (V, K, 2, 2))
     elif S.shape != (V, K, 2, 2):
-        raise InputError(f"parameter `pixel_covariance` must have shape (2, 2), ({V}, 2, 2) or ({V}, {K}, 2, 2), got {S.shape}")
+        raise InputError(
+            f"parameter `pixel_covariance` must have shape (2, 2), ({V}, 2, 2) or ({V}, {K}, 2, 2), got {S.shape}"
+        )
     if not np.allclose(S, np.swapaxes(S, -1, -2), rtol=1e-10, atol=0):
         raise InputError("parameter `pixel_covariance` must be symmetric")
     try:
         L = np.linalg.cholesky(S)
     except np.linalg.LinAlgError as exc:
-        raise InputError("parameter `pixel_covariance` must be positive definite (every variance > 0, |correlation| < 1)") from exc
+        raise InputError(
+            "parameter `pixel_covariance` must be positive definite (every variance > 0, |correlation| < 1)"
+        ) from exc
     return np.linalg.inv(L)
 
 
 def _linear(views: list[View], uv: np.ndarray, w: np.ndarray | None, whiten: np.ndarray | None) -> np.ndarray:
-    """Least-squares solution (K, 3) of the stacked DLT rows (dissertation eq. 6.1), rows divided by ``w`` and whitened."""
+    """Least-squares solution (K, 3) of the stacked DLT rows (dissertation eq. 6.1), rows divided by ``w`` and "
+    "whitened."""
     rows = []
     for i, view in enumerate(views):
         # first pass: perspective rows in mm of depth x px; second: divided by w, rows in px whatever P's scale
@@ -344,8 +370,10 @@ def _check_in_front(views: list[View], w: np.ndarray) -> None:
             bad = np.flatnonzero(~(w[i] > 0))
             if len(bad):
                 raise DegenerateGeometryError(
-                    f"triangulated point {int(bad[0])} ({len(bad)} point(s) in all) lies behind the source of view {view.name!r}: "
-                    "its pixels do not correspond between the views (check the point order), or the view's P has the wrong sign"
+                    f"triangulated point {int(bad[0])} ({len(bad)} point(s) in all) lies behind the source of view "
+                    f"{view.name!r}: "
+                    "its pixels do not correspond between the views (check the point order), or the view's P has the "
+                    "wrong sign"
                 )
 
 

@@ -80,14 +80,21 @@ class View:
             raise InputError(f"parameter `kind` must be 'parallel' or 'perspective', got {self.kind!r}")
         if self.kind == "parallel":
             if not np.allclose(P[2, :3], 0.0, atol=1e-12 * max(1.0, np.abs(P).max())) or P[2, 3] == 0:
-                raise InputError("a parallel view's P must have last row (0, 0, 0, s) with s != 0; use kind='perspective' for this matrix")
+                raise InputError(
+                    "a parallel view's P must have last row (0, 0, 0, s) with s != 0; use "
+                    "kind='perspective' for this matrix"
+                )
             P = P / P[2, 3]
             P[2, :3] = 0.0
             if np.linalg.matrix_rank(P[:2, :3]) < 2:
-                raise DegenerateGeometryError("the rows of P[:2, :3] are parallel: this parallel view collapses the image to a line")
+                raise DegenerateGeometryError(
+                    "the rows of P[:2, :3] are parallel: this parallel view collapses the image to a line"
+                )
         else:
             if not np.linalg.cond(P[:, :3]) < 1e15:
-                raise DegenerateGeometryError("P[:, :3] is singular: not a perspective camera; use kind='parallel' for an affine projection")
+                raise DegenerateGeometryError(
+                    "P[:, :3] is singular: not a perspective camera; use kind='parallel' for an affine projection"
+                )
             # The sign of P is kept as given: points in front of the source have
             # w = P[2] @ (X, 1) > 0 (from_pose and dlt_calibrate make it so). A
             # det(P[:, :3]) rule would reject mirrored detectors and near-affine fits.
@@ -102,7 +109,9 @@ class View:
         object.__setattr__(self, "P", P)
         shape = tuple(int(x) for x in self.image_shape)
         if len(shape) != 2 or min(shape) < 1:
-            raise InputError(f"parameter `image_shape` must be (rows, cols) of positive integers, got {self.image_shape!r}")
+            raise InputError(
+                f"parameter `image_shape` must be (rows, cols) of positive integers, got {self.image_shape!r}"
+            )
         object.__setattr__(self, "image_shape", shape)
         object.__setattr__(self, "pixel_spacing", check_positive(self.pixel_spacing, "pixel_spacing"))
 
@@ -119,7 +128,7 @@ class View:
         source_to_isocenter: float = 1000.0,
         source_to_detector: float = 1200.0,
         name: str | None = None,
-    ) -> "View":
+    ) -> View:
         """A view rotated ``angle_deg`` degrees about the superior axis (AP = 0, LAT = 90).
 
         Parameters
@@ -167,7 +176,7 @@ class View:
         source_to_detector: float = 1200.0,
         name: str = "view",
         meta: dict | None = None,
-    ) -> "View":
+    ) -> View:
         """A view from a full camera orientation.
 
         Parameters
@@ -198,7 +207,8 @@ class View:
         sdd = check_positive(source_to_detector, "source_to_detector")
         if sdd <= sid:
             raise DegenerateGeometryError(
-                f"source_to_detector ({sdd} mm) must exceed source_to_isocenter ({sid} mm): the detector would sit between source and patient"
+                f"source_to_detector ({sdd} mm) must exceed source_to_isocenter ({sid} mm): the detector would sit "
+                f"between source and patient"
             )
         source = c - sid * R[2]
         f = sdd / s
@@ -217,7 +227,8 @@ class View:
 
     @property
     def direction(self) -> np.ndarray:
-        """Unit beam direction (3,) of a parallel view (``u x v`` of the image axes), or along the principal ray of a perspective one (towards ``w > 0``)."""
+        """Unit beam direction (3,) of a parallel view (``u x v`` of the image axes), or along the principal ray of a "
+        "perspective one (towards ``w > 0``)."""
         M = self.P[:, :3]
         d = np.cross(M[0], M[1]) if self.kind == "parallel" else M[2]
         return d / np.linalg.norm(d)
@@ -265,13 +276,16 @@ class View:
         M, p4 = self.P[:, :3], self.P[:, 3]
         h = M @ X + p4
         if self.kind == "perspective" and not h[2] > 0:
-            raise DegenerateGeometryError(f"the point {X.tolist()} mm lies at or behind the source of view {self.name!r}; "
-                                          "pixel sizes are taken in front of it")
+            raise DegenerateGeometryError(
+                f"the point {X.tolist()} mm lies at or behind the source of view "
+                f"{self.name!r}; "
+                "pixel sizes are taken in front of it"
+            )
         J = (M[:2] - np.outer(h[:2] / h[2], M[2])) / h[2]
         s = np.linalg.svd(J, compute_uv=False)
         return float(1.0 / np.sqrt(np.mean(s**2)))
 
-    def binned(self, factor: int) -> "View":
+    def binned(self, factor: int) -> View:
         """The view of the image reduced by ``factor`` (each coarse pixel the mean of ``factor`` x ``factor`` pixels).
 
         Coarse pixel ``(u', v')`` is centred at fine ``(u, v) = (f u' + (f - 1) / 2, f v' + (f - 1) / 2)``;
@@ -285,8 +299,16 @@ class View:
         c = 0.5 / f - 0.5
         A = np.array([[1.0 / f, 0.0, c], [0.0, 1.0 / f, c], [0.0, 0.0, 1.0]])
         shape = (-(-self.rows // f), -(-self.cols // f))
-        return View(A @ self.P, self.kind, shape, self.name, self.pixel_spacing * f, self.source_to_detector,
-                    self.source_to_isocenter, dict(self.meta))
+        return View(
+            A @ self.P,
+            self.kind,
+            shape,
+            self.name,
+            self.pixel_spacing * f,
+            self.source_to_detector,
+            self.source_to_isocenter,
+            dict(self.meta),
+        )
 
     def project(self, points) -> np.ndarray:
         """Project 3D points to pixels.
@@ -304,7 +326,8 @@ class View:
         w = h[:, 2:3]
         if self.kind == "perspective" and np.any(w <= 0):
             raise DegenerateGeometryError(
-                f"{int(np.count_nonzero(w <= 0))} point(s) lie at or behind the source of view {self.name!r}; move them in front of it"
+                f"{int(np.count_nonzero(w <= 0))} point(s) lie at or behind the source of view {self.name!r}; move "
+                f"them in front of it"
             )
         return h[:, :2] / w
 
@@ -391,7 +414,7 @@ class View:
         name="view",
         pixel_spacing=1.0,
         origin_in_front: bool = True,
-    ) -> "View":
+    ) -> View:
         """A view from the 11 DLT parameters.
 
         Parameters
@@ -432,21 +455,34 @@ class View:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict, *, source: str | None = None, index: int | None = None) -> "View":
+    def from_dict(cls, d: dict, *, source: str | None = None, index: int | None = None) -> View:
         where = f"{source}: " if source else ""
         which = f"view {index + 1}" if index is not None else "the view"
         if not isinstance(d, dict) or "P" not in d:
             raise InputError(f"{where}a view needs a calibration: a 3x4 projection matrix under key 'P'")
-        known = {"name", "kind", "P", "image_shape", "pixel_spacing", "source_to_detector", "source_to_isocenter", "meta"}
+        known = {
+            "name",
+            "kind",
+            "P",
+            "image_shape",
+            "pixel_spacing",
+            "source_to_detector",
+            "source_to_isocenter",
+            "meta",
+        }
         unknown = sorted(set(d) - known)
         if unknown:
             raise InputError(f"{where}unknown view key(s) {unknown}; allowed: {sorted(known)}")
         if not isinstance(d.get("name"), str) or not d.get("name"):
-            raise InputError(f"{where}{which} has no 'name' (got {d.get('name')!r}); name every view "
-                             "(e.g. \"AP\", \"LAT\"): the images and landmarks are given per view name")
+            raise InputError(
+                f"{where}{which} has no 'name' (got {d.get('name')!r}); name every view "
+                "(e.g. \"AP\", \"LAT\"): the images and landmarks are given per view name"
+            )
         if "image_shape" not in d:
-            raise InputError(f"{where}view {d['name']!r} has no 'image_shape'; give the detector's [rows, cols] "
-                             "in pixels (the shape of that view's image)")
+            raise InputError(
+                f"{where}view {d['name']!r} has no 'image_shape'; give the detector's [rows, cols] "
+                "in pixels (the shape of that view's image)"
+            )
         try:
             return cls(
                 np.asarray(d["P"], dtype=float),
@@ -497,7 +533,9 @@ def load_views(path) -> list[View]:
         raise InputError(f"{path}: cannot read the views file ({exc.strerror or exc})") from exc
     except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError, and numbers past Python's digit limit
         raise InputError(f"{path}: not a JSON views file: {exc}") from exc
-    items = data.get("views") if isinstance(data, dict) and "views" in data else [data] if isinstance(data, dict) else data
+    items = (
+        data.get("views") if isinstance(data, dict) and "views" in data else [data] if isinstance(data, dict) else data
+    )
     if not isinstance(items, list) or not items:
         raise InputError(f"{path}: expected {{'views': [...]}} with at least one view")
     return [View.from_dict(d, source=str(path), index=i) for i, d in enumerate(items)]

@@ -55,7 +55,9 @@ class SignedDistanceField:
 
         polys = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in polylines if len(p) >= 3]
         if not polys:
-            raise InputError("the silhouette term needs a detected contour, got none; check the contour detection of this view")
+            raise InputError(
+                "the silhouette term needs a detected contour, got none; check the contour detection of this view"
+            )
         rows, cols = (int(s) for s in image_shape)
         self.pad, self.s = int(pad), int(supersample)
         allp = np.vstack(polys)

@@ -43,8 +43,9 @@ def effective_sample_size(chain, tau=None) -> np.ndarray:
     return x.shape[0] * x.shape[1] / np.maximum(t, 1.0)
 
 
-def converged(steps: int, tau, tau_previous, *, factor: float = 50.0, rtol: float = 0.01, ess=None,
-              min_ess: float = 0.0) -> tuple[bool, str]:
+def converged(
+    steps: int, tau, tau_previous, *, factor: float = 50.0, rtol: float = 0.01, ess=None, min_ess: float = 0.0
+) -> tuple[bool, str]:
     """The stopping rule and why not: ``steps > factor x τ``, ``|Δτ| / τ < rtol``, ``ESS >= min_ess`` (each parameter).
 
     ``ess`` (D,) is needed only with ``min_ess > 0``.
@@ -62,8 +63,10 @@ def converged(steps: int, tau, tau_previous, *, factor: float = 50.0, rtol: floa
     enough = min_ess <= 0 or e >= min_ess
     if long_enough and stable and enough:
         tail = f"; min ESS {e:.0f} >= {min_ess:g}" if min_ess > 0 else ""
-        return True, (f"chain of {steps} steps > {factor:g} x max τ = {factor * t.max():.0f}; "
-                      f"τ changed {100 * change:.2f} % < {100 * rtol:g} %{tail}")
+        return True, (
+            f"chain of {steps} steps > {factor:g} x max τ = {factor * t.max():.0f}; "
+            f"τ changed {100 * change:.2f} % < {100 * rtol:g} %{tail}"
+        )
     why = []
     if not long_enough:
         why.append(f"{steps} steps <= {factor:g} x max τ = {factor * t.max():.0f}")

@@ -33,7 +33,16 @@ from probscap._util.validation import as_array, check_positive
 from probscap.core.observations import Observations
 from probscap.errors import InputError
 
-__all__ = ["robust_loss", "robust_weight", "Term", "Landmarks3D", "Landmarks2D", "Silhouette", "project", "outer_boundary_rim"]
+__all__ = [
+    "robust_loss",
+    "robust_weight",
+    "Term",
+    "Landmarks3D",
+    "Landmarks2D",
+    "Silhouette",
+    "project",
+    "outer_boundary_rim",
+]
 
 
 def robust_loss(r, kind: str = "student_t", *, df: float = 5.0, threshold: float = 2.0) -> np.ndarray:
@@ -80,8 +89,11 @@ def project(view, points) -> np.ndarray:
         return h[..., :2] / h[..., 2:3]
 
 
-def outer_boundary_rim(mesh, view, *, offset_px: float = 1.5, closing_px: float = 2.0, envelope_px: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
-    """Rim vertices of ``mesh`` on the outer boundary of its projection in ``view``, as a detector sees it: ids (R,), pixels (R, 2).
+def outer_boundary_rim(
+    mesh, view, *, offset_px: float = 1.5, closing_px: float = 2.0, envelope_px: float = 0.3
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rim vertices of ``mesh`` on the outer boundary of its projection in ``view``, as a detector sees it: ids (R,),
+    pixels (R, 2).
 
     :func:`probscap.core.geometry.silhouette.outer_rim` keeps rim vertices whose
     outward neighbourhood (``offset_px``) is not covered by the projected
@@ -134,11 +146,11 @@ class Term:
         """The Gaussian approximation of ``weight x log-likelihood`` at positions ``points`` (K, 3) mm."""
         raise NotImplementedError
 
-    def at(self, mesh) -> "Term":
+    def at(self, mesh) -> Term:
         """The term re-derived at a base shape (world-frame Mesh); most terms do not depend on it."""
         return self
 
-    def restored(self, vertex_ids, density: float = 1.0) -> "Term":
+    def restored(self, vertex_ids, density: float = 1.0) -> Term:
         """The term on stored vertex ids (a saved setup); only terms whose vertices depend on the shape change."""
         return self
 
@@ -150,7 +162,9 @@ class Term:
         if X.ndim == 2:
             X = X[None]
         if X.ndim != 3 or X.shape[1:] != (len(self.vertex_ids), 3):
-            raise InputError(f"term {self.name!r}: `points` must have shape (W, {len(self.vertex_ids)}, 3), got {np.shape(points)}")
+            raise InputError(
+                f"term {self.name!r}: `points` must have shape (W, {len(self.vertex_ids)}, 3), got {np.shape(points)}"
+            )
         return X
 
 
@@ -163,9 +177,16 @@ def _covariances(value, K: int, name: str) -> np.ndarray:
         C = as_array(arr, name, shape=(K, 3, 3))
         ev = np.linalg.eigvalsh(0.5 * (C + np.swapaxes(C, 1, 2)))
         if np.any(ev <= 0):
-            raise InputError(f"parameter `{name}` must hold positive-definite covariances (mm²); landmark {int(np.flatnonzero(np.any(ev <= 0, axis=1))[0])} has eigenvalues {ev[np.any(ev <= 0, axis=1)][0].tolist()}")
+            raise InputError(
+                f"parameter `{name}` must hold positive-definite covariances (mm²); landmark "
+                f"{int(np.flatnonzero(np.any(ev <= 0, axis=1))[0])} has eigenvalues "
+                f"{ev[np.any(ev <= 0, axis=1)][0].tolist()}"
+            )
         return C
-    raise InputError(f"parameter `{name}` must be a standard deviation (mm) or covariances of shape ({K}, 3, 3), got shape {arr.shape}")
+    raise InputError(
+        f"parameter `{name}` must be a standard deviation (mm) or covariances of shape ({K}, 3, 3), got "
+        f"shape {arr.shape}"
+    )
 
 
 class Landmarks3D(Term):
@@ -199,8 +220,13 @@ class Landmarks3D(Term):
         return -0.5 * self.weight * np.einsum("wki,wki->w", (r[:, :, None, :] @ self.precision)[:, :, 0, :], r)
 
     def linearize(self, points) -> Observations:
-        return Observations.from_covariance(self.vertex_ids, self.targets, self.covariance / self.weight,
-                                            kinds=("landmark",) * len(self.vertex_ids), labels=self.labels)
+        return Observations.from_covariance(
+            self.vertex_ids,
+            self.targets,
+            self.covariance / self.weight,
+            kinds=("landmark",) * len(self.vertex_ids),
+            labels=self.labels,
+        )
 
 
 class Landmarks2D(Term):
@@ -243,8 +269,13 @@ class Landmarks2D(Term):
         uv, J = uv[0], J[0]
         P = self.weight * np.einsum("kai,kaj->kij", J, J) / self.sd_px**2
         step = np.einsum("kia,ka->ki", np.linalg.pinv(J), self.pixels - uv)  # min-norm move onto the pixel's ray
-        return Observations.from_precision(self.vertex_ids, X + step, P, kinds=("landmark",) * len(self.vertex_ids),
-                                           labels=tuple(f"{self.view.name}:{lab}" for lab in self.labels))
+        return Observations.from_precision(
+            self.vertex_ids,
+            X + step,
+            P,
+            kinds=("landmark",) * len(self.vertex_ids),
+            labels=tuple(f"{self.view.name}:{lab}" for lab in self.labels),
+        )
 
     def summary(self) -> dict:
         return {**super().summary(), "view": self.view.name, "sd_px": self.sd_px}
@@ -275,8 +306,20 @@ class Silhouette(Term):
 
     name = "silhouette"
 
-    def __init__(self, view, contours, sd_px: float = 0.5, *, loss: str = "student_t", df: float = 5.0, threshold: float = 2.0,
-                 correlation_px: float = 3.0, weight: float = 1.0, vertex_ids=None, _field=None):
+    def __init__(
+        self,
+        view,
+        contours,
+        sd_px: float = 0.5,
+        *,
+        loss: str = "student_t",
+        df: float = 5.0,
+        threshold: float = 2.0,
+        correlation_px: float = 3.0,
+        weight: float = 1.0,
+        vertex_ids=None,
+        _field=None,
+    ):
         from probscap.core.inference._distance import SignedDistanceField
 
         if loss not in ("student_t", "huber", "gaussian"):
@@ -291,14 +334,20 @@ class Silhouette(Term):
         self.weight = check_positive(weight, "weight")
         if _field is None:
             if contours is None or contours.is_empty:
-                raise InputError(f"the silhouette term of view {view.name!r} needs a detected contour, got none; check the contour detection of that view")
+                raise InputError(
+                    f"the silhouette term of view {view.name!r} needs a detected contour, got none; "
+                    f"check the contour detection of that view"
+                )
             _field = SignedDistanceField(contours.polylines, view.image_shape)
         self.field = _field
-        self.vertex_ids = np.zeros(0, np.int64) if vertex_ids is None else np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
+        self.vertex_ids = (
+            np.zeros(0, np.int64) if vertex_ids is None else np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
+        )
         self.density = 1.0
 
-    def at(self, mesh) -> "Silhouette":
-        """The term on the outer rim vertices of ``mesh`` (world frame) in this view, thinned and weighted by their spacing.
+    def at(self, mesh) -> Silhouette:
+        """The term on the outer rim vertices of ``mesh`` (world frame) in this view, thinned and weighted by their
+        spacing.
 
         Only rim vertices on the outer boundary of the projected shape are
         used (:func:`outer_boundary_rim`), since detected contours are outer
@@ -311,7 +360,10 @@ class Silhouette(Term):
 
         ids, uv = outer_boundary_rim(mesh, self.view)
         if len(ids) < 3:
-            raise InputError(f"the shape's silhouette in view {self.view.name!r} has {len(ids)} outer rim vertices; it does not project into the image: check the pose and the view")
+            raise InputError(
+                f"the shape's silhouette in view {self.view.name!r} has {len(ids)} outer rim vertices; "
+                f"it does not project into the image: check the pose and the view"
+            )
         if self.correlation_px > 0:
             cell = np.floor(uv / (0.5 * self.correlation_px)).astype(np.int64)
             _, keep = np.unique(cell, axis=0, return_index=True)
@@ -321,9 +373,19 @@ class Silhouette(Term):
         spacing = float(np.median(cKDTree(uv).query(uv, k=2)[0][:, 1]))
         return self.restored(ids, 1.0 if self.correlation_px <= 0 else min(1.0, spacing / self.correlation_px))
 
-    def restored(self, vertex_ids, density: float = 1.0) -> "Silhouette":
-        out = Silhouette(self.view, self.contours, self.sd_px, loss=self.loss, df=self.df, threshold=self.threshold,
-                         correlation_px=self.correlation_px, weight=self.weight, vertex_ids=vertex_ids, _field=self.field)
+    def restored(self, vertex_ids, density: float = 1.0) -> Silhouette:
+        out = Silhouette(
+            self.view,
+            self.contours,
+            self.sd_px,
+            loss=self.loss,
+            df=self.df,
+            threshold=self.threshold,
+            correlation_px=self.correlation_px,
+            weight=self.weight,
+            vertex_ids=vertex_ids,
+            _field=self.field,
+        )
         out.density = float(density)
         return out
 
@@ -335,7 +397,10 @@ class Silhouette(Term):
 
     def log_likelihood(self, points) -> np.ndarray:
         if len(self.vertex_ids) == 0:
-            raise InputError(f"the silhouette term of view {self.view.name!r} has no rim vertices yet; derive it at a base shape with .at(mesh)")
+            raise InputError(
+                f"the silhouette term of view {self.view.name!r} has no rim vertices yet; derive it at a "
+                f"base shape with .at(mesh)"
+            )
         r = self.residuals(points)
         out = -self.weight * self.density * robust_loss(r, self.loss, df=self.df, threshold=self.threshold).sum(axis=1)
         return np.where(np.isfinite(out), out, -np.inf)
@@ -355,8 +420,19 @@ class Silhouette(Term):
         prec = (self.weight * self.density * w / self.sd_px**2)[:, None, None] * np.einsum("ki,kj->kij", g, g)
         targets = X - (d / np.where(ok, gg, 1.0))[:, None] * g
         sel = np.flatnonzero(ok)
-        return Observations.from_precision(self.vertex_ids[sel], targets[sel], prec[sel], kinds=("rim",) * len(sel),
-                                           labels=(f"{self.view.name}:silhouette",) * len(sel))
+        return Observations.from_precision(
+            self.vertex_ids[sel],
+            targets[sel],
+            prec[sel],
+            kinds=("rim",) * len(sel),
+            labels=(f"{self.view.name}:silhouette",) * len(sel),
+        )
 
     def summary(self) -> dict:
-        return {**super().summary(), "view": self.view.name, "sd_px": self.sd_px, "loss": self.loss, "density": self.density}
+        return {
+            **super().summary(),
+            "view": self.view.name,
+            "sd_px": self.sd_px,
+            "loss": self.loss,
+            "density": self.density,
+        }

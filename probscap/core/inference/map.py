@@ -51,12 +51,19 @@ class MapResult:
     converged: bool
 
     def to_dict(self) -> dict:
-        return {"theta": self.theta.tolist(), "log_prob": self.log_prob, "start_log_prob": self.start_log_prob,
-                "evaluations": self.evaluations, "message": self.message, "converged": self.converged}
+        return {
+            "theta": self.theta.tolist(),
+            "log_prob": self.log_prob,
+            "start_log_prob": self.start_log_prob,
+            "evaluations": self.evaluations,
+            "message": self.message,
+            "converged": self.converged,
+        }
 
 
 def finite_difference_gradient(log_prob, theta, scales, *, step: float = 1e-4) -> tuple[float, np.ndarray]:
-    """Value and central-difference gradient (D,) of a vectorised ``log_prob`` at ``theta`` (D,), steps ``step x scales``."""
+    """Value and central-difference gradient (D,) of a vectorised ``log_prob`` at ``theta`` (D,), steps ``step x "
+    "scales``."""
     th = np.asarray(theta, dtype=np.float64)
     D = len(th)
     h = step * np.asarray(scales, dtype=np.float64)
@@ -67,10 +74,19 @@ def finite_difference_gradient(log_prob, theta, scales, *, step: float = 1e-4) -
     return float(v[0]), (v[1 : D + 1] - v[D + 1 :]) / (2 * h)
 
 
-_CODES = {1: "success", 2: "stopval reached", 3: "ftol reached", 4: "xtol reached", 5: "maxeval reached", 6: "maxtime reached"}
+_CODES = {
+    1: "success",
+    2: "stopval reached",
+    3: "ftol reached",
+    4: "xtol reached",
+    5: "maxeval reached",
+    6: "maxtime reached",
+}
 
 
-def find_map(log_prob, theta0, *, scales=None, max_evaluations: int = 300, ftol_abs: float = 1e-6, xtol_rel: float = 1e-7) -> MapResult:
+def find_map(
+    log_prob, theta0, *, scales=None, max_evaluations: int = 300, ftol_abs: float = 1e-6, xtol_rel: float = 1e-7
+) -> MapResult:
     """Maximise a vectorised log-posterior from ``theta0`` with nlopt (L-BFGS, central differences; BOBYQA polish).
 
     Parameters
@@ -100,7 +116,10 @@ def find_map(log_prob, theta0, *, scales=None, max_evaluations: int = 300, ftol_
         raise InputError("parameter `scales` must be > 0 for every parameter")
     start = float(np.atleast_1d(log_prob(th0[None]))[0])
     if not np.isfinite(start):
-        raise InputError("the log-posterior is not finite at the starting point; start from a shape and pose that project into the images")
+        raise InputError(
+            "the log-posterior is not finite at the starting point; start from a shape and pose that "
+            "project into the images"
+        )
     best = {"z": np.zeros(D), "f": -start, "n": 1}
 
     def objective(z, grad):
@@ -134,14 +153,16 @@ def find_map(log_prob, theta0, *, scales=None, max_evaluations: int = 300, ftol_
                 converged = True
                 break
             converged = code in (1, 3, 4)
-        except Exception as exc:  # noqa: BLE001 - nlopt's roundoff, runtime and forced-stop errors: keep the best point seen, then polish
+
+        except Exception as exc:
             message = f"{type(exc).__name__}: {exc}".rstrip(": ")
     z = best["z"]
     return MapResult(th0 + s * z, -best["f"], start, best["n"], message, converged)
 
 
 def _hessian(log_prob, theta, scales, step: float) -> np.ndarray:
-    """Central-difference Hessian (D, D) of ``log_prob`` at ``theta`` in coordinates ``θ / scales``, one vectorised call."""
+    """Central-difference Hessian (D, D) of ``log_prob`` at ``theta`` in coordinates ``θ / scales``, one vectorised "
+    "call."""
     th = np.asarray(theta, dtype=np.float64)
     D = len(th)
     h = step
@@ -192,7 +213,9 @@ def laplace_covariance(log_prob, theta, *, scales=None, prior_sd=None) -> np.nda
         A = -(H / step_scales[:, None]) / step_scales[None, :]
         A = 0.5 * (A + A.T)
         if not np.all(np.isfinite(A)):
-            raise InputError("the log-posterior is not finite around the MAP; the Laplace approximation is undefined there")
+            raise InputError(
+                "the log-posterior is not finite around the MAP; the Laplace approximation is undefined there"
+            )
         # Jacobi-scaled eigen-decomposition: non-positive curvature -> the fallback's
         d = 1.0 / np.sqrt(np.clip(np.abs(np.diag(A)), 1e-300, None))
         ev, V = np.linalg.eigh(d[:, None] * A * d[None, :])

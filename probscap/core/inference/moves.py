@@ -33,10 +33,9 @@ run resumed from an HDF backend continues the same chain.
 
 from __future__ import annotations
 
+import emcee
 import numpy as np
 from scipy.special import gammaln
-
-import emcee
 
 from probscap._util.validation import as_array, check_positive
 from probscap.core.inference.settings import EMCEE_MOVES, MOVES
@@ -117,8 +116,12 @@ class FittedMove(LaplaceMove):
         D = len(self.mean)
         # log-densities up to the common -log det(chol): the mixture needs the components' own normalisations
         self._log_gauss = np.log1p(-self.heavy) - 0.5 * D * np.log(2.0 * np.pi) if self.heavy < 1 else -np.inf
-        self._log_t = (np.log(self.heavy) + gammaln(0.5 * (self.df + D)) - gammaln(0.5 * self.df)
-                       - 0.5 * D * np.log(self.df * np.pi))
+        self._log_t = (
+            np.log(self.heavy)
+            + gammaln(0.5 * (self.df + D))
+            - gammaln(0.5 * self.df)
+            - 0.5 * D * np.log(self.df * np.pi)
+        )
 
     def _log_density(self, x: np.ndarray) -> np.ndarray:
         z = (x - self.mean) @ self._whiten

@@ -110,12 +110,12 @@ class RestConditional:
         return len(self.offset)
 
     @classmethod
-    def prior(cls, n_rest: int, n_lead: int, *, mode: str = "conditional") -> "RestConditional":
+    def prior(cls, n_rest: int, n_lead: int, *, mode: str = "conditional") -> RestConditional:
         """The model's prior: ``α_rest ~ N(0, I)`` whatever ``θ``."""
         return cls(int(n_lead), np.zeros(n_rest), np.zeros((n_rest, n_lead)), np.eye(n_rest), np.zeros(n_rest), mode)
 
     @classmethod
-    def from_gaussian(cls, mean, factor, n_lead: int, *, mode: str = "conditional") -> "RestConditional":
+    def from_gaussian(cls, mean, factor, n_lead: int, *, mode: str = "conditional") -> RestConditional:
         """The conditional of ``N(mean, factor factorᵀ)`` given its first ``n_lead`` entries.
 
         With ``C = L Lᵀ`` (``L = Rᵀ`` from a QR factorisation of ``factorᵀ``,
@@ -165,14 +165,16 @@ class RestConditional:
         return self.offset + a @ self.gain.T
 
     def draw(self, lead, z=None) -> np.ndarray:
-        """Rest coefficients (W, r - k): the conditional mean plus ``factor @ z`` (``z`` (W, r - k); never in ``held`` mode)."""
+        """Rest coefficients (W, r - k): the conditional mean plus ``factor @ z`` (``z`` (W, r - k); never in "
+        "``held`` mode)."""
         mu = self.mean(lead)
         if self.mode == "held" or z is None or self.n_rest == 0:
             return mu
         return mu + np.asarray(z, dtype=np.float64).reshape(len(mu), self.n_rest) @ self.factor.T
 
-    def shifted(self, lead_origin) -> "RestConditional":
-        """The same conditional with the lead measured from ``lead_origin`` (n_lead,): ``mean(θ)`` becomes ``mean(θ + origin)``."""
+    def shifted(self, lead_origin) -> RestConditional:
+        """The same conditional with the lead measured from ``lead_origin`` (n_lead,): ``mean(θ)`` becomes ``mean(θ + "
+        "origin)``."""
         o = np.asarray(lead_origin, dtype=np.float64).reshape(self.n_lead)
         return RestConditional(self.n_lead, self.offset + self.gain @ o, self.gain, self.factor, self.held, self.mode)
 
@@ -224,15 +226,35 @@ class Parameterization:
         Rotation centre; the centroid of the model's mean by default.
     """
 
-    def __init__(self, model, *, k: int = 10, sample_pose: bool = True, scale: bool = False,
-                 rotation_sd: float = np.deg2rad(5.0), translation_sd: float = 10.0, log_scale_sd: float = 0.05,
-                 rest: RestConditional | None = None, center=None, _accumulated=None):
+    def __init__(
+        self,
+        model,
+        *,
+        k: int = 10,
+        sample_pose: bool = True,
+        scale: bool = False,
+        rotation_sd: float = np.deg2rad(5.0),
+        translation_sd: float = 10.0,
+        log_scale_sd: float = 0.05,
+        rest: RestConditional | None = None,
+        center=None,
+        _accumulated=None,
+    ):
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k <= model.rank:
-            raise InputError(f"parameter `k` (sampled shape coefficients) must be an integer in [0, {model.rank}] (the model's rank), got {k!r}")
+            raise InputError(
+                f"parameter `k` (sampled shape coefficients) must be an integer in [0, {model.rank}] "
+                f"(the model's rank), got {k!r}"
+            )
         if scale and not sample_pose:
-            raise InputError("parameter `scale` needs `sample_pose`: the scale is a pose parameter; turn pose sampling on or scale off")
+            raise InputError(
+                "parameter `scale` needs `sample_pose`: the scale is a pose parameter; turn pose "
+                "sampling on or scale off"
+            )
         if not sample_pose and k == 0:
-            raise InputError("nothing to sample: the pose is fixed and k = 0; sample the pose or at least one shape coefficient (k >= 1)")
+            raise InputError(
+                "nothing to sample: the pose is fixed and k = 0; sample the pose or at least one shape "
+                "coefficient (k >= 1)"
+            )
         self.model = model
         self.k = int(k)
         self.sample_pose = bool(sample_pose)
@@ -242,8 +264,12 @@ class Parameterization:
         self.log_scale_sd = check_positive(log_scale_sd, "log_scale_sd")
         self.rest = RestConditional.prior(model.rank - self.k, self.dim) if rest is None else rest
         if self.rest.n_lead != self.dim or self.rest.n_rest != model.rank - self.k:
-            raise InputError(f"the rest conditional is given {self.rest.n_lead} parameters and {self.rest.n_rest} rest coefficients; "
-                             f"this parameterization has {self.dim} parameters and {model.rank - self.k} rest coefficients")
+            raise InputError(
+                f"the rest conditional is given {self.rest.n_lead} parameters and {self.rest.n_rest} "
+                f"rest coefficients; "
+                f"this parameterization has {self.dim} parameters and {model.rank - self.k} rest "
+                f"coefficients"
+            )
         self.center = np.asarray(model.mean).mean(axis=0) if center is None else as_array(center, "center", shape=(3,))
         # pose of this base relative to the original one (rotation, translation, log-scale), for the prior
         acc = _accumulated or (np.eye(3), np.zeros(3), 0.0)
@@ -274,7 +300,10 @@ class Parameterization:
         th = np.asarray(theta, dtype=np.float64)
         th = th.reshape(1, -1) if th.ndim == 1 else th
         if th.ndim != 2 or th.shape[1] != self.dim:
-            raise InputError(f"parameter `theta` must have shape ({self.dim},) or (W, {self.dim}) for parameters {list(self.names)}, got {np.shape(theta)}")
+            raise InputError(
+                f"parameter `theta` must have shape ({self.dim},) or (W, {self.dim}) for parameters "
+                f"{list(self.names)}, got {np.shape(theta)}"
+            )
         return th
 
     def split(self, theta):
@@ -286,10 +315,11 @@ class Parameterization:
             log_s = th[:, 6] if self.scale else np.zeros(W)
         else:
             omega, t, log_s = np.zeros((W, 3)), np.zeros((W, 3)), np.zeros(W)
-        return omega, t, log_s, th[:, self.n_pose:]
+        return omega, t, log_s, th[:, self.n_pose :]
 
     def theta_for(self, alpha) -> np.ndarray:
-        """The parameter vector (D,) of the base pose and full coefficients ``alpha`` (r,) (only the first k are kept)."""
+        """The parameter vector (D,) of the base pose and full coefficients ``alpha`` (r,) (only the first k are "
+        "kept)."""
         a = as_array(alpha, "alpha", shape=(self.model.rank,))
         return np.concatenate([np.zeros(self.n_pose), a[: self.k]])
 
@@ -316,7 +346,8 @@ class Parameterization:
 
     # ------------------------------------------------------------------ positions
     def coefficients(self, theta, z_rest=None) -> np.ndarray:
-        """Full coefficients (W, r): the leading ones and the rest (its conditional mean, plus ``F z_rest`` when given)."""
+        """Full coefficients (W, r): the leading ones and the rest (its conditional mean, plus ``F z_rest`` when "
+        "given)."""
         th = self._theta(theta)
         return np.hstack([self.split(th)[3], self.rest.draw(th, z_rest)])
 
@@ -345,7 +376,8 @@ class Parameterization:
         return self.apply_pose(aff(th), th)
 
     def points_of(self, theta, coefficients, ids=None) -> np.ndarray:
-        """World positions (W, K, 3) mm of vertices ``ids`` (all when None) for full coefficients (W, r) and poses (W, D)."""
+        """World positions (W, K, 3) mm of vertices ``ids`` (all when None) for full coefficients (W, r) and poses "
+        "(W, D)."""
         th = self._theta(theta)
         c = np.asarray(coefficients, dtype=np.float64).reshape(len(th), self.model.rank)
         if ids is None:
@@ -368,14 +400,24 @@ class Parameterization:
         return T
 
     # ------------------------------------------------------------------ derived parameterizations
-    def with_rest(self, rest: RestConditional) -> "Parameterization":
+    def with_rest(self, rest: RestConditional) -> Parameterization:
         """The same base and pose prior with another rest conditional."""
-        return Parameterization(self.model, k=self.k, sample_pose=self.sample_pose, scale=self.scale,
-                                rotation_sd=self.rotation_sd, translation_sd=self.translation_sd, log_scale_sd=self.log_scale_sd,
-                                rest=rest, center=self.center, _accumulated=(self._acc_R, self._acc_t, self._acc_log_s))
+        return Parameterization(
+            self.model,
+            k=self.k,
+            sample_pose=self.sample_pose,
+            scale=self.scale,
+            rotation_sd=self.rotation_sd,
+            translation_sd=self.translation_sd,
+            log_scale_sd=self.log_scale_sd,
+            rest=rest,
+            center=self.center,
+            _accumulated=(self._acc_R, self._acc_t, self._acc_log_s),
+        )
 
-    def rebased(self, theta) -> tuple["Parameterization", np.ndarray, np.ndarray]:
-        """The parameterization whose base is the pose of ``theta`` (D,): the new one, ``θ`` there (zero pose) and the 4x4 move.
+    def rebased(self, theta) -> tuple[Parameterization, np.ndarray, np.ndarray]:
+        """The parameterization whose base is the pose of ``theta`` (D,): the new one, ``θ`` there (zero pose) and the
+        4x4 move.
 
         Coefficients keep their meaning (the model is moved rigidly or by a
         similarity); the rotation centre moves with the model; the prior
@@ -391,9 +433,18 @@ class Parameterization:
         R = rotation_matrices(omega)[0]
         acc = (R @ self._acc_R, self._acc_t + t[0], self._acc_log_s + float(log_s[0]))
         origin = np.concatenate([th[: self.n_pose], np.zeros(self.k)])
-        out = Parameterization(self.model.transformed(T), k=self.k, sample_pose=True, scale=self.scale,
-                               rotation_sd=self.rotation_sd, translation_sd=self.translation_sd, log_scale_sd=self.log_scale_sd,
-                               rest=self.rest.shifted(origin), center=self.center + t[0], _accumulated=acc)
+        out = Parameterization(
+            self.model.transformed(T),
+            k=self.k,
+            sample_pose=True,
+            scale=self.scale,
+            rotation_sd=self.rotation_sd,
+            translation_sd=self.translation_sd,
+            log_scale_sd=self.log_scale_sd,
+            rest=self.rest.shifted(origin),
+            center=self.center + t[0],
+            _accumulated=acc,
+        )
         return out, np.concatenate([np.zeros(self.n_pose), a[0]]), T
 
     @property
@@ -402,7 +453,8 @@ class Parameterization:
         return self._acc_R.copy(), self._acc_t.copy(), self._acc_log_s
 
     def prior_mean_pose(self) -> np.ndarray:
-        """The pose prior's centre (n_pose,) in this base's coordinates: the original base (first order in the rotation)."""
+        """The pose prior's centre (n_pose,) in this base's coordinates: the original base (first order in the "
+        "rotation)."""
         if not self.sample_pose:
             return np.zeros(0)
         out = [rotation_vectors(self._acc_R.T)[0], -self._acc_t]  # R(ω) R_acc = I
@@ -426,10 +478,15 @@ class Parameterization:
 
     def prior_sds(self) -> np.ndarray:
         """The prior SD (D,) of each parameter (rad, mm, log-scale, 1 per coefficient)."""
-        pose = ([self.rotation_sd] * 3 + [self.translation_sd] * 3 + ([self.log_scale_sd] if self.scale else [])) if self.sample_pose else []
+        pose = (
+            ([self.rotation_sd] * 3 + [self.translation_sd] * 3 + ([self.log_scale_sd] if self.scale else []))
+            if self.sample_pose
+            else []
+        )
         return np.array(pose + [1.0] * self.k, dtype=np.float64)
 
     def typical_scales(self) -> np.ndarray:
-        """A scale (D,) per parameter for the optimiser and finite differences: 0.01 rad, 1 mm, 0.01, and 1 per coefficient."""
+        """A scale (D,) per parameter for the optimiser and finite differences: 0.01 rad, 1 mm, 0.01, and 1 per "
+        "coefficient."""
         pose = ([0.01] * 3 + [1.0] * 3 + ([0.01] if self.scale else [])) if self.sample_pose else []
         return np.array(pose + [1.0] * self.k, dtype=np.float64)

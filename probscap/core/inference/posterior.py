@@ -18,6 +18,8 @@ configuration.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from probscap.core.observations import Observations
@@ -40,17 +42,23 @@ class LogPosterior:
         self.parameterization = parameterization
         self.terms = list(terms)
         if not self.terms:
-            raise InputError("the posterior needs at least one likelihood term (landmarks or silhouettes); give the sampler some data")
+            raise InputError(
+                "the posterior needs at least one likelihood term (landmarks or silhouettes); give the "
+                "sampler some data"
+            )
         n = parameterization.model.n_vertices
         for t in self.terms:
             ids = np.asarray(t.vertex_ids)
             if len(ids) == 0:
                 raise InputError(f"term {t.name!r} looks at no vertex; derive it at a base shape first (term.at(mesh))")
             if ids.min() < 0 or ids.max() >= n:
-                raise InputError(f"term {t.name!r} names vertex {int(ids.max())}, but the model has {n} vertices; build the terms for this model")
+                raise InputError(
+                    f"term {t.name!r} names vertex {int(ids.max())}, but the model has {n} vertices; "
+                    f"build the terms for this model"
+                )
         self.ids, inverse = np.unique(np.concatenate([t.vertex_ids for t in self.terms]), return_inverse=True)
         bounds = np.cumsum([0] + [len(t.vertex_ids) for t in self.terms])
-        self._index = [inverse[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
+        self._index = [inverse[a:b] for a, b in itertools.pairwise(bounds)]
         self.n_evaluations = 0
 
     @property
@@ -92,7 +100,8 @@ def linearized_observations(terms, points) -> Observations:
 
 
 def linearized_reference(parameterization, terms, coefficients) -> tuple[np.ndarray, np.ndarray]:
-    """The reference Gaussian ``N(mean, factor factorᵀ)`` over the pose parameters and all coefficients, from the terms linearised at ``coefficients``.
+    """The reference Gaussian ``N(mean, factor factorᵀ)`` over the pose parameters and all coefficients, from the terms
+    linearised at ``coefficients``.
 
     The terms are linearised at the base pose and shape
     ``model.instance(coefficients)``; a sampled pose enters linearly
@@ -134,7 +143,10 @@ def linearized_reference(parameterization, terms, coefficients) -> tuple[np.ndar
         residual = residual - J @ mu
     cond = condition(rows, residual, obs.axes, obs.variances)
     if not (np.all(np.isfinite(cond.mean)) and np.all(np.isfinite(cond.factor))):
-        raise InputError("the linearised terms gave a non-finite Gaussian; the shape is probably far outside the image or the contours")
+        raise InputError(
+            "the linearised terms gave a non-finite Gaussian; the shape is probably far outside the "
+            "image or the contours"
+        )
     mean, factor = cond.mean.copy(), cond.factor.copy()
     if n_pose:
         mean[:n_pose] = mu + sd * mean[:n_pose]

@@ -40,14 +40,20 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from probscap.core.inference.diagnostics import ChainDiagnostics, autocorrelation_time, burn_in_and_thin, converged, effective_sample_size
+from probscap.core.inference.diagnostics import (
+    ChainDiagnostics,
+    autocorrelation_time,
+    burn_in_and_thin,
+    converged,
+    effective_sample_size,
+)
 from probscap.errors import InputError
 
 if TYPE_CHECKING:
@@ -56,8 +62,16 @@ if TYPE_CHECKING:
     from probscap.core.inference.samples import PosteriorSamples
     from probscap.core.inference.settings import InferenceSettings
 
-__all__ = ["ChainResult", "Adaptation", "fit_moments", "run_ensemble", "SamplingResult", "sample_posterior",
-           "sampler_adaptation", "default_walkers"]
+__all__ = [
+    "ChainResult",
+    "Adaptation",
+    "fit_moments",
+    "run_ensemble",
+    "SamplingResult",
+    "sample_posterior",
+    "sampler_adaptation",
+    "default_walkers",
+]
 
 _SETUP = "probscap_setup"
 
@@ -116,9 +130,15 @@ def _backend(path, walkers: int, dim: int):
     try:
         resume = be.initialized and be.iteration > 0
         if resume and tuple(be.shape) != (walkers, dim):
-            raise InputError(f"{p}: the backend holds {be.shape[0]} walkers x {be.shape[1]} parameters, this run has {walkers} x {dim}; use another file or delete it")
+            raise InputError(
+                f"{p}: the backend holds {be.shape[0]} walkers x {be.shape[1]} parameters, this run has "
+                f"{walkers} x {dim}; use another file or delete it"
+            )
     except (OSError, KeyError) as exc:
-        raise InputError(f"{p}: the chain file cannot be read ({exc}); it was probably cut short while being written: delete it to start over") from exc
+        raise InputError(
+            f"{p}: the chain file cannot be read ({exc}); it was probably cut short while being written: "
+            f"delete it to start over"
+        ) from exc
     if not resume:
         be.reset(walkers, dim)
     return be, resume
@@ -192,10 +212,24 @@ def fit_moments(draws, fallback) -> tuple[np.ndarray, np.ndarray]:
     return mean, 0.5 * (C + C.T)
 
 
-def run_ensemble(log_prob, initial, *, moves=None, seed: int = 0, backend=None, max_steps: int = 4000,
-                 max_seconds: float | None = None, check_every: int = 100, autocorr_factor: float = 50.0,
-                 autocorr_rtol: float = 0.01, min_ess: float = 0.0, adaptation: Adaptation | None = None, names=None,
-                 progress: bool = False, blas_threads: int = 1) -> ChainResult:
+def run_ensemble(
+    log_prob,
+    initial,
+    *,
+    moves=None,
+    seed: int = 0,
+    backend=None,
+    max_steps: int = 4000,
+    max_seconds: float | None = None,
+    check_every: int = 100,
+    autocorr_factor: float = 50.0,
+    autocorr_rtol: float = 0.01,
+    min_ess: float = 0.0,
+    adaptation: Adaptation | None = None,
+    names=None,
+    progress: bool = False,
+    blas_threads: int = 1,
+) -> ChainResult:
     """Run emcee's ensemble sampler, after an optional adaptation, until the stopping rule or the budget.
 
     Parameters
@@ -241,10 +275,22 @@ def run_ensemble(log_prob, initial, *, moves=None, seed: int = 0, backend=None, 
     if adaptation is not None and moves is not None:
         raise InputError("give either `moves` or an `adaptation` (whose fitted moves make the schedule), not both")
     with limit_blas(blas_threads):
-        return _run_ensemble(log_prob, initial, moves=moves, seed=seed, backend=backend, max_steps=max_steps,
-                             max_seconds=max_seconds, check_every=check_every, autocorr_factor=autocorr_factor,
-                             autocorr_rtol=autocorr_rtol, min_ess=min_ess, adaptation=adaptation, names=names,
-                             progress=progress)
+        return _run_ensemble(
+            log_prob,
+            initial,
+            moves=moves,
+            seed=seed,
+            backend=backend,
+            max_steps=max_steps,
+            max_seconds=max_seconds,
+            check_every=check_every,
+            autocorr_factor=autocorr_factor,
+            autocorr_rtol=autocorr_rtol,
+            min_ess=min_ess,
+            adaptation=adaptation,
+            names=names,
+            progress=progress,
+        )
 
 
 def _advance(log_prob, backend, moves, state, steps: int, check: bool):
@@ -256,8 +302,23 @@ def _advance(log_prob, backend, moves, state, steps: int, check: bool):
     return sampler.run_mcmc(state, steps, progress=False, skip_initial_state_check=not check)
 
 
-def _run_ensemble(log_prob, initial, *, moves, seed, backend, max_steps, max_seconds, check_every, autocorr_factor,
-                  autocorr_rtol, min_ess, adaptation, names, progress) -> ChainResult:
+def _run_ensemble(
+    log_prob,
+    initial,
+    *,
+    moves,
+    seed,
+    backend,
+    max_steps,
+    max_seconds,
+    check_every,
+    autocorr_factor,
+    autocorr_rtol,
+    min_ess,
+    adaptation,
+    names,
+    progress,
+) -> ChainResult:
     import sys
 
     import emcee
@@ -267,7 +328,10 @@ def _run_ensemble(log_prob, initial, *, moves, seed, backend, max_steps, max_sec
         raise InputError(f"parameter `initial` must have shape (walkers, parameters), got {x0.shape}")
     W, D = x0.shape
     if W < 2 * D or W % 2:
-        raise InputError(f"emcee needs an even number of walkers, at least twice the {D} parameters; got {W} (use {default_walkers(D)})")
+        raise InputError(
+            f"emcee needs an even number of walkers, at least twice the {D} parameters; got {W} (use "
+            f"{default_walkers(D)})"
+        )
     if max_steps < 1 or check_every < 1:
         raise InputError("parameters `max_steps` and `check_every` must be >= 1")
     names = tuple(names) if names is not None else tuple(f"p{i}" for i in range(D))
@@ -297,13 +361,17 @@ def _run_ensemble(log_prob, initial, *, moves, seed, backend, max_steps, max_sec
             if it < hi:
                 state = _advance(log_prob, be, adaptation.fitted_moves(*fit), state, hi - it, check=it == 0)
                 it = hi
-            phases.append({"phase": f"round {r + 1}", "steps": hi - lo,
-                           "acceptance": _moved_fraction(be.get_chain(), lo, hi)})
+            phases.append(
+                {"phase": f"round {r + 1}", "steps": hi - lo, "acceptance": _moved_fraction(be.get_chain(), lo, hi)}
+            )
             fit = fit_moments(be.get_chain()[lo:hi], fit)
         if progress and start < B:
             acc = ", ".join(f"{p['phase']} {p['acceptance']:.2f}" for p in phases)
-            print(f"[sample] adaptation: {B} steps (acceptance {acc}); the proposal is fitted and frozen",
-                  file=sys.stderr, flush=True)
+            print(
+                f"[sample] adaptation: {B} steps (acceptance {acc}); the proposal is fitted and frozen",
+                file=sys.stderr,
+                flush=True,
+            )
         moves = adaptation.fitted_moves(*fit)
     # ---- the kept chain
     history: list[dict] = []
@@ -323,13 +391,24 @@ def _run_ensemble(log_prob, initial, *, moves, seed, backend, max_steps, max_sec
             tau = autocorrelation_time(chain)
             burn, _ = burn_in_and_thin(tau, len(chain))
             ess = effective_sample_size(chain[burn:], tau)
-            ok, reason = converged(it - B, tau, tau_prev, factor=autocorr_factor, rtol=autocorr_rtol, ess=ess,
-                                   min_ess=min_ess)
-            history.append({"steps": it - B, "tau_max": float(np.nanmax(tau)), "tau_min": float(np.nanmin(tau)),
-                            "ess_min": float(np.min(ess))})
+            ok, reason = converged(
+                it - B, tau, tau_prev, factor=autocorr_factor, rtol=autocorr_rtol, ess=ess, min_ess=min_ess
+            )
+            history.append(
+                {
+                    "steps": it - B,
+                    "tau_max": float(np.nanmax(tau)),
+                    "tau_min": float(np.nanmin(tau)),
+                    "ess_min": float(np.min(ess)),
+                }
+            )
             if progress:
-                print(f"[sample] {it - B} steps, acceptance {_moved_fraction(be.get_chain(), B, it):.2f}, "
-                      f"max τ {np.nanmax(tau):.1f}, min ESS {np.min(ess):.0f}: {reason}", file=sys.stderr, flush=True)
+                print(
+                    f"[sample] {it - B} steps, acceptance {_moved_fraction(be.get_chain(), B, it):.2f}, "
+                    f"max τ {np.nanmax(tau):.1f}, min ESS {np.min(ess):.0f}: {reason}",
+                    file=sys.stderr,
+                    flush=True,
+                )
             tau_prev = tau
             if ok:
                 stopped_by = "converged"
@@ -349,8 +428,23 @@ def _run_ensemble(log_prob, initial, *, moves, seed, backend, max_steps, max_sec
         acceptance = be.accepted / max(len(chain), 1)
     else:
         acceptance = _moved_fraction(be.get_chain(), B, B + len(chain), per_walker=True)
-    diag = ChainDiagnostics(len(chain), W, names, acceptance, tau, ess, stopped_by, reason, burn, thin,
-                            time.perf_counter() - t0, max(start - B, 0), history, B, phases)
+    diag = ChainDiagnostics(
+        len(chain),
+        W,
+        names,
+        acceptance,
+        tau,
+        ess,
+        stopped_by,
+        reason,
+        burn,
+        thin,
+        time.perf_counter() - t0,
+        max(start - B, 0),
+        history,
+        B,
+        phases,
+    )
     return ChainResult(chain, lp, diag)
 
 
@@ -420,7 +514,12 @@ class SamplingResult:
             "laplace_sd": {n: float(s) for n, s in zip(p.names, lap_sd)},
             "posterior_sd": {n: float(s) for n, s in zip(p.names, self.samples.theta.std(axis=0, ddof=1))},
             "terms": [t.summary() for t in self.log_posterior.terms],
-            "posterior_std_mm": {"mean": float(std.mean()), "median": float(np.median(std)), "max": float(std.max()), "min": float(std.min())},
+            "posterior_std_mm": {
+                "mean": float(std.mean()),
+                "median": float(np.median(std)),
+                "max": float(std.max()),
+                "min": float(std.min()),
+            },
             "timings_s": dict(self.timings),
         }
 
@@ -442,8 +541,16 @@ def _fingerprint(model, pose, coefficients, terms, settings) -> str:
             for poly in t.contours.polylines:
                 h.update(np.ascontiguousarray(poly).tobytes())
         h.update(repr({k: v for k, v in vars(t).items() if isinstance(v, (int, float, str))}).encode())
-    budget = {"max_steps", "max_seconds", "check_every", "autocorr_factor", "autocorr_rtol", "min_ess", "n_samples",
-              "backend"}
+    budget = {
+        "max_steps",
+        "max_seconds",
+        "check_every",
+        "autocorr_factor",
+        "autocorr_rtol",
+        "min_ess",
+        "n_samples",
+        "backend",
+    }
     conf = {k: v for k, v in to_mapping(settings).items() if k not in budget}
     h.update(json.dumps(conf, sort_keys=True).encode())
     return h.hexdigest()
@@ -503,7 +610,8 @@ def _load_setup(path, fingerprint: str) -> dict | None:
 
 
 def _lead_scales(param, factor) -> np.ndarray:
-    """A step per parameter for the MAP search and the Hessian: the reference Gaussian's SDs, within [1e-3, 1] x typical."""
+    """A step per parameter for the MAP search and the Hessian: the reference Gaussian's SDs, within [1e-3, 1] x "
+    "typical."""
     sd = np.sqrt(np.einsum("ij,ij->i", factor, factor))[: param.dim]
     typical = param.typical_scales()
     return np.clip(sd, 1e-3 * typical, typical)
@@ -523,7 +631,9 @@ def sampler_adaptation(settings, theta_map, covariance) -> Adaptation:
     return Adaptation(fitted_moves, laplace, pilot, int(s.pilot_steps), int(s.adapt_rounds), int(s.adapt_steps))
 
 
-def sample_posterior(model, terms, *, pose=None, coefficients=None, settings=None, progress: bool = False) -> SamplingResult:
+def sample_posterior(
+    model, terms, *, pose=None, coefficients=None, settings=None, progress: bool = False
+) -> SamplingResult:
     """Sample the posterior of pose and shape of ``model`` under likelihood ``terms``.
 
     Parameters
@@ -545,11 +655,15 @@ def sample_posterior(model, terms, *, pose=None, coefficients=None, settings=Non
     -------
     SamplingResult
     """
-    from probscap.params import build
-    from probscap.core.inference.settings import InferenceSettings
     from probscap._util.threads import blas_threads
+    from probscap.core.inference.settings import InferenceSettings
+    from probscap.params import build
 
-    s = settings if isinstance(settings, InferenceSettings) else build(InferenceSettings, settings or {}, where="inference")
+    s = (
+        settings
+        if isinstance(settings, InferenceSettings)
+        else build(InferenceSettings, settings or {}, where="inference")
+    )
     with blas_threads(s.blas_threads):
         return _sample_posterior(model, terms, pose, coefficients, s, progress)
 
@@ -565,14 +679,22 @@ def _sample_posterior(model, terms, pose, coefficients, s, progress) -> Sampling
 
     timings: dict[str, float] = {}
     T_in = np.eye(4) if pose is None else np.asarray(pose, dtype=np.float64).reshape(4, 4)
-    alpha = np.zeros(model.rank) if coefficients is None else np.asarray(coefficients, dtype=np.float64).reshape(model.rank)
+    alpha = (
+        np.zeros(model.rank) if coefficients is None else np.asarray(coefficients, dtype=np.float64).reshape(model.rank)
+    )
     terms = list(terms)
     if not terms:
         raise InputError("no likelihood term: give landmarks (2D or 3D) or contours to the sampler")
     base = model if np.array_equal(T_in, np.eye(4)) else model.transformed(T_in)
     k = min(int(s.k), model.rank)
-    common = dict(k=k, sample_pose=s.pose == "sampled", scale=s.scale, rotation_sd=np.deg2rad(s.rotation_sd_deg),
-                  translation_sd=s.translation_sd_mm, log_scale_sd=s.log_scale_sd)
+    common = dict(
+        k=k,
+        sample_pose=s.pose == "sampled",
+        scale=s.scale,
+        rotation_sd=np.deg2rad(s.rotation_sd_deg),
+        translation_sd=s.translation_sd_mm,
+        log_scale_sd=s.log_scale_sd,
+    )
     param = Parameterization(base, **common)
     fp = _fingerprint(model, T_in, alpha, terms, s) if s.backend else None
     setup = _load_setup(s.backend, fp) if s.backend else None
@@ -584,7 +706,9 @@ def _sample_posterior(model, terms, pose, coefficients, s, progress) -> Sampling
         param = Parameterization(model.transformed(T_total @ T_in), center=setup["center"], _accumulated=acc, **common)
         rest = RestConditional.from_gaussian(setup["reference_mean"], setup["reference_factor"], param.dim, mode=s.rest)
         param = param.with_rest(rest.shifted(setup["rest_origin"]))
-        terms = [term.restored(ids, float(dens)) for term, ids, dens in zip(terms, setup["term_ids"], setup["term_density"])]
+        terms = [
+            term.restored(ids, float(dens)) for term, ids, dens in zip(terms, setup["term_ids"], setup["term_density"])
+        ]
         theta_map, cov = setup["theta_map"], setup["laplace_covariance"]
         lp = LogPosterior(param, terms)
         timings["setup_from_backend"] = time.perf_counter() - t
@@ -604,8 +728,13 @@ def _sample_posterior(model, terms, pose, coefficients, s, progress) -> Sampling
             T_total = T @ T_total
             alpha = param.coefficients(theta_map[None])[0]
             if progress:
-                print(f"[sample] round {round_ + 1}: MAP log-posterior {map_result.start_log_prob:.1f} -> {map_result.log_prob:.1f} "
-                      f"({map_result.evaluations} evaluations, {map_result.message})", file=sys.stderr, flush=True)
+                print(
+                    f"[sample] round {round_ + 1}: MAP log-posterior {map_result.start_log_prob:.1f} -> "
+                    f"{map_result.log_prob:.1f} "
+                    f"({map_result.evaluations} evaluations, {map_result.message})",
+                    file=sys.stderr,
+                    flush=True,
+                )
         lp = LogPosterior(param, terms)
         timings["map"] = time.perf_counter() - t
         t = time.perf_counter()
@@ -613,25 +742,49 @@ def _sample_posterior(model, terms, pose, coefficients, s, progress) -> Sampling
         timings["laplace"] = time.perf_counter() - t
         if s.backend:
             acc = param.accumulated_pose
-            _save_setup(s.backend, fp, {
-                "base_pose": T_total, "acc_R": acc[0], "acc_t": acc[1], "acc_log_s": acc[2], "center": param.center,
-                "reference_mean": ref[0], "reference_factor": ref[1], "rest_origin": rest_origin, "theta_map": theta_map, "laplace_covariance": cov,
-                "term_ids": [term.vertex_ids for term in terms], "term_density": [getattr(term, "density", 1.0) for term in terms],
-            })
+            _save_setup(
+                s.backend,
+                fp,
+                {
+                    "base_pose": T_total,
+                    "acc_R": acc[0],
+                    "acc_t": acc[1],
+                    "acc_log_s": acc[2],
+                    "center": param.center,
+                    "reference_mean": ref[0],
+                    "reference_factor": ref[1],
+                    "rest_origin": rest_origin,
+                    "theta_map": theta_map,
+                    "laplace_covariance": cov,
+                    "term_ids": [term.vertex_ids for term in terms],
+                    "term_density": [getattr(term, "density", 1.0) for term in terms],
+                },
+            )
     D = param.dim
     W = int(s.walkers) or default_walkers(D)
     rng = np.random.default_rng([int(s.seed), 1])
     initial = rng.multivariate_normal(theta_map, cov, size=W, method="cholesky")
     adaptation = sampler_adaptation(s, theta_map, cov)
     t = time.perf_counter()
-    chain = run_ensemble(lp, initial, adaptation=adaptation, seed=s.seed, backend=s.backend, max_steps=s.max_steps,
-                         max_seconds=s.max_seconds, check_every=s.check_every, autocorr_factor=s.autocorr_factor,
-                         autocorr_rtol=s.autocorr_rtol, min_ess=s.min_ess, names=param.names, progress=progress,
-                         blas_threads=0)
+    chain = run_ensemble(
+        lp,
+        initial,
+        adaptation=adaptation,
+        seed=s.seed,
+        backend=s.backend,
+        max_steps=s.max_steps,
+        max_seconds=s.max_seconds,
+        check_every=s.check_every,
+        autocorr_factor=s.autocorr_factor,
+        autocorr_rtol=s.autocorr_rtol,
+        min_ess=s.min_ess,
+        names=param.names,
+        progress=progress,
+        blas_threads=0,
+    )
     timings["sampling"] = time.perf_counter() - t
     theta_s, lp_s = chain.flat(s.n_samples)
     z = np.random.default_rng([int(s.seed), 2]).standard_normal((len(theta_s), param.rest.n_rest))
     unresolved = float(getattr(model, "unresolved_sd", 0.0))  # a HierarchicalGP's model error no block resolves
     samples = PosteriorSamples(param, theta_s, rest_noise=z, log_prob=lp_s, unresolved_sd=unresolved, seed=s.seed)
     return SamplingResult(samples, chain, map_result, np.asarray(theta_map), np.asarray(cov), lp, T_total, timings, s)
-

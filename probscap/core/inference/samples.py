@@ -115,7 +115,8 @@ class _Summary:
         return np.sqrt(np.clip(np.einsum("kii->k", self.vertex_covariance()), 0.0, None))
 
     def coverage(self, truth, levels=LEVELS) -> dict[float, float]:
-        """Fraction of vertices whose true position lies in the band, at each level; ``truth`` a Mesh or points (N, 3) mm."""
+        """Fraction of vertices whose true position lies in the band, at each level; ``truth`` a Mesh or points (N, "
+        "3) mm."""
         return coverage_from_pit(self.pit(truth), levels)
 
     def _truth(self, truth) -> np.ndarray:
@@ -148,16 +149,23 @@ class PosteriorSamples(_Summary):
         Seed of the draws of the unresolved model error in the band radii and PIT values.
     """
 
-    def __init__(self, parameterization, theta, *, rest_noise=None, log_prob=None, unresolved_sd: float = 0.0,
-                 seed: int = 0):
+    def __init__(
+        self, parameterization, theta, *, rest_noise=None, log_prob=None, unresolved_sd: float = 0.0, seed: int = 0
+    ):
         self.parameterization = parameterization
         self.theta = as_array(theta, "theta", shape=(None, parameterization.dim), copy=True)
         S = len(self.theta)
         if S < 2:
             raise InputError(f"need at least 2 posterior samples, got {S}")
         n_rest = parameterization.rest.n_rest
-        self.rest_noise = np.zeros((S, n_rest)) if rest_noise is None else as_array(rest_noise, "rest_noise", shape=(S, n_rest), copy=True)
-        self.log_prob = None if log_prob is None else as_array(log_prob, "log_prob", shape=(S,), finite=False, copy=True)
+        self.rest_noise = (
+            np.zeros((S, n_rest))
+            if rest_noise is None
+            else as_array(rest_noise, "rest_noise", shape=(S, n_rest), copy=True)
+        )
+        self.log_prob = (
+            None if log_prob is None else as_array(log_prob, "log_prob", shape=(S,), finite=False, copy=True)
+        )
         self.faces = parameterization.model.reference.faces
         self.unresolved_sd = float(unresolved_sd)
         self._seed = int(seed)
@@ -231,7 +239,8 @@ class PosteriorSamples(_Summary):
         return self._dist
 
     def radius(self, level: float = 0.95) -> np.ndarray:
-        """Radius (N,) mm of the credible ball of each vertex at ``level``: the quantile of its distance from the mean."""
+        """Radius (N,) mm of the credible ball of each vertex at ``level``: the quantile of its distance from the "
+        "mean."""
         q = check_probability(level, "level")
         return np.quantile(self.distances(), q, axis=0).astype(np.float64)
 
@@ -247,7 +256,8 @@ class PosteriorSamples(_Summary):
         return Mesh(self.points(int(i))[0], self.faces)
 
     def write_meshes(self, folder, n: int | None = None, *, suffix: str = ".ply") -> list[Path]:
-        """Write ``n`` samples (evenly spaced; all when None) as meshes ``sample_0000.ply``, ... into ``folder`` (atomically)."""
+        """Write ``n`` samples (evenly spaced; all when None) as meshes ``sample_0000.ply``, ... into ``folder`` "
+        "(atomically)."""
         from probscap.core.mesh import write_mesh
 
         folder = Path(folder)

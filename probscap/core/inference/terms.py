@@ -41,7 +41,9 @@ def inference_settings(config=None) -> InferenceSettings:
     tables = getattr(config, "tables", None)
     if tables is not None and "inference" in tables:
         return tables["inference"]
-    raise InputError(f"cannot read [inference] settings from {type(config).__name__}; pass a Config, InferenceSettings or a dict")
+    raise InputError(
+        f"cannot read [inference] settings from {type(config).__name__}; pass a Config, InferenceSettings or a dict"
+    )
 
 
 def silhouette_error(contours: Contours, settings: InferenceSettings, view) -> tuple[float, float]:
@@ -54,8 +56,11 @@ def silhouette_error(contours: Contours, settings: InferenceSettings, view) -> t
     """
     mm = view.mm_per_pixel()
     sd = settings.silhouette_sd_mm / mm if settings.silhouette_sd_mm is not None else contours.error_sd_px
-    corr = (settings.silhouette_correlation_mm / mm if settings.silhouette_correlation_mm is not None
-            else contours.error_correlation_px)
+    corr = (
+        settings.silhouette_correlation_mm / mm
+        if settings.silhouette_correlation_mm is not None
+        else contours.error_correlation_px
+    )
     return float(sd), float(corr)
 
 
@@ -86,29 +91,60 @@ def build_terms(model, views, contours=None, *, landmarks2d=None, landmarks3d=No
             c = (contours or {}).get(name)
             if c is not None and not c.is_empty:
                 sd, corr = silhouette_error(c, s, view)
-                terms.append(Silhouette(view, c, sd, loss=s.silhouette_loss, df=s.student_df, threshold=s.huber_threshold,
-                                        correlation_px=corr, weight=weight["silhouette"]))
+                terms.append(
+                    Silhouette(
+                        view,
+                        c,
+                        sd,
+                        loss=s.silhouette_loss,
+                        df=s.student_df,
+                        threshold=s.huber_threshold,
+                        correlation_px=corr,
+                        weight=weight["silhouette"],
+                    )
+                )
     if "landmarks2d" in s.terms:
         for name, lms in dict(landmarks2d or {}).items():
             if name not in views:
-                raise InputError(f"2D landmarks were given for view {name!r}, which is not among the views ({', '.join(views)})")
+                raise InputError(
+                    f"2D landmarks were given for view {name!r}, which is not among the views ({', '.join(views)})"
+                )
             ids = [k for k in lms if k in known]
             if ids:
-                terms.append(Landmarks2D(views[name], [known[k] for k in ids], np.stack([np.asarray(lms[k], float) for k in ids]),
-                                         s.landmark_sd_mm / views[name].mm_per_pixel(), weight=weight["landmarks2d"],
-                                         labels=ids))
+                terms.append(
+                    Landmarks2D(
+                        views[name],
+                        [known[k] for k in ids],
+                        np.stack([np.asarray(lms[k], float) for k in ids]),
+                        s.landmark_sd_mm / views[name].mm_per_pixel(),
+                        weight=weight["landmarks2d"],
+                        labels=ids,
+                    )
+                )
     if "landmarks3d" in s.terms and landmarks3d:
         ids = [k for k in landmarks3d if k in known]
         if ids:
-            terms.append(Landmarks3D([known[k] for k in ids], np.stack([np.asarray(landmarks3d[k], float) for k in ids]),
-                                     s.landmark3d_sd_mm, weight=weight["landmarks3d"], labels=ids))
+            terms.append(
+                Landmarks3D(
+                    [known[k] for k in ids],
+                    np.stack([np.asarray(landmarks3d[k], float) for k in ids]),
+                    s.landmark3d_sd_mm,
+                    weight=weight["landmarks3d"],
+                    labels=ids,
+                )
+            )
     if not terms:
-        raise InputError(f"no likelihood term has data: terms {list(s.terms)} need contours (silhouette) or landmarks the model knows "
-                         f"({', '.join(sorted(known)) or 'none'}); supply them or list other [inference] terms")
+        raise InputError(
+            f"no likelihood term has data: terms {list(s.terms)} need contours (silhouette) or landmarks "
+            f"the model knows "
+            f"({', '.join(sorted(known)) or 'none'}); supply them or list other [inference] terms"
+        )
     return terms
 
 
-def sample_reconstruction(rec: Reconstruction, config=None, *, landmarks2d=None, landmarks3d=None, progress: bool = False) -> SamplingResult:
+def sample_reconstruction(
+    rec: Reconstruction, config=None, *, landmarks2d=None, landmarks3d=None, progress: bool = False
+) -> SamplingResult:
     """Sample pose and shape starting from an analytic :class:`~probscap.core.pipeline.Reconstruction`.
 
     Parameters

@@ -59,7 +59,11 @@ class Landmark:
         object.__setattr__(self, "point", p)
         if self.uncertainty_sd is not None:
             sd = as_array(self.uncertainty_sd, f"uncertainty_sd of landmark {self.id!r}", shape=(len(p),))
-            axes = np.eye(len(p)) if self.uncertainty_axes is None else as_array(self.uncertainty_axes, "uncertainty_axes", shape=(len(p), len(p)))
+            axes = (
+                np.eye(len(p))
+                if self.uncertainty_axes is None
+                else as_array(self.uncertainty_axes, "uncertainty_axes", shape=(len(p), len(p)))
+            )
             object.__setattr__(self, "uncertainty_sd", sd)
             object.__setattr__(self, "uncertainty_axes", axes)
 
@@ -119,7 +123,9 @@ def read_landmarks(path: str | os.PathLike, *, dim: int | None = None, ids=None)
                 sd = np.asarray(unc["stddevs"], dtype=float)
                 axes = np.asarray(unc["pcvectors"], dtype=float)
             except (KeyError, TypeError, ValueError) as exc:
-                raise InputError(f"{path}: landmark {lid!r} has a malformed 'uncertainty' (needs 'stddevs' and 'pcvectors')") from exc
+                raise InputError(
+                    f"{path}: landmark {lid!r} has a malformed 'uncertainty' (needs 'stddevs' and 'pcvectors')"
+                ) from exc
         try:
             out.append(Landmark(lid, coords, item.get("description"), sd, axes))
         except InputError as exc:

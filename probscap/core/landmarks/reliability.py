@@ -78,7 +78,12 @@ PRECISION_LEVELS: tuple[tuple[float, str], ...] = (
 )
 
 #: Koo & Li (2016) reading of an ICC: (lower bound, inclusive; label).
-ICC_LABELS: tuple[tuple[float, str], ...] = ((0.9, "excellent"), (0.75, "good"), (0.5, "moderate"), (-float("inf"), "poor"))
+ICC_LABELS: tuple[tuple[float, str], ...] = (
+    (0.9, "excellent"),
+    (0.75, "good"),
+    (0.5, "moderate"),
+    (-float("inf"), "poor"),
+)
 
 _AXES = {1: ("x",), 2: ("u", "v"), 3: ("x", "y", "z")}
 
@@ -184,9 +189,13 @@ def intraclass_correlation(ratings, *, confidence: float = 0.95) -> ICCResult:
 
     y = np.asarray(ratings, dtype=np.float64)
     if y.ndim != 2 or y.shape[0] < 2 or y.shape[1] < 2:
-        raise InputError(f"parameter `ratings` must have shape (n, k) with n >= 2 targets and k >= 2 raters, got {y.shape}")
+        raise InputError(
+            f"parameter `ratings` must have shape (n, k) with n >= 2 targets and k >= 2 raters, got {y.shape}"
+        )
     if not np.all(np.isfinite(y)):
-        raise InputError(f"parameter `ratings` must be finite, got {int(np.count_nonzero(~np.isfinite(y)))} NaN or infinite entries")
+        raise InputError(
+            f"parameter `ratings` must be finite, got {int(np.count_nonzero(~np.isfinite(y)))} NaN or infinite entries"
+        )
     conf = check_probability(confidence, "confidence")
     n, k = y.shape
     grand = y.mean()
@@ -340,7 +349,10 @@ def _check_attempts(attempts, ids) -> list[np.ndarray]:
         if shape is None:
             shape = x.shape[1:]
         if x.shape[1:] != shape:
-            raise InputError(f"attempts of observer {o} have {x.shape[1]} landmarks in {x.shape[2]} D, observer 0 has {shape[0]} in {shape[1]} D")
+            raise InputError(
+                f"attempts of observer {o} have {x.shape[1]} landmarks in {x.shape[2]} D, observer 0 has "
+                f"{shape[0]} in {shape[1]} D"
+            )
         if len(ids) != x.shape[1]:
             raise InputError(f"parameter `ids` names {len(ids)} landmarks, the attempts hold {x.shape[1]}")
         if not np.all(np.isfinite(x)):
@@ -365,9 +377,13 @@ def intra_observer_precision(attempts, ids: Sequence[str], *, ddof: int = 1) -> 
     xs = _check_attempts(attempts, ids)
     for o, x in enumerate(xs):
         if len(x) < 2:
-            raise InputError(f"observer {o} has a single attempt; intra-observer precision needs at least two attempts per observer")
+            raise InputError(
+                f"observer {o} has a single attempt; intra-observer precision needs at least two attempts per observer"
+            )
     dev = np.concatenate([x - x.mean(axis=0) for x in xs])  # eq. 4.1, 4.2
-    return PrecisionTable("intra", _AXES.get(xs[0].shape[2], tuple(f"axis{i}" for i in range(xs[0].shape[2]))), _summarise(dev, ids, ddof))
+    return PrecisionTable(
+        "intra", _AXES.get(xs[0].shape[2], tuple(f"axis{i}" for i in range(xs[0].shape[2]))), _summarise(dev, ids, ddof)
+    )
 
 
 def inter_observer_precision(
@@ -392,7 +408,9 @@ def inter_observer_precision(
     means = np.stack([x.mean(axis=0) for x in xs])  # (O, L, D), eq. 4.1
     grand = means.mean(axis=0)  # eq. 4.3
     dev = means - grand if inter_from == "observer_means" else np.concatenate([x - grand for x in xs])  # eq. 4.4
-    return PrecisionTable("inter", _AXES.get(xs[0].shape[2], tuple(f"axis{i}" for i in range(xs[0].shape[2]))), _summarise(dev, ids, ddof))
+    return PrecisionTable(
+        "inter", _AXES.get(xs[0].shape[2], tuple(f"axis{i}" for i in range(xs[0].shape[2]))), _summarise(dev, ids, ddof)
+    )
 
 
 # ---------------------------------------------------------------- the whole assessment
@@ -418,13 +436,16 @@ class ReliabilityResult:
             "intra_observer": self.intra.to_dict(),
             "inter_observer": None if self.inter is None else self.inter.to_dict(),
             "icc": None if self.icc is None else self.icc.to_dict(),
-            "icc_per_landmark": None if self.icc_per_landmark is None else {k: v.to_dict() for k, v in self.icc_per_landmark.items()},
+            "icc_per_landmark": None
+            if self.icc_per_landmark is None
+            else {k: v.to_dict() for k, v in self.icc_per_landmark.items()},
             "precision_levels": [{"below_mm": _none_if_inf(b), "level": name} for b, name in PRECISION_LEVELS],
         }
 
     def to_json(self, *, indent: int = 2) -> str:
         """The :meth:`to_dict` summary as JSON text."""
         return json.dumps(self.to_dict(), indent=indent, allow_nan=False) + "\n"
+
 
 def assess_reliability(
     attempts: Sequence[np.ndarray],
@@ -475,12 +496,18 @@ def assess_reliability(
     inter = icc = per = None
     if len(attempts) >= 2:
         if inter_from == "observer_means" and len(attempts) - ddof < 1:
-            raise InputError(f"an inter-observer SD with ddof={ddof} needs more than {ddof} observers, got {len(attempts)}")
+            raise InputError(
+                f"an inter-observer SD with ddof={ddof} needs more than {ddof} observers, got {len(attempts)}"
+            )
         inter = inter_observer_precision(attempts, lm_ids, ddof=ddof, inter_from=inter_from)
         means = np.stack([x.mean(axis=0) for x in attempts])  # (O, L, D)
         O, L, D = means.shape
         icc = intraclass_correlation(means.reshape(O, L * D).T, confidence=confidence)
-        per = {lid: intraclass_correlation(means[:, j, :].T, confidence=confidence) for j, lid in enumerate(lm_ids)} if D >= 2 else None
+        per = (
+            {lid: intraclass_correlation(means[:, j, :].T, confidence=confidence) for j, lid in enumerate(lm_ids)}
+            if D >= 2
+            else None
+        )
     else:
         check_in(inter_from, "inter_from", ("observer_means", "attempts"))
     return ReliabilityResult(

@@ -74,7 +74,6 @@ def candidate_pairs(tri: np.ndarray, *, pad: float = 0.0, max_cells_per_face: in
     bounds = np.flatnonzero(np.diff(key)) + 1
     gstart = np.concatenate([[0], bounds])
     gsize = np.diff(np.concatenate([gstart, [len(key)]]))
-    grp_start = np.repeat(gstart, gsize)
     grp_end = np.repeat(gstart + gsize, gsize)
     pos = np.arange(len(key))
     npartner = grp_end - pos - 1

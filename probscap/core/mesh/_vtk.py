@@ -12,7 +12,13 @@ from probscap.errors import InputError
 
 def write_vtk(mesh, path, *, scalars: dict | None = None) -> None:
     """Write ``mesh`` with point-data ``scalars`` (name -> (N,) array) as legacy ASCII VTK."""
-    lines = ["# vtk DataFile Version 3.0", "probscap mesh (mm)", "ASCII", "DATASET POLYDATA", f"POINTS {mesh.n_vertices} double"]
+    lines = [
+        "# vtk DataFile Version 3.0",
+        "probscap mesh (mm)",
+        "ASCII",
+        "DATASET POLYDATA",
+        f"POINTS {mesh.n_vertices} double",
+    ]
     lines += [" ".join(repr(float(x)) for x in row) for row in mesh.vertices]
     lines.append(f"POLYGONS {mesh.n_faces} {4 * mesh.n_faces}")
     lines += [f"3 {a} {b} {c}" for a, b, c in mesh.faces]

@@ -43,11 +43,18 @@ class Mesh:
     def __post_init__(self):
         v = as_array(self.vertices, "vertices", shape=(None, 3), copy=True)
         try:
-            f = np.array(self.faces, dtype=np.int64, copy=True).reshape(-1, 3) if np.size(self.faces) else np.zeros((0, 3), np.int64)
+            f = (
+                np.array(self.faces, dtype=np.int64, copy=True).reshape(-1, 3)
+                if np.size(self.faces)
+                else np.zeros((0, 3), np.int64)
+            )
         except (TypeError, ValueError) as exc:
             raise InputError(f"parameter `faces` must be an integer array of shape (F, 3): {exc}") from exc
         if f.size and (f.min() < 0 or f.max() >= len(v)):
-            raise InputError(f"parameter `faces` refers to vertex {int(f.max()) if f.max() >= len(v) else int(f.min())}, but there are {len(v)} vertices")
+            raise InputError(
+                f"parameter `faces` refers to vertex "
+                f"{int(f.max()) if f.max() >= len(v) else int(f.min())}, but there are {len(v)} vertices"
+            )
         v.setflags(write=False)
         f.setflags(write=False)
         object.__setattr__(self, "vertices", v)
@@ -69,7 +76,7 @@ class Mesh:
     def n_faces(self) -> int:
         return len(self.faces)
 
-    def copy(self, *, vertices=None, point_data=None) -> "Mesh":
+    def copy(self, *, vertices=None, point_data=None) -> Mesh:
         """A mesh with the same faces and new vertices (N, 3) mm or point data."""
         return Mesh(
             self.vertices if vertices is None else vertices,
@@ -77,7 +84,7 @@ class Mesh:
             dict(self.point_data) if point_data is None else point_data,
         )
 
-    def transformed(self, matrix) -> "Mesh":
+    def transformed(self, matrix) -> Mesh:
         """The mesh moved by a 4x4 homogeneous transform (mm)."""
         T = as_array(matrix, "matrix", shape=(4, 4))
         return self.copy(vertices=self.vertices @ T[:3, :3].T + T[:3, 3])
@@ -157,18 +164,20 @@ class Mesh:
         return trimesh.Trimesh(self.vertices.copy(), self.faces.copy(), process=False)
 
     @classmethod
-    def from_trimesh(cls, tm) -> "Mesh":
+    def from_trimesh(cls, tm) -> Mesh:
         return cls(np.asarray(tm.vertices, dtype=np.float64), np.asarray(tm.faces, dtype=np.int64))
 
     def to_open3d(self):
         """An ``open3d.geometry.TriangleMesh`` (float64 vertices, int32 faces)."""
         import open3d as o3d
 
-        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(self.vertices)), o3d.utility.Vector3iVector(self.faces.astype(np.int32)))
+        m = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(np.array(self.vertices)), o3d.utility.Vector3iVector(self.faces.astype(np.int32))
+        )
         return m
 
     @classmethod
-    def from_open3d(cls, mesh) -> "Mesh":
+    def from_open3d(cls, mesh) -> Mesh:
         """From an ``open3d.geometry.TriangleMesh``."""
         return cls(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.triangles, dtype=np.int64))
 
@@ -180,7 +189,7 @@ class Mesh:
 
     # ------------------------------------------------------------------ I/O
     @classmethod
-    def read(cls, path) -> "Mesh":
+    def read(cls, path) -> Mesh:
         """Read a mesh file; see :func:`read_mesh`."""
         return read_mesh(path)
 
@@ -213,7 +222,7 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
 
         try:
             tm = trimesh.load(path, file_type=suffix[1:], process=False, force="mesh")
-        except Exception as exc:  # noqa: BLE001 - trimesh raises many types for bad files
+        except Exception as exc:
             raise InputError(f"{path}: not a readable {suffix[1:].upper()} mesh: {exc}") from exc
         if not hasattr(tm, "faces") or len(getattr(tm, "faces", [])) == 0:
             raise InputError(f"{path}: holds no triangles")

@@ -312,7 +312,7 @@ class SurfaceMetrics:
         return asdict(self)
 
     @classmethod
-    def from_distances(cls, d_ab, d_ba, *, sampling: str = "vertices") -> "SurfaceMetrics":
+    def from_distances(cls, d_ab, d_ba, *, sampling: str = "vertices") -> SurfaceMetrics:
         """Summaries of directed distances ``d_ab`` (n_a,) and ``d_ba`` (n_b,), mm."""
         d_ab = as_array(d_ab, "d_ab", ndim=1)
         d_ba = as_array(d_ba, "d_ba", ndim=1)
@@ -334,7 +334,9 @@ class SurfaceMetrics:
         )
 
 
-def surface_metrics(a: Mesh, b: Mesh, *, sampling: Sampling = "vertices", n_samples: int = 20000, rng=None) -> SurfaceMetrics:
+def surface_metrics(
+    a: Mesh, b: Mesh, *, sampling: Sampling = "vertices", n_samples: int = 20000, rng=None
+) -> SurfaceMetrics:
     """Hausdorff, average Hausdorff and average surface distance between two meshes.
 
     Parameters

@@ -27,14 +27,14 @@ edge ratio ``l_max / l_min`` (also 1 for an equilateral) is available as
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 
-from probscap.params import Params, option, to_mapping
 from probscap.core.mesh.mesh import Mesh
 from probscap.errors import InputError
+from probscap.params import Params, option, to_mapping
 
 __all__ = [
     "QualityThresholds",
@@ -73,13 +73,19 @@ def _small_positive(v):
 class QualityThresholds(Params):
     """What :func:`check_mesh` accepts. Defaults follow section 4.3.2 of the dissertation."""
 
-    max_aspect_ratio: float = option(20.0, help="a face with a larger aspect ratio is bad (Amira: good below 20)", check=_at_least_one)
-    best_aspect_ratio: float = option(4.0, help="reported only: share of faces at or below this (Amira: best <= 4)", check=_at_least_one)
+    max_aspect_ratio: float = option(
+        20.0, help="a face with a larger aspect ratio is bad (Amira: good below 20)", check=_at_least_one
+    )
+    best_aspect_ratio: float = option(
+        4.0, help="reported only: share of faces at or below this (Amira: best <= 4)", check=_at_least_one
+    )
     aspect_ratio_definition: Literal["radius_ratio", "edge_ratio"] = option(
         "radius_ratio", help="R/(2r), or longest/shortest edge; both 1 for an equilateral triangle"
     )
     max_bad_aspect_faces: int = option(0, help="faces allowed above max_aspect_ratio", check=_non_negative)
-    allow_self_intersections: bool = option(False, help="accept intersecting faces (true also skips the test, the slowest one)")
+    allow_self_intersections: bool = option(
+        False, help="accept intersecting faces (true also skips the test, the slowest one)"
+    )
     allow_degenerate_faces: bool = option(False, help="accept zero-area faces")
     allow_duplicate_faces: bool = option(False, help="accept faces repeating another face's three vertices")
     allow_non_manifold: bool = option(False, help="accept edges of more than two faces and pinched (bow-tie) vertices")
@@ -91,7 +97,9 @@ class QualityThresholds(Params):
         1e-12, help="a face is degenerate when 2*area / longest_edge^2 is below this", check=_small_positive
     )
     intersection_tolerance: float = option(
-        1e-10, help="relative to the longest edge of two faces: plane distances below it count as zero", check=_small_positive
+        1e-10,
+        help="relative to the longest edge of two faces: plane distances below it count as zero",
+        check=_small_positive,
     )
 
 
@@ -373,14 +381,26 @@ class MeshQualityReport:
                 "fraction_at_most_best": float(np.mean(q <= t.best_aspect_ratio)) if len(q) else None,
                 "worst_faces": _examples(bad),
             },
-            "degenerate_faces": {"count": int(len(self.degenerate_faces)), "examples": _examples(self.degenerate_faces)},
+            "degenerate_faces": {
+                "count": int(len(self.degenerate_faces)),
+                "examples": _examples(self.degenerate_faces),
+            },
             "duplicate_faces": {"count": int(len(self.duplicate_faces)), "examples": _examples(self.duplicate_faces)},
-            "non_manifold_edges": {"count": int(len(self.non_manifold_edges)), "examples": _examples(self.non_manifold_edges)},
-            "non_manifold_vertices": {"count": int(len(self.non_manifold_vertices)), "examples": _examples(self.non_manifold_vertices)},
+            "non_manifold_edges": {
+                "count": int(len(self.non_manifold_edges)),
+                "examples": _examples(self.non_manifold_edges),
+            },
+            "non_manifold_vertices": {
+                "count": int(len(self.non_manifold_vertices)),
+                "examples": _examples(self.non_manifold_vertices),
+            },
             "boundary_edges": int(len(self.boundary_edges)),
             "holes": int(self.n_holes),
             "components": int(self.n_components),
-            "inconsistent_orientation_edges": {"count": int(len(self.inconsistent_edges)), "examples": _examples(self.inconsistent_edges)},
+            "inconsistent_orientation_edges": {
+                "count": int(len(self.inconsistent_edges)),
+                "examples": _examples(self.inconsistent_edges),
+            },
             "closed": bool(self.is_closed),
             "signed_volume_mm3": None if self.signed_volume is None else float(self.signed_volume),
             "unreferenced_vertices": int(self.n_unreferenced_vertices),
@@ -416,14 +436,26 @@ class MeshQualityReport:
                 f"{100 * float(np.mean(q <= t.best_aspect_ratio)) if len(q) else 0:.1f}% <= {t.best_aspect_ratio:g}",
                 verdict(n_bad <= t.max_bad_aspect_faces),
             ),
-            ("degenerate faces", str(len(self.degenerate_faces)), verdict(len(self.degenerate_faces) == 0, t.allow_degenerate_faces)),
-            ("duplicate faces", str(len(self.duplicate_faces)), verdict(len(self.duplicate_faces) == 0, t.allow_duplicate_faces)),
+            (
+                "degenerate faces",
+                str(len(self.degenerate_faces)),
+                verdict(len(self.degenerate_faces) == 0, t.allow_degenerate_faces),
+            ),
+            (
+                "duplicate faces",
+                str(len(self.duplicate_faces)),
+                verdict(len(self.duplicate_faces) == 0, t.allow_duplicate_faces),
+            ),
             (
                 "non-manifold edges / vertices",
                 f"{len(self.non_manifold_edges)} / {len(self.non_manifold_vertices)}",
                 verdict(len(self.non_manifold_edges) + len(self.non_manifold_vertices) == 0, t.allow_non_manifold),
             ),
-            ("holes (boundary edges)", f"{self.n_holes} ({len(self.boundary_edges)})", verdict(self.n_holes == 0, t.allow_holes)),
+            (
+                "holes (boundary edges)",
+                f"{self.n_holes} ({len(self.boundary_edges)})",
+                verdict(self.n_holes == 0, t.allow_holes),
+            ),
             (
                 "orientation",
                 f"{len(self.inconsistent_edges)} inconsistent edges"
@@ -432,7 +464,11 @@ class MeshQualityReport:
                 if len(self.inconsistent_edges)
                 else verdict(self.signed_volume is None or self.signed_volume > 0, t.allow_inverted),
             ),
-            ("connected components", str(self.n_components), verdict(self.n_components <= 1, t.allow_multiple_components)),
+            (
+                "connected components",
+                str(self.n_components),
+                verdict(self.n_components <= 1, t.allow_multiple_components),
+            ),
         ]
         if self.self_intersections is None:
             rows.append(("self-intersections", "not tested", "allowed"))
@@ -520,16 +556,23 @@ def check_mesh(mesh: Mesh, *, thresholds: QualityThresholds | None = None) -> Me
     if (len(nm_edges) or len(nm_verts)) and not t.allow_non_manifold:
         parts = []
         if len(nm_edges):
-            parts.append(f"{len(nm_edges)} edge(s) shared by more than two faces, e.g. {tuple(int(v) for v in nm_edges[0])}")
+            parts.append(
+                f"{len(nm_edges)} edge(s) shared by more than two faces, e.g. {tuple(int(v) for v in nm_edges[0])}"
+            )
         if len(nm_verts):
             parts.append(f"{len(nm_verts)} pinched vertex/vertices, e.g. {nm_verts[0]}")
         reasons.append("non-manifold: " + " and ".join(parts))
     if n_holes and not t.allow_holes:
         reasons.append(f"{n_holes} hole(s): {len(b_edges)} boundary edge(s) (the surface is open)")
     if len(inconsistent) and not t.allow_inconsistent_orientation:
-        reasons.append(f"{len(inconsistent)} edge(s) between faces of opposite winding, e.g. {tuple(int(v) for v in inconsistent[0])}")
+        reasons.append(
+            f"{len(inconsistent)} edge(s) between faces of opposite winding, e.g. "
+            f"{tuple(int(v) for v in inconsistent[0])}"
+        )
     if volume is not None and volume <= 0 and not t.allow_inverted:
-        reasons.append(f"closed surface with inward normals (signed volume {volume:.6g} mm^3); reverse the face winding")
+        reasons.append(
+            f"closed surface with inward normals (signed volume {volume:.6g} mm^3); reverse the face winding"
+        )
     if n_comp > 1 and not t.allow_multiple_components:
         reasons.append(f"{n_comp} connected components (expected one piece)")
     if pairs is not None and len(pairs):

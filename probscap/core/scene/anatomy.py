@@ -95,10 +95,14 @@ def myosim_models_dir() -> Path:
     except (ImportError, ValueError):
         spec = None
     if spec is None or not spec.submodule_search_locations:
-        raise MissingDependencyError("the `anatomy` effect needs the myo-sim meshes; install them with: pip install 'myo-sim>=0.2.3,<0.3'")
-    root = Path(list(spec.submodule_search_locations)[0]) / "models"
+        raise MissingDependencyError(
+            "the `anatomy` effect needs the myo-sim meshes; install them with: pip install 'myo-sim>=0.2.3,<0.3'"
+        )
+    root = Path(next(iter(spec.submodule_search_locations))) / "models"
     if not (root / _TORSO_CHAIN).is_file() or not (root / _ARM_CHAIN).is_file():
-        raise MissingDependencyError(f"the installed myo-sim at {root} lacks {_TORSO_CHAIN} or {_ARM_CHAIN}; install myo-sim>=0.2.3,<0.3")
+        raise MissingDependencyError(
+            f"the installed myo-sim at {root} lacks {_TORSO_CHAIN} or {_ARM_CHAIN}; install myo-sim>=0.2.3,<0.3"
+        )
     return root
 
 
@@ -205,7 +209,8 @@ def _chain(models_dir: str) -> tuple[dict, dict, dict]:
 
 
 def body_poses(models_dir=None) -> dict[str, np.ndarray]:
-    """4x4 pose (metres) of every body of the composed torso + right arm, in the torso root frame, at zero joint angles."""
+    """4x4 pose (metres) of every body of the composed torso + right arm, in the torso root frame, at zero joint "
+    "angles."""
     return {k: v.copy() for k, v in _chain(str(models_dir or myosim_models_dir()))[0].items()}
 
 
@@ -258,7 +263,8 @@ def world_from_myosim_root() -> np.ndarray:
         text = resources.files("probscap.data").joinpath("scapula_reference.json").read_text(encoding="utf-8")
     except (FileNotFoundError, ModuleNotFoundError) as exc:
         raise InputError(
-            "probscap/data/scapula_reference.json (with T_world_from_myosim_root) is missing, so the anatomy cannot be placed; "
+            "probscap/data/scapula_reference.json (with T_world_from_myosim_root) is missing, so the anatomy cannot "
+            "be placed; "
             "pass `transform` explicitly"
         ) from exc
     data = json.loads(text)
@@ -316,4 +322,8 @@ def anatomy_meshes(parts=DEFAULT_PARTS, *, transform=None, models_dir=None) -> l
     T = world_from_myosim_root() if transform is None else np.asarray(transform, dtype=float)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise InputError(f"parameter `transform` must be a finite 4x4 matrix, got shape {T.shape}")
-    return list(_parts_cached(parts, np.ascontiguousarray(T, dtype=np.float64).tobytes(), str(models_dir or myosim_models_dir())))
+    return list(
+        _parts_cached(
+            parts, np.ascontiguousarray(T, dtype=np.float64).tobytes(), str(models_dir or myosim_models_dir())
+        )
+    )

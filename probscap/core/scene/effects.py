@@ -62,7 +62,8 @@ __all__ = [
 
 # ---------------------------------------------------------------- anatomy
 def anatomy(params, *, transform=None) -> list:
-    """The ``anatomy`` effect's structures: a list of :class:`~probscap.core.scene.anatomy.AnatomyPart` (closed meshes, mm)."""
+    """The ``anatomy`` effect's structures: a list of :class:`~probscap.core.scene.anatomy.AnatomyPart` (closed "
+    "meshes, mm)."""
     from probscap.core.scene.anatomy import anatomy_meshes
 
     return anatomy_meshes(tuple(params.parts), transform=transform)
@@ -136,7 +137,8 @@ def soft_tissue_chords(view: View, body: EllipticBody) -> np.ndarray:
 
 # ---------------------------------------------------------------- attenuation
 def monoenergetic(paths: dict, energy_kev: float) -> np.ndarray:
-    """Line integral ``sum_b (mu/rho)_b(E) / 10 * B_b`` of basis density line integrals ``paths`` (basis -> (rows, cols), g/cm^3 x mm)."""
+    """Line integral ``sum_b (mu/rho)_b(E) / 10 * B_b`` of basis density line integrals ``paths`` (basis -> (rows, "
+    "cols), g/cm^3 x mm)."""
     from probscap.core.scene.materials import mass_attenuation
 
     total = None
@@ -147,10 +149,13 @@ def monoenergetic(paths: dict, energy_kev: float) -> np.ndarray:
 
 
 def polyenergetic(paths: dict, params) -> np.ndarray:
-    """Relative intensity ``I / I0`` (rows, cols) behind basis density line integrals ``paths`` for the kVp spectrum of ``params``."""
+    """Relative intensity ``I / I0`` (rows, cols) behind basis density line integrals ``paths`` for the kVp spectrum "
+    "of ``params``."""
     from probscap.core.scene.materials import kvp_spectrum, mass_attenuation
 
-    spec = kvp_spectrum(params.kvp, filtration_mm_al=params.filtration_mm_al, bin_kev=params.bin_kev, detector=params.detector)
+    spec = kvp_spectrum(
+        params.kvp, filtration_mm_al=params.filtration_mm_al, bin_kev=params.bin_kev, detector=params.detector
+    )
     shape = next(iter(paths.values())).shape
     coeff = {b: mass_attenuation(b, spec.energies_kev) / 10.0 for b in paths}
     out = np.zeros(shape)

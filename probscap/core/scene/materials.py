@@ -80,7 +80,8 @@ def mass_attenuation(basis: str, energy_kev) -> np.ndarray:
     E = np.asarray(energy_kev, dtype=float)
     if np.any(E < ENERGIES_KEV[0]) or np.any(E > ENERGIES_KEV[-1]):
         raise InputError(
-            f"photon energy {np.min(E):g}-{np.max(E):g} keV lies outside the tabulated {ENERGIES_KEV[0]:g}-{ENERGIES_KEV[-1]:g} keV; choose an energy (or kVp) in that range"
+            f"photon energy {np.min(E):g}-{np.max(E):g} keV lies outside the tabulated "
+            f"{ENERGIES_KEV[0]:g}-{ENERGIES_KEV[-1]:g} keV; choose an energy (or kVp) in that range"
         )
     return np.exp(np.interp(np.log(E), np.log(ENERGIES_KEV), np.log(MASS_ATTENUATION[basis])))
 
@@ -107,7 +108,9 @@ class Material:
     def __post_init__(self):
         for b, rho in self.composition.items():
             if b not in MASS_ATTENUATION:
-                raise InputError(f"material {self.name!r}: unknown basis material {b!r}; known: {', '.join(MASS_ATTENUATION)}")
+                raise InputError(
+                    f"material {self.name!r}: unknown basis material {b!r}; known: {', '.join(MASS_ATTENUATION)}"
+                )
             if not (np.isfinite(rho) and rho >= 0):
                 raise InputError(f"material {self.name!r}: partial density of {b!r} must be >= 0 g/cm^3, got {rho!r}")
 
@@ -124,7 +127,7 @@ class Material:
         return float(mu_to_hu(self.mu(energy_kev), energy_kev))
 
     @classmethod
-    def from_hu(cls, hu: float, *, reference_kev: float = 60.0, name: str | None = None) -> "Material":
+    def from_hu(cls, hu: float, *, reference_kev: float = 60.0, name: str | None = None) -> Material:
         """Water/bone mixture with CT number ``hu`` at ``reference_kev`` (see the module text)."""
         h = float(hu)
         if not np.isfinite(h) or h < -1000.0:
@@ -141,8 +144,9 @@ class Material:
         return cls(label, {"bone_cortical": DENSITY["bone_cortical"] * target / mb})
 
     @classmethod
-    def from_mu(cls, mu_per_mm: float, energy_kev: float, *, like: str = "water", name: str | None = None) -> "Material":
-        """A material of linear attenuation ``mu_per_mm`` at ``energy_kev``, with the energy dependence of basis ``like``."""
+    def from_mu(cls, mu_per_mm: float, energy_kev: float, *, like: str = "water", name: str | None = None) -> Material:
+        """A material of linear attenuation ``mu_per_mm`` at ``energy_kev``, with the energy dependence of basis "
+        "``like``."""
         mu = check_positive(mu_per_mm, "mu_per_mm", strict=False)
         rho = mu / (mass_attenuation(like, energy_kev) / 10.0)
         return cls(name or f"mu {mu:g}/mm at {energy_kev:g} keV", {like: float(rho)})
@@ -161,7 +165,9 @@ MATERIALS: dict[str, Material] = {
 def material(name: str) -> Material:
     """A named material from :data:`MATERIALS`."""
     if name not in MATERIALS:
-        raise InputError(f"unknown material {name!r}; known materials: {', '.join(MATERIALS)} (or give `hu` or `mu_per_mm` instead)")
+        raise InputError(
+            f"unknown material {name!r}; known materials: {', '.join(MATERIALS)} (or give `hu` or `mu_per_mm` instead)"
+        )
     return MATERIALS[name]
 
 
@@ -196,7 +202,9 @@ class Spectrum:
         return float(np.sum(self.energies_kev * self.weights))
 
 
-def kvp_spectrum(kvp: float, *, filtration_mm_al: float = 2.5, bin_kev: float = 1.0, detector: str = "energy_integrating") -> Spectrum:
+def kvp_spectrum(
+    kvp: float, *, filtration_mm_al: float = 2.5, bin_kev: float = 1.0, detector: str = "energy_integrating"
+) -> Spectrum:
     """Kramers' bremsstrahlung spectrum at ``kvp`` filtered by aluminium.
 
     Parameters
@@ -217,7 +225,9 @@ def kvp_spectrum(kvp: float, *, filtration_mm_al: float = 2.5, bin_kev: float = 
     """
     kvp = check_positive(kvp, "kvp")
     if not 20.0 <= kvp <= ENERGIES_KEV[-1]:
-        raise InputError(f"parameter `kvp` must lie in 20-{ENERGIES_KEV[-1]:g} kV (the tabulated attenuation range), got {kvp!r}")
+        raise InputError(
+            f"parameter `kvp` must lie in 20-{ENERGIES_KEV[-1]:g} kV (the tabulated attenuation range), got {kvp!r}"
+        )
     t_al = check_positive(filtration_mm_al, "filtration_mm_al", strict=False)
     step = check_positive(bin_kev, "bin_kev")
     if detector not in ("energy_integrating", "photon_counting"):

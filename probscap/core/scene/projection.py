@@ -61,13 +61,19 @@ def project_landmarks(view: View, landmarks: dict) -> dict:
 
 
 def box_corners(box) -> np.ndarray:
-    """The 8 corners (8, 3) mm of an axis-aligned box (2, 3); corner ``k`` takes max x if ``k & 1``, max y if ``k & 2``, max z if ``k & 4``.
+    """The 8 corners (8, 3) mm of an axis-aligned box (2, 3); corner ``k`` takes max x if ``k & 1``, max y if ``k &
+    2``, max z if ``k & 4``.
 
     The corners of the common bounding box are the virtual calibration
     frame of the dissertation (section 4.3.6).
     """
     b = as_array(box, "box", shape=(2, 3))
-    return np.array([[b[1, 0] if k & 1 else b[0, 0], b[1, 1] if k & 2 else b[0, 1], b[1, 2] if k & 4 else b[0, 2]] for k in range(8)])
+    return np.array(
+        [
+            [b[1, 0] if k & 1 else b[0, 0], b[1, 1] if k & 2 else b[0, 1], b[1, 2] if k & 4 else b[0, 2]]
+            for k in range(8)
+        ]
+    )
 
 
 def _projected_bounds(view: View, lo, hi) -> np.ndarray | None:
@@ -102,7 +108,8 @@ def check_view_sees(view: View, lo, hi, *, what: str) -> None:
     if b[1] < -0.5 or b[0] > cols - 0.5 or b[3] < -0.5 or b[2] > rows - 0.5:
         raise InputError(
             f"view {view.name!r} misses {what}: it projects to u {b[0]:.1f}..{b[1]:.1f}, v {b[2]:.1f}..{b[3]:.1f} px, "
-            f"but the detector spans u -0.5..{cols - 0.5}, v -0.5..{rows - 0.5}; move the view's isocenter onto the object "
+            f"but the detector spans u -0.5..{cols - 0.5}, v -0.5..{rows - 0.5}; move the view's isocenter onto the "
+            f"object "
             "or enlarge its image_shape or pixel_spacing"
         )
 
@@ -125,8 +132,10 @@ def shape_to_fit(view: View, box, *, min_field_mm: float = MIN_FIELD_MM, margin_
     rows, cols = view.image_shape
     h = box_corners(b) @ view.P[:, :3].T + view.P[:, 3]
     if view.kind == "perspective" and np.any(h[:, 2] <= 0):
-        raise InputError(f"the scene box reaches behind the source of view {view.name!r}; move the source farther away "
-                         "(source_to_isocenter) or give the view's image_shape")
+        raise InputError(
+            f"the scene box reaches behind the source of view {view.name!r}; move the source farther away "
+            "(source_to_isocenter) or give the view's image_shape"
+        )
     uv = h[:, :2] / h[:, 2:3] - np.array([(cols - 1) / 2.0, (rows - 1) / 2.0])
     half = np.abs(uv).max(axis=0)  # (u, v) px from the detector centre
     least = int(np.ceil(min_field_mm / view.mm_per_pixel() - 1e-9))
@@ -147,7 +156,8 @@ def cropped_edges(mask: np.ndarray) -> list[str]:
 
 
 def check_not_cropped(masks: Mapping, *, what: str) -> None:
-    """Raise :class:`InputError` when a view's silhouette mask of the bone touches the image border (the detector crops it).
+    """Raise :class:`InputError` when a view's silhouette mask of the bone touches the image border (the detector crops
+    it).
 
     Parameters
     ----------
@@ -203,7 +213,9 @@ def sphere_line_integrals(view: View, centers, radius: float, values) -> np.ndar
     return out.reshape(rows, cols)
 
 
-def fiducial_line_integrals(view: View, landmarks: dict, *, radius_mm: float, base_mu: float = FIDUCIAL_BASE_MU) -> np.ndarray:
+def fiducial_line_integrals(
+    view: View, landmarks: dict, *, radius_mm: float, base_mu: float = FIDUCIAL_BASE_MU
+) -> np.ndarray:
     """The fiducial markers of ``landmarks`` (id -> (3,) mm, in id order) as a line-integral image (rows, cols)."""
     ids = list(landmarks)
     if not ids:
@@ -212,7 +224,9 @@ def fiducial_line_integrals(view: View, landmarks: dict, *, radius_mm: float, ba
     return sphere_line_integrals(view, C, radius_mm, fiducial_values(len(ids), base_mu=base_mu))
 
 
-def detect_fiducials(image, ids, *, radius_mm: float, pixel_spacing: float, base_mu: float = FIDUCIAL_BASE_MU, magnification: float = 1.0) -> dict:
+def detect_fiducials(
+    image, ids, *, radius_mm: float, pixel_spacing: float, base_mu: float = FIDUCIAL_BASE_MU, magnification: float = 1.0
+) -> dict:
     """Find fiducial markers in a line-integral image (the dissertation's ``detectLandmarks``).
 
     Parameters
@@ -242,7 +256,9 @@ def detect_fiducials(image, ids, *, radius_mm: float, pixel_spacing: float, base
 
     img = as_array(image, "image", ndim=2)
     ids = list(ids)
-    r_px = check_positive(radius_mm, "radius_mm") * float(magnification) / check_positive(pixel_spacing, "pixel_spacing")
+    r_px = (
+        check_positive(radius_mm, "radius_mm") * float(magnification) / check_positive(pixel_spacing, "pixel_spacing")
+    )
     size = int(2 * np.ceil(r_px) + 3)
     background = ndimage.grey_opening(img, size=(size, size))
     residual = img - background

@@ -230,7 +230,9 @@ def union_components(mesh: Mesh) -> tuple[Mesh, dict]:
     except ImportError as exc:
         from probscap.errors import MissingDependencyError
 
-        raise MissingDependencyError("merging overlapping mesh pieces needs manifold3d; install it with: pip install 'manifold3d>=2.3'") from exc
+        raise MissingDependencyError(
+            "merging overlapping mesh pieces needs manifold3d; install it with: pip install 'manifold3d>=2.3'"
+        ) from exc
     center = mesh.vertices.mean(axis=0)
     pieces = []
     for k in range(n):
@@ -238,12 +240,20 @@ def union_components(mesh: Mesh) -> tuple[Mesh, dict]:
         used = np.unique(f)
         remap = np.full(mesh.n_vertices, -1, dtype=np.int64)
         remap[used] = np.arange(len(used))
-        m = m3d.Manifold(m3d.Mesh(vert_properties=(mesh.vertices[used] - center).astype(np.float32), tri_verts=remap[f].astype(np.uint32)))
+        m = m3d.Manifold(
+            m3d.Mesh(
+                vert_properties=(mesh.vertices[used] - center).astype(np.float32), tri_verts=remap[f].astype(np.uint32)
+            )
+        )
         if m.status() != m3d.Error.NoError:
             from probscap.errors import InputError
 
-            raise InputError(f"piece {k} of the mesh is not a closed manifold ({m.status()}); close it first (close_holes)")
+            raise InputError(
+                f"piece {k} of the mesh is not a closed manifold ({m.status()}); close it first (close_holes)"
+            )
         pieces.append(m)
     out = m3d.Manifold.batch_boolean(pieces, m3d.OpType.Add).to_mesh()
-    merged = Mesh(np.asarray(out.vert_properties, dtype=np.float64)[:, :3] + center, np.asarray(out.tri_verts, dtype=np.int64))
+    merged = Mesh(
+        np.asarray(out.vert_properties, dtype=np.float64)[:, :3] + center, np.asarray(out.tri_verts, dtype=np.int64)
+    )
     return merged, {"components": n, "overlap_removed_mm3": float(mesh.volume() - merged.volume())}

@@ -34,7 +34,6 @@ the projected faces.
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,7 +44,8 @@ from probscap.core.geometry.view import View
 from probscap.core.mesh.mesh import Mesh
 from probscap.core.scene import effects as fx
 from probscap.core.scene import voxelize as vox
-from probscap.core.scene.materials import Material, material as named_material
+from probscap.core.scene.materials import Material
+from probscap.core.scene.materials import material as named_material
 from probscap.core.scene.projection import check_view_sees, fiducial_line_integrals, project_landmarks, shape_to_fit
 from probscap.core.scene.renderer import Renderer, check_renderer
 from probscap.core.scene.settings import EFFECTS, SceneSettings, _effects
@@ -84,11 +84,16 @@ class SceneObject:
                 raise InputError(f"object {self.name!r}: a mesh object needs a material")
         elif isinstance(self.geometry, Volume):
             if self.geometry.unit != "HU":
-                raise InputError(f"object {self.name!r}: a volume object must hold Hounsfield units (unit 'HU'), got unit {self.geometry.unit!r}")
+                raise InputError(
+                    f"object {self.name!r}: a volume object must hold Hounsfield units (unit 'HU'), got "
+                    f"unit {self.geometry.unit!r}"
+                )
             if self.mask:
                 raise InputError(f"object {self.name!r}: silhouettes are made for mesh objects only; set mask = false")
         else:
-            raise InputError(f"object {self.name!r}: geometry must be a Mesh or a Volume, got {type(self.geometry).__name__}")
+            raise InputError(
+                f"object {self.name!r}: geometry must be a Mesh or a Volume, got {type(self.geometry).__name__}"
+            )
 
     def bounds(self) -> np.ndarray:
         g = self.geometry
@@ -124,7 +129,10 @@ def object_material(spec, *, energy_kev: float) -> Material:
     """The Material of an ObjectSpec: a named material, a HU value or a linear attenuation (at most one)."""
     given = [k for k in ("material", "hu", "mu_per_mm") if getattr(spec, k) is not None]
     if len(given) > 1:
-        raise ConfigError(f"object {spec.name!r} gives {' and '.join(given)}; give only one of material, hu, mu_per_mm", key=f"scene.objects.{spec.name}")
+        raise ConfigError(
+            f"object {spec.name!r} gives {' and '.join(given)}; give only one of material, hu, mu_per_mm",
+            key=f"scene.objects.{spec.name}",
+        )
     if spec.hu is not None:
         return Material.from_hu(spec.hu, name=f"{spec.name} ({spec.hu:g} HU)")
     if spec.mu_per_mm is not None:
@@ -133,7 +141,8 @@ def object_material(spec, *, energy_kev: float) -> Material:
 
 
 def model_box(model, *, sd: float = 3.0, components: int = 5, margin: float = 5.0) -> np.ndarray:
-    """The common bounding box (2, 3) mm of a shape model: its mean and ``+-sd`` along each leading component, grown by ``margin``.
+    """The common bounding box (2, 3) mm of a shape model: its mean and ``+-sd`` along each leading component, grown by
+    ``margin``.
 
     The dissertation took the box of one extreme instance (+3 SD on PC1,
     -3 SD on PC2); the union over both signs of the first ``components``
@@ -170,7 +179,10 @@ def _effect_params(effects, settings: SceneSettings) -> dict:
         elif isinstance(given, type(default)):
             out[name] = given
         else:
-            raise InputError(f"parameters of effect {name!r} must be a {type(default).__name__} or a dict, got {type(given).__name__}")
+            raise InputError(
+                f"parameters of effect {name!r} must be a {type(default).__name__} or a dict, got "
+                f"{type(given).__name__}"
+            )
     return {k: out[k] for k in EFFECTS if k in out}
 
 
@@ -240,7 +252,9 @@ class Scene:
             raise InputError(f"object names must be distinct, got {names}")
         self.views = list(views)
         if not self.views or len({v.name for v in self.views}) != len(self.views):
-            raise InputError(f"a scene needs at least one view, each with its own name; got {[v.name for v in self.views]}")
+            raise InputError(
+                f"a scene needs at least one view, each with its own name; got {[v.name for v in self.views]}"
+            )
         for v in self.views:
             if not isinstance(v, View):
                 raise InputError(f"views must be probscap View objects, got {type(v).__name__}")
@@ -288,8 +302,11 @@ class Scene:
 
     # ------------------------------------------------------------------ construction from config
     @classmethod
-    def from_settings(cls, settings: SceneSettings, *, model=None, base_dir=None, anatomy_transform=None, memory_limit_bytes=None) -> "Scene":
-        """A scene from the ``[scene]`` table (``model`` supplies ``source = "model"`` objects; paths are relative to ``base_dir``)."""
+    def from_settings(
+        cls, settings: SceneSettings, *, model=None, base_dir=None, anatomy_transform=None, memory_limit_bytes=None
+    ) -> Scene:
+        """A scene from the ``[scene]`` table (``model`` supplies ``source = "model"`` objects; paths are relative to "
+        "``base_dir``)."""
         from probscap.core.mesh.mesh import read_mesh
 
         base = Path(base_dir) if base_dir is not None else Path.cwd()
@@ -299,11 +316,16 @@ class Scene:
             mask = spec.mask if spec.mask is not None else spec.source == "model"
             if spec.source == "model":
                 if model is None:
-                    raise ConfigError(f"object {spec.name!r} is an instance of the shape model, but no model was given", key="scene.objects")
+                    raise ConfigError(
+                        f"object {spec.name!r} is an instance of the shape model, but no model was given",
+                        key="scene.objects",
+                    )
                 geom = model.reference.copy(vertices=np.asarray(model.mean))
             else:
                 if not spec.path:
-                    raise ConfigError(f"object {spec.name!r} (source = {spec.source!r}) needs `path`", key="scene.objects")
+                    raise ConfigError(
+                        f"object {spec.name!r} (source = {spec.source!r}) needs `path`", key="scene.objects"
+                    )
                 path = Path(spec.path)
                 path = path if path.is_absolute() else base / path
                 if spec.source == "mesh":
@@ -334,8 +356,14 @@ class Scene:
         center = 0.5 * (box[0] + box[1])
         views = []
         for vs in settings.views:
-            kw = dict(kind=vs.kind, pixel_spacing=vs.pixel_spacing, isocenter=center if vs.isocenter is None else vs.isocenter,
-                      source_to_isocenter=vs.source_to_isocenter, source_to_detector=vs.source_to_detector, name=vs.name)
+            kw = dict(
+                kind=vs.kind,
+                pixel_spacing=vs.pixel_spacing,
+                isocenter=center if vs.isocenter is None else vs.isocenter,
+                source_to_isocenter=vs.source_to_isocenter,
+                source_to_detector=vs.source_to_detector,
+                name=vs.name,
+            )
             shape = vs.image_shape
             if shape is None:  # sized to the scene box, as large as the bone needs
                 shape = shape_to_fit(View.from_angle(vs.angle_deg, image_shape=(1, 1), **kw), box)
@@ -364,8 +392,9 @@ class Scene:
             memory_limit_bytes=memory_limit_bytes,
         )
 
-    def with_mesh(self, name: str, mesh: Mesh) -> "Scene":
-        """The same scene with object ``name``'s mesh replaced (a new shape-model instance, say); nothing is recomputed."""
+    def with_mesh(self, name: str, mesh: Mesh) -> Scene:
+        """The same scene with object ``name``'s mesh replaced (a new shape-model instance, say); nothing is "
+        "recomputed."""
         idx = [k for k, o in enumerate(self.objects) if o.name == name]
         if not idx:
             raise InputError(f"no object named {name!r}; objects: {[o.name for o in self.objects]}")
@@ -398,7 +427,8 @@ class Scene:
         accepts = check_renderer(r)
         if volumes and "volume" not in accepts:
             raise InputError(
-                f"object {volumes[0].name!r} is a voxel volume, which renderer {getattr(r, 'name', r)!r} cannot integrate; "
+                f"object {volumes[0].name!r} is a voxel volume, which renderer {getattr(r, 'name', r)!r} cannot "
+                f"integrate; "
                 "use a renderer whose `accepts` lists 'volume' (`probscap plugins` lists them)"
             )
         if meshes and "mesh" not in accepts and "volume" not in accepts:
@@ -418,14 +448,22 @@ class Scene:
         return vox.grid_for_box(box, self.spacing)
 
     def check(self, renderer: Renderer) -> None:
-        """Fail now, before any work, when ``renderer`` cannot render this scene or its voxel grid would not fit in memory."""
+        """Fail now, before any work, when ``renderer`` cannot render this scene or its voxel grid would not fit in "
+        "memory."""
         r = renderer
         if self._mode(r) == "voxel":
             _, shape, _ = self.voxel_grid()
             bases = len(self._bases()) + 1
-            check_volume_memory(shape, itemsize=4, copies=bases + 1, limit_bytes=self.memory_limit_bytes, what="scene's voxel grid")
+            check_volume_memory(
+                shape, itemsize=4, copies=bases + 1, limit_bytes=self.memory_limit_bytes, what="scene's voxel grid"
+            )
             if self.supersample > 1:
-                check_volume_memory(tuple(s * self.supersample for s in shape), itemsize=14, limit_bytes=self.memory_limit_bytes, what="supersampled voxelization grid")
+                check_volume_memory(
+                    tuple(s * self.supersample for s in shape),
+                    itemsize=14,
+                    limit_bytes=self.memory_limit_bytes,
+                    what="supersampled voxelization grid",
+                )
 
     def _bases(self) -> list[str]:
         out: list[str] = []
@@ -512,11 +550,14 @@ class Scene:
         out = np.zeros(view.image_shape)
         for r in np.unique(self.phantom.radii):
             sel = self.phantom.radii == r
-            out += sphere_line_integrals(view, self.phantom.points[sel], float(r), np.full(int(sel.sum()), self.phantom_mu_per_mm))
+            out += sphere_line_integrals(
+                view, self.phantom.points[sel], float(r), np.full(int(sel.sum()), self.phantom_mu_per_mm)
+            )
         return out
 
     def _detect(self, paths: dict, view: View, poly: bool, rng, extra=None) -> np.ndarray:
-        """The image from basis-material path lengths; ``extra`` (rows, cols) is attenuation added on the way (phantom beads)."""
+        """The image from basis-material path lengths; ``extra`` (rows, cols) is attenuation added on the way "
+        "(phantom beads)."""
         shape = view.image_shape
         paths = {b: (p if isinstance(p, np.ndarray) else np.full(shape, float(p))) for b, p in paths.items()}
         if not paths:
@@ -566,7 +607,8 @@ class Scene:
         return paths, occupied, masks
 
     def _voxel_volumes(self):
-        """Basis density volumes (g/cm^3) and total occupancy of the mesh items on the common grid (cached per scene)."""
+        """Basis density volumes (g/cm^3) and total occupancy of the mesh items on the common grid (cached per "
+        "scene)."""
         if "grid" in self._voxel_cache:
             return self._voxel_cache["grid"]
         origin, shape, sp = self.voxel_grid()
@@ -575,13 +617,22 @@ class Scene:
         for o in self.items:
             if not isinstance(o.geometry, Mesh):
                 continue
-            vol = vox.voxelize_meshes([o.geometry], spacing=sp, box=_grid_box(origin, shape, sp), supersample=self.supersample, memory_limit_bytes=self.memory_limit_bytes)
+            vol = vox.voxelize_meshes(
+                [o.geometry],
+                spacing=sp,
+                box=_grid_box(origin, shape, sp),
+                supersample=self.supersample,
+                memory_limit_bytes=self.memory_limit_bytes,
+            )
             for b, rho in o.material.composition.items():
                 if b not in bases:
                     bases[b] = np.zeros(shape, dtype=np.float32)
                 bases[b] += np.float32(rho) * vol.data
             occupancy += vol.data
-        result = ({b: Volume(d, sp, origin, unit="g/cm^3") for b, d in bases.items()}, Volume(np.clip(occupancy, 0, 1), sp, origin, unit="fraction"))
+        result = (
+            {b: Volume(d, sp, origin, unit="g/cm^3") for b, d in bases.items()},
+            Volume(np.clip(occupancy, 0, 1), sp, origin, unit="fraction"),
+        )
         self._voxel_cache["grid"] = result
         return result
 
@@ -613,7 +664,8 @@ class Scene:
 
 
 def _masks(items: list[SceneObject], view: View, r) -> dict[str, np.ndarray]:
-    """Silhouettes (rows, cols) bool of mesh objects: chords > 0 of a renderer that accepts meshes, else projected faces."""
+    """Silhouettes (rows, cols) bool of mesh objects: chords > 0 of a renderer that accepts meshes, else projected "
+    "faces."""
     if "mesh" in check_renderer(r):
         return {o.name: c > 0 for o, c in zip(items, r.chords([o.geometry for o in items], view))}
     from probscap.core.geometry.silhouette import projected_mask
@@ -636,7 +688,9 @@ def _hu_bases(volume: Volume, *, reference_kev: float = 60.0) -> dict:
     target = mw * (1.0 + h / 1000.0)
     f = np.clip((target - mw) / (mb - mw), 0.0, None)
     water = np.where(h <= 0, np.clip(1.0 + h / 1000.0, 0.0, None), np.clip(1.0 - f, 0.0, None))
-    bone = np.where(h <= 0, 0.0, np.where(f <= 1.0, DENSITY["bone_cortical"] * f, DENSITY["bone_cortical"] * target / mb))
+    bone = np.where(
+        h <= 0, 0.0, np.where(f <= 1.0, DENSITY["bone_cortical"] * f, DENSITY["bone_cortical"] * target / mb)
+    )
     return {
         "water": volume.with_data(water.astype(np.float32), unit="g/cm^3"),
         "bone_cortical": volume.with_data(bone.astype(np.float32), unit="g/cm^3"),
@@ -646,5 +700,8 @@ def _hu_bases(volume: Volume, *, reference_kev: float = 60.0) -> dict:
 def _move_volume(volume: Volume, T: np.ndarray, name: str) -> Volume:
     R, t = T[:3, :3], T[:3, 3]
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
-        raise ConfigError(f"object {name!r}: a volume can only be moved rigidly (rotation + translation), not scaled or mirrored", key="scene.objects")
+        raise ConfigError(
+            f"object {name!r}: a volume can only be moved rigidly (rotation + translation), not scaled or mirrored",
+            key="scene.objects",
+        )
     return Volume(volume.data, volume.spacing, R @ volume.origin + t, R @ volume.direction, volume.unit)

@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from probscap.params import Params, option
 from probscap.core.mesh.quality import QualityThresholds
+from probscap.params import Params, option
 
 __all__ = [
     "EFFECTS",
@@ -51,7 +51,11 @@ def _optional_positive(v):
 
 
 def _material_name(v):
-    return None if v is None or v in MATERIAL_NAMES else f"unknown material; known materials: {', '.join(MATERIAL_NAMES)} (or give `hu` or `mu_per_mm`)"
+    return (
+        None
+        if v is None or v in MATERIAL_NAMES
+        else (f"unknown material; known materials: {', '.join(MATERIAL_NAMES)} (or give `hu` or `mu_per_mm`)")
+    )
 
 
 def _vector3(v):
@@ -67,13 +71,36 @@ class ObjectSpec(Params):
     """One imaged object: a shape-model instance, a mesh file or a NIfTI volume, with its material."""
 
     name: str = option(help="label of the object (e.g. 'scapula'); masks and files use it")
-    source: Literal["model", "mesh", "volume"] = option("model", help="'model': an instance of the [model] shape model (sampled per data-set sample); 'mesh': a mesh file; 'volume': a NIfTI volume in HU")
-    path: str | None = option(None, help="the mesh file (STL, PLY, OBJ, OFF, VTK) or NIfTI volume (.nii, .nii.gz); relative to the config file")
-    material: str | None = option(None, help=f"named material: {', '.join(MATERIAL_NAMES)} (default bone; ignored for volumes, which hold HU)", check=_material_name)
-    hu: float | None = option(None, help="CT number of the whole object instead of a named material, HU", check=lambda v: None if v is None or v >= -1000 else "must be >= -1000 HU")
-    mu_per_mm: float | None = option(None, help="linear attenuation at `energy_kev` instead of a material, 1/mm (water-like energy dependence)", check=lambda v: None if v is None or v >= 0 else "must be >= 0")
-    transform: tuple[float, ...] = option((), help="4x4 matrix (16 numbers, row by row, mm) placing the object in the world", check=_matrix16)
-    mask: bool | None = option(None, help="write this object's silhouette per view (default: true for source = 'model')")
+    source: Literal["model", "mesh", "volume"] = option(
+        "model",
+        help="'model': an instance of the [model] shape "
+        "model (sampled per data-set sample); 'mesh': a mesh file; 'volume': a NIfTI volume in HU",
+    )
+    path: str | None = option(
+        None,
+        help="the mesh file (STL, PLY, OBJ, OFF, VTK) or NIfTI volume (.nii, .nii.gz); relative to the config file",
+    )
+    material: str | None = option(
+        None,
+        help=f"named material: {', '.join(MATERIAL_NAMES)} (default bone; ignored for volumes, which hold HU)",
+        check=_material_name,
+    )
+    hu: float | None = option(
+        None,
+        help="CT number of the whole object instead of a named material, HU",
+        check=lambda v: None if v is None or v >= -1000 else "must be >= -1000 HU",
+    )
+    mu_per_mm: float | None = option(
+        None,
+        help="linear attenuation at `energy_kev` instead of a material, 1/mm (water-like energy dependence)",
+        check=lambda v: None if v is None or v >= 0 else "must be >= 0",
+    )
+    transform: tuple[float, ...] = option(
+        (), help="4x4 matrix (16 numbers, row by row, mm) placing the object in the world", check=_matrix16
+    )
+    mask: bool | None = option(
+        None, help="write this object's silhouette per view (default: true for source = 'model')"
+    )
 
 
 @dataclass(frozen=True)
@@ -84,11 +111,19 @@ class ViewSpec(Params):
     angle_deg: float = option(0.0, help="rotation about the superior axis, degrees (AP 0, LAT 90; any angle)")
     kind: Literal["parallel", "perspective"] = option("parallel", help="orthographic (parallel rays) or a point source")
     image_shape: tuple[int, ...] | None = option(
-        None, check=lambda v: None if v is None or (len(v) == 2 and min(v) > 0) else "must be two positive integers (rows, cols)",
+        None,
+        check=lambda v: (
+            None if v is None or (len(v) == 2 and min(v) > 0) else "must be two positive integers (rows, cols)"
+        ),
         help="detector (rows, cols), pixels; absent: sized to the scene box (its projection around the isocentre plus "
-             "2 px, at least the dissertation's 207 mm field at the isocentre: 207 x 207 px at 1 mm for the scapula)")
+        "2 px, at least the dissertation's 207 mm field at the isocentre: 207 x 207 px at 1 mm for the scapula)",
+    )
     pixel_spacing: float = option(1.0, help="detector pixel size, mm", check=_positive)
-    isocenter: tuple[float, ...] | None = option(None, help="world point imaged at the detector centre, mm (default: the centre of the scene box)", check=_vector3)
+    isocenter: tuple[float, ...] | None = option(
+        None,
+        help="world point imaged at the detector centre, mm (default: the centre of the scene box)",
+        check=_vector3,
+    )
     source_to_isocenter: float = option(1000.0, help="perspective only: source to isocentre, mm", check=_positive)
     source_to_detector: float = option(1200.0, help="perspective only: source to detector, mm", check=_positive)
 
@@ -98,48 +133,87 @@ class AnatomyParams(Params):
     parts: tuple[str, ...] = option(
         ("thorax", "spine", "clavicle", "humerus"),
         help=f"myo-sim structures placed around the scapula: {', '.join(_PART_NAMES)}",
-        check=lambda v: None if v and all(p in _PART_NAMES for p in v) else f"give one or more of {', '.join(_PART_NAMES)}",
+        check=lambda v: (
+            None if v and all(p in _PART_NAMES for p in v) else f"give one or more of {', '.join(_PART_NAMES)}"
+        ),
     )
     material: str = option("bone", help="material of the structures", check=_material_name)
 
 
 @dataclass(frozen=True)
 class SoftTissueParams(Params):
-    semi_axes_mm: tuple[float, ...] | None = option(None, help="(left-right, anterior-posterior) semi-axes of the elliptic body, mm (default: the myo-sim skeleton's box grown by `margin_mm`)", check=lambda v: None if v is None or (len(v) == 2 and min(v) > 0) else "must be two positive numbers, mm")
-    center_mm: tuple[float, ...] | None = option(None, help="(x, y) of the body axis, mm (default: the centre of the myo-sim skeleton's box)", check=lambda v: None if v is None or len(v) == 2 else "must be two numbers (x, y), mm")
-    z_range_mm: tuple[float, ...] | None = option(None, help="(bottom, top) of the body along z, mm (default: the myo-sim skeleton's box grown by `margin_mm`)", check=lambda v: None if v is None or (len(v) == 2 and v[1] > v[0]) else "must be (bottom, top) with top > bottom, mm")
-    margin_mm: float = option(20.0, help="tissue around the skeleton (rib cage, spine, clavicle, humerus) when the shape is not given, mm", check=_non_negative)
+    semi_axes_mm: tuple[float, ...] | None = option(
+        None,
+        help="(left-right, anterior-posterior) semi-axes of the "
+        "elliptic body, mm (default: the myo-sim skeleton's box grown by `margin_mm`)",
+        check=lambda v: None if v is None or (len(v) == 2 and min(v) > 0) else "must be two positive numbers, mm",
+    )
+    center_mm: tuple[float, ...] | None = option(
+        None,
+        help="(x, y) of the body axis, mm (default: the centre of the myo-sim skeleton's box)",
+        check=lambda v: None if v is None or len(v) == 2 else "must be two numbers (x, y), mm",
+    )
+    z_range_mm: tuple[float, ...] | None = option(
+        None,
+        help="(bottom, top) of the body along z, mm (default: the myo-sim skeleton's box grown by `margin_mm`)",
+        check=lambda v: (
+            None if v is None or (len(v) == 2 and v[1] > v[0]) else "must be (bottom, top) with top > bottom, mm"
+        ),
+    )
+    margin_mm: float = option(
+        20.0,
+        help="tissue around the skeleton (rib cage, spine, clavicle, humerus) when the shape is not given, mm",
+        check=_non_negative,
+    )
     material: str = option("soft_tissue", help="material of the body (water equivalent)", check=_material_name)
 
 
 @dataclass(frozen=True)
 class PolyenergeticParams(Params):
-    kvp: float = option(80.0, help="tube voltage, kV (20-150)", check=lambda v: None if 20 <= v <= 150 else "must lie in 20-150 kV")
+    kvp: float = option(
+        80.0, help="tube voltage, kV (20-150)", check=lambda v: None if 20 <= v <= 150 else "must lie in 20-150 kV"
+    )
     filtration_mm_al: float = option(2.5, help="aluminium filtration, mm", check=_non_negative)
     bin_kev: float = option(2.0, help="energy bin width of the spectrum, keV", check=_positive)
-    detector: Literal["energy_integrating", "photon_counting"] = option("energy_integrating", help="how the detector weights photons")
+    detector: Literal["energy_integrating", "photon_counting"] = option(
+        "energy_integrating", help="how the detector weights photons"
+    )
 
 
 @dataclass(frozen=True)
 class ScatterParams(Params):
-    fraction: float = option(0.3, help="scatter amplitude: scatter-to-primary ratio per unit of attenuation line integral", check=_non_negative)
-    sigma_mm: float = option(30.0, help="width (SD) of the Gaussian scatter kernel at the detector, mm", check=_positive)
+    fraction: float = option(
+        0.3,
+        help="scatter amplitude: scatter-to-primary ratio per unit of attenuation line integral",
+        check=_non_negative,
+    )
+    sigma_mm: float = option(
+        30.0, help="width (SD) of the Gaussian scatter kernel at the detector, mm", check=_positive
+    )
 
 
 @dataclass(frozen=True)
 class NoiseParams(Params):
-    photons_per_pixel: float = option(1e5, help="expected photon count of an unattenuated pixel (Poisson quantum noise)", check=_positive)
-    electronic_sd: float = option(3.0, help="SD of the additive Gaussian electronic noise, in photon counts", check=_non_negative)
+    photons_per_pixel: float = option(
+        1e5, help="expected photon count of an unattenuated pixel (Poisson quantum noise)", check=_positive
+    )
+    electronic_sd: float = option(
+        3.0, help="SD of the additive Gaussian electronic noise, in photon counts", check=_non_negative
+    )
 
 
 @dataclass(frozen=True)
 class BlurParams(Params):
-    sigma_mm: float = option(0.4, help="SD of the detector's Gaussian point-spread function, mm at the detector", check=_positive)
+    sigma_mm: float = option(
+        0.4, help="SD of the detector's Gaussian point-spread function, mm at the detector", check=_positive
+    )
 
 
 @dataclass(frozen=True)
 class BinaryParams(Params):
-    threshold: float = option(1e-6, help="a pixel is 1 where the attenuation line integral exceeds this (dimensionless)", check=_non_negative)
+    threshold: float = option(
+        1e-6, help="a pixel is 1 where the attenuation line integral exceeds this (dimensionless)", check=_non_negative
+    )
 
 
 def _effects(v):
@@ -162,12 +236,38 @@ _DEFAULT_VIEWS = (ViewSpec(name="AP", angle_deg=0.0), ViewSpec(name="LAT", angle
 class SceneSettings(Params):
     """The ``[scene]`` table."""
 
-    objects: tuple[ObjectSpec, ...] = option((ObjectSpec(name="scapula", source="model", material="bone"),), help="imaged objects ([[scene.objects]] tables)", check=lambda v: None if v else "list at least one object")
-    views: tuple[ViewSpec, ...] = option(_DEFAULT_VIEWS, help="detectors ([[scene.views]] tables); the dissertation's AP and LAT by default", check=lambda v: None if v and len({x.name for x in v}) == len(v) else "list at least one view, each with its own name")
-    effects: tuple[str, ...] = option(("binary",), help="effects to simulate, each off unless listed (default: the dissertation's binary silhouettes; [] for a plain DRR): " + ", ".join(EFFECTS), check=_effects)
-    energy_kev: float = option(60.0, help="photon energy of monoenergetic rendering (no 'polyenergetic'), keV (10-150)", check=lambda v: None if 10 <= v <= 150 else "must lie in 10-150 keV")
-    box_min: tuple[float, ...] | None = option(None, help="minimum corner of the common bounding box (calibration frame, voxel grid), mm; default from the model's extremes", check=_vector3)
-    box_max: tuple[float, ...] | None = option(None, help="maximum corner of the common bounding box, mm", check=_vector3)
+    objects: tuple[ObjectSpec, ...] = option(
+        (ObjectSpec(name="scapula", source="model", material="bone"),),
+        help="imaged objects ([[scene.objects]] tables)",
+        check=lambda v: None if v else "list at least one object",
+    )
+    views: tuple[ViewSpec, ...] = option(
+        _DEFAULT_VIEWS,
+        help="detectors ([[scene.views]] tables); the dissertation's AP and LAT by default",
+        check=lambda v: (
+            None if v and len({x.name for x in v}) == len(v) else "list at least one view, each with its own name"
+        ),
+    )
+    effects: tuple[str, ...] = option(
+        ("binary",),
+        help="effects to simulate, each off unless listed (default: the "
+        "dissertation's binary silhouettes; [] for a plain DRR): " + ", ".join(EFFECTS),
+        check=_effects,
+    )
+    energy_kev: float = option(
+        60.0,
+        help="photon energy of monoenergetic rendering (no 'polyenergetic'), keV (10-150)",
+        check=lambda v: None if 10 <= v <= 150 else "must lie in 10-150 keV",
+    )
+    box_min: tuple[float, ...] | None = option(
+        None,
+        help="minimum corner of the common bounding box (calibration "
+        "frame, voxel grid), mm; default from the model's extremes",
+        check=_vector3,
+    )
+    box_max: tuple[float, ...] | None = option(
+        None, help="maximum corner of the common bounding box, mm", check=_vector3
+    )
     spacing: float = option(
         0.5,
         help="voxel spacing for the voxel renderers (numpy, opencl), mm; their difference from the exact mesh "
@@ -181,11 +281,27 @@ class SceneSettings(Params):
         "volume, at supersample**3 times the voxelization cost; a finer spacing buys more)",
         check=lambda v: None if 1 <= v <= 8 else "must lie in 1-8",
     )
-    fiducials: bool = option(False, help="render the landmarks as small spheres of unique attenuation (the dissertation's virtual fiducial markers)")
+    fiducials: bool = option(
+        False,
+        help="render the landmarks as small spheres of unique attenuation (the "
+        "dissertation's virtual fiducial markers)",
+    )
     fiducial_radius_mm: float = option(1.5, help="radius of the fiducial spheres, mm", check=_positive)
-    phantom: str | None = option(None, help="a calibration phantom rendered into every view (its beads as exact sphere line integrals, attenuated like the anatomy, before noise): a shipped name ('box': the dissertation's calibration box; 'cylinder') or a phantom JSON file (bead id, x, y, z mm), relative to the config file")
-    phantom_transform: tuple[float, ...] = option((), help="4x4 rigid matrix (16 numbers, row by row, mm) placing the phantom in the world (default: as its file says, centred on the origin for the shipped ones)", check=_matrix16)
-    phantom_mu_per_mm: float = option(0.9, help="linear attenuation of the phantom's beads, 1/mm (steel: about 0.9 at 60 keV)", check=_positive)
+    phantom: str | None = option(
+        None,
+        help="a calibration phantom rendered into every view (its beads as exact "
+        "sphere line integrals, attenuated like the anatomy, before noise): a shipped name ('box': the dissertation's "
+        "calibration box; 'cylinder') or a phantom JSON file (bead id, x, y, z mm), relative to the config file",
+    )
+    phantom_transform: tuple[float, ...] = option(
+        (),
+        help="4x4 rigid matrix (16 numbers, row by row, mm) placing the "
+        "phantom in the world (default: as its file says, centred on the origin for the shipped ones)",
+        check=_matrix16,
+    )
+    phantom_mu_per_mm: float = option(
+        0.9, help="linear attenuation of the phantom's beads, 1/mm (steel: about 0.9 at 60 keV)", check=_positive
+    )
     anatomy: AnatomyParams = option(default_factory=AnatomyParams, help="the 'anatomy' effect")
     soft_tissue: SoftTissueParams = option(default_factory=SoftTissueParams, help="the 'soft_tissue' effect")
     polyenergetic: PolyenergeticParams = option(default_factory=PolyenergeticParams, help="the 'polyenergetic' effect")
@@ -199,11 +315,41 @@ class SceneSettings(Params):
 class SimulateSettings(Params):
     """The ``[simulate]`` table: how ``probscap simulate`` samples and checks shapes."""
 
-    seed: int = option(0, help="base seed; sample i uses the seed sequence (seed, i), so any sample can be made alone", check=_non_negative)
-    coefficient_sd: float = option(1.0, help="scale of the sampled shape coefficients in standard deviations (1: the model's own distribution)", check=_positive)
-    on_faulty: Literal["reject", "repair", "keep"] = option("reject", help="a sampled mesh failing the quality check is resampled ('reject'), smoothed where faulty and checked again ('repair', resampled if still faulty) or kept and flagged ('keep')")
-    max_attempts: int = option(20, help="shape draws per sample before giving up", check=lambda v: None if v >= 1 else "must be >= 1")
-    repair_iterations: int = option(10, help="'repair': smoothing passes over the faulty region at most", check=lambda v: None if v >= 1 else "must be >= 1")
-    quality: QualityThresholds = option(default_factory=QualityThresholds, help="the mesh quality check (probscap mesh-check)")
-    png_max: float | None = option(None, help="image value mapped to 65535 in the 16-bit PNGs (default: each image's own maximum, recorded in sample.json)", check=_optional_positive)
-    write_volume: bool = option(False, help="also write each sample's HU volume on the common grid (volume.nii.gz: air outside, the object's material inside), as the dissertation's NIfTI volumes")
+    seed: int = option(
+        0,
+        help="base seed; sample i uses the seed sequence (seed, i), so any sample can be made alone",
+        check=_non_negative,
+    )
+    coefficient_sd: float = option(
+        1.0,
+        help="scale of the sampled shape coefficients in standard deviations (1: the model's own distribution)",
+        check=_positive,
+    )
+    on_faulty: Literal["reject", "repair", "keep"] = option(
+        "reject",
+        help="a sampled mesh failing the quality check "
+        "is resampled ('reject'), smoothed where faulty and checked again ('repair', resampled if still faulty) or "
+        "kept and flagged ('keep')",
+    )
+    max_attempts: int = option(
+        20, help="shape draws per sample before giving up", check=lambda v: None if v >= 1 else "must be >= 1"
+    )
+    repair_iterations: int = option(
+        10,
+        help="'repair': smoothing passes over the faulty region at most",
+        check=lambda v: None if v >= 1 else "must be >= 1",
+    )
+    quality: QualityThresholds = option(
+        default_factory=QualityThresholds, help="the mesh quality check (probscap mesh-check)"
+    )
+    png_max: float | None = option(
+        None,
+        help="image value mapped to 65535 in the 16-bit PNGs (default: each image's "
+        "own maximum, recorded in sample.json)",
+        check=_optional_positive,
+    )
+    write_volume: bool = option(
+        False,
+        help="also write each sample's HU volume on the common grid (volume.nii.gz: "
+        "air outside, the object's material inside), as the dissertation's NIfTI volumes",
+    )

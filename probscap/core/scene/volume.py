@@ -55,18 +55,26 @@ class Volume:
     def __post_init__(self):
         data = np.asarray(self.data)
         if data.ndim != 3 or min(data.shape) < 1:
-            raise InputError(f"parameter `data` must be a 3-dimensional array with every axis >= 1, got shape {data.shape}")
+            raise InputError(
+                f"parameter `data` must be a 3-dimensional array with every axis >= 1, got shape {data.shape}"
+            )
         if data.dtype not in (np.float32, np.float64):
             data = data.astype(np.float32)
         if not np.all(np.isfinite(data)):
-            raise InputError(f"parameter `data` must be finite, got {int(np.count_nonzero(~np.isfinite(data)))} NaN or infinite voxels")
+            raise InputError(
+                f"parameter `data` must be finite, got {int(np.count_nonzero(~np.isfinite(data)))} NaN "
+                f"or infinite voxels"
+            )
         spacing = as_array(self.spacing, "spacing", shape=(3,), copy=True)
         if np.any(spacing <= 0):
             raise InputError(f"parameter `spacing` must be > 0 mm on every axis, got {spacing.tolist()}")
         origin = as_array(self.origin, "origin", shape=(3,), copy=True)
         direction = as_array(self.direction, "direction", shape=(3, 3), copy=True)
         if not np.allclose(direction.T @ direction, np.eye(3), atol=1e-9):
-            raise InputError("parameter `direction` must be an orthonormal 3x3 matrix (columns: world directions of the i, j, k axes)")
+            raise InputError(
+                "parameter `direction` must be an orthonormal 3x3 matrix (columns: world directions of "
+                "the i, j, k axes)"
+            )
         for a in (spacing, origin, direction):
             a.setflags(write=False)
         object.__setattr__(self, "data", data)
@@ -109,7 +117,9 @@ class Volume:
         """
         n = np.array(self.shape, dtype=float)
         lo, hi = -np.ones(3), n
-        c = np.array([[hi[0] if i & 1 else lo[0], hi[1] if i & 2 else lo[1], hi[2] if i & 4 else lo[2]] for i in range(8)])
+        c = np.array(
+            [[hi[0] if i & 1 else lo[0], hi[1] if i & 2 else lo[1], hi[2] if i & 4 else lo[2]] for i in range(8)]
+        )
         return self.index_to_world(c)
 
     def bounds(self) -> np.ndarray:
@@ -117,7 +127,7 @@ class Volume:
         c = self.corners()
         return np.stack([c.min(axis=0), c.max(axis=0)])
 
-    def with_data(self, data, *, unit: str | None = None) -> "Volume":
+    def with_data(self, data, *, unit: str | None = None) -> Volume:
         """The same grid holding other values (same shape)."""
         data = np.asarray(data)
         if data.shape != self.shape:
@@ -126,7 +136,8 @@ class Volume:
 
     def __repr__(self) -> str:
         return (
-            f"Volume(shape={self.shape}, spacing={self.spacing.tolist()} mm, origin={np.round(self.origin, 3).tolist()} mm, "
+            f"Volume(shape={self.shape}, spacing={self.spacing.tolist()} mm, "
+            f"origin={np.round(self.origin, 3).tolist()} mm, "
             f"unit={self.unit!r}, dtype={self.data.dtype})"
         )
 
@@ -146,7 +157,9 @@ def available_memory_bytes() -> int | None:
         return None
 
 
-def check_volume_memory(shape, *, itemsize: int = 4, copies: int = 1, limit_bytes: int | None = None, what: str = "volume") -> int:
+def check_volume_memory(
+    shape, *, itemsize: int = 4, copies: int = 1, limit_bytes: int | None = None, what: str = "volume"
+) -> int:
     """Check, before any work, that ``copies`` arrays of ``shape`` fit in memory.
 
     Parameters

@@ -57,7 +57,7 @@ def read_volume(path: str | os.PathLike, *, unit: str | None = None, memory_limi
         raise InputError(f"{path}: no such NIfTI file")
     try:
         img = nib.load(str(path))
-    except Exception as exc:  # noqa: BLE001 - nibabel raises many types for bad files
+    except Exception as exc:
         raise InputError(f"{path}: not a readable NIfTI volume: {exc}") from exc
     shape = img.shape
     if len(shape) == 4 and shape[3] == 1:
@@ -73,7 +73,9 @@ def read_volume(path: str | os.PathLike, *, unit: str | None = None, memory_limi
         raise InputError(f"{path}: the affine has a zero-length voxel axis: {img.affine.tolist()}")
     direction = lin / spacing
     if not np.allclose(direction.T @ direction, np.eye(3), atol=1e-5):
-        raise InputError(f"{path}: the voxel axes are sheared (not orthogonal); resample the volume onto an orthogonal grid first")
+        raise InputError(
+            f"{path}: the voxel axes are sheared (not orthogonal); resample the volume onto an orthogonal grid first"
+        )
     # re-orthonormalise tiny rounding away
     u, _, vt = np.linalg.svd(direction)
     direction = u @ vt
@@ -105,7 +107,10 @@ def write_volume(volume: Volume, path: str | os.PathLike, *, dtype=np.float32) -
     if np.issubdtype(np.dtype(dtype), np.integer):
         info = np.iinfo(dtype)
         if data.min() < info.min or data.max() > info.max:
-            raise InputError(f"volume values {data.min():g}..{data.max():g} do not fit in {np.dtype(dtype).name}; write float32 instead")
+            raise InputError(
+                f"volume values {data.min():g}..{data.max():g} do not fit in {np.dtype(dtype).name}; "
+                f"write float32 instead"
+            )
         data = np.rint(data)
     img = nib.Nifti1Image(np.asarray(data, dtype=dtype), LPS_FROM_RAS @ volume.affine)
     img.header.set_xyzt_units("mm")

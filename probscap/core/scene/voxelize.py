@@ -69,7 +69,9 @@ def grid_for_box(box, spacing) -> tuple[np.ndarray, tuple[int, int, int], np.nda
     """
     box = as_array(box, "box", shape=(2, 3))
     if np.any(box[1] <= box[0]):
-        raise InputError(f"parameter `box` must have max > min on every axis, got min {box[0].tolist()} and max {box[1].tolist()}")
+        raise InputError(
+            f"parameter `box` must have max > min on every axis, got min {box[0].tolist()} and max {box[1].tolist()}"
+        )
     sp = np.broadcast_to(np.asarray(spacing, dtype=float), (3,)).copy()
     for s in sp:
         check_positive(s, "spacing")

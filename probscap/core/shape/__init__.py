@@ -18,8 +18,13 @@ from probscap.core.shape.kernels import (
 )
 from probscap.core.shape.lowrank import ApproximationReport, low_rank
 from probscap.core.shape.pca import augment, pca_model
+from probscap.core.shape.reference import (
+    reference_landmark_ids,
+    reference_landmarks,
+    reference_metadata,
+    reference_scapula,
+)
 from probscap.core.shape.statismo import read_statismo, write_statismo
-from probscap.core.shape.reference import reference_landmark_ids, reference_landmarks, reference_metadata, reference_scapula
 
 gpa = generalized_procrustes
 

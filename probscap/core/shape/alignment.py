@@ -12,8 +12,16 @@ import numpy as np
 from probscap._util.validation import as_array
 from probscap.errors import ConvergenceError, DegenerateGeometryError, InputError
 
-__all__ = ["rigid_align", "similarity_matrix", "apply_transform", "procrustes", "generalized_procrustes", "pose_basis",
-           "icp", "principal_axes_candidates"]
+__all__ = [
+    "rigid_align",
+    "similarity_matrix",
+    "apply_transform",
+    "procrustes",
+    "generalized_procrustes",
+    "pose_basis",
+    "icp",
+    "principal_axes_candidates",
+]
 
 
 def similarity_matrix(R, t, s: float = 1.0) -> np.ndarray:
@@ -105,7 +113,9 @@ def rigid_align(source, target, *, scale: bool = False, weights=None) -> tuple[n
     R = (U * S) @ Vt
     s = float(np.sum(D * S) * np.sqrt(max(var_y, 0.0)) / np.sqrt(var_x)) if scale else 1.0
     if scale and not s > 0:
-        raise DegenerateGeometryError("the best similarity has a non-positive scale (the target points coincide); give distinct target points")
+        raise DegenerateGeometryError(
+            "the best similarity has a non-positive scale (the target points coincide); give distinct target points"
+        )
     t = my - s * R @ mx
     return R, t, s
 
@@ -150,7 +160,9 @@ def generalized_procrustes(shapes, *, scale: bool = True, tol: float = 1e-10, ma
     for i in range(n):  # each shape must fix a rotation
         sv = np.linalg.svd(Xc[i], compute_uv=False)
         if N < 3 or sv[1] <= 1e-9 * sv[0]:
-            raise DegenerateGeometryError(f"shape {i} is collinear or a single point; GPA needs shapes that fix a rotation")
+            raise DegenerateGeometryError(
+                f"shape {i} is collinear or a single point; GPA needs shapes that fix a rotation"
+            )
     size = float(norms.mean())
     mean = X[0].copy()
     change = np.inf
@@ -168,7 +180,10 @@ def generalized_procrustes(shapes, *, scale: bool = True, tol: float = 1e-10, ma
             new, _ = procrustes(new, mean)  # keep the orientation and position of the first shape
         change = np.sqrt(np.sum((new - mean) ** 2)) / max(size, 1e-300)
         mean = new
-    raise ConvergenceError(f"generalised Procrustes did not converge in {max_iter} iterations (last change {change:.3g}); raise `max_iter` or `tol`")
+    raise ConvergenceError(
+        f"generalised Procrustes did not converge in {max_iter} iterations (last change "
+        f"{change:.3g}); raise `max_iter` or `tol`"
+    )
 
 
 def _batch_align(Xc, centroids, norms, target, scale: bool) -> np.ndarray:
@@ -189,8 +204,17 @@ def _batch_align(Xc, centroids, norms, target, scale: bool) -> np.ndarray:
     return T
 
 
-def icp(source, target, *, scale: bool = False, init=None, max_iter: int = 60, tol: float = 1e-7, trim: float = 0.9,
-        target_tree=None) -> tuple[np.ndarray, float]:
+def icp(
+    source,
+    target,
+    *,
+    scale: bool = False,
+    init=None,
+    max_iter: int = 60,
+    tol: float = 1e-7,
+    trim: float = 0.9,
+    target_tree=None,
+) -> tuple[np.ndarray, float]:
     """Iterative closest points: the rigid (or similarity) transform moving ``source`` onto the points ``target``.
 
     Each iteration pairs every moved source point with its closest target

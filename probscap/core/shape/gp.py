@@ -58,8 +58,18 @@ class LowRankGP:
         The low-rank error report, for models built from a kernel.
     """
 
-    def __init__(self, reference, mean=None, basis=None, eigenvalues=None, *, noise_variance: float = 0.0,
-                 landmark_ids: dict | None = None, info: dict | None = None, _check: bool = True):
+    def __init__(
+        self,
+        reference,
+        mean=None,
+        basis=None,
+        eigenvalues=None,
+        *,
+        noise_variance: float = 0.0,
+        landmark_ids: dict | None = None,
+        info: dict | None = None,
+        _check: bool = True,
+    ):
         if not isinstance(reference, Mesh):
             reference = Mesh(as_array(reference, "reference", shape=(None, 3)), np.zeros((0, 3), np.int64))
         self._reference = reference
@@ -72,7 +82,9 @@ class LowRankGP:
         if _check:
             if np.any(lam < 0):
                 k = int(np.flatnonzero(lam < 0)[0])
-                raise InputError(f"parameter `eigenvalues` must be >= 0 (variances, mm²), got {lam[k]!r} at component {k}")
+                raise InputError(
+                    f"parameter `eigenvalues` must be >= 0 (variances, mm²), got {lam[k]!r} at component {k}"
+                )
             if B.shape[1]:
                 dev = float(np.abs(B.T @ B - np.eye(B.shape[1])).max())
                 if dev > ORTHONORMAL_TOL:
@@ -141,7 +153,17 @@ class LowRankGP:
     def __repr__(self) -> str:
         return f"LowRankGP(n_vertices={self.n_vertices}, rank={self.rank}, landmarks={sorted(self._landmark_ids)})"
 
-    def _derive(self, *, reference=None, mean=None, basis=None, eigenvalues=None, landmark_ids=None, noise_variance=None, info=None):
+    def _derive(
+        self,
+        *,
+        reference=None,
+        mean=None,
+        basis=None,
+        eigenvalues=None,
+        landmark_ids=None,
+        noise_variance=None,
+        info=None,
+    ):
         """A new model sharing what is not replaced (no re-validation of trusted arrays)."""
         out = LowRankGP(
             self._reference if reference is None else reference,
@@ -163,18 +185,26 @@ class LowRankGP:
             ids = arr.reshape(-1).astype(np.int64)
             bad = ids[(ids < 0) | (ids >= self.n_vertices)]
             if len(bad):
-                raise InputError(f"point id {int(bad[0])} is out of range: the model has {self.n_vertices} vertices (0..{self.n_vertices - 1})")
+                raise InputError(
+                    f"point id {int(bad[0])} is out of range: the model has {self.n_vertices} vertices "
+                    f"(0..{self.n_vertices - 1})"
+                )
             return ids
         items = [point_ids] if arr is None else list(np.ravel(np.asarray(point_ids, dtype=object)))
         out = np.empty(len(items), dtype=np.int64)
         for k, v in enumerate(items):
             if isinstance(v, str):
                 if v not in self._landmark_ids:
-                    raise InputError(f"unknown landmark {v!r}; this model has: {', '.join(sorted(self._landmark_ids)) or '(none)'}")
+                    raise InputError(
+                        f"unknown landmark {v!r}; this model has: {', '.join(sorted(self._landmark_ids)) or '(none)'}"
+                    )
                 out[k] = self._landmark_ids[v]
             elif isinstance(v, (int, np.integer)) and not isinstance(v, bool):
                 if not 0 <= int(v) < self.n_vertices:
-                    raise InputError(f"point id {int(v)} is out of range: the model has {self.n_vertices} vertices (0..{self.n_vertices - 1})")
+                    raise InputError(
+                        f"point id {int(v)} is out of range: the model has {self.n_vertices} vertices "
+                        f"(0..{self.n_vertices - 1})"
+                    )
                 out[k] = int(v)
             else:
                 raise InputError(f"point ids must be vertex indices (int) or landmark names (str), got {v!r}")
@@ -201,7 +231,10 @@ class LowRankGP:
         """The mesh of coefficients (r,)."""
         c = self._coefficients(coefficients)
         if c.ndim != 1:
-            raise InputError(f"parameter `coefficients` must have shape ({self.rank},) for one instance; use instance_points for many")
+            raise InputError(
+                f"parameter `coefficients` must have shape ({self.rank},) for one instance; use "
+                f"instance_points for many"
+            )
         return Mesh(self.instance_points(c), self._reference.faces)
 
     def mean_instance(self) -> Mesh:
@@ -237,8 +270,15 @@ class LowRankGP:
             shape = read_mesh(shape)
         pts = shape.vertices if isinstance(shape, Mesh) else as_array(shape, "shape", shape=(None, 3))
         if len(pts) != self.n_vertices:
-            raise InputError(f"{where}the shape has {len(pts)} vertices but the model has {self.n_vertices}; it must be in correspondence with the reference")
-        s2 = self._noise_variance if noise_variance is None else check_positive(noise_variance, "noise_variance", strict=False)
+            raise InputError(
+                f"{where}the shape has {len(pts)} vertices but the model has {self.n_vertices}; it must "
+                f"be in correspondence with the reference"
+            )
+        s2 = (
+            self._noise_variance
+            if noise_variance is None
+            else check_positive(noise_variance, "noise_variance", strict=False)
+        )
         proj = self._basis.T @ (pts - self._mean).reshape(-1)
         lam = self._eigenvalues
         sq = np.sqrt(lam)
@@ -247,15 +287,17 @@ class LowRankGP:
             return np.where(denom > 0, sq * proj / np.where(denom > 0, denom, 1.0), 0.0)
 
     # ------------------------------------------------------------------ derived models
-    def truncate(self, rank: int) -> "LowRankGP":
+    def truncate(self, rank: int) -> LowRankGP:
         """The model with only its first ``rank`` components."""
         if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or not 1 <= rank <= self.rank:
             raise InputError(f"parameter `rank` must be an integer in [1, {self.rank}], got {rank!r}")
-        out = self._derive(basis=np.ascontiguousarray(self._basis[:, :rank]), eigenvalues=self._eigenvalues[:rank].copy())
+        out = self._derive(
+            basis=np.ascontiguousarray(self._basis[:, :rank]), eigenvalues=self._eigenvalues[:rank].copy()
+        )
         out.approximation = None
         return out
 
-    def marginal(self, point_ids) -> "LowRankGP":
+    def marginal(self, point_ids) -> LowRankGP:
         """The model on some vertices only (a point cloud, no faces).
 
         Its basis is re-orthonormalised (an SVD of the rows kept), so its
@@ -270,19 +312,34 @@ class LowRankGP:
         pos = {int(v): k for k, v in enumerate(ids)}
         lms = {name: pos[v] for name, v in self._landmark_ids.items() if v in pos}
         ref = Mesh(self._reference.vertices[ids], np.zeros((0, 3), np.int64))
-        return LowRankGP(ref, self._mean[ids], U, ev, noise_variance=self._noise_variance, landmark_ids=lms, info=self.info, _check=False)
+        return LowRankGP(
+            ref,
+            self._mean[ids],
+            U,
+            ev,
+            noise_variance=self._noise_variance,
+            landmark_ids=lms,
+            info=self.info,
+            _check=False,
+        )
 
-    def transformed(self, matrix) -> "LowRankGP":
+    def transformed(self, matrix) -> LowRankGP:
         """The whole model moved by a rigid or similarity 4x4 transform (mm)."""
         T = as_array(matrix, "matrix", shape=(4, 4))
         A = T[:3, :3]
         det = float(np.linalg.det(A))
         if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-12) or not det > 0:
-            raise InputError("parameter `matrix` must be a rigid or similarity transform with last row (0, 0, 0, 1) and no reflection")
+            raise InputError(
+                "parameter `matrix` must be a rigid or similarity transform with last row (0, 0, 0, 1) "
+                "and no reflection"
+            )
         s = det ** (1.0 / 3.0)
         R = A / s
         if float(np.abs(R.T @ R - np.eye(3)).max()) > 1e-9:
-            raise InputError("parameter `matrix` has shear or anisotropic scale; only rotation x isotropic scale + translation keeps the model a shape model")
+            raise InputError(
+                "parameter `matrix` has shear or anisotropic scale; only rotation x isotropic scale + "
+                "translation keeps the model a shape model"
+            )
         N, r = self.n_vertices, self.rank
         B = np.einsum("ab,nbr->nar", R, self._basis.reshape(N, 3, r)).reshape(3 * N, r)
         return self._derive(
@@ -293,7 +350,7 @@ class LowRankGP:
             noise_variance=self._noise_variance * s * s,
         )
 
-    def mirrored(self, center=None) -> "LowRankGP":
+    def mirrored(self, center=None) -> LowRankGP:
         """The model reflected left-right: ``x -> x - 2 (x - c)_x e_x``, through the plane at ``center`` normal to x.
 
         A model of one side (a left scapula) becomes one of the other; the
@@ -325,7 +382,7 @@ class LowRankGP:
             info=info,
         )
 
-    def without_pose(self, *, scale: bool = False) -> "LowRankGP":
+    def without_pose(self, *, scale: bool = False) -> LowRankGP:
         """The model with its infinitesimal rigid motions (and isotropic scaling with ``scale``) projected out.
 
         The covariance becomes ``(I - Q Qᵀ) W Wᵀ (I - Q Qᵀ)`` with Q an
@@ -346,7 +403,7 @@ class LowRankGP:
         out = self._derive(basis=U, eigenvalues=ev, info=info)
         return out
 
-    def aligned(self, point_ids, targets, *, scale: bool = False, weights=None) -> tuple["LowRankGP", np.ndarray]:
+    def aligned(self, point_ids, targets, *, scale: bool = False, weights=None) -> tuple[LowRankGP, np.ndarray]:
         """The model moved so its mean at ``point_ids`` best fits ``targets`` (Kabsch, or Umeyama with ``scale``).
 
         Returns the moved model and the 4x4 transform applied.
@@ -370,26 +427,41 @@ class LowRankGP:
         axes, variances = noise_axes(len(ids), noise, precision, default_variance=self._noise_variance)
         res = Y - self._mean[ids]
         with np.errstate(over="ignore", invalid="ignore"):  # overflow is detected below and explained
-            cond = condition(self._rows(ids), res, axes, variances, marginal_likelihood=marginal_likelihood,
-                             least_squares=least_squares)
+            cond = condition(
+                self._rows(ids),
+                res,
+                axes,
+                variances,
+                marginal_likelihood=marginal_likelihood,
+                least_squares=least_squares,
+            )
         finite = np.all(np.isfinite(cond.mean)) and np.all(np.isfinite(cond.factor))
         if marginal_likelihood and not np.isfinite(cond.log_marginal_likelihood):
             finite = False
         if not finite:
             far = float(np.abs(res).max())
-            raise InputError(f"the posterior overflowed: targets lie up to {far:.3g} mm from the model mean; align the model to the targets first (aligned()) or check their units")
+            raise InputError(
+                f"the posterior overflowed: targets lie up to {far:.3g} mm from the model mean; align "
+                f"the model to the targets first (aligned()) or check their units"
+            )
         if cond.constraint_residual is not None:
             import warnings
 
             from probscap.errors import InconsistentConstraintsWarning
 
-            warnings.warn(InconsistentConstraintsWarning(f"exact observations contradict each other: {cond.detail} "
-                                                         "(the warning's residual_mm gives it per observation)",
-                                                         cond.constraint_residual), stacklevel=3)
+            warnings.warn(
+                InconsistentConstraintsWarning(
+                    f"exact observations contradict each other: {cond.detail} "
+                    "(the warning's residual_mm gives it per observation)",
+                    cond.constraint_residual,
+                ),
+                stacklevel=3,
+            )
         return cond
 
-    def posterior_coefficients(self, point_ids, targets, noise=None, *, precision=None,
-                               least_squares: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def posterior_coefficients(
+        self, point_ids, targets, noise=None, *, precision=None, least_squares: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The posterior over coefficients: mean (r,) and covariance (r, r).
 
         Same arguments as :meth:`posterior`.
@@ -397,7 +469,7 @@ class LowRankGP:
         cond = self._condition(point_ids, targets, noise, precision, least_squares=least_squares)
         return cond.mean, cond.covariance
 
-    def posterior(self, point_ids, targets, noise=None, *, precision=None, least_squares: bool = False) -> "LowRankGP":
+    def posterior(self, point_ids, targets, noise=None, *, precision=None, least_squares: bool = False) -> LowRankGP:
         """The model conditioned on observed vertex positions, in closed form.
 
         Parameters
@@ -446,7 +518,9 @@ class LowRankGP:
         components (those across the rays). Zero noise on dependent
         observations has no density and raises :class:`InputError`.
         """
-        return float(self._condition(point_ids, targets, noise, precision, marginal_likelihood=True).log_marginal_likelihood)
+        return float(
+            self._condition(point_ids, targets, noise, precision, marginal_likelihood=True).log_marginal_likelihood
+        )
 
     # ------------------------------------------------------------------ variances
     def vertex_covariance(self, point_ids=None) -> np.ndarray:
@@ -467,12 +541,25 @@ class LowRankGP:
 
     # ------------------------------------------------------------------ builders
     @classmethod
-    def from_factor(cls, reference, mean, factor, *, rank: int | None = None, noise_variance: float = 0.0,
-                    landmark_ids=None, info=None) -> "LowRankGP":
+    def from_factor(
+        cls,
+        reference,
+        mean,
+        factor,
+        *,
+        rank: int | None = None,
+        noise_variance: float = 0.0,
+        landmark_ids=None,
+        info=None,
+    ) -> LowRankGP:
         """A model whose covariance is ``F Fᵀ`` for any factor F (3N, q), orthonormalised by an SVD."""
         from probscap.core.shape.lowrank import orthonormal_factor
 
-        ref = reference if isinstance(reference, Mesh) else Mesh(as_array(reference, "reference", shape=(None, 3)), np.zeros((0, 3), np.int64))
+        ref = (
+            reference
+            if isinstance(reference, Mesh)
+            else Mesh(as_array(reference, "reference", shape=(None, 3)), np.zeros((0, 3), np.int64))
+        )
         F = as_array(factor, "factor", shape=(3 * ref.n_vertices, None))
         U, ev = orthonormal_factor(F)
         if rank is not None:
@@ -480,9 +567,21 @@ class LowRankGP:
         return cls(ref, mean, U, ev, noise_variance=noise_variance, landmark_ids=landmark_ids, info=info, _check=False)
 
     @classmethod
-    def from_kernel(cls, reference, kernel, *, rank: int | None = None, retained_variance: float | None = None,
-                    method: str = "nystrom", n_inducing: int = 1000, mean=None, noise_variance: float = 0.0,
-                    landmark_ids=None, info=None, rng=0) -> "LowRankGP":
+    def from_kernel(
+        cls,
+        reference,
+        kernel,
+        *,
+        rank: int | None = None,
+        retained_variance: float | None = None,
+        method: str = "nystrom",
+        n_inducing: int = 1000,
+        mean=None,
+        noise_variance: float = 0.0,
+        landmark_ids=None,
+        info=None,
+        rng=0,
+    ) -> LowRankGP:
         """A model from a kernel on the reference vertices (Nyström or pivoted Cholesky).
 
         See :func:`probscap.core.shape.lowrank.low_rank` for the arguments;
@@ -490,24 +589,39 @@ class LowRankGP:
         """
         from probscap.core.shape.lowrank import low_rank
 
-        ref = reference if isinstance(reference, Mesh) else Mesh(as_array(reference, "reference", shape=(None, 3)), np.zeros((0, 3), np.int64))
-        B, ev, report = low_rank(kernel, ref.vertices, rank=rank, retained_variance=retained_variance, method=method,
-                                 n_inducing=n_inducing, rng=rng)
-        meta = {"builder": f"probscap {method} low-rank GP", "kernel": repr(kernel), "rank": str(report.rank),
-                "retained_variance": f"{report.retained_variance:.6f}"}
+        ref = (
+            reference
+            if isinstance(reference, Mesh)
+            else Mesh(as_array(reference, "reference", shape=(None, 3)), np.zeros((0, 3), np.int64))
+        )
+        B, ev, report = low_rank(
+            kernel,
+            ref.vertices,
+            rank=rank,
+            retained_variance=retained_variance,
+            method=method,
+            n_inducing=n_inducing,
+            rng=rng,
+        )
+        meta = {
+            "builder": f"probscap {method} low-rank GP",
+            "kernel": repr(kernel),
+            "rank": str(report.rank),
+            "retained_variance": f"{report.retained_variance:.6f}",
+        }
         meta.update(info or {})
         model = cls(ref, mean, B, ev, noise_variance=noise_variance, landmark_ids=landmark_ids, info=meta, _check=False)
         model.approximation = report
         return model
 
     @classmethod
-    def from_meshes(cls, meshes, **kwargs) -> "LowRankGP":
+    def from_meshes(cls, meshes, **kwargs) -> LowRankGP:
         """A PCA model of meshes in correspondence; see :func:`probscap.core.shape.pca.pca_model`."""
         from probscap.core.shape.pca import pca_model
 
         return pca_model(meshes, **kwargs)
 
-    def augmented(self, kernel, **kwargs) -> "LowRankGP":
+    def augmented(self, kernel, **kwargs) -> LowRankGP:
         """This model plus a kernel, re-orthonormalised; see :func:`probscap.core.shape.pca.augment`."""
         from probscap.core.shape.pca import augment
 
@@ -521,7 +635,7 @@ class LowRankGP:
         return write_statismo(self, path, exact=exact)
 
     @classmethod
-    def load(cls, path) -> "LowRankGP":
+    def load(cls, path) -> LowRankGP:
         """Read a statismo/Scalismo .h5 file; see :func:`probscap.core.shape.statismo.read_statismo`."""
         from probscap.core.shape.statismo import read_statismo
 

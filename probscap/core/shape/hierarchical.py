@@ -213,7 +213,7 @@ class HierarchicalGP(LowRankGP):
         landmark_ids=None,
         info=None,
         rtol: float = 1e-10,
-    ) -> "HierarchicalGP":
+    ) -> HierarchicalGP:
         """A model from block factors at their nominal SDs.
 
         Parameters
@@ -301,7 +301,7 @@ class HierarchicalGP(LowRankGP):
         info=None,
         noise_variance=None,
         view=None,
-    ) -> "HierarchicalGP":
+    ) -> HierarchicalGP:
         return HierarchicalGP(
             self._reference if reference is None else reference,
             self._mean if mean is None else mean,
@@ -342,7 +342,7 @@ class HierarchicalGP(LowRankGP):
         )
 
     # ------------------------------------------------------------------ amplitudes
-    def with_amplitudes(self, amplitudes: dict) -> "HierarchicalGP":
+    def with_amplitudes(self, amplitudes: dict) -> HierarchicalGP:
         """The same blocks at other amplitudes (names not given keep theirs); each must lie within its block's "
         "bounds."""
         amps = self.amplitudes
@@ -355,7 +355,7 @@ class HierarchicalGP(LowRankGP):
             amps[name] = float(np.clip(a, lo, hi))
         return self._like(amplitudes=amps)
 
-    def transformed(self, matrix) -> "HierarchicalGP":
+    def transformed(self, matrix) -> HierarchicalGP:
         """The whole model moved by a rigid or similarity 4x4 transform (mm); the amplitudes are kept."""
         moved = LowRankGP.transformed(self, matrix)  # validates; rotates the current basis, scales the eigenvalues
         T = np.asarray(matrix, dtype=float)
@@ -565,7 +565,7 @@ class HierarchicalGP(LowRankGP):
             {g: float(np.exp(t)) for g, t in zip(labels, theta[m:])},
         )
 
-    def fit_amplitudes(self, point_ids, targets, noise=None, *, precision=None) -> "HierarchicalGP":
+    def fit_amplitudes(self, point_ids, targets, noise=None, *, precision=None) -> HierarchicalGP:
         """This model at the amplitudes :meth:`evidence_fit` finds (its result in ``model.last_fit``)."""
         fit = self.evidence_fit(point_ids, targets, noise, precision=precision)
         out = self.with_amplitudes(fit.amplitudes)

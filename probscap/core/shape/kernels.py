@@ -91,17 +91,17 @@ class Kernel:
         """An exact finite feature map ``Φ (n, 3, p)`` with ``k(x, y) = Φ(x) Φ(y)ᵀ``, or ``None``."""
         return None
 
-    def terms(self) -> list["Kernel"]:
+    def terms(self) -> list[Kernel]:
         """The additive terms of this kernel (itself unless it is a sum)."""
         return [self]
 
     # ------------------------------------------------------------------ algebra
-    def __add__(self, other) -> "Kernel":
+    def __add__(self, other) -> Kernel:
         if not isinstance(other, Kernel):
             return NotImplemented
         return SumKernel([self, other])
 
-    def __mul__(self, other) -> "Kernel":
+    def __mul__(self, other) -> Kernel:
         if isinstance(other, Kernel):
             return ProductKernel(self, other)
         if isinstance(other, numbers.Real):
@@ -231,8 +231,9 @@ class WindowedKernel(ScalarKernel):
 
     def __init__(self, kernel: Kernel, center, radius: float):
         if not isinstance(kernel, Kernel) or not kernel.is_scalar:
-            raise InputError(f"parameter `kernel` must be a scalar kernel (s(x, y) I, e.g. GaussianKernel), "
-                             f"got {kernel!r}")
+            raise InputError(
+                f"parameter `kernel` must be a scalar kernel (s(x, y) I, e.g. GaussianKernel), got {kernel!r}"
+            )
         self.kernel = kernel
         self.center = _center(center)
         self.radius = check_positive(radius, "radius")
@@ -342,7 +343,11 @@ class SumKernel(Kernel):
 
     def scalar(self, x, y) -> np.ndarray:
         gauss = [k for k in self.kernels if isinstance(k, GaussianKernel)]
-        out = sum(k.scalar(x, y) for k in self.kernels if not isinstance(k, GaussianKernel)) if len(gauss) < len(self.kernels) else 0.0
+        out = (
+            sum(k.scalar(x, y) for k in self.kernels if not isinstance(k, GaussianKernel))
+            if len(gauss) < len(self.kernels)
+            else 0.0
+        )
         if gauss:  # one distance matrix for every Gaussian term
             from scipy.spatial.distance import cdist
 

@@ -31,7 +31,14 @@ import numpy as np
 from probscap._util.validation import as_array, as_rng, check_in, check_probability
 from probscap.errors import InputError
 
-__all__ = ["ApproximationReport", "low_rank", "farthest_point_sampling", "orthonormal_factor", "add_factor", "kernel_apply"]
+__all__ = [
+    "ApproximationReport",
+    "low_rank",
+    "farthest_point_sampling",
+    "orthonormal_factor",
+    "add_factor",
+    "kernel_apply",
+]
 
 #: Relative size below which an eigenvalue counts as zero (numerical rank).
 EIGEN_RTOL = 1e-12
@@ -155,7 +162,8 @@ def orthonormal_factor(factor, *, rtol: float = EIGEN_RTOL) -> tuple[np.ndarray,
 
 # ---------------------------------------------------------------------- bases
 class _Basis:
-    """Orthonormal columns: dense (3N, a), ``U ⊗ I3`` with U (N, q) (interleaved rows), or ``[Q P] V`` (built lazily)."""
+    """Orthonormal columns: dense (3N, a), ``U ⊗ I3`` with U (N, q) (interleaved rows), or ``[Q P] V`` (built "
+    "lazily)."""
 
     def __init__(self, *, dense=None, kron=None, parts=None):
         self.dense, self.kron, self.parts = dense, kron, parts
@@ -404,7 +412,10 @@ def low_rank(
             raise InputError(f"parameter `rank` must be a positive integer, got {rank!r}")
         rank = int(rank)
         if rank > 3 * N:
-            raise InputError(f"parameter `rank` = {rank} exceeds 3N = {3 * N}, the dimension of a field on {N} points; ask for at most {3 * N}")
+            raise InputError(
+                f"parameter `rank` = {rank} exceeds 3N = {3 * N}, the dimension of a field on {N} "
+                f"points; ask for at most {3 * N}"
+            )
     if retained_variance is not None:
         retained_variance = check_probability(retained_variance, "retained_variance")
     if isinstance(n_inducing, bool) or not isinstance(n_inducing, (int, np.integer)) or n_inducing < 1:
@@ -424,7 +435,11 @@ def low_rank(
 
     # exact traces of each part
     tr_scalar = 3.0 * float(scalar.scalar_diagonal(X).sum()) if scalar is not None else 0.0
-    Phi = np.concatenate([t.features(X) for t in feature_terms], axis=-1).reshape(3 * N, -1) if feature_terms else np.zeros((3 * N, 0))
+    Phi = (
+        np.concatenate([t.features(X) for t in feature_terms], axis=-1).reshape(3 * N, -1)
+        if feature_terms
+        else np.zeros((3 * N, 0))
+    )
     tr_features = float(np.sum(Phi**2))
     tr_general = float(np.trace(general.diagonal(X), axis1=1, axis2=2).sum()) if general is not None else 0.0
     total = tr_scalar + tr_features + tr_general
@@ -495,7 +510,8 @@ def low_rank(
     if rank is not None and rank > supported:
         raise InputError(
             f"parameter `rank` = {rank} is above what this kernel supports on {N} points with "
-            f"{'all parts exact' if exact else f'n_inducing = {n_inducing}'}: {supported} components have non-zero variance; "
+            f"{'all parts exact' if exact else f'n_inducing = {n_inducing}'}: {supported} components have non-zero "
+            f"variance; "
             "ask for at most that rank, raise `n_inducing`, or give `retained_variance` instead"
         )
     r = rank if rank is not None else supported
@@ -505,7 +521,8 @@ def low_rank(
             if rank is None:
                 raise InputError(
                     f"retained_variance = {retained_variance:g} is not reachable: the approximation keeps at most "
-                    f"{reach:.4g} of the variance with n_inducing = {n_inducing}; raise `n_inducing` or lower `retained_variance`"
+                    f"{reach:.4g} of the variance with n_inducing = {n_inducing}; raise `n_inducing` or lower "
+                    f"`retained_variance`"
                 )
         else:
             r = min(r, int(np.searchsorted(cum, retained_variance * (1 - 1e-12)) + 1))

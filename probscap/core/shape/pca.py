@@ -46,9 +46,13 @@ def _load_shapes(meshes) -> tuple[np.ndarray, np.ndarray | None]:
             first = (label, len(pts))
             faces = f
         elif len(pts) != first[1]:
-            raise InputError(f"{label}: has {len(pts)} vertices but {first[0]} has {first[1]}; the meshes must be in correspondence")
+            raise InputError(
+                f"{label}: has {len(pts)} vertices but {first[0]} has {first[1]}; the meshes must be in correspondence"
+            )
         elif f is not None and faces is not None and (f.shape != faces.shape or np.any(f != faces)):
-            raise InputError(f"{label}: its faces differ from those of {first[0]}; meshes in correspondence share one triangulation")
+            raise InputError(
+                f"{label}: its faces differ from those of {first[0]}; meshes in correspondence share one triangulation"
+            )
         if faces is None and f is not None:
             faces = f
         shapes.append(pts)
@@ -60,7 +64,10 @@ def _choose_rank(ev: np.ndarray, total: float, rank, retained_variance) -> int:
         if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or rank < 1:
             raise InputError(f"parameter `rank` must be a positive integer, got {rank!r}")
         if rank > len(ev):
-            raise InputError(f"parameter `rank` = {rank} is above the {len(ev)} components with non-zero variance; ask for at most {len(ev)}")
+            raise InputError(
+                f"parameter `rank` = {rank} is above the {len(ev)} components with non-zero variance; "
+                f"ask for at most {len(ev)}"
+            )
     r = len(ev) if rank is None else int(rank)
     if retained_variance is not None:
         target = check_probability(retained_variance, "retained_variance")
@@ -69,8 +76,15 @@ def _choose_rank(ev: np.ndarray, total: float, rank, retained_variance) -> int:
     return r
 
 
-def pca_model(meshes, *, align: str | None = "similarity", rank: int | None = None, retained_variance: float | None = None,
-              landmark_ids: dict | None = None, noise_variance: float = 0.0):
+def pca_model(
+    meshes,
+    *,
+    align: str | None = "similarity",
+    rank: int | None = None,
+    retained_variance: float | None = None,
+    landmark_ids: dict | None = None,
+    noise_variance: float = 0.0,
+):
     """A PCA shape model from meshes in correspondence.
 
     Parameters
@@ -118,14 +132,34 @@ def pca_model(meshes, *, align: str | None = "similarity", rank: int | None = No
     ev, basis = ev[keep], Vt[keep].T
     r = _choose_rank(ev, total, rank, retained_variance)
     ref = Mesh(mean, np.zeros((0, 3), np.int64) if faces is None else faces)
-    info = {"builder": "probscap generalised Procrustes + PCA", "alignment": str(align), "n_shapes": str(n),
-            "retained_variance": f"{ev[:r].sum() / total:.6f}"}
-    return LowRankGP(ref, mean, np.ascontiguousarray(basis[:, :r]), ev[:r], noise_variance=noise_variance,
-                     landmark_ids=landmark_ids, info=info, _check=False)
+    info = {
+        "builder": "probscap generalised Procrustes + PCA",
+        "alignment": str(align),
+        "n_shapes": str(n),
+        "retained_variance": f"{ev[:r].sum() / total:.6f}",
+    }
+    return LowRankGP(
+        ref,
+        mean,
+        np.ascontiguousarray(basis[:, :r]),
+        ev[:r],
+        noise_variance=noise_variance,
+        landmark_ids=landmark_ids,
+        info=info,
+        _check=False,
+    )
 
 
-def augment(model, kernel, *, rank: int | None = None, retained_variance: float | None = None, method: str = "nystrom",
-            n_inducing: int = 1000, rng=0):
+def augment(
+    model,
+    kernel,
+    *,
+    rank: int | None = None,
+    retained_variance: float | None = None,
+    method: str = "nystrom",
+    n_inducing: int = 1000,
+    rng=0,
+):
     """``model`` plus the covariance of ``kernel`` on its reference vertices, re-orthonormalised.
 
     The kernel is approximated with ``low_rank`` (same ``rank`` /
@@ -137,8 +171,15 @@ def augment(model, kernel, *, rank: int | None = None, retained_variance: float 
     from probscap.core.shape.lowrank import add_factor, low_rank
 
     kernel_rank = rank if (rank is not None or retained_variance is not None) else model.rank
-    Bk, evk, report = low_rank(kernel, model.reference.vertices, rank=kernel_rank, retained_variance=retained_variance,
-                               method=method, n_inducing=n_inducing, rng=rng)
+    Bk, evk, report = low_rank(
+        kernel,
+        model.reference.vertices,
+        rank=kernel_rank,
+        retained_variance=retained_variance,
+        method=method,
+        n_inducing=n_inducing,
+        rng=rng,
+    )
     B, ev = add_factor(model.basis, model.eigenvalues, Bk * np.sqrt(evk))
     total = model.total_variance() + report.total_variance
     nonzero = int(np.sum(ev > 0))

@@ -57,7 +57,10 @@ def _symmetric(a: np.ndarray, name: str) -> np.ndarray:
     asym = np.abs(a - np.swapaxes(a, 1, 2)).max(axis=(1, 2)) / scale
     bad = np.flatnonzero(asym > 1e-9)
     if len(bad):
-        raise InputError(f"parameter `{name}`[{bad[0]}] is not symmetric (relative asymmetry {asym[bad[0]]:.2g}); give symmetric 3x3 matrices")
+        raise InputError(
+            f"parameter `{name}`[{bad[0]}] is not symmetric (relative asymmetry {asym[bad[0]]:.2g}); "
+            f"give symmetric 3x3 matrices"
+        )
     return 0.5 * (a + np.swapaxes(a, 1, 2))
 
 
@@ -69,7 +72,9 @@ def _psd_eigh(value, name: str, K: int):
     bad = (e < -1e-9 * scale).any(axis=1)
     if np.any(bad):
         k = int(np.flatnonzero(bad)[0])
-        raise InputError(f"parameter `{name}`[{k}] is not positive semi-definite (eigenvalues {e[k].tolist()}); give PSD matrices")
+        raise InputError(
+            f"parameter `{name}`[{k}] is not positive semi-definite (eigenvalues {e[k].tolist()}); give PSD matrices"
+        )
     return e, Q, scale
 
 
@@ -161,8 +166,9 @@ class Conditioning:
         return self.factor @ self.factor.T
 
 
-def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = False,
-              least_squares: bool = False) -> Conditioning:
+def condition(
+    W_obs, residual, axes, variances, *, marginal_likelihood: bool = False, least_squares: bool = False
+) -> Conditioning:
     """Condition ``α ~ N(0, I)`` on ``residual_k = W_obs,k α + ε_k``.
 
     Parameters
@@ -214,7 +220,9 @@ def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = F
     if marginal_likelihood:
         logml = 0.0
         if len(ss):
-            logml += -0.5 * len(ss) * _LOG2PI - 0.5 * float(np.sum(np.log(ss))) - float(np.sum(np.log(np.abs(np.diag(R)))))
+            logml += (
+                -0.5 * len(ss) * _LOG2PI - 0.5 * float(np.sum(np.log(ss))) - float(np.sum(np.log(np.abs(np.diag(R)))))
+            )
             logml += -0.5 * resid2
 
     n_constraints = 0
@@ -233,7 +241,8 @@ def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = F
         if marginal_likelihood:
             if q < len(zh):
                 raise InputError(
-                    f"{len(zh)} observed coordinates have zero noise but only {q} of them are independent for this model "
+                    f"{len(zh)} observed coordinates have zero noise but only {q} of them are independent for this "
+                    f"model "
                     "(duplicated observations or more exact constraints than the model can meet); the marginal "
                     "likelihood is degenerate: give noise > 0"
                 )
@@ -252,8 +261,10 @@ def condition(W_obs, residual, axes, variances, *, marginal_likelihood: bool = F
                 per_obs = np.zeros(K)
                 np.add.at(per_obs, row_obs[hard], missed**2)
                 constraint_residual = np.sqrt(per_obs)
-                detail = (f"{len(zh) - q} of {len(zh)} zero-noise coordinates contradict the others; met in the "
-                          f"least-squares sense, missed by up to {worst:.3g} mm")
+                detail = (
+                    f"{len(zh) - q} of {len(zh)} zero-noise coordinates contradict the others; met in the "
+                    f"least-squares sense, missed by up to {worst:.3g} mm"
+                )
                 return Conditioning(m, L, logml, n_constraints, detail, constraint_residual)
             detail = f"{len(zh) - q} of {len(zh)} zero-noise coordinates repeat the others (dropped)"
     return Conditioning(m, L, logml, n_constraints, detail)

@@ -19,7 +19,13 @@ from probscap.core.landmarks.io import Landmark, read_landmarks
 from probscap.core.mesh.mesh import Mesh, read_mesh
 from probscap.errors import InputError
 
-__all__ = ["reference_scapula", "reference_landmark_ids", "reference_landmarks", "reference_metadata", "REFERENCE_FILES"]
+__all__ = [
+    "reference_scapula",
+    "reference_landmark_ids",
+    "reference_landmarks",
+    "reference_metadata",
+    "REFERENCE_FILES",
+]
 
 #: Role -> file name in ``probscap/data``.
 REFERENCE_FILES = {
@@ -34,7 +40,9 @@ _HOW_TO_FIX = "reinstall probscap, or regenerate the files with `python scripts/
 def _data_file(role: str):
     path = resources.files("probscap").joinpath("data", REFERENCE_FILES[role])
     if not path.is_file():
-        raise InputError(f"probscap/data/{REFERENCE_FILES[role]}: the shipped reference scapula file is missing; {_HOW_TO_FIX}")
+        raise InputError(
+            f"probscap/data/{REFERENCE_FILES[role]}: the shipped reference scapula file is missing; {_HOW_TO_FIX}"
+        )
     return path
 
 
@@ -92,11 +100,15 @@ def reference_metadata() -> dict:
 
 
 def reference_landmark_ids() -> dict[str, int]:
-    """Vertex id of each of the six landmarks (A inferior angle ... F root of the spine) on :func:`reference_scapula`."""
+    """Vertex id of each of the six landmarks (A inferior angle ... F root of the spine) on "
+    ":func:`reference_scapula`."""
     ids = reference_metadata().get("landmark_ids")
     n = _mesh().n_vertices
     if not isinstance(ids, dict) or not all(isinstance(v, int) and 0 <= v < n for v in ids.values()):
-        raise InputError(f"probscap/data/{REFERENCE_FILES['metadata']}: `landmark_ids` must map ids to vertex indices below {n}; {_HOW_TO_FIX}")
+        raise InputError(
+            f"probscap/data/{REFERENCE_FILES['metadata']}: `landmark_ids` must map ids to vertex indices "
+            f"below {n}; {_HOW_TO_FIX}"
+        )
     return dict(ids)
 
 

@@ -76,7 +76,6 @@ def write_statismo(model, path: str | os.PathLike, *, exact: bool = True) -> Pat
 
     path = Path(path)
     ref = model.reference
-    N, r = model.n_vertices, model.rank
     stamp = time.asctime()
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
@@ -160,7 +159,11 @@ def _representer(f, path: Path):
     if "points" not in rep and name in ("vtkPolyDataRepresenter", "itkMeshRepresenter") and "reference" in rep:
         return _embedded_vtk(rep, path), name
     if kind not in ("", "POLYGON_MESH", "POINT_SET"):
-        raise _fail(path, f"representer datasetType {kind!r} is not a surface or point set; probscap reads POLYGON_MESH and POINT_SET models")
+        raise _fail(
+            path,
+            f"representer datasetType {kind!r} is not a surface or point set; probscap reads "
+            f"POLYGON_MESH and POINT_SET models",
+        )
     if "points" not in rep:
         raise _fail(path, "missing dataset /representer/points (the reference, float (3, N))")
     pts = np.asarray(rep["points"][()], dtype=np.float64)
@@ -172,10 +175,16 @@ def _representer(f, path: Path):
     if "cells" in rep:
         cells = np.asarray(rep["cells"][()])
         if cells.ndim != 2 or cells.shape[0] != 3 or cells.dtype.kind not in "iu":
-            raise _fail(path, f"/representer/cells has shape {cells.shape} and type {cells.dtype}, expected integers (3, F): one row per triangle corner")
+            raise _fail(
+                path,
+                f"/representer/cells has shape {cells.shape} and type {cells.dtype}, expected integers "
+                f"(3, F): one row per triangle corner",
+            )
         faces = cells.T.astype(np.int64)
         if faces.size and (faces.min() < 0 or faces.max() >= pts.shape[1]):
-            raise _fail(path, f"/representer/cells refers to vertex {int(faces.max())}, but there are {pts.shape[1]} points")
+            raise _fail(
+                path, f"/representer/cells refers to vertex {int(faces.max())}, but there are {pts.shape[1]} points"
+            )
     elif kind == "POLYGON_MESH":
         raise _fail(path, "a POLYGON_MESH representer needs /representer/cells (int (3, F))")
     return Mesh(pts.T, faces), name
@@ -193,8 +202,12 @@ def _embedded_vtk(rep, path: Path):
         try:
             return read_vtk(tmp)
         except InputError as exc:
-            raise _fail(path, f"the embedded VTK reference (old statismo vtkPolyDataRepresenter) could not be read: {exc}; "
-                              "re-save the model with Scalismo or statismo 0.9 to get the standard layout") from exc
+            raise _fail(
+                path,
+                f"the embedded VTK reference (old statismo vtkPolyDataRepresenter) could not be read: "
+                f"{exc}; "
+                "re-save the model with Scalismo or statismo 0.9 to get the standard layout",
+            ) from exc
 
 
 def _nearest_orthonormal(B: np.ndarray, path: Path) -> np.ndarray:
@@ -203,8 +216,11 @@ def _nearest_orthonormal(B: np.ndarray, path: Path) -> np.ndarray:
     G = B.T @ B
     dev = float(np.abs(G - np.eye(len(G))).max())
     if dev > 1e-3:
-        raise _fail(path, f"the columns of /model/pcaBasis are not orthonormal (largest |BᵀB - I| = {dev:.3g}); "
-                          "check /version (0.8 files store U·sqrt(variance), 0.9 files U)")
+        raise _fail(
+            path,
+            f"the columns of /model/pcaBasis are not orthonormal (largest |BᵀB - I| = {dev:.3g}); "
+            "check /version (0.8 files store U·sqrt(variance), 0.9 files U)",
+        )
     if dev == 0.0:
         return B
     w, V = np.linalg.eigh(G)
@@ -238,7 +254,11 @@ def read_statismo(path: str | os.PathLike):
     with f:
         missing = [f"/{k}" for k in _REQUIRED if k not in f]
         if missing:
-            raise _fail(path, f"missing {', '.join(missing)}; a statismo shape model has /representer, /model/mean, /model/pcaBasis and /model/pcaVariance")
+            raise _fail(
+                path,
+                f"missing {', '.join(missing)}; a statismo shape model has /representer, /model/mean, "
+                f"/model/pcaBasis and /model/pcaVariance",
+            )
         ref, _ = _representer(f, path)
         N = ref.n_vertices
         if "version/majorVersion" in f and "version/minorVersion" in f:
@@ -246,7 +266,9 @@ def read_statismo(path: str | os.PathLike):
         else:
             version = None
         if version is not None and version not in ((0, 8), (0, 9)) and version[0] != 1:
-            raise _fail(path, f"unsupported statismo version {version[0]}.{version[1]}; probscap reads 0.8, 0.9 and 1.x")
+            raise _fail(
+                path, f"unsupported statismo version {version[0]}.{version[1]}; probscap reads 0.8, 0.9 and 1.x"
+            )
         mean = _vector(f, "model/mean", 3 * N, path)
         ds = f["model/pcaBasis"]
         if not isinstance(ds, h5py.Dataset):
@@ -260,7 +282,9 @@ def read_statismo(path: str | os.PathLike):
             raise _fail(path, "/model/pcaBasis holds NaN or infinite values")
         lam = _vector(f, "model/pcaVariance", B.shape[1], path)
         if np.any(lam < -1e-6 * max(float(np.abs(lam).max()), 1e-300)):
-            raise _fail(path, f"/model/pcaVariance has negative variances (min {lam.min():.3g}); variances must be >= 0")
+            raise _fail(
+                path, f"/model/pcaVariance has negative variances (min {lam.min():.3g}); variances must be >= 0"
+            )
         lam = np.clip(lam, 0.0, None)
         noise = 0.0
         if "model/noiseVariance" in f:
@@ -296,7 +320,10 @@ def read_statismo(path: str | os.PathLike):
                 B64 = np.asarray(p["basis"][()], dtype=np.float64)
                 lam64 = np.asarray(p["eigenvalues"][()], dtype=np.float64)
                 same = (
-                    pts64.shape == (N, 3) and mean64.shape == (N, 3) and B64.shape == B.shape and lam64.shape == lam.shape
+                    pts64.shape == (N, 3)
+                    and mean64.shape == (N, 3)
+                    and B64.shape == B.shape
+                    and lam64.shape == lam.shape
                     and np.array_equal(pts64.astype(np.float32), ref.vertices.astype(np.float32))
                     and np.array_equal(mean64.reshape(-1).astype(np.float32), mean.astype(np.float32))
                     and np.array_equal(B64.astype(np.float32), B.astype(np.float32))
@@ -304,11 +331,24 @@ def read_statismo(path: str | os.PathLike):
                 )
                 if same:
                     ref = ref.copy(vertices=pts64)
-                    model = LowRankGP(ref, mean64, B64, lam64, noise_variance=float(np.asarray(p["noise_variance"][()])),
-                                      landmark_ids=landmarks, info=info, _check=False)
+                    model = LowRankGP(
+                        ref,
+                        mean64,
+                        B64,
+                        lam64,
+                        noise_variance=float(np.asarray(p["noise_variance"][()])),
+                        landmark_ids=landmarks,
+                        info=info,
+                        _check=False,
+                    )
                     return model
-                warnings.warn(f"{path}: the /probscap float64 copy does not match the statismo arrays (edited by another tool?); "
-                              "using the statismo arrays", RuntimeWarning, stacklevel=2)
+                warnings.warn(
+                    f"{path}: the /probscap float64 copy does not match the statismo arrays (edited by "
+                    f"another tool?); "
+                    "using the statismo arrays",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
     B = _nearest_orthonormal(B, path)
     try:
         return LowRankGP(ref, mean.reshape(N, 3), B, lam, noise_variance=noise, landmark_ids=landmarks, info=info)

@@ -28,13 +28,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap.params import Params, option
-from probscap.core.geometry import polyline as _polyline
 from probscap.core.contours import Contours, normalize_image
+from probscap.core.geometry import polyline as _polyline
+from probscap.params import Params, option
 from probscap.plugins.contours.base import ContourDetector
 
-__all__ = ["EdgeParams", "EdgeDetector", "PixelSizes", "pixel_sizes", "gradients", "auto_thresholds", "noise_sd",
-           "contours_from_edges", "prepare", "refine_full_resolution"]
+__all__ = [
+    "EdgeParams",
+    "EdgeDetector",
+    "PixelSizes",
+    "pixel_sizes",
+    "gradients",
+    "auto_thresholds",
+    "noise_sd",
+    "contours_from_edges",
+    "prepare",
+    "refine_full_resolution",
+]
 
 
 def _positive(v):
@@ -56,26 +66,51 @@ _AT_OBJECT = "mm at the object (converted by the view's pixel size at its isocen
 class EdgeParams(Params):
     """Parameters shared by the edge-based detectors: sizes in mm at the object, so they hold at any pixel size."""
 
-    sigma_mm: float = option(1.0, help=f"Gaussian smoothing before the gradient, {_AT_OBJECT}: the blur the edge sees "
-                             "is a property of the bone's outline, not of the detector", check=_non_negative)
+    sigma_mm: float = option(
+        1.0,
+        help=f"Gaussian smoothing before the gradient, {_AT_OBJECT}: the blur the edge sees "
+        "is a property of the bone's outline, not of the detector",
+        check=_non_negative,
+    )
     low_threshold_per_mm: float | None = option(
-        None, help="lower edge threshold: gradient magnitude of the [0, 1]-normalised image per mm at the object "
-                   "(automatic when absent)", check=_optional_positive)
-    high_threshold_per_mm: float | None = option(None, help="upper edge threshold, same unit (automatic when absent)",
-                                                 check=_optional_positive)
-    close_mm: float = option(1.0, help=f"bridge gaps in the edge map up to this before filling, {_AT_OBJECT} "
-                             "(rounded to whole pixels; 0: none)", check=_non_negative)
-    min_area_mm2: float = option(30.0, help="drop regions enclosing less, mm² at the object (the smallest bone part "
-                                 "worth an outline)", check=_non_negative)
-    min_contrast: float = option(4.0, help="keep a region only if inside and outside differ by this many noise SDs", check=_non_negative)
-    search_mm: float = option(2.0, help=f"sub-pixel refinement: search the gradient maximum this far along each normal, "
-                              f"{_AT_OBJECT} (0 = off)", check=_non_negative)
-    spacing_mm: float = option(1.0, help=f"vertex spacing of the returned polylines, {_AT_OBJECT}: the same number of "
-                               "vertices at any pixel size", check=_positive)
-    coarse_mm: float = option(0.5, help="pyramid: find the edges and regions on the image reduced by a whole factor "
-                              "to pixels of about this size at the object (area average), then refine every vertex at "
-                              "full resolution; 0: full resolution throughout (slow on large images)",
-                              check=_non_negative)
+        None,
+        help="lower edge threshold: gradient magnitude of the [0, 1]-normalised image per mm at the object "
+        "(automatic when absent)",
+        check=_optional_positive,
+    )
+    high_threshold_per_mm: float | None = option(
+        None, help="upper edge threshold, same unit (automatic when absent)", check=_optional_positive
+    )
+    close_mm: float = option(
+        1.0,
+        help=f"bridge gaps in the edge map up to this before filling, {_AT_OBJECT} (rounded to whole pixels; 0: none)",
+        check=_non_negative,
+    )
+    min_area_mm2: float = option(
+        30.0,
+        help="drop regions enclosing less, mm² at the object (the smallest bone part worth an outline)",
+        check=_non_negative,
+    )
+    min_contrast: float = option(
+        4.0, help="keep a region only if inside and outside differ by this many noise SDs", check=_non_negative
+    )
+    search_mm: float = option(
+        2.0,
+        help=f"sub-pixel refinement: search the gradient maximum this far along each normal, {_AT_OBJECT} (0 = off)",
+        check=_non_negative,
+    )
+    spacing_mm: float = option(
+        1.0,
+        help=f"vertex spacing of the returned polylines, {_AT_OBJECT}: the same number of vertices at any pixel size",
+        check=_positive,
+    )
+    coarse_mm: float = option(
+        0.5,
+        help="pyramid: find the edges and regions on the image reduced by a whole factor "
+        "to pixels of about this size at the object (area average), then refine every vertex at "
+        "full resolution; 0: full resolution throughout (slow on large images)",
+        check=_non_negative,
+    )
 
 
 def gradients(image: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -216,13 +251,27 @@ def pixel_sizes(params: EdgeParams, mm_per_px: float) -> PixelSizes:
     def per_px(t):
         return None if t is None else t * mm_per_px
 
-    return PixelSizes(params.sigma_mm / mm_per_px, int(round(params.close_mm / mm_per_px)),
-                      params.min_area_mm2 / mm_per_px**2, params.search_mm / mm_per_px, params.spacing_mm / mm_per_px,
-                      per_px(params.low_threshold_per_mm), per_px(params.high_threshold_per_mm))
+    return PixelSizes(
+        params.sigma_mm / mm_per_px,
+        int(round(params.close_mm / mm_per_px)),
+        params.min_area_mm2 / mm_per_px**2,
+        params.search_mm / mm_per_px,
+        params.spacing_mm / mm_per_px,
+        per_px(params.low_threshold_per_mm),
+        per_px(params.high_threshold_per_mm),
+    )
 
 
-def contours_from_edges(image: np.ndarray, edges: np.ndarray, magnitude: np.ndarray, px: PixelSizes, *, method: str,
-                        min_contrast: float, refine: bool = True) -> Contours:
+def contours_from_edges(
+    image: np.ndarray,
+    edges: np.ndarray,
+    magnitude: np.ndarray,
+    px: PixelSizes,
+    *,
+    method: str,
+    min_contrast: float,
+    refine: bool = True,
+) -> Contours:
     """Steps 4 and 5 of the module docstring on one image: filled edge regions to (refined) contours.
 
     Parameters
@@ -289,8 +338,11 @@ def prepare(image: np.ndarray, px: PixelSizes, *, fraction: float):
     return norm, smooth, du, dv, magnitude, low, high
 
 
-def refine_full_resolution(coarse: Contours, image: np.ndarray, factor: int, px: PixelSizes, *, method: str) -> Contours:
-    """The contours found on the image binned by ``factor`` (:func:`~probscap.core.geometry.pyramid.bin_image`), refined on ``image``.
+def refine_full_resolution(
+    coarse: Contours, image: np.ndarray, factor: int, px: PixelSizes, *, method: str
+) -> Contours:
+    """The contours found on the image binned by ``factor`` (:func:`~probscap.core.geometry.pyramid.bin_image`),
+    refined on ``image``.
 
     Each coarse polyline is mapped to full-resolution pixels, resampled to
     ``px.spacing`` and every vertex moved to the gradient maximum along its
@@ -324,7 +376,8 @@ class EdgeDetector(ContourDetector):
     #: Upper automatic threshold as a fraction of the contrast step's peak gradient (see :func:`auto_thresholds`).
     auto_fraction: float = 0.1
 
-    def _edges(self, du: np.ndarray, dv: np.ndarray, magnitude: np.ndarray, low: float, high: float) -> np.ndarray:  # pragma: no cover
+    # pragma: no cover
+    def _edges(self, du: np.ndarray, dv: np.ndarray, magnitude: np.ndarray, low: float, high: float) -> np.ndarray:
         raise NotImplementedError
 
     def _detect(self, image: np.ndarray, view) -> Contours:
@@ -337,8 +390,15 @@ class EdgeDetector(ContourDetector):
         level = bin_image(image, f)
         px = pixel_sizes(p, mm * f)
         norm, _, du, dv, magnitude, low, high = prepare(level, px, fraction=self.auto_fraction)
-        found = contours_from_edges(norm, self._edges(du, dv, magnitude, low, high), magnitude, px, method=self.name,
-                                    min_contrast=p.min_contrast, refine=f == 1)
+        found = contours_from_edges(
+            norm,
+            self._edges(du, dv, magnitude, low, high),
+            magnitude,
+            px,
+            method=self.name,
+            min_contrast=p.min_contrast,
+            refine=f == 1,
+        )
         if f == 1:
             return found
         return refine_full_resolution(found, image, f, pixel_sizes(p, mm), method=self.name)

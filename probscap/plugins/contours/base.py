@@ -83,7 +83,9 @@ class ContourDetector(Plugin):
         contours = self._detect(img, view).with_error_model(self.error_sd_px, self.error_correlation_px)
         if contours.is_empty:
             where = f" in view {view.name!r}" if view is not None else ""
-            warnings.warn(f"{self.name}: no bone contour found{where}; returning empty Contours", NoContourWarning, stacklevel=2)
+            warnings.warn(
+                f"{self.name}: no bone contour found{where}; returning empty Contours", NoContourWarning, stacklevel=2
+            )
         return contours
 
     def _detect(self, image: np.ndarray, view) -> Contours:  # pragma: no cover - abstract

@@ -68,8 +68,17 @@ def _point_at(poly: np.ndarray, a: np.ndarray, length: float, s: float) -> tuple
     return poly[k] + t * (poly[nxt] - poly[k]), k
 
 
-def tangencies(polylines, normals, level_fn, *, prominence_mm: float, window_px: float, level_sd_mm: float,
-               normal_sd_px: float, max_sd_px: float) -> list[Tangency]:
+def tangencies(
+    polylines,
+    normals,
+    level_fn,
+    *,
+    prominence_mm: float,
+    window_px: float,
+    level_sd_mm: float,
+    normal_sd_px: float,
+    max_sd_px: float,
+) -> list[Tangency]:
     """Epipolar tangencies of closed contours.
 
     Parameters
@@ -96,7 +105,9 @@ def tangencies(polylines, normals, level_fn, *, prominence_mm: float, window_px:
         a, length = _arc(poly)
         for kind in (1, -1):
             for k, prom in closed_peaks(kind * s, prominence_mm):
-                out.append(_refine(poly, nrm, s, a, length, k, kind, prom, window_px, level_sd_mm, normal_sd_px, max_sd_px))
+                out.append(
+                    _refine(poly, nrm, s, a, length, k, kind, prom, window_px, level_sd_mm, normal_sd_px, max_sd_px)
+                )
     return out
 
 
@@ -208,7 +219,9 @@ def _refine(poly, nrm, s, a, length, k, kind, prom, window_px, level_sd_mm, norm
     return Tangency(pos, level, int(kind), n, sd, prom)
 
 
-def pair_tangencies(first: list[Tangency], second: list[Tangency], *, tolerance_mm: float, score) -> list[tuple[int, int, float]]:
+def pair_tangencies(
+    first: list[Tangency], second: list[Tangency], *, tolerance_mm: float, score
+) -> list[tuple[int, int, float]]:
     """Pairs (i, j, score) of tangencies of the same kind whose levels differ by at most ``tolerance_mm``.
 
     ``score(i, j)`` returns a cost (lower is better) or ``None`` to reject a

@@ -47,7 +47,8 @@ class EpipolarPencil:
             norm = np.linalg.norm(m)
             if norm < 1e-6:
                 raise DegenerateGeometryError(
-                    f"views {view1.name!r} and {view2.name!r} have (nearly) the same beam direction: they share every epipolar plane "
+                    f"views {view1.name!r} and {view2.name!r} have (nearly) the same beam direction: they share every "
+                    f"epipolar plane "
                     "and no point can be matched between them; use views at clearly different angles"
                 )
             self.kind = "parallel"
@@ -58,7 +59,9 @@ class EpipolarPencil:
             c1, c2 = view1.source, view2.source
             b = c2 - c1
             if np.linalg.norm(b) < 1e-6:
-                raise DegenerateGeometryError(f"views {view1.name!r} and {view2.name!r} share their source: there is no epipolar geometry")
+                raise DegenerateGeometryError(
+                    f"views {view1.name!r} and {view2.name!r} share their source: there is no epipolar geometry"
+                )
             self.point = c1
         else:
             persp = view1 if not par[0] else view2
@@ -70,7 +73,9 @@ class EpipolarPencil:
         w = w - (w @ self.axis) * self.axis
         self.radius = float(np.linalg.norm(w))
         if self.radius < 1e-6:
-            raise DegenerateGeometryError("the object centre lies on the baseline of the two views: every epipolar plane passes through it")
+            raise DegenerateGeometryError(
+                "the object centre lies on the baseline of the two views: every epipolar plane passes through it"
+            )
         self.e = w / self.radius
         self.f = np.cross(self.axis, self.e)
 

@@ -19,7 +19,8 @@ __all__ = ["ray_precision", "closest_on_rays", "pixel_covariance"]
 
 
 def pixel_covariance(normals, normal_sd, tangent_sd) -> np.ndarray:
-    """Pixel covariances (K, 2, 2) px² with sd ``normal_sd`` along unit ``normals`` (K, 2) and ``tangent_sd`` across them.
+    """Pixel covariances (K, 2, 2) px² with sd ``normal_sd`` along unit ``normals`` (K, 2) and ``tangent_sd`` across
+    them.
 
     ``normal_sd`` and ``tangent_sd`` are px, scalars or (K,) arrays.
     """
@@ -27,7 +28,9 @@ def pixel_covariance(normals, normal_sd, tangent_sd) -> np.ndarray:
     t = np.stack([-n[:, 1], n[:, 0]], axis=1)
     sn = np.broadcast_to(np.asarray(normal_sd, dtype=float), (len(n),))
     st = np.broadcast_to(np.asarray(tangent_sd, dtype=float), (len(n),))
-    return (sn**2)[:, None, None] * np.einsum("ki,kj->kij", n, n) + (st**2)[:, None, None] * np.einsum("ki,kj->kij", t, t)
+    return (sn**2)[:, None, None] * np.einsum("ki,kj->kij", n, n) + (st**2)[:, None, None] * np.einsum(
+        "ki,kj->kij", t, t
+    )
 
 
 def ray_precision(view, points, pixel_cov) -> np.ndarray:

@@ -14,7 +14,9 @@ import numpy as np
 __all__ = ["match_along_normals", "robust_inliers", "contour_anchors", "spread_subset"]
 
 
-def match_along_normals(points, normals, polylines, *, search_px: float, max_angle_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def match_along_normals(
+    points, normals, polylines, *, search_px: float, max_angle_deg: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where the line through each point along its normal first meets a contour of agreeing normal.
 
     Parameters
@@ -99,7 +101,8 @@ def robust_inliers(offset: np.ndarray, *, k: float, floor: float) -> np.ndarray:
 
 
 def contour_anchors(polylines, n: int) -> np.ndarray:
-    """``n`` points (n, 2) at equal arc-length steps along the closed polylines (together), from the top of the first."""
+    """``n`` points (n, 2) at equal arc-length steps along the closed polylines (together), from the top of the "
+    "first."""
     polys = [np.asarray(p, dtype=float) for p in polylines if len(p) >= 2]
     if not polys or n < 1:
         return np.zeros((0, 2))
@@ -117,7 +120,8 @@ def contour_anchors(polylines, n: int) -> np.ndarray:
 
 
 def spread_subset(matched: np.ndarray, polylines, n: int, *, keep=()) -> np.ndarray:
-    """Indices (sorted) of at most ``n`` of the matches (K, 2) px, one nearest each of ``n`` anchors evenly spaced along the contour.
+    """Indices (sorted) of at most ``n`` of the matches (K, 2) px, one nearest each of ``n`` anchors evenly spaced
+    along the contour.
 
     The anchors lie on the *detected* contour, which does not change between
     rounds, so the subset is spread evenly. ``keep`` (indices into

@@ -16,6 +16,7 @@ after every update of the posterior and the pose; the others once.
 from __future__ import annotations
 
 from collections.abc import Mapping
+
 from probscap.core.observations import Observations
 from probscap.errors import InputError
 from probscap.plugins.base import Plugin
@@ -93,7 +94,10 @@ def check_contours(contours: Mapping, views: Mapping, *, plugin: str) -> None:
     for name in views:
         c = contours.get(name)
         if c is None:
-            raise InputError(f"{plugin}: no contours were given for view {name!r}; detect them first (a [contours] plugin) or drop the view")
+            raise InputError(
+                f"{plugin}: no contours were given for view {name!r}; detect them first (a [contours] "
+                f"plugin) or drop the view"
+            )
         if c.is_empty:
             raise InputError(
                 f"{plugin}: no contour of the bone was found in view {name!r}; check the image of that view, "

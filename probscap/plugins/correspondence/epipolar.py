@@ -42,11 +42,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from probscap.params import Params, option
+from probscap.core.geometry.view import check_views
 from probscap.core.mesh import Mesh
 from probscap.core.observations import Observations
 from probscap.errors import InputError, ProbscapError
-from probscap.core.geometry.view import check_views
+from probscap.params import Params, option
 from probscap.plugins.correspondence.base import Correspondence, check_contours
 
 __all__ = ["EpipolarCorrespondence", "EpipolarParams"]
@@ -65,46 +65,99 @@ class EpipolarParams(Params):
     """Parameters of the ``epipolar`` correspondence."""
 
     frontier: bool = option(True, help="use frontier points (epipolar tangencies paired between views, triangulated)")
-    rim: bool = option(True, help="use model-guided silhouette matches (rim vertices matched along their 2D normals, ray-degenerate precisions)")
-    max_points: int | None = option(None, help="at most this many silhouette matches over all views: per view, the match nearest each of as many anchors evenly spaced along the detected contour (spread, and stable between rounds); all when absent", check=lambda v: None if v is None or v >= 2 else "must be >= 2 (or absent for all)")
+    rim: bool = option(
+        True,
+        help="use model-guided silhouette matches (rim vertices matched along their 2D normals, "
+        "ray-degenerate precisions)",
+    )
+    max_points: int | None = option(
+        None,
+        help="at most this many silhouette matches over all views: per view, the "
+        "match nearest each of as many anchors evenly spaced along the detected contour (spread, and stable between "
+        "rounds); all when absent",
+        check=lambda v: None if v is None or v >= 2 else "must be >= 2 (or absent for all)",
+    )
     contour_sd_mm: float = option(
-        1.0, check=_positive,
+        1.0,
+        check=_positive,
         help="SD of a silhouette match across the contour, mm at the object (converted per view by its pixel size at "
-             "the isocentre): mostly how far a rim vertex of the mesh lies from the true contour generator and how well "
-             "the model can follow the outline, which are the bone's, not the detector's sub-pixel edge error")
-    tangent_sd_mm: float = option(4.0, check=_positive,
-                                  help="SD of a silhouette match along the contour, mm at the object: which rim vertex "
-                                       "meets which contour point is uncertain along the bone's outline")
-    correlation_mm: float = option(3.0, check=_non_negative,
-                                   help="contour errors are independent over this arc length, mm at the object (the "
-                                        "outline's own scale); denser matches get their noise inflated accordingly")
-    search_mm: float = option(12.0, check=_positive,
-                              help="farthest a detected contour may lie from a model rim point along its normal, mm at "
-                                   "the object: how far the current model may be from the bone")
-    max_angle_deg: float = option(50.0, help="largest angle between the model's and the contour's normals for a match, degrees", check=lambda v: None if 0 < v <= 90 else "must lie in (0, 90]")
-    outlier_k: float = option(3.0, help="reject matches whose offset is more than k robust SDs (1.4826 MAD) from the median", check=_positive)
-    min_matches: int = option(8, help="fewest silhouette matches per view before the correspondence gives up (too few to fix pose and shape)", check=lambda v: None if v >= 1 else "must be >= 1")
-    prominence_mm: float = option(2.0, check=_positive,
-                                  help="frontier points: smallest prominence of an epipolar extremum along a contour, mm "
-                                       "at the object (the levels are heights of epipolar planes at the bone)")
-    pairing_mm: float = option(2.0, check=_positive,
-                               help="frontier points: largest difference of the epipolar levels of a pair, mm at the "
-                                    "object")
-    window_mm: float = option(8.0, check=_positive,
-                              help="frontier points: arc length of the polynomial (cubic) fit that locates a tangency, "
-                                   "mm at the object (the scale of the outline's curvature)")
-    max_along_sd_mm: float = option(15.0, check=_positive,
-                                    help="frontier points: cap on the along-contour SD of a flat tangency, mm at the "
-                                         "object")
-    slip_mm: float = option(1.5, help="frontier points: SD of the offset between the frontier point and its model vertex in the tangent plane, mm", check=_non_negative)
-    max_frontier_distance_mm: float = option(15.0, help="frontier points: farthest a triangulated frontier point may lie from a compatible model vertex, mm", check=_positive)
+        "the isocentre): mostly how far a rim vertex of the mesh lies from the true contour generator and how "
+        "well "
+        "the model can follow the outline, which are the bone's, not the detector's sub-pixel edge error",
+    )
+    tangent_sd_mm: float = option(
+        4.0,
+        check=_positive,
+        help="SD of a silhouette match along the contour, mm at the object: which rim vertex "
+        "meets which contour point is uncertain along the bone's outline",
+    )
+    correlation_mm: float = option(
+        3.0,
+        check=_non_negative,
+        help="contour errors are independent over this arc length, mm at the object (the "
+        "outline's own scale); denser matches get their noise inflated accordingly",
+    )
+    search_mm: float = option(
+        12.0,
+        check=_positive,
+        help="farthest a detected contour may lie from a model rim point along its normal, mm at "
+        "the object: how far the current model may be from the bone",
+    )
+    max_angle_deg: float = option(
+        50.0,
+        help="largest angle between the model's and the contour's normals for a match, degrees",
+        check=lambda v: None if 0 < v <= 90 else "must lie in (0, 90]",
+    )
+    outlier_k: float = option(
+        3.0, help="reject matches whose offset is more than k robust SDs (1.4826 MAD) from the median", check=_positive
+    )
+    min_matches: int = option(
+        8,
+        help="fewest silhouette matches per view before the correspondence gives up (too few to fix pose and shape)",
+        check=lambda v: None if v >= 1 else "must be >= 1",
+    )
+    prominence_mm: float = option(
+        2.0,
+        check=_positive,
+        help="frontier points: smallest prominence of an epipolar extremum along a contour, "
+        "mm "
+        "at the object (the levels are heights of epipolar planes at the bone)",
+    )
+    pairing_mm: float = option(
+        2.0,
+        check=_positive,
+        help="frontier points: largest difference of the epipolar levels of a pair, mm at the object",
+    )
+    window_mm: float = option(
+        8.0,
+        check=_positive,
+        help="frontier points: arc length of the polynomial (cubic) fit that locates a tangency, "
+        "mm at the object (the scale of the outline's curvature)",
+    )
+    max_along_sd_mm: float = option(
+        15.0, check=_positive, help="frontier points: cap on the along-contour SD of a flat tangency, mm at the object"
+    )
+    slip_mm: float = option(
+        1.5,
+        help="frontier points: SD of the offset between the frontier point and its model "
+        "vertex in the tangent plane, mm",
+        check=_non_negative,
+    )
+    max_frontier_distance_mm: float = option(
+        15.0,
+        help="frontier points: farthest a triangulated frontier point may lie from a compatible model vertex, mm",
+        check=_positive,
+    )
 
 
 class EpipolarCorrespondence(Correspondence):
     """Automatic contour matching: frontier points and model-guided silhouette constraints."""
 
     name = "epipolar"
-    description = "automatic contour matching: frontier points (epipolar tangencies) and model rim matches with ray-degenerate precisions"
+    description = (
+        "automatic contour matching: frontier points (epipolar tangencies) and model rim matches with "
+        "ray-degenerate precisions"
+    )
     url = "docs/reconstruction.md#epipolar"
     requires = ("cv2", "scipy")
     install = "opencv-contrib-python-headless scipy"
@@ -113,17 +166,23 @@ class EpipolarCorrespondence(Correspondence):
     def __init__(self, params=None, /, **kwargs):
         super().__init__(params, **kwargs)
         if not (self.params.frontier or self.params.rim):
-            raise InputError("epipolar: both `frontier` and `rim` are off, so it would observe nothing; turn one of them on")
+            raise InputError(
+                "epipolar: both `frontier` and `rim` are off, so it would observe nothing; turn one of them on"
+            )
 
     @property
     def iterative(self) -> bool:
         return True
 
-    def observe(self, contours, views, model, *, landmarks2d=None, landmarks3d=None, pose=None, state=None) -> Observations:
+    def observe(
+        self, contours, views, model, *, landmarks2d=None, landmarks3d=None, pose=None, state=None
+    ) -> Observations:
         views = check_views(views)
         check_contours(contours, views, plugin="epipolar")
         if model.reference.n_faces == 0:
-            raise InputError("epipolar: the model is a point cloud without faces; silhouette matching needs a surface model")
+            raise InputError(
+                "epipolar: the model is a point cloud without faces; silhouette matching needs a surface model"
+            )
         mesh = Mesh(np.asarray(model.mean), model.reference.faces)
         center = mesh.vertices.mean(axis=0)
         names = list(views)
@@ -131,7 +190,9 @@ class EpipolarCorrespondence(Correspondence):
         if self.params.frontier and len(names) >= 2:
             for i in range(len(names)):
                 for j in range(i + 1, len(names)):
-                    obs, info = self._frontier(mesh, center, views[names[i]], views[names[j]], contours[names[i]], contours[names[j]], names)
+                    obs, info = self._frontier(
+                        mesh, center, views[names[i]], views[names[j]], contours[names[i]], contours[names[j]], names
+                    )
                     parts.append(obs)
                     prov["frontier"][f"{names[i]}-{names[j]}"] = info
         if self.params.rim:
@@ -145,7 +206,10 @@ class EpipolarCorrespondence(Correspondence):
                 prov["rim"][name] = info
         obs = Observations.concatenate(parts, provenance=prov)
         if obs.is_empty:
-            raise InputError("epipolar: no frontier point and no silhouette match was found in any view; check the contours and the initial pose")
+            raise InputError(
+                "epipolar: no frontier point and no silhouette match was found in any view; check the "
+                "contours and the initial pose"
+            )
         return obs
 
     # ------------------------------------------------------------------ (a) frontier points
@@ -160,12 +224,17 @@ class EpipolarCorrespondence(Correspondence):
         mm = [v.mm_per_pixel() for v in (v1, v2)]  # the views' pixel sizes at the isocentre
         sd_px = [p.contour_sd_mm / m for m in mm]
         found = []
-        for w, (v, c) in enumerate(((v1, c1), (v2, c2))):
+        for w, c in enumerate((c1, c2)):
             found.append(
                 tangencies(
-                    c.polylines, c.normals, lambda uv, w=w: pencil.level_of_pixels(w, uv),
-                    prominence_mm=p.prominence_mm, window_px=p.window_mm / mm[w], level_sd_mm=p.contour_sd_mm,
-                    normal_sd_px=sd_px[w], max_sd_px=p.max_along_sd_mm / mm[w],
+                    c.polylines,
+                    c.normals,
+                    lambda uv, w=w: pencil.level_of_pixels(w, uv),
+                    prominence_mm=p.prominence_mm,
+                    window_px=p.window_mm / mm[w],
+                    level_sd_mm=p.contour_sd_mm,
+                    normal_sd_px=sd_px[w],
+                    max_sd_px=p.max_along_sd_mm / mm[w],
                 )
             )
         X = mesh.vertices
@@ -179,13 +248,16 @@ class EpipolarCorrespondence(Correspondence):
         def triangulated(i, j):
             if (i, j) not in cache:
                 t1, t2 = found[0][i], found[1][j]
-                S = np.stack([
-                    pixel_covariance(t1.normal[None], sd_px[0], t1.sd_along),
-                    pixel_covariance(t2.normal[None], sd_px[1], t2.sd_along),
-                ])
+                S = np.stack(
+                    [
+                        pixel_covariance(t1.normal[None], sd_px[0], t1.sd_along),
+                        pixel_covariance(t2.normal[None], sd_px[1], t2.sd_along),
+                    ]
+                )
                 try:
                     tri = triangulate([v1, v2], [t1.position[None], t2.position[None]], refine=True, pixel_covariance=S)
-                except ProbscapError:  # parallel rays, or behind a source: a pair that cannot be triangulated is no pair
+                # parallel rays, or behind a source: a pair that cannot be triangulated is no pair
+                except ProbscapError:
                     cache[(i, j)] = None
                     return None
                 pt = tri.points[0]
@@ -219,13 +291,23 @@ class EpipolarCorrespondence(Correspondence):
             kind = "max" if found[0][i].kind > 0 else "min"
             labels.append(f"{v1.name}-{v2.name}:frontier-{kind}")
             for name in names:
-                pix[name].append(found[0][i].position if name == v1.name else found[1][j].position if name == v2.name else np.full(2, np.nan))
+                pix[name].append(
+                    found[0][i].position
+                    if name == v1.name
+                    else found[1][j].position
+                    if name == v2.name
+                    else np.full(2, np.nan)
+                )
         K = len(ids)
         info = {"tangencies": [len(found[0]), len(found[1])], "pairs": K}
         if K == 0:
             return Observations.empty(), info
         obs = Observations.from_covariance(
-            ids, np.stack(targets), np.stack(covs), kinds=("frontier",) * K, labels=tuple(labels),
+            ids,
+            np.stack(targets),
+            np.stack(covs),
+            kinds=("frontier",) * K,
+            labels=tuple(labels),
             pixels={name: np.stack(v) for name, v in pix.items()},
         )
         return obs, info
@@ -242,14 +324,24 @@ class EpipolarCorrespondence(Correspondence):
         # outer: 1.5 px outside the vertex is not covered by the mesh rasterised at <= 0.5 mm (2x at 1 mm pixels); the
         # offset is the raster's tolerance, so px: 1.5 mm at 1 mm pixels rejected more true outer vertices at 0.11 mm
         ids, uv, n2 = outer_rim(mesh, view, supersample=supersample_for(view))
-        matched, offset, _ = match_along_normals(uv, n2, contours.polylines, search_px=search_px, max_angle_deg=p.max_angle_deg)
+        matched, offset, _ = match_along_normals(
+            uv, n2, contours.polylines, search_px=search_px, max_angle_deg=p.max_angle_deg
+        )
         inl = robust_inliers(offset, k=p.outlier_k, floor=sd_px)
-        info = {"rim_vertices": int(len(ids)), "matched": int(np.count_nonzero(np.isfinite(offset))), "inliers": int(inl.sum())}
+        info = {
+            "rim_vertices": int(len(ids)),
+            "matched": int(np.count_nonzero(np.isfinite(offset))),
+            "inliers": int(inl.sum()),
+        }
         if inl.sum():
-            info["offset_px"] = {"median": float(np.median(offset[inl])), "rms": float(np.sqrt(np.mean(offset[inl] ** 2)))}
+            info["offset_px"] = {
+                "median": float(np.median(offset[inl])),
+                "rms": float(np.sqrt(np.mean(offset[inl] ** 2))),
+            }
         if quota is not None and inl.sum() > quota:
             keep = np.flatnonzero(inl)
-            sticky = np.flatnonzero(np.isin(ids[keep], memory.get("ids", ())))  # the vertices chosen last round, if still matched
+            # the vertices chosen last round, if still matched
+            sticky = np.flatnonzero(np.isin(ids[keep], memory.get("ids", ())))
             chosen = keep[spread_subset(matched[keep], contours.polylines, quota, keep=sticky)]
             inl = np.zeros(len(ids), dtype=bool)
             inl[chosen] = True
@@ -258,9 +350,12 @@ class EpipolarCorrespondence(Correspondence):
         need = p.min_matches if quota is None else min(p.min_matches, max(3, quota // 2))
         if inl.sum() < need:
             raise InputError(
-                f"epipolar: only {int(inl.sum())} of the model's {len(ids)} outer rim points in view {view.name!r} match the detected contour "
-                f"within {p.search_mm:g} mm ({search_px:.3g} px; at least {need} are needed to fix the pose and shape): the model is "
-                "too far from the contour or the contour is wrong; give landmarks for the initial pose, raise [correspondence] "
+                f"epipolar: only {int(inl.sum())} of the model's {len(ids)} outer rim points in view {view.name!r} "
+                f"match the detected contour "
+                f"within {p.search_mm:g} mm ({search_px:.3g} px; at least {need} are needed to fix the pose and "
+                f"shape): the model is "
+                "too far from the contour or the contour is wrong; give landmarks for the initial pose, raise "
+                "[correspondence] "
                 "search_mm, or check the contour detection of that view"
             )
         ids, q, nrm = ids[inl], matched[inl], n2[inl]
@@ -272,7 +367,9 @@ class EpipolarCorrespondence(Correspondence):
         S = pixel_covariance(nrm, sd_px * np.sqrt(inflate), tangent_px * np.sqrt(inflate))
         prec = ray_precision(view, targets, S)
         pixels = {name: (q if name == view.name else np.full((K, 2), np.nan)) for name in names}
-        obs = Observations.from_precision(ids, targets, prec, kinds=("rim",) * K, labels=(f"{view.name}:rim",) * K, pixels=pixels)
+        obs = Observations.from_precision(
+            ids, targets, prec, kinds=("rim",) * K, labels=(f"{view.name}:rim",) * K, pixels=pixels
+        )
         return obs, info
 
 

@@ -30,12 +30,12 @@ from typing import Literal
 
 import numpy as np
 
-from probscap.params import Params, option
-from probscap.core.observations import Observations
+from probscap.core.geometry.view import check_views
 from probscap.core.landmarks.image import landmark_pixels
 from probscap.core.landmarks.io import SCAPULA_LANDMARKS
+from probscap.core.observations import Observations
 from probscap.errors import InputError
-from probscap.core.geometry.view import check_views
+from probscap.params import Params, option
 from probscap.plugins.correspondence.base import Correspondence, check_contours
 
 __all__ = ["LandmarkCorrespondence", "LandmarkParams", "DEFAULT_IDS", "VISIBLE_IDS"]
@@ -58,17 +58,35 @@ def _ids_check(v):
 class LandmarkParams(Params):
     """Parameters of the ``landmarks`` correspondence."""
 
-    ids: tuple[str, ...] = option(DEFAULT_IDS, help=f"landmark ids to use ({', '.join(f'{k} {v}' for k, v in SCAPULA_LANDMARKS.items())}); A, C, D are the three visible on real radiographs", check=_ids_check)
-    source: Literal["given", "detected", "auto"] = option("auto", help="'given': 2D landmarks from the caller; 'detected': the model's landmarks projected and moved to the nearest detected contour point; 'auto': given when supplied, else detected")
+    ids: tuple[str, ...] = option(
+        DEFAULT_IDS,
+        help=f"landmark ids to use "
+        f"({', '.join(f'{k} {v}' for k, v in SCAPULA_LANDMARKS.items())}); A, C, D are the three visible on real "
+        f"radiographs",
+        check=_ids_check,
+    )
+    source: Literal["given", "detected", "auto"] = option(
+        "auto",
+        help="'given': 2D landmarks from the caller; "
+        "'detected': the model's landmarks projected and moved to the nearest detected contour point; 'auto': given "
+        "when supplied, else detected",
+    )
     sd_mm: float = option(
-        1.0, check=lambda v: None if v >= 0 else "must be >= 0",
+        1.0,
+        check=lambda v: None if v >= 0 else "must be >= 0",
         help="standard deviation of each landmark's u and v, mm at the object (converted per view by its pixel size at "
-             "the isocentre; 0: exact): where an anatomical landmark lies on the bone is uncertain by about a mm, "
-             "whatever the pixel")
-    snap_mm: float = option(8.0, check=lambda v: None if v > 0 else "must be > 0",
-                            help="'detected': farthest a contour point may lie from the projected landmark, mm at the "
-                                 "object (how far the current model may be from the bone)")
-    refine: bool = option(True, help="minimise the reprojection error after the linear triangulation (changes perspective views only)")
+        "the isocentre; 0: exact): where an anatomical landmark lies on the bone is uncertain by about a mm, "
+        "whatever the pixel",
+    )
+    snap_mm: float = option(
+        8.0,
+        check=lambda v: None if v > 0 else "must be > 0",
+        help="'detected': farthest a contour point may lie from the projected landmark, mm at the "
+        "object (how far the current model may be from the bone)",
+    )
+    refine: bool = option(
+        True, help="minimise the reprojection error after the linear triangulation (changes perspective views only)"
+    )
 
 
 def _pixel_noise(sds: list[float]) -> dict:
@@ -82,7 +100,10 @@ class LandmarkCorrespondence(Correspondence):
     """Landmarks in both views, given or snapped to the contour, triangulated with covariance."""
 
     name = "landmarks"
-    description = "2D landmarks (given, or the model's snapped to the contour) triangulated by DLT with covariance from the pixel noise"
+    description = (
+        "2D landmarks (given, or the model's snapped to the contour) triangulated by DLT with covariance "
+        "from the pixel noise"
+    )
     url = "docs/reconstruction.md#landmarks"
     Params = LandmarkParams
 
@@ -104,7 +125,9 @@ class LandmarkCorrespondence(Correspondence):
             return "given" if (landmarks2d or landmarks3d) else "detected"
         return src
 
-    def observe(self, contours, views, model, *, landmarks2d=None, landmarks3d=None, pose=None, state=None) -> Observations:
+    def observe(
+        self, contours, views, model, *, landmarks2d=None, landmarks3d=None, pose=None, state=None
+    ) -> Observations:
         views = check_views(views)
         ids = tuple(self.params.ids)
         known = model.landmark_ids
@@ -156,7 +179,11 @@ class LandmarkCorrespondence(Correspondence):
         direct = [i for i in ids if i in lm3d]
         if direct:
             X = np.stack([lm3d[i] for i in direct])
-            cov = np.zeros((len(direct), 3, 3)) if sd_mm == 0 else point_covariance([views[v] for v in names], X, **_pixel_noise([sd_of[v] for v in names]))
+            cov = (
+                np.zeros((len(direct), 3, 3))
+                if sd_mm == 0
+                else point_covariance([views[v] for v in names], X, **_pixel_noise([sd_of[v] for v in names]))
+            )
             parts.append(self._make(model, direct, X, cov, views, {}))
         # triangulated, grouped by the set of views each landmark is seen in
         groups: dict[tuple, list[str]] = {}
@@ -190,7 +217,12 @@ class LandmarkCorrespondence(Correspondence):
             prec = ray_precision(view, target, pixel_covariance(np.array([[1.0, 0.0]]), sd_of[vname], sd_of[vname]))
             parts.append(
                 Observations.from_precision(
-                    [vid], target, prec, kinds=("landmark",), labels=(lid,), pixels={vname: uv},
+                    [vid],
+                    target,
+                    prec,
+                    kinds=("landmark",),
+                    labels=(lid,),
+                    pixels={vname: uv},
                 )
             )
         unseen = [i for i in ids if i not in lm3d and not seen_in[i]]
@@ -206,7 +238,9 @@ class LandmarkCorrespondence(Correspondence):
             "sd_px": sd_of,
             "in_3d": direct,
         }
-        return Observations(obs.point_ids, obs.targets, obs.axes, obs.variances, obs.kinds, obs.labels, obs.pixels, prov)
+        return Observations(
+            obs.point_ids, obs.targets, obs.axes, obs.variances, obs.kinds, obs.labels, obs.pixels, prov
+        )
 
     def _make(self, model, lids, X, cov, views, pixels) -> Observations:
         vids = [model.landmark_ids[i] for i in lids]

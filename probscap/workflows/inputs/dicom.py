@@ -118,7 +118,8 @@ class Radiograph:
 
 
 def _float(ds, keyword: str, where: str, *, count: int = 1):
-    """A DS/IS/FD value (or ``count`` values) of ``keyword``, None when absent; InputError naming the tag when unreadable."""
+    """A DS/IS/FD value (or ``count`` values) of ``keyword``, None when absent; InputError naming the tag when "
+    "unreadable."""
     if keyword not in ds or ds[keyword].value in (None, ""):
         return None
     value = ds[keyword].value
@@ -168,15 +169,31 @@ def _pixel_spacing(ds, where: str) -> dict | None:
         if value is not None and min(value) <= 0:
             raise InputError(f"{where}: {tag_name(name)} must be positive (row, column) mm, got {value}")
     if imager is not None:
-        return {"tag": tag_name("ImagerPixelSpacing"), "plane": "detector", "row_mm": imager[0], "col_mm": imager[1],
-                "note": "at the front of the detector"}
+        return {
+            "tag": tag_name("ImagerPixelSpacing"),
+            "plane": "detector",
+            "row_mm": imager[0],
+            "col_mm": imager[1],
+            "note": "at the front of the detector",
+        }
     if plain is None:
         return None
     if calibration in ("GEOMETRY", "FIDUCIAL"):
-        return {"tag": tag_name("PixelSpacing"), "plane": "patient", "row_mm": plain[0], "col_mm": plain[1],
-                "note": f"calibrated at the patient ({tag_name('PixelSpacingCalibrationType')} {calibration})"}
-    return {"tag": tag_name("PixelSpacing"), "plane": "detector", "row_mm": plain[0], "col_mm": plain[1],
-            "note": f"taken as at the detector: no {tag_name('ImagerPixelSpacing')} and no {tag_name('PixelSpacingCalibrationType')}"}
+        return {
+            "tag": tag_name("PixelSpacing"),
+            "plane": "patient",
+            "row_mm": plain[0],
+            "col_mm": plain[1],
+            "note": f"calibrated at the patient ({tag_name('PixelSpacingCalibrationType')} {calibration})",
+        }
+    return {
+        "tag": tag_name("PixelSpacing"),
+        "plane": "detector",
+        "row_mm": plain[0],
+        "col_mm": plain[1],
+        "note": f"taken as at the detector: no {tag_name('ImagerPixelSpacing')} and no "
+        f"{tag_name('PixelSpacingCalibrationType')}",
+    }
 
 
 def _decode(ds, frame, where: str) -> np.ndarray:
@@ -191,7 +208,8 @@ def _decode(ds, frame, where: str) -> np.ndarray:
         if not available:
             hint = next((pkg for prefix, pkg in _PLUGIN_HINT.items() if ts.keyword.startswith(prefix)), "python-gdcm")
             raise MissingDependencyError(
-                f"{where}: its pixel data are compressed as {ts.name}, which no installed pydicom plugin decodes; install {hint}"
+                f"{where}: its pixel data are compressed as {ts.name}, which no installed pydicom plugin decodes; "
+                f"install {hint}"
             )
     try:
         arr = pixel_array(ds, index=frame)
@@ -241,24 +259,34 @@ def read_radiograph(path, *, frame: int | None = None, voi_index: int = 0) -> Ra
         raise InputError(f"{p}: not a readable DICOM file: {exc}") from exc
     modality = _text(ds, "Modality")
     if modality is None:
-        raise InputError(f"{where}: {tag_name('Modality')} is missing, so it cannot be told to be a projection radiograph; "
-                         f"probscap reads {', '.join(ACCEPTED_MODALITIES)}")
+        raise InputError(
+            f"{where}: {tag_name('Modality')} is missing, so it cannot be told to be a projection "
+            f"radiograph; "
+            f"probscap reads {', '.join(ACCEPTED_MODALITIES)}"
+        )
     if modality not in ACCEPTED_MODALITIES:
         accepted = ", ".join(f"{k} ({v})" for k, v in ACCEPTED_MODALITIES.items())
-        raise InputError(f"{where}: {tag_name('Modality')} is {modality!r}, not a projection radiograph; probscap reads {accepted}")
+        raise InputError(
+            f"{where}: {tag_name('Modality')} is {modality!r}, not a projection radiograph; probscap reads {accepted}"
+        )
     if "PixelData" not in ds:
         raise InputError(f"{where}: has no {tag_name('PixelData')}: there is no image in it")
     photometric = _text(ds, "PhotometricInterpretation")
     samples = int(ds.get("SamplesPerPixel", 1))
     if photometric not in ("MONOCHROME1", "MONOCHROME2") or samples != 1:
-        raise InputError(f"{where}: {tag_name('PhotometricInterpretation')} is {photometric!r} with {samples} sample(s) per pixel; "
-                         "a radiograph must be grayscale (MONOCHROME1 or MONOCHROME2)")
+        raise InputError(
+            f"{where}: {tag_name('PhotometricInterpretation')} is {photometric!r} with {samples} "
+            f"sample(s) per pixel; "
+            "a radiograph must be grayscale (MONOCHROME1 or MONOCHROME2)"
+        )
     for keyword in ("Rows", "Columns", "BitsStored"):
         if keyword not in ds:
             raise InputError(f"{where}: {tag_name(keyword)} is missing")
     frames = int(ds.get("NumberOfFrames", 1) or 1)
     if frames > 1 and frame is None:
-        raise InputError(f"{where}: {tag_name('NumberOfFrames')} is {frames}; choose one (read_radiograph(path, frame=K), 0-based)")
+        raise InputError(
+            f"{where}: {tag_name('NumberOfFrames')} is {frames}; choose one (read_radiograph(path, frame=K), 0-based)"
+        )
     if frame is not None and not 0 <= int(frame) < frames:
         raise InputError(f"{where}: frame {frame} does not exist ({tag_name('NumberOfFrames')} is {frames})")
     stored = _decode(ds, None if frames == 1 else int(frame), where)
@@ -274,11 +302,17 @@ def read_radiograph(path, *, frame: int | None = None, voi_index: int = 0) -> Ra
         try:
             values = apply_voi_lut(values, ds, index=int(voi_index), prefer_lut=True)
         except (ValueError, IndexError, TypeError) as exc:
-            raise InputError(f"{where}: the VOI LUT cannot be applied ({tag_name('WindowCenter')}, {tag_name('WindowWidth')}, "
-                             f"{tag_name('VOILUTFunction')}, {tag_name('VOILUTSequence')}): {exc}") from exc
+            raise InputError(
+                f"{where}: the VOI LUT cannot be applied ({tag_name('WindowCenter')}, "
+                f"{tag_name('WindowWidth')}, "
+                f"{tag_name('VOILUTFunction')}, {tag_name('VOILUTSequence')}): {exc}"
+            ) from exc
     lo, hi = _output_range(ds, voi)
     if not hi > lo:
-        raise InputError(f"{where}: the output range of its LUTs is empty ({lo} to {hi}); check {tag_name('BitsStored')} and the rescale tags")
+        raise InputError(
+            f"{where}: the output range of its LUTs is empty ({lo} to {hi}); check "
+            f"{tag_name('BitsStored')} and the rescale tags"
+        )
     image = np.clip((np.asarray(values, dtype=np.float64) - lo) / (hi - lo), 0.0, 1.0)
     if photometric == "MONOCHROME1":
         image = 1.0 - image
@@ -286,8 +320,12 @@ def read_radiograph(path, *, frame: int | None = None, voi_index: int = 0) -> Ra
     ts = ds.file_meta.get("TransferSyntaxUID") if hasattr(ds, "file_meta") else None
     window = None
     if voi == "window":
-        window = {"center": _text(ds, "WindowCenter"), "width": _text(ds, "WindowWidth"),
-                  "function": _text(ds, "VOILUTFunction") or "LINEAR", "index": int(voi_index)}
+        window = {
+            "center": _text(ds, "WindowCenter"),
+            "width": _text(ds, "WindowWidth"),
+            "function": _text(ds, "VOILUTFunction") or "LINEAR",
+            "index": int(voi_index),
+        }
     meta = {
         "file": p.name,
         "modality": modality,
@@ -300,8 +338,11 @@ def read_radiograph(path, *, frame: int | None = None, voi_index: int = 0) -> Ra
         "cols": int(ds.Columns),
         "frame": None if frames == 1 else int(frame),
         "number_of_frames": frames,
-        "rescale": ({"slope": float(ds.RescaleSlope), "intercept": float(ds.RescaleIntercept), "type": _text(ds, "RescaleType")}
-                    if "RescaleSlope" in ds and "RescaleIntercept" in ds else None),
+        "rescale": (
+            {"slope": float(ds.RescaleSlope), "intercept": float(ds.RescaleIntercept), "type": _text(ds, "RescaleType")}
+            if "RescaleSlope" in ds and "RescaleIntercept" in ds
+            else None
+        ),
         "modality_lut_sequence": bool(ds.get("ModalityLUTSequence")),
         "voi": voi,
         "window": window,

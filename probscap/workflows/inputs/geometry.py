@@ -71,7 +71,14 @@ NOMINAL_SD = {
     "isocenter_mm": 5.0,  # per axis: the central ray off the object / off the detector centre
 }
 
-_LETTERS = {"L": (1.0, 0.0, 0.0), "R": (-1.0, 0.0, 0.0), "P": (0.0, 1.0, 0.0), "A": (0.0, -1.0, 0.0), "H": (0.0, 0.0, 1.0), "F": (0.0, 0.0, -1.0)}
+_LETTERS = {
+    "L": (1.0, 0.0, 0.0),
+    "R": (-1.0, 0.0, 0.0),
+    "P": (0.0, 1.0, 0.0),
+    "A": (0.0, -1.0, 0.0),
+    "H": (0.0, 0.0, 1.0),
+    "F": (0.0, 0.0, -1.0),
+}
 
 
 def _direction(letters: str, where: str) -> np.ndarray:
@@ -86,7 +93,9 @@ def _direction(letters: str, where: str) -> np.ndarray:
     return d / n
 
 
-def _axes(beam: np.ndarray, u_hint: np.ndarray, v_hint: np.ndarray, where: str, letters) -> tuple[np.ndarray, np.ndarray, bool]:
+def _axes(
+    beam: np.ndarray, u_hint: np.ndarray, v_hint: np.ndarray, where: str, letters
+) -> tuple[np.ndarray, np.ndarray, bool]:
     """Image axes orthogonal to the beam nearest the hinted directions, and whether they are mirrored."""
     u = u_hint - (u_hint @ beam) * beam
     if np.linalg.norm(u) < 0.3:
@@ -105,8 +114,19 @@ def _axes(beam: np.ndarray, u_hint: np.ndarray, v_hint: np.ndarray, where: str, 
     return u, v, bool(np.cross(u, v) @ beam < 0)
 
 
-def build_view(name: str, image_shape, *, u, v, beam, spacing_mm, source_to_isocenter: float, source_to_detector: float,
-               isocenter=(0.0, 0.0, 0.0), meta: dict | None = None) -> View:
+def build_view(
+    name: str,
+    image_shape,
+    *,
+    u,
+    v,
+    beam,
+    spacing_mm,
+    source_to_isocenter: float,
+    source_to_detector: float,
+    isocenter=(0.0, 0.0, 0.0),
+    meta: dict | None = None,
+) -> View:
     """A perspective view from its image axes, beam, detector spacing and distances (mm).
 
     Parameters
@@ -128,16 +148,32 @@ def build_view(name: str, image_shape, *, u, v, beam, spacing_mm, source_to_isoc
     rows, cols = (int(x) for x in image_shape)
     row_mm, col_mm = (float(x) for x in spacing_mm)
     R = np.stack([-u if mirrored else u, v, beam])
-    base = View.from_pose(R, kind="perspective", image_shape=(rows, cols), pixel_spacing=col_mm, isocenter=isocenter,
-                          source_to_isocenter=source_to_isocenter, source_to_detector=source_to_detector, name=name)
+    base = View.from_pose(
+        R,
+        kind="perspective",
+        image_shape=(rows, cols),
+        pixel_spacing=col_mm,
+        isocenter=isocenter,
+        source_to_isocenter=source_to_isocenter,
+        source_to_detector=source_to_detector,
+        name=name,
+    )
     A = np.eye(3)
     if mirrored:
         A = np.array([[-1.0, 0.0, cols - 1.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
     if not math.isclose(row_mm, col_mm, rel_tol=1e-12):
         k, cv = col_mm / row_mm, (rows - 1) / 2.0
         A = np.array([[1.0, 0.0, 0.0], [0.0, k, cv * (1.0 - k)], [0.0, 0.0, 1.0]]) @ A
-    return View(A @ base.P, "perspective", (rows, cols), name, math.sqrt(row_mm * col_mm), base.source_to_detector,
-                base.source_to_isocenter, dict(meta or {}))
+    return View(
+        A @ base.P,
+        "perspective",
+        (rows, cols),
+        name,
+        math.sqrt(row_mm * col_mm),
+        base.source_to_detector,
+        base.source_to_isocenter,
+        dict(meta or {}),
+    )
 
 
 def nominal_view(radiograph: Radiograph, name: str, *, angle_deg: float | None = None) -> View:
@@ -170,22 +206,37 @@ def nominal_view(radiograph: Radiograph, name: str, *, angle_deg: float | None =
     fix = "give the views' calibration instead (probscap calibrate ... --out views.json, then --views views.json)"
     sdd = m.get("source_to_detector_mm")
     if sdd is None:
-        raise InputError(f"{where}: {tag_name('DistanceSourceToDetector')} is missing, so the view cannot be built from the tags; {fix}")
+        raise InputError(
+            f"{where}: {tag_name('DistanceSourceToDetector')} is missing, so the view cannot be built "
+            f"from the tags; {fix}"
+        )
     magnification = m.get("magnification")
     if m.get("source_to_patient_mm") is not None:
         sid, sid_from = float(m["source_to_patient_mm"]), tag_name("DistanceSourceToPatient")
     elif magnification:
-        sid, sid_from = float(sdd) / float(magnification), f"{tag_name('DistanceSourceToDetector')} / {tag_name('EstimatedRadiographicMagnificationFactor')}"
+        sid, sid_from = (
+            float(sdd) / float(magnification),
+            (f"{tag_name('DistanceSourceToDetector')} / {tag_name('EstimatedRadiographicMagnificationFactor')}"),
+        )
     else:
-        raise InputError(f"{where}: {tag_name('DistanceSourceToPatient')} and {tag_name('EstimatedRadiographicMagnificationFactor')} "
-                         f"are both missing, so the object's distance from the source is unknown; {fix}")
+        raise InputError(
+            f"{where}: {tag_name('DistanceSourceToPatient')} and "
+            f"{tag_name('EstimatedRadiographicMagnificationFactor')} "
+            f"are both missing, so the object's distance from the source is unknown; {fix}"
+        )
     if not 0 < sid < sdd:
-        raise InputError(f"{where}: the source-to-patient distance ({sid:g} mm, from {sid_from}) must lie between 0 and "
-                         f"{tag_name('DistanceSourceToDetector')} ({sdd:g} mm); correct the tags or {fix}")
+        raise InputError(
+            f"{where}: the source-to-patient distance ({sid:g} mm, from {sid_from}) must lie between 0 "
+            f"and "
+            f"{tag_name('DistanceSourceToDetector')} ({sdd:g} mm); correct the tags or {fix}"
+        )
     spacing = m.get("pixel_spacing")
     if spacing is None:
-        raise InputError(f"{where}: neither {tag_name('ImagerPixelSpacing')} nor {tag_name('PixelSpacing')} is present, "
-                         f"so the pixel size is unknown; {fix}")
+        raise InputError(
+            f"{where}: neither {tag_name('ImagerPixelSpacing')} nor {tag_name('PixelSpacing')} is "
+            f"present, "
+            f"so the pixel size is unknown; {fix}"
+        )
     row_mm, col_mm = float(spacing["row_mm"]), float(spacing["col_mm"])
     spacing_from = f"{spacing['tag']}, {spacing['note']}"
     if spacing["plane"] == "patient":
@@ -205,9 +256,12 @@ def nominal_view(radiograph: Radiograph, name: str, *, angle_deg: float | None =
     elif position in VIEW_POSITION_ANGLES:
         angle, angle_from = VIEW_POSITION_ANGLES[position], f"{tag_name('ViewPosition')} {position}"
     else:
-        raise InputError(f"{where}: {tag_name('ViewPosition')} is {m.get('view_position')!r} and there is no positioner angle, "
-                         f"so the beam's direction is unknown (known positions: {', '.join(VIEW_POSITION_ANGLES)}); "
-                         f"give it as --angle {name}=DEG (degrees about the superior axis: AP 0, LAT 90)")
+        raise InputError(
+            f"{where}: {tag_name('ViewPosition')} is {m.get('view_position')!r} and there is no "
+            f"positioner angle, "
+            f"so the beam's direction is unknown (known positions: {', '.join(VIEW_POSITION_ANGLES)}); "
+            f"give it as --angle {name}=DEG (degrees about the superior axis: AP 0, LAT 90)"
+        )
     R = rotation_about_superior(angle)
     horizontal = R @ np.array([0.0, 1.0, 0.0])
     t = math.radians(tilt)
@@ -215,13 +269,19 @@ def nominal_view(radiograph: Radiograph, name: str, *, angle_deg: float | None =
     letters = m.get("patient_orientation")
     if letters is not None:
         if not isinstance(letters, list) or len(letters) != 2:
-            raise InputError(f"{where}: {tag_name('PatientOrientation')} must hold two values (row and column directions), got {letters!r}")
+            raise InputError(
+                f"{where}: {tag_name('PatientOrientation')} must hold two values (row and column "
+                f"directions), got {letters!r}"
+            )
         hints = (_direction(letters[0], where), _direction(letters[1], where))
         orientation_from = f"{tag_name('PatientOrientation')} {letters[0]}\\{letters[1]}"
     elif angle_deg is None and position in DEFAULT_ORIENTATION and not tilt and angle_from.startswith("ViewPosition"):
         letters = list(DEFAULT_ORIENTATION[position])
         hints = (_direction(letters[0], where), _direction(letters[1], where))
-        orientation_from = f"assumed {letters[0]}\\{letters[1]} (no {tag_name('PatientOrientation')}; the display convention for {position})"
+        orientation_from = (
+            f"assumed {letters[0]}\\{letters[1]} (no {tag_name('PatientOrientation')}; the display "
+            f"convention for {position})"
+        )
     else:
         hints = (R @ np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, -1.0]))
         orientation_from = f"assumed the beam's-eye view (no {tag_name('PatientOrientation')})"
@@ -243,8 +303,17 @@ def nominal_view(radiograph: Radiograph, name: str, *, angle_deg: float | None =
         "axes": {"u": u.tolist(), "v": v.tolist(), "beam": beam.tolist()},
         "assumed": "isocentre at the world origin; the central ray meets the detector centre",
     }
-    return build_view(name, radiograph.shape, u=u, v=v, beam=beam, spacing_mm=(row_mm, col_mm), source_to_isocenter=sid,
-                      source_to_detector=float(sdd), meta={"angle_deg": angle, "nominal": provenance})
+    return build_view(
+        name,
+        radiograph.shape,
+        u=u,
+        v=v,
+        beam=beam,
+        spacing_mm=(row_mm, col_mm),
+        source_to_isocenter=sid,
+        source_to_detector=float(sdd),
+        meta={"angle_deg": angle, "nominal": provenance},
+    )
 
 
 def nominal_views(radiographs: dict, angles: dict | None = None) -> dict[str, View]:
@@ -256,7 +325,9 @@ def nominal_views(radiographs: dict, angles: dict | None = None) -> dict[str, Vi
     angles = dict(angles or {})
     unknown = [k for k in angles if k not in radiographs]
     if unknown:
-        raise InputError(f"--angle {unknown[0]}=...: there is no image of view {unknown[0]!r} (images: {', '.join(radiographs)})")
+        raise InputError(
+            f"--angle {unknown[0]}=...: there is no image of view {unknown[0]!r} (images: {', '.join(radiographs)})"
+        )
     views = {name: nominal_view(r, name, angle_deg=angles.get(name)) for name, r in radiographs.items()}
     names = list(views)
     for i, a in enumerate(names):
@@ -280,10 +351,20 @@ def _perturbed(view: View, gen: np.random.Generator, sd: dict) -> View:
     sid = n["source_to_isocenter_mm"] + gen.normal(0.0, sd["source_to_isocenter_mm"])
     sdd = n["source_to_detector_mm"] + gen.normal(0.0, sd["source_to_detector_mm"])
     if not 0 < sid < sdd:
-        raise DegenerateGeometryError(f"the assumed errors move view {view.name!r}'s source past its detector; use smaller standard deviations")
-    return build_view(view.name, view.image_shape, u=Q @ axes["u"], v=Q @ axes["v"], beam=Q @ axes["beam"],
-                      spacing_mm=n["pixel_spacing_mm"], source_to_isocenter=sid, source_to_detector=sdd,
-                      isocenter=gen.normal(0.0, sd["isocenter_mm"], 3))
+        raise DegenerateGeometryError(
+            f"the assumed errors move view {view.name!r}'s source past its detector; use smaller standard deviations"
+        )
+    return build_view(
+        view.name,
+        view.image_shape,
+        u=Q @ axes["u"],
+        v=Q @ axes["v"],
+        beam=Q @ axes["beam"],
+        spacing_mm=n["pixel_spacing_mm"],
+        source_to_isocenter=sid,
+        source_to_detector=sdd,
+        isocenter=gen.normal(0.0, sd["isocenter_mm"], 3),
+    )
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -293,8 +374,9 @@ def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
 
 
-def nominal_geometry_cost(views, *, sd: dict | None = None, test_points=None, trials: int = 200, rng=0,
-                          marker_noise_px: float = 0.5) -> dict:
+def nominal_geometry_cost(
+    views, *, sd: dict | None = None, test_points=None, trials: int = 200, rng=0, marker_noise_px: float = 0.5
+) -> dict:
     """What the nominal geometry's uncertainty costs the 3D points, by Monte Carlo.
 
     For each trial every view is moved by independent Gaussian errors of the
@@ -331,8 +413,8 @@ def nominal_geometry_cost(views, *, sd: dict | None = None, test_points=None, tr
         20 mm, at ``marker_noise_px``; None when that box leaves a detector).
     """
     from probscap.core.geometry.frames import CalibrationFrame
-    from probscap.workflows.studies.calibration_report import calibration_report, default_scene, reconstruction_errors
     from probscap.core.geometry.triangulation import triangulate
+    from probscap.workflows.studies.calibration_report import calibration_report, default_scene, reconstruction_errors
 
     views = list(views)
     sd = {**NOMINAL_SD, **(sd or {})}
@@ -345,7 +427,10 @@ def nominal_geometry_cost(views, *, sd: dict | None = None, test_points=None, tr
     if test_points is None:
         _, test, labels, source = default_scene(0)
         test = test - test.mean(axis=0)
-        source = f"the 6 landmarks of the {'reference scapula' if 'reference' in source else 'report scene'}, centred on the isocentre"
+        source = (
+            f"the 6 landmarks of the {'reference scapula' if 'reference' in source else 'report scene'}, centred "
+            f"on the isocentre"
+        )
     else:
         test = np.asarray(test_points, dtype=np.float64).reshape(-1, 3)
         labels, source = [f"T{i + 1}" for i in range(len(test))], "given test points"
@@ -366,9 +451,20 @@ def nominal_geometry_cost(views, *, sd: dict | None = None, test_points=None, tr
     marker = None
     frame = CalibrationFrame.around(test, margin=20.0, name="bounding box of the test points + 20 mm")
     try:
-        rep = calibration_report(views, frame=frame, test_points=test, test_labels=labels, noise_sd=(marker_noise_px,),
-                                 trials=50, rng=int(gen.integers(2**31)))
-        marker = {"noise_px": marker_noise_px, "frame": frame.name, **{k: rep.row(marker_noise_px, "test")[k] for k in ("E", "sd", "predicted_E")}}
+        rep = calibration_report(
+            views,
+            frame=frame,
+            test_points=test,
+            test_labels=labels,
+            noise_sd=(marker_noise_px,),
+            trials=50,
+            rng=int(gen.integers(2**31)),
+        )
+        marker = {
+            "noise_px": marker_noise_px,
+            "frame": frame.name,
+            **{k: rep.row(marker_noise_px, "test")[k] for k in ("E", "sd", "predicted_E")},
+        }
     except DegenerateGeometryError as exc:
         marker = {"skipped": str(exc)}
     return {"assumed_sd": sd, "trials": int(trials), "test_points": source, "rows": rows, "marker_calibration": marker}
@@ -386,35 +482,54 @@ _SD_LABEL = {
 
 def geometry_markdown(views, cost: dict | None) -> str:
     """A markdown section: where each nominal view came from, and (when computed) what its uncertainty costs."""
-    lines = ["## Geometry: nominal, from the DICOM tags", "",
-             "The views were built from the radiographs' headers, not calibrated: treat the 3D scale and the "
-             "uncertainty map as nominal.", "",
-             "| view | angle (deg) | from | source-isocentre (mm) | from | source-detector (mm) | pixel (mm) | from | orientation |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "## Geometry: nominal, from the DICOM tags",
+        "",
+        "The views were built from the radiographs' headers, not calibrated: treat the 3D scale and the "
+        "uncertainty map as nominal.",
+        "",
+        "| view | angle (deg) | from | source-isocentre (mm) | from | source-detector (mm) | pixel (mm) | from | "
+        "orientation |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for v in views:
         n = v.meta["nominal"]
         px = n["pixel_spacing_mm"]
-        lines.append(f"| {v.name} | {n['angle_deg']:g} | {n['angle_from']} | {n['source_to_isocenter_mm']:g} | {n['source_to_isocenter_from']} | "
-                     f"{n['source_to_detector_mm']:g} | {px[0]:.6g} x {px[1]:.6g} | {n['pixel_spacing_from']} | "
-                     f"{n['orientation_from']}{', mirrored' if n['mirrored'] else ''} |")
+        lines.append(
+            f"| {v.name} | {n['angle_deg']:g} | {n['angle_from']} | {n['source_to_isocenter_mm']:g} | "
+            f"{n['source_to_isocenter_from']} | "
+            f"{n['source_to_detector_mm']:g} | {px[0]:.6g} x {px[1]:.6g} | {n['pixel_spacing_from']} | "
+            f"{n['orientation_from']}{', mirrored' if n['mirrored'] else ''} |"
+        )
     lines += ["", f"Assumed: {views[0].meta['nominal']['assumed']}.", ""]
     if cost:
         sd = cost["assumed_sd"]
-        lines += [f"What the nominal geometry's uncertainty costs in 3D ({cost['trials']} trials; test points: {cost['test_points']}): "
-                  "each view moved by independent Gaussian errors of the standard deviations below, the test points "
-                  "projected with the moved views and triangulated with the nominal ones. E: mean Euclidean error; "
-                  "E_x, E_y, E_z per axis (mean absolute); E shape: what is left once the points' common shift is "
-                  "removed (the error of the shape and its size, which the reconstruction's pose cannot absorb); mm.", "",
-                  "| varied | SD | E_x | E_y | E_z | E (SD) | E shape |", "|---|---|---|---|---|---|---|"]
+        lines += [
+            f"What the nominal geometry's uncertainty costs in 3D ({cost['trials']} trials; test points: "
+            f"{cost['test_points']}): "
+            "each view moved by independent Gaussian errors of the standard deviations below, the test points "
+            "projected with the moved views and triangulated with the nominal ones. E: mean Euclidean error; "
+            "E_x, E_y, E_z per axis (mean absolute); E shape: what is left once the points' common shift is "
+            "removed (the error of the shape and its size, which the reconstruction's pose cannot absorb); mm.",
+            "",
+            "| varied | SD | E_x | E_y | E_z | E (SD) | E shape |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for r in cost["rows"]:
             s = ", ".join(f"{sd[k]:g}" for k in NOMINAL_SD) if r["varied"] == "all" else f"{r['assumed_sd']:g}"
-            lines.append(f"| {_SD_LABEL[r['varied']]} | {s} | {r['E_x']:.3g} | {r['E_y']:.3g} | {r['E_z']:.3g} | "
-                         f"{r['E']:.3g} ({r['sd']:.2g}) | {r['E_shape']:.3g} |")
+            lines.append(
+                f"| {_SD_LABEL[r['varied']]} | {s} | {r['E_x']:.3g} | {r['E_y']:.3g} | {r['E_z']:.3g} | "
+                f"{r['E']:.3g} ({r['sd']:.2g}) | {r['E_shape']:.3g} |"
+            )
         mk = cost.get("marker_calibration") or {}
         if "E" in mk:
-            lines += ["", f"A marker calibration of the same views ({mk['frame']}, {mk['noise_px']:g} px noise) would give "
-                      f"E = {mk['E']:.3g} mm ({mk['sd']:.2g}) on the same test points: `probscap calibrate` "
-                      "(docs/inputs.md)."]
+            lines += [
+                "",
+                f"A marker calibration of the same views ({mk['frame']}, {mk['noise_px']:g} px noise) would "
+                f"give "
+                f"E = {mk['E']:.3g} mm ({mk['sd']:.2g}) on the same test points: `probscap calibrate` "
+                "(docs/inputs.md).",
+            ]
         elif mk:
             lines += ["", f"(No marker-calibration comparison: {mk['skipped']}.)"]
     return "\n".join(lines) + "\n"

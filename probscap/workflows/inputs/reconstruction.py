@@ -1,4 +1,5 @@
-"""The inputs of a reconstruction: images (PNG, TIFF, JPEG, .npy or DICOM) and their views (a views file, or the DICOM tags)."""
+"""The inputs of a reconstruction: images (PNG, TIFF, JPEG, .npy or DICOM) and their views (a views file, or the "
+"DICOM tags)."""
 
 from __future__ import annotations
 
@@ -36,9 +37,11 @@ def read_image(path) -> np.ndarray:
         if img is None:
             raise InputError(f"{p}: OpenCV cannot read this image; give a PNG, TIFF, JPEG, DICOM or .npy file")
     if img.ndim == 3 and p.suffix.lower() == ".npy":
-        raise InputError(f"{p}: a 3-dimensional array of shape {img.shape}; give the grayscale X-ray as a "
-                         "2-dimensional (rows, cols) array (for a colour or multi-channel image, convert it to one "
-                         "channel first)")
+        raise InputError(
+            f"{p}: a 3-dimensional array of shape {img.shape}; give the grayscale X-ray as a "
+            "2-dimensional (rows, cols) array (for a colour or multi-channel image, convert it to one "
+            "channel first)"
+        )
     if img.ndim == 3:
         raise InputError(f"{p}: a colour image ({img.shape[2]} channels); give the grayscale X-ray (convert it first)")
     if img.ndim != 2:
@@ -70,8 +73,9 @@ class ReconstructionInputs:
     report: dict = field(default_factory=dict)
 
 
-def read_inputs(image_files: dict, *, views_file=None, angles: dict | None = None, cost: bool = True,
-                cost_trials: int = 200, rng=0) -> ReconstructionInputs:
+def read_inputs(
+    image_files: dict, *, views_file=None, angles: dict | None = None, cost: bool = True, cost_trials: int = 200, rng=0
+) -> ReconstructionInputs:
     """Read the images and their views.
 
     Parameters
@@ -98,13 +102,18 @@ def read_inputs(image_files: dict, *, views_file=None, angles: dict | None = Non
     image_files = {str(k): str(v) for k, v in image_files.items()}
 
     def read_all():
-        rads = {name: read_radiograph(path) for name, path in image_files.items() if Path(path).is_file() and is_dicom(path)}
+        rads = {
+            name: read_radiograph(path) for name, path in image_files.items() if Path(path).is_file() and is_dicom(path)
+        }
         imgs = {name: (rads[name].image if name in rads else read_image(path)) for name, path in image_files.items()}
         return rads, imgs, {"images": image_files, "radiographs": {name: r.meta for name, r in rads.items()}}
 
     if views_file is not None:
         if angles:
-            raise InputError("--angle sets the angle of a view built from DICOM tags; with --views the views file gives every angle: drop one of them")
+            raise InputError(
+                "--angle sets the angle of a view built from DICOM tags; with --views the views file "
+                "gives every angle: drop one of them"
+            )
         try:  # images pair up with the views by name, checked before any image is read
             views = check_view_names(image_files, load_views(views_file))
         except InputError as exc:

@@ -25,8 +25,17 @@ from probscap._util.validation import as_array
 __all__ = ["write_uncertainty_maps"]
 
 
-def write_uncertainty_maps(out, mesh, std, *, band=None, truth=None, prefix: str = "posterior", title: str | None = None,
-                           vmax: float | None = None) -> dict[str, Path]:
+def write_uncertainty_maps(
+    out,
+    mesh,
+    std,
+    *,
+    band=None,
+    truth=None,
+    prefix: str = "posterior",
+    title: str | None = None,
+    vmax: float | None = None,
+) -> dict[str, Path]:
     """Write the uncertainty (and error) maps of ``mesh`` into folder ``out``; returns the files by key.
 
     Parameters
@@ -65,12 +74,28 @@ def write_uncertainty_maps(out, mesh, std, *, band=None, truth=None, prefix: str
     top = float(sd.max()) if vmax is None else float(vmax)
     suffix = f" — {title}" if title else ""
     files = {
-        "uncertainty_png": save_vertex_map(out / f"{prefix}_uncertainty.png", mesh, sd, label="posterior std (mm)", vmin=0.0, vmax=top,
-                                           title=f"Posterior standard deviation per vertex{suffix}"),
-        "uncertainty_ply": write_mesh(mesh, out / f"{prefix}_uncertainty.ply", colors=colorize(sd, vmin=0.0, vmax=top), scalars=scalars),
+        "uncertainty_png": save_vertex_map(
+            out / f"{prefix}_uncertainty.png",
+            mesh,
+            sd,
+            label="posterior std (mm)",
+            vmin=0.0,
+            vmax=top,
+            title=f"Posterior standard deviation per vertex{suffix}",
+        ),
+        "uncertainty_ply": write_mesh(
+            mesh, out / f"{prefix}_uncertainty.ply", colors=colorize(sd, vmin=0.0, vmax=top), scalars=scalars
+        ),
         "uncertainty_vtk": write_mesh(mesh, out / f"{prefix}_uncertainty.vtk", scalars=scalars),
     }
     if err is not None:
-        files["error_png"] = save_vertex_map(out / f"{prefix}_error_map.png", mesh, err, label="|mean - truth| (mm)", vmin=0.0, cmap="magma",
-                                             title=f"Distance of the posterior mean from the ground truth{suffix}")
+        files["error_png"] = save_vertex_map(
+            out / f"{prefix}_error_map.png",
+            mesh,
+            err,
+            label="|mean - truth| (mm)",
+            vmin=0.0,
+            cmap="magma",
+            title=f"Distance of the posterior mean from the ground truth{suffix}",
+        )
     return files

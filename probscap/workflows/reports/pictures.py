@@ -17,7 +17,14 @@ import numpy as np
 from probscap._util.validation import as_array
 from probscap.errors import InputError
 
-__all__ = ["colorize", "DEFAULT_MAP_ANGLES", "plot_vertex_map", "save_vertex_map", "save_contour_overlay", "save_figure"]
+__all__ = [
+    "colorize",
+    "DEFAULT_MAP_ANGLES",
+    "plot_vertex_map",
+    "save_vertex_map",
+    "save_contour_overlay",
+    "save_figure",
+]
 
 #: Viewpoints of a map picture: name -> angle about the superior axis, degrees.
 DEFAULT_MAP_ANGLES: dict[str, float] = {"AP": 0.0, "LAT": 90.0, "oblique": 45.0, "posterior": 180.0}
@@ -61,9 +68,17 @@ def _draw_mesh(ax, mesh, values, angle_deg, norm, cmap_name):
     ax.set_yticks([])
 
 
-def plot_vertex_map(mesh, values, *, label: str = "posterior std (mm)", title: str | None = None,
-                    angles: dict[str, float] | None = None, cmap: str = "viridis",
-                    vmin: float | None = None, vmax: float | None = None):
+def plot_vertex_map(
+    mesh,
+    values,
+    *,
+    label: str = "posterior std (mm)",
+    title: str | None = None,
+    angles: dict[str, float] | None = None,
+    cmap: str = "viridis",
+    vmin: float | None = None,
+    vmax: float | None = None,
+):
     """A matplotlib figure of ``mesh`` coloured by per-vertex ``values``, one panel per viewpoint.
 
     Parameters
@@ -120,8 +135,9 @@ def save_vertex_map(path: str | os.PathLike, mesh, values, **kwargs) -> Path:
     return Path(path)
 
 
-def save_contour_overlay(path: str | os.PathLike, image, contours: dict, *, title: str | None = None,
-                         points: dict | None = None) -> Path:
+def save_contour_overlay(
+    path: str | os.PathLike, image, contours: dict, *, title: str | None = None, points: dict | None = None
+) -> Path:
     """Write an image (rows, cols) with polylines drawn over it as a PNG.
 
     Parameters
@@ -149,10 +165,19 @@ def save_contour_overlay(path: str | os.PathLike, image, contours: dict, *, titl
             if len(line) == 0:
                 continue
             closed = np.vstack([line, line[:1]])
-            ax.plot(closed[:, 0], closed[:, 1], "-", lw=1.0, color=colours[k % len(colours)], label=label if j == 0 else None)
+            ax.plot(
+                closed[:, 0],
+                closed[:, 1],
+                "-",
+                lw=1.0,
+                color=colours[k % len(colours)],
+                label=label if j == 0 else None,
+            )
     for k, (label, pts) in enumerate((points or {}).items()):
         pts = np.asarray(pts, dtype=float).reshape(-1, 2)
-        ax.plot(pts[:, 0], pts[:, 1], "+", ms=8, mew=1.5, color=colours[(k + len(contours)) % len(colours)], label=label)
+        ax.plot(
+            pts[:, 0], pts[:, 1], "+", ms=8, mew=1.5, color=colours[(k + len(contours)) % len(colours)], label=label
+        )
     ax.set_xlim(-0.5, img.shape[1] - 0.5)
     ax.set_ylim(img.shape[0] - 0.5, -0.5)
     ax.set_axis_off()

@@ -22,24 +22,38 @@ import numpy as np
 
 from probscap._util.atomic import json_safe
 
-__all__ = ["write_reconstruction", "add_sampling", "load_reconstruction", "SavedReconstruction", "report_markdown",
-           "truth_errors"]
+__all__ = [
+    "write_reconstruction",
+    "add_sampling",
+    "load_reconstruction",
+    "SavedReconstruction",
+    "report_markdown",
+    "truth_errors",
+]
 
 #: Most matches of one kind marked on an overlay.
 OVERLAY_POINTS = 40
 
 
 def truth_errors(rec, truth) -> dict:
-    """Errors of the mean mesh against a ground-truth mesh in correspondence: surface metrics and vertex distances (mm)."""
+    """Errors of the mean mesh against a ground-truth mesh in correspondence: surface metrics and vertex distances "
+    "(mm)."""
     from probscap.core.mesh import surface_metrics
 
     m = surface_metrics(rec.mean_mesh, truth)
     err = np.linalg.norm(rec.mean_mesh.vertices - truth.vertices, axis=1)
-    out = {"surface": m.to_dict(), "vertex_mean": float(err.mean()), "vertex_rms": float(np.sqrt(np.mean(err**2))), "vertex_max": float(err.max())}
+    out = {
+        "surface": m.to_dict(),
+        "vertex_mean": float(err.mean()),
+        "vertex_rms": float(np.sqrt(np.mean(err**2))),
+        "vertex_max": float(err.max()),
+    }
     return out
 
 
-def write_reconstruction(rec, out, *, images: dict | None = None, truth=None, extra: dict | None = None, title: str = "Reconstruction") -> dict:
+def write_reconstruction(
+    rec, out, *, images: dict | None = None, truth=None, extra: dict | None = None, title: str = "Reconstruction"
+) -> dict:
     """Write every file of ``rec`` (a Reconstruction) into folder ``out``; returns the report (also in report.json).
 
     Parameters
@@ -75,7 +89,9 @@ def _write_reconstruction(rec, stage, *, images, truth, extra, title) -> dict:
     files = {
         "mean_mesh_ply": write_mesh(mesh, out / "mean_mesh.ply"),
         "mean_mesh_stl": write_mesh(mesh, out / "mean_mesh.stl"),
-        "uncertainty_ply": write_mesh(mesh, out / "uncertainty.ply", colors=colorize(std, vmin=0.0), scalars={"std_mm": std}),
+        "uncertainty_ply": write_mesh(
+            mesh, out / "uncertainty.ply", colors=colorize(std, vmin=0.0), scalars={"std_mm": std}
+        ),
     }
     scalars = {"std_mm": std}
     errors = None
@@ -86,12 +102,21 @@ def _write_reconstruction(rec, stage, *, images, truth, extra, title) -> dict:
         files["truth_mesh"] = write_mesh(truth, out / "truth_mesh.ply")
     files["uncertainty_vtk"] = write_mesh(mesh, out / "uncertainty.vtk", scalars=scalars)
     files["uncertainty_png"] = save_vertex_map(
-        out / "uncertainty.png", mesh, std, label="posterior std (mm)", vmin=0.0,
+        out / "uncertainty.png",
+        mesh,
+        std,
+        label="posterior std (mm)",
+        vmin=0.0,
         title=f"Posterior standard deviation per vertex{verdict}",
     )
     if truth is not None:
         files["error_png"] = save_vertex_map(
-            out / "error_map.png", mesh, scalars["error_mm"], label="|mean - truth| (mm)", vmin=0.0, cmap="magma",
+            out / "error_map.png",
+            mesh,
+            scalars["error_mm"],
+            label="|mean - truth| (mm)",
+            vmin=0.0,
+            cmap="magma",
             title="Distance of the posterior mean from the ground truth (corresponding vertices)",
         )
     for name, path in _overlays(rec, images or {}, out).items():
@@ -199,8 +224,10 @@ def load_reconstruction(folder) -> SavedReconstruction:
         raise InputError(f"{folder}: its manifest lists no report.json; not a reconstruction result")
     report = json.loads((folder / "report.json").read_text(encoding="utf-8"))
     if report.get("run_id") != manifest.get("run_id"):
-        raise InputError(f"{folder / 'report.json'}: of run {report.get('run_id')}, not of run "
-                         f"{manifest.get('run_id')} of its manifest; run the command again")
+        raise InputError(
+            f"{folder / 'report.json'}: of run {report.get('run_id')}, not of run "
+            f"{manifest.get('run_id')} of its manifest; run the command again"
+        )
     return SavedReconstruction(folder, report, manifest)
 
 
@@ -225,7 +252,9 @@ def _overlays(rec, images: dict, out: Path) -> dict:
         uv = obs.pixels.get(name)
         if uv is not None:
             for kind in ("landmark", "frontier", "rim"):
-                sel = np.flatnonzero(np.array([k == kind for k in obs.kinds], dtype=bool) & np.all(np.isfinite(uv), axis=1))
+                sel = np.flatnonzero(
+                    np.array([k == kind for k in obs.kinds], dtype=bool) & np.all(np.isfinite(uv), axis=1)
+                )
                 if len(sel) > OVERLAY_POINTS:  # a few, spread along the contour, so the contours stay visible
                     if det is not None and not det.is_empty:
                         from probscap.plugins.correspondence._rim import spread_subset
@@ -237,7 +266,9 @@ def _overlays(rec, images: dict, out: Path) -> dict:
                 elif len(sel):
                     points[f"{kind} ({len(sel)})"] = uv[sel]
         status = "" if rec.reliable else " — UNRELIABLE"
-        files[name] = save_contour_overlay(out / f"overlay_{name}.png", image, lines, points=points, title=f"{name}: contours and matches{status}")
+        files[name] = save_contour_overlay(
+            out / f"overlay_{name}.png", image, lines, points=points, title=f"{name}: contours and matches{status}"
+        )
     return files
 
 
@@ -254,11 +285,16 @@ def _start_rows(d: dict) -> list[str]:
     rows = []
     s = d.get("pose_search")
     if s is not None:
-        runner = "none distinct" if s.get("runner_up_score") is None else (
-            f"{_fmt(s['runner_up_score'], 3)} at {_fmt(s['separation_deg'], 0)} deg")
-        rows.append(f"| pose search | IoU {_fmt(s['score'], 3)}, runner-up {runner}; scale {_fmt(s['scale'], 3)}"
-                    f"{', mirrored' if s.get('mirrored') else ''}; {s['candidates']} poses in {_fmt(s['seconds'], 2)} s"
-                    f"{' (ambiguous)' if s.get('ambiguous') else ''} |")
+        runner = (
+            "none distinct"
+            if s.get("runner_up_score") is None
+            else (f"{_fmt(s['runner_up_score'], 3)} at {_fmt(s['separation_deg'], 0)} deg")
+        )
+        rows.append(
+            f"| pose search | IoU {_fmt(s['score'], 3)}, runner-up {runner}; scale {_fmt(s['scale'], 3)}"
+            f"{', mirrored' if s.get('mirrored') else ''}; {s['candidates']} poses in {_fmt(s['seconds'], 2)} s"
+            f"{' (ambiguous)' if s.get('ambiguous') else ''} |"
+        )
     m = d.get("pose_mode")
     if m is not None:
         rows.append(f"| pose | {m['used']}: {m['why']} |")
@@ -287,13 +323,19 @@ def report_markdown(report: dict) -> str:
         f"| initial pose | {d.get('initial_pose', '?')} |",
         *_start_rows(d),
         f"| rounds | {d['iterations']} ({'converged' if d['converged'] else 'not converged'}) |",
-        *([f"| emcee chain | {sampling.get('steps')} steps x {sampling.get('walkers')} walkers, "
-           f"{'converged' if sampling.get('converged') else 'NOT converged'} ({sampling.get('reason')}) |"]
-          if sampling else []),
+        *(
+            [
+                f"| emcee chain | {sampling.get('steps')} steps x {sampling.get('walkers')} walkers, "
+                f"{'converged' if sampling.get('converged') else 'NOT converged'} ({sampling.get('reason')}) |"
+            ]
+            if sampling
+            else []
+        ),
         f"| observations | {', '.join(f'{k}: {v}' for k, v in d['observations'].items())} |",
         f"| median residual | {_fmt(d['residual_sd']['median'])} noise SDs |",
         f"| shape probability | {d['shape_probability']:.3g} |",
-        f"| posterior std | mean {_fmt(report['posterior_std_mm']['mean'])} mm, max {_fmt(report['posterior_std_mm']['max'])} mm |",
+        f"| posterior std | mean {_fmt(report['posterior_std_mm']['mean'])} mm, max "
+        f"{_fmt(report['posterior_std_mm']['max'])} mm |",
         f"| peak memory | {_fmt(report.get('peak_memory_mb'), 1)} MiB |",
         f"| time | {_fmt(report['timings_s'].get('total'), 1)} s |",
         "",
@@ -306,7 +348,9 @@ def report_markdown(report: dict) -> str:
         "|---|---|---|---|---|",
     ]
     for name, s in d["silhouette_mm"].items():
-        lines.append(f"| {name} | {_fmt(s['rms'])} | {_fmt(s['mean'])} | {_fmt(s['p95'])} | {_fmt(s['mm_per_px'], 3)} |")
+        lines.append(
+            f"| {name} | {_fmt(s['rms'])} | {_fmt(s['mean'])} | {_fmt(s['p95'])} | {_fmt(s['mm_per_px'], 3)} |"
+        )
     if "errors_mm" in report:
         e = report["errors_mm"]
         s = e["surface"]
@@ -316,11 +360,21 @@ def report_markdown(report: dict) -> str:
             "",
             "| Hausdorff | average Hausdorff | average surface distance | mean vertex error | max vertex error |",
             "|---|---|---|---|---|",
-            f"| {_fmt(s['hausdorff'])} mm | {_fmt(s['average_hausdorff'])} mm | {_fmt(s['average_surface_distance'])} mm | {_fmt(e['vertex_mean'])} mm | {_fmt(e['vertex_max'])} mm |",
+            f"| {_fmt(s['hausdorff'])} mm | {_fmt(s['average_hausdorff'])} mm | {_fmt(s['average_surface_distance'])} "
+            f"mm | {_fmt(e['vertex_mean'])} mm | {_fmt(e['vertex_max'])} mm |",
         ]
     lines += ["", "## Time", "", "| stage | s |", "|---|---|"]
     lines += [f"| {k} | {_fmt(v, 2)} |" for k, v in report["timings_s"].items()]
     lines += ["", "## Files", ""]
     lines += [f"- `{k}`: {Path(v).name}" for k, v in report.get("files", {}).items()]
-    lines += ["", "<details><summary>rounds</summary>", "", "```json", json.dumps(d["history"], indent=1), "```", "</details>", ""]
+    lines += [
+        "",
+        "<details><summary>rounds</summary>",
+        "",
+        "```json",
+        json.dumps(d["history"], indent=1),
+        "```",
+        "</details>",
+        "",
+    ]
     return "\n".join(lines)

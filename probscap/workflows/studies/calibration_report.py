@@ -37,14 +37,23 @@ from probscap.core.geometry.triangulation import triangulate
 from probscap.core.geometry.view import View
 from probscap.errors import DegenerateGeometryError, InputError
 
-__all__ = ["CalibrationReport", "calibration_report", "default_views", "default_scene", "reconstruction_errors", "NOISE_LEVELS"]
+__all__ = [
+    "CalibrationReport",
+    "calibration_report",
+    "default_views",
+    "default_scene",
+    "reconstruction_errors",
+    "NOISE_LEVELS",
+]
 
 #: Pixel noise levels (standard deviation, px) of the report.
 NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0)
 _AXES = ("x", "y", "z")
 
 
-def default_views(kind: str = "parallel", angles=(0.0, 90.0), *, image_shape=(256, 256), pixel_spacing: float | None = None) -> list[View]:
+def default_views(
+    kind: str = "parallel", angles=(0.0, 90.0), *, image_shape=(256, 256), pixel_spacing: float | None = None
+) -> list[View]:
     """AP (0 degrees) and LAT (90 degrees) views, or any angles, centred on the origin.
 
     Perspective views use :meth:`View.from_angle`'s 1000 mm
@@ -93,7 +102,12 @@ def default_scene(rng=0) -> tuple[CalibrationFrame, np.ndarray, list[str], str]:
     frame = CalibrationFrame.centred_box(DEFAULT_BOX_SIZE, name="207 x 89 x 135 mm box")
     gen = as_rng(rng)
     test = frame.lower + gen.uniform(0.0, 1.0, (6, 3)) * (frame.upper - frame.lower)
-    return frame, test, [f"T{i + 1}" for i in range(6)], "207 x 89 x 135 mm box centred on the origin; 6 seeded random test points inside it"
+    return (
+        frame,
+        test,
+        [f"T{i + 1}" for i in range(6)],
+        ("207 x 89 x 135 mm box centred on the origin; 6 seeded random test points inside it"),
+    )
 
 
 def reconstruction_errors(truth, estimate) -> dict:
@@ -169,7 +183,9 @@ class CalibrationReport:
         for r in self.rows:
             if r["set"] == which and math.isclose(r["noise_px"], float(noise_px)):
                 return r
-        raise InputError(f"the report has no row for noise {noise_px} px and set {which!r}; levels: {list(self.noise_levels)}")
+        raise InputError(
+            f"the report has no row for noise {noise_px} px and set {which!r}; levels: {list(self.noise_levels)}"
+        )
 
     def to_dict(self) -> dict:
         return {
@@ -199,7 +215,8 @@ class CalibrationReport:
             "",
             f"Views: {names}. Calibration: {len(self.control_points)} control points ({self.source}); "
             f"fit `{self.fit}`{', refined' if self.refine else ''}; {len(self.test_points)} test points. "
-            f"Noise: Gaussian, sd per pixel coordinate{', then rounded to pixel centres' if self.round_to_pixel else ''}; "
+            f"Noise: Gaussian, sd per pixel "
+            f"coordinate{', then rounded to pixel centres' if self.round_to_pixel else ''}; "
             f"{self.trials} trials per noise level (1 without noise), seed {self.seed}.",
             "",
             "E_x, E_y, E_z: mean absolute error per axis; E: mean Euclidean error (dissertation eq. 3.31-3.35), "
@@ -210,17 +227,46 @@ class CalibrationReport:
         ]
         for r in self.rows:
             cells = [f"{r[f'E_{a}']:.4g} ({r[f'sd_{a}']:.2g})" for a in _AXES] + [f"{r['E']:.4g} ({r['sd']:.2g})"]
-            lines.append(f"| {r['noise_px']:g} | {r['set']} ({r['n_points']}) | " + " | ".join(cells) + f" | {r['predicted_E']:.4g} |")
-        lines += ["", "Calibration at the first noise level:", "", "| view | fitted model | reprojection RMS (px) | condition number |", "|---|---|---|---|"]
+            lines.append(
+                f"| {r['noise_px']:g} | {r['set']} ({r['n_points']}) | "
+                + " | ".join(cells)
+                + f" | {r['predicted_E']:.4g} |"
+            )
+        lines += [
+            "",
+            "Calibration at the first noise level:",
+            "",
+            "| view | fitted model | reprojection RMS (px) | condition number |",
+            "|---|---|---|---|",
+        ]
         for c in self.calibration:
             lines.append(f"| {c['view']['name']} | {c['kind']} | {c['rms_px']:.3g} | {c['condition_number']:.3g} |")
         if per_point:
             level = 1.0 if 1.0 in self.noise_levels else self.noise_levels[-1]
-            for which, labels in (("control", [str(i + 1) for i in range(len(self.control_points))]), ("test", self.test_labels)):
-                lines += ["", f"Per {which} point at {level:g} px (cf. Table {'6.1' if which == 'control' else '6.3/6.4'}):", "", "| point | E_x | E_y | E_z | E_i |", "|---|---|---|---|---|"]
+            for which, labels in (
+                ("control", [str(i + 1) for i in range(len(self.control_points))]),
+                ("test", self.test_labels),
+            ):
+                lines += [
+                    "",
+                    f"Per {which} point at {level:g} px (cf. Table {'6.1' if which == 'control' else '6.3/6.4'}):",
+                    "",
+                    "| point | E_x | E_y | E_z | E_i |",
+                    "|---|---|---|---|---|",
+                ]
                 for lab, r in zip(labels, self.per_point[level][which]):
-                    lines.append(f"| {lab} | " + " | ".join(f"{r[f'E_{a}']:.3g} ({r[f'sd_{a}']:.2g})" for a in _AXES) + f" | {r['E']:.3g} |")
-            lines += ["", f"Control points and their reconstruction at {self.noise_levels[0]:g} px (cf. Table 6.2), mm:", "", "| point | X | Y | Z | X_r | Y_r | Z_r |", "|---|---|---|---|---|---|---|"]
+                    lines.append(
+                        f"| {lab} | "
+                        + " | ".join(f"{r[f'E_{a}']:.3g} ({r[f'sd_{a}']:.2g})" for a in _AXES)
+                        + f" | {r['E']:.3g} |"
+                    )
+            lines += [
+                "",
+                f"Control points and their reconstruction at {self.noise_levels[0]:g} px (cf. Table 6.2), mm:",
+                "",
+                "| point | X | Y | Z | X_r | Y_r | Z_r |",
+                "|---|---|---|---|---|---|---|",
+            ]
             for i, r in enumerate(self.control_table):
                 lines.append(f"| {i + 1} | " + " | ".join(f"{x:.4f}" for x in r["known"] + r["reconstructed"]) + " |")
         return "\n".join(lines) + "\n"
@@ -291,9 +337,11 @@ def calibration_report(
     for v in views:
         too_big = [sd for sd in levels if sd > max(v.image_shape)]
         if too_big:
-            raise InputError(f"parameter `noise_sd` (pixels) lists {too_big[0]:g} px, more than the "
-                             f"{max(v.image_shape)} px across view {v.name!r}: the measured points would say "
-                             "nothing; give noise levels of a few pixels")
+            raise InputError(
+                f"parameter `noise_sd` (pixels) lists {too_big[0]:g} px, more than the "
+                f"{max(v.image_shape)} px across view {v.name!r}: the measured points would say "
+                "nothing; give noise levels of a few pixels"
+            )
     if not levels:
         raise InputError("parameter `noise_sd` must list at least one noise level (px)")
     trials = int(trials)

@@ -45,7 +45,16 @@ import numpy as np
 
 from probscap.errors import InputError, ProbscapError
 
-__all__ = ["Configuration", "CONFIGURATIONS", "SCENES", "DISSERTATION", "evaluate", "contour_points", "summarize", "tables_markdown"]
+__all__ = [
+    "Configuration",
+    "CONFIGURATIONS",
+    "SCENES",
+    "DISSERTATION",
+    "evaluate",
+    "contour_points",
+    "summarize",
+    "tables_markdown",
+]
 
 SIX = ("A", "B", "C", "D", "E", "F")
 THREE = ("A", "C", "D")
@@ -64,10 +73,30 @@ class Configuration:
 
 
 CONFIGURATIONS: tuple[Configuration, ...] = (
-    Configuration("landmarks-3", "3 landmarks (A, C, D), 2D -> DLT", {"method": "landmarks", "ids": list(THREE), "source": "given"}, "2d"),
-    Configuration("landmarks-6", "6 landmarks (A-F), 2D -> DLT", {"method": "landmarks", "ids": list(SIX), "source": "given"}, "2d"),
-    Configuration("landmarks-6-3d", "6 landmarks (A-F), given in 3D", {"method": "landmarks", "ids": list(SIX), "source": "given"}, "3d"),
-    Configuration("epipolar-8", "8 contour points on epipolar lines (as by hand)", {"method": "landmarks", "ids": list(CONTOUR_IDS), "source": "given"}, "contour"),
+    Configuration(
+        "landmarks-3",
+        "3 landmarks (A, C, D), 2D -> DLT",
+        {"method": "landmarks", "ids": list(THREE), "source": "given"},
+        "2d",
+    ),
+    Configuration(
+        "landmarks-6",
+        "6 landmarks (A-F), 2D -> DLT",
+        {"method": "landmarks", "ids": list(SIX), "source": "given"},
+        "2d",
+    ),
+    Configuration(
+        "landmarks-6-3d",
+        "6 landmarks (A-F), given in 3D",
+        {"method": "landmarks", "ids": list(SIX), "source": "given"},
+        "3d",
+    ),
+    Configuration(
+        "epipolar-8",
+        "8 contour points on epipolar lines (as by hand)",
+        {"method": "landmarks", "ids": list(CONTOUR_IDS), "source": "given"},
+        "contour",
+    ),
     Configuration("auto-16", "automatic contour matching, 16 points", {"method": "epipolar", "max_points": 16}),
     Configuration("auto-32", "automatic contour matching, 32 points", {"method": "epipolar", "max_points": 32}),
     Configuration("auto-64", "automatic contour matching, 64 points", {"method": "epipolar", "max_points": 64}),
@@ -147,7 +176,15 @@ def _with_landmarks(model, extra: dict):
 
     ids = model.landmark_ids
     ids.update(extra)
-    return LowRankGP(model.reference, model.mean, model.basis, model.eigenvalues, noise_variance=model.noise_variance, landmark_ids=ids, info=model.info)
+    return LowRankGP(
+        model.reference,
+        model.mean,
+        model.basis,
+        model.eigenvalues,
+        noise_variance=model.noise_variance,
+        landmark_ids=ids,
+        info=model.info,
+    )
 
 
 def _case_path(setup: EvaluationSetup, scene: str, conf: str, index: int) -> Path:
@@ -173,9 +210,9 @@ def _config_mapping(setup: EvaluationSetup, scene: str, conf: Configuration) -> 
 def _run_case(setup: EvaluationSetup, scene: str, conf: Configuration, sample, truth) -> dict:
     import warnings
 
-    from probscap.workflows.config import load_config
     from probscap.core.mesh import surface_metrics
     from probscap.errors import UnreliableReconstructionWarning
+    from probscap.workflows.config import load_config
     from probscap.workflows.reconstruct import reconstruct
 
     views = sample.views()
@@ -186,7 +223,12 @@ def _run_case(setup: EvaluationSetup, scene: str, conf: Configuration, sample, t
         if conf.landmarks == "2d":
             lm = {name: sample.landmarks_2d(name) for name in views}
         else:
-            lm = {name: {k: p for k, p in zip(setup.contour_ids, views[name].project(truth.vertices[list(setup.contour_ids.values())]))} for name in views}
+            lm = {
+                name: dict(
+                    zip(setup.contour_ids, views[name].project(truth.vertices[list(setup.contour_ids.values())]))
+                )
+                for name in views
+            }
         if setup.landmark_sd_px > 0:
             lm = {v: {k: p + rng.normal(0.0, setup.landmark_sd_px, 2) for k, p in d.items()} for v, d in lm.items()}
         kwargs["landmarks2d"] = lm
@@ -215,9 +257,19 @@ def _run_case(setup: EvaluationSetup, scene: str, conf: Configuration, sample, t
     }
 
 
-def evaluate(config, out, n: int, *, scenes=("binary", "cluttered"), configurations=None, seed: int = 0,
-             landmark_sd_px: float = 0.0, scene_tables: dict | None = None, contours: dict | None = None,
-             progress: bool = True) -> dict:
+def evaluate(
+    config,
+    out,
+    n: int,
+    *,
+    scenes=("binary", "cluttered"),
+    configurations=None,
+    seed: int = 0,
+    landmark_sd_px: float = 0.0,
+    scene_tables: dict | None = None,
+    contours: dict | None = None,
+    progress: bool = True,
+) -> dict:
     """Run (or resume) the evaluation; returns the summary (also in ``out/evaluation.json``).
 
     Parameters
@@ -243,11 +295,11 @@ def evaluate(config, out, n: int, *, scenes=("binary", "cluttered"), configurati
         ``unet`` for ``cluttered`` when installed, else the config's).
     """
     from probscap._util.atomic import write_json, write_text
-    from probscap.workflows.config import Config, load_config
     from probscap.core.dataset import open_dataset
-    from probscap.workflows.simulate import simulate
     from probscap.plugins import registry
     from probscap.plugins.models import load_model
+    from probscap.workflows.config import Config, load_config
+    from probscap.workflows.simulate import simulate
 
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise InputError(f"parameter `n` must be a positive integer, got {n!r}")
@@ -272,7 +324,9 @@ def evaluate(config, out, n: int, *, scenes=("binary", "cluttered"), configurati
             cont[s] = base["contours"] if base["contours"]["method"] == "unet" else {"method": "unet"}
         else:
             cont[s] = base["contours"]
-    setup = EvaluationSetup(base, {s: known[s] for s in scenes}, cont, [by_name[c] for c in names], n, int(seed), float(landmark_sd_px), out)
+    setup = EvaluationSetup(
+        base, {s: known[s] for s in scenes}, cont, [by_name[c] for c in names], n, int(seed), float(landmark_sd_px), out
+    )
     model = load_model(cfg.model.name, rank=cfg.model.rank)
     t_start = time.perf_counter()
     datasets = {}
@@ -304,13 +358,27 @@ def evaluate(config, out, n: int, *, scenes=("binary", "cluttered"), configurati
                 try:
                     rec = _run_case(setup, s, conf, sample, truth)
                 except ProbscapError as exc:
-                    rec = {"index": sample.index, "scene": s, "configuration": conf.name, "ok": False, "error": f"{type(exc).__name__}: {exc}"}
+                    rec = {
+                        "index": sample.index,
+                        "scene": s,
+                        "configuration": conf.name,
+                        "ok": False,
+                        "error": f"{type(exc).__name__}: {exc}",
+                    }
                 write_json(path, _json_safe(rec))
                 if progress:
                     import sys
 
-                    line = f"ASD {rec['metrics']['average_surface_distance']:.2f} mm, {rec['seconds']:.1f} s" if rec["ok"] else rec["error"][:120]
-                    print(f"[evaluate] {done}/{total} {s} {conf.name} case {sample.index}: {line}", file=sys.stderr, flush=True)
+                    line = (
+                        f"ASD {rec['metrics']['average_surface_distance']:.2f} mm, {rec['seconds']:.1f} s"
+                        if rec["ok"]
+                        else rec["error"][:120]
+                    )
+                    print(
+                        f"[evaluate] {done}/{total} {s} {conf.name} case {sample.index}: {line}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
     summary = summarize(setup, datasets)
     summary["seconds_this_run"] = time.perf_counter() - t_start
     write_json(out / "evaluation.json", _json_safe(summary))
@@ -359,7 +427,9 @@ def summarize(setup: EvaluationSetup, datasets: dict) -> dict:
             }
             for m in METRICS:
                 row[m] = _stats(r["metrics"][m] for r in ok)
-            row["average_surface_distance_reliable"] = _stats(r["metrics"]["average_surface_distance"] for r in ok if r.get("reliable"))
+            row["average_surface_distance_reliable"] = _stats(
+                r["metrics"]["average_surface_distance"] for r in ok if r.get("reliable")
+            )
             rows.append(row)
     return {
         "n": setup.n,
@@ -371,7 +441,11 @@ def summarize(setup: EvaluationSetup, datasets: dict) -> dict:
         "configurations": [c.name for c in setup.configurations],
         "rows": rows,
         "dissertation": [dict(zip(("row", *METRICS), r)) for r in DISSERTATION],
-        "machine": {"platform": platform.platform(), "processor": platform.processor(), "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024},
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        },
     }
 
 
@@ -387,7 +461,8 @@ def tables_markdown(summary: dict) -> str:
         "# Reconstruction accuracy on simulated cases",
         "",
         f"{summary['n']} cases per scene (seed {summary['seed']}), surface distances in mm (mean ± SD over the cases), "
-        f"2D landmark noise {summary['landmark_sd_px']:g} px. Average Hausdorff is the Dubuisson-Jain modified Hausdorff "
+        f"2D landmark noise {summary['landmark_sd_px']:g} px. Average Hausdorff is the Dubuisson-Jain modified "
+        f"Hausdorff "
         "(max of the two directed means); average distance the symmetric average surface distance; both over vertices "
         "to the other surface, as Scalismo's MeshMetrics.",
         "",
@@ -396,20 +471,31 @@ def tables_markdown(summary: dict) -> str:
         rows = [r for r in summary["rows"] if r["scene"] == scene]
         method = summary["contours"][scene].get("method")
         lines += [
-            f"## Scene `{scene}` (effects: {', '.join(summary['scenes'][scene].get('effects', [])) or 'none'}; contours: `{method}`)",
+            f"## Scene `{scene}` (effects: {', '.join(summary['scenes'][scene].get('effects', [])) or 'none'}; "
+            f"contours: `{method}`)",
             "",
-            "| configuration | Hausdorff | average Hausdorff | average distance | reliable | failed | time per case (s) | peak memory (MiB) |",
+            "| configuration | Hausdorff | average Hausdorff | average distance | reliable | failed | time per case "
+            "(s) | peak memory (MiB) |",
             "|---|---|---|---|---|---|---|---|",
         ]
         for r in rows:
             lines.append(
-                f"| {r['label']} | {_ms(r['hausdorff'])} | {_ms(r['average_hausdorff'])} | {_ms(r['average_surface_distance'])} | "
+                f"| {r['label']} | {_ms(r['hausdorff'])} | {_ms(r['average_hausdorff'])} | "
+                f"{_ms(r['average_surface_distance'])} | "
                 f"{r['reliable']}/{r['ok']} | {r['failed']} | {_ms(r['seconds'], 1)} | {_ms(r['peak_memory_mb'], 0)} |"
             )
         lines.append("")
-    lines += ["## The dissertation (its own cases, binary images, U-Net-predicted contours)", "", "| | Hausdorff | average Hausdorff | average distance |", "|---|---|---|---|"]
+    lines += [
+        "## The dissertation (its own cases, binary images, U-Net-predicted contours)",
+        "",
+        "| | Hausdorff | average Hausdorff | average distance |",
+        "|---|---|---|---|",
+    ]
     for d in summary["dissertation"]:
-        lines.append(f"| {d['row']} | {d['hausdorff']:.2f} | {d['average_hausdorff']:.2f} | {d['average_surface_distance']:.2f} |")
+        lines.append(
+            f"| {d['row']} | {d['hausdorff']:.2f} | {d['average_hausdorff']:.2f} | "
+            f"{d['average_surface_distance']:.2f} |"
+        )
     failures = [(r["scene"], r["configuration"], e) for r in summary["rows"] for e in r["errors"]]
     if failures:
         lines += ["", "Failures (error types): " + "; ".join(f"{s}/{c}: {e}" for s, c, e in failures)]

@@ -45,7 +45,10 @@ def _attempt_points(item, source: str, dim_hint):
         return table, list(table)
     if isinstance(item, Sequence) and all(isinstance(x, Landmark) for x in item):
         return {lm.id: lm.point for lm in item}, [lm.id for lm in item]
-    raise InputError(f"{source}: an attempt must be a landmark JSON path, a list of Landmark or a dict of id -> point, got {type(item).__name__}")
+    raise InputError(
+        f"{source}: an attempt must be a landmark JSON path, a list of Landmark or a dict of id -> "
+        f"point, got {type(item).__name__}"
+    )
 
 
 def load_observer_files(observers: Mapping[str, Sequence], *, ids: Sequence[str] | None = None):
@@ -68,7 +71,9 @@ def load_observer_files(observers: Mapping[str, Sequence], *, ids: Sequence[str]
         Observer -> the file (or a label) of each attempt.
     """
     if not isinstance(observers, Mapping) or not observers:
-        raise InputError("parameter `observers` must map each observer's name to their attempts (at least one observer)")
+        raise InputError(
+            "parameter `observers` must map each observer's name to their attempts (at least one observer)"
+        )
     ref_ids = None if ids is None else [str(i) for i in ids]
     ref_src = "parameter `ids`" if ids is not None else None
     dim = None
@@ -89,7 +94,8 @@ def load_observer_files(observers: Mapping[str, Sequence], *, ids: Sequence[str]
                     [f"extra {', '.join(map(repr, extra))}"] if extra else []
                 )
                 raise InputError(
-                    f"{src}: landmarks differ from {ref_src} ({'; '.join(parts)}); every observer and attempt must place the same "
+                    f"{src}: landmarks differ from {ref_src} ({'; '.join(parts)}); every observer and attempt must "
+                    f"place the same "
                     f"{len(ref_ids)} landmarks ({', '.join(ref_ids)})"
                 )
             pts = []
@@ -144,7 +150,9 @@ def landmark_reliability(
         single attempt; the message names the file and the landmark.
     """
     lm_ids, attempts, sources = load_observer_files(observers, ids=ids)
-    return assess_reliability(attempts, lm_ids, sources=sources, ddof=ddof, inter_from=inter_from, confidence=confidence)
+    return assess_reliability(
+        attempts, lm_ids, sources=sources, ddof=ddof, inter_from=inter_from, confidence=confidence
+    )
 
 
 def precision_markdown(table: PrecisionTable) -> str:
@@ -163,7 +171,8 @@ def precision_markdown(table: PrecisionTable) -> str:
         lines.append(
             f"| {name} | "
             + " | ".join(cells)
-            + f" | {r.combined_error:.2f} | {r.distance_mean:.2f} ({r.distance_sd:.2f}) | {r.distance_max:.2f} | {r.level} |"
+            + f" | {r.combined_error:.2f} | {r.distance_mean:.2f} ({r.distance_sd:.2f}) | {r.distance_max:.2f} | "
+            f"{r.level} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -171,7 +180,10 @@ def precision_markdown(table: PrecisionTable) -> str:
 def reliability_markdown(result: ReliabilityResult) -> str:
     """Tables as in the dissertation (Table 4.2 split in intra and inter, and the ICC)."""
     obs = ", ".join(f"{k} ({len(v)} attempts)" for k, v in result.sources.items())
-    parts = [f"# Landmark reliability\n\nObservers: {obs}. Landmarks: {', '.join(result.ids)}.\n", precision_markdown(result.intra)]
+    parts = [
+        f"# Landmark reliability\n\nObservers: {obs}. Landmarks: {', '.join(result.ids)}.\n",
+        precision_markdown(result.intra),
+    ]
     if result.inter is not None:
         parts.append(precision_markdown(result.inter))
     if result.icc is not None:
@@ -199,6 +211,7 @@ def reliability_markdown(result: ReliabilityResult) -> str:
         "1.5 to < 2 moderately precise, >= 2 imprecise.\n"
     )
     return "\n".join(parts)
+
 
 def reliability_figure(result: ReliabilityResult):
     """A matplotlib Figure: per-landmark bars of max, mean and SD of the distances (Figs. 4.4, 4.5)."""
@@ -229,6 +242,7 @@ def reliability_figure(result: ReliabilityResult):
         ax.spines[["top", "right"]].set_visible(False)
     return fig
 
+
 def save_reliability_figure(result: ReliabilityResult, path: str | os.PathLike, *, dpi: int = 150) -> Path:
     """Write :func:`reliability_figure` as PNG (or any suffix matplotlib knows), atomically."""
     path = Path(path)
@@ -237,7 +251,10 @@ def save_reliability_figure(result: ReliabilityResult, path: str | os.PathLike, 
         fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
     return path
 
-def save_reliability(result: ReliabilityResult, out_dir: str | os.PathLike, *, stem: str = "landmark_reliability") -> dict[str, Path]:
+
+def save_reliability(
+    result: ReliabilityResult, out_dir: str | os.PathLike, *, stem: str = "landmark_reliability"
+) -> dict[str, Path]:
     """Write ``<stem>.md``, ``<stem>.json`` and ``<stem>.png`` into ``out_dir`` atomically; returns the paths."""
     out = Path(out_dir)
     paths = {

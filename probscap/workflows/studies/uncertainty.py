@@ -53,8 +53,16 @@ import numpy as np
 from probscap.core.inference.samples import LEVELS
 from probscap.errors import InputError
 
-__all__ = ["calibrate", "simulate_case", "run_case", "summarize", "coverage_markdown", "reliability_plot", "PIT_BINS",
-           "TRUTHS"]
+__all__ = [
+    "calibrate",
+    "simulate_case",
+    "run_case",
+    "summarize",
+    "coverage_markdown",
+    "reliability_plot",
+    "PIT_BINS",
+    "TRUTHS",
+]
 
 #: PIT values are stored as a histogram of this many equal bins (coverage at any level can be read off it).
 PIT_BINS = 200
@@ -79,8 +87,17 @@ def _config(config):
     return load_config(config)  # None: the defaults, whose scene is the binary AP/LAT silhouettes
 
 
-def simulate_case(cfg, model, index: int, *, seed: int = 0, pose_sd_deg: float = 2.0, pose_sd_mm: float = 2.0,
-                  landmark_sd_px: float = 1.0, truth: str = "model") -> dict:
+def simulate_case(
+    cfg,
+    model,
+    index: int,
+    *,
+    seed: int = 0,
+    pose_sd_deg: float = 2.0,
+    pose_sd_mm: float = 2.0,
+    landmark_sd_px: float = 1.0,
+    truth: str = "model",
+) -> dict:
     """Case ``index``: a shape (from the prior, or from outside the model) at a random pose, its images, views and
     noisy 2D landmarks.
 
@@ -107,7 +124,9 @@ def simulate_case(cfg, model, index: int, *, seed: int = 0, pose_sd_deg: float =
         alpha = None
         made = out_of_model_shape(family, model, shape_rng)
         shape, lms0, info = made.mesh, made.landmarks, made.info
-    T = pose_matrix(pose_rng.normal(0.0, np.deg2rad(pose_sd_deg), 3), pose_rng.normal(0.0, pose_sd_mm, 3), 0.0, shape.centroid())
+    T = pose_matrix(
+        pose_rng.normal(0.0, np.deg2rad(pose_sd_deg), 3), pose_rng.normal(0.0, pose_sd_mm, 3), 0.0, shape.centroid()
+    )
     truth_mesh = shape.transformed(T)
     scene = scene_from_config(cfg, model=model).with_mesh(_model_object(cfg), truth_mesh)
     lms = {k: np.asarray(p) @ T[:3, :3].T + T[:3, 3] for k, p in lms0.items()}
@@ -115,17 +134,28 @@ def simulate_case(cfg, model, index: int, *, seed: int = 0, pose_sd_deg: float =
     rendered = scene.render(renderer, landmarks=lms or None, mask_renderer=mask_renderer)
     lm2 = None
     if lms:
-        lm2 = {name: {k: np.asarray(uv) + lm_rng.normal(0.0, landmark_sd_px, 2) for k, uv in r.landmarks.items()}
-               for name, r in rendered.items()}
-    return {"truth": truth_mesh, "family": family, "coefficients": alpha, "pose": T,
-            "images": {n: r.image for n, r in rendered.items()}, "views": {n: r.view for n, r in rendered.items()},
-            "landmarks2d": lm2, "info": info}
+        lm2 = {
+            name: {k: np.asarray(uv) + lm_rng.normal(0.0, landmark_sd_px, 2) for k, uv in r.landmarks.items()}
+            for name, r in rendered.items()
+        }
+    return {
+        "truth": truth_mesh,
+        "family": family,
+        "coefficients": alpha,
+        "pose": T,
+        "images": {n: r.image for n, r in rendered.items()},
+        "views": {n: r.view for n, r in rendered.items()},
+        "landmarks2d": lm2,
+        "info": info,
+    }
 
 
 def _model_object(cfg) -> str:
     names = [o.name for o in cfg.scene.objects if o.source == "model"]
     if not names:
-        raise InputError("the calibration study needs a [[scene.objects]] with source = 'model' (the shape to reconstruct)")
+        raise InputError(
+            "the calibration study needs a [[scene.objects]] with source = 'model' (the shape to reconstruct)"
+        )
     return names[0]
 
 
@@ -152,31 +182,60 @@ def _summary_of(post, truth, levels, *, correspondence: bool = True) -> dict:
     if correspondence:
         pit = post.pit(truth)
         err = post.errors(truth)
-        out.update({
-            "coverage": {f"{q:g}": v for q, v in zip(levels, [float(np.mean(pit <= q)) for q in levels])},
-            "pit_histogram": _pit_histogram(pit),
-            "error_mean_mm": float(err.mean()),
-            "error_rms_mm": float(np.sqrt(np.mean(err**2))),
-            "z_rms": float(np.sqrt(np.mean((err / np.maximum(std, 1e-12)) ** 2))),
-        })
+        out.update(
+            {
+                "coverage": {f"{q:g}": v for q, v in zip(levels, [float(np.mean(pit <= q)) for q in levels])},
+                "pit_histogram": _pit_histogram(pit),
+                "error_mean_mm": float(err.mean()),
+                "error_rms_mm": float(np.sqrt(np.mean(err**2))),
+                "z_rms": float(np.sqrt(np.mean((err / np.maximum(std, 1e-12)) ** 2))),
+            }
+        )
     return out
 
 
-def run_case(cfg, model, index: int, *, seed: int = 0, methods=METHODS, levels=LEVELS, pose_sd_deg: float = 2.0, pose_sd_mm: float = 2.0,
-             landmark_sd_px: float = 1.0, maps_dir=None, truth: str = "model") -> dict:
-    """Simulate case ``index``, reconstruct it, sample it, and score both posteriors against the truth (a JSON-able record)."""
+def run_case(
+    cfg,
+    model,
+    index: int,
+    *,
+    seed: int = 0,
+    methods=METHODS,
+    levels=LEVELS,
+    pose_sd_deg: float = 2.0,
+    pose_sd_mm: float = 2.0,
+    landmark_sd_px: float = 1.0,
+    maps_dir=None,
+    truth: str = "model",
+) -> dict:
+    """Simulate case ``index``, reconstruct it, sample it, and score both posteriors against the truth (a JSON-able "
+    "record)."""
     import warnings
 
-    from probscap.core.inference.terms import sample_reconstruction
     from probscap.core.inference.samples import GaussianPosterior
+    from probscap.core.inference.terms import sample_reconstruction
     from probscap.errors import UnreliableReconstructionWarning
     from probscap.workflows.reconstruct import reconstruct
 
     t0 = time.perf_counter()
-    case = simulate_case(cfg, model, index, seed=seed, pose_sd_deg=pose_sd_deg, pose_sd_mm=pose_sd_mm,
-                         landmark_sd_px=landmark_sd_px, truth=truth)
-    record: dict = {"index": int(index), "seed": int(seed), "family": case["family"], "info": case["info"],
-                    "simulate_s": time.perf_counter() - t0, "methods": {}}
+    case = simulate_case(
+        cfg,
+        model,
+        index,
+        seed=seed,
+        pose_sd_deg=pose_sd_deg,
+        pose_sd_mm=pose_sd_mm,
+        landmark_sd_px=landmark_sd_px,
+        truth=truth,
+    )
+    record: dict = {
+        "index": int(index),
+        "seed": int(seed),
+        "family": case["family"],
+        "info": case["info"],
+        "simulate_s": time.perf_counter() - t0,
+        "methods": {},
+    }
     t = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnreliableReconstructionWarning)
@@ -191,8 +250,9 @@ def run_case(cfg, model, index: int, *, seed: int = 0, methods=METHODS, levels=L
     paired = truth.n_vertices == model.n_vertices and np.array_equal(truth.faces, model.reference.faces)
     g = res = None
     if "analytic" in methods:
-        g = GaussianPosterior(rec.posterior, rng=np.random.default_rng([int(seed), int(index), 7]),
-                              unresolved_sd=rec.unresolved_sd)
+        g = GaussianPosterior(
+            rec.posterior, rng=np.random.default_rng([int(seed), int(index), 7]), unresolved_sd=rec.unresolved_sd
+        )
         record["methods"]["analytic"] = {**_summary_of(g, truth, levels, correspondence=paired), "time_s": analytic_s}
     if "emcee" in methods:
         t = time.perf_counter()
@@ -202,12 +262,20 @@ def run_case(cfg, model, index: int, *, seed: int = 0, methods=METHODS, levels=L
         entry["time_s"] = analytic_s + (time.perf_counter() - t)
         entry["sampling_s"] = time.perf_counter() - t
         d = res.chain.diagnostics
-        entry["chain"] = {"stopped_by": d.stopped_by, "steps": d.steps, "walkers": d.walkers, "tau_max": float(np.max(d.tau)),
-                          "ess_min": float(np.min(d.ess)), "acceptance": d.acceptance_fraction}
+        entry["chain"] = {
+            "stopped_by": d.stopped_by,
+            "steps": d.steps,
+            "walkers": d.walkers,
+            "tau_max": float(np.max(d.tau)),
+            "ess_min": float(np.min(d.ess)),
+            "acceptance": d.acceptance_fraction,
+        }
         p = res.parameterization
         if p.sample_pose:
             # pose error of the sampled mean pose: not used for coverage, reported
-            entry["pose_sd"] = {n: float(v) for n, v in zip(p.names[: p.n_pose], S.theta[:, : p.n_pose].std(axis=0, ddof=1))}
+            entry["pose_sd"] = {
+                n: float(v) for n, v in zip(p.names[: p.n_pose], S.theta[:, : p.n_pose].std(axis=0, ddof=1))
+            }
         record["methods"]["emcee"] = entry
     if maps_dir is not None:
         _write_maps(maps_dir, g, res, truth if paired else None)
@@ -222,8 +290,16 @@ def _write_maps(folder, g, res, truth) -> None:
 
     tops = [float(p.vertex_std().max()) for p in (g, None if res is None else res.samples) if p is not None]
     if g is not None:
-        write_uncertainty_maps(folder, g.mean_mesh(), g.vertex_std(), band=g.radius(0.95), truth=truth, prefix="analytic",
-                               title="analytic GP posterior", vmax=max(tops))
+        write_uncertainty_maps(
+            folder,
+            g.mean_mesh(),
+            g.vertex_std(),
+            band=g.radius(0.95),
+            truth=truth,
+            prefix="analytic",
+            title="analytic GP posterior",
+            vmax=max(tops),
+        )
     if res is not None:
         write_sampling(res, folder, truth=truth, prefix="sampled", vmax=max(tops))
 
@@ -234,9 +310,22 @@ def _key(cfg, settings: dict) -> str:
     return hashlib.sha256(json.dumps([mapping, settings], sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def calibrate(n: int, out, *, config=None, seed: int = 0, methods=METHODS, levels=LEVELS, pose_sd_deg: float = 2.0, pose_sd_mm: float = 2.0,
-              landmark_sd_px: float = 1.0, maps: int = 1, progress: bool = False, model=None,
-              truth: str = "model") -> dict:
+def calibrate(
+    n: int,
+    out,
+    *,
+    config=None,
+    seed: int = 0,
+    methods=METHODS,
+    levels=LEVELS,
+    pose_sd_deg: float = 2.0,
+    pose_sd_mm: float = 2.0,
+    landmark_sd_px: float = 1.0,
+    maps: int = 1,
+    progress: bool = False,
+    model=None,
+    truth: str = "model",
+) -> dict:
     """Run (or resume) the calibration study over cases ``0 .. n-1`` and write its table and plot into ``out``.
 
     Parameters
@@ -244,7 +333,8 @@ def calibrate(n: int, out, *, config=None, seed: int = 0, methods=METHODS, level
     n : int
         Number of simulated cases.
     out : path
-        Output folder: ``cases/NNNN.json``, ``coverage.md``, ``coverage.json``, ``reliability.png``, ``maps/`` (first ``maps`` cases).
+        Output folder: ``cases/NNNN.json``, ``coverage.md``, ``coverage.json``, ``reliability.png``, ``maps/`` (first
+        ``maps`` cases).
     config : Config, path, dict or None
         ``[model]``, ``[scene]``, ``[renderer]``, ``[contours]``, ``[correspondence]``,
         ``[reconstruct]`` and ``[inference]``; the binary AP/LAT scene and defaults when None.
@@ -288,8 +378,14 @@ def calibrate(n: int, out, *, config=None, seed: int = 0, methods=METHODS, level
         model = load_model(cfg.model.name, rank=cfg.model.rank)
     out = Path(out)
     (out / "cases").mkdir(parents=True, exist_ok=True)
-    params = {"seed": int(seed), "methods": list(methods), "levels": [float(q) for q in levels], "pose_sd_deg": float(pose_sd_deg),
-              "pose_sd_mm": float(pose_sd_mm), "landmark_sd_px": float(landmark_sd_px)}
+    params = {
+        "seed": int(seed),
+        "methods": list(methods),
+        "levels": [float(q) for q in levels],
+        "pose_sd_deg": float(pose_sd_deg),
+        "pose_sd_mm": float(pose_sd_mm),
+        "landmark_sd_px": float(landmark_sd_px),
+    }
     if truth != "model":  # (the key of a study of the prior's own shapes stays what it was)
         params["truth"] = truth
     key = _key(cfg, params)
@@ -306,21 +402,44 @@ def calibrate(n: int, out, *, config=None, seed: int = 0, methods=METHODS, level
                 pass  # unreadable: made again
         t = time.perf_counter()
         try:
-            rec = run_case(cfg, model, i, seed=seed, methods=methods, levels=levels, pose_sd_deg=pose_sd_deg, pose_sd_mm=pose_sd_mm,
-                           landmark_sd_px=landmark_sd_px, maps_dir=(out / "maps" / f"{i:04d}") if i < maps else None,
-                           truth=truth)
-        except Exception as exc:  # noqa: BLE001 - a failed case is recorded and reported, the study goes on
-            rec = {"index": i, "seed": int(seed), "failed": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=6)}
+            rec = run_case(
+                cfg,
+                model,
+                i,
+                seed=seed,
+                methods=methods,
+                levels=levels,
+                pose_sd_deg=pose_sd_deg,
+                pose_sd_mm=pose_sd_mm,
+                landmark_sd_px=landmark_sd_px,
+                maps_dir=(out / "maps" / f"{i:04d}") if i < maps else None,
+                truth=truth,
+            )
+        except Exception as exc:
+            rec = {
+                "index": i,
+                "seed": int(seed),
+                "failed": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(limit=6),
+            }
         rec["key"] = key
         write_json(path, _json(rec))
         records.append(rec)
         if progress:
             cov = {m: rec["methods"][m]["surface_coverage"].get("0.95", float("nan")) for m in rec.get("methods", {})}
             line = rec.get("failed") or " ".join(f"{m} {c:.3f} (surface)" for m, c in cov.items())
-            print(f"[calibrate] case {i + 1}/{n} ({time.perf_counter() - t:.1f} s): 95 % coverage {line}", file=sys.stderr, flush=True)
+            print(
+                f"[calibrate] case {i + 1}/{n} ({time.perf_counter() - t:.1f} s): 95 % coverage {line}",
+                file=sys.stderr,
+                flush=True,
+            )
     summary = summarize(records, levels=levels, methods=methods)
     summary["parameters"] = {**params, "n": int(n), "config": cfg.to_mapping()}
-    summary["machine"] = {"platform": platform.platform(), "python": platform.python_version(), "processor": platform.machine()}
+    summary["machine"] = {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "processor": platform.machine(),
+    }
     write_json(out / "coverage.json", _json(summary))
     write_text(out / "coverage.md", coverage_markdown(summary))
     reliability_plot(summary, out / "reliability.png")
@@ -337,15 +456,23 @@ def summarize(records, *, levels=LEVELS, methods=METHODS) -> dict:
     """Pooled coverage per method and level (mean over cases), its spread over cases, and error/std/time summaries."""
     ok = [r for r in records if "failed" not in r]
     failed = [{"index": r["index"], "failed": r["failed"]} for r in records if "failed" in r]
-    out: dict = {"cases": len(records), "succeeded": len(ok), "failed": failed, "levels": [float(q) for q in levels], "methods": {}}
+    out: dict = {
+        "cases": len(records),
+        "succeeded": len(ok),
+        "failed": failed,
+        "levels": [float(q) for q in levels],
+        "methods": {},
+    }
     for m in methods:
         rows = [r["methods"][m] for r in ok if m in r.get("methods", {})]
         if not rows:
             continue
         paired = [r for r in rows if "coverage" in r]  # truths in correspondence with the model: vertex PIT too
         entry = {"n": len(rows), "n_paired": len(paired)}
-        for key, hist_key, sub in (("coverage", "pit_histogram", paired),
-                                   ("surface_coverage", "surface_pit_histogram", rows)):
+        for key, hist_key, sub in (
+            ("coverage", "pit_histogram", paired),
+            ("surface_coverage", "surface_pit_histogram", rows),
+        ):
             sub = [r for r in sub if key in r]
             if not sub:
                 continue
@@ -355,8 +482,12 @@ def summarize(records, *, levels=LEVELS, methods=METHODS) -> dict:
             for q in levels:
                 c = np.array([r[key][f"{q:g}"] for r in sub])
                 se = float(c.std(ddof=1) / np.sqrt(len(c))) if len(c) > 1 else None
-                per_level[f"{q:g}"] = {"pooled": float(c.mean()), "se": se, "p10": float(np.percentile(c, 10)),
-                                       "p90": float(np.percentile(c, 90))}
+                per_level[f"{q:g}"] = {
+                    "pooled": float(c.mean()),
+                    "se": se,
+                    "p10": float(np.percentile(c, 10)),
+                    "p90": float(np.percentile(c, 90)),
+                }
             entry[key] = per_level
             entry[hist_key] = hist.tolist()
         for key in ("error_mean_mm", "z_rms"):
@@ -370,7 +501,9 @@ def summarize(records, *, levels=LEVELS, methods=METHODS) -> dict:
             chains = [r["chain"] for r in rows]
             entry["chain"] = {
                 "converged": int(sum(c["stopped_by"] == "converged" for c in chains)),
-                "stopped_by": {k: int(sum(c["stopped_by"] == k for c in chains)) for k in sorted({c["stopped_by"] for c in chains})},
+                "stopped_by": {
+                    k: int(sum(c["stopped_by"] == k for c in chains)) for k in sorted({c["stopped_by"] for c in chains})
+                },
                 "tau_max_median": float(np.median([c["tau_max"] for c in chains])),
                 "ess_min_median": float(np.median([c["ess_min"] for c in chains])),
                 "acceptance_median": float(np.median([c["acceptance"] for c in chains])),
@@ -388,11 +521,13 @@ def summarize(records, *, levels=LEVELS, methods=METHODS) -> dict:
             c = np.array([r["surface_coverage"]["0.95"] for r in rows if "0.95" in r.get("surface_coverage", {})])
             v = np.array([r["coverage"]["0.95"] for r in rows if "0.95" in r.get("coverage", {})])
             spread = [float(np.percentile(c, 10)), float(np.percentile(c, 90))] if len(c) else None
-            per["methods"][m] = {"surface_coverage_95": float(c.mean()) if len(c) else None,
-                                 "surface_coverage_95_p10_p90": spread,
-                                 "coverage_95": float(v.mean()) if len(v) else None,
-                                 "asd_mm": float(np.mean([r["asd_mm"] for r in rows])),
-                                 "normal_sd_mean_mm": float(np.mean([r["normal_sd_mean_mm"] for r in rows]))}
+            per["methods"][m] = {
+                "surface_coverage_95": float(c.mean()) if len(c) else None,
+                "surface_coverage_95_p10_p90": spread,
+                "coverage_95": float(v.mean()) if len(v) else None,
+                "asd_mm": float(np.mean([r["asd_mm"] for r in rows])),
+                "normal_sd_mean_mm": float(np.mean([r["normal_sd_mean_mm"] for r in rows])),
+            }
         out["families"][fam] = per
     return out
 
@@ -405,14 +540,21 @@ def _cell(summary_entry: dict, key: str, q) -> str:
 def coverage_markdown(summary: dict) -> str:
     """The coverage tables as markdown: per level (vertex PIT and surface bands), per truth family, and summaries."""
     methods = list(summary["methods"])
-    keys = [(k, label) for k, label in (("coverage", "vertices"), ("surface_coverage", "surface"))
-            if any(k in summary["methods"][m] for m in methods)]
-    lines = ["# Coverage of the credible bands", "",
-             f"{summary['succeeded']} of {summary['cases']} simulated cases. *vertices*: a vertex is covered at "
-             "level q when its true position lies within the posterior's ball about the mean that holds a fraction q "
-             "of that vertex's posterior mass (truths in correspondence with the model). *surface*: a vertex of the "
-             "true surface is covered when its distance to the mean surface is within the level's quantile of the "
-             "posterior SD along the normal at the closest mean vertex (1.96 SD at 0.95; any truth).", ""]
+    keys = [
+        (k, label)
+        for k, label in (("coverage", "vertices"), ("surface_coverage", "surface"))
+        if any(k in summary["methods"][m] for m in methods)
+    ]
+    lines = [
+        "# Coverage of the credible bands",
+        "",
+        f"{summary['succeeded']} of {summary['cases']} simulated cases. *vertices*: a vertex is covered at "
+        "level q when its true position lies within the posterior's ball about the mean that holds a fraction q "
+        "of that vertex's posterior mass (truths in correspondence with the model). *surface*: a vertex of the "
+        "true surface is covered when its distance to the mean surface is within the level's quantile of the "
+        "posterior SD along the normal at the closest mean vertex (1.96 SD at 0.95; any truth).",
+        "",
+    ]
     head = "| nominal | " + " | ".join(f"{m}, {label} (10-90 % of cases)" for m in methods for _, label in keys) + " |"
     lines += [head, "|---:|" + "---:|" * (len(methods) * len(keys))]
     for q in summary["levels"]:
@@ -433,19 +575,26 @@ def coverage_markdown(summary: dict) -> str:
                     cells += [f"{e['surface_coverage_95']:.3f} ({lo:.2f}-{hi:.2f})", f"{e['asd_mm']:.2f}"]
             lines.append(f"| {fam} | {per['n']} | {per['reliable']} | " + " | ".join(cells) + " |")
     lines += ["", "| | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
-    for key, label, fmt in (("error_mean_mm", "mean vertex error (mm)", "{:.3f}"),
-                            ("asd_mm", "average surface distance (mm)", "{:.3f}"),
-                            ("std_mean_mm", "mean vertex std (mm)", "{:.3f}"),
-                            ("normal_sd_mean_mm", "mean SD along the normal (mm)", "{:.3f}"),
-                            ("band95_mean_mm", "mean 95 % band radius (mm)", "{:.3f}"), ("z_rms", "RMS error / std", "{:.3f}"),
-                            ("time_s_mean", "time per case (s)", "{:.1f}")):
+    for key, label, fmt in (
+        ("error_mean_mm", "mean vertex error (mm)", "{:.3f}"),
+        ("asd_mm", "average surface distance (mm)", "{:.3f}"),
+        ("std_mean_mm", "mean vertex std (mm)", "{:.3f}"),
+        ("normal_sd_mean_mm", "mean SD along the normal (mm)", "{:.3f}"),
+        ("band95_mean_mm", "mean 95 % band radius (mm)", "{:.3f}"),
+        ("z_rms", "RMS error / std", "{:.3f}"),
+        ("time_s_mean", "time per case (s)", "{:.1f}"),
+    ):
         vals = [summary["methods"][m].get(key) for m in methods]
         if any(v is not None for v in vals):
             lines.append(f"| {label} | " + " | ".join("–" if v is None else fmt.format(v) for v in vals) + " |")
     if "emcee" in summary["methods"]:
         c = summary["methods"]["emcee"]["chain"]
-        lines += ["", f"emcee chains: stopped by {', '.join(f'{k} {v}' for k, v in c['stopped_by'].items())}; median max τ {c['tau_max_median']:.1f} steps, "
-                  f"median min ESS {c['ess_min_median']:.0f}, median acceptance {c['acceptance_median']:.2f}."]
+        lines += [
+            "",
+            f"emcee chains: stopped by {', '.join(f'{k} {v}' for k, v in c['stopped_by'].items())}; median "
+            f"max τ {c['tau_max_median']:.1f} steps, "
+            f"median min ESS {c['ess_min_median']:.0f}, median acceptance {c['acceptance_median']:.2f}.",
+        ]
     if summary["unreliable"]:
         lines += ["", f"{summary['unreliable']} case(s) were flagged unreliable by the pipeline (kept in the table)."]
     for f in summary["failed"]:
@@ -464,7 +613,16 @@ def reliability_plot(summary: dict, path) -> Path:
 
     fig, ax = plt.subplots(figsize=(5.2, 5.0))
     ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")
-    ax.plot([0.95, 0.95], [0.90, 0.98], "-", lw=7, color="0.75", solid_capstyle="butt", zorder=0, label="target at 95 %: 0.90-0.98")
+    ax.plot(
+        [0.95, 0.95],
+        [0.90, 0.98],
+        "-",
+        lw=7,
+        color="0.75",
+        solid_capstyle="butt",
+        zorder=0,
+        label="target at 95 %: 0.90-0.98",
+    )
     q = np.asarray(summary["levels"])
     for m, style in zip(summary["methods"], ("o-", "s-", "^-")):
         e = summary["methods"][m]
@@ -474,10 +632,18 @@ def reliability_plot(summary: dict, path) -> Path:
         hi = np.array([e[key][f"{v:g}"]["p90"] for v in q])
         hist = np.asarray(e[hkey])
         grid = np.linspace(0, 1, len(hist) + 1)
-        line, = ax.plot(grid, np.concatenate([[0], np.cumsum(hist)]), "-", lw=0.8, alpha=0.6)
-        ax.errorbar(q, y, yerr=[y - lo, hi - y], fmt=style, color=line.get_color(), ms=4, capsize=2,
-                    label=f"{m}, {'vertices' if key == 'coverage' else 'surface'} ({e['n']} cases; "
-                    "bars: 10-90 % of cases, line: all levels)")
+        (line,) = ax.plot(grid, np.concatenate([[0], np.cumsum(hist)]), "-", lw=0.8, alpha=0.6)
+        ax.errorbar(
+            q,
+            y,
+            yerr=[y - lo, hi - y],
+            fmt=style,
+            color=line.get_color(),
+            ms=4,
+            capsize=2,
+            label=f"{m}, {'vertices' if key == 'coverage' else 'surface'} ({e['n']} cases; "
+            "bars: 10-90 % of cases, line: all levels)",
+        )
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_xlabel("nominal coverage")

@@ -8,8 +8,7 @@ import pytest
 from _geometry_cases import random_points, random_view
 
 from probscap.core.geometry import CalibrationFrame, View, dlt_calibrate
-from probscap.errors import IllConditionedWarning
-from probscap.errors import DegenerateGeometryError, InputError
+from probscap.errors import DegenerateGeometryError, IllConditionedWarning, InputError
 
 
 def _same_projection(P, Q):
@@ -132,7 +131,9 @@ VIEW = View.from_angle(20, kind="perspective")
 
 
 def test_fewer_than_six_points():
-    with pytest.raises(DegenerateGeometryError, match="has 5 point.*11-parameter DLT needs at least 6: add more points"):
+    with pytest.raises(
+        DegenerateGeometryError, match="has 5 point.*11-parameter DLT needs at least 6: add more points"
+    ):
         dlt_calibrate(BOX[:5], VIEW.project(BOX[:5]))
     with pytest.raises(DegenerateGeometryError, match="affine .* needs at least 4"):
         dlt_calibrate(BOX[:3], VIEW.project(BOX[:3]), kind="parallel")
@@ -163,7 +164,11 @@ def test_non_finite_points(bad):
     X = BOX.copy()
     X[2, 1] = bad
     uv = VIEW.project(BOX)
-    with pytest.raises(DegenerateGeometryError, match=r"`points3d` has 1 point\(s\) with NaN or infinite coordinates \(rows 2\)"):
+    with pytest.raises(
+        DegenerateGeometryError,
+        match=r"`points3d` has 1 point\(s\) with NaN or infinite coordinates "
+        r"\(rows 2\)",
+    ):
         dlt_calibrate(X, uv)
     uv[5, 0] = bad
     with pytest.raises(DegenerateGeometryError, match=r"`points2d` .* \(rows 5\)"):
@@ -193,7 +198,8 @@ def test_no_warning_on_a_good_frame():
 
 
 def test_camera_at_infinity_that_is_not_affine():
-    """w varies across the points but not with depth: P[:, :3] singular. Pixel rounding of symmetric frames can fit this."""
+    """w varies across the points but not with depth: P[:, :3] singular. Pixel rounding of symmetric frames can fit "
+    "this."""
     P = np.array([[1.0, 0, 0, 127.5], [0, 0, -1.0, 127.5], [0.001, 0, 0, 1.0]])
     Xh = np.hstack([BOX, np.ones((8, 1))]) @ P.T
     uv = Xh[:, :2] / Xh[:, 2:]

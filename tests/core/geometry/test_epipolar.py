@@ -4,7 +4,17 @@ import numpy as np
 import pytest
 from _geometry_cases import random_pair, random_points, random_scene
 
-from probscap.core.geometry import View, epipolar_distances, epipolar_lines, epipoles, fundamental_8point, fundamental_affine, fundamental_from_views, is_affine_fundamental, point_line_distance
+from probscap.core.geometry import (
+    View,
+    epipolar_distances,
+    epipolar_lines,
+    epipoles,
+    fundamental_8point,
+    fundamental_affine,
+    fundamental_from_views,
+    is_affine_fundamental,
+    point_line_distance,
+)
 from probscap.errors import DegenerateGeometryError, InputError
 
 cv2 = pytest.importorskip("cv2")
@@ -203,5 +213,9 @@ def test_nearly_coplanar_scene_points_warn_with_condition_number():
     a, b = View.from_angle(0, kind="perspective"), View.from_angle(70, kind="perspective")
     X = random_points(rng, 12)
     X[:, 1] = 0.3 * X[:, 0] + 5.0 + 1e-6 * rng.uniform(-80, 80, 12)  # 1e-6 mm off one plane
-    with pytest.warns(IllConditionedWarning, match=r"8-point system is ill-conditioned \(condition number [0-9.e+]+ > 1e\+05\)"):
+    with pytest.warns(
+        IllConditionedWarning,
+        match=r"8-point system is ill-conditioned \(condition number [0-9.e+]+ > "
+        r"1e\+05\)",
+    ):
         fundamental_8point(a.project(X), b.project(X))

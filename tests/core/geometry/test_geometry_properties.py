@@ -9,7 +9,14 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, assume, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from probscap.core.geometry import View, dlt_calibrate, epipolar_lines, fundamental_8point, fundamental_from_views, triangulate  # noqa: E402
+from probscap.core.geometry import (  # noqa: E402
+    View,
+    dlt_calibrate,
+    epipolar_lines,
+    fundamental_8point,
+    fundamental_from_views,
+    triangulate,
+)
 from probscap.core.geometry.checks import IllConditionedWarning  # noqa: E402
 from probscap.errors import DegenerateGeometryError  # noqa: E402
 
@@ -70,7 +77,14 @@ def test_triangulate_finite_or_degenerate(kind, a1, a2, sid, seed, degeneracy):
 
 
 @SETTINGS
-@given(kind=kinds, angle=angles, n=st.integers(4, 14), seed=seeds, degeneracy=degeneracies, fit=st.sampled_from(["auto", "parallel"]))
+@given(
+    kind=kinds,
+    angle=angles,
+    n=st.integers(4, 14),
+    seed=seeds,
+    degeneracy=degeneracies,
+    fit=st.sampled_from(["auto", "parallel"]),
+)
 def test_calibrate_finite_or_degenerate(kind, angle, n, seed, degeneracy, fit):
     view = _view(kind, angle, 800.0, "v")
     X = _points(seed, n, degeneracy)

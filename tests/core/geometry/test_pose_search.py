@@ -1,12 +1,12 @@
 """The global pose search: rotation candidates over SO(3), rotated and mirrored shapes, ambiguity, bad input."""
 
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _reconstruction_cases as rc
-from probscap.core.geometry.silhouette import silhouette_mask
 from probscap.core.geometry import View
 from probscap.core.geometry.pose_search import mirror_matrix, rotation_candidates, search_pose
+from probscap.core.geometry.silhouette import silhouette_mask
 from probscap.core.inference.parameters import rotation_matrices, rotation_vectors
 from probscap.core.mesh import Mesh
 from probscap.errors import DegenerateGeometryError, InputError
@@ -32,8 +32,10 @@ def scapula():
 
 def default_views(kind="parallel"):
     kw = {"source_to_isocenter": 1000.0, "source_to_detector": 1200.0} if kind == "perspective" else {}
-    return {n: View.from_angle(a, name=n, image_shape=(207, 207), pixel_spacing=1.0, kind=kind, **kw)
-            for n, a in (("AP", 0.0), ("LAT", 90.0))}
+    return {
+        n: View.from_angle(a, name=n, image_shape=(207, 207), pixel_spacing=1.0, kind=kind, **kw)
+        for n, a in (("AP", 0.0), ("LAT", 90.0))
+    }
 
 
 def posed(mesh, R, t=(0.0, 0.0, 0.0), s=1.0):

@@ -26,13 +26,28 @@ def test_a_binned_image_is_the_mean_of_each_block_with_the_last_row_and_column_r
     f = 3
     out = bin_image(img, f)
     padded = np.pad(img, ((0, -shape[0] % f), (0, -shape[1] % f)), mode="edge")
-    expected = np.array([[padded[r * f:(r + 1) * f, c * f:(c + 1) * f].mean() for c in range(out.shape[1])]
-                         for r in range(out.shape[0])])
+    expected = np.array(
+        [
+            [padded[r * f : (r + 1) * f, c * f : (c + 1) * f].mean() for c in range(out.shape[1])]
+            for r in range(out.shape[0])
+        ]
+    )
     np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-14)
     mask = img > 0
-    np.testing.assert_array_equal(bin_image(mask, f), np.array(
-        [[np.pad(mask, ((0, -shape[0] % f), (0, -shape[1] % f)), mode="edge")[r * f:(r + 1) * f, c * f:(c + 1) * f].mean()
-          for c in range(out.shape[1])] for r in range(out.shape[0])]))
+    np.testing.assert_array_equal(
+        bin_image(mask, f),
+        np.array(
+            [
+                [
+                    np.pad(mask, ((0, -shape[0] % f), (0, -shape[1] % f)), mode="edge")[
+                        r * f : (r + 1) * f, c * f : (c + 1) * f
+                    ].mean()
+                    for c in range(out.shape[1])
+                ]
+                for r in range(out.shape[0])
+            ]
+        ),
+    )
     np.testing.assert_array_equal(bin_image(img, 1), img)
 
 

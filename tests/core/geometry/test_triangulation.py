@@ -5,8 +5,7 @@ import pytest
 from _geometry_cases import random_pair, random_points, random_scene, random_view
 
 from probscap.core.geometry import View, point_covariance, projection_jacobians, reprojection_errors, triangulate
-from probscap.errors import IllConditionedWarning
-from probscap.errors import DegenerateGeometryError, InputError
+from probscap.errors import DegenerateGeometryError, IllConditionedWarning, InputError
 
 cv2 = pytest.importorskip("cv2")
 
@@ -160,7 +159,11 @@ def test_point_behind_the_source():
 def test_non_finite_pixels(bad):
     uv = [AP.project(X0), LAT.project(X0)]
     uv[1][1, 0] = bad
-    with pytest.raises(DegenerateGeometryError, match=r"`points2d\[1\]` has 1 point\(s\) with NaN or infinite coordinates \(rows 1\)"):
+    with pytest.raises(
+        DegenerateGeometryError,
+        match=r"`points2d\[1\]` has 1 point\(s\) with NaN or infinite "
+        r"coordinates \(rows 1\)",
+    ):
         triangulate([AP, LAT], uv)
 
 

@@ -222,11 +222,15 @@ def _views_file(tmp_path, change):
     "change, match",
     [
         (lambda d: json.dumps(d).replace("64", "6" * 5000, 1), r"views.json: not a JSON views file: Exceeds the limit"),
-        (lambda d: d["views"][0].pop("image_shape"),
-         r"views.json: view 'AP' has no 'image_shape'; give the detector's \[rows, cols\]"),
+        (
+            lambda d: d["views"][0].pop("image_shape"),
+            r"views.json: view 'AP' has no 'image_shape'; give the detector's \[rows, cols\]",
+        ),
         (lambda d: d["views"][1].pop("name"), r"views.json: view 2 has no 'name' \(got None\); name every view"),
-        (lambda d: d["views"][0]["P"][0].__setitem__(3, 1e300),
-         r"views.json: view 'AP': P has entries up to 1e\+300, beyond 1e\+12"),
+        (
+            lambda d: d["views"][0]["P"][0].__setitem__(3, 1e300),
+            r"views.json: view 'AP': P has entries up to 1e\+300, beyond 1e\+12",
+        ),
     ],
 )
 def test_a_bad_views_file_names_the_file_and_what_to_fix(tmp_path, change, match):
@@ -261,20 +265,36 @@ def test_a_badly_scaled_perspective_p_is_refused_at_once():
 def test_a_pixel_at_the_isocentre_is_the_detector_pixel_over_the_magnification(angle):
     """Radiography room: source-detector 1,100 mm, source-isocentre 800 mm, 0.25 mm pixels -> 0.25 * 800 / 1100 mm."""
     iso = np.array([3.0, -7.0, 12.0])
-    v = View.from_angle(angle, kind="perspective", image_shape=(1000, 1000), pixel_spacing=0.25, isocenter=iso,
-                        source_to_isocenter=800.0, source_to_detector=1100.0)
+    v = View.from_angle(
+        angle,
+        kind="perspective",
+        image_shape=(1000, 1000),
+        pixel_spacing=0.25,
+        isocenter=iso,
+        source_to_isocenter=800.0,
+        source_to_detector=1100.0,
+    )
     np.testing.assert_allclose(v.isocenter, iso, atol=1e-9)
     assert v.mm_per_pixel() == pytest.approx(0.25 * 800.0 / 1100.0, rel=1e-12)
     # nearer the source a pixel covers less of the object: magnification (SDD / distance from the source)
     nearer = iso - 100.0 * v.direction
     assert v.mm_per_pixel(nearer) == pytest.approx(0.25 * 700.0 / 1100.0, rel=1e-9)
     par = View.from_angle(angle, image_shape=(64, 48), pixel_spacing=0.7, isocenter=iso)
-    assert par.mm_per_pixel() == pytest.approx(0.7, rel=1e-12) and par.mm_per_pixel(iso + 50.0) == pytest.approx(0.7, rel=1e-12)
+    assert par.mm_per_pixel() == pytest.approx(0.7, rel=1e-12) and par.mm_per_pixel(iso + 50.0) == pytest.approx(
+        0.7, rel=1e-12
+    )
 
 
 def test_a_calibrated_view_without_isocentre_takes_the_central_rays_point_nearest_the_origin():
-    ref = View.from_angle(20.0, kind="perspective", image_shape=(300, 200), pixel_spacing=0.5, isocenter=(0.0, 0.0, 0.0),
-                          source_to_isocenter=900.0, source_to_detector=1200.0)
+    ref = View.from_angle(
+        20.0,
+        kind="perspective",
+        image_shape=(300, 200),
+        pixel_spacing=0.5,
+        isocenter=(0.0, 0.0, 0.0),
+        source_to_isocenter=900.0,
+        source_to_detector=1200.0,
+    )
     dlt = View.from_dlt_parameters(ref.dlt_parameters(), image_shape=(300, 200))  # forgets the distances
     assert dlt.source_to_isocenter is None
     np.testing.assert_allclose(dlt.isocenter, ref.isocenter, atol=1e-6)  # the isocentre is the origin here
@@ -284,8 +304,9 @@ def test_a_calibrated_view_without_isocentre_takes_the_central_rays_point_neares
 @pytest.mark.parametrize("kind", ["parallel", "perspective"])
 @pytest.mark.parametrize("factor", [1, 2, 3, 7])
 def test_a_binned_view_projects_onto_the_binned_pixels(kind, factor):
-    v = View.from_angle(30.0, kind=kind, image_shape=(101, 64), pixel_spacing=0.3, source_to_isocenter=800.0,
-                        source_to_detector=1100.0)
+    v = View.from_angle(
+        30.0, kind=kind, image_shape=(101, 64), pixel_spacing=0.3, source_to_isocenter=800.0, source_to_detector=1100.0
+    )
     b = v.binned(factor)
     # coarse pixel u' is the mean of fine pixels f u' ... f u' + f - 1, centred at f u' + (f - 1) / 2
     np.testing.assert_allclose(b.project(POINTS), (v.project(POINTS) - 0.5 * (factor - 1)) / factor, atol=1e-9)

@@ -2,13 +2,20 @@
 
 import numpy as np
 import pytest
+from _shape_models import mixed_model
 from scipy.optimize import minimize_scalar
 
-from _shape_models import mixed_model
+from probscap.core.contours import Contours
 from probscap.core.geometry.view import View
 from probscap.core.inference._distance import SignedDistanceField
-from probscap.core.inference.likelihoods import Landmarks2D, Landmarks3D, Silhouette, project, robust_loss, robust_weight
-from probscap.core.contours import Contours
+from probscap.core.inference.likelihoods import (
+    Landmarks2D,
+    Landmarks3D,
+    Silhouette,
+    project,
+    robust_loss,
+    robust_weight,
+)
 
 
 def circle(c=(50.0, 40.0), radius=20.0, n=2000):
@@ -75,10 +82,10 @@ def test_signed_distance_field_grid_is_the_distance_to_the_polylines_within_its_
     Within 4 px: a 0.05 px resample (at most 0.025 px over the distance);
     beyond: a 0.5 px resample plus the vertices (at most 0.5² / (8 d) over it).
     """
-    from probscap.core.geometry.silhouette import silhouette_contours
     from probscap.core.geometry import View
-    from probscap.core.shape.reference import reference_scapula
     from probscap.core.geometry.polyline import distances_to_polylines
+    from probscap.core.geometry.silhouette import silhouette_contours
+    from probscap.core.shape.reference import reference_scapula
 
     mesh = reference_scapula()
     view = View.from_angle(90, image_shape=(207, 207), isocenter=mesh.vertices.mean(axis=0))
@@ -100,7 +107,9 @@ def test_signed_distance_field_grid_is_the_distance_to_the_polylines_within_its_
 def test_silhouette_term_by_hand():
     view = View.from_angle(0.0, image_shape=(80, 100))
     contours = Contours.from_polylines([circle()], (80, 100))
-    term = Silhouette(view, contours, 0.5, loss="student_t", df=4.0, correlation_px=0.0, weight=2.0, vertex_ids=np.arange(3))
+    term = Silhouette(
+        view, contours, 0.5, loss="student_t", df=4.0, correlation_px=0.0, weight=2.0, vertex_ids=np.arange(3)
+    )
     # points whose projections are at known signed distances from the circle
     d = np.array([[0.3, -0.2, 1.5], [2.0, 0.0, -4.0]])
     ang = np.array([0.3, 1.7, 4.0])
@@ -136,9 +145,13 @@ def test_an_outlier_moves_the_robust_estimate_a_bounded_amount(kind, bound):
 
     def estimate(extra):
         pts = np.append(x, extra)
-        return minimize_scalar(lambda m: robust_loss(pts - m, kind).sum(), bounds=(-1e6, 1e6), method="bounded", options={"xatol": 1e-10}).x
+        return minimize_scalar(
+            lambda m: robust_loss(pts - m, kind).sum(), bounds=(-1e6, 1e6), method="bounded", options={"xatol": 1e-10}
+        ).x
 
-    clean = minimize_scalar(lambda m: robust_loss(x - m, kind).sum(), bounds=(-50, 50), method="bounded", options={"xatol": 1e-10}).x
+    clean = minimize_scalar(
+        lambda m: robust_loss(x - m, kind).sum(), bounds=(-50, 50), method="bounded", options={"xatol": 1e-10}
+    ).x
     shifts = np.array([abs(estimate(D) - clean) for D in (50.0, 500.0, 5000.0)])
     if np.isfinite(bound):
         assert shifts.max() < bound
@@ -179,8 +192,14 @@ def test_the_silhouette_error_model_is_the_contours_own_unless_given():
 
     one_mm = View.from_angle(0.0, image_shape=(16, 16), pixel_spacing=1.0)
     # 0.25 mm detector pixels, magnification 1100 / 800: 0.25 * 800 / 1100 mm at the isocentre
-    clinical = View.from_angle(0.0, kind="perspective", image_shape=(16, 16), pixel_spacing=0.25,
-                               source_to_isocenter=800.0, source_to_detector=1100.0)
+    clinical = View.from_angle(
+        0.0,
+        kind="perspective",
+        image_shape=(16, 16),
+        pixel_spacing=0.25,
+        source_to_isocenter=800.0,
+        source_to_detector=1100.0,
+    )
     auto = InferenceSettings()
     plain = Contours.empty((16, 16))
     assert silhouette_error(plain, auto, clinical) == (0.5, 3.0)

@@ -2,10 +2,16 @@
 
 import numpy as np
 import pytest
+from _shape_models import mixed_model
 from scipy.spatial.transform import Rotation
 
-from _shape_models import mixed_model
-from probscap.core.inference.parameters import Parameterization, RestConditional, pose_matrix, rotation_matrices, rotation_vectors
+from probscap.core.inference.parameters import (
+    Parameterization,
+    RestConditional,
+    pose_matrix,
+    rotation_matrices,
+    rotation_vectors,
+)
 from probscap.core.shape.alignment import apply_transform
 from probscap.errors import InputError
 
@@ -67,7 +73,11 @@ def test_rest_conditional_matches_dense_gaussian_conditioning():
     assert np.allclose(held.draw(a, rng.standard_normal((4, r - k))), m[k:])
     # a factor with fewer columns than the rank (a rank-deficient covariance) is padded
     rest2 = RestConditional.from_gaussian(m, F[:, :5], k)
-    assert np.allclose(rest2.factor @ rest2.factor.T + rest2.gain @ (F[:k, :5] @ F[:k, :5].T) @ rest2.gain.T, (F[:, :5] @ F[:, :5].T)[k:, k:], atol=1e-9)
+    assert np.allclose(
+        rest2.factor @ rest2.factor.T + rest2.gain @ (F[:k, :5] @ F[:k, :5].T) @ rest2.gain.T,
+        (F[:, :5] @ F[:, :5].T)[k:, k:],
+        atol=1e-9,
+    )
 
 
 def test_errors_name_what_to_change():

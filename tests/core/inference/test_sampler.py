@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from _shape_models import mixed_model
+
 from probscap.core.inference.diagnostics import converged
 from probscap.core.inference.likelihoods import Landmarks3D
 from probscap.core.inference.moves import FittedMove, LaplaceMove, make_moves
@@ -26,7 +26,9 @@ def landmark_case(seed=0, sd=1.0):
 def test_linearized_reference_of_gaussian_landmarks_is_the_exact_posterior():
     model, targets = landmark_case()
     where = np.random.default_rng(1).standard_normal(model.rank)
-    m, F = linearized_reference(Parameterization(model, k=4, sample_pose=False), [Landmarks3D(IDS, targets, 1.0)], where)
+    m, F = linearized_reference(
+        Parameterization(model, k=4, sample_pose=False), [Landmarks3D(IDS, targets, 1.0)], where
+    )
     m_ref, C_ref = model.posterior_coefficients(IDS, targets, 1.0)
     assert np.allclose(m, m_ref, atol=1e-10) and np.allclose(F @ F.T, C_ref, atol=1e-10)
     # with the pose: the same conditioning with the linearised rigid motions as six more Gaussian coefficients
@@ -65,14 +67,19 @@ def test_emcee_matches_the_analytic_posterior_for_a_known_pose_and_gaussian_land
     """
     model, targets = landmark_case()
     post = model.posterior(IDS, targets, 1.0)
-    res = sample_posterior(model, [Landmarks3D(IDS, targets, 1.0)], settings={"k": 4, "pose": "fixed", "max_steps": 600, "n_samples": 6000, "seed": 3})
+    res = sample_posterior(
+        model,
+        [Landmarks3D(IDS, targets, 1.0)],
+        settings={"k": 4, "pose": "fixed", "max_steps": 600, "n_samples": 6000, "seed": 3},
+    )
     d = res.chain.diagnostics
     ess = float(d.ess.min())
     # the fitted proposal on an exactly Gaussian posterior: nearly every proposal is accepted, τ near 1
     assert ess > 1000 and d.acceptance_fraction > 0.8 and d.tau.max() < 2.0 and d.adaptation_steps == 200
     S = res.samples
     sd = post.vertex_std()
-    # every vertex: |Δ mean| per coordinate within 5 Monte-Carlo SDs (its posterior SD per coordinate is at most its √trace)
+    # every vertex: |Δ mean| per coordinate within 5 Monte-Carlo SDs (its posterior SD per coordinate is at most its
+    # √trace)
     assert np.all(np.abs(S.mean_points - post.mean).max(axis=1) < 5 * sd / np.sqrt(ess))
     assert np.abs(S.vertex_std() / sd - 1).max() < 5 / np.sqrt(2 * min(ess, len(S)))
     # the sampled leading coefficients have the analytic marginal
@@ -106,8 +113,10 @@ def test_fitted_move_density_is_the_defensive_mixture():
     mean, cov = np.array([0.5, -1.0, 2.0]), np.array([[2.0, 0.3, 0.1], [0.3, 1.0, -0.2], [0.1, -0.2, 0.5]])
     move = FittedMove(mean, cov, heavy=0.2, df=4.0)
     x = np.random.default_rng(13).normal(0, 3, (50, 3))
-    want = np.logaddexp(np.log(0.8) + stats.multivariate_normal(mean, cov).logpdf(x),
-                        np.log(0.2) + stats.multivariate_t(mean, cov, df=4.0).logpdf(x))
+    want = np.logaddexp(
+        np.log(0.8) + stats.multivariate_normal(mean, cov).logpdf(x),
+        np.log(0.2) + stats.multivariate_t(mean, cov, df=4.0).logpdf(x),
+    )
     diff = move._log_density(x) - want
     assert np.allclose(diff, 0.5 * np.log(np.linalg.det(cov)), atol=1e-10)
     with pytest.raises(InputError, match="heavy"):
@@ -118,14 +127,16 @@ def test_fitted_move_density_is_the_defensive_mixture():
 
 def test_fitted_move_alone_samples_a_heavy_tailed_target_even_with_a_wrong_fit():
     """Target: x ~ N(1, 1), y ~ t_7 (variance 7/5); proposal centred off, too narrow: the MH ratio gives the moments."""
+
     def log_prob(p):
         p = np.atleast_2d(p)
         return -0.5 * (p[:, 0] - 1.0) ** 2 - 4.0 * np.log1p(p[:, 1] ** 2 / 7.0)
 
     move = FittedMove([1.4, 0.3], np.diag([0.6, 0.5]), heavy=0.1, df=5.0)
     init = np.random.default_rng(14).normal(0, 1, (32, 2))
-    ch = run_ensemble(log_prob, init, moves=[(move, 1.0)], seed=15, max_steps=3000, check_every=1000,
-                      autocorr_factor=1e9)
+    ch = run_ensemble(
+        log_prob, init, moves=[(move, 1.0)], seed=15, max_steps=3000, check_every=1000, autocorr_factor=1e9
+    )
     x = ch.chain[100:].reshape(-1, 2)
     ess = float(ch.diagnostics.ess.min())
     assert ess > 1000  # too narrow a fit mixes slowly in the tails (τ about 30 here), but it mixes
@@ -192,12 +203,14 @@ def test_the_adaptation_fits_the_proposal_and_resumes_bit_for_bit(tmp_path):
     where = []
     for calls in (40, 70, 70):  # evaluations of each run (a stretch step makes two, the others one)
         with pytest.raises(RuntimeError, match="killed"):
-            run_ensemble(Killed(gaussian_target, calls), init, adaptation=adaptation(), max_steps=200, backend=path,
-                         **kw)
+            run_ensemble(
+                Killed(gaussian_target, calls), init, adaptation=adaptation(), max_steps=200, backend=path, **kw
+            )
         where.append(emcee.backends.HDFBackend(str(path), read_only=True).iteration)
     assert where[0] < 60 < where[1] < 90 < 120 < where[2], where  # pilot, round 1, kept chain
-    rest = run_ensemble(gaussian_target, init * 0, adaptation=adaptation(), max_steps=200, backend=path,
-                        **{**kw, "seed": 99})
+    rest = run_ensemble(
+        gaussian_target, init * 0, adaptation=adaptation(), max_steps=200, backend=path, **{**kw, "seed": 99}
+    )
     assert rest.diagnostics.resumed_from == where[2] - 120 and np.array_equal(rest.chain, whole.chain)
     assert np.array_equal(rest.log_prob, whole.log_prob)
 
@@ -243,7 +256,11 @@ def test_run_ensemble_stops_on_convergence_or_on_its_budget():
     assert d.stopped_by == "converged" and d.steps > 50 * d.tau.max() and d.steps < 4000
     assert d.burn_in >= 2 * d.tau.max() - 1 and d.thin >= 1
     short = run_ensemble(gaussian_target, init, seed=7, max_steps=150, check_every=100)
-    assert short.diagnostics.stopped_by == "max_steps" and short.diagnostics.steps == 150 and "budget of 150 steps" in short.diagnostics.reason
+    assert (
+        short.diagnostics.stopped_by == "max_steps"
+        and short.diagnostics.steps == 150
+        and "budget of 150 steps" in short.diagnostics.reason
+    )
     timed = run_ensemble(gaussian_target, init, seed=7, max_steps=10**6, max_seconds=1e-9, check_every=10)
     assert timed.diagnostics.stopped_by == "max_seconds" and timed.diagnostics.steps == 10
     with pytest.raises(InputError, match="twice the 2 parameters"):
@@ -252,13 +269,29 @@ def test_run_ensemble_stops_on_convergence_or_on_its_budget():
 
 def test_a_run_continued_from_its_hdf_backend_equals_the_uninterrupted_run(tmp_path):
     init = np.random.default_rng(8).normal(0, 1, (16, 2))
-    moves = lambda: make_moves({"stretch": 0.6, "laplace": 0.4}, laplace=(np.zeros(2), np.diag([1.0, 4.0])))  # noqa: E731
-    whole = run_ensemble(gaussian_target, init, moves=moves(), seed=9, max_steps=300, check_every=100, autocorr_factor=1e9)
+
+    def moves():
+        return make_moves({"stretch": 0.6, "laplace": 0.4}, laplace=(np.zeros(2), np.diag([1.0, 4.0])))
+
+    whole = run_ensemble(
+        gaussian_target, init, moves=moves(), seed=9, max_steps=300, check_every=100, autocorr_factor=1e9
+    )
     path = tmp_path / "chain.h5"
-    first = run_ensemble(gaussian_target, init, moves=moves(), seed=9, backend=path, max_steps=200, check_every=100, autocorr_factor=1e9)
+    first = run_ensemble(
+        gaussian_target, init, moves=moves(), seed=9, backend=path, max_steps=200, check_every=100, autocorr_factor=1e9
+    )
     assert first.diagnostics.steps == 200
     # a new process would build everything again: new moves, another (ignored) start
-    rest = run_ensemble(gaussian_target, init * 0 + 5, moves=moves(), seed=123, backend=path, max_steps=300, check_every=100, autocorr_factor=1e9)
+    rest = run_ensemble(
+        gaussian_target,
+        init * 0 + 5,
+        moves=moves(),
+        seed=123,
+        backend=path,
+        max_steps=300,
+        check_every=100,
+        autocorr_factor=1e9,
+    )
     assert rest.diagnostics.resumed_from == 200 and rest.diagnostics.steps == 300
     assert np.array_equal(rest.chain, whole.chain) and np.array_equal(rest.log_prob, whole.log_prob)
     with pytest.raises(InputError, match="holds 16 walkers x 2 parameters"):
@@ -290,7 +323,11 @@ def test_sampled_pose_recovers_a_known_rigid_motion():
     c = model.mean.mean(axis=0)
     T = pose_matrix([0.03, -0.02, 0.05], [1.0, -0.5, 2.0], 0.0, c)
     targets = apply_transform(T, model.instance_points(alpha)[ids]) + rng.normal(0, 0.3, (len(ids), 3))
-    res = sample_posterior(model, [Landmarks3D(ids, targets, 0.3)], settings={"k": 6, "max_steps": 400, "n_samples": 2000, "relinearize": 2})
+    res = sample_posterior(
+        model,
+        [Landmarks3D(ids, targets, 0.3)],
+        settings={"k": 6, "max_steps": 400, "n_samples": 2000, "relinearize": 2},
+    )
     S = res.samples
     truth = apply_transform(T, model.instance_points(alpha))
     z = S.errors(truth) / S.vertex_std()
@@ -324,6 +361,6 @@ def test_every_move_the_config_accepts_is_made_from_emcee_or_probscap():
     lap = (np.zeros(2), np.eye(2))
     ours = {"laplace": LaplaceMove, "fitted": FittedMove}
     for name in MOVES:
-        (move, weight), = make_moves({name: 1.0}, laplace=lap)
+        ((move, weight),) = make_moves({name: 1.0}, laplace=lap)
         expected = ours[name] if name in ours else getattr(emcee.moves, EMCEE_MOVES[name])
         assert type(move) is expected and weight == 1.0

@@ -2,14 +2,14 @@
 
 import numpy as np
 import pytest
+from _shape_models import mixed_model
 from scipy.stats import chi2
 
-from _shape_models import mixed_model
-from probscap.workflows.reports.maps import write_uncertainty_maps
 from probscap.core.inference.parameters import Parameterization, RestConditional
 from probscap.core.inference.samples import LEVELS, GaussianPosterior, PosteriorSamples, coverage_from_pit
 from probscap.core.mesh import read_mesh
 from probscap.core.shape import LowRankGP
+from probscap.workflows.reports.maps import write_uncertainty_maps
 
 
 def isotropic_points(n=50, sd=2.0):
@@ -83,7 +83,9 @@ def test_meshes_and_maps_are_written(tmp_path):
     with np.load(tmp_path / "s.npz") as f:
         assert f["theta"].shape == (40, 4) and list(f["names"]) == list(S.parameterization.names)
     truth = model.instance(np.zeros(model.rank))
-    files = write_uncertainty_maps(tmp_path / "maps", S.mean_mesh(), S.vertex_std(), band=S.radius(0.95), truth=truth, prefix="t")
+    files = write_uncertainty_maps(
+        tmp_path / "maps", S.mean_mesh(), S.vertex_std(), band=S.radius(0.95), truth=truth, prefix="t"
+    )
     assert set(files) == {"uncertainty_png", "uncertainty_ply", "uncertainty_vtk", "error_png"}
     assert files["uncertainty_png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     vtk = files["uncertainty_vtk"].read_text(errors="replace")

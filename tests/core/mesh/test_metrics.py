@@ -46,7 +46,11 @@ def test_closest_points_match_a_dense_barycentric_grid():
     U, V = np.meshgrid(u, u)
     keep = U + V <= 1
     U, V = U[keep], V[keep]
-    grid = tri[:, None, 0] + U[None, :, None] * (tri[:, None, 1] - tri[:, None, 0]) + V[None, :, None] * (tri[:, None, 2] - tri[:, None, 0])
+    grid = (
+        tri[:, None, 0]
+        + U[None, :, None] * (tri[:, None, 1] - tri[:, None, 0])
+        + V[None, :, None] * (tri[:, None, 2] - tri[:, None, 0])
+    )
     dense = np.linalg.norm(grid - pts[:, None], axis=2).min(axis=1)
     # the grid is a subset of the triangle: never closer; its spacing bounds the gap
     spacing = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1) / 150
@@ -85,7 +89,9 @@ def test_point_to_box_surface_is_analytic():
 
 def test_far_from_the_origin_precision_is_kept_by_centring():
     offset = np.array([5000.0, -3000.0, 8000.0])
-    box = Mesh.from_trimesh(trimesh.creation.box(extents=[2, 2, 2])).transformed(np.r_[np.c_[np.eye(3), offset], [[0, 0, 0, 1]]])
+    box = Mesh.from_trimesh(trimesh.creation.box(extents=[2, 2, 2])).transformed(
+        np.r_[np.c_[np.eye(3), offset], [[0, 0, 0, 1]]]
+    )
     pts = offset + np.array([[0.0, 0.0, 1.5], [0.2, 0.1, 0.0], [3.0, 0.0, 0.0]])
     assert np.allclose(point_to_surface_distance(pts, box), [0.5, 0.8, 2.0], atol=1e-5)
 
@@ -100,7 +106,14 @@ def test_concentric_spheres_every_distance_is_the_radius_gap(sampling):
     res = surface_metrics(a, b, sampling=sampling, n_samples=5000, rng=3)
     lo, hi = h_b - r1, r2 - h_a
     assert lo <= r2 - r1 <= hi and hi - lo < 0.03  # the tessellation error is small at 5120 faces
-    for v in (res.hausdorff, res.average_hausdorff, res.average_surface_distance, res.mean_a_to_b, res.mean_b_to_a, res.hausdorff_95):
+    for v in (
+        res.hausdorff,
+        res.average_hausdorff,
+        res.average_surface_distance,
+        res.mean_a_to_b,
+        res.mean_b_to_a,
+        res.hausdorff_95,
+    ):
         assert lo - F32 <= v <= hi + F32
     assert res.sampling == sampling
     assert (res.n_a, res.n_b) == ((a.n_vertices, b.n_vertices) if sampling == "vertices" else (5000, 5000))
@@ -119,7 +132,11 @@ def test_hausdorff_agrees_with_scipy_on_a_dense_sampling():
     U, V = np.meshgrid(u, u)
     keep = U + V <= 1
     t = b.triangles
-    grid = (t[:, None, 0] + U[keep][None, :, None] * (t[:, None, 1] - t[:, None, 0]) + V[keep][None, :, None] * (t[:, None, 2] - t[:, None, 0])).reshape(-1, 3)
+    grid = (
+        t[:, None, 0]
+        + U[keep][None, :, None] * (t[:, None, 1] - t[:, None, 0])
+        + V[keep][None, :, None] * (t[:, None, 2] - t[:, None, 0])
+    ).reshape(-1, 3)
     s = np.linalg.norm(t - np.roll(t, 1, axis=1), axis=2).max() / n
     h_ab = directed_hausdorff(a.vertices, grid)[0]
     assert res.max_a_to_b <= h_ab + F32

@@ -8,7 +8,6 @@ import pytest
 import trimesh
 
 import probscap
-from probscap.params import build
 from probscap.core.mesh import Mesh, read_mesh
 from probscap.core.mesh._intersect import candidate_pairs
 from probscap.core.mesh.quality import (
@@ -26,6 +25,7 @@ from probscap.core.mesh.quality import (
     triangle_aspect_ratios,
 )
 from probscap.errors import ConfigError, InputError
+from probscap.params import build
 
 REFERENCE = Path(probscap.__file__).parent / "data" / "scapula_reference.ply"
 
@@ -179,7 +179,9 @@ def _reference_pairs(mesh):
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32))
+    )
     F = mesh.faces
     found = set()
     for k in range(3):
@@ -236,7 +238,8 @@ def test_adjacent_faces_count_only_real_overlaps():
     assert pairs(big + [[-0.5, -0.5, -1], [-0.5, -0.5, 1]], [[0, 1, 2], [0, 3, 4]]) == []  # shared vertex only
     assert pairs(big + [[2, 1, 0], [1, 2, 0]], [[0, 1, 2], [0, 3, 4]]) == [[0, 1]]  # coplanar sectors overlap
     assert pairs(big + [[-2, -1, 0], [-1, -2, 0]], [[0, 1, 2], [0, 3, 4]]) == []  # coplanar, apart
-    assert pairs([o, x, y, [0.2, 0.2, 0], [1, 0, 0.5], [0, 1, 0.5]], [[0, 1, 2], [3, 4, 5]]) == [[0, 1]]  # no shared vertex, touching
+    # no shared vertex, touching
+    assert pairs([o, x, y, [0.2, 0.2, 0], [1, 0, 0.5], [0, 1, 0.5]], [[0, 1, 2], [3, 4, 5]]) == [[0, 1]]
 
 
 def test_flat_grid_and_unwelded_seams_are_not_intersections():
@@ -290,7 +293,10 @@ def test_report_summary_is_json_and_thresholds_fit_a_config_table():
         check_mesh(sphere(), thresholds={"max_aspect_ratio": 5})
 
 
-@pytest.mark.skipif(not REFERENCE.is_file(), reason="probscap/data/scapula_reference.ply is not in the tree yet (a teammate is making it)")
+@pytest.mark.skipif(
+    not REFERENCE.is_file(),
+    reason="probscap/data/scapula_reference.ply is not in the tree yet (a teammate is making it)",
+)
 def test_reference_scapula_passes():
     r = check_mesh(read_mesh(REFERENCE))
     assert r.passed, r.reasons

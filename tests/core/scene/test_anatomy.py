@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from _renderers import renderer
 
 from probscap.core.scene import anatomy as an
 from probscap.core.scene.repair import is_closed
-from _renderers import renderer
 
 
 def test_body_chain_matches_mujoco_at_zero_joint_angles(tmp_path, monkeypatch):
@@ -31,7 +31,7 @@ def test_body_chain_matches_mujoco_at_zero_joint_angles(tmp_path, monkeypatch):
     from scipy.spatial import cKDTree
 
     for geom in ("torso_geom_13", "clavicle_r", "humerus_r"):
-        (_, mesh), = an.geom_meshes([geom])
+        ((_, mesh),) = an.geom_meshes([geom])
         g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, geom)
         mid = model.geom_dataid[g]
         verts = model.mesh_vert[model.mesh_vertadr[mid] : model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
@@ -43,7 +43,7 @@ def test_myosim_scapula_lands_on_the_reference_scapula():
     """The shipped transform maps myo-sim's own scapula onto probscap's reference (derived from it)."""
     from probscap.core.shape.reference import reference_scapula
 
-    (_, raw), = an.geom_meshes(["scapula_r"])
+    ((_, raw),) = an.geom_meshes(["scapula_r"])
     placed = raw.transformed(an.world_from_myosim_root() @ np.diag([1000.0, 1000.0, 1000.0, 1.0]))
     ref = reference_scapula()
     assert np.allclose(placed.bounds().mean(axis=0), ref.bounds().mean(axis=0), atol=3.0)
@@ -59,7 +59,9 @@ def test_structures_sit_in_anatomical_position_around_the_scapula():
     lm = {l.id: l.point for l in reference_landmarks()}
     # LPS: x left, y posterior, z superior; this is a right scapula
     assert c["thorax"][1] < scap[1], "the rib cage lies anterior of the scapula"
-    assert c["spine"][0] > scap[0] + 50 and c["spine"][1] > c["thorax"][1], "the spine is medial and posterior in the thorax"
+    assert c["spine"][0] > scap[0] + 50 and c["spine"][1] > c["thorax"][1], (
+        "the spine is medial and posterior in the thorax"
+    )
     # the humeral head: a sphere fitted to the top 45 mm of the humerus sits on the glenohumeral centre
     import json
     from importlib import resources
@@ -80,7 +82,9 @@ def test_structures_sit_in_anatomical_position_around_the_scapula():
     gap = point_to_surface_distance(reference_scapula().vertices, parts["thorax"].mesh)
     assert 0 < np.median(gap) < 40
     assert point_to_surface_distance(V, reference_scapula()).min() > 1.0, "the humerus does not cut into the scapula"
-    assert 0.5 < point_to_surface_distance(clav, reference_scapula()).min() < 10.0, "an acromioclavicular joint gap of a few mm"
+    assert 0.5 < point_to_surface_distance(clav, reference_scapula()).min() < 10.0, (
+        "an acromioclavicular joint gap of a few mm"
+    )
 
 
 def test_parts_are_closed_single_solids_and_cached():
@@ -89,7 +93,8 @@ def test_parts_are_closed_single_solids_and_cached():
     for p in parts:
         assert is_closed(p.mesh) and p.mesh.volume() > 0 and p.repair["closed"], p.name
     thorax = parts[0].repair
-    assert thorax["components_dropped"] == 18 and thorax["union"]["overlap_removed_mm3"] > 1000  # ribbons dropped, cartilage merged
+    # ribbons dropped, cartilage merged
+    assert thorax["components_dropped"] == 18 and thorax["union"]["overlap_removed_mm3"] > 1000
     assert an.anatomy_meshes()[0].mesh is parts[0].mesh
     with pytest.raises(Exception, match="unknown anatomy part"):
         an.anatomy_meshes(("pelvis",))
@@ -104,5 +109,6 @@ def test_anatomy_effect_adds_the_structures_only_when_listed():
     obj = [SceneObject("scapula", reference_scapula(), MATERIALS["bone"], mask=True)]
     plain = Scene(obj, views).render(renderer("mesh"))["AP"]
     with_anatomy = Scene(obj, views, effects=["anatomy"]).render(renderer("mesh"))["AP"]
-    assert np.all(with_anatomy.image >= plain.image - 1e-5)  # float32 hit distances and with_anatomy.image.sum() > 3 * plain.image.sum()
+    # float32 hit distances and with_anatomy.image.sum() > 3 * plain.image.sum()
+    assert np.all(with_anatomy.image >= plain.image - 1e-5)
     assert np.array_equal(with_anatomy.masks["scapula"], plain.masks["scapula"])  # the mask is the scapula alone

@@ -6,7 +6,14 @@ import pytest
 from probscap.core.geometry.view import View
 from probscap.core.scene import effects as fx
 from probscap.core.scene.materials import MATERIALS, kvp_spectrum, mass_attenuation
-from probscap.core.scene.settings import BinaryParams, BlurParams, NoiseParams, PolyenergeticParams, ScatterParams, SoftTissueParams
+from probscap.core.scene.settings import (
+    BinaryParams,
+    BlurParams,
+    NoiseParams,
+    PolyenergeticParams,
+    ScatterParams,
+    SoftTissueParams,
+)
 
 
 def test_elliptic_body_chords_are_exact():
@@ -19,13 +26,19 @@ def test_elliptic_body_chords_are_exact():
     lat = View.from_angle(90, image_shape=(5, 5), pixel_spacing=40.0, isocenter=(10.0, -5.0, 0.0))
     assert fx.soft_tissue_chords(lat, body)[2, 2] == pytest.approx(300.0)
     # above the body's top: nothing; a vertical ray along z: the body's height
-    assert fx.soft_tissue_chords(View.from_angle(0, image_shape=(1, 1), isocenter=(10.0, -5.0, 150.0)), body)[0, 0] == 0.0
-    down = View.from_pose(np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]), image_shape=(1, 1), isocenter=(10.0, -5.0, 0.0))
+    assert (
+        fx.soft_tissue_chords(View.from_angle(0, image_shape=(1, 1), isocenter=(10.0, -5.0, 150.0)), body)[0, 0] == 0.0
+    )
+    down = View.from_pose(
+        np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]), image_shape=(1, 1), isocenter=(10.0, -5.0, 0.0)
+    )
     assert fx.soft_tissue_chords(down, body)[0, 0] == pytest.approx(300.0)
 
 
 def test_soft_tissue_body_from_the_skeleton_box():
-    body = fx.soft_tissue_body(SoftTissueParams(margin_mm=10.0), rib_cage_bounds=np.array([[-100.0, -80, -200], [140, 60, 50]]))
+    body = fx.soft_tissue_body(
+        SoftTissueParams(margin_mm=10.0), rib_cage_bounds=np.array([[-100.0, -80, -200], [140, 60, 50]])
+    )
     assert body.center == (20.0, -10.0) and body.semi_axes == (130.0, 80.0) and body.z_range == (-210.0, 60.0)
 
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from _renderers import renderer
 from _scene_helpers import sphere_mesh
 
 from probscap.core.geometry.view import View
@@ -15,7 +16,6 @@ from probscap.core.scene.projection import (
     project_landmarks,
 )
 from probscap.errors import InputError
-from _renderers import renderer
 
 LANDMARKS = {
     "A": np.array([3.3, 1.0, -42.7]),
@@ -43,7 +43,9 @@ def test_detected_fiducials_agree_with_the_exact_projections(view):
     exact = project_landmarks(view, LANDMARKS)
     assert all(np.allclose(out.landmarks[k], exact[k]) for k in LANDMARKS)
     mag = 1.0 if view.kind == "parallel" else view.source_to_detector / view.source_to_isocenter
-    found = detect_fiducials(out.image, list(LANDMARKS), radius_mm=2.5, pixel_spacing=view.pixel_spacing, magnification=mag)
+    found = detect_fiducials(
+        out.image, list(LANDMARKS), radius_mm=2.5, pixel_spacing=view.pixel_spacing, magnification=mag
+    )
     assert set(found) == set(LANDMARKS)
     err = max(np.linalg.norm(found[k] - exact[k]) for k in LANDMARKS)
     print(f"{view.name}: largest detection error {err:.3f} px")
@@ -52,7 +54,8 @@ def test_detected_fiducials_agree_with_the_exact_projections(view):
 
 def test_overlapping_markers_are_left_out_not_misnamed():
     view = View.from_angle(0, image_shape=(64, 64), pixel_spacing=1.0)
-    lm = {"A": np.array([0.0, 0.0, 0.0]), "B": np.array([1.0, 30.0, 0.5]), "C": np.array([15.0, 0.0, 10.0])}  # A and B overlap in AP
+    # A and B overlap in AP
+    lm = {"A": np.array([0.0, 0.0, 0.0]), "B": np.array([1.0, 30.0, 0.5]), "C": np.array([15.0, 0.0, 10.0])}
     img = fiducial_line_integrals(view, lm, radius_mm=2.5)
     found = detect_fiducials(img, list(lm), radius_mm=2.5, pixel_spacing=1.0)
     assert "C" in found and "A" not in found

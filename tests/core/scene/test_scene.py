@@ -6,6 +6,7 @@ from unittest import mock
 
 import numpy as np
 import pytest
+from _renderers import renderer
 from _scene_helpers import box_mesh, sphere_mesh
 
 from probscap.core.geometry.view import View
@@ -14,7 +15,6 @@ from probscap.core.scene import effects as fx
 from probscap.core.scene import voxelize as vox
 from probscap.core.scene.settings import EFFECTS
 from probscap.errors import ConfigError, InputError
-from _renderers import renderer
 from probscap.workflows.config import scene_from_config
 
 # effects that need no myo-sim anatomy (anatomy and soft_tissue are covered with an explicit body below)
@@ -29,7 +29,10 @@ def _objects():
 
 
 def _views():
-    return [View.from_angle(0, image_shape=(24, 28), pixel_spacing=2.5), View.from_angle(90, image_shape=(24, 28), pixel_spacing=2.5)]
+    return [
+        View.from_angle(0, image_shape=(24, 28), pixel_spacing=2.5),
+        View.from_angle(90, image_shape=(24, 28), pixel_spacing=2.5),
+    ]
 
 
 def _scene(effects=(), **kw):
@@ -109,7 +112,14 @@ def test_each_effect_changes_the_image_only_when_listed(effect, monkeypatch):
     listed = _scene(effects).render(renderer("mesh"), rng=1)["AP"].image
     assert not np.allclose(listed, base), effect
     # the effect's function is called only when listed
-    names = {"soft_tissue": "soft_tissue_chords", "polyenergetic": "polyenergetic", "scatter": "scatter", "blur": "blur", "noise": "noise", "binary": "binary"}
+    names = {
+        "soft_tissue": "soft_tissue_chords",
+        "polyenergetic": "polyenergetic",
+        "scatter": "scatter",
+        "blur": "blur",
+        "noise": "noise",
+        "binary": "binary",
+    }
     calls = []
     real = getattr(fx, names[effect])
     monkeypatch.setattr(fx, names[effect], lambda *a, **k: calls.append(1) or real(*a, **k))
@@ -139,7 +149,8 @@ def test_binary_gives_the_silhouette_and_masks_are_exact_for_voxel_renderers():
     mesh_out = scene.render(renderer("mesh"))["AP"]
     assert set(np.unique(mesh_out.image)) == {0.0, 1.0}
     np_out = scene.render(renderer("numpy"), mask_renderer=renderer("mesh"))["AP"]
-    assert np.array_equal(np_out.masks["ball"], mesh_out.masks["ball"])  # masks by ray casting, whatever renders the image
+    # masks by ray casting, whatever renders the image
+    assert np.array_equal(np_out.masks["ball"], mesh_out.masks["ball"])
 
 
 def test_without_a_mask_renderer_a_voxel_scene_tests_pixel_centres_against_the_projected_faces():
@@ -151,9 +162,13 @@ def test_without_a_mask_renderer_a_voxel_scene_tests_pixel_centres_against_the_p
     for name in ("AP", "LAT"):
         assert exact[name].masks["ball"].sum() > 50
         assert np.array_equal(fallback[name].masks["ball"], exact[name].masks["ball"])
-    persp = View.from_angle(30, kind="perspective", image_shape=(40, 44), pixel_spacing=1.3, isocenter=(0.0, 0.0, 0.0), name="P")
+    persp = View.from_angle(
+        30, kind="perspective", image_shape=(40, 44), pixel_spacing=1.3, isocenter=(0.0, 0.0, 0.0), name="P"
+    )
     scene = Scene(_objects(), [persp], effects=["binary"])
-    assert np.array_equal(scene.render(renderer("numpy"))["P"].masks["ball"], scene.render(renderer("mesh"))["P"].masks["ball"])
+    assert np.array_equal(
+        scene.render(renderer("numpy"))["P"].masks["ball"], scene.render(renderer("mesh"))["P"].masks["ball"]
+    )
 
 
 def test_a_renderer_without_the_hooks_is_refused_with_what_is_missing():
@@ -188,7 +203,9 @@ def test_landmarks_are_projected_and_fiducials_rendered():
     out = _scene().render(renderer("mesh"), landmarks=lm)["AP"]
     view = _views()[0]
     assert np.allclose(out.landmarks["A"], view.project(lm["A"][None])[0])
-    with_fid = Scene(_objects(), _views(), fiducials=True, fiducial_radius_mm=3.0).render(renderer("mesh"), landmarks=lm)["AP"]
+    with_fid = Scene(_objects(), _views(), fiducials=True, fiducial_radius_mm=3.0).render(
+        renderer("mesh"), landmarks=lm
+    )["AP"]
     assert with_fid.image.max() > 20 * out.image.max()
 
 
@@ -209,7 +226,10 @@ def test_with_mesh_replaces_only_that_object():
     bigger = sphere_mesh((0, 0, 0), 20.0, subdivisions=3)
     other = scene.with_mesh("ball", bigger)
     assert other.objects[0].geometry is bigger and scene.objects[0].geometry is not bigger
-    assert other.render(renderer("mesh"))["AP"].masks["ball"].sum() > scene.render(renderer("mesh"))["AP"].masks["ball"].sum()
+    assert (
+        other.render(renderer("mesh"))["AP"].masks["ball"].sum()
+        > scene.render(renderer("mesh"))["AP"].masks["ball"].sum()
+    )
 
 
 TOML = """
@@ -275,20 +295,28 @@ def test_a_nifti_ct_object_renders_like_the_mesh_it_came_from(tmp_path):
         '[[scene.views]]\nname = "OBL"\nangle_deg = 30\nimage_shape = [20, 20]\npixel_spacing = 2.0\n'
     )
     (tmp_path / "ct.toml").write_text(text)
-    (tmp_path / "mesh.toml").write_text(text.replace('source = "volume"\npath = "ct.nii.gz"', 'source = "mesh"\npath = "block.stl"\nhu = 1000.0'))
+    (tmp_path / "mesh.toml").write_text(
+        text.replace('source = "volume"\npath = "ct.nii.gz"', 'source = "mesh"\npath = "block.stl"\nhu = 1000.0')
+    )
     from_ct = scene_from_config(tmp_path / "ct.toml")
     with pytest.raises(InputError, match="voxel volume.*accepts. lists .volume"):
         from_ct.render(renderer("mesh"))
     a = from_ct.render(renderer("numpy"))["OBL"].image
-    # HU -> water/bone split -> line integrals: mu is linear in HU, so this is mu(1000 HU) times the occupancy's integral
+    # HU -> water/bone split -> line integrals: mu is linear in HU, so this is mu(1000 HU) times the occupancy's
+    # integral
     from probscap.core.scene.materials import Material
     from probscap.plugins import registry
 
     direct = Material.from_hu(1000.0).mu(60.0) * registry.select("renderers", "numpy").render(frac, from_ct.views[0])
     assert np.allclose(a, direct, rtol=1e-6, atol=1e-9)
     b = scene_from_config(tmp_path / "mesh.toml").render(renderer("mesh"))["OBL"].image
-    assert np.linalg.norm(a - b) / np.linalg.norm(b) < 0.05  # the block's edges smeared over a 0.5 mm voxel, on 2 mm pixels
+    # the block's edges smeared over a 0.5 mm voxel, on 2 mm pixels
+    assert np.linalg.norm(a - b) / np.linalg.norm(b) < 0.05
     poly = ["polyenergetic"]
     pa = Scene(from_ct.objects, from_ct.views, effects=poly).render(renderer("numpy"))["OBL"].image
-    pb = Scene(scene_from_config(tmp_path / "mesh.toml").objects, from_ct.views, effects=poly).render(renderer("mesh"))["OBL"].image
+    pb = (
+        Scene(scene_from_config(tmp_path / "mesh.toml").objects, from_ct.views, effects=poly)
+        .render(renderer("mesh"))["OBL"]
+        .image
+    )
     assert np.linalg.norm(pa - pb) / np.linalg.norm(pb) < 0.05

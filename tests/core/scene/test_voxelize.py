@@ -23,7 +23,12 @@ def test_box_voxel_count_is_exact():
     lo, hi = np.array([-10.3, -5.2, -7.9]), np.array([10.2, 5.1, 7.6])
     vol = voxelize_meshes([box_mesh(lo, hi)], spacing=0.5, box=BOX)
     origin, shape, sp = grid_for_box(BOX, 0.5)
-    per_axis = [np.count_nonzero((origin[a] + np.arange(shape[a]) * sp[a] > lo[a]) & (origin[a] + np.arange(shape[a]) * sp[a] < hi[a])) for a in range(3)]
+    per_axis = [
+        np.count_nonzero(
+            (origin[a] + np.arange(shape[a]) * sp[a] > lo[a]) & (origin[a] + np.arange(shape[a]) * sp[a] < hi[a])
+        )
+        for a in range(3)
+    ]
     assert vol.data.sum() == np.prod(per_axis)
     assert set(np.unique(vol.data)) == {0.0, 1.0} and vol.unit == "fraction"
 

@@ -32,7 +32,7 @@ def test_noisy_points_give_the_least_squares_fit():
     Y = X @ R.T + 5.0 + rng.normal(0, 0.5, X.shape)
     R2, t2, _ = rigid_align(X, Y)
     best = np.sum((X @ R2.T + t2 - Y) ** 2)
-    for k in range(20):  # no nearby rotation does better
+    for _ in range(20):  # no nearby rotation does better
         dR = Rotation.from_rotvec(rng.normal(0, 1e-3, 3)).as_matrix()
         Rk = dR @ R2
         tk = Y.mean(0) - Rk @ X.mean(0)

@@ -5,15 +5,15 @@ import functools
 
 import numpy as np
 import pytest
+from _shape_models import dense, ellipsoid, obs_index
 from scipy.stats import multivariate_normal
 
-from _shape_models import dense, ellipsoid, obs_index
 from probscap.core.shape import GaussianKernel, LowRankGP
 from probscap.core.shape.hierarchical import Block, HierarchicalGP
 from probscap.errors import InputError
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def factors():
     """A smooth (40 mm) and a rough (12 mm) block on the ellipsoid, at their nominal SDs."""
     m = ellipsoid()
@@ -124,8 +124,9 @@ def test_bounds_and_the_hyperprior_hold_the_fit():
 
 
 def test_moving_the_model_keeps_its_blocks_and_amplitudes():
-    from probscap.core.shape import similarity_matrix
     from scipy.spatial.transform import Rotation
+
+    from probscap.core.shape import similarity_matrix
 
     h = model()
     T = similarity_matrix(Rotation.from_rotvec([0.2, -0.1, 0.3]).as_matrix(), [5.0, -3.0, 2.0], 1.2)

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from _shape_models import ellipsoid
+
 from probscap.core.shape import AffineKernel, GaussianKernel, ScalingKernel, multiscale_gaussian
 from probscap.core.shape.kernels import ProductKernel
 from probscap.errors import InputError
@@ -62,7 +62,11 @@ def test_scaling_and_affine_are_the_covariances_of_their_random_maps():
 def test_combined_kernel_matrix_is_positive_semidefinite():
     mesh = ellipsoid(1)
     c = mesh.centroid()
-    k = multiscale_gaussian([(30.0, 2.0), (8.0, 0.5)]) + ScalingKernel(0.06, c) + ProductKernel(GaussianKernel(40.0), AffineKernel(0.05, c))
+    k = (
+        multiscale_gaussian([(30.0, 2.0), (8.0, 0.5)])
+        + ScalingKernel(0.06, c)
+        + ProductKernel(GaussianKernel(40.0), AffineKernel(0.05, c))
+    )
     M = k.matrix(mesh.vertices)
     assert np.allclose(M, M.T, atol=1e-12)
     ev = np.linalg.eigvalsh(M)
@@ -108,8 +112,12 @@ def test_windowed_kernels_are_positive_semidefinite_on_random_point_sets(seed):
 
     rng = np.random.default_rng(seed)
     x = rng.normal(0, 40.0, (40, 3))
-    windows = [WindowedKernel(GaussianKernel(rng.uniform(5, 30), rng.uniform(0.5, 3)), rng.normal(0, 30, 3),
-                              rng.uniform(5, 25)) for _ in range(4)]
+    windows = [
+        WindowedKernel(
+            GaussianKernel(rng.uniform(5, 30), rng.uniform(0.5, 3)), rng.normal(0, 30, 3), rng.uniform(5, 25)
+        )
+        for _ in range(4)
+    ]
     k = SumKernel(windows) + GaussianKernel(20.0, 1.0)
     ev = np.linalg.eigvalsh(k.matrix(x))
     assert ev.min() > -1e-10 * ev.max()

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from _shape_models import ellipsoid, mixed_kernel, rel
+
 from probscap.core.shape import AffineKernel, GaussianKernel, ScalingKernel, low_rank
 from probscap.core.shape.kernels import ProductKernel
 from probscap.core.shape.lowrank import add_factor, farthest_point_sampling
@@ -69,7 +69,9 @@ def test_retained_variance_picks_the_fewest_components():
     B, ev, rep = low_rank(k, mesh.vertices, retained_variance=0.95, n_inducing=mesh.n_vertices)
     total = rep.total_variance
     assert ev.sum() / total >= 0.95 and ev[:-1].sum() / total < 0.95
-    _, ev_pc, rep_pc = low_rank(k, mesh.vertices, retained_variance=0.95, method="pivoted_cholesky", n_inducing=mesh.n_vertices)
+    _, ev_pc, rep_pc = low_rank(
+        k, mesh.vertices, retained_variance=0.95, method="pivoted_cholesky", n_inducing=mesh.n_vertices
+    )
     assert rep_pc.retained_variance >= 0.95
     with pytest.raises(InputError, match="not reachable"):
         low_rank(k, mesh.vertices, retained_variance=0.999999, n_inducing=10)

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from _shape_models import dense, ellipsoid, mixed_model, model_cov, rel
 from scipy.spatial.transform import Rotation
 
-from _shape_models import dense, ellipsoid, mixed_model, model_cov, rel
 from probscap.core.mesh import Mesh, write_mesh
 from probscap.core.shape import LowRankGP, similarity_matrix
 from probscap.errors import InputError
@@ -73,7 +73,9 @@ def test_logpdf_is_standard_normal():
 def test_truncate_keeps_the_leading_components():
     m = mixed_model()
     t = m.truncate(10)
-    assert t.rank == 10 and np.array_equal(t.basis, m.basis[:, :10]) and np.array_equal(t.eigenvalues, m.eigenvalues[:10])
+    assert (
+        t.rank == 10 and np.array_equal(t.basis, m.basis[:, :10]) and np.array_equal(t.eigenvalues, m.eigenvalues[:10])
+    )
     assert t.landmark_ids == m.landmark_ids
     with pytest.raises(InputError, match=r"\[1, 40\]"):
         m.truncate(41)

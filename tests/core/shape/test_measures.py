@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from _shape_models import ellipsoid
 from scipy.spatial.transform import Rotation
 
-from _shape_models import ellipsoid
 from probscap.core.shape import pca_model
 from probscap.core.shape.alignment import pose_basis, similarity_matrix
 from probscap.core.shape.measures import compactness, generalisation, specificity

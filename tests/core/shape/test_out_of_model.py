@@ -1,9 +1,9 @@
 """Truths from outside a model: the bump field, the synthetic families, and the held-out OpenSim scapula."""
 
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _reconstruction_cases as rc
 from probscap.core.shape.out_of_model import FAMILIES, bump_field, opensim_scapula, out_of_model_shape, rigid_icp
 from probscap.errors import InputError
 

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from _shape_models import ellipsoid, isotropic_model, model_cov, rel
 from scipy.linalg import subspace_angles
 from scipy.spatial.transform import Rotation
 
-from _shape_models import ellipsoid, isotropic_model, model_cov, rel
 from probscap.core.mesh import Mesh, write_mesh
 from probscap.core.shape import GaussianKernel, LowRankGP, pca_model
 from probscap.errors import InputError

@@ -2,8 +2,6 @@
 
 import numpy as np
 import pytest
-from scipy.stats import multivariate_normal
-
 from _shape_models import (
     block_diag,
     dense,
@@ -15,6 +13,7 @@ from _shape_models import (
     obs_index,
     rel,
 )
+from scipy.stats import multivariate_normal
 
 TOL = 1e-8  # the bar; the maths is exact, so only rounding (~1e-14) separates the two
 
@@ -80,7 +79,11 @@ def test_posterior_mutates_nothing():
     before = (m.mean.copy(), m.basis.copy(), m.eigenvalues.copy())
     Y = _obs(m, [1, 2], 5)
     m.posterior([1, 2], Y, 1.0)
-    assert np.array_equal(before[0], m.mean) and np.array_equal(before[1], m.basis) and np.array_equal(before[2], m.eigenvalues)
+    assert (
+        np.array_equal(before[0], m.mean)
+        and np.array_equal(before[1], m.basis)
+        and np.array_equal(before[2], m.eigenvalues)
+    )
     with pytest.raises(ValueError):
         m.mean[0, 0] = 1.0  # read-only arrays
 

@@ -16,7 +16,13 @@ from probscap.core.landmarks import SCAPULA_LANDMARKS, read_landmarks
 from probscap.core.mesh import check_mesh, read_mesh
 from probscap.core.mesh.metrics import point_to_surface_distance
 from probscap.core.mesh.quality import connected_components
-from probscap.core.shape import reference, reference_landmark_ids, reference_landmarks, reference_metadata, reference_scapula
+from probscap.core.shape import (
+    reference,
+    reference_landmark_ids,
+    reference_landmarks,
+    reference_metadata,
+    reference_scapula,
+)
 from probscap.errors import InputError
 
 DATA = Path(str(resources.files("probscap").joinpath("data")))
@@ -162,7 +168,9 @@ def test_fresh_objects_each_call():
     assert reference_scapula() is not reference_scapula()
 
 
-@pytest.mark.parametrize("role,call", [("mesh", reference_scapula), ("metadata", reference_metadata), ("landmarks", reference_landmarks)])
+@pytest.mark.parametrize(
+    "role,call", [("mesh", reference_scapula), ("metadata", reference_metadata), ("landmarks", reference_landmarks)]
+)
 def test_missing_file_is_an_input_error(monkeypatch, role, call):
     caches = (reference._mesh, reference._metadata_text, reference._landmarks)
     monkeypatch.setitem(reference.REFERENCE_FILES, role, "no_such_file.dat")

@@ -4,9 +4,9 @@ import functools
 
 import numpy as np
 import pytest
+from _bones import bumpy, normal_warp, small_scapula
 from scipy.spatial.transform import Rotation
 
-from _bones import bumpy, normal_warp, small_scapula
 from probscap.core.mesh import Mesh, surface_metrics
 from probscap.core.shape.alignment import similarity_matrix
 from probscap.core.shape.registration import (
@@ -19,7 +19,7 @@ from probscap.core.shape.registration import (
 from probscap.errors import InputError
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _setup():
     ref = bumpy(3)
     levels = default_levels(ref)

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from _shape_models import dense_posterior, ellipsoid, mixed_model, model_cov, rel
+
 from probscap.core.shape import GaussianKernel, LowRankGP, ScalingKernel
 from probscap.errors import InconsistentConstraintsWarning, InputError
 
@@ -83,7 +83,8 @@ def test_contradictory_exact_observations_raise():
 
 
 def test_contradictory_exact_observations_meet_in_the_middle_when_least_squares_is_asked():
-    """Zero noise is the limit of equal vanishing noise: two exact targets for one vertex average, each missed by half.
+    """Zero noise is the limit of equal vanishing noise: two exact targets for one vertex average, each missed by
+    half.
     """
     m = mixed_model()
     y1, y2 = _obs(m, [12], 5)[0], _obs(m, [12], 6)[0]

@@ -6,8 +6,8 @@ import types
 import h5py
 import numpy as np
 import pytest
-
 from _shape_models import mixed_model, model_cov, rel
+
 from probscap.core.shape import LowRankGP, read_statismo, write_statismo
 from probscap.errors import InputError
 
@@ -45,7 +45,15 @@ def _source():
 
 def test_probscap_file_round_trips_exactly(tmp_path):
     m = mixed_model().posterior([1, 2], mixed_model().mean[[1, 2]] + 3.0, 1.0)
-    m = LowRankGP(m.reference, m.mean, m.basis, m.eigenvalues, noise_variance=0.25, landmark_ids=m.landmark_ids, info={"kernel": "k", "note": "é"})
+    m = LowRankGP(
+        m.reference,
+        m.mean,
+        m.basis,
+        m.eigenvalues,
+        noise_variance=0.25,
+        landmark_ids=m.landmark_ids,
+        info={"kernel": "k", "note": "é"},
+    )
     path = m.save(tmp_path / "model.h5")
     back = LowRankGP.load(path)
     assert np.array_equal(back.reference.vertices, m.reference.vertices)
@@ -81,8 +89,14 @@ def test_written_file_has_scalismos_layout(tmp_path):
         assert f["model/noiseVariance"].dtype == np.float32
         B = f["model/pcaBasis"][()].astype(np.float64)
         assert np.abs(B.T @ B - np.eye(r)).max() < 1e-5  # orthonormal (0.9), not scaled by √λ
-        for name in ("modelinfo/build-time", "modelinfo/scores", "modelinfo/modelBuilder-0/builderName",
-                     "modelinfo/modelBuilder-0/buildTime", "modelinfo/modelBuilder-0/parameters", "modelinfo/modelBuilder-0/dataInfo"):
+        for name in (
+            "modelinfo/build-time",
+            "modelinfo/scores",
+            "modelinfo/modelBuilder-0/builderName",
+            "modelinfo/modelBuilder-0/buildTime",
+            "modelinfo/modelBuilder-0/parameters",
+            "modelinfo/modelBuilder-0/dataInfo",
+        ):
             assert name in f, name
 
 
@@ -198,7 +212,21 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
     m = mixed_model()
     path = m.save(tmp_path / "model.h5")
     before = path.read_bytes()
-    fake = types.SimpleNamespace(**{k: getattr(m, k) for k in ("reference", "n_vertices", "rank", "mean", "basis", "eigenvalues", "noise_variance", "landmark_ids")})
+    fake = types.SimpleNamespace(
+        **{
+            k: getattr(m, k)
+            for k in (
+                "reference",
+                "n_vertices",
+                "rank",
+                "mean",
+                "basis",
+                "eigenvalues",
+                "noise_variance",
+                "landmark_ids",
+            )
+        }
+    )
     fake.info = _ExplodingInfo(builder="x")
     with pytest.raises(RuntimeError, match="simulated"):
         write_statismo(fake, path)

@@ -14,9 +14,9 @@ would take 10 to 40 s to build here, which is more than the whole check.
 import numpy as np
 import pytest
 
+from probscap.core.geometry import polyline as _polyline
 from probscap.core.geometry.view import View
 from probscap.plugins import registry
-from probscap.core.geometry import polyline as _polyline
 
 pytest.importorskip("manifold3d")
 pytest.importorskip("open3d")
@@ -49,7 +49,10 @@ def exact_outline(mesh, view, mask, band_px=2.0):
 
     uv = view.project(mesh.vertices)
     tri = uv[mesh.faces]
-    area = 0.5 * ((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1]) - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1]))
+    area = 0.5 * (
+        (tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
+        - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1])
+    )
     depth = ndimage.distance_transform_edt(mask)
     r = np.clip(np.rint(uv[:, 1]).astype(int), 0, mask.shape[0] - 1)
     c = np.clip(np.rint(uv[:, 0]).astype(int), 0, mask.shape[1] - 1)
@@ -67,7 +70,7 @@ def scapula():
 
     try:
         return reference_scapula()
-    except Exception as exc:  # noqa: BLE001 - the reference ships with probscap; skip where it does not
+    except Exception as exc:
         pytest.skip(f"no reference scapula: {exc}")
 
 
@@ -79,9 +82,14 @@ def test_the_band_union_is_the_full_union(scapula):
     mask = renderer.render(scapula, view) > 1e-6
     band = exact_outline(scapula, view, mask)
     tri = view.project(scapula.vertices)[scapula.faces]
-    area = 0.5 * ((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1]) - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1]))
+    area = 0.5 * (
+        (tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
+        - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1])
+    )
     tri[area < 0] = tri[area < 0][:, ::-1]
-    full = max((np.asarray(p) for p in CrossSection(list(tri), FillRule.Positive).to_polygons()), key=_polyline.signed_area)
+    full = max(
+        (np.asarray(p) for p in CrossSection(list(tri), FillRule.Positive).to_polygons()), key=_polyline.signed_area
+    )
     assert _polyline.distances_to_polylines(band, [full]).max() < 1e-9
     assert _polyline.signed_area(band) == pytest.approx(_polyline.signed_area(full), rel=1e-12)
     # and the renderer's mask is the set of pixel centres inside it

@@ -1,15 +1,13 @@
 """canny and sobel: within 1 px (mean) of exact silhouettes; automatic and configured thresholds."""
 
-import warnings
-
+import _contour_synthetic as synth
 import numpy as np
 import pytest
 
-import _contour_synthetic as synth
-from probscap.plugins import registry
 from probscap.core.geometry import polyline as _polyline
-from probscap.plugins.contours._edges import auto_thresholds, gradients, noise_sd
 from probscap.errors import NoContourWarning
+from probscap.plugins import registry
+from probscap.plugins.contours._edges import auto_thresholds, gradients, noise_sd
 
 EDGE = ["canny", "sobel"]
 

@@ -2,18 +2,17 @@
 
 import warnings
 
+import _contour_synthetic as synth
 import numpy as np
 import pytest
 
-import _contour_synthetic as synth
-from probscap.workflows import config
-from probscap.core.geometry.view import View
-from probscap.errors import ConfigError, InputError
-from probscap.plugins import registry
-from probscap.core.geometry import polyline as _polyline
 from probscap.core.contours import Contours
-from probscap.errors import NoContourWarning
+from probscap.core.geometry import polyline as _polyline
+from probscap.core.geometry.view import View
+from probscap.errors import ConfigError, InputError, NoContourWarning
+from probscap.plugins import registry
 from probscap.plugins.contours.base import ContourDetector
+from probscap.workflows import config
 
 NAMES = registry.names("contours")
 

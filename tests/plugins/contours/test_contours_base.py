@@ -1,13 +1,13 @@
 """Contours: sub-pixel extraction from masks and probability maps, orientation, normals, distances; image checks."""
 
+import _contour_synthetic as synth
 import numpy as np
 import pytest
 
-import _contour_synthetic as synth
+from probscap.core.contours import Contours, check_image, normalize_image
+from probscap.core.geometry import polyline as _polyline
 from probscap.core.geometry.view import View
 from probscap.errors import InputError
-from probscap.core.geometry import polyline as _polyline
-from probscap.core.contours import Contours, check_image, normalize_image
 
 
 def circle(cu, cv, r, n=2000):
@@ -108,7 +108,8 @@ def test_closest_points_equal_every_point_against_every_segment():
 
 
 def test_from_polylines_orients_drops_duplicates_and_resamples():
-    square = np.array([[0.5, 0.5], [0.5, 9.5], [9.5, 9.5], [9.5, 0.5], [0.5, 0.5]])  # negative orientation, repeated end
+    # negative orientation, repeated end
+    square = np.array([[0.5, 0.5], [0.5, 9.5], [9.5, 9.5], [9.5, 0.5], [0.5, 0.5]])
     c = Contours.from_polylines([square], (12, 12), spacing=1.0)
     assert len(c.outer) == 36
     assert c.areas[0] == pytest.approx(81.0)

@@ -20,9 +20,10 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("open3d")
 
+from _renderers import renderer
+
 from probscap.plugins import registry
 from probscap.plugins.contours.unet.plugin import shipped_weights
-from _renderers import renderer
 
 EXAMPLE = Path(__file__).resolve().parents[3] / "examples" / "scene_segment_training.toml"
 
@@ -42,8 +43,8 @@ def test_unet_without_weights_uses_the_shipped_file():
 def test_shipped_weights_find_the_scapula_among_the_anatomy():
     import tomllib
 
-    from probscap.workflows.config import load_config, scene_from_config
     from probscap.plugins.models import load_model
+    from probscap.workflows.config import load_config, scene_from_config
 
     table = tomllib.loads(EXAMPLE.read_text())
     table["scene"]["views"] = [v for v in table["scene"]["views"] if v["name"] in ("AP", "LAT")]

@@ -13,6 +13,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from _contour_dataset import write_dataset  # noqa: E402
+
 from probscap.errors import InputError  # noqa: E402
 from probscap.plugins.contours.unet.train import TrainSettings, dice_scores, train  # noqa: E402
 
@@ -94,7 +95,12 @@ def test_cross_view_task_trains(data, tmp_path):
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"task": "lat2lat"}, "--task"), ({"epochs": 0}, "--epochs"), ({"input_size": 30}, "multiple"), ({"loss": "l2"}, "--loss")],
+    [
+        ({"task": "lat2lat"}, "--task"),
+        ({"epochs": 0}, "--epochs"),
+        ({"input_size": 30}, "multiple"),
+        ({"loss": "l2"}, "--loss"),
+    ],
 )
 def test_bad_settings(data, kwargs, match):
     with pytest.raises(InputError, match=match):
@@ -115,10 +121,36 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
     data = write_dataset(tmp_path / "data", n=24, size=64, seed=1, clutter=False)
     out = tmp_path / "run"
     cmd = [
-        sys.executable, "-m", "probscap.cli", "train", "--task", "segment", "--data", str(data), "--out", str(out),
-        "--epochs", "8", "--patience", "8", "--depth", "2", "--base-width", "8", "--input-size", "64",
-        "--batch-size", "4", "--lr", "3e-3", "--threads", "1", "--device", "cpu", "--quiet",
-    ]  # fmt: skip
+        sys.executable,
+        "-m",
+        "probscap.cli",
+        "train",
+        "--task",
+        "segment",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--epochs",
+        "8",
+        "--patience",
+        "8",
+        "--depth",
+        "2",
+        "--base-width",
+        "8",
+        "--input-size",
+        "64",
+        "--batch-size",
+        "4",
+        "--lr",
+        "3e-3",
+        "--threads",
+        "1",
+        "--device",
+        "cpu",
+        "--quiet",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     try:
@@ -143,7 +175,15 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
     # the same run without the kill ends with the same weights
     ref = tmp_path / "ref"
     settings = TrainSettings(
-        task="segment", data=str(data), epochs=8, patience=8, depth=2, base_width=8, input_size=64, batch_size=4, lr=3e-3
+        task="segment",
+        data=str(data),
+        epochs=8,
+        patience=8,
+        depth=2,
+        base_width=8,
+        input_size=64,
+        batch_size=4,
+        lr=3e-3,
     )
     run(settings, ref)
     a, b = checkpoint_state(out), checkpoint_state(ref)
@@ -154,6 +194,9 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
 def test_a_view_the_data_lacks_is_named_once(data, tmp_path):
     """``train --views AP,XX`` said "needs views XX and XX"."""
     settings = TrainSettings(task="segment", data=str(data), views=("AP", "XX"), epochs=1, **TINY)
-    with pytest.raises(InputError, match=r"the segment task needs view XX, but the sample has no XX "
-                                         r"\(it has AP, LAT\); choose --views among those"):
+    with pytest.raises(
+        InputError,
+        match=r"the segment task needs view XX, but the sample has no XX "
+        r"\(it has AP, LAT\); choose --views among those",
+    ):
         run(settings, tmp_path / "o")

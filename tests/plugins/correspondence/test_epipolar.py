@@ -1,12 +1,12 @@
 """The ``epipolar`` correspondence: silhouette matches with ray-degenerate precisions, subsets, and bad input."""
 
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _reconstruction_cases as rc
+from probscap.core.contours import Contours
 from probscap.errors import InputError
 from probscap.plugins import registry
-from probscap.core.contours import Contours
 from probscap.plugins.correspondence.epipolar import EpipolarCorrespondence
 
 

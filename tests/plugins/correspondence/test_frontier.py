@@ -1,12 +1,12 @@
 """Frontier points: the epipolar pencil, extrema along closed contours, and exact frontier points of an ellipsoid."""
 
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _reconstruction_cases as rc
+from probscap.core.contours import Contours
 from probscap.core.geometry import View, triangulate
 from probscap.errors import DegenerateGeometryError
-from probscap.core.contours import Contours
 from probscap.plugins.correspondence._frontier import closed_peaks, pair_tangencies, tangencies
 from probscap.plugins.correspondence._pencil import EpipolarPencil
 from probscap.plugins.correspondence.epipolar import EpipolarCorrespondence
@@ -30,7 +30,9 @@ def test_corresponding_pixels_have_equal_levels(kind):
     # the gradient is the direction in which the level grows fastest (the epipolar planes' normal)
     g = pencil.gradient(X)
     h = 1e-5
-    num = np.stack([(pencil.level_of_points(X + h * e) - pencil.level_of_points(X - h * e)) / (2 * h) for e in np.eye(3)], axis=1)
+    num = np.stack(
+        [(pencil.level_of_points(X + h * e) - pencil.level_of_points(X - h * e)) / (2 * h) for e in np.eye(3)], axis=1
+    )
     num /= np.linalg.norm(num, axis=1, keepdims=True)
     assert np.allclose(np.einsum("ij,ij->i", num, g), 1.0, atol=1e-8)
 
@@ -134,8 +136,18 @@ def test_closed_peaks_equal_the_reference_walk_on_real_contours(kind):
     if kind == "parallel":
         vs = [View.from_angle(a, image_shape=(207, 207), isocenter=c) for a in (0, 90)]
     else:
-        vs = [View.from_angle(a, kind="perspective", image_shape=(1000, 1000), pixel_spacing=0.25, isocenter=c,
-                              source_to_isocenter=800.0, source_to_detector=1100.0) for a in (0, 90)]
+        vs = [
+            View.from_angle(
+                a,
+                kind="perspective",
+                image_shape=(1000, 1000),
+                pixel_spacing=0.25,
+                isocenter=c,
+                source_to_isocenter=800.0,
+                source_to_detector=1100.0,
+            )
+            for a in (0, 90)
+        ]
     pencil = EpipolarPencil(vs[0], vs[1], c)
     rng = np.random.default_rng(4)
     checked = 0
@@ -187,7 +199,9 @@ def perspective_contours(vs, A):
         M, m, k = C[:2, :2], C[:2, 2], C[2, 2]
         center = -np.linalg.solve(M, m)
         scale = m @ np.linalg.solve(M, m) - k
-        out[name] = Contours.from_polylines([rc.ellipse_polyline(center, np.linalg.inv(M / scale), 1440)], v.image_shape)
+        out[name] = Contours.from_polylines(
+            [rc.ellipse_polyline(center, np.linalg.inv(M / scale), 1440)], v.image_shape
+        )
     return out
 
 
@@ -199,14 +213,27 @@ def test_epipolar_tangencies_triangulate_to_the_exact_frontier_points(kind):
     contours = rc.analytic_contours(vs, A) if kind == "parallel" else perspective_contours(vs, A)
     pencil = EpipolarPencil(v1, v2, np.zeros(3))
     found = [
-        tangencies(contours[n].polylines, contours[n].normals, lambda uv, w=w: pencil.level_of_pixels(w, uv),
-                   prominence_mm=2.0, window_px=6.0, level_sd_mm=0.1, normal_sd_px=0.1, max_sd_px=10.0)
+        tangencies(
+            contours[n].polylines,
+            contours[n].normals,
+            lambda uv, w=w: pencil.level_of_pixels(w, uv),
+            prominence_mm=2.0,
+            window_px=6.0,
+            level_sd_mm=0.1,
+            normal_sd_px=0.1,
+            max_sd_px=10.0,
+        )
         for w, n in enumerate(("AP", "LAT"))
     ]
     assert [len(f) for f in found] == [2, 2]  # one maximum and one minimum of the level in each view
     pairs = pair_tangencies(found[0], found[1], tolerance_mm=1.0, score=lambda i, j: 0.0)
     assert len(pairs) == 2
-    X = np.stack([triangulate([v1, v2], [found[0][i].position[None], found[1][j].position[None]], refine=True).points[0] for i, j, _ in pairs])
+    X = np.stack(
+        [
+            triangulate([v1, v2], [found[0][i].position[None], found[1][j].position[None]], refine=True).points[0]
+            for i, j, _ in pairs
+        ]
+    )
     exact = analytic_frontier(A, v1, v2)
     d = np.linalg.norm(X[:, None] - exact[None], axis=2).min(axis=1)
     assert d.max() < 0.005, d  # mm: dense exact polylines, cubic sub-vertex refinement (about 3e-4 mm here)

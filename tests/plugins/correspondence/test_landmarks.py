@@ -1,9 +1,9 @@
 """The ``landmarks`` correspondence: triangulation with covariance, single-view rays, detection, bad input."""
 
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _reconstruction_cases as rc
 from probscap.core.geometry import point_covariance
 from probscap.errors import InputError
 from probscap.plugins import registry

@@ -1,10 +1,10 @@
 """Ray-degenerate precisions, matching along normals, outlier rejection and stable spread subsets."""
 
+import _contour_synthetic as synth
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _contour_synthetic as synth
-import _reconstruction_cases as rc
 from probscap.core.observations import Observations
 from probscap.plugins.correspondence._rays import closest_on_rays, pixel_covariance, ray_precision
 from probscap.plugins.correspondence._rim import contour_anchors, match_along_normals, robust_inliers, spread_subset
@@ -18,7 +18,11 @@ def test_the_ray_is_the_null_space_of_a_silhouette_precision(kind):
     n = rng.normal(size=(20, 2))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     P = ray_precision(view, X, pixel_covariance(n, 0.5, 2.0))
-    d = np.broadcast_to(view.direction, X.shape) if kind == "parallel" else (X - view.source) / np.linalg.norm(X - view.source, axis=1, keepdims=True)
+    d = (
+        np.broadcast_to(view.direction, X.shape)
+        if kind == "parallel"
+        else (X - view.source) / np.linalg.norm(X - view.source, axis=1, keepdims=True)
+    )
     w, V = np.linalg.eigh(P)
     assert np.all(w[:, 0] <= 1e-12 * w[:, 2])  # rank 2
     assert np.all(w[:, 1] > 0)
@@ -56,7 +60,8 @@ def test_matches_along_normals_recover_known_offsets():
     offsets = np.random.default_rng(1).uniform(-5, 5, 50)
     p = np.array([64.0, 64.0]) + (30.0 - offsets)[:, None] * n  # the contour lies `offsets` px outward
     matched, off, cn = match_along_normals(p, n, [poly], search_px=8.0, max_angle_deg=45.0)
-    assert np.allclose(off, offsets, atol=0.01)  # chord error of a 400-gon of radius 30 px: 30 (1 - cos(pi/400)) = 0.001 px
+    # chord error of a 400-gon of radius 30 px: 30 (1 - cos(pi/400)) = 0.001 px
+    assert np.allclose(off, offsets, atol=0.01)
     assert np.allclose(np.einsum("ij,ij->i", cn, n), 1.0, atol=1e-3)
     # beyond the search distance, or with the normal reversed, there is no match
     _, off, _ = match_along_normals(p, n, [poly], search_px=2.0, max_angle_deg=45.0)
@@ -103,8 +108,9 @@ def test_matches_along_normals_equal_every_point_against_every_segment():
         nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
         if trial % 3 == 0:
             pts = np.round(pts)
-        kw = dict(search_px=float(rng.choice([1.0, 5.0, 12.0, 40.0])),
-                  max_angle_deg=float(rng.choice([30.0, 50.0, 90.0])))
+        kw = dict(
+            search_px=float(rng.choice([1.0, 5.0, 12.0, 40.0])), max_angle_deg=float(rng.choice([30.0, 50.0, 90.0]))
+        )
         got = match_along_normals(pts, nrm, polys, **kw)
         want = match_along_normals_reference(pts, nrm, polys, **kw)
         assert all(np.array_equal(g, w, equal_nan=True) for g, w in zip(got, want))
@@ -134,7 +140,8 @@ def test_subsets_are_spread_along_the_contour_and_stable():
     assert len(keep) == 12 and np.all(np.diff(keep) > 0)
     ang = np.sort(np.arctan2(matched[keep, 1] - 64, matched[keep, 0] - 64))
     gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
-    assert np.allclose(gaps, 2 * np.pi / 12, atol=0.1)  # one per anchor: 30 degrees apart, give or take the match spacing
+    # one per anchor: 30 degrees apart, give or take the match spacing
+    assert np.allclose(gaps, 2 * np.pi / 12, atol=0.1)
     # removing candidates that were not chosen leaves the choice as it was (anchors sit on the detected contour)
     others = np.setdiff1d(np.arange(300), keep)[::2]
     rest = np.setdiff1d(np.arange(300), others)

@@ -8,9 +8,13 @@ import pytest
 
 from probscap._util.atomic import write_json
 from probscap.core.geometry import CalibrationFrame, View
-from probscap.workflows.studies.calibration_report import calibration_report, reconstruction_errors
-from probscap.workflows.studies.calibration_report import default_scene, default_views
 from probscap.errors import DegenerateGeometryError, InputError
+from probscap.workflows.studies.calibration_report import (
+    calibration_report,
+    default_scene,
+    default_views,
+    reconstruction_errors,
+)
 
 
 def test_reconstruction_errors_follow_equations_3_31_to_3_35():

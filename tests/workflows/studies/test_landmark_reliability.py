@@ -14,8 +14,8 @@ from probscap.core.landmarks.reliability import (
     intraclass_correlation,
     precision_level,
 )
-from probscap.workflows.studies.landmark_reliability import landmark_reliability, reliability_markdown, save_reliability
 from probscap.errors import InputError
+from probscap.workflows.studies.landmark_reliability import landmark_reliability, reliability_markdown, save_reliability
 
 # ---------------------------------------------------------------- the hand-worked example
 # Observer o places landmark A at m_o + e_o and m_o - e_o, so its mean is m_o
@@ -43,11 +43,16 @@ def test_hand_worked_intra_observer_deviations():
     a = res.intra.row("A")
     # |dx| = .3 .3 0 0 .2 .2; |dy| = .4 .4 .6 .6 .2 .2; |dz| = 0 0 .8 .8 .1 .1
     assert a.axis_mean == pytest.approx((1.0 / 6, 0.4, 0.3), abs=1e-12)
-    sd = [np.std(v, ddof=1) for v in ([0.3, 0.3, 0, 0, 0.2, 0.2], [0.4, 0.4, 0.6, 0.6, 0.2, 0.2], [0, 0, 0.8, 0.8, 0.1, 0.1])]
+    sd = [
+        np.std(v, ddof=1)
+        for v in ([0.3, 0.3, 0, 0, 0.2, 0.2], [0.4, 0.4, 0.6, 0.6, 0.2, 0.2], [0, 0, 0.8, 0.8, 0.1, 0.1])
+    ]
     assert a.axis_sd == pytest.approx(sd, abs=1e-12)
     assert a.combined_error == pytest.approx(np.sqrt(1 / 36 + 0.16 + 0.09), abs=1e-12)
     # distances .5 .5 1 1 .3 .3: mean .6, SD sqrt(.52 / 5), max 1
-    assert (a.distance_mean, a.distance_sd, a.distance_max, a.n) == pytest.approx((0.6, np.sqrt(0.104), 1.0, 6), abs=1e-12)
+    assert (a.distance_mean, a.distance_sd, a.distance_max, a.n) == pytest.approx(
+        (0.6, np.sqrt(0.104), 1.0, 6), abs=1e-12
+    )
     assert a.level == "highly precise"
     b = res.intra.row("B")
     assert b.axis_mean == pytest.approx(a.axis_mean, abs=1e-12) and b.distance_mean == pytest.approx(0.6, abs=1e-12)
@@ -59,7 +64,9 @@ def test_hand_worked_inter_observer_deviations():
     # |dx| = .3 .3 0, |dy| = 0, |dz| = .4 .4 0; distances .5 .5 0
     assert a.axis_mean == pytest.approx((0.2, 0.0, 0.8 / 3), abs=1e-12)
     assert a.combined_error == pytest.approx(1.0 / 3, abs=1e-12)
-    assert (a.distance_mean, a.distance_sd, a.distance_max, a.n) == pytest.approx((1 / 3, np.sqrt(1 / 12), 0.5, 3), abs=1e-12)
+    assert (a.distance_mean, a.distance_sd, a.distance_max, a.n) == pytest.approx(
+        (1 / 3, np.sqrt(1 / 12), 0.5, 3), abs=1e-12
+    )
 
 
 def test_inter_from_attempts_measures_every_attempt_against_the_global_mean():
@@ -91,7 +98,9 @@ def test_table_4_2_global_row_is_the_mean_of_the_landmark_rows():
         "intra",
         ("x", "y", "z"),
         tuple(
-            LandmarkPrecision(k, m, s, float(np.sqrt(np.sum(np.square(m)))), 0.0, 0.0, 0.0, 9, precision_level(combined[k]))
+            LandmarkPrecision(
+                k, m, s, float(np.sqrt(np.sum(np.square(m)))), 0.0, 0.0, 0.0, 9, precision_level(combined[k])
+            )
             for k, (m, s) in rows.items()
         ),
     )
@@ -139,7 +148,11 @@ def test_icc_agrees_with_pingouin_icc2k_on_random_data():
     rng = np.random.default_rng(11)
     for _ in range(25):
         n, k = int(rng.integers(2, 25)), int(rng.integers(2, 6))
-        y = rng.normal(size=(n, 1)) * rng.uniform(0.2, 3) + rng.normal(size=(1, k)) * rng.uniform(0, 1.5) + rng.normal(size=(n, k))
+        y = (
+            rng.normal(size=(n, 1)) * rng.uniform(0.2, 3)
+            + rng.normal(size=(1, k)) * rng.uniform(0, 1.5)
+            + rng.normal(size=(n, k))
+        )
         mine = intraclass_correlation(y)
         ref = _pingouin_icc_ak(y)
         assert mine.value == pytest.approx(ref["ICC"], abs=1e-6)

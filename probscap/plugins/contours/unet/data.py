@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from probscap.errors import InputError
 from probscap.core.contours import normalize_image
+from probscap.errors import InputError
 
 __all__ = [
     "open_samples",
@@ -56,7 +56,10 @@ def open_samples(path, *, limit: int | None = None) -> list:
     for p in paths:
         root = Path(p)
         if not root.is_dir():
-            raise InputError(f"{root}: no such data set directory; make one with `probscap simulate --config scene.toml --out {root}`")
+            raise InputError(
+                f"{root}: no such data set directory; make one with `probscap simulate --config "
+                f"scene.toml --out {root}`"
+            )
         found = list(open_dataset(root))
         if not found:
             raise InputError(f"{root}: no finished samples; run (or finish) `probscap simulate` for it")
@@ -143,7 +146,9 @@ def task_views(task: str, views: tuple[str, ...]) -> list[tuple[str, str]]:
     raise InputError(f"unknown task {task!r}; use segment, ap2lat or lat2ap")
 
 
-def load_arrays(samples, task: str, size: int, *, views=("AP", "LAT"), progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def load_arrays(
+    samples, task: str, size: int, *, views=("AP", "LAT"), progress: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Network inputs and soft targets for every (sample, view pair) of a task.
 
     Returns
@@ -162,9 +167,11 @@ def load_arrays(samples, task: str, size: int, *, views=("AP", "LAT"), progress:
             if vin not in s.view_names or vout not in s.view_names:
                 lacking = [v for v in dict.fromkeys((vin, vout)) if v not in s.view_names]
                 need = f"view {vin}" if vin == vout else f"views {vin} and {vout}"
-                raise InputError(f"{s.folder}: the {task} task needs {need}, but the sample has no "
-                                 f"{' or '.join(lacking)} (it has {', '.join(s.view_names)}); choose --views among "
-                                 "those")
+                raise InputError(
+                    f"{s.folder}: the {task} task needs {need}, but the sample has no "
+                    f"{' or '.join(lacking)} (it has {', '.join(s.view_names)}); choose --views among "
+                    "those"
+                )
             src = s.mask(vin).astype(np.float64) if cross else sample_image(s, vin)
             if not cross and float(src.max() - src.min()) <= 0:
                 raise InputError(f"{s.folder}: the {vin} image is constant; the data set sample is broken")
@@ -194,7 +201,9 @@ def _affine(size: int, angle_deg: float, scale: float, shift: tuple[float, float
     return M
 
 
-def augment_batch(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, *, task: str) -> tuple[np.ndarray, np.ndarray]:
+def augment_batch(
+    x: np.ndarray, y: np.ndarray, rng: np.random.Generator, *, task: str
+) -> tuple[np.ndarray, np.ndarray]:
     """Random geometric and intensity changes of a batch (same draws on input and target).
 
     ``segment``: rotation ±15°, scale 0.85 to 1.15, shift ±10 %, horizontal
@@ -219,13 +228,25 @@ def augment_batch(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, *, tas
     size = xb.shape[-1]
     for i in range(len(xb)):
         if task == "segment":
-            M = _affine(size, rng.uniform(-15, 15), rng.uniform(0.85, 1.15), tuple(rng.uniform(-0.1, 0.1, 2) * size), bool(rng.random() < 0.5))
+            M = _affine(
+                size,
+                rng.uniform(-15, 15),
+                rng.uniform(0.85, 1.15),
+                tuple(rng.uniform(-0.1, 0.1, 2) * size),
+                bool(rng.random() < 0.5),
+            )
             border = cv2.BORDER_REFLECT
         else:
             M = _affine(size, 0.0, rng.uniform(0.9, 1.1), (0.0, rng.uniform(-0.08, 0.08) * size), False)
             border = cv2.BORDER_CONSTANT
         xb[i] = cv2.warpAffine(xb[i], M, (size, size), flags=cv2.INTER_LINEAR, borderMode=border)
-        yb[i] = cv2.warpAffine(yb[i], M, (size, size), flags=cv2.INTER_LINEAR, borderMode=border if task == "segment" else cv2.BORDER_CONSTANT)
+        yb[i] = cv2.warpAffine(
+            yb[i],
+            M,
+            (size, size),
+            flags=cv2.INTER_LINEAR,
+            borderMode=border if task == "segment" else cv2.BORDER_CONSTANT,
+        )
         if task == "segment":
             xi = np.clip(xb[i], 0.0, 1.0) ** np.exp(rng.uniform(-0.4, 0.4))
             xi = (xi - 0.5) * rng.uniform(0.8, 1.2) + 0.5 + rng.uniform(-0.1, 0.1)

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from probscap.errors import InputError
 from probscap.core.contours import Contours
+from probscap.errors import InputError
 
 __all__ = ["dice", "landmark_errors", "Evaluation", "evaluate", "format_report", "overlay", "write_overlays"]
 
@@ -95,8 +95,15 @@ class Evaluation:
             "views": f"{self.source_view}->{self.target_view}",
             "n": int(d.size),
             "empty": int(self.empty),
-            "dice": {"mean": _f(d.mean()), "sd": _f(d.std(ddof=1) if d.size > 1 else 0.0), "min": _f(d.min()), "max": _f(d.max())},
-            "contour_distance_px": _f(np.nanmean(self.contour_distance)) if np.isfinite(self.contour_distance).any() else None,
+            "dice": {
+                "mean": _f(d.mean()),
+                "sd": _f(d.std(ddof=1) if d.size > 1 else 0.0),
+                "min": _f(d.min()),
+                "max": _f(d.max()),
+            },
+            "contour_distance_px": _f(np.nanmean(self.contour_distance))
+            if np.isfinite(self.contour_distance).any()
+            else None,
             "ms_per_image": _f(1000 * np.median(self.seconds)),
             "landmarks": {},
         }
@@ -128,7 +135,9 @@ def _f(x) -> float | None:
     return x if np.isfinite(x) else None
 
 
-def evaluate(detector, data, *, task: str = "segment", views=("AP", "LAT"), limit: int | None = None, progress: bool = False) -> list[Evaluation]:
+def evaluate(
+    detector, data, *, task: str = "segment", views=("AP", "LAT"), limit: int | None = None, progress: bool = False
+) -> list[Evaluation]:
     """Run a detector over a data set and compare with the exact silhouettes.
 
     Parameters
@@ -164,7 +173,9 @@ def evaluate(detector, data, *, task: str = "segment", views=("AP", "LAT"), limi
         rows = []
         for s in tqdm(samples, desc=f"{src}->{dst}", disable=not progress, leave=False):
             if src not in s.view_names or dst not in s.view_names:
-                raise InputError(f"{s.folder}: needs views {src} and {dst} for task {task}; it has {', '.join(s.view_names)}")
+                raise InputError(
+                    f"{s.folder}: needs views {src} and {dst} for task {task}; it has {', '.join(s.view_names)}"
+                )
             image = s.mask(src).astype(np.float64) if task != "segment" else sample_image(s, src)
             true_mask = s.mask(dst)
             view = s.views().get(dst)
@@ -174,7 +185,9 @@ def evaluate(detector, data, *, task: str = "segment", views=("AP", "LAT"), limi
                 pred = detector.detect(image, view)
             seconds = time.perf_counter() - t0
             if pred.mask.shape != true_mask.shape:
-                raise InputError(f"{s.folder}: the detector returned a {pred.mask.shape} mask for the {true_mask.shape} view {dst}")
+                raise InputError(
+                    f"{s.folder}: the detector returned a {pred.mask.shape} mask for the {true_mask.shape} view {dst}"
+                )
             true = Contours.from_mask(true_mask)
             lms = s.landmarks_2d(dst) if (s.folder / f"{dst}_landmarks.json").is_file() else {}
             if not ids:
@@ -213,7 +226,8 @@ def format_report(evaluations: list[Evaluation]) -> str:
         s = ev.summary()
         d = s["dice"]
         lines.append(
-            f"{s['views']} ({ev.method}, task {ev.task}, n = {s['n']}): Dice mean {_num(d['mean'], '{:.4f}')}, SD {_num(d['sd'], '{:.4f}')}, "
+            f"{s['views']} ({ev.method}, task {ev.task}, n = {s['n']}): Dice mean {_num(d['mean'], '{:.4f}')}, SD "
+            f"{_num(d['sd'], '{:.4f}')}, "
             f"min {_num(d['min'], '{:.4f}')}, max {_num(d['max'], '{:.4f}')}"
         )
         lines.append(
@@ -230,7 +244,9 @@ def format_report(evaluations: list[Evaluation]) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-def overlay(image: np.ndarray, predicted: Contours, exact: Contours | None = None, *, scale: int = 2, label: str = "") -> np.ndarray:
+def overlay(
+    image: np.ndarray, predicted: Contours, exact: Contours | None = None, *, scale: int = 2, label: str = ""
+) -> np.ndarray:
     """A picture of contours on an image: exact silhouette green, predicted red.
 
     Parameters
@@ -291,13 +307,20 @@ def write_overlays(detector, evaluations: list[Evaluation], out, *, scale: int =
         order = np.argsort(ev.dice)
         for tag, k in (("best", order[-1]), ("median", order[len(order) // 2]), ("worst", order[0])):
             s = ev.samples[int(k)]
-            image = s.mask(ev.source_view).astype(np.float64) if ev.task != "segment" else sample_image(s, ev.source_view)
+            image = (
+                s.mask(ev.source_view).astype(np.float64) if ev.task != "segment" else sample_image(s, ev.source_view)
+            )
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", NoContourWarning)
                 pred = detector.detect(image, s.views().get(ev.target_view))
             shown = sample_image(s, ev.target_view) if ev.task != "segment" else image
-            pic = overlay(shown, pred, Contours.from_mask(s.mask(ev.target_view)), scale=scale,
-                          label=f"{ev.method} {ev.source_view}->{ev.target_view} Dice {ev.dice[k]:.3f}")
+            pic = overlay(
+                shown,
+                pred,
+                Contours.from_mask(s.mask(ev.target_view)),
+                scale=scale,
+                label=f"{ev.method} {ev.source_view}->{ev.target_view} Dice {ev.dice[k]:.3f}",
+            )
             path = out / f"{ev.method}_{ev.source_view}-{ev.target_view}_{tag}.png"
             with atomic_path(path) as tmp:
                 if not cv2.imwrite(str(tmp), pic):

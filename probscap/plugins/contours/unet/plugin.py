@@ -17,9 +17,9 @@ from typing import Literal
 
 import numpy as np
 
-from probscap.params import Params, option
-from probscap.errors import InputError
 from probscap.core.contours import Contours
+from probscap.errors import InputError
+from probscap.params import Params, option
 from probscap.plugins.contours.base import ContourDetector
 
 __all__ = ["UNetContours", "UNetParams", "shipped_weights"]
@@ -37,22 +37,41 @@ def _open_unit(v):
 class UNetParams(Params):
     """Parameters of the ``unet`` detector."""
 
-    weights: str | None = option(None, help="weights file written by `probscap train` (DIR/model.pt); the shipped segment weights when absent")
+    weights: str | None = option(
+        None, help="weights file written by `probscap train` (DIR/model.pt); the shipped segment weights when absent"
+    )
     task: Literal["segment", "cross_view", "ap2lat", "lat2ap"] | None = option(
         None, help="expected task of the weights (cross_view = ap2lat or lat2ap); checked when given"
     )
-    depth: int | None = option(None, help="expected U-Net depth; checked against the weights when given", check=_positive_or_none)
-    base_width: int | None = option(None, help="expected base width (channels of the first level); checked when given", check=_positive_or_none)
-    input_size: int | None = option(None, help="expected network input size, px; checked when given", check=_positive_or_none)
+    depth: int | None = option(
+        None, help="expected U-Net depth; checked against the weights when given", check=_positive_or_none
+    )
+    base_width: int | None = option(
+        None, help="expected base width (channels of the first level); checked when given", check=_positive_or_none
+    )
+    input_size: int | None = option(
+        None, help="expected network input size, px; checked when given", check=_positive_or_none
+    )
     threshold: float = option(0.5, help="probability above which a pixel is bone", check=_open_unit)
-    min_area_mm2: float = option(30.0, help="drop predicted regions smaller than this, mm² at the object (converted by "
-                                 "the view's pixel size at its isocentre; px² without a view)",
-                                 check=lambda v: None if v >= 0 else "must be >= 0")
-    spacing_mm: float = option(1.0, help="vertex spacing of the returned polylines, mm at the object (px without a view): "
-                               "the same number of vertices at any pixel size", check=lambda v: None if v > 0 else "must be > 0")
+    min_area_mm2: float = option(
+        30.0,
+        help="drop predicted regions smaller than this, mm² at the object (converted by "
+        "the view's pixel size at its isocentre; px² without a view)",
+        check=lambda v: None if v >= 0 else "must be >= 0",
+    )
+    spacing_mm: float = option(
+        1.0,
+        help="vertex spacing of the returned polylines, mm at the object (px without a "
+        "view): "
+        "the same number of vertices at any pixel size",
+        check=lambda v: None if v > 0 else "must be > 0",
+    )
     device: Literal["cpu", "cuda", "auto"] = option("cpu", help="where the network runs (auto: cuda when available)")
     threads: int | None = option(
-        None, help="torch CPU threads while the network runs (restored after; default torch's own). 1 is fastest on a busy machine", check=_positive_or_none
+        None,
+        help="torch CPU threads while the network runs (restored after; default torch's own). 1 is fastest on a "
+        "busy machine",
+        check=_positive_or_none,
     )
 
 
@@ -75,7 +94,8 @@ def resolve_device(device: str) -> str:
 
 
 class UNetContours(ContourDetector):
-    """U-Net (dissertation chapter 5) silhouettes: a probability map, contoured at ``threshold`` with sub-pixel precision.
+    """U-Net (dissertation chapter 5) silhouettes: a probability map, contoured at ``threshold`` with sub-pixel
+    precision.
 
     ``segment`` weights map an image to the scapula mask of the same view;
     ``ap2lat`` / ``lat2ap`` (cross-view) weights map the AP mask to the LAT
@@ -84,7 +104,10 @@ class UNetContours(ContourDetector):
     """
 
     name = "unet"
-    description = "U-Net (torch) segmentation of the scapula silhouette, or cross-view AP<->LAT mask prediction; shipped segment weights"
+    description = (
+        "U-Net (torch) segmentation of the scapula silhouette, or cross-view AP<->LAT mask prediction; "
+        "shipped segment weights"
+    )
     url = "https://arxiv.org/abs/1505.04597"
     requires = ("torch", "cv2")
     install = "torch opencv-contrib-python-headless"
@@ -122,10 +145,14 @@ class UNetContours(ContourDetector):
             if want is not None and want != getattr(spec, key):
                 raise InputError(
                     f"U-Net weights {path} are for {key} = {getattr(spec, key)}, but {key} = {want} was asked for; "
-                    f"use weights trained with {key} {want} (`probscap train --{key.replace('_', '-')} {want} ...`) or drop the {key} setting"
+                    f"use weights trained with {key} {want} (`probscap train --{key.replace('_', '-')} {want} ...`) "
+                    f"or drop the {key} setting"
                 )
         if p.task is not None and not (p.task == spec.task or (p.task == "cross_view" and spec.cross_view)):
-            raise InputError(f"U-Net weights {path} were trained for task {spec.task!r}, but task = {p.task!r} was asked for; pass weights for that task")
+            raise InputError(
+                f"U-Net weights {path} were trained for task {spec.task!r}, but task = {p.task!r} was "
+                f"asked for; pass weights for that task"
+            )
         self._loaded = (spec, model, device, meta)
         return self._loaded
 
@@ -196,8 +223,10 @@ class UNetContours(ContourDetector):
             from probscap.errors import ProbscapWarning
 
             warnings.warn(
-                "unet: the image is binary (two values), but the shipped segment weights know radiograph-like images only "
-                "(the cluttered scene family: anatomy, soft tissue, noise) and miss much of a silhouette; use [contours] "
+                "unet: the image is binary (two values), but the shipped segment weights know radiograph-like images "
+                "only "
+                "(the cluttered scene family: anatomy, soft tissue, noise) and miss much of a silhouette; use "
+                "[contours] "
                 "method = 'canny' for binary silhouettes, or weights trained on them",
                 ProbscapWarning,
                 stacklevel=3,
@@ -219,6 +248,7 @@ class UNetContours(ContourDetector):
         # contour the probability only where it belongs to a kept region (small blobs are removed from both)
         grown = ndimage.binary_dilation(region, iterations=2)
         field_ = np.where(grown, prob, 0.0)
-        found = Contours.from_mask(field_, level=p.threshold, sigma=0.0, min_area=min_area, spacing=spacing, binary=False,
-                                   method=self.name)
+        found = Contours.from_mask(
+            field_, level=p.threshold, sigma=0.0, min_area=min_area, spacing=spacing, binary=False, method=self.name
+        )
         return Contours(found.polylines, found.normals, region, prob, self.name)

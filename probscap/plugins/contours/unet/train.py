@@ -133,7 +133,13 @@ class TrainSettings:
     def spec(self):
         from probscap.plugins.contours.unet.model import UNetSpec
 
-        return UNetSpec(depth=self.depth, base_width=self.base_width, input_size=self.input_size, task=self.task, batch_norm=self.batch_norm)
+        return UNetSpec(
+            depth=self.depth,
+            base_width=self.base_width,
+            input_size=self.input_size,
+            task=self.task,
+            batch_norm=self.batch_norm,
+        )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -207,7 +213,16 @@ def _load_data(settings: TrainSettings, progress: bool):
     return xt, yt, xv, yv
 
 
-def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | None = None, progress: bool = True, restart: bool = False, log=None) -> dict:
+def train(
+    settings: TrainSettings,
+    out,
+    *,
+    device: str = "auto",
+    threads: int | None = None,
+    progress: bool = True,
+    restart: bool = False,
+    log=None,
+) -> dict:
     """Train (or resume training) a U-Net; see the module docstring for what is written.
 
     Parameters
@@ -253,14 +268,22 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
     if ckpt_path.exists() and not restart:
         try:
             ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001
-            raise InputError(f"{ckpt_path} cannot be read ({type(exc).__name__}: {exc}); pass --restart to start over") from exc
+        except Exception as exc:
+            raise InputError(
+                f"{ckpt_path} cannot be read ({type(exc).__name__}: {exc}); pass --restart to start over"
+            ) from exc
         if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-            raise InputError(f"{ckpt_path} is not a probscap training checkpoint; pass --restart to overwrite it or use another --out")
+            raise InputError(
+                f"{ckpt_path} is not a probscap training checkpoint; pass --restart to overwrite it or "
+                f"use another --out"
+            )
         _check_resumable(ckpt["settings"], settings, ckpt_path)
         done = int(ckpt["epoch"])
         if done >= settings.epochs or int(ckpt["bad_epochs"]) >= settings.patience:
-            say(f"training in {out} already finished after epoch {done} ({ckpt.get('reason', 'done')}); best val Dice {ckpt['best_dice']:.4f} at epoch {ckpt['best_epoch']}")
+            say(
+                f"training in {out} already finished after epoch {done} ({ckpt.get('reason', 'done')}); best val Dice "
+                f"{ckpt['best_dice']:.4f} at epoch {ckpt['best_epoch']}"
+            )
             return _summary(ckpt, model_path, resumed_from=done)
 
     spec = settings.spec()
@@ -282,7 +305,10 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
         best_dice, best_epoch, bad_epochs = float(ckpt["best_dice"]), int(ckpt["best_epoch"]), int(ckpt["bad_epochs"])
         start = resumed_from = int(ckpt["epoch"])
         start += 1
-        say(f"resuming {out} from the checkpoint of epoch {resumed_from} (best val Dice {best_dice:.4f} at epoch {best_epoch})")
+        say(
+            f"resuming {out} from the checkpoint of epoch {resumed_from} (best val Dice {best_dice:.4f} at epoch "
+            f"{best_epoch})"
+        )
 
     xt, yt, xv, yv = _load_data(settings, progress)
     say(
@@ -297,7 +323,14 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
         model.train()
         order = rng.permutation(len(xt))
         total, seen = 0.0, 0
-        bar = tqdm(total=n_batches, desc=f"epoch {epoch}/{settings.epochs}", disable=not progress, leave=False, file=sys.stderr, dynamic_ncols=True)
+        bar = tqdm(
+            total=n_batches,
+            desc=f"epoch {epoch}/{settings.epochs}",
+            disable=not progress,
+            leave=False,
+            file=sys.stderr,
+            dynamic_ncols=True,
+        )
         for b in range(n_batches):
             idx = order[b * settings.batch_size : (b + 1) * settings.batch_size]
             xb, yb = xt[idx].astype(np.float32), yt[idx].astype(np.float32)
@@ -345,7 +378,12 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
                 model_path,
                 model,
                 spec,
-                metrics={"val_dice": val_dice, "val_dice_sd": float(scores.std()), "epoch": epoch, "train_seconds": train_seconds},
+                metrics={
+                    "val_dice": val_dice,
+                    "val_dice_sd": float(scores.std()),
+                    "epoch": epoch,
+                    "train_seconds": train_seconds,
+                },
                 training=settings.to_dict(),
                 half=settings.half,
             )
@@ -392,7 +430,10 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
         "model": str(model_path),
         "resumed_from": resumed_from,
     }
-    say(f"best val Dice {best_dice:.4f} at epoch {best_epoch}; {summary['train_seconds']:.0f} s of training; weights: {model_path}")
+    say(
+        f"best val Dice {best_dice:.4f} at epoch {best_epoch}; {summary['train_seconds']:.0f} s of training; weights: "
+        f"{model_path}"
+    )
     return summary
 
 
