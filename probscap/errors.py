@@ -74,8 +74,8 @@ class FolderInUseError(InputError):
 
 
 class ProbscapWarning(UserWarning):
-    """Base class of every warning probscap issues on purpose (``warnings.simplefilter("error", ProbscapWarning)`` "
-    "makes them errors)."""
+    """Base class of every warning probscap issues on purpose (``warnings.simplefilter("error", ProbscapWarning)``
+    makes them errors)."""
 
 
 class IllConditionedWarning(ProbscapWarning):

@@ -674,8 +674,8 @@ LANDMARK_RULES = {
 
 
 def check_anatomy(mesh: Mesh, ids: dict, glenohumeral: np.ndarray) -> dict:
-    """Verify the world frame on the bone: glenoid lateral (-x), acromion superior, coracoid and costal surface "
-    "anterior (-y)."""
+    """Verify the world frame on the bone: glenoid lateral (-x), acromion superior, coracoid and costal surface
+    anterior (-y)."""
     v = mesh.vertices
     p = {k: v[i] for k, i in ids.items()}
     frame = blade_frame(v)

@@ -27,8 +27,8 @@ def _pose(yaw_deg, offset):
 
 @functools.cache
 def rendered():
-    """The bead cylinder turned by 40 degrees and moved, around a water body with a bone, among stray steel balls, "
-    "with quantum noise."""
+    """The bead cylinder turned by 40 degrees and moved, around a water body with a bone, among stray steel balls,
+    with quantum noise."""
     cyl = load_phantom("cylinder")
     world = cyl.transformed(_pose(40.0, (10.0, -15.0, 12.0)))
     keep = [k for k in range(len(cyl)) if k not in HIDDEN]

@@ -46,8 +46,8 @@ def ellipsoid_matrix() -> np.ndarray:
 
 @functools.cache
 def small_model(rank: int = 20) -> LowRankGP:
-    """Mixed kernel (multi-scale Gaussian + scaling + stretch) on the tilted ellipsoid, landmarks A-F at its "
-    "extremes."""
+    """Mixed kernel (multi-scale Gaussian + scaling + stretch) on the tilted ellipsoid, landmarks A-F at its
+    extremes."""
     from _shape_models import mixed_kernel
 
     mesh = tilted_ellipsoid()

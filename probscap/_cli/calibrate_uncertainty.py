@@ -1,5 +1,5 @@
-"""``probscap calibrate-uncertainty``: coverage of the 95 % bands (and others) across simulated cases "
-"(docs/inference.md)."""
+"""``probscap calibrate-uncertainty``: coverage of the 95 % bands (and others) across simulated cases
+(docs/inference.md)."""
 
 from __future__ import annotations
 

@@ -38,8 +38,8 @@ __all__ = ["aligned_axis", "dominant_axis", "support_box", "walk_ranges"]
 
 
 def aligned_axis(e: np.ndarray) -> int | None:
-    """The volume axis a parallel beam runs along (index-space direction ``e`` (3,)), or None when it runs along "
-    "none."""
+    """The volume axis a parallel beam runs along (index-space direction ``e`` (3,)), or None when it runs along
+    none."""
     a = int(np.argmax(np.abs(e)))
     others = np.delete(np.abs(e), a)
     if np.all(others <= 1e-12 * abs(e[a])):

@@ -411,8 +411,8 @@ class OpenCLRenderer(Renderer):
 
     @staticmethod
     def _column_sums(dev: _Device, vol_buf, pshape, strides, ax: int, c_ax: int, b_ax: int):
-        """Buffer of the padded volume's voxel-column sums along ``ax``, (pc, pb) float32; cached per uploaded volume "
-        "and axis."""
+        """Buffer of the padded volume's voxel-column sums along ``ax``, (pc, pb) float32; cached per uploaded volume
+        and axis."""
         sums = dev.columns.get(ax)
         if sums is None:
             cl = dev.cl
@@ -434,8 +434,8 @@ class OpenCLRenderer(Renderer):
 
     @staticmethod
     def _launch(dev: _Device, kernel, args: tuple, gsize, local, rows: int, cols: int) -> np.ndarray:
-        """Run a pixel kernel whose last argument is the (rows * cols) float32 output; the image (rows, cols) "
-        "float64."""
+        """Run a pixel kernel whose last argument is the (rows * cols) float32 output; the image (rows, cols)
+        float64."""
         cl = dev.cl
         out = np.empty(rows * cols, dtype=np.float32)
         out_buf = cl.Buffer(dev.context, cl.mem_flags.WRITE_ONLY, out.nbytes)

@@ -377,8 +377,8 @@ def check_image(image, *, name: str = "image", view=None, min_side: int = MIN_SI
 
 
 def check_view_shape(image: np.ndarray, view, *, name: str = "image") -> None:
-    """Raise :class:`InputError` unless ``image`` (rows, cols) has ``view.image_shape`` (no check when ``view`` is "
-    "None)."""
+    """Raise :class:`InputError` unless ``image`` (rows, cols) has ``view.image_shape`` (no check when ``view`` is
+    None)."""
     if view is not None and tuple(image.shape) != tuple(view.image_shape):
         raise InputError(
             f"parameter `{name}` has shape {tuple(image.shape)} but view {view.name!r} has image_shape "

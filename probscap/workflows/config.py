@@ -363,8 +363,8 @@ def to_toml(mapping: dict) -> str:
 
 
 def as_config(config: Config | str | os.PathLike | Mapping | None) -> Config:
-    """``config`` as a :class:`Config`: a Config as it is, a TOML path or a mapping read and validated, None the "
-    "defaults."""
+    """``config`` as a :class:`Config`: a Config as it is, a TOML path or a mapping read and validated, None the
+    defaults."""
     if isinstance(config, Config):
         return config
     return load_config(dict(config) if isinstance(config, Mapping) else config)

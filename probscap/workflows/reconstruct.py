@@ -1,5 +1,5 @@
-"""``probscap.reconstruct``: a config (file, mapping or Config) becomes the model, detector and correspondence of "
-":func:`~probscap.core.pipeline.fit`."""
+"""``probscap.reconstruct``: a config (file, mapping or Config) becomes the model, detector and correspondence of
+:func:`~probscap.core.pipeline.fit`."""
 
 from __future__ import annotations
 

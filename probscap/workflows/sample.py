@@ -79,8 +79,8 @@ def sample_and_write(
     progress: bool = False,
     max_seconds: float | None = None,
 ) -> dict:
-    """``probscap reconstruct --sample``: sample from ``rec`` and write the sampled maps into ``out``; the report, "
-    "with a one-line ``summary``."""
+    """``probscap reconstruct --sample``: sample from ``rec`` and write the sampled maps into ``out``; the report,
+    with a one-line ``summary``."""
     import dataclasses
 
     s = inference_settings(config if config is not None else rec.config)

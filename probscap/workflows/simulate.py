@@ -304,8 +304,8 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
 
 
 def _write_hu_volume(ctx: _Context, mesh, folder: Path) -> str:
-    """The sample's HU volume on the common grid (the dissertation's NIfTI volumes): air outside, the material "
-    "inside."""
+    """The sample's HU volume on the common grid (the dissertation's NIfTI volumes): air outside, the material
+    inside."""
     from probscap.core.scene.volume_io import write_volume
     from probscap.core.scene.voxelize import occupancy_to_hu, voxelize_meshes
 

@@ -117,8 +117,8 @@ def test_nothing_in_view_gives_zeros_and_weights_scale(name, sphere):
 
 
 def test_renderers_agree_on_the_same_scene():
-    """Every pair of installed renderers on one scene (a bone sphere and a water box, voxelized at 0.5 mm for voxel "
-    "renderers)."""
+    """Every pair of installed renderers on one scene (a bone sphere and a water box, voxelized at 0.5 mm for voxel
+    renderers)."""
     from probscap.core.scene import MATERIALS, Scene, SceneObject
 
     ball = sphere_mesh(CENTER, 25.0, subdivisions=5)

@@ -1,5 +1,5 @@
-"""``probscap calibrate-uncertainty``: the table, the plot and per-case files, resumable; on the small ellipsoid "
-"model."""
+"""``probscap calibrate-uncertainty``: the table, the plot and per-case files, resumable; on the small ellipsoid
+model."""
 
 import json
 

@@ -1,5 +1,5 @@
-"""``probscap reconstruct`` from DICOM radiographs: views from their tags (nominal, reported), or a views file that "
-"wins."""
+"""``probscap reconstruct`` from DICOM radiographs: views from their tags (nominal, reported), or a views file that
+wins."""
 
 import json
 

@@ -31,8 +31,8 @@ def landmark_config(ids="ABCDEF", sd=1.0):
 
 
 def test_exact_2d_landmarks_give_the_3d_landmark_posterior():
-    """With exact 2D landmarks the triangulation adds no error: the reconstruction equals the one from the 3D "
-    "landmarks."""
+    """With exact 2D landmarks the triangulation adds no error: the reconstruction equals the one from the 3D
+    landmarks."""
     model, truth, vs, images, lm2, lm3 = rc.case(1)
     a = reconstruct(images, vs, landmark_config(), model=model, landmarks2d=lm2)
     b = reconstruct(images, vs, landmark_config(), model=model, landmarks3d=lm3)

@@ -1,5 +1,5 @@
-"""Calibration from a rendered bead phantom: detection, matching under a rotation, hidden beads and stray ones, "
-"accuracy."""
+"""Calibration from a rendered bead phantom: detection, matching under a rotation, hidden beads and stray ones,
+accuracy."""
 
 import json
 

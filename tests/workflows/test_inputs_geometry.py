@@ -1,5 +1,5 @@
-"""Nominal views from DICOM geometry tags: recovered to 1e-6 of the views that made the images, and the errors that "
-"name the tag."""
+"""Nominal views from DICOM geometry tags: recovered to 1e-6 of the views that made the images, and the errors that
+name the tag."""
 
 import numpy as np
 import pytest

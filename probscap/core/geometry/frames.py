@@ -86,16 +86,16 @@ class CalibrationFrame:
     def centred_box(
         cls, size=DEFAULT_BOX_SIZE, center=(0.0, 0.0, 0.0), *, name: str = "box corners"
     ) -> CalibrationFrame:
-        """The 8 corners of a box of ``size`` (x, y, z) mm centred on ``center`` (default: 207 x 89 x 135 mm at the "
-        "origin)."""
+        """The 8 corners of a box of ``size`` (x, y, z) mm centred on ``center`` (default: 207 x 89 x 135 mm at the
+        origin)."""
         half = as_array(size, "size", shape=(3,)) / 2.0
         c = as_array(center, "center", shape=(3,))
         return cls.box(c - half, c + half, name=name)
 
     @classmethod
     def around(cls, points, *, margin: float = 0.0, name: str = "bounding box corners") -> CalibrationFrame:
-        """The corners of the axis-aligned bounding box of ``points`` (K, 3) mm, grown by ``margin`` mm on every "
-        "side."""
+        """The corners of the axis-aligned bounding box of ``points`` (K, 3) mm, grown by ``margin`` mm on every
+        side."""
         pts = as_array(points, "points", shape=(None, 3))
         if len(pts) == 0:
             raise InputError("parameter `points` is empty: a bounding box needs at least one point")

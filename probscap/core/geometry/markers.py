@@ -118,8 +118,8 @@ class Phantom:
 
     @classmethod
     def from_dict(cls, d: dict, *, source: str | None = None) -> Phantom:
-        """From ``{"name", "description", "bead_radius_mm", "beads": [{"id", "x", "y", "z", "radius_mm"?}, ...]}`` "
-        "(mm)."""
+        """From ``{"name", "description", "bead_radius_mm", "beads": [{"id", "x", "y", "z", "radius_mm"?}, ...]}``
+        (mm)."""
         where = f"{source}: " if source else ""
         if not isinstance(d, dict) or not isinstance(d.get("beads"), list):
             raise InputError(f"{where}a phantom file needs a list 'beads' of {{'id', 'x', 'y', 'z'}} (mm)")
@@ -164,8 +164,8 @@ class Phantom:
 
 
 def load_phantom(name_or_path, *, base_dir=None) -> Phantom:
-    """A shipped phantom by name (``"box"``: the dissertation's calibration box; ``"cylinder"``) or a phantom JSON "
-    "file."""
+    """A shipped phantom by name (``"box"``: the dissertation's calibration box; ``"cylinder"``) or a phantom JSON
+    file."""
     key = str(name_or_path)
     if key in SHIPPED_PHANTOMS:
         from importlib.resources import files
@@ -298,8 +298,8 @@ def _rot_y(deg: float) -> np.ndarray:
 
 
 def _central_point(view: View) -> np.ndarray:
-    """The point of the guessed view's central ray where the phantom is placed first: its isocentre, else the ray's "
-    "point nearest the origin."""
+    """The point of the guessed view's central ray where the phantom is placed first: its isocentre, else the ray's
+    point nearest the origin."""
     rows, cols = view.image_shape
     o, d = view.rays(np.array([[(cols - 1) / 2.0, (rows - 1) / 2.0]]))
     o, d = o[0], d[0]

@@ -123,14 +123,14 @@ def silhouette_mask(mesh, view, *, supersample: int = 2) -> tuple[np.ndarray, in
 
 
 def supersample_for(view, *, raster_mm: float = 0.5) -> int:
-    """The supersampling that rasterises ``view`` at pixels of at most ``raster_mm`` at its isocentre (2 at 1 mm, 1 "
-    "at 0.5 mm or finer)."""
+    """The supersampling that rasterises ``view`` at pixels of at most ``raster_mm`` at its isocentre (2 at 1 mm, 1
+    at 0.5 mm or finer)."""
     return max(1, int(np.ceil(view.mm_per_pixel() / raster_mm * (1.0 - 1e-9))))
 
 
 def _covered(mask: np.ndarray, s: int, uv: np.ndarray, r0: int = 0, c0: int = 0) -> np.ndarray:
-    """Whether the mask pixel under each point (K, 2) px is set; the mask at ``s`` times the resolution, its first "
-    "pixel at (r0, c0)."""
+    """Whether the mask pixel under each point (K, 2) px is set; the mask at ``s`` times the resolution, its first
+    pixel at (r0, c0)."""
     c = np.floor((uv[:, 0] + 0.5) * s).astype(np.int64) - c0
     r = np.floor((uv[:, 1] + 0.5) * s).astype(np.int64) - r0
     inside = (r >= 0) & (r < mask.shape[0]) & (c >= 0) & (c < mask.shape[1])

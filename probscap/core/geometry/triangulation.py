@@ -299,8 +299,8 @@ def _whitening(V: int, K: int, pixel_sd, pixel_covariance) -> np.ndarray | None:
 
 
 def _linear(views: list[View], uv: np.ndarray, w: np.ndarray | None, whiten: np.ndarray | None) -> np.ndarray:
-    """Least-squares solution (K, 3) of the stacked DLT rows (dissertation eq. 6.1), rows divided by ``w`` and "
-    "whitened."""
+    """Least-squares solution (K, 3) of the stacked DLT rows (dissertation eq. 6.1), rows divided by ``w`` and
+    whitened."""
     rows = []
     for i, view in enumerate(views):
         # first pass: perspective rows in mm of depth x px; second: divided by w, rows in px whatever P's scale

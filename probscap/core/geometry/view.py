@@ -227,8 +227,8 @@ class View:
 
     @property
     def direction(self) -> np.ndarray:
-        """Unit beam direction (3,) of a parallel view (``u x v`` of the image axes), or along the principal ray of a "
-        "perspective one (towards ``w > 0``)."""
+        """Unit beam direction (3,) of a parallel view (``u x v`` of the image axes), or along the principal ray of a
+        perspective one (towards ``w > 0``)."""
         M = self.P[:, :3]
         d = np.cross(M[0], M[1]) if self.kind == "parallel" else M[2]
         return d / np.linalg.norm(d)

@@ -62,8 +62,8 @@ class MapResult:
 
 
 def finite_difference_gradient(log_prob, theta, scales, *, step: float = 1e-4) -> tuple[float, np.ndarray]:
-    """Value and central-difference gradient (D,) of a vectorised ``log_prob`` at ``theta`` (D,), steps ``step x "
-    "scales``."""
+    """Value and central-difference gradient (D,) of a vectorised ``log_prob`` at ``theta`` (D,), steps ``step x
+    scales``."""
     th = np.asarray(theta, dtype=np.float64)
     D = len(th)
     h = step * np.asarray(scales, dtype=np.float64)
@@ -161,8 +161,8 @@ def find_map(
 
 
 def _hessian(log_prob, theta, scales, step: float) -> np.ndarray:
-    """Central-difference Hessian (D, D) of ``log_prob`` at ``theta`` in coordinates ``θ / scales``, one vectorised "
-    "call."""
+    """Central-difference Hessian (D, D) of ``log_prob`` at ``theta`` in coordinates ``θ / scales``, one vectorised
+    call."""
     th = np.asarray(theta, dtype=np.float64)
     D = len(th)
     h = step

@@ -165,16 +165,16 @@ class RestConditional:
         return self.offset + a @ self.gain.T
 
     def draw(self, lead, z=None) -> np.ndarray:
-        """Rest coefficients (W, r - k): the conditional mean plus ``factor @ z`` (``z`` (W, r - k); never in "
-        "``held`` mode)."""
+        """Rest coefficients (W, r - k): the conditional mean plus ``factor @ z`` (``z`` (W, r - k); never in
+        ``held`` mode)."""
         mu = self.mean(lead)
         if self.mode == "held" or z is None or self.n_rest == 0:
             return mu
         return mu + np.asarray(z, dtype=np.float64).reshape(len(mu), self.n_rest) @ self.factor.T
 
     def shifted(self, lead_origin) -> RestConditional:
-        """The same conditional with the lead measured from ``lead_origin`` (n_lead,): ``mean(θ)`` becomes ``mean(θ + "
-        "origin)``."""
+        """The same conditional with the lead measured from ``lead_origin`` (n_lead,): ``mean(θ)`` becomes ``mean(θ +
+        origin)``."""
         o = np.asarray(lead_origin, dtype=np.float64).reshape(self.n_lead)
         return RestConditional(self.n_lead, self.offset + self.gain @ o, self.gain, self.factor, self.held, self.mode)
 
@@ -318,8 +318,8 @@ class Parameterization:
         return omega, t, log_s, th[:, self.n_pose :]
 
     def theta_for(self, alpha) -> np.ndarray:
-        """The parameter vector (D,) of the base pose and full coefficients ``alpha`` (r,) (only the first k are "
-        "kept)."""
+        """The parameter vector (D,) of the base pose and full coefficients ``alpha`` (r,) (only the first k are
+        kept)."""
         a = as_array(alpha, "alpha", shape=(self.model.rank,))
         return np.concatenate([np.zeros(self.n_pose), a[: self.k]])
 
@@ -346,8 +346,8 @@ class Parameterization:
 
     # ------------------------------------------------------------------ positions
     def coefficients(self, theta, z_rest=None) -> np.ndarray:
-        """Full coefficients (W, r): the leading ones and the rest (its conditional mean, plus ``F z_rest`` when "
-        "given)."""
+        """Full coefficients (W, r): the leading ones and the rest (its conditional mean, plus ``F z_rest`` when
+        given)."""
         th = self._theta(theta)
         return np.hstack([self.split(th)[3], self.rest.draw(th, z_rest)])
 
@@ -376,8 +376,8 @@ class Parameterization:
         return self.apply_pose(aff(th), th)
 
     def points_of(self, theta, coefficients, ids=None) -> np.ndarray:
-        """World positions (W, K, 3) mm of vertices ``ids`` (all when None) for full coefficients (W, r) and poses "
-        "(W, D)."""
+        """World positions (W, K, 3) mm of vertices ``ids`` (all when None) for full coefficients (W, r) and poses
+        (W, D)."""
         th = self._theta(theta)
         c = np.asarray(coefficients, dtype=np.float64).reshape(len(th), self.model.rank)
         if ids is None:
@@ -453,8 +453,8 @@ class Parameterization:
         return self._acc_R.copy(), self._acc_t.copy(), self._acc_log_s
 
     def prior_mean_pose(self) -> np.ndarray:
-        """The pose prior's centre (n_pose,) in this base's coordinates: the original base (first order in the "
-        "rotation)."""
+        """The pose prior's centre (n_pose,) in this base's coordinates: the original base (first order in the
+        rotation)."""
         if not self.sample_pose:
             return np.zeros(0)
         out = [rotation_vectors(self._acc_R.T)[0], -self._acc_t]  # R(ω) R_acc = I
@@ -486,7 +486,7 @@ class Parameterization:
         return np.array(pose + [1.0] * self.k, dtype=np.float64)
 
     def typical_scales(self) -> np.ndarray:
-        """A scale (D,) per parameter for the optimiser and finite differences: 0.01 rad, 1 mm, 0.01, and 1 per "
-        "coefficient."""
+        """A scale (D,) per parameter for the optimiser and finite differences: 0.01 rad, 1 mm, 0.01, and 1 per
+        coefficient."""
         pose = ([0.01] * 3 + [1.0] * 3 + ([0.01] if self.scale else [])) if self.sample_pose else []
         return np.array(pose + [1.0] * self.k, dtype=np.float64)

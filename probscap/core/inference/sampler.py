@@ -610,8 +610,8 @@ def _load_setup(path, fingerprint: str) -> dict | None:
 
 
 def _lead_scales(param, factor) -> np.ndarray:
-    """A step per parameter for the MAP search and the Hessian: the reference Gaussian's SDs, within [1e-3, 1] x "
-    "typical."""
+    """A step per parameter for the MAP search and the Hessian: the reference Gaussian's SDs, within [1e-3, 1] x
+    typical."""
     sd = np.sqrt(np.einsum("ij,ij->i", factor, factor))[: param.dim]
     typical = param.typical_scales()
     return np.clip(sd, 1e-3 * typical, typical)

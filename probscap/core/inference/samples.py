@@ -115,8 +115,8 @@ class _Summary:
         return np.sqrt(np.clip(np.einsum("kii->k", self.vertex_covariance()), 0.0, None))
 
     def coverage(self, truth, levels=LEVELS) -> dict[float, float]:
-        """Fraction of vertices whose true position lies in the band, at each level; ``truth`` a Mesh or points (N, "
-        "3) mm."""
+        """Fraction of vertices whose true position lies in the band, at each level; ``truth`` a Mesh or points (N,
+        3) mm."""
         return coverage_from_pit(self.pit(truth), levels)
 
     def _truth(self, truth) -> np.ndarray:
@@ -239,8 +239,8 @@ class PosteriorSamples(_Summary):
         return self._dist
 
     def radius(self, level: float = 0.95) -> np.ndarray:
-        """Radius (N,) mm of the credible ball of each vertex at ``level``: the quantile of its distance from the "
-        "mean."""
+        """Radius (N,) mm of the credible ball of each vertex at ``level``: the quantile of its distance from the
+        mean."""
         q = check_probability(level, "level")
         return np.quantile(self.distances(), q, axis=0).astype(np.float64)
 
@@ -256,8 +256,8 @@ class PosteriorSamples(_Summary):
         return Mesh(self.points(int(i))[0], self.faces)
 
     def write_meshes(self, folder, n: int | None = None, *, suffix: str = ".ply") -> list[Path]:
-        """Write ``n`` samples (evenly spaced; all when None) as meshes ``sample_0000.ply``, ... into ``folder`` "
-        "(atomically)."""
+        """Write ``n`` samples (evenly spaced; all when None) as meshes ``sample_0000.ply``, ... into ``folder``
+        (atomically)."""
         from probscap.core.mesh import write_mesh
 
         folder = Path(folder)

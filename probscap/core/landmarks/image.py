@@ -15,8 +15,8 @@ __all__ = ["landmark_pixels"]
 def landmark_pixels(
     landmarks2d: Mapping | None, views: Mapping[str, View], ids: Iterable[str]
 ) -> dict[str, dict[str, np.ndarray]]:
-    """Validated 2D landmarks: view -> id -> (u, v), only of ``ids``; raises for unknown views or points off the "
-    "image."""
+    """Validated 2D landmarks: view -> id -> (u, v), only of ``ids``; raises for unknown views or points off the
+    image."""
     out: dict[str, dict[str, np.ndarray]] = {}
     for vname, lms in dict(landmarks2d or {}).items():
         if vname not in views:

@@ -209,8 +209,8 @@ def _chain(models_dir: str) -> tuple[dict, dict, dict]:
 
 
 def body_poses(models_dir=None) -> dict[str, np.ndarray]:
-    """4x4 pose (metres) of every body of the composed torso + right arm, in the torso root frame, at zero joint "
-    "angles."""
+    """4x4 pose (metres) of every body of the composed torso + right arm, in the torso root frame, at zero joint
+    angles."""
     return {k: v.copy() for k, v in _chain(str(models_dir or myosim_models_dir()))[0].items()}
 
 

@@ -62,8 +62,8 @@ __all__ = [
 
 # ---------------------------------------------------------------- anatomy
 def anatomy(params, *, transform=None) -> list:
-    """The ``anatomy`` effect's structures: a list of :class:`~probscap.core.scene.anatomy.AnatomyPart` (closed "
-    "meshes, mm)."""
+    """The ``anatomy`` effect's structures: a list of :class:`~probscap.core.scene.anatomy.AnatomyPart` (closed
+    meshes, mm)."""
     from probscap.core.scene.anatomy import anatomy_meshes
 
     return anatomy_meshes(tuple(params.parts), transform=transform)
@@ -137,8 +137,8 @@ def soft_tissue_chords(view: View, body: EllipticBody) -> np.ndarray:
 
 # ---------------------------------------------------------------- attenuation
 def monoenergetic(paths: dict, energy_kev: float) -> np.ndarray:
-    """Line integral ``sum_b (mu/rho)_b(E) / 10 * B_b`` of basis density line integrals ``paths`` (basis -> (rows, "
-    "cols), g/cm^3 x mm)."""
+    """Line integral ``sum_b (mu/rho)_b(E) / 10 * B_b`` of basis density line integrals ``paths`` (basis -> (rows,
+    cols), g/cm^3 x mm)."""
     from probscap.core.scene.materials import mass_attenuation
 
     total = None
@@ -149,8 +149,8 @@ def monoenergetic(paths: dict, energy_kev: float) -> np.ndarray:
 
 
 def polyenergetic(paths: dict, params) -> np.ndarray:
-    """Relative intensity ``I / I0`` (rows, cols) behind basis density line integrals ``paths`` for the kVp spectrum "
-    "of ``params``."""
+    """Relative intensity ``I / I0`` (rows, cols) behind basis density line integrals ``paths`` for the kVp spectrum
+    of ``params``."""
     from probscap.core.scene.materials import kvp_spectrum, mass_attenuation
 
     spec = kvp_spectrum(

@@ -145,8 +145,8 @@ class Material:
 
     @classmethod
     def from_mu(cls, mu_per_mm: float, energy_kev: float, *, like: str = "water", name: str | None = None) -> Material:
-        """A material of linear attenuation ``mu_per_mm`` at ``energy_kev``, with the energy dependence of basis "
-        "``like``."""
+        """A material of linear attenuation ``mu_per_mm`` at ``energy_kev``, with the energy dependence of basis
+        ``like``."""
         mu = check_positive(mu_per_mm, "mu_per_mm", strict=False)
         rho = mu / (mass_attenuation(like, energy_kev) / 10.0)
         return cls(name or f"mu {mu:g}/mm at {energy_kev:g} keV", {like: float(rho)})

@@ -45,8 +45,8 @@ class Renderer(Protocol):
 
 
 def check_renderer(renderer) -> tuple[str, ...]:
-    """What ``renderer`` accepts, after checking it has the hooks for it; raises :class:`InputError` naming what is "
-    "missing."""
+    """What ``renderer`` accepts, after checking it has the hooks for it; raises :class:`InputError` naming what is
+    missing."""
     if isinstance(renderer, (str, type)):
         raise InputError(
             f"pass a renderer object, not {renderer!r}: make one with probscap.plugins.registry.select('renderers', "

@@ -305,8 +305,8 @@ class Scene:
     def from_settings(
         cls, settings: SceneSettings, *, model=None, base_dir=None, anatomy_transform=None, memory_limit_bytes=None
     ) -> Scene:
-        """A scene from the ``[scene]`` table (``model`` supplies ``source = "model"`` objects; paths are relative to "
-        "``base_dir``)."""
+        """A scene from the ``[scene]`` table (``model`` supplies ``source = "model"`` objects; paths are relative to
+        ``base_dir``)."""
         from probscap.core.mesh.mesh import read_mesh
 
         base = Path(base_dir) if base_dir is not None else Path.cwd()
@@ -393,8 +393,8 @@ class Scene:
         )
 
     def with_mesh(self, name: str, mesh: Mesh) -> Scene:
-        """The same scene with object ``name``'s mesh replaced (a new shape-model instance, say); nothing is "
-        "recomputed."""
+        """The same scene with object ``name``'s mesh replaced (a new shape-model instance, say); nothing is
+        recomputed."""
         idx = [k for k, o in enumerate(self.objects) if o.name == name]
         if not idx:
             raise InputError(f"no object named {name!r}; objects: {[o.name for o in self.objects]}")
@@ -448,8 +448,8 @@ class Scene:
         return vox.grid_for_box(box, self.spacing)
 
     def check(self, renderer: Renderer) -> None:
-        """Fail now, before any work, when ``renderer`` cannot render this scene or its voxel grid would not fit in "
-        "memory."""
+        """Fail now, before any work, when ``renderer`` cannot render this scene or its voxel grid would not fit in
+        memory."""
         r = renderer
         if self._mode(r) == "voxel":
             _, shape, _ = self.voxel_grid()
@@ -556,8 +556,8 @@ class Scene:
         return out
 
     def _detect(self, paths: dict, view: View, poly: bool, rng, extra=None) -> np.ndarray:
-        """The image from basis-material path lengths; ``extra`` (rows, cols) is attenuation added on the way "
-        "(phantom beads)."""
+        """The image from basis-material path lengths; ``extra`` (rows, cols) is attenuation added on the way
+        (phantom beads)."""
         shape = view.image_shape
         paths = {b: (p if isinstance(p, np.ndarray) else np.full(shape, float(p))) for b, p in paths.items()}
         if not paths:
@@ -607,8 +607,8 @@ class Scene:
         return paths, occupied, masks
 
     def _voxel_volumes(self):
-        """Basis density volumes (g/cm^3) and total occupancy of the mesh items on the common grid (cached per "
-        "scene)."""
+        """Basis density volumes (g/cm^3) and total occupancy of the mesh items on the common grid (cached per
+        scene)."""
         if "grid" in self._voxel_cache:
             return self._voxel_cache["grid"]
         origin, shape, sp = self.voxel_grid()
@@ -664,8 +664,8 @@ class Scene:
 
 
 def _masks(items: list[SceneObject], view: View, r) -> dict[str, np.ndarray]:
-    """Silhouettes (rows, cols) bool of mesh objects: chords > 0 of a renderer that accepts meshes, else projected "
-    "faces."""
+    """Silhouettes (rows, cols) bool of mesh objects: chords > 0 of a renderer that accepts meshes, else projected
+    faces."""
     if "mesh" in check_renderer(r):
         return {o.name: c > 0 for o, c in zip(items, r.chords([o.geometry for o in items], view))}
     from probscap.core.geometry.silhouette import projected_mask

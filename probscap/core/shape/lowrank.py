@@ -162,8 +162,8 @@ def orthonormal_factor(factor, *, rtol: float = EIGEN_RTOL) -> tuple[np.ndarray,
 
 # ---------------------------------------------------------------------- bases
 class _Basis:
-    """Orthonormal columns: dense (3N, a), ``U ⊗ I3`` with U (N, q) (interleaved rows), or ``[Q P] V`` (built "
-    "lazily)."""
+    """Orthonormal columns: dense (3N, a), ``U ⊗ I3`` with U (N, q) (interleaved rows), or ``[Q P] V`` (built
+    lazily)."""
 
     def __init__(self, *, dense=None, kron=None, parts=None):
         self.dense, self.kron, self.parts = dense, kron, parts

@@ -100,8 +100,8 @@ def reference_metadata() -> dict:
 
 
 def reference_landmark_ids() -> dict[str, int]:
-    """Vertex id of each of the six landmarks (A inferior angle ... F root of the spine) on "
-    ":func:`reference_scapula`."""
+    """Vertex id of each of the six landmarks (A inferior angle ... F root of the spine) on
+    :func:`reference_scapula`."""
     ids = reference_metadata().get("landmark_ids")
     n = _mesh().n_vertices
     if not isinstance(ids, dict) or not all(isinstance(v, int) and 0 <= v < n for v in ids.values()):

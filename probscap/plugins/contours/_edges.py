@@ -376,7 +376,6 @@ class EdgeDetector(ContourDetector):
     #: Upper automatic threshold as a fraction of the contrast step's peak gradient (see :func:`auto_thresholds`).
     auto_fraction: float = 0.1
 
-    # pragma: no cover
     def _edges(self, du: np.ndarray, dv: np.ndarray, magnitude: np.ndarray, low: float, high: float) -> np.ndarray:
         raise NotImplementedError
 

@@ -13,8 +13,8 @@ __all__ = ["SobelContours", "SobelParams"]
 
 @dataclass(frozen=True)
 class SobelParams(_edges.EdgeParams):
-    """Parameters of the ``sobel`` detector (pixels above the high threshold seed edges that grow through pixels "
-    "above the low one)."""
+    """Parameters of the ``sobel`` detector (pixels above the high threshold seed edges that grow through pixels
+    above the low one)."""
 
 
 class SobelContours(_edges.EdgeDetector):

@@ -101,8 +101,8 @@ def robust_inliers(offset: np.ndarray, *, k: float, floor: float) -> np.ndarray:
 
 
 def contour_anchors(polylines, n: int) -> np.ndarray:
-    """``n`` points (n, 2) at equal arc-length steps along the closed polylines (together), from the top of the "
-    "first."""
+    """``n`` points (n, 2) at equal arc-length steps along the closed polylines (together), from the top of the
+    first."""
     polys = [np.asarray(p, dtype=float) for p in polylines if len(p) >= 2]
     if not polys or n < 1:
         return np.zeros((0, 2))

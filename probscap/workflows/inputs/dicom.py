@@ -118,8 +118,8 @@ class Radiograph:
 
 
 def _float(ds, keyword: str, where: str, *, count: int = 1):
-    """A DS/IS/FD value (or ``count`` values) of ``keyword``, None when absent; InputError naming the tag when "
-    "unreadable."""
+    """A DS/IS/FD value (or ``count`` values) of ``keyword``, None when absent; InputError naming the tag when
+    unreadable."""
     if keyword not in ds or ds[keyword].value in (None, ""):
         return None
     value = ds[keyword].value

@@ -1,5 +1,5 @@
-"""The inputs of a reconstruction: images (PNG, TIFF, JPEG, .npy or DICOM) and their views (a views file, or the "
-"DICOM tags)."""
+"""The inputs of a reconstruction: images (PNG, TIFF, JPEG, .npy or DICOM) and their views (a views file, or the
+DICOM tags)."""
 
 from __future__ import annotations
 

@@ -36,8 +36,8 @@ OVERLAY_POINTS = 40
 
 
 def truth_errors(rec, truth) -> dict:
-    """Errors of the mean mesh against a ground-truth mesh in correspondence: surface metrics and vertex distances "
-    "(mm)."""
+    """Errors of the mean mesh against a ground-truth mesh in correspondence: surface metrics and vertex distances
+    (mm)."""
     from probscap.core.mesh import surface_metrics
 
     m = surface_metrics(rec.mean_mesh, truth)

@@ -208,8 +208,8 @@ def run_case(
     maps_dir=None,
     truth: str = "model",
 ) -> dict:
-    """Simulate case ``index``, reconstruct it, sample it, and score both posteriors against the truth (a JSON-able "
-    "record)."""
+    """Simulate case ``index``, reconstruct it, sample it, and score both posteriors against the truth (a JSON-able
+    record)."""
     import warnings
 
     from probscap.core.inference.samples import GaussianPosterior

@@ -198,8 +198,8 @@ def test_no_warning_on_a_good_frame():
 
 
 def test_camera_at_infinity_that_is_not_affine():
-    """w varies across the points but not with depth: P[:, :3] singular. Pixel rounding of symmetric frames can fit "
-    "this."""
+    """w varies across the points but not with depth: P[:, :3] singular. Pixel rounding of symmetric frames can fit
+    this."""
     P = np.array([[1.0, 0, 0, 127.5], [0, 0, -1.0, 127.5], [0.001, 0, 0, 1.0]])
     Xh = np.hstack([BOX, np.ones((8, 1))]) @ P.T
     uv = Xh[:, :2] / Xh[:, 2:]

@@ -26,8 +26,8 @@ def _views(kind="perspective"):
 
 
 def _blobs(view, world, *, hide=(), spurious=0, rng=0):
-    """Exact pixels of the visible beads plus random false blobs, shuffled; returns (blobs, bead index of each or "
-    "-1)."""
+    """Exact pixels of the visible beads plus random false blobs, shuffled; returns (blobs, bead index of each or
+    -1)."""
     gen = np.random.default_rng(rng)
     uv = view.project(world.points)
     keep = np.array([k for k in range(len(world)) if k not in set(hide) and view.contains(uv[k : k + 1])[0]])

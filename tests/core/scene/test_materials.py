@@ -51,8 +51,8 @@ def test_material_from_hu_has_that_ct_number_at_the_reference_energy(hu):
 
 
 def test_bone_hardens_more_than_water():
-    """The bone/water attenuation ratio falls with energy over the diagnostic range (photoelectric effect of "
-    "calcium)."""
+    """The bone/water attenuation ratio falls with energy over the diagnostic range (photoelectric effect of
+    calcium)."""
     bone, water = MATERIALS["bone"], MATERIALS["water"]
     E = ENERGIES_KEV[ENERGIES_KEV >= 15.0]
     r = bone.mu(E) / water.mu(E)

@@ -1,5 +1,5 @@
-"""A calibration phantom in a scene: its beads rendered exactly, before the intensity effects, and written by "
-"simulate."""
+"""A calibration phantom in a scene: its beads rendered exactly, before the intensity effects, and written by
+simulate."""
 
 import json
 
