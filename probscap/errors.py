@@ -19,6 +19,7 @@ __all__ = [
     "ProbscapWarning",
     "IllConditionedWarning",
     "NoContourWarning",
+    "SuspectContourWarning",
     "UnreliableReconstructionWarning",
 ]
 
@@ -76,6 +77,10 @@ class IllConditionedWarning(ProbscapWarning):
 
 class NoContourWarning(ProbscapWarning):
     """A detector found no scapula in an image and returned empty contours."""
+
+
+class SuspectContourWarning(NoContourWarning):
+    """A detector found a contour that fails its checks: fragmented, cut by the image border, or far from the expected area or shape."""
 
 
 class UnreliableReconstructionWarning(ProbscapWarning):

@@ -383,9 +383,16 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
         plugin = cfg.correspondence.create()
 
         t = time.perf_counter()
+        if model is None:
+            from probscap.plugins.models import load_model
+
+            model = load_model(cfg.model.name, rank=cfg.model.rank)
+        timings["model"] = time.perf_counter() - t
+
+        t = time.perf_counter()
         contour_errors = {}
         if contours is None:
-            contours, contour_errors = _detect(cfg, imgs, views, required=plugin.needs_contours)
+            contours, contour_errors = _detect(cfg, imgs, views, required=plugin.needs_contours, model=model)
         else:
             contours = dict(contours)
         empty = [n for n in views if n not in contours or contours[n].is_empty]
@@ -395,13 +402,6 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
                 "check that image, or choose another [contours] method or its thresholds"
             )
         timings["contours"] = time.perf_counter() - t
-
-        t = time.perf_counter()
-        if model is None:
-            from probscap.plugins.models import load_model
-
-            model = load_model(cfg.model.name, rank=cfg.model.rank)
-        timings["model"] = time.perf_counter() - t
 
         t = time.perf_counter()
         scale = settings.pose == "similarity"
@@ -417,6 +417,9 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
         diag["contour_method"] = cfg.contours.method
         if contour_errors:
             diag["contour_errors"] = contour_errors
+        checks = {n: c.checks for n, c in contours.items() if getattr(c, "checks", None)}
+        if checks:
+            diag["contour_checks"] = checks
         diag["correspondence_method"] = cfg.correspondence.method
         timings["diagnostics"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t_start
@@ -427,13 +430,18 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
     return Reconstruction(post, prior, mean, std, obs, contours, views, T, diag, timings, peak, cfg)
 
 
-def _detect(cfg, images, views, *, required: bool) -> tuple[dict, dict]:
+def _detect(cfg, images, views, *, required: bool, model=None) -> tuple[dict, dict]:
     """Contours of every view by the ``[contours]`` plugin, and the errors of views where it failed.
 
     When the correspondence does not need contours (given landmarks), a
     detector that fails (missing weights, say) leaves that view without
-    contours instead of stopping the reconstruction.
+    contours instead of stopping the reconstruction. With a ``model`` the
+    detector checks each mask against the mean shape's projection (area and
+    shape); a mask that fails a check is warned about here, as the detector
+    said it (an empty one is reported by the caller, by view).
     """
+    from probscap.core._silhouette import silhouette_contours
+    from probscap.errors import SuspectContourWarning
     from probscap.plugins.contours.base import Contours, NoContourWarning
 
     contours, errors = {}, {}
@@ -443,16 +451,25 @@ def _detect(cfg, images, views, *, required: bool) -> tuple[dict, dict]:
         if required:
             raise
         return {n: Contours.empty(v.image_shape) for n, v in views.items()}, {n: str(exc) for n in views}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", NoContourWarning)  # an empty contour is reported by the caller, by view
+    mean = Mesh(np.asarray(model.mean), model.reference.faces) if model is not None else None
+    suspect = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", NoContourWarning)
         for name, view in views.items():
+            expected = None
+            if mean is not None and detector.same_view:
+                expected = silhouette_contours(mean, view).mask
+                expected = expected if expected.any() else None
             try:
-                contours[name] = detector.detect(images[name], view)
+                contours[name] = detector.detect(images[name], view, expected=expected)
             except ProbscapError as exc:
                 if required:
                     raise
                 contours[name] = Contours.empty(view.image_shape, method=cfg.contours.method)
                 errors[name] = str(exc)
+    suspect = [w for w in caught if issubclass(w.category, SuspectContourWarning)]
+    for w in suspect:
+        warnings.warn(str(w.message), SuspectContourWarning, stacklevel=4)
     return contours, errors
 
 

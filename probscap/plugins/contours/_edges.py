@@ -10,11 +10,15 @@ The steps, each on the image normalised to [0, 1] by its robust range:
 3. Gaps up to ``close`` px bridged, regions enclosed by edges filled, small
    regions (< ``min_area`` px²) and regions whose intensity does not differ
    from their surroundings by ``min_contrast`` noise standard deviations
-   dropped.
+   dropped. The image border counts as an edge where the object lies on it
+   (:func:`border_edges`), so a bone cut by the border is filled, not lost
+   (its interior holes were all that was left of it); the detector's checks
+   then warn that it is cropped.
 4. Each region's outer boundary (marching squares), then every vertex moved
    along its normal, within ``search`` px, to the maximum of the gradient
    magnitude (parabolic sub-sample peak), and the polyline resampled to
-   ``spacing`` px.
+   ``spacing`` px. Vertices on the image border stay where they are: no
+   edge of the bone is there to move to.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from probscap._schema import option
 from probscap.plugins.contours import _polyline
 from probscap.plugins.contours.base import ContourDetector, Contours, normalize_image
 
-__all__ = ["EdgeParams", "EdgeDetector", "gradients", "auto_thresholds", "noise_sd", "contours_from_edges", "prepare"]
+__all__ = ["EdgeParams", "EdgeDetector", "gradients", "auto_thresholds", "noise_sd", "border_edges", "contours_from_edges", "prepare"]
 
 
 def _positive(v):
@@ -164,6 +168,48 @@ def _refine(poly: np.ndarray, magnitude: np.ndarray, search: float) -> np.ndarra
     return poly + offset[:, None] * normals
 
 
+def border_edges(image: np.ndarray, edges: np.ndarray, *, reach: int = 2) -> np.ndarray:
+    """Pixels along the image border that close an object the border cuts (the border as an edge there).
+
+    The object is the side of the Otsu split of ``image`` that holds the
+    smaller share of the border (a background surrounds a bone, also when the
+    border cuts it). A run of pixels on that side within ``reach + 1`` px of
+    the border becomes edge where an edge of ``edges`` comes within ``reach``
+    px of it: it closes a region the border cuts open. Runs no edge reaches
+    (shading that meets the border) are left alone.
+
+    Parameters
+    ----------
+    image : ndarray of shape (rows, cols), float64 in [0, 1]
+    edges : ndarray of shape (rows, cols), bool
+    reach : int, px
+
+    Returns
+    -------
+    ndarray of shape (rows, cols), bool
+    """
+    from scipy import ndimage
+
+    outer = np.zeros(image.shape, dtype=bool)
+    outer[0, :] = outer[-1, :] = outer[:, 0] = outer[:, -1] = True
+    w = int(reach) + 1  # edges stop a pixel or two short of the border (smoothing, thinning): a band that wide meets them
+    ring = np.ones(image.shape, dtype=bool)
+    ring[w:-w, w:-w] = False
+    bright = image > _otsu(image)
+    out = np.zeros(image.shape, dtype=bool)
+    if not bright.any() or bright.all() or not edges.any():
+        return out
+    side = ring & (bright if np.mean(bright[outer]) <= 0.5 else ~bright)
+    runs, n = ndimage.label(side, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return out
+    near = ndimage.binary_dilation(edges & ~ring, structure=np.ones((3, 3), dtype=bool), iterations=int(reach))
+    touched = np.unique(runs[near & side])
+    keep = np.zeros(n + 1, dtype=bool)
+    keep[touched[touched > 0]] = True
+    return keep[runs]
+
+
 def _region_contrast_ok(region: np.ndarray, image: np.ndarray, sigma_noise: float, min_contrast: float) -> bool:
     from scipy import ndimage
 
@@ -195,6 +241,7 @@ def contours_from_edges(image: np.ndarray, edges: np.ndarray, magnitude: np.ndar
     from scipy import ndimage
 
     shape = image.shape
+    edges = edges | border_edges(image, edges, reach=max(int(params.close), 1))
     grown = ndimage.binary_dilation(edges, iterations=params.close) if params.close else edges
     filled = ndimage.binary_fill_holes(grown)
     if params.close:
@@ -218,7 +265,8 @@ def contours_from_edges(image: np.ndarray, edges: np.ndarray, magnitude: np.ndar
             p = p + (c0, r0)
             if params.search > 0:
                 p = _polyline.resample_closed(p, params.spacing)
-                p = _refine(p, magnitude, params.search)
+                on_border = (p[:, 0] < 1.0) | (p[:, 1] < 1.0) | (p[:, 0] > shape[1] - 2.0) | (p[:, 1] > shape[0] - 2.0)
+                p = np.where(on_border[:, None], p, _refine(p, magnitude, params.search))
             polys.append(p)
     if not polys:
         return Contours.empty(shape, method=method)

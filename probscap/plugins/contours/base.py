@@ -10,17 +10,22 @@ group, chosen by name in the ``[contours]`` table of the config.
 Bad images (wrong shape or dtype, empty, constant, not finite) raise
 :class:`~probscap.errors.InputError` from :func:`check_image` before any
 OpenCV or torch code runs. An image in which nothing is found gives
-:meth:`Contours.empty` and a :class:`NoContourWarning`.
+:meth:`Contours.empty` and a :class:`NoContourWarning`; so does a mask that
+fails the checks of :mod:`probscap.plugins.contours.checks` (fragmented,
+cut by the image border, or far from the expected area or shape), with its
+numbers, and the contours are returned with those numbers in
+``Contours.checks``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from probscap.errors import InputError, NoContourWarning
+from probscap.errors import InputError, NoContourWarning, SuspectContourWarning
 from probscap.plugins.base import Plugin
 from probscap.plugins.contours import _polyline
 
@@ -52,6 +57,11 @@ class Contours:
         Per-pixel probability of scapula, for detectors that have one.
     method : str
         Name of the detector that made them.
+    checks : dict, optional
+        What :meth:`ContourDetector.detect` found when it checked the mask
+        (:func:`probscap.plugins.contours.checks.check_silhouette`: pieces,
+        border contact, area and shape against the expected projection, and
+        the ``problems``); None when not checked.
     """
 
     polylines: tuple = ()
@@ -59,6 +69,7 @@ class Contours:
     mask: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     probability: np.ndarray | None = None
     method: str = ""
+    checks: dict | None = None
 
     def __post_init__(self):
         polys = tuple(np.array(p, dtype=np.float64).reshape(-1, 2) for p in self.polylines)
@@ -363,7 +374,7 @@ class ContourDetector(Plugin):
     error_sd_px: float = 0.5
     error_correlation_px: float = 3.0
 
-    def detect(self, image, view=None) -> Contours:
+    def detect(self, image, view=None, *, expected=None, checks=None) -> Contours:
         """Find the outer silhouette of the scapula.
 
         Parameters
@@ -373,20 +384,36 @@ class ContourDetector(Plugin):
         view : View, optional
             The view the image was taken in; when given, its ``image_shape``
             must match the image (for same-view detectors).
+        expected : ExpectedSilhouette or ndarray of shape (rows, cols), bool, optional
+            The projection the bone should roughly have in this view (e.g. the
+            shape model's mean, :meth:`ExpectedSilhouette.from_mesh`); enables
+            the area and shape checks.
+        checks : CheckParams, optional
+            Thresholds of the checks (:mod:`probscap.plugins.contours.checks`).
 
         Returns
         -------
         Contours
-            Empty, with a :class:`NoContourWarning`, when no scapula is found.
+            Empty, with a :class:`NoContourWarning`, when no scapula is found;
+            with a :class:`NoContourWarning` that gives the numbers when the
+            mask fails a check (``Contours.checks`` holds them either way).
         """
         img = check_image(image)
         if self.same_view:
             check_view_shape(img, view)
         contours = self._detect(img, view)
+        where = f" in view {view.name!r}" if view is not None else ""
         if contours.is_empty:
-            where = f" in view {view.name!r}" if view is not None else ""
             warnings.warn(f"{self.name}: no scapula contour found{where}; returning empty Contours", NoContourWarning, stacklevel=2)
-        return contours
+            return contours
+        from probscap.plugins.contours.checks import ExpectedSilhouette, check_silhouette
+
+        if expected is not None and not isinstance(expected, ExpectedSilhouette):
+            expected = ExpectedSilhouette(np.asarray(expected, dtype=bool))
+        result = check_silhouette(contours.mask, expected=expected, params=checks)
+        if result.problems:
+            warnings.warn(f"{self.name}: the contour found{where} is suspect: " + "; ".join(result.problems), SuspectContourWarning, stacklevel=2)
+        return dataclasses.replace(contours, checks=result.to_dict())
 
     def _detect(self, image: np.ndarray, view) -> Contours:  # pragma: no cover - abstract
         raise NotImplementedError
