@@ -129,8 +129,9 @@ def chord_lengths(
     merge_tolerance: float = 1e-4,
     threads: int = 0,
     cache: _SceneCache | None = None,
-) -> np.ndarray:
-    """Length (M, K) mm of each of K rays inside each of M closed meshes.
+    shell_mm=None,
+):
+    """Length (M, K) mm of each of K rays inside each of M closed meshes (and inside a shell under their surface).
 
     Parameters
     ----------
@@ -145,10 +146,18 @@ def chord_lengths(
         Integrate along the whole line through each origin (parallel views).
     merge_tolerance : float, mm
         Same-sign hits of one ray on one mesh closer than this count once.
+    shell_mm : array_like of shape (M,), mm, optional
+        Thickness of a shell under each mesh's surface (0: none). Then the
+        length of each ray in the shell is returned too: at every entry or
+        exit through a face at incidence cosine ``c`` the ray spends
+        ``thickness / c`` in the shell, at most the whole stretch between
+        the entry and its exit (exact for planar faces; see
+        :mod:`probscap.core.scene.bone`).
 
     Returns
     -------
     ndarray of shape (M, K), float64, mm
+        The chords; with ``shell_mm``, the pair (chords, shell lengths).
     """
     import open3d as o3d
 
@@ -156,8 +165,11 @@ def chord_lengths(
     scene, normals, center = cache.get(meshes)
     M, K = len(meshes), len(origins)
     out = np.zeros((M, K))
+    want_shell = shell_mm is not None
+    if want_shell:
+        thick = np.broadcast_to(np.asarray(shell_mm, dtype=np.float64), (M,))
     if K == 0:
-        return out
+        return (out, out.copy()) if want_shell else out
     o = origins - center
     # start each ray just before the meshes' box, so hit distances stay small (float32)
     radius = 0.5 * float(np.linalg.norm(cache.bounds[1] - cache.bounds[0]))
@@ -172,11 +184,12 @@ def chord_lengths(
     hits = scene.list_intersections(o3d.core.Tensor(rays), nthreads=int(threads))
     ray_ids = hits["ray_ids"].numpy().astype(np.int64)
     if len(ray_ids) == 0:
-        return out
+        return (out, out.copy()) if want_shell else out
     t = hits["t_hit"].numpy().astype(np.float64)
     geom = hits["geometry_ids"].numpy().astype(np.int64)
     prim = hits["primitive_ids"].numpy().astype(np.int64)
-    sign = np.sign(np.einsum("ij,ij->i", cache.all_normals[cache.offsets[geom] + prim], directions[ray_ids]))
+    cosine = np.einsum("ij,ij->i", cache.all_normals[cache.offsets[geom] + prim], directions[ray_ids])
+    sign = np.sign(cosine)
     cell = geom * K + ray_ids
     balance = np.bincount(cell, weights=sign, minlength=M * K)
     # closed meshes: every entry has its exit, except where a perspective ray starts inside
@@ -190,7 +203,7 @@ def chord_lengths(
         dup[1:] = (c[1:] == c[:-1]) & (ss[1:] == ss[:-1]) & (np.abs(tt[1:] - tt[:-1]) < merge_tolerance)
         drop = np.zeros(len(t), dtype=bool)
         drop[order[dup]] = True
-        cell, t, sign = cell[~drop], t[~drop], sign[~drop]
+        cell, t, sign, cosine = cell[~drop], t[~drop], sign[~drop], cosine[~drop]
         balance = np.bincount(cell, weights=sign, minlength=M * K)
     out = np.bincount(cell, weights=sign * t, minlength=M * K)
     # Embree skips a hit closer than ~1e-4 mm behind the previous one (a sliver, two faces nearly
@@ -200,9 +213,20 @@ def chord_lengths(
         g, k = divmod(int(c), K)
         tri = cache.triangles(g)
         out[c] = _exact_chord(tri, start[k], directions[k], merge_tolerance)
-    out = out.reshape(M, K)
-    # a ray that starts inside a mesh (perspective source inside): its entry lies behind the origin
-    return np.maximum(out, 0.0)
+    out = np.maximum(out.reshape(M, K), 0.0)  # a perspective ray starting inside a mesh: its entry lies behind the origin
+    if not want_shell:
+        return out
+    return out, np.minimum(_shell_lengths(cell, t, sign, cosine, thick[cell // K], M * K).reshape(M, K), out)
+
+
+def _shell_lengths(cell, t, sign, cosine, thickness, n_cells: int) -> np.ndarray:
+    """Per cell (mesh x ray): the summed shell stretch of its intervals (entry followed by exit), ``min(L, t/c_in + t/c_out)``."""
+    order = np.lexsort((t, cell))
+    c, tt, ss = cell[order], t[order], sign[order]
+    w = thickness[order] / np.maximum(np.abs(cosine[order]), 1e-3)
+    pair = (c[:-1] == c[1:]) & (ss[:-1] < 0) & (ss[1:] > 0)
+    stretch = np.minimum(tt[1:] - tt[:-1], w[:-1] + w[1:])
+    return np.bincount(c[:-1][pair], weights=stretch[pair], minlength=n_cells)
 
 
 def _exact_chord(tri: np.ndarray, origin: np.ndarray, direction: np.ndarray, tol: float) -> float:
@@ -246,6 +270,9 @@ class MeshRenderer(Renderer):
 
     def chords(self, meshes, view) -> np.ndarray:
         """Chord length (M, rows, cols) mm of every pixel ray through each of M meshes, weights ignored."""
+        return self._chords(meshes, view)
+
+    def _chords(self, meshes, view, shell_mm=None):
         from probscap.backends.base import as_weighted_meshes
 
         meshes = as_weighted_meshes(meshes)
@@ -253,12 +280,13 @@ class MeshRenderer(Renderer):
             _check_closed(meshes)
         rows, cols = view.image_shape
         out = np.zeros((len(meshes), rows, cols))
+        shell = np.zeros_like(out) if shell_mm is not None else None
         with self._cache.lock:
             self._cache.get(meshes)
             lo, hi = self._cache.bounds
         rs, cs = detector_footprint(view, lo, hi)
         if rs.stop <= rs.start or cs.stop <= cs.start:
-            return out
+            return out if shell is None else (out, shell)
         vv, uu = np.mgrid[rs, cs]
         origins, dirs = ray_grid(view).rays(uu.ravel().astype(float), vv.ravel().astype(float))
         with self._cache.lock:
@@ -270,9 +298,27 @@ class MeshRenderer(Renderer):
                 merge_tolerance=self.params.merge_tolerance,
                 threads=self.params.threads,
                 cache=self._cache,
+                shell_mm=shell_mm,
             )
-        out[:, rs, cs] = c.reshape(len(meshes), rs.stop - rs.start, cs.stop - cs.start)
-        return out
+        sub = (len(meshes), rs.stop - rs.start, cs.stop - cs.start)
+        if shell is None:
+            out[:, rs, cs] = c.reshape(sub)
+            return out
+        out[:, rs, cs] = c[0].reshape(sub)
+        shell[:, rs, cs] = c[1].reshape(sub)
+        return out, shell
+
+    def shell_chords(self, meshes, view, thickness_mm) -> tuple[np.ndarray, np.ndarray]:
+        """Chord lengths and the lengths in a shell under each surface, both (M, rows, cols) mm.
+
+        Parameters
+        ----------
+        meshes : sequence of Mesh or WeightedMesh
+        view : View
+        thickness_mm : float or array_like of shape (M,), mm
+            Shell thickness of each mesh (0: none); see :func:`chord_lengths`.
+        """
+        return self._chords(meshes, view, shell_mm=thickness_mm)
 
     def _render_meshes(self, meshes, view):
         c = self.chords(meshes, view)

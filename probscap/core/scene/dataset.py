@@ -119,17 +119,21 @@ def _context(mapping: dict, base_dir: str | None) -> _Context:
 
     cfg = load_config(mapping)
     specs = [s for s in cfg.scene.objects if s.source == "model"]
-    if len(specs) != 1:
+    ct_target = cfg.scene.ct is not None and cfg.scene.target_label is not None and not cfg.scene.remove_target
+    if len(specs) > 1 or (not specs and not ct_target):
         raise ConfigError(
-            f"probscap simulate samples one shape-model object per image; the [scene] lists {len(specs)} objects with source = 'model'",
+            f"probscap simulate samples one shape-model object per image (or images a CT's labelled target: [scene] ct, labels, "
+            f"target_label); the [scene] lists {len(specs)} objects with source = 'model'",
             key="scene.objects",
         )
-    model = _PRELOADED_MODELS.get(key)
-    if model is None:
-        model = load_model(cfg.model.name, rank=cfg.model.rank)
+    model = None
+    if specs:
+        model = _PRELOADED_MODELS.get(key)
+        if model is None:
+            model = load_model(cfg.model.name, rank=cfg.model.rank)
     scene = Scene.from_settings(cfg.scene, model=model, base_dir=base_dir)
     renderer = cfg.renderer.create()
-    ctx = _Context(cfg, model, scene, renderer, specs[0].name)
+    ctx = _Context(cfg, model, scene, renderer, specs[0].name if specs else cfg.scene.target)
     _CONTEXTS.clear()  # one data set per process at a time
     _CONTEXTS[key] = ctx
     return ctx
@@ -272,7 +276,14 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
     folder.mkdir(parents=True, exist_ok=True)
     _clean_partial(folder)
     shape_ss, noise_ss = sample_seeds(seed, index)
-    mesh, coeffs, status, report, rejected, attempts = _draw_shape(ctx, np.random.default_rng(shape_ss))
+    shape_rng = np.random.default_rng(shape_ss)
+    if ctx.model is None:  # a CT's own labelled target: nothing to draw
+        mesh = next(o.geometry for o in ctx.scene.objects if o.name == ctx.target)
+        coeffs, status, report, rejected, attempts = None, "ok", None, [], 1
+    else:
+        mesh, coeffs, status, report, rejected, attempts = _draw_shape(ctx, shape_rng)
+        if mesh is not None:
+            mesh = ctx.scene.place(mesh, shape_rng)  # into a CT at a random pose (hybrid pairs); else as it is
     record = {
         "index": int(index),
         "status": status,
@@ -285,14 +296,16 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
     if mesh is None:
         write_json(folder / "sample.json", record)
         return record
-    ids = ctx.model.landmark_ids
+    ids = ctx.model.landmark_ids if ctx.model is not None else {}
     lm3d = {k: mesh.vertices[int(v)] for k, v in ids.items()}
-    scene = ctx.scene.with_mesh(ctx.target, mesh)
+    scene = ctx.scene.with_mesh(ctx.target, mesh) if ctx.model is not None else ctx.scene
     rendered = scene.render(ctx.renderer, rng=np.random.default_rng(noise_ss), landmarks=lm3d)
-    files = ["mesh.ply", "landmarks.json", "coefficients.npy", "views.json"]
+    files = ["mesh.ply", "landmarks.json", "views.json"]
     write_mesh(mesh, folder / "mesh.ply")
     write_landmarks(folder / "landmarks.json", [Landmark(k, p) for k, p in lm3d.items()])
-    _write_npy(folder / "coefficients.npy", np.asarray(coeffs, dtype=np.float64))
+    if coeffs is not None:
+        _write_npy(folder / "coefficients.npy", np.asarray(coeffs, dtype=np.float64))
+        files.insert(2, "coefficients.npy")
     save_views(folder / "views.json", [rv.view for rv in rendered.values()])
     png_scale = {}
     png_max = ctx.config.simulate.png_max
@@ -324,6 +337,16 @@ def _write_hu_volume(ctx: _Context, mesh, folder: Path) -> str:
 
     scene = ctx.scene
     target = next(o for o in scene.objects if o.name == ctx.target)
+    host = scene.host
+    if host is not None:  # the CT as imaged: with the model bone put into it (hybrid pairs), or as it is
+        hu = host.geometry
+        if ctx.model is not None:
+            from probscap.core.scene.bone import LayeredBone, layered_volume
+
+            bone = target.layers or LayeredBone(target.material, target.material, 1.0)
+            hu = layered_volume(mesh, bone, hu, fine_mm=scene.bone_fine_mm)
+        write_volume(hu, folder / "volume.nii.gz")
+        return "volume.nii.gz"
     occ = voxelize_meshes([mesh], spacing=scene.spacing, box=scene.box, supersample=scene.supersample)
     hu = occupancy_to_hu(occ, inside_hu=target.material.hu(scene.energy_kev))
     write_volume(hu, folder / "volume.nii.gz")

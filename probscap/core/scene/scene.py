@@ -60,8 +60,15 @@ class SceneObject:
         Required for meshes; volumes hold HU.
     mask : bool
         Make this object's silhouette per view (meshes only).
-    role : {"object", "anatomy"}
-        ``"anatomy"`` marks structures added by the ``anatomy`` effect.
+    role : {"object", "anatomy", "mask", "ct"}
+        ``"anatomy"`` marks structures added by the ``anatomy`` effect;
+        ``"mask"`` a surface imaged only for its silhouette (it attenuates
+        nothing: a CT's labelled target, which the CT itself images);
+        ``"ct"`` the CT of ``[scene] ct``, into which the mesh objects are
+        put (they take the place of its tissue, on its grid).
+    layers : LayeredBone, optional
+        Image the mesh as a cortical shell around a trabecular interior
+        (:mod:`probscap.core.scene.bone`) instead of its uniform ``material``.
     """
 
     name: str
@@ -69,10 +76,15 @@ class SceneObject:
     material: Material | None = None
     mask: bool = False
     role: str = "object"
+    layers: object = None
 
     def __post_init__(self):
+        if self.role not in ("object", "anatomy", "mask", "ct"):
+            raise InputError(f"object {self.name!r}: role must be 'object', 'anatomy', 'mask' or 'ct', got {self.role!r}")
+        if self.role == "mask" and not (isinstance(self.geometry, Mesh) and self.mask):
+            raise InputError(f"object {self.name!r}: a mask-only object must be a mesh with mask = true")
         if isinstance(self.geometry, Mesh):
-            if self.material is None:
+            if self.material is None and self.role != "mask":
                 raise InputError(f"object {self.name!r}: a mesh object needs a material")
         elif isinstance(self.geometry, Volume):
             if self.geometry.unit != "HU":
@@ -193,6 +205,16 @@ class Scene:
         the one shipped with the reference scapula).
     memory_limit_bytes : int, optional
         Largest voxel grid allowed (default: half the free memory).
+    bone_model : {"solid", "layered"}
+        ``"layered"``: every bone object (material ``bone``, and the anatomy)
+        is imaged as :class:`~probscap.core.scene.bone.LayeredBone` of ``bone``.
+    bone : BoneParams, optional
+        The layered model's parameters (default: ``settings.bone``).
+    insertion : dict, optional
+        For mesh objects put into a CT (hybrid pairs): ``transform`` (4x4,
+        from the model's frame to the CT's place of the bone),
+        ``rotation_deg`` and ``shift_mm`` (SDs of the random pose per
+        sample); see :meth:`place`.
     """
 
     def __init__(
@@ -210,6 +232,9 @@ class Scene:
         settings: SceneSettings | None = None,
         anatomy_transform=None,
         memory_limit_bytes: int | None = None,
+        bone_model: str | None = None,
+        bone=None,
+        insertion: dict | None = None,
     ):
         self.settings = settings or SceneSettings()
         self.objects = list(objects)
@@ -247,6 +272,21 @@ class Scene:
             parts = fx.anatomy(self.effects["anatomy"], transform=anatomy_transform)
             mat = named_material(self.effects["anatomy"].material)
             self._anatomy = [SceneObject(p.name, p.mesh, mat, role="anatomy") for p in parts]
+        self.bone_model = self.settings.bone_model if bone_model is None else bone_model
+        if self.bone_model not in ("solid", "layered"):
+            raise InputError(f"parameter `bone_model` must be 'solid' or 'layered', got {self.bone_model!r}")
+        if self.bone_model == "layered":
+            from probscap.core.scene.bone import LayeredBone
+
+            layered = LayeredBone.from_params(bone or self.settings.bone)
+            self.objects = [_layer(o, layered) for o in self.objects]
+            self._anatomy = [_layer(o, layered) for o in self._anatomy]
+        self.bone_fine_mm = float((bone or self.settings.bone).fine_mm)
+        self.insertion = dict(insertion) if insertion else None
+        hosts = [o for o in self.objects if o.role == "ct"]
+        if len(hosts) > 1:
+            raise InputError(f"a scene holds at most one CT (role 'ct'), got {[o.name for o in hosts]}")
+        self._ct_renders: dict = {}  # (renderer, view) -> the CT's basis line integrals; kept by with_mesh (the CT does not change)
         if "soft_tissue" in self.effects:
             params = self.effects["soft_tissue"]
             rib_box = None
@@ -294,11 +334,20 @@ class Scene:
                 geom = geom.transformed(T) if isinstance(geom, Mesh) else _move_volume(geom, T, spec.name)
             mat = None if spec.source == "volume" else object_material(spec, energy_kev=settings.energy_kev)
             objects.append(SceneObject(spec.name, geom, mat, mask=bool(mask) and spec.source != "volume"))
+        insertion = None
+        if settings.ct is not None:
+            ct_objects, insertion = _ct_objects(settings, objects, base, memory_limit_bytes, model)
+            if insertion is not None:  # the model objects where they are imaged (each sample's instance is placed alike)
+                objects = [dataclasses.replace(o, geometry=o.geometry.transformed(insertion["transform"])) if spec.source == "model" else o
+                           for o, spec in zip(objects, settings.objects)]  # fmt: skip
+            objects = ct_objects + objects
+        elif settings.labels is not None or settings.target_label is not None or settings.remove_target:
+            raise ConfigError("labels, target_label and remove_target belong to a CT: give `ct` too", key="scene")
         if settings.box_min is not None or settings.box_max is not None:
             if settings.box_min is None or settings.box_max is None:
                 raise ConfigError("give both box_min and box_max, or neither", key="scene")
             box = np.array([settings.box_min, settings.box_max], dtype=float)
-        elif model is not None and any(s.source == "model" for s in settings.objects):
+        elif model is not None and any(s.source == "model" for s in settings.objects) and settings.ct is None:
             box = model_box(model)
             others = [o.bounds() for o, s in zip(objects, settings.objects) if s.source != "model"]
             if others:
@@ -336,6 +385,7 @@ class Scene:
             settings=settings,
             anatomy_transform=anatomy_transform,
             memory_limit_bytes=memory_limit_bytes,
+            insertion=insertion,
         )
 
     @classmethod
@@ -366,6 +416,41 @@ class Scene:
         new.objects[idx[0]] = dataclasses.replace(old, geometry=mesh)
         new._voxel_cache = {}
         return new
+
+    @property
+    def host(self) -> SceneObject | None:
+        """The CT the mesh objects are put into (role ``"ct"``), or None."""
+        return next((o for o in self.objects if o.role == "ct"), None)
+
+    def place(self, mesh: Mesh, rng=None) -> Mesh:
+        """A model instance moved to where it is imaged: by ``insertion["transform"]``, then a random pose about its centre.
+
+        Without an insertion (no CT host) the mesh is returned as it is.
+        The random rotation (about a uniformly random axis, angle normal with
+        SD ``rotation_deg``) and shift (normal, SD ``shift_mm`` per axis) are
+        drawn from ``rng`` only when their SDs are not zero.
+        """
+        if not self.insertion:
+            return mesh
+        from probscap._validation import as_rng
+
+        T = np.asarray(self.insertion.get("transform", np.eye(4)), dtype=float)
+        placed = mesh.transformed(T)
+        rot, shift = float(self.insertion.get("rotation_deg", 0.0)), float(self.insertion.get("shift_mm", 0.0))
+        if rot == 0 and shift == 0:
+            return placed
+        g = as_rng(rng)
+        axis = g.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = np.radians(g.normal(0.0, rot)) if rot > 0 else 0.0
+        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+        c = placed.vertices.mean(axis=0)
+        t = g.normal(0.0, shift, size=3) if shift > 0 else np.zeros(3)
+        M = np.eye(4)
+        M[:3, :3] = R
+        M[:3, 3] = c - R @ c + t
+        return placed.transformed(M)
 
     # ------------------------------------------------------------------ queries
     def view(self, name: str) -> View:
@@ -413,7 +498,7 @@ class Scene:
     def check(self, renderer="mesh") -> None:
         """Fail now, before any work, when ``renderer`` cannot render this scene or its voxel grid would not fit in memory."""
         r = self._renderer(renderer)
-        if self._mode(r) == "voxel":
+        if self._mode(r) == "voxel" and self._gridded():
             _, shape, _ = self.voxel_grid()
             bases = len(self._bases()) + 1
             check_volume_memory(shape, itemsize=4, copies=bases + 1, limit_bytes=self.memory_limit_bytes, what="scene's voxel grid")
@@ -423,7 +508,12 @@ class Scene:
     def _bases(self) -> list[str]:
         out: list[str] = []
         for o in self.items:
-            comp = o.material.composition if o.material is not None else {"water": 1, "bone_cortical": 1}
+            if o.role == "mask":
+                continue
+            if o.layers is not None:
+                comp = dict.fromkeys(o.layers.bases, 1)
+            else:
+                comp = o.material.composition if o.material is not None else {"water": 1, "bone_cortical": 1}
             for b in comp:
                 if b not in out:
                     out.append(b)
@@ -513,16 +603,28 @@ class Scene:
         masks = {}
         if mesh_items:
             meshes = [o.geometry for o in mesh_items]
-            if hasattr(r, "chords"):
+            shells = None
+            if any(o.layers is not None for o in mesh_items):
+                if not hasattr(r, "shell_chords"):
+                    raise InputError(
+                        f"renderer {getattr(r, 'name', r)!r} cannot image layered bone (it gives no shell lengths); "
+                        "use the `mesh` renderer, or the `numpy` or `opencl` renderer, which voxelize it"
+                    )
+                thick = [o.layers.thickness_mm if o.layers is not None else 0.0 for o in mesh_items]
+                chords, shells = r.shell_chords(meshes, view, thick)
+            elif hasattr(r, "chords"):
                 chords = r.chords(meshes, view)
             else:
                 chords = np.stack([r.render(m, view) for m in meshes])
-            for o, c in zip(mesh_items, chords):
-                for b, rho in o.material.composition.items():
-                    paths[b] = paths.get(b, 0.0) + rho * c
-                occupied = occupied + c
+            for k, (o, c) in enumerate(zip(mesh_items, chords)):
                 if o.mask:
                     masks[o.name] = c > 0
+                if o.role == "mask":
+                    continue
+                comp = o.layers.paths(c, shells[k]) if o.layers is not None else {b: rho * c for b, rho in o.material.composition.items()}
+                for b, B in comp.items():
+                    paths[b] = paths.get(b, 0.0) + B
+                occupied = occupied + c
         return paths, occupied, masks
 
     def _voxel_volumes(self):
@@ -532,42 +634,122 @@ class Scene:
         origin, shape, sp = self.voxel_grid()
         bases: dict = {}
         occupancy = np.zeros(shape, dtype=np.float32)
-        for o in self.items:
-            if not isinstance(o.geometry, Mesh):
-                continue
-            vol = vox.voxelize_meshes([o.geometry], spacing=sp, box=_grid_box(origin, shape, sp), supersample=self.supersample, memory_limit_bytes=self.memory_limit_bytes)
-            for b, rho in o.material.composition.items():
+        for o in self._gridded():
+            if o.layers is not None:
+                from probscap.core.scene.bone import shell_fractions
+
+                inside, shell = shell_fractions(
+                    o.geometry, origin=origin, shape=shape, spacing=sp, thickness_mm=o.layers.thickness_mm,
+                    fine_mm=self.bone_fine_mm, memory_limit_bytes=self.memory_limit_bytes,
+                )  # fmt: skip
+                comp = o.layers.paths(inside, shell)
+                frac = inside
+            else:
+                frac = vox.voxelize_meshes([o.geometry], spacing=sp, box=_grid_box(origin, shape, sp), supersample=self.supersample, memory_limit_bytes=self.memory_limit_bytes).data
+                comp = {b: np.float32(rho) * frac for b, rho in o.material.composition.items()}
+            for b, d in comp.items():
                 if b not in bases:
                     bases[b] = np.zeros(shape, dtype=np.float32)
-                bases[b] += np.float32(rho) * vol.data
-            occupancy += vol.data
+                bases[b] += d.astype(np.float32)
+            occupancy += frac
         result = ({b: Volume(d, sp, origin, unit="g/cm^3") for b, d in bases.items()}, Volume(np.clip(occupancy, 0, 1), sp, origin, unit="fraction"))
         self._voxel_cache["grid"] = result
         return result
+
+    def _gridded(self) -> list[SceneObject]:
+        """The mesh items voxelized on the common grid: all that attenuate, except those put into a CT."""
+        inserted = self.host is not None
+        return [o for o in self.items if isinstance(o.geometry, Mesh) and o.role != "mask" and not (inserted and o.role == "object")]
 
     def _voxel_paths(self, r, view):
         paths: dict = {}
         occupied = 0.0
         masks = {}
         mesh_items = [o for o in self.items if isinstance(o.geometry, Mesh)]
-        if mesh_items:
+        if self._gridded():
             bases, occupancy = self._voxel_volumes()
             for b, vol in bases.items():
                 paths[b] = paths.get(b, 0.0) + r.render(vol, view)
             if self._body is not None:
                 occupied = r.render(occupancy, view)
-            mask_items = [o for o in mesh_items if o.mask]
-            if mask_items:
-                from probscap.plugins import registry
+        mask_items = [o for o in mesh_items if o.mask]
+        if mask_items:
+            from probscap.plugins import registry
 
-                exact = registry.select("renderers", "mesh")
-                chords = exact.chords([o.geometry for o in mask_items], view)
-                masks = {o.name: c > 0 for o, c in zip(mask_items, chords)}
+            exact = registry.select("renderers", "mesh")
+            chords = exact.chords([o.geometry for o in mask_items], view)
+            masks = {o.name: c > 0 for o, c in zip(mask_items, chords)}
         for o in self.items:
-            if isinstance(o.geometry, Volume):
-                for b, vol in _hu_bases(o.geometry).items():
-                    paths[b] = paths.get(b, 0.0) + r.render(vol, view)
+            if not isinstance(o.geometry, Volume):
+                continue
+            parts = self._ct_paths(r, view, o) if o.role == "ct" else {b: r.render(vol, view) for b, vol in _hu_bases(o.geometry).items()}
+            for b, img in parts.items():
+                paths[b] = paths.get(b, 0.0) + img
+        host = self.host
+        if host is not None:
+            for b, img in self._inserted_paths(r, view, host).items():
+                paths[b] = paths.get(b, 0.0) + img
         return paths, occupied, masks
+
+    def _ct_paths(self, r, view, host: SceneObject) -> dict:
+        """The CT's basis line integrals in ``view``, rendered once per renderer and view (the CT is the same for every sample)."""
+        key = (id(r), view.name, view.kind, tuple(view.image_shape), np.asarray(view.P).tobytes())
+        if key not in self._ct_renders:
+            bases = self._ct_bases(host)
+            self._ct_renders[key] = {b: r.render(vol, view) for b, vol in bases.items()}
+        return self._ct_renders[key]
+
+    def _ct_bases(self, host: SceneObject) -> dict:
+        if "ct_bases" not in self._ct_renders:
+            self._ct_renders["ct_bases"] = _hu_bases(host.geometry)
+        return self._ct_renders["ct_bases"]
+
+    def _inserted_paths(self, r, view, host: SceneObject) -> dict:
+        """What the mesh objects put into the CT change in its line integrals: their bone in, the CT's tissue there out.
+
+        On the CT's own grid, in the box of the voxels each mesh meets: the
+        voxels' new CT numbers (:meth:`LayeredBone.hu`, or the uniform
+        material's) minus the old, split into basis densities and rendered.
+        """
+        from probscap.core.scene.bone import _sub_grid, shell_fractions
+
+        ct = host.geometry
+        out: dict = {}
+        for o in self.objects:
+            if o.role != "object" or not isinstance(o.geometry, Mesh):
+                continue
+            lo, hi = o.geometry.bounds()
+            clo, chi = ct.bounds()
+            if np.any(lo < clo) or np.any(hi > chi):
+                raise InputError(
+                    f"object {o.name!r} reaches outside the CT it is put into (its box {np.round(lo, 1).tolist()}..{np.round(hi, 1).tolist()} mm, "
+                    f"the CT's {np.round(clo, 1).tolist()}..{np.round(chi, 1).tolist()} mm); its part outside would not be imaged: "
+                    "move it (insert_shift_mm, ct_transform) or use a CT that holds it"
+                )
+            box = _sub_grid(o.geometry, ct.origin, ct.shape, ct.spacing)
+            key = ("inserted", o.name, id(o.geometry))
+            delta = self._voxel_cache.get(key)
+            if delta is None:
+                if not np.allclose(ct.direction, np.eye(3), atol=1e-9):
+                    raise InputError(f"object {o.name!r} is put into the CT, whose axes are turned; resample the CT onto axes along x, y, z first")
+                sub_origin = ct.origin + ct.spacing * np.array([b.start for b in box])
+                sub_shape = tuple(b.stop - b.start for b in box)
+                old = ct.data[box].astype(np.float64)
+                if o.layers is not None:
+                    inside, shell = shell_fractions(o.geometry, origin=sub_origin, shape=sub_shape, spacing=ct.spacing,
+                                                    thickness_mm=o.layers.thickness_mm, fine_mm=self.bone_fine_mm,
+                                                    memory_limit_bytes=self.memory_limit_bytes)  # fmt: skip
+                    new = o.layers.hu(inside, shell, outside_hu=old)
+                else:
+                    inside = vox.voxelize_mesh(o.geometry, origin=sub_origin, shape=sub_shape, spacing=ct.spacing, supersample=max(self.supersample, 2))
+                    new = (1.0 - inside) * old + inside * o.material.hu(60.0)
+                sub = Volume(old.astype(np.float32), ct.spacing, sub_origin, unit="HU")
+                before, after = _hu_bases(sub), _hu_bases(sub.with_data(new.astype(np.float32)))
+                delta = {b: after[b].with_data(after[b].data - before[b].data, unit="g/cm^3") for b in after}
+                self._voxel_cache[key] = delta
+            for b, vol in delta.items():
+                out[b] = out.get(b, 0.0) + r.render(vol, view)
+        return out
 
     def __repr__(self) -> str:
         return (
@@ -576,26 +758,87 @@ class Scene:
         )
 
 
+def _layer(o: SceneObject, layered) -> SceneObject:
+    """``o`` imaged as layered bone when it is a bone mesh (material ``bone``)."""
+    if isinstance(o.geometry, Mesh) and o.role in ("object", "anatomy") and o.material is not None and o.material.name == "bone":
+        return dataclasses.replace(o, layers=layered)
+    return o
+
+
 def _grid_box(origin, shape, spacing) -> np.ndarray:
     lo = np.asarray(origin) - 0.5 * np.asarray(spacing)
     return np.stack([lo, lo + np.asarray(shape) * np.asarray(spacing)])
 
 
-def _hu_bases(volume: Volume, *, reference_kev: float = 60.0) -> dict:
-    """Water and cortical-bone density volumes (g/cm^3) of a HU volume (the two-material split of Material.from_hu)."""
+def _hu_bases(volume: Volume, *, reference_kev: float = 60.0, chunk_voxels: int = 4_000_000) -> dict:
+    """Water and cortical-bone density volumes (g/cm^3) of a HU volume (the two-material split of Material.from_hu).
+
+    Computed in slabs of about ``chunk_voxels`` voxels, so a 512 x 512 x N CT needs only its two outputs in memory.
+    """
     from probscap.core.scene.materials import DENSITY, mass_attenuation, mu_water
 
-    h = volume.data.astype(np.float64)
     mw = float(mu_water(reference_kev))
     mb = float(DENSITY["bone_cortical"] * mass_attenuation("bone_cortical", reference_kev) / 10.0)
-    target = mw * (1.0 + h / 1000.0)
-    f = np.clip((target - mw) / (mb - mw), 0.0, None)
-    water = np.where(h <= 0, np.clip(1.0 + h / 1000.0, 0.0, None), np.clip(1.0 - f, 0.0, None))
-    bone = np.where(h <= 0, 0.0, np.where(f <= 1.0, DENSITY["bone_cortical"] * f, DENSITY["bone_cortical"] * target / mb))
+    water = np.empty(volume.shape, dtype=np.float32)
+    bone = np.empty(volume.shape, dtype=np.float32)
+    step = max(1, int(chunk_voxels) // max(1, volume.shape[1] * volume.shape[2]))
+    for i in range(0, volume.shape[0], step):
+        h = volume.data[i : i + step].astype(np.float64)
+        target = mw * (1.0 + h / 1000.0)
+        f = np.clip((target - mw) / (mb - mw), 0.0, None)
+        water[i : i + step] = np.where(h <= 0, np.clip(1.0 + h / 1000.0, 0.0, None), np.clip(1.0 - f, 0.0, None))
+        bone[i : i + step] = np.where(h <= 0, 0.0, np.where(f <= 1.0, DENSITY["bone_cortical"] * f, DENSITY["bone_cortical"] * target / mb))
     return {
-        "water": volume.with_data(water.astype(np.float32), unit="g/cm^3"),
-        "bone_cortical": volume.with_data(bone.astype(np.float32), unit="g/cm^3"),
+        "water": volume.with_data(water, unit="g/cm^3"),
+        "bone_cortical": volume.with_data(bone, unit="g/cm^3"),
     }
+
+
+def _ct_objects(settings: SceneSettings, objects: list, base: Path, memory_limit_bytes, model) -> tuple[list, dict | None]:
+    """The objects of ``[scene] ct``: the CT (role ``"ct"``) and its target's mask, and where model objects go in it."""
+    from probscap.core.scene import ct as ctmod
+    from probscap.core.scene.volume_io import read_ct, read_volume
+
+    def resolve(p):
+        p = Path(p)
+        return p if p.is_absolute() else base / p
+
+    ct = read_ct(resolve(settings.ct), memory_limit_bytes=memory_limit_bytes)
+    labels = None
+    if settings.labels is not None:
+        labels = ctmod.labels_on_grid(read_volume(resolve(settings.labels), unit="label", memory_limit_bytes=memory_limit_bytes), ct)
+    if settings.ct_transform:
+        T = np.asarray(settings.ct_transform, dtype=float).reshape(4, 4)
+        ct = _move_volume(ct, T, "ct")
+        labels = _move_volume(labels, T, "labels") if labels is not None else None
+    if (settings.target_label is None) != (labels is None):
+        raise ConfigError("give both `labels` and `target_label` (the label map and the target's label in it), or neither", key="scene")
+    if settings.remove_target and labels is None:
+        raise ConfigError("remove_target needs the CT's `labels` and `target_label`", key="scene")
+    out = []
+    target_centre = None
+    if labels is not None:
+        surface = ctmod.label_surface(labels, settings.target_label)
+        target_centre = surface.vertices.mean(axis=0)
+        if settings.remove_target:
+            ct, _ = ctmod.remove_label(ct, labels, settings.target_label, fill_hu=settings.fill_hu)
+        else:
+            if any(o.name == settings.target for o in objects):
+                raise ConfigError(
+                    f"the CT's target is named {settings.target!r}, like another object; set objects = [] to image the CT alone, "
+                    "[scene] target to another name, or remove_target = true to image a model bone in its place",
+                    key="scene",
+                )
+            out.append(SceneObject(settings.target, surface, None, mask=True, role="mask"))
+    out.insert(0, SceneObject("ct", ct, None, role="ct"))
+    insertion = None
+    models = [o for o, spec in zip(objects, settings.objects) if spec.source == "model"]
+    if models:
+        T = np.eye(4)
+        if target_centre is not None and settings.remove_target:
+            T[:3, 3] = target_centre - np.asarray(model.mean).mean(axis=0)  # the model's mean centred where the target was
+        insertion = {"transform": T, "rotation_deg": settings.insert_rotation_deg, "shift_mm": settings.insert_shift_mm}
+    return out, insertion
 
 
 def _move_volume(volume: Volume, T: np.ndarray, name: str) -> Volume:

@@ -25,6 +25,7 @@ __all__ = [
     "NoiseParams",
     "BlurParams",
     "BinaryParams",
+    "BoneParams",
     "SceneSettings",
     "SimulateSettings",
 ]
@@ -139,6 +140,17 @@ class BinaryParams:
     threshold: float = option(1e-6, help="a pixel is 1 where the attenuation line integral exceeds this (dimensionless)", check=_non_negative)
 
 
+@dataclass(frozen=True)
+class BoneParams:
+    """The layered bone model (``bone_model = "layered"``; probscap.core.scene.bone)."""
+
+    cortical_mm: float = option(1.0, help="thickness of the cortical shell, mm (where the bone is thinner than twice this it is cortical through)", check=_positive)
+    cortical_hu: float = option(1935.0, help="CT number of the cortical shell at 60 keV, HU (ICRU-44 cortical bone, 1.92 g/cm^3: 1935)", check=lambda v: None if v > 0 else "must be > 0 HU")
+    trabecular_hu: float = option(250.0, help="CT number of the trabecular interior at 60 keV, HU", check=lambda v: None if v >= -1000 else "must be >= -1000 HU")
+    density_scale: float = option(1.0, help="scale of both CT numbers' excess over water (0.2: osteoporotic, 1.5: dense)", check=_positive)
+    fine_mm: float = option(0.5, help="voxel renderers and CT insertion: grid inside each voxel on which depths below the surface are found, mm", check=_positive)
+
+
 def _effects(v):
     unknown = [e for e in v if e not in EFFECTS]
     if unknown:
@@ -159,7 +171,7 @@ _DEFAULT_VIEWS = (ViewSpec(name="AP", angle_deg=0.0), ViewSpec(name="LAT", angle
 class SceneSettings:
     """The ``[scene]`` table."""
 
-    objects: tuple[ObjectSpec, ...] = option((ObjectSpec(name="scapula", source="model", material="bone"),), help="imaged objects ([[scene.objects]] tables)", check=lambda v: None if v else "list at least one object")
+    objects: tuple[ObjectSpec, ...] = option((ObjectSpec(name="scapula", source="model", material="bone"),), help="imaged objects ([[scene.objects]] tables); objects = [] with a `ct` images the CT alone", check=lambda v: None if v is not None else "list the objects")
     views: tuple[ViewSpec, ...] = option(_DEFAULT_VIEWS, help="detectors ([[scene.views]] tables); the dissertation's AP and LAT by default", check=lambda v: None if v and len({x.name for x in v}) == len(v) else "list at least one view, each with its own name")
     effects: tuple[str, ...] = option(("binary",), help="effects to simulate, each off unless listed (default: the dissertation's binary silhouettes; [] for a plain DRR): " + ", ".join(EFFECTS), check=_effects)
     energy_kev: float = option(60.0, help="photon energy of monoenergetic rendering (no 'polyenergetic'), keV (10-150)", check=lambda v: None if 10 <= v <= 150 else "must lie in 10-150 keV")
@@ -176,6 +188,17 @@ class SceneSettings:
     noise: NoiseParams = option(default_factory=NoiseParams, help="the 'noise' effect")
     blur: BlurParams = option(default_factory=BlurParams, help="the 'blur' effect")
     binary: BinaryParams = option(default_factory=BinaryParams, help="the 'binary' effect")
+    bone_model: Literal["solid", "layered"] = option("solid", help="bone objects (material 'bone', the anatomy): 'solid' cortical bone, or 'layered': a cortical shell around trabecular bone, as in a CT ([scene.bone])")
+    bone: BoneParams = option(default_factory=BoneParams, help="the layered bone model")
+    ct: str | None = option(None, help="a CT volume imaged as it is: NIfTI (.nii, .nii.gz) or a DICOM series (its folder); HU; relative to the config file")
+    labels: str | None = option(None, help="label map of the CT on its grid (NIfTI, integer labels); the target's silhouette is made from it")
+    target_label: int | None = option(None, help="label of the target bone in `labels`; its silhouette is written as the mask of `target`", check=lambda v: None if v is None or v > 0 else "must be a positive label")
+    target: str = option("scapula", help="name of the CT's target bone (its mask's name)")
+    remove_target: bool = option(False, help="replace the labelled target in the CT by the soft tissue around it (fill_hu) before imaging: with a source = 'model' object, a model bone is imaged in its place (hybrid pairs)")
+    fill_hu: float | None = option(None, help="CT number the removed target is filled with, HU (default: the median of the non-bone tissue within 5 mm of it)", check=lambda v: None if v is None or v >= -1000 else "must be >= -1000 HU")
+    ct_transform: tuple[float, ...] = option((), help="4x4 rigid matrix (16 numbers, row by row, mm) moving the CT (and its labels) in the world", check=_matrix16)
+    insert_rotation_deg: float = option(0.0, help="hybrid pairs: SD of the random rotation of each inserted model bone about its centre, degrees (drawn per sample)", check=_non_negative)
+    insert_shift_mm: float = option(0.0, help="hybrid pairs: SD of the random shift of each inserted model bone, mm, per axis", check=_non_negative)
 
 
 @dataclass(frozen=True)
