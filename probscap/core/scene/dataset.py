@@ -299,7 +299,15 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
     ids = ctx.model.landmark_ids if ctx.model is not None else {}
     lm3d = {k: mesh.vertices[int(v)] for k, v in ids.items()}
     scene = ctx.scene.with_mesh(ctx.target, mesh) if ctx.model is not None else ctx.scene
-    rendered = scene.render(ctx.renderer, rng=np.random.default_rng(noise_ss), landmarks=lm3d)
+    noise_rng = np.random.default_rng(noise_ss)
+    if "phantom" in scene.effects:  # this sample's phantom, drawn first from the sample's noise generator
+        from probscap.core.scene.phantom import draw_member
+
+        member = draw_member(scene.effects["phantom"].family, noise_rng)
+        scene = scene.with_phantom(member)
+        record["phantom"] = member.to_dict()
+    components = tuple(ctx.config.simulate.components)
+    rendered = scene.render(ctx.renderer, rng=noise_rng, landmarks=lm3d, components=components)
     files = ["mesh.ply", "landmarks.json", "views.json"]
     write_mesh(mesh, folder / "mesh.ply")
     write_landmarks(folder / "landmarks.json", [Landmark(k, p) for k, p in lm3d.items()])
@@ -321,6 +329,9 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
             files.append(f"{name}_mask.png")
         write_landmarks(folder / f"{name}_landmarks.json", [Landmark(k, p) for k, p in rv.landmarks.items()])
         files += [f"{name}.npy", f"{name}.png", f"{name}_landmarks.json"]
+        for c in components:
+            _write_npy(folder / f"{name}_{c}.npy", rv.components[c].astype(np.float32))
+            files.append(f"{name}_{c}.npy")
     if ctx.config.simulate.write_volume:
         files.append(_write_hu_volume(ctx, mesh, folder))
     record["files"] = files
@@ -665,7 +676,15 @@ class Sample:
 
     @property
     def view_names(self) -> list[str]:
-        return [f[: -len(".npy")] for f in self.record.get("files", []) if f.endswith(".npy") and f != "coefficients.npy"]
+        files = self.record.get("files", [])
+        return [f[: -len(".npy")] for f in files if f.endswith(".npy") and f != "coefficients.npy" and f"{f[:-4]}.png" in files]
+
+    def component(self, view: str, name: str = "bone") -> np.ndarray:
+        """The float32 line integral (rows, cols) of one part of the image of ``view`` (``[simulate] components``), e.g. the bones'."""
+        return np.load(self._file(f"{view}_{name}.npy"), allow_pickle=False)
+
+    def has_component(self, view: str, name: str = "bone") -> bool:
+        return f"{view}_{name}.npy" in self.record.get("files", [])
 
     def image(self, view: str) -> np.ndarray:
         """The float32 image (rows, cols) of ``view`` (``-ln I/I0`` or a 0/1 silhouette)."""

@@ -55,6 +55,8 @@ __all__ = [
     "blur",
     "noise",
     "binary",
+    "collimation_window",
+    "collimate",
     "to_intensity",
     "to_line_integral",
 ]
@@ -200,6 +202,42 @@ def noise(intensity: np.ndarray, params, rng) -> np.ndarray:
     if params.electronic_sd > 0:
         counts = counts + rng.normal(0.0, params.electronic_sd, size=counts.shape)
     return np.maximum(counts, 0.5) / n0
+
+
+def collimation_window(shape, keep, rng, *, margin_px: float, transmission=(0.03, 0.3)) -> tuple[int, int, int, int, float]:
+    """A random collimator window (row0, row1, col0, col1, transmission) clear of the pixels ``keep``.
+
+    Each of the four blades is in the image with probability 1/2, at a
+    uniform position between the image border and ``margin_px`` outside the
+    bounding box of ``keep`` (rows, cols) bool (the whole image when none is kept).
+    """
+    from probscap._validation import as_rng
+
+    g = as_rng(rng)
+    rows, cols = (int(x) for x in shape)
+    r = np.nonzero(np.asarray(keep).any(axis=1))[0]
+    c = np.nonzero(np.asarray(keep).any(axis=0))[0]
+    lo_r, hi_r = (r[0], r[-1]) if len(r) else (rows // 2, rows // 2)
+    lo_c, hi_c = (c[0], c[-1]) if len(c) else (cols // 2, cols // 2)
+    m = int(np.ceil(margin_px))
+
+    def blade(lo, hi):
+        return int(g.integers(lo, hi + 1)) if g.random() < 0.5 and hi > lo else None
+
+    r0 = blade(0, max(0, lo_r - m))
+    r1 = blade(min(rows, hi_r + 1 + m), rows)
+    c0 = blade(0, max(0, lo_c - m))
+    c1 = blade(min(cols, hi_c + 1 + m), cols)
+    t = float(g.uniform(*transmission))
+    return (r0 or 0, rows if r1 is None else r1, c0 or 0, cols if c1 is None else c1, t)
+
+
+def collimate(intensity: np.ndarray, window) -> np.ndarray:
+    """The intensity with everything outside the window (row0, row1, col0, col1, transmission) times the transmission."""
+    r0, r1, c0, c1, t = window
+    out = np.asarray(intensity, dtype=np.float64) * t
+    out[r0:r1, c0:c1] = intensity[r0:r1, c0:c1]
+    return out
 
 
 def binary(line_integral: np.ndarray, params) -> np.ndarray:

@@ -113,12 +113,17 @@ class RenderedView:
         Silhouette of each mask object alone.
     landmarks : dict of str to ndarray of shape (2,)
         Exact (u, v) pixel projections of the landmarks passed to render.
+    components : dict of str to ndarray of shape (rows, cols), float64
+        Asked-for parts of the monoenergetic line integral: ``"bone"``, that
+        of every bone (objects of material ``bone`` or layered, the anatomy's
+        and the phantom's bones) at ``energy_kev``.
     """
 
     view: View
     image: np.ndarray
     masks: dict = field(default_factory=dict)
     landmarks: dict = field(default_factory=dict)
+    components: dict = field(default_factory=dict)
 
 
 def object_material(spec, *, energy_kev: float) -> Material:
@@ -287,6 +292,8 @@ class Scene:
         if len(hosts) > 1:
             raise InputError(f"a scene holds at most one CT (role 'ct'), got {[o.name for o in hosts]}")
         self._ct_renders: dict = {}  # (renderer, view) -> the CT's basis line integrals; kept by with_mesh (the CT does not change)
+        self._member = None  # the phantom member imaged (the 'phantom' effect), drawn per render unless set by with_phantom
+        self._body_mesh = None
         if "soft_tissue" in self.effects:
             params = self.effects["soft_tissue"]
             rib_box = None
@@ -417,6 +424,40 @@ class Scene:
         new._voxel_cache = {}
         return new
 
+    def with_phantom(self, member) -> "Scene":
+        """The same scene with the phantom ``member`` (a :class:`~probscap.core.scene.phantom.PhantomMember`) around its objects.
+
+        Its bones (layered, each with the member's density) and lungs join
+        the anatomy items, its body of soft tissue takes the place of the
+        ``soft_tissue`` body, and bone objects (the imaged scapula) take the
+        member's layered bone of kind ``"scapula"``.
+        """
+        from probscap.core.scene.phantom import phantom_parts
+
+        if "phantom" not in self.effects:
+            raise InputError("this scene does not list the 'phantom' effect")
+        target = [o for o in self.objects if o.mask and isinstance(o.geometry, Mesh)]
+        tb = None
+        if target:
+            b = np.stack([o.bounds() for o in target])
+            tb = np.stack([b[:, 0].min(axis=0), b[:, 1].max(axis=0)])
+        parts = phantom_parts(member, target_bounds=tb, transform=self.anatomy_transform)
+        bone = named_material("bone")
+        new = object.__new__(Scene)
+        new.__dict__.update(self.__dict__)
+        new._member = member
+        new._voxel_cache = {}
+        new._anatomy = []
+        for p in parts:
+            if p.kind == "body":
+                new._body_mesh = SceneObject(p.name, p.mesh, named_material("soft_tissue"), role="anatomy")
+            elif p.kind == "lung":
+                new._anatomy.append(SceneObject(p.name, p.mesh, Material.from_hu(member.lung_hu, name="lung"), role="anatomy"))
+            else:
+                new._anatomy.append(SceneObject(p.name, p.mesh, bone, role="anatomy", layers=member.bone(p.kind)))
+        new.objects = [dataclasses.replace(o, layers=member.bone("scapula")) if (o.material is not None and o.material.name == "bone" and isinstance(o.geometry, Mesh)) else o for o in self.objects]
+        return new
+
     @property
     def host(self) -> SceneObject | None:
         """The CT the mesh objects are put into (role ``"ct"``), or None."""
@@ -524,7 +565,7 @@ class Scene:
         return out
 
     # ------------------------------------------------------------------ rendering
-    def render(self, renderer="mesh", *, views: Sequence[str] | None = None, rng=None, landmarks: Mapping | None = None) -> dict[str, RenderedView]:
+    def render(self, renderer="mesh", *, views: Sequence[str] | None = None, rng=None, landmarks: Mapping | None = None, components=()) -> dict[str, RenderedView]:
         """Render the views of this scene.
 
         Parameters
@@ -534,17 +575,30 @@ class Scene:
         views : sequence of str, optional
             Names of the views to render (all by default); the others are not touched.
         rng : numpy.random.Generator, int or None
-            Used by the ``noise`` effect only (and never touched otherwise).
+            Used by the ``noise`` and ``phantom`` effects only (and never touched otherwise):
+            the phantom member (unless :meth:`with_phantom` set one) and its collimator.
         landmarks : dict of str to ndarray of shape (3,), mm, optional
             Projected exactly into every view (and rendered as fiducials when the scene has them).
+        components : sequence of str
+            Parts of the line integral to return too (``"bone"``; see :class:`RenderedView`).
 
         Returns
         -------
         dict of str to RenderedView, in the order of ``views``.
         """
+        if "phantom" in self.effects and self._member is None:
+            from probscap._validation import as_rng
+            from probscap.core.scene.phantom import draw_member
+
+            rng = as_rng(rng)
+            return self.with_phantom(draw_member(self.effects["phantom"].family, rng)).render(
+                renderer, views=views, rng=rng, landmarks=landmarks, components=components
+            )
         r = self._renderer(renderer)
         selected = [self.view(n) for n in views] if views is not None else list(self.views)
         mode = self._mode(r)
+        if self._body_mesh is not None and mode != "mesh":
+            raise InputError("the 'phantom' effect is made of meshes for the `mesh` renderer; use [renderer] method = \"mesh\"")
         self.check(r)
         for v in selected:
             for o in self.objects:
@@ -552,23 +606,42 @@ class Scene:
                 check_view_sees(v, lo, hi, what=f"object {o.name!r}")
         poly = "polyenergetic" in self.effects
         out = {}
+        unknown = [c for c in components if c != "bone"]
+        if unknown:
+            raise InputError(f"unknown component(s) {unknown}; the scene can return: bone")
         for view in selected:
+            bone_paths: dict = {}
             if mode == "mesh":
-                paths, occupied, masks = self._mesh_paths(r, view)
+                paths, occupied, masks = self._mesh_paths(r, view, bone_paths)
             else:
                 paths, occupied, masks = self._voxel_paths(r, view)
+                if components:
+                    raise InputError("components are made by the `mesh` renderer only")
             if self._body is not None:
                 tissue = np.clip(fx.soft_tissue_chords(view, self._body) - occupied, 0.0, None)
                 for b, rho in self._body_material.composition.items():
                     paths[b] = paths.get(b, 0.0) + rho * tissue
-            image = self._detect(paths, view, poly, rng)
+            window = None
+            if self._member is not None and self._member.collimation:
+                params = self.effects["phantom"]
+                keep = np.zeros(view.image_shape, dtype=bool)
+                for m in masks.values():
+                    keep |= m
+                window = fx.collimation_window(view.image_shape, keep, rng, margin_px=params.collimation_margin_mm / view.pixel_spacing,
+                                               transmission=tuple(params.collimation_transmission))  # fmt: skip
+            image = self._detect(paths, view, poly, rng, window=window)
             if self.fiducials and landmarks:
                 image = image + fiducial_line_integrals(view, dict(landmarks), radius_mm=self.fiducial_radius_mm)
             lm2d = project_landmarks(view, dict(landmarks)) if landmarks else {}
-            out[view.name] = RenderedView(view, image, masks, lm2d)
+            comps = {}
+            if "bone" in components:
+                shape = view.image_shape
+                comps["bone"] = fx.monoenergetic(bone_paths, self.energy_kev) if bone_paths else np.zeros(shape)
+                comps["bone"] = np.broadcast_to(comps["bone"], shape).astype(np.float64)
+            out[view.name] = RenderedView(view, image, masks, lm2d, comps)
         return out
 
-    def _detect(self, paths: dict, view: View, poly: bool, rng) -> np.ndarray:
+    def _detect(self, paths: dict, view: View, poly: bool, rng, *, window=None) -> np.ndarray:
         shape = view.image_shape
         paths = {b: (p if isinstance(p, np.ndarray) else np.full(shape, float(p))) for b, p in paths.items()}
         if not paths:
@@ -585,8 +658,12 @@ class Scene:
         else:
             line = fx.monoenergetic(paths, self.energy_kev)
             if not intensity_effects:
+                if window is not None:  # the collimator multiplies the intensity: adds -ln(transmission) outside its window
+                    line = fx.to_line_integral(fx.collimate(fx.to_intensity(line), window))
                 return line
             intensity = fx.to_intensity(line)
+        if window is not None:
+            intensity = fx.collimate(intensity, window)
         if "scatter" in self.effects:
             intensity = fx.scatter(intensity, self.effects["scatter"], pixel_spacing=view.pixel_spacing)
         if "blur" in self.effects:
@@ -595,9 +672,11 @@ class Scene:
             intensity = fx.noise(intensity, self.effects["noise"], rng)
         return fx.to_line_integral(np.clip(intensity, 1e-300, None))
 
-    def _mesh_paths(self, r, view):
+    def _mesh_paths(self, r, view, bone_paths=None):
         items = self.items
         mesh_items = [o for o in items if isinstance(o.geometry, Mesh)]
+        if self._body_mesh is not None:
+            mesh_items = mesh_items + [self._body_mesh]
         paths: dict = {}
         occupied = 0.0
         masks = {}
@@ -616,15 +695,25 @@ class Scene:
                 chords = r.chords(meshes, view)
             else:
                 chords = np.stack([r.render(m, view) for m in meshes])
+            body = None
             for k, (o, c) in enumerate(zip(mesh_items, chords)):
                 if o.mask:
                     masks[o.name] = c > 0
                 if o.role == "mask":
                     continue
+                if o is self._body_mesh:
+                    body = c
+                    continue
                 comp = o.layers.paths(c, shells[k]) if o.layers is not None else {b: rho * c for b, rho in o.material.composition.items()}
                 for b, B in comp.items():
                     paths[b] = paths.get(b, 0.0) + B
+                    if bone_paths is not None and (o.layers is not None or o.material.name == "bone"):
+                        bone_paths[b] = bone_paths.get(b, 0.0) + B
                 occupied = occupied + c
+            if body is not None:  # the phantom's soft tissue, where nothing else is
+                tissue = np.clip(body - occupied, 0.0, None)
+                for b, rho in self._body_mesh.material.composition.items():
+                    paths[b] = paths.get(b, 0.0) + rho * tissue
         return paths, occupied, masks
 
     def _voxel_volumes(self):

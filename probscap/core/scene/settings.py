@@ -26,12 +26,13 @@ __all__ = [
     "BlurParams",
     "BinaryParams",
     "BoneParams",
+    "PhantomParams",
     "SceneSettings",
     "SimulateSettings",
 ]
 
 #: Effects a scene may list, in the order they act on the image.
-EFFECTS = ("anatomy", "soft_tissue", "polyenergetic", "scatter", "blur", "noise", "binary")
+EFFECTS = ("phantom", "anatomy", "soft_tissue", "polyenergetic", "scatter", "blur", "noise", "binary")
 
 #: Named materials (probscap.core.scene.materials.MATERIALS).
 MATERIAL_NAMES = ("bone", "water", "soft_tissue", "air", "aluminium")
@@ -151,6 +152,15 @@ class BoneParams:
     fine_mm: float = option(0.5, help="voxel renderers and CT insertion: grid inside each voxel on which depths below the surface are found, mm", check=_positive)
 
 
+@dataclass(frozen=True)
+class PhantomParams:
+    """The 'phantom' effect: a chest phantom around the scapula, one member of a family per sample (probscap.core.scene.phantom)."""
+
+    family: Literal["train", "heldout"] = option("train", help="the family members are drawn from: 'train', or 'heldout' (other body and lung shapes, bone densities, arm poses)")
+    collimation_transmission: tuple[float, ...] = option((0.03, 0.3), help="range of the collimator's transmission outside its window (members with collimation)", check=lambda v: None if len(v) == 2 and 0 < v[0] <= v[1] <= 1 else "give (low, high) in (0, 1]")
+    collimation_margin_mm: float = option(10.0, help="the collimator's window clears the target's silhouette by at least this, mm at the detector", check=_non_negative)
+
+
 def _effects(v):
     unknown = [e for e in v if e not in EFFECTS]
     if unknown:
@@ -158,9 +168,13 @@ def _effects(v):
     if len(set(v)) != len(v):
         return "lists an effect twice"
     if "binary" in v:
-        clash = [e for e in v if e in ("polyenergetic", "scatter", "noise")]
+        clash = [e for e in v if e in ("polyenergetic", "scatter", "noise", "phantom")]
         if clash:
             return f"'binary' makes silhouettes, which {clash} would not change; drop them or drop 'binary'"
+    if "phantom" in v:
+        clash = [e for e in v if e in ("anatomy", "soft_tissue")]
+        if clash:
+            return f"'phantom' brings its own skeleton and body; drop {clash}"
     return None
 
 
@@ -181,6 +195,7 @@ class SceneSettings:
     supersample: int = option(1, help="sub-voxels per axis when voxelizing meshes (1: binary voxels as the dissertation's; 2-4: partial volume)", check=lambda v: None if 1 <= v <= 8 else "must lie in 1-8")
     fiducials: bool = option(False, help="render the landmarks as small spheres of unique attenuation (the dissertation's virtual fiducial markers)")
     fiducial_radius_mm: float = option(1.5, help="radius of the fiducial spheres, mm", check=_positive)
+    phantom: PhantomParams = option(default_factory=PhantomParams, help="the 'phantom' effect")
     anatomy: AnatomyParams = option(default_factory=AnatomyParams, help="the 'anatomy' effect")
     soft_tissue: SoftTissueParams = option(default_factory=SoftTissueParams, help="the 'soft_tissue' effect")
     polyenergetic: PolyenergeticParams = option(default_factory=PolyenergeticParams, help="the 'polyenergetic' effect")
@@ -212,4 +227,5 @@ class SimulateSettings:
     repair_iterations: int = option(10, help="'repair': smoothing passes over the faulty region at most", check=lambda v: None if v >= 1 else "must be >= 1")
     quality: QualityThresholds = option(default_factory=QualityThresholds, help="the mesh quality check (probscap mesh-check)")
     png_max: float | None = option(None, help="image value mapped to 65535 in the 16-bit PNGs (default: each image's own maximum, recorded in sample.json)", check=_optional_positive)
+    components: tuple[str, ...] = option((), help="parts of each image written beside it (NAME_bone.npy: the bones' monoenergetic line integral, for training with bone density varied; mesh renderer)", check=lambda v: None if all(c == "bone" for c in v) else "the only component is 'bone'")
     write_volume: bool = option(False, help="also write each sample's HU volume on the common grid (volume.nii.gz: air outside, the object's material inside), as the dissertation's NIfTI volumes")
