@@ -22,6 +22,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--depth", type=int, default=4, help="encoder/decoder levels (default 4, as the dissertation)")
     parser.add_argument("--base-width", type=int, default=16, help="channels of the first level (default 16; the dissertation's U-Net has 64)")
     parser.add_argument("--input-size", type=int, default=128, help="network input side, px, a multiple of 2**depth (default 128; the dissertation used 256)")
+    parser.add_argument("--local-contrast", action="store_true", help="segment: the image's local contrast as a second input channel (faint edges stand out)")
     parser.add_argument("--batch-norm", action="store_true", help="batch normalisation after every 3x3 convolution (not in the dissertation; trains in fewer epochs)")
     parser.add_argument("--patience", type=int, default=6, help="early stopping: epochs without validation Dice gain (default 6)")
     parser.add_argument("--lr-patience", type=int, default=2, help="halve the learning rate after every N epochs without validation Dice gain (default 2; 0 = never)")
@@ -30,6 +31,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--limit", type=int, help="use only the first N samples of --data")
     parser.add_argument("--loss", choices=["bce+dice", "bce"], default="bce+dice", help="binary cross-entropy plus soft Dice (default), or BCE alone as the dissertation")
     parser.add_argument("--no-augment", action="store_true", help="train without random augmentation")
+    parser.add_argument("--no-randomize", action="store_true", help="segment: train without domain randomisation (bone density, scatter, blur, noise, slice blur, collimator, field-of-view cuts, occluders, window/level/gamma)")
+    parser.add_argument("--randomize-set", action="append", default=[], metavar="KEY=VALUE", help="change one domain-randomisation range, e.g. density=0.3,1.2 or p_occluders=0.5 (repeatable; docs/contours.md)")
     parser.add_argument("--half", action="store_true", help="store model.pt with float16 parameters (half the size)")
     parser.add_argument("--seed", type=int, default=0, help="seed of initialisation, split, shuffling and augmentation (default 0)")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="where to train (default auto: cuda when available)")
@@ -49,6 +52,24 @@ def run(args) -> int:
     given["val_data"] = tuple(str(Path(d).resolve()) for d in args.val_data) if args.val_data else None
     given["views"] = tuple(v.strip() for v in args.views.split(",") if v.strip())
     given["augment"] = not args.no_augment
+    given["randomize"] = not args.no_randomize
+    given["randomize_params"] = _randomize_overrides(args.randomize_set) or None
     settings = TrainSettings(**given)
     train(settings, args.out, device=args.device, threads=args.threads, progress=not args.quiet, restart=args.restart)
     return 0
+
+
+def _randomize_overrides(items) -> dict:
+    from probscap.errors import InputError
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise InputError(f"--randomize-set takes KEY=VALUE, got {item!r}")
+        try:
+            nums = [float(v) for v in value.split(",")]
+        except ValueError as exc:
+            raise InputError(f"--randomize-set {key}: {value!r} is not a number or a comma-separated pair") from exc
+        out[key.strip()] = nums[0] if len(nums) == 1 else tuple(nums)
+    return out

@@ -71,6 +71,8 @@ __all__ = [
 
 #: Sample folders are named by their index with this many digits.
 SAMPLE_DIGITS = 6
+#: Parts of an image a data set may hold beside it ([simulate] components): NAME_<component>.npy.
+COMPONENTS = ("bone",)
 
 
 # ---------------------------------------------------------------- seeds and context
@@ -677,7 +679,8 @@ class Sample:
     @property
     def view_names(self) -> list[str]:
         files = self.record.get("files", [])
-        return [f[: -len(".npy")] for f in files if f.endswith(".npy") and f != "coefficients.npy" and f"{f[:-4]}.png" in files]
+        npy = [f[: -len(".npy")] for f in files if f.endswith(".npy") and f != "coefficients.npy"]
+        return [v for v in npy if not any(v.endswith(f"_{c}") and v[: -len(c) - 1] in npy for c in COMPONENTS)]
 
     def component(self, view: str, name: str = "bone") -> np.ndarray:
         """The float32 line integral (rows, cols) of one part of the image of ``view`` (``[simulate] components``), e.g. the bones'."""

@@ -152,3 +152,30 @@ def test_missing_cuda_is_a_clear_error(tiny_weights):
     det = registry.select("contours", "unet", {"weights": str(tiny_weights[0]), "device": "cuda"})
     with pytest.raises(InputError, match="no CUDA GPU"):
         det.detect(np.random.default_rng(0).random((32, 32)))
+
+
+def test_local_contrast_channel_weights_detect_end_to_end(tmp_path):
+    from probscap.plugins.contours.unet.data import local_contrast, with_channels
+    from probscap.plugins.contours.unet.plugin import UNetContours
+
+    spec = UNetSpec(depth=2, base_width=4, input_size=32, local_contrast=True)
+    assert spec.channels == 2 and UNetSpec.from_dict(spec.to_dict()) == spec
+    with pytest.raises(InputError, match="local_contrast"):
+        UNetSpec(task="ap2lat", local_contrast=True)
+    torch.manual_seed(0)
+    model = build_unet(spec)
+    save_weights(tmp_path / "lc.pt", model, spec)
+    x = np.random.default_rng(0).random((3, 32, 32)).astype(np.float32)
+    stacked = with_channels(x, spec)
+    assert stacked.shape == (3, 2, 32, 32) and np.array_equal(stacked[:, 0], x)
+    assert np.array_equal(with_channels(x, UNetSpec(depth=2, base_width=4, input_size=32)), x)
+    assert predict_probability(model, stacked).shape == (3, 32, 32)
+    c = UNetContours(weights=str(tmp_path / "lc.pt")).probability(np.random.default_rng(1).random((40, 40)))
+    assert c.shape == (40, 40)
+    # the local contrast of a step of 2 % of the range is at least 3/4 of that of a full step: 2 s + 0.005 against d,
+    # with s about half the step at the edge
+    step = np.zeros((64, 64), np.float32)
+    step[:, 32:] = 1.0
+    faint, strong = local_contrast(0.02 * step + 0.5)[:, 31:33] - 0.5, local_contrast(step)[:, 31:33] - 0.5
+    assert np.all(np.abs(faint) >= 0.75 * np.abs(strong)) and np.all(np.sign(faint) == np.sign(strong))
+    assert local_contrast(np.full((16, 16), 0.3)).max() == pytest.approx(0.5)

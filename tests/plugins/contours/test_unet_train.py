@@ -16,7 +16,7 @@ from _contour_dataset import write_dataset  # noqa: E402
 from probscap.errors import InputError  # noqa: E402
 from probscap.plugins.contours.unet.train import TrainSettings, dice_scores, train  # noqa: E402
 
-TINY = dict(depth=2, base_width=8, input_size=32, batch_size=4, lr=3e-3)
+TINY = dict(depth=2, base_width=8, input_size=32, batch_size=4, lr=3e-3, randomize=False)  # the mechanics; randomisation: test_randomize.py
 
 
 @pytest.fixture(scope="module")
@@ -149,3 +149,15 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
     a, b = checkpoint_state(out), checkpoint_state(ref)
     for k in a["model"]:
         assert torch.equal(a["model"][k], b["model"][k]), k
+
+
+def test_domain_randomised_training_with_a_local_contrast_channel_learns(tmp_path):
+    # the randomisation changes every batch (window, gamma, occluders, collimator, noise, ...): a harder task, still learnt
+    data = write_dataset(tmp_path / "data", n=24, size=32, seed=1, clutter=True)
+    s = TrainSettings(task="segment", data=str(data), epochs=12, patience=12, **{**TINY, "randomize": True, "local_contrast": True})
+    summary = run(s, tmp_path / "out")
+    assert summary["best_dice"] > 0.7
+    from probscap.plugins.contours.unet.model import load_weights
+
+    spec, _, meta = load_weights(tmp_path / "out" / "model.pt")
+    assert spec.local_contrast and meta["training"]["randomize"] is True

@@ -52,6 +52,11 @@ class UNetSpec:
         One of :data:`TASKS`.
     batch_norm : bool
         Batch normalisation after every 3x3 convolution (not in the dissertation).
+    local_contrast : bool
+        ``segment``: a second input channel, the image's local contrast
+        (:func:`~probscap.plugins.contours.unet.data.local_contrast`), so that
+        faint edges (a thin blade over lung and ribs) stand out as much as
+        strong ones.
     """
 
     depth: int = 4
@@ -59,6 +64,7 @@ class UNetSpec:
     input_size: int = 128
     task: str = "segment"
     batch_norm: bool = False
+    local_contrast: bool = False
 
     def __post_init__(self):
         for name in ("depth", "base_width", "input_size"):
@@ -76,6 +82,13 @@ class UNetSpec:
             raise InputError(f"U-Net `task` must be one of {', '.join(TASKS)}, got {self.task!r}")
         if not isinstance(self.batch_norm, bool):
             raise InputError(f"U-Net `batch_norm` must be true or false, got {self.batch_norm!r}")
+        if not isinstance(self.local_contrast, bool) or (self.local_contrast and self.task != "segment"):
+            raise InputError(f"U-Net `local_contrast` must be true or false, and true only for the segment task; got {self.local_contrast!r} for {self.task!r}")
+
+    @property
+    def channels(self) -> int:
+        """Input channels: the image, and its local contrast when ``local_contrast``."""
+        return 2 if self.local_contrast else 1
 
     @property
     def cross_view(self) -> bool:
@@ -87,7 +100,7 @@ class UNetSpec:
 
     @classmethod
     def from_dict(cls, d: dict) -> "UNetSpec":
-        known = {"depth", "base_width", "input_size", "task", "batch_norm"}
+        known = {"depth", "base_width", "input_size", "task", "batch_norm", "local_contrast"}
         return cls(**{k: d[k] for k in known if k in d})
 
 
@@ -108,12 +121,12 @@ def _network_class():
     class UNet(nn.Module):
         """U-Net returning logits of shape (batch, 1, S, S) for input (batch, 1, S, S)."""
 
-        def __init__(self, depth: int, base_width: int, batch_norm: bool = False):
+        def __init__(self, depth: int, base_width: int, batch_norm: bool = False, channels: int = 1):
             super().__init__()
             bn = batch_norm
             widths = [base_width * 2**i for i in range(depth + 1)]
             self.down = nn.ModuleList()
-            cin = 1
+            cin = channels
             for w in widths[:-1]:
                 self.down.append(double_conv(cin, w, bn))
                 cin = w
@@ -142,7 +155,7 @@ def _network_class():
 
 def build_unet(spec: UNetSpec):
     """A freshly initialised ``torch.nn.Module`` for ``spec`` (torch's default initialisation)."""
-    return _network_class()(spec.depth, spec.base_width, spec.batch_norm)
+    return _network_class()(spec.depth, spec.base_width, spec.batch_norm, spec.channels)
 
 
 def count_parameters(model) -> int:
@@ -156,7 +169,7 @@ def predict_probability(model, batch: np.ndarray, *, device: str = "cpu") -> np.
     Parameters
     ----------
     model : torch.nn.Module
-    batch : ndarray of shape (B, S, S), float32 in [0, 1]
+    batch : ndarray of shape (B, S, S) or (B, C, S, S), float32 in [0, 1]
     device : str
 
     Returns
@@ -166,7 +179,8 @@ def predict_probability(model, batch: np.ndarray, *, device: str = "cpu") -> np.
     import torch
 
     with torch.inference_mode():
-        x = torch.from_numpy(np.ascontiguousarray(batch, dtype=np.float32)[:, None]).to(device)
+        b = np.ascontiguousarray(batch, dtype=np.float32)
+        x = torch.from_numpy(b[:, None] if b.ndim == 3 else b).to(device)
         return torch.sigmoid(model(x))[:, 0].float().cpu().numpy()
 
 

@@ -153,7 +153,7 @@ class UNetContours(ContourDetector):
         return self._probability(img, view)
 
     def _probability(self, image: np.ndarray, view) -> np.ndarray:
-        from probscap.plugins.contours.unet.data import from_network, network_input
+        from probscap.plugins.contours.unet.data import from_network, network_input, with_channels
         from probscap.plugins.contours.unet.model import predict_probability
 
         spec, model, device, _ = self._load()
@@ -165,8 +165,8 @@ class UNetContours(ContourDetector):
                     f"view {view.name!r} was given: pass the {target} view and the {source} mask as image"
                 )
         out_shape = tuple(view.image_shape) if view is not None else image.shape
-        x = network_input(image, spec.input_size, cross_view=spec.cross_view)
-        prob = self._run(lambda: predict_probability(model, x[None], device=device)[0])
+        x = with_channels(network_input(image, spec.input_size, cross_view=spec.cross_view)[None], spec)
+        prob = self._run(lambda: predict_probability(model, x, device=device)[0])
         return np.clip(from_network(prob, out_shape), 0.0, 1.0)
 
     def _run(self, fn):

@@ -61,6 +61,9 @@ class TrainSettings:
         The architecture (:class:`~probscap.plugins.contours.unet.model.UNetSpec`).
     batch_norm : bool
         Batch normalisation after every 3x3 convolution (not in the dissertation; trains faster).
+    local_contrast : bool
+        ``segment``: the image's local contrast as a second input channel
+        (:class:`~probscap.plugins.contours.unet.model.UNetSpec`).
     patience : int
         Stop after this many epochs without a validation Dice gain of ``min_delta``.
     lr_patience : int
@@ -72,6 +75,14 @@ class TrainSettings:
     augment : bool
         Random augmentation of every training batch (see
         :func:`~probscap.plugins.contours.unet.data.augment_batch`).
+    randomize : bool
+        ``segment``: domain randomisation of every training batch before it
+        (:func:`~probscap.plugins.contours.unet.data.randomize_batch`: bone
+        density, scatter, blur, noise, slice blur, collimator, field-of-view
+        cuts, occluders, window, level and gamma); the validation images are
+        randomised once, with a fixed seed.
+    randomize_params : dict, optional
+        Ranges that differ from :class:`~probscap.plugins.contours.unet.data.RandomizeParams`.
     loss : {"bce+dice", "bce"}
     views : tuple of str
         Views used by the ``segment`` task.
@@ -91,12 +102,15 @@ class TrainSettings:
     base_width: int = 16
     input_size: int = 128
     batch_norm: bool = False
+    local_contrast: bool = False
     patience: int = 6
     lr_patience: int = 2
     min_delta: float = 1e-4
     val_fraction: float = 0.2
     seed: int = 0
     augment: bool = True
+    randomize: bool = True
+    randomize_params: dict | None = None
     loss: str = "bce+dice"
     views: tuple = ("AP", "LAT")
     limit: int | None = None
@@ -128,12 +142,19 @@ class TrainSettings:
                 object.__setattr__(self, name, (str(v),) if isinstance(v, (str, Path)) else tuple(str(x) for x in v))
         if not self.data:
             raise InputError("--data needs at least one data set directory")
+        if self.randomize_params is not None:
+            from probscap.plugins.contours.unet.data import RandomizeParams
+
+            object.__setattr__(self, "randomize_params", RandomizeParams.from_dict(self.randomize_params).to_dict())
         self.spec()  # validates the architecture
 
     def spec(self):
         from probscap.plugins.contours.unet.model import UNetSpec
 
-        return UNetSpec(depth=self.depth, base_width=self.base_width, input_size=self.input_size, task=self.task, batch_norm=self.batch_norm)
+        return UNetSpec(
+            depth=self.depth, base_width=self.base_width, input_size=self.input_size, task=self.task, batch_norm=self.batch_norm,
+            local_contrast=self.local_contrast,
+        )  # fmt: skip
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -182,19 +203,25 @@ def _check_resumable(stored: dict, settings: TrainSettings, ckpt: Path) -> None:
         )
 
 
-def _validate(model, x: np.ndarray, y: np.ndarray, batch_size: int, device: str) -> np.ndarray:
+def _validate(model, x: np.ndarray, y: np.ndarray, batch_size: int, device: str, spec=None) -> np.ndarray:
+    from probscap.plugins.contours.unet.data import with_channels
     from probscap.plugins.contours.unet.model import predict_probability
 
     model.eval()
     scores = []
     for lo in range(0, len(x), batch_size):
-        prob = predict_probability(model, x[lo : lo + batch_size].astype(np.float32), device=device)
+        prob = predict_probability(model, with_channels(x[lo : lo + batch_size].astype(np.float32), spec), device=device)
         scores.append(dice_scores(prob, y[lo : lo + batch_size].astype(np.float32)))
     return np.concatenate(scores)
 
 
+def _randomizing(settings: TrainSettings) -> bool:
+    return settings.task == "segment" and settings.randomize
+
+
 def _load_data(settings: TrainSettings, progress: bool):
-    from probscap.plugins.contours.unet.data import load_arrays, open_samples, split_indices
+    """Training inputs (normalised, or raw for domain randomisation), targets, and the validation inputs and targets."""
+    from probscap.plugins.contours.unet.data import RandomizeParams, load_arrays, load_raw_arrays, open_samples, randomize_batch, split_indices
 
     samples = open_samples(settings.data, limit=settings.limit)
     if settings.val_data:
@@ -202,9 +229,15 @@ def _load_data(settings: TrainSettings, progress: bool):
     else:
         tr, va = split_indices(len(samples), settings.val_fraction, settings.seed)
         train_s, val_s = [samples[i] for i in tr], [samples[i] for i in va]
-    xt, yt = load_arrays(train_s, settings.task, settings.input_size, views=settings.views, progress=progress)
-    xv, yv = load_arrays(val_s, settings.task, settings.input_size, views=settings.views, progress=progress)
-    return xt, yt, xv, yv
+    if not _randomizing(settings):
+        xt, yt = load_arrays(train_s, settings.task, settings.input_size, views=settings.views, progress=progress)
+        xv, yv = load_arrays(val_s, settings.task, settings.input_size, views=settings.views, progress=progress)
+        return xt, yt, xv, yv
+    raw = load_raw_arrays(train_s, settings.input_size, views=settings.views, progress=progress)
+    p, bone, has, clean, yv = load_raw_arrays(val_s, settings.input_size, views=settings.views, progress=progress)
+    params = RandomizeParams.from_dict(settings.randomize_params)
+    xv = randomize_batch(p, bone, has, clean, yv, np.random.default_rng(settings.seed + 2), params).astype(np.float16)
+    return raw, raw[4], xv, yv
 
 
 def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | None = None, progress: bool = True, restart: bool = False, log=None) -> dict:
@@ -237,7 +270,7 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
     from tqdm import tqdm
 
     from probscap._atomic import atomic_path, write_json
-    from probscap.plugins.contours.unet.data import augment_batch
+    from probscap.plugins.contours.unet.data import augment_batch, with_channels
     from probscap.plugins.contours.unet.model import build_unet, count_parameters, save_weights
     from probscap.plugins.contours.unet.plugin import resolve_device
 
@@ -285,8 +318,15 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
         say(f"resuming {out} from the checkpoint of epoch {resumed_from} (best val Dice {best_dice:.4f} at epoch {best_epoch})")
 
     xt, yt, xv, yv = _load_data(settings, progress)
+    randomizing = _randomizing(settings)
+    if randomizing:
+        from probscap.plugins.contours.unet.data import RandomizeParams, randomize_batch
+
+        raw, xt = xt, xt[0]
+        params = RandomizeParams.from_dict(settings.randomize_params)
     say(
-        f"task {settings.task}: {len(xt)} training and {len(xv)} validation images at {spec.input_size} px; "
+        f"task {settings.task}: {len(xt)} training and {len(xv)} validation images at {spec.input_size} px"
+        f"{' (domain randomised)' if randomizing else ''}; "
         f"U-Net depth {spec.depth}, base width {spec.base_width}{', batch norm' if spec.batch_norm else ''}, "
         f"{count_parameters(model):,} parameters; device {device}"
     )
@@ -300,10 +340,15 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
         bar = tqdm(total=n_batches, desc=f"epoch {epoch}/{settings.epochs}", disable=not progress, leave=False, file=sys.stderr, dynamic_ncols=True)
         for b in range(n_batches):
             idx = order[b * settings.batch_size : (b + 1) * settings.batch_size]
-            xb, yb = xt[idx].astype(np.float32), yt[idx].astype(np.float32)
+            yb = yt[idx].astype(np.float32)
+            if randomizing:
+                xb = randomize_batch(raw[0][idx], raw[1][idx], raw[2][idx], raw[3][idx], yb, rng, params)
+            else:
+                xb = xt[idx].astype(np.float32)
             if settings.augment:
                 xb, yb = augment_batch(xb, yb, rng, task=settings.task)
-            x = torch.from_numpy(xb[:, None]).to(device)
+            xb = with_channels(xb, spec)
+            x = torch.from_numpy(np.ascontiguousarray(xb[:, None] if xb.ndim == 3 else xb)).to(device)
             y = torch.from_numpy(yb[:, None]).to(device)
             logits = model(x)
             loss = F.binary_cross_entropy_with_logits(logits, y)
@@ -320,7 +365,7 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
             bar.update(1)
             bar.set_postfix(loss=f"{total / seen:.4f}")
         bar.close()
-        scores = _validate(model, xv, yv, max(settings.batch_size, 8), device)
+        scores = _validate(model, xv, yv, max(settings.batch_size, 8), device, spec)
         val_dice = float(scores.mean())
         seconds = time.perf_counter() - t0
         improved = val_dice > best_dice + settings.min_delta
