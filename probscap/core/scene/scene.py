@@ -782,7 +782,7 @@ class Scene:
 
     def _ct_paths(self, r, view, host: SceneObject) -> dict:
         """The CT's basis line integrals in ``view``, rendered once per renderer and view (the CT is the same for every sample)."""
-        key = (id(r), view.name, view.kind, tuple(view.image_shape), np.asarray(view.P).tobytes())
+        key = (type(r).__name__, repr(getattr(r, "params", None)), view.name, view.kind, tuple(view.image_shape), np.asarray(view.P).tobytes())
         if key not in self._ct_renders:
             bases = self._ct_bases(host)
             self._ct_renders[key] = {b: r.render(vol, view) for b, vol in bases.items()}
