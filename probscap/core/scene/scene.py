@@ -789,8 +789,17 @@ class Scene:
         return self._ct_renders[key]
 
     def _ct_bases(self, host: SceneObject) -> dict:
+        """The CT's basis densities; without ``polyenergetic`` one water-equivalent volume, exact at ``energy_kev`` (half the work)."""
         if "ct_bases" not in self._ct_renders:
-            self._ct_renders["ct_bases"] = _hu_bases(host.geometry)
+            bases = _hu_bases(host.geometry)
+            if "polyenergetic" not in self.effects:
+                from probscap.core.scene.materials import mass_attenuation
+
+                w = {b: float(mass_attenuation(b, self.energy_kev) / mass_attenuation("water", self.energy_kev)) for b in bases}
+                eq = bases["water"].data
+                eq += np.float32(w["bone_cortical"]) * bases["bone_cortical"].data  # in place: the water volume becomes the sum
+                bases = {"water": bases["water"].with_data(eq, unit="g/cm^3")}
+            self._ct_renders["ct_bases"] = bases
         return self._ct_renders["ct_bases"]
 
     def _inserted_paths(self, r, view, host: SceneObject) -> dict:

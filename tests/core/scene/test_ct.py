@@ -254,7 +254,7 @@ def test_the_ct_is_rendered_once_per_view_and_renderer(ct_files, monkeypatch):
     monkeypatch.setattr(NumpyRenderer, "_render_volume", lambda self, vol, view: calls.append(view.name) or real(self, vol, view))
     a = scene.render(r)
     again = scene.with_mesh("scapula", sphere_mesh((0, 0, 0), 3.0, 2)).render(r)  # the mask object's mesh: the CT is not rendered again
-    assert calls == ["AP", "AP", "OBL", "OBL"]  # water and bone bases, once per view
+    assert calls == ["AP", "OBL"]  # monoenergetic: one water-equivalent volume, once per view
     assert np.array_equal(a["AP"].image, again["AP"].image)
 
 

@@ -36,7 +36,7 @@ def _open_unit(v):
 class UNetParams:
     """Parameters of the ``unet`` detector."""
 
-    weights: str | None = option(None, help="weights file written by `probscap train` (DIR/model.pt); the shipped segment weights when absent")
+    weights: str | None = option(None, help="weights file written by `probscap train` (DIR/model.pt); when absent the shipped weights of `task` (segment, ap2lat, lat2ap; segment by default)")
     task: Literal["segment", "cross_view", "ap2lat", "lat2ap"] | None = option(
         None, help="expected task of the weights (cross_view = ap2lat or lat2ap); checked when given"
     )
@@ -52,9 +52,15 @@ class UNetParams:
     )
 
 
-def shipped_weights() -> Path:
-    """Path of the shipped ``segment`` weights, probscap/data/unet_segment.pt."""
-    return Path(str(resources.files("probscap") / "data" / "unet_segment.pt"))
+#: The shipped weights file of each task (probscap/data/README.md says how each was made).
+SHIPPED = {"segment": "unet_segment.pt", "ap2lat": "unet_ap2lat.pt", "lat2ap": "unet_lat2ap.pt"}
+
+
+def shipped_weights(task: str = "segment") -> Path:
+    """Path of the shipped weights of ``task`` (probscap/data/unet_segment.pt, unet_ap2lat.pt, unet_lat2ap.pt)."""
+    if task not in SHIPPED:
+        raise InputError(f"no weights ship for task {task!r}; shipped tasks: {', '.join(SHIPPED)} (for cross_view name ap2lat or lat2ap, or give weights)")
+    return Path(str(resources.files("probscap") / "data" / SHIPPED[task]))
 
 
 def resolve_device(device: str) -> str:
@@ -97,7 +103,8 @@ class UNetContours(ContourDetector):
     # ------------------------------------------------------------------ weights
     @property
     def weights_path(self) -> Path:
-        return Path(self.params.weights) if self.params.weights else shipped_weights()
+        """The weights file: ``weights``, or the shipped file of ``task`` (segment when no task is given)."""
+        return Path(self.params.weights) if self.params.weights else shipped_weights(self.params.task or "segment")
 
     def _load(self):
         if self._loaded is not None:
