@@ -53,6 +53,10 @@ def test_automatic_contour_matching_recovers_the_shape():
     assert err < 0.5 * prior_err, (err, prior_err)
     assert {"frontier", "rim"} <= set(rec.observations.count())
     assert all(s["rms"] < 1.5 for s in rec.diagnostics["silhouette_px"].values())
+    # the detector checked each mask against the model mean's projection: one piece, inside the image, its size
+    for name, chk in rec.diagnostics["contour_checks"].items():
+        assert chk["problems"] == [] and chk["pieces"] == 1 and chk["border_px"] == 0, name
+        assert 0.5 < chk["area_ratio"] < 2.0 and chk["shape_distance"] < 1.5, name
     assert rec.vertex_std.shape == (model.n_vertices,) and np.all(rec.vertex_std < np.sqrt(model.vertex_std() ** 2 + 1e-9))
     json.dumps(json_safe(rec.report()))  # the report is plain JSON
 
@@ -70,7 +74,7 @@ def unet_table(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("unet")
     data = write_dataset(d / "data", n=16, size=32, seed=0, clutter=False)
-    settings = TrainSettings(task="segment", data=str(data), epochs=10, patience=10, depth=2, base_width=8, input_size=32, batch_size=4, lr=3e-3)
+    settings = TrainSettings(task="segment", data=str(data), epochs=10, patience=10, depth=2, base_width=8, input_size=32, batch_size=4, lr=3e-3, randomize=False)
     train(settings, d / "run", device="cpu", threads=1, progress=False, log=lambda line: None)
     return {"method": "unet", "weights": str(d / "run" / "model.pt")}
 
