@@ -22,16 +22,16 @@ def main() -> int:
 
     from probscap.config import load_config
     from probscap.core.scene import Scene
-    from probscap.core.scene.phantom import draw_member
+    from probscap.core.scene.chest import draw_member
     from probscap.plugins.models import load_model
 
     model = load_model("scapula")
     views = [{"name": "AP", "angle_deg": 0}, {"name": "LAT", "angle_deg": 90}]
     rows = []
-    for family, effects, seed in (("train", ["phantom"], 3), ("heldout", ["phantom", "scatter", "blur", "noise"], 3)):
-        cfg = load_config({"scene": {"effects": effects, "views": views, "phantom": {"family": family}, "noise": {"photons_per_pixel": 1e8}, "scatter": {"fraction": 0.08}}})
+    for family, effects, seed in (("train", ["chest"], 3), ("heldout", ["chest", "scatter", "blur", "noise"], 3)):
+        cfg = load_config({"scene": {"effects": effects, "views": views, "chest": {"family": family}, "noise": {"photons_per_pixel": 1e8}, "scatter": {"fraction": 0.08}}})
         scene = Scene.from_settings(cfg.scene, model=model)
-        out = scene.with_phantom(draw_member(family, seed)).render("mesh", rng=seed)
+        out = scene.with_chest(draw_member(family, seed)).render("mesh", rng=seed)
         tiles = []
         for rv in out.values():
             lo, hi = np.percentile(rv.image, [1, 99])

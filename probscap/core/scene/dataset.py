@@ -302,12 +302,12 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
     lm3d = {k: mesh.vertices[int(v)] for k, v in ids.items()}
     scene = ctx.scene.with_mesh(ctx.target, mesh) if ctx.model is not None else ctx.scene
     noise_rng = np.random.default_rng(noise_ss)
-    if "phantom" in scene.effects:  # this sample's phantom, drawn first from the sample's noise generator
-        from probscap.core.scene.phantom import draw_member
+    if "chest" in scene.effects:  # this sample's phantom, drawn first from the sample's noise generator
+        from probscap.core.scene.chest import draw_member
 
-        member = draw_member(scene.effects["phantom"].family, noise_rng)
-        scene = scene.with_phantom(member)
-        record["phantom"] = member.to_dict()
+        member = draw_member(scene.effects["chest"].family, noise_rng)
+        scene = scene.with_chest(member)
+        record["chest"] = member.to_dict()
     components = tuple(ctx.config.simulate.components)
     rendered = scene.render(ctx.renderer, rng=noise_rng, landmarks=lm3d, components=components)
     files = ["mesh.ply", "landmarks.json", "views.json"]

@@ -292,7 +292,7 @@ class Scene:
         if len(hosts) > 1:
             raise InputError(f"a scene holds at most one CT (role 'ct'), got {[o.name for o in hosts]}")
         self._ct_renders: dict = {}  # (renderer, view) -> the CT's basis line integrals; kept by with_mesh (the CT does not change)
-        self._member = None  # the phantom member imaged (the 'phantom' effect), drawn per render unless set by with_phantom
+        self._member = None  # the chest phantom's member imaged (the 'chest' effect), drawn per render unless set by with_chest
         self._body_mesh = None
         if "soft_tissue" in self.effects:
             params = self.effects["soft_tissue"]
@@ -424,24 +424,24 @@ class Scene:
         new._voxel_cache = {}
         return new
 
-    def with_phantom(self, member) -> "Scene":
-        """The same scene with the phantom ``member`` (a :class:`~probscap.core.scene.phantom.PhantomMember`) around its objects.
+    def with_chest(self, member) -> "Scene":
+        """The same scene with the phantom ``member`` (a :class:`~probscap.core.scene.chest.ChestMember`) around its objects.
 
         Its bones (layered, each with the member's density) and lungs join
         the anatomy items, its body of soft tissue takes the place of the
         ``soft_tissue`` body, and bone objects (the imaged scapula) take the
         member's layered bone of kind ``"scapula"``.
         """
-        from probscap.core.scene.phantom import phantom_parts
+        from probscap.core.scene.chest import chest_parts
 
-        if "phantom" not in self.effects:
-            raise InputError("this scene does not list the 'phantom' effect")
+        if "chest" not in self.effects:
+            raise InputError("this scene does not list the 'chest' effect")
         target = [o for o in self.objects if o.mask and isinstance(o.geometry, Mesh)]
         tb = None
         if target:
             b = np.stack([o.bounds() for o in target])
             tb = np.stack([b[:, 0].min(axis=0), b[:, 1].max(axis=0)])
-        parts = phantom_parts(member, target_bounds=tb, transform=self.anatomy_transform)
+        parts = chest_parts(member, target_bounds=tb, transform=self.anatomy_transform)
         bone = named_material("bone")
         new = object.__new__(Scene)
         new.__dict__.update(self.__dict__)
@@ -575,8 +575,8 @@ class Scene:
         views : sequence of str, optional
             Names of the views to render (all by default); the others are not touched.
         rng : numpy.random.Generator, int or None
-            Used by the ``noise`` and ``phantom`` effects only (and never touched otherwise):
-            the phantom member (unless :meth:`with_phantom` set one) and its collimator.
+            Used by the ``noise`` and ``chest`` effects only (and never touched otherwise):
+            the chest phantom's member (unless :meth:`with_chest` set one) and its collimator.
         landmarks : dict of str to ndarray of shape (3,), mm, optional
             Projected exactly into every view (and rendered as fiducials when the scene has them).
         components : sequence of str
@@ -586,19 +586,19 @@ class Scene:
         -------
         dict of str to RenderedView, in the order of ``views``.
         """
-        if "phantom" in self.effects and self._member is None:
+        if "chest" in self.effects and self._member is None:
             from probscap._validation import as_rng
-            from probscap.core.scene.phantom import draw_member
+            from probscap.core.scene.chest import draw_member
 
             rng = as_rng(rng)
-            return self.with_phantom(draw_member(self.effects["phantom"].family, rng)).render(
+            return self.with_chest(draw_member(self.effects["chest"].family, rng)).render(
                 renderer, views=views, rng=rng, landmarks=landmarks, components=components
             )
         r = self._renderer(renderer)
         selected = [self.view(n) for n in views] if views is not None else list(self.views)
         mode = self._mode(r)
         if self._body_mesh is not None and mode != "mesh":
-            raise InputError("the 'phantom' effect is made of meshes for the `mesh` renderer; use [renderer] method = \"mesh\"")
+            raise InputError("the 'chest' effect is made of meshes for the `mesh` renderer; use [renderer] method = \"mesh\"")
         self.check(r)
         for v in selected:
             for o in self.objects:
@@ -623,7 +623,7 @@ class Scene:
                     paths[b] = paths.get(b, 0.0) + rho * tissue
             window = None
             if self._member is not None and self._member.collimation:
-                params = self.effects["phantom"]
+                params = self.effects["chest"]
                 keep = np.zeros(view.image_shape, dtype=bool)
                 for m in masks.values():
                     keep |= m

@@ -26,13 +26,13 @@ __all__ = [
     "BlurParams",
     "BinaryParams",
     "BoneParams",
-    "PhantomParams",
+    "ChestParams",
     "SceneSettings",
     "SimulateSettings",
 ]
 
 #: Effects a scene may list, in the order they act on the image.
-EFFECTS = ("phantom", "anatomy", "soft_tissue", "polyenergetic", "scatter", "blur", "noise", "binary")
+EFFECTS = ("chest", "anatomy", "soft_tissue", "polyenergetic", "scatter", "blur", "noise", "binary")
 
 #: Named materials (probscap.core.scene.materials.MATERIALS).
 MATERIAL_NAMES = ("bone", "water", "soft_tissue", "air", "aluminium")
@@ -153,8 +153,8 @@ class BoneParams:
 
 
 @dataclass(frozen=True)
-class PhantomParams:
-    """The 'phantom' effect: a chest phantom around the scapula, one member of a family per sample (probscap.core.scene.phantom)."""
+class ChestParams:
+    """The 'chest' effect: a chest phantom around the scapula, one member of a family per sample (probscap.core.scene.chest)."""
 
     family: Literal["train", "heldout"] = option("train", help="the family members are drawn from: 'train', or 'heldout' (other body and lung shapes, bone densities, arm poses)")
     collimation_transmission: tuple[float, ...] = option((0.03, 0.3), help="range of the collimator's transmission outside its window (members with collimation)", check=lambda v: None if len(v) == 2 and 0 < v[0] <= v[1] <= 1 else "give (low, high) in (0, 1]")
@@ -168,13 +168,13 @@ def _effects(v):
     if len(set(v)) != len(v):
         return "lists an effect twice"
     if "binary" in v:
-        clash = [e for e in v if e in ("polyenergetic", "scatter", "noise", "phantom")]
+        clash = [e for e in v if e in ("polyenergetic", "scatter", "noise", "chest")]
         if clash:
             return f"'binary' makes silhouettes, which {clash} would not change; drop them or drop 'binary'"
-    if "phantom" in v:
+    if "chest" in v:
         clash = [e for e in v if e in ("anatomy", "soft_tissue")]
         if clash:
-            return f"'phantom' brings its own skeleton and body; drop {clash}"
+            return f"'chest' brings its own skeleton and body; drop {clash}"
     return None
 
 
@@ -195,7 +195,7 @@ class SceneSettings:
     supersample: int = option(1, help="sub-voxels per axis when voxelizing meshes (1: binary voxels as the dissertation's; 2-4: partial volume)", check=lambda v: None if 1 <= v <= 8 else "must lie in 1-8")
     fiducials: bool = option(False, help="render the landmarks as small spheres of unique attenuation (the dissertation's virtual fiducial markers)")
     fiducial_radius_mm: float = option(1.5, help="radius of the fiducial spheres, mm", check=_positive)
-    phantom: PhantomParams = option(default_factory=PhantomParams, help="the 'phantom' effect")
+    chest: ChestParams = option(default_factory=ChestParams, help="the 'chest' effect")
     anatomy: AnatomyParams = option(default_factory=AnatomyParams, help="the 'anatomy' effect")
     soft_tissue: SoftTissueParams = option(default_factory=SoftTissueParams, help="the 'soft_tissue' effect")
     polyenergetic: PolyenergeticParams = option(default_factory=PolyenergeticParams, help="the 'polyenergetic' effect")

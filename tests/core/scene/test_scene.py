@@ -95,7 +95,7 @@ def test_an_unlisted_view_is_never_rendered():
         _scene().render("mesh", views=["PA"])
 
 
-@pytest.mark.parametrize("effect", [e for e in EFFECTS if e not in ("anatomy", "phantom")])  # those two: test_anatomy.py, test_phantom.py
+@pytest.mark.parametrize("effect", [e for e in EFFECTS if e not in ("anatomy", "chest")])  # those two: test_anatomy.py, test_chest.py
 def test_each_effect_changes_the_image_only_when_listed(effect, monkeypatch):
     params = {"soft_tissue": SOFT_BODY, "blur": {"sigma_mm": 3.0}}
     base = _scene().render("mesh", rng=1)["AP"].image

@@ -71,3 +71,14 @@ def test_a_binary_silhouette_given_to_the_segment_weights_warns():
     img[16:48, 20:40] = 1.0
     with pytest.warns(ProbscapWarning, match="binary.*canny"):
         registry.select("contours", "unet").detect(img)
+
+
+def test_the_shipped_weights_of_each_task_are_found_by_name():
+    from probscap.errors import InputError
+    from probscap.plugins.contours.unet.plugin import SHIPPED
+
+    for task, name in SHIPPED.items():
+        assert shipped_weights(task).name == name
+        assert registry.select("contours", "unet", {"task": task}).weights_path == shipped_weights(task)
+    with pytest.raises(InputError, match="shipped tasks: segment, ap2lat, lat2ap"):
+        shipped_weights("cross_view")

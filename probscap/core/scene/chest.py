@@ -47,7 +47,7 @@ import numpy as np
 from probscap.core.mesh.mesh import Mesh
 from probscap.errors import InputError, MissingDependencyError
 
-__all__ = ["FAMILIES", "PhantomMember", "draw_member", "phantom_parts", "PhantomPart"]
+__all__ = ["FAMILIES", "ChestMember", "draw_member", "chest_parts", "ChestPart"]
 
 #: Parameter ranges (uniform, inclusive) of each family; probabilities for the switches.
 FAMILIES: dict[str, dict] = {
@@ -93,7 +93,7 @@ BONES = ("scapula", "thorax", "spine", "clavicle", "humerus")
 
 
 @dataclass(frozen=True)
-class PhantomMember:
+class ChestMember:
     """One drawn phantom (see the module text; lengths in mm, angles in degrees)."""
 
     family: str
@@ -123,7 +123,7 @@ class PhantomMember:
         return LayeredBone.from_hu(trabecular_hu=self.trabecular_hu, thickness_mm=self.cortical_mm, density_scale=self.density.get(part, 1.0))
 
 
-def draw_member(family: str, rng) -> PhantomMember:
+def draw_member(family: str, rng) -> ChestMember:
     """A member of ``family`` (``"train"`` or ``"heldout"``) drawn from ``rng`` (numpy Generator or seed)."""
     from probscap._validation import as_rng
 
@@ -149,11 +149,11 @@ def draw_member(family: str, rng) -> PhantomMember:
     other = bool(g.random() < f["other_shoulder"])
     fov = u("fov_diameter_mm") if g.random() < f["fov"] else None
     coll = bool(g.random() < f["collimation"])
-    return PhantomMember(family, margins, arm, inset, dia, lung, heart, abd, density, cort, trab, other, fov, coll)
+    return ChestMember(family, margins, arm, inset, dia, lung, heart, abd, density, cort, trab, other, fov, coll)
 
 
 @dataclass(frozen=True, eq=False)
-class PhantomPart:
+class ChestPart:
     """One structure of a phantom: name, closed mesh (mm), kind (``"body"``, ``"lung"`` or a bone of :data:`BONES`)."""
 
     name: str
@@ -265,12 +265,12 @@ def _humerus_end(humerus: Mesh) -> np.ndarray:
     return low.mean(axis=0)
 
 
-def phantom_parts(member: PhantomMember, *, target_bounds=None, transform=None) -> list[PhantomPart]:
+def chest_parts(member: ChestMember, *, target_bounds=None, transform=None) -> list[ChestPart]:
     """The structures of one phantom member, placed around the reference scapula (mm, world).
 
     Parameters
     ----------
-    member : PhantomMember
+    member : ChestMember
     target_bounds : ndarray of shape (2, 3), mm, optional
         Box of the imaged scapula: a field of view that would cut it is widened to hold it.
     transform : ndarray of shape (4, 4), optional
@@ -278,7 +278,7 @@ def phantom_parts(member: PhantomMember, *, target_bounds=None, transform=None) 
 
     Returns
     -------
-    list of PhantomPart
+    list of ChestPart
         ``body`` (soft tissue), ``lung_r``, ``lung_l``, the bones (kinds as
         :data:`BONES`; the left ones named ``*_l``).
     """
@@ -292,17 +292,17 @@ def phantom_parts(member: PhantomMember, *, target_bounds=None, transform=None) 
     gh_l[0] = 2 * x_mid - gh[0]
     hum_r = _about(parts["humerus"], _rot_y(member.abduction_deg[0]), gh)
     bones = [
-        PhantomPart("thorax", ribs, "thorax"),
-        PhantomPart("spine", parts["spine"], "spine"),
-        PhantomPart("clavicle", parts["clavicle"], "clavicle"),
-        PhantomPart("humerus", hum_r, "humerus"),
+        ChestPart("thorax", ribs, "thorax"),
+        ChestPart("spine", parts["spine"], "spine"),
+        ChestPart("clavicle", parts["clavicle"], "clavicle"),
+        ChestPart("humerus", hum_r, "humerus"),
     ]
     if member.other_shoulder:
         hum_l = _about(_mirror_x(parts["humerus"], x_mid), _rot_y(-member.abduction_deg[1]), gh_l)
         bones += [
-            PhantomPart("clavicle_l", _mirror_x(parts["clavicle"], x_mid), "clavicle"),
-            PhantomPart("humerus_l", hum_l, "humerus"),
-            PhantomPart("scapula_l", _mirror_x(ref, x_mid), "scapula"),
+            ChestPart("clavicle_l", _mirror_x(parts["clavicle"], x_mid), "clavicle"),
+            ChestPart("humerus_l", hum_l, "humerus"),
+            ChestPart("scapula_l", _mirror_x(ref, x_mid), "scapula"),
         ]
     # ------------------------------------------------ soft tissue: torso and arms
     a = 0.5 * (hi[0] - lo[0]) + member.body_margin_mm[0]
@@ -332,9 +332,9 @@ def phantom_parts(member: PhantomMember, *, target_bounds=None, transform=None) 
         side = _box((side_lo, lo[1] - 100.0, lo[2] - 200.0), (side_hi, hi[1] + 100.0, hi[2] + 200.0))
         lung = (cavity ^ side) - mediastinum - heart - spine_cut - dome - below
         if not lung.is_empty():
-            lungs.append(PhantomPart(name, _from_manifold(lung), "lung"))
+            lungs.append(ChestPart(name, _from_manifold(lung), "lung"))
     # ------------------------------------------------ a CT's field of view: cut what lies outside
-    out = [PhantomPart("body", _from_manifold(body), "body")] + lungs + bones
+    out = [ChestPart("body", _from_manifold(body), "body")] + lungs + bones
     if member.fov_diameter_mm is not None:
         radius = 0.5 * member.fov_diameter_mm
         if target_bounds is not None:
@@ -351,6 +351,6 @@ def phantom_parts(member: PhantomMember, *, target_bounds=None, transform=None) 
                 continue
             m = _to_manifold(p.mesh) ^ fov
             if not m.is_empty():
-                cut.append(PhantomPart(p.name, _from_manifold(m), p.kind))
+                cut.append(ChestPart(p.name, _from_manifold(m), p.kind))
         out = cut
     return out

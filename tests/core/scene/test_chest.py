@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from probscap.core.scene import Scene
-from probscap.core.scene.phantom import FAMILIES, _rot_y, draw_member, phantom_parts
+from probscap.core.scene.chest import FAMILIES, _rot_y, draw_member, chest_parts
 from probscap.core.scene.repair import is_closed
 from probscap.errors import ConfigError, InputError
 
@@ -41,7 +41,7 @@ def parts():
     from dataclasses import replace
 
     m = replace(draw_member("train", 3), abduction_deg=(30.0, 10.0), other_shoulder=True, fov_diameter_mm=None)
-    return m, {p.name: p for p in phantom_parts(m)}
+    return m, {p.name: p for p in chest_parts(m)}
 
 
 def test_parts_are_closed_and_lungs_lie_in_the_body(parts):
@@ -85,7 +85,7 @@ def test_a_field_of_view_cuts_what_lies_outside_it():
     from dataclasses import replace
 
     m = replace(draw_member("heldout", 1), fov_diameter_mm=380.0)
-    p = {q.name: q for q in phantom_parts(m)}
+    p = {q.name: q for q in chest_parts(m)}
     spine = p["spine"].mesh.bounds()
     ribs = p["thorax"].mesh.bounds()
     centre = np.array([0.5 * (spine[0][0] + spine[1][0]), 0.5 * (ribs[0][1] + ribs[1][1])])
@@ -99,21 +99,21 @@ def test_a_field_of_view_is_widened_to_hold_the_target():
 
     m = replace(draw_member("heldout", 1), fov_diameter_mm=100.0)
     tb = np.array([[-57.0, -60.0, -70.0], [57.0, 60.0, 70.0]])
-    body = next(q for q in phantom_parts(m, target_bounds=tb) if q.name == "body").mesh
+    body = next(q for q in chest_parts(m, target_bounds=tb) if q.name == "body").mesh
     assert body.bounds()[0][0] < tb[0][0] and body.bounds()[1][1] > tb[1][1]
 
 
 def test_a_phantom_scene_images_its_parts_and_returns_the_bones():
     from probscap.plugins import registry
 
-    scene = Scene.from_config({"scene": {"effects": ["phantom"], "views": [{"name": "AP", "angle_deg": 0, "image_shape": [64, 64], "pixel_spacing": 3.0}]}})
+    scene = Scene.from_config({"scene": {"effects": ["chest"], "views": [{"name": "AP", "angle_deg": 0, "image_shape": [64, 64], "pixel_spacing": 3.0}]}})
     a = scene.render("mesh", rng=5, components=("bone",))["AP"]
     b = scene.render("mesh", rng=5, components=("bone",))["AP"]
     assert np.array_equal(a.image, b.image) and not np.array_equal(a.image, scene.render("mesh", rng=6)["AP"].image)
     # the bones are part of the line integral; the rest (tissue, lungs, collimator) is not negative
     assert np.all(a.components["bone"] >= 0) and np.all(a.image - a.components["bone"] >= -1e-9)
     member = draw_member("train", 5)
-    inner = scene.with_phantom(member)
+    inner = scene.with_chest(member)
     target = next(o for o in inner.objects if o.name == "scapula")
     assert target.layers == member.bone("scapula")
     exact = registry.select("renderers", "mesh").chords([target.geometry], a.view)[0] > 0
@@ -122,6 +122,6 @@ def test_a_phantom_scene_images_its_parts_and_returns_the_bones():
 
 def test_phantom_config_errors():
     with pytest.raises(ConfigError, match="brings its own skeleton"):
-        Scene.from_config({"scene": {"effects": ["phantom", "anatomy"]}})
+        Scene.from_config({"scene": {"effects": ["chest", "anatomy"]}})
     with pytest.raises(InputError, match="`mesh` renderer"):
-        Scene.from_config({"scene": {"effects": ["phantom"], "views": [{"name": "AP", "image_shape": [16, 16], "pixel_spacing": 12.0}]}}).render("numpy", rng=0)
+        Scene.from_config({"scene": {"effects": ["chest"], "views": [{"name": "AP", "image_shape": [16, 16], "pixel_spacing": 12.0}]}}).render("numpy", rng=0)
