@@ -179,3 +179,17 @@ def test_local_contrast_channel_weights_detect_end_to_end(tmp_path):
     faint, strong = local_contrast(0.02 * step + 0.5)[:, 31:33] - 0.5, local_contrast(step)[:, 31:33] - 0.5
     assert np.all(np.abs(faint) >= 0.75 * np.abs(strong)) and np.all(np.sign(faint) == np.sign(strong))
     assert local_contrast(np.full((16, 16), 0.3)).max() == pytest.approx(0.5)
+
+
+def test_flip_average_is_the_mean_of_the_image_and_its_mirror(tmp_path):
+    from probscap.plugins.contours.unet.plugin import UNetContours
+
+    torch.manual_seed(1)
+    spec = UNetSpec(depth=2, base_width=4, input_size=32, local_contrast=True)
+    save_weights(tmp_path / "w.pt", build_unet(spec), spec)
+    img = np.random.default_rng(2).random((40, 48))
+    plain = UNetContours(weights=str(tmp_path / "w.pt"), flip_average=False)
+    both = UNetContours(weights=str(tmp_path / "w.pt"), flip_average=True)
+    mirrored = plain.probability(img[:, ::-1])[:, ::-1]
+    # the network input of the mirror image is the mirror of the input (padding, resizing, local contrast all symmetric)
+    assert np.allclose(both.probability(img), 0.5 * (plain.probability(img) + mirrored), atol=1e-5)

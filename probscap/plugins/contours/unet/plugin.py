@@ -44,6 +44,7 @@ class UNetParams:
     base_width: int | None = option(None, help="expected base width (channels of the first level); checked when given", check=_positive_or_none)
     input_size: int | None = option(None, help="expected network input size, px; checked when given", check=_positive_or_none)
     threshold: float = option(0.5, help="probability above which a pixel is scapula", check=_open_unit)
+    flip_average: bool = option(False, help="segment: average the probability of the image and of its mirror image (the network was trained with flips; twice the time)")
     min_area: float = option(30.0, help="drop predicted regions smaller than this, px²", check=lambda v: None if v >= 0 else "must be >= 0")
     spacing: float = option(1.0, help="vertex spacing of the returned polylines, px", check=lambda v: None if v > 0 else "must be > 0")
     device: Literal["cpu", "cuda", "auto"] = option("cpu", help="where the network runs (auto: cuda when available)")
@@ -173,7 +174,12 @@ class UNetContours(ContourDetector):
                 )
         out_shape = tuple(view.image_shape) if view is not None else image.shape
         x = with_channels(network_input(image, spec.input_size, cross_view=spec.cross_view)[None], spec)
-        prob = self._run(lambda: predict_probability(model, x, device=device)[0])
+        if self.params.flip_average and not spec.cross_view:
+            both = np.concatenate([x, x[..., ::-1]])
+            p2 = self._run(lambda: predict_probability(model, both, device=device))
+            prob = 0.5 * (p2[0] + p2[1][:, ::-1])
+        else:
+            prob = self._run(lambda: predict_probability(model, x, device=device)[0])
         return np.clip(from_network(prob, out_shape), 0.0, 1.0)
 
     def _run(self, fn):
