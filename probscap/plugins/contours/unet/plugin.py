@@ -44,7 +44,7 @@ class UNetParams:
     base_width: int | None = option(None, help="expected base width (channels of the first level); checked when given", check=_positive_or_none)
     input_size: int | None = option(None, help="expected network input size, px; checked when given", check=_positive_or_none)
     threshold: float = option(0.5, help="probability above which a pixel is scapula", check=_open_unit)
-    flip_average: bool = option(False, help="segment: average the probability of the image and of its mirror image (the network was trained with flips; twice the time)")
+    flip_average: bool = option(True, help="segment: average the probability of the image and of its mirror image (networks are trained with flips; twice the time, and about 0.01 more Dice on held-out phantoms)")
     min_area: float = option(30.0, help="drop predicted regions smaller than this, px²", check=lambda v: None if v >= 0 else "must be >= 0")
     spacing: float = option(1.0, help="vertex spacing of the returned polylines, px", check=lambda v: None if v > 0 else "must be > 0")
     device: Literal["cpu", "cuda", "auto"] = option("cpu", help="where the network runs (auto: cuda when available)")
