@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     parser.add_argument("--n", type=int, help="only the first N samples")
     parser.add_argument("--no-reconstruct", action="store_true", help="Dice only")
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the U-Net (default 1)")
-    parser.add_argument("--flip-average", action="store_true", help="average the U-Net's probability over the image and its mirror image")
+    parser.add_argument("--no-flip-average", action="store_true", help="the U-Net's probability of the image alone (default: averaged with its mirror image's)")
     parser.add_argument("--json", help="write the summary here")
     args = parser.parse_args(argv)
 
@@ -89,8 +89,8 @@ def main(argv=None) -> int:
     from probscap.plugins.models import load_model
 
     contours = {"method": "unet", "threads": args.threads}
-    if args.flip_average:
-        contours["flip_average"] = True
+    if args.no_flip_average:
+        contours["flip_average"] = False
     if args.weights:
         contours["weights"] = str(Path(args.weights).resolve())
     cfg = load_config({"contours": contours, "correspondence": {"method": "epipolar"}, "reconstruct": {"measure_memory": False}})
