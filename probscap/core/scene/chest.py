@@ -26,14 +26,14 @@ Built around the myo-sim skeleton in anatomical position
   cut off, as in a DRR of a CT reconstructed on a small field;
 - **collimation**: optionally, the image outside a rectangle (random,
   clear of the target) attenuated by the collimator's transmission
-  (the ``collimation`` effect).
+  (:func:`probscap.core.scene.effects.collimate`, applied by the scene).
 
 Two families are defined (:data:`FAMILIES`): ``"train"`` and
-``"heldout"``, whose ranges do not overlap in body margins, lung inset and
-density, diaphragm height, arm abduction, cortical thickness and
-trabecular HU, and whose bones differ in density independently
-(``"train"`` scales all bones together): a detector trained on one is
-tested on bodies, lungs, bone densities and arm poses it never saw.
+``"heldout"``, whose ranges do not overlap in body margins, arm tissue,
+lung inset and tissue, heart size, diaphragm height, arm abduction,
+cortical thickness and trabecular HU, and whose bones differ in density
+independently (``"train"`` scales all bones together): a detector trained
+on one is tested on bodies, lungs, bone densities and arm poses it never saw.
 Every draw comes from the generator handed in (per sample, seeded).
 """
 
