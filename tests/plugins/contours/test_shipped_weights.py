@@ -5,11 +5,11 @@ sets used seeds 0 and 1 of ``probscap simulate``, whose shapes come from
 ``SeedSequence([seed, i])``; here the shapes come from ``default_rng(2026)``)
 in the cluttered scene of ``examples/scene_segment_training.toml``
 (anatomy, soft tissue, noise), AP and LAT. On the 60 held-out samples of
-probscap/data/README.md the per-image Dice was never below 0.955 (LAT) and
-0.982 (AP); a per-image floor of 0.94 and a mean of 0.95 leave room for two
-new draws, and fail if the weights, their loading or the pre- and
-post-processing are broken (a wrong normalisation or flipped axes give Dice
-well under 0.9).
+probscap/data/README.md the per-image Dice was never below 0.935 (LAT) and
+0.967 (AP), mean 0.956 (LAT, SD 0.008) and 0.983 (AP); a per-image floor of
+0.92 and a mean of 0.95 leave room for two new draws, and fail if the
+weights, their loading or the pre- and post-processing are broken (a wrong
+normalisation or flipped axes give Dice well under 0.9).
 """
 
 from pathlib import Path
@@ -59,18 +59,33 @@ def test_shipped_weights_find_the_scapula_among_the_anatomy():
         for name, r in rendered.items():
             c = det.detect(r.image, r.view)
             scores.append(dice(c.mask, r.masks["scapula"]))
-            assert scores[-1] >= 0.94, (name, scores)
+            assert scores[-1] >= 0.92, (name, scores)
     assert np.mean(scores) >= 0.95, scores
 
 
-@pytest.mark.filterwarnings("ignore::probscap.errors.NoContourWarning")  # a blob is not a scapula either
-def test_a_binary_silhouette_given_to_the_segment_weights_warns():
-    from probscap.errors import ProbscapWarning
+def test_shipped_weights_find_a_binary_silhouette_without_a_warning():
+    """The weights also learned the dissertation's binary silhouettes (examples/scene_binary.toml).
 
-    img = np.zeros((64, 64))
-    img[16:48, 20:40] = 1.0
-    with pytest.warns(ProbscapWarning, match="binary.*canny"):
-        registry.select("contours", "unet").detect(img)
+    The reference scapula, AP and LAT, 207 x 207 px at 1 mm, pixel = 1 where the
+    mesh's chord is positive. On 150 held-out binary pairs the per-image Dice
+    was never below 0.991 (probscap/data/README.md); the weights of issue 6,
+    which had not seen binary images, reached 0.08-0.50.
+    """
+    import warnings
+
+    from probscap.core.geometry.view import View
+    from probscap.core.shape.reference import reference_scapula
+
+    mesh = reference_scapula()
+    det = registry.select("contours", "unet")
+    for angle in (0.0, 90.0):
+        view = View.from_angle(angle, image_shape=(207, 207), isocenter=mesh.vertices.mean(axis=0))
+        mask = registry.select("renderers", "mesh").render(mesh, view) > 0.0
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            c = det.detect(mask.astype(float), view)
+        assert not [w for w in caught if "binary" in str(w.message)], [str(w.message) for w in caught]
+        assert dice(c.mask, mask) >= 0.98, (view.name, dice(c.mask, mask))
 
 
 def test_the_shipped_weights_of_each_task_are_found_by_name():

@@ -193,3 +193,19 @@ def test_flip_average_is_the_mean_of_the_image_and_its_mirror(tmp_path):
     mirrored = plain.probability(img[:, ::-1])[:, ::-1]
     # the network input of the mirror image is the mirror of the input (padding, resizing, local contrast all symmetric)
     assert np.allclose(both.probability(img), 0.5 * (plain.probability(img) + mirrored), atol=1e-5)
+
+
+def test_smooth_shading_is_a_quadratic_trend_within_one_percent_of_the_range():
+    """A plane or a quadratic has no residual; a disc of 5 % of the range over 2 % of the pixels leaves 5 %."""
+    from probscap.plugins.contours.unet.plugin import SMOOTH_SHADING_SHARE, smooth_shading
+
+    v, u = np.mgrid[0:128, 0:160].astype(float)
+    trend = 0.3 + 0.002 * u - 0.001 * v + 3e-5 * (u - 70) ** 2 + 1e-5 * u * v
+    disc = ((u - 90) ** 2 + (v - 50) ** 2 <= 12**2).astype(float)  # 452 px of 20,480: 2.2 %
+    span = np.ptp(trend)
+    assert smooth_shading(0.3 + 0.002 * u + 0.001 * v) and smooth_shading(trend)
+    assert SMOOTH_SHADING_SHARE == 0.01
+    assert not smooth_shading(trend + 0.05 * span * disc)  # the disc's residual: about 0.05 of the range
+    assert smooth_shading(trend + 0.002 * span * disc)  # an object fainter than 1 % counts as shading
+    big = np.kron(trend + 0.05 * span * disc, np.ones((4, 4)))  # 512 x 640: subsampled, the same verdict
+    assert not smooth_shading(big) and smooth_shading(np.kron(trend, np.ones((4, 4))))

@@ -21,7 +21,7 @@ from probscap._schema import option
 from probscap.errors import InputError
 from probscap.plugins.contours.base import ContourDetector, Contours
 
-__all__ = ["UNetContours", "UNetParams", "shipped_weights"]
+__all__ = ["UNetContours", "UNetParams", "shipped_weights", "smooth_shading"]
 
 
 def _positive_or_none(v):
@@ -62,6 +62,44 @@ def shipped_weights(task: str = "segment") -> Path:
     if task not in SHIPPED:
         raise InputError(f"no weights ship for task {task!r}; shipped tasks: {', '.join(SHIPPED)} (for cross_view name ap2lat or lat2ap, or give weights)")
     return Path(str(resources.files("probscap") / "data" / SHIPPED[task]))
+
+
+#: An image that a quadratic trend in (u, v) explains to within this share of its intensity range holds no object
+#: (smooth shading). Images of the binary, cluttered and phantom families leave at least 0.18 of it (3,180 images,
+#: docs/contours.md); a U-Net, which has only seen images with a scapula, would still draw one in the shading.
+SMOOTH_SHADING_SHARE = 0.01
+
+
+def smooth_shading(image: np.ndarray, share: float = SMOOTH_SHADING_SHARE) -> bool:
+    """Whether ``image`` is smooth shading alone: a quadratic trend in (u, v) leaves almost nothing.
+
+    Parameters
+    ----------
+    image : ndarray of shape (rows, cols), float
+        One grayscale image (any intensity scale); larger images are
+        subsampled to about 256 px a side.
+    share : float
+        The 99.5th percentile of the absolute residual of the least-squares
+        quadratic, over the 0.5-99.5 % intensity range, below which the image
+        counts as smooth shading.
+
+    Returns
+    -------
+    bool
+    """
+    step = max(1, int(np.ceil(max(image.shape) / 256)))
+    x = np.asarray(image, dtype=np.float64)[::step, ::step]
+    lo, hi = np.percentile(x, [0.5, 99.5])
+    if not hi > lo:
+        return True
+    rows, cols = x.shape
+    v, u = np.mgrid[0:rows, 0:cols]
+    u = 2.0 * u / max(cols - 1, 1) - 1.0  # coordinates in [-1, 1]: a well-conditioned design matrix
+    v = 2.0 * v / max(rows - 1, 1) - 1.0
+    A = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1).reshape(-1, 6)
+    y = (x.ravel() - lo) / (hi - lo)
+    coef = np.linalg.lstsq(A, y, rcond=None)[0]
+    return bool(np.percentile(np.abs(y - A @ coef), 99.5) < share)
 
 
 def resolve_device(device: str) -> str:
@@ -199,18 +237,8 @@ class UNetContours(ContourDetector):
         from scipy import ndimage
 
         p = self.params
-        if not p.weights and not self.spec.cross_view and np.unique(image).size <= 2:
-            import warnings
-
-            from probscap.errors import ProbscapWarning
-
-            warnings.warn(
-                "unet: the image is binary (two values), but the shipped segment weights know radiograph-like images only "
-                "(the cluttered scene family: anatomy, soft tissue, noise) and miss much of a silhouette; use [contours] "
-                "method = 'canny' for binary silhouettes, or weights trained on them",
-                ProbscapWarning,
-                stacklevel=3,
-            )
+        if not self.spec.cross_view and smooth_shading(image):
+            return Contours.empty(tuple(view.image_shape) if view is not None else image.shape, method=self.name)
         prob = self._probability(image, view)
         region = prob >= p.threshold
         labels, n = ndimage.label(region, structure=np.ones((3, 3), dtype=bool))
