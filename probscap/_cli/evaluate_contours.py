@@ -6,7 +6,8 @@ HELP = "evaluate a contour detector (canny, sobel, unet or a model.pt) on a data
 DESCRIPTION = (
     "Run a contour detector over a data set made by `probscap simulate` and compare with the exact silhouettes: "
     "Dice (mean, SD, min, max) and the 2D landmark errors e_x, e_y, e of the dissertation's Tables 5.2 to 5.5. "
-    "--model is a contour plugin name (canny, sobel, unet = the shipped segment weights) or a weights file from `probscap train`."
+    "--model is a contour plugin name (canny, sobel, unet = the shipped weights of --task, segment by default) "
+    "or a weights file from `probscap train`."
 )
 
 
@@ -36,7 +37,7 @@ def run(args) -> int:
     if model.endswith(".pt") or Path(model).is_file():
         detector = registry.select("contours", "unet", {"weights": model, **unet})
     elif model == "unet":
-        detector = registry.select("contours", "unet", unet)
+        detector = registry.select("contours", "unet", {"task": args.task, **unet} if args.task else unet)
     else:
         detector = registry.select("contours", model)
     task = args.task

@@ -83,6 +83,13 @@ def test_evaluate_contours_with_cross_view_weights(data, tmp_path, capsys):
     assert "trained for lat2ap" in capsys.readouterr().err
 
 
+def test_model_unet_with_a_task_takes_the_shipped_weights_of_that_task(data, capsys):
+    pytest.importorskip("torch")
+    assert main(["evaluate-contours", "--data", str(data), "--model", "unet", "--task", "lat2ap", "--limit", "2", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "unet_lat2ap.pt), task lat2ap" in text and re.search(r"LAT->AP \(unet, task lat2ap, n = 2\): Dice mean", text)
+
+
 def test_edge_detectors_cannot_do_cross_view(data, capsys):
     assert main(["evaluate-contours", "--data", str(data), "--model", "sobel", "--task", "ap2lat"]) == 2
     assert "needs a cross-view U-Net" in capsys.readouterr().err

@@ -97,3 +97,32 @@ def test_the_shipped_weights_of_each_task_are_found_by_name():
         assert registry.select("contours", "unet", {"task": task}).weights_path == shipped_weights(task)
     with pytest.raises(InputError, match="shipped tasks: segment, ap2lat, lat2ap"):
         shipped_weights("cross_view")
+
+
+@pytest.mark.parametrize("task, source, target", [("ap2lat", "AP", "LAT"), ("lat2ap", "LAT", "AP")])
+def test_shipped_cross_view_weights_predict_the_other_view(task, source, target):
+    """The shipped ap2lat / lat2ap weights on two fresh binary pairs (examples/scene_binary.toml).
+
+    On the 150 held-out binary pairs of probscap/data/README.md the per-image
+    Dice was never below 0.924 (AP -> LAT) and 0.944 (LAT -> AP); a floor of
+    0.90 leaves room for two new draws and fails if the source and target are
+    swapped or the weights are broken (predicting the source mask itself
+    gives Dice 0.59-0.67 there).
+    """
+    import tomllib
+
+    from probscap.config import load_config
+    from probscap.core.scene import Scene
+    from probscap.plugins.models import load_model
+
+    cfg = load_config(tomllib.loads((EXAMPLE.parent / "scene_binary.toml").read_text()))
+    model = load_model("scapula")
+    scene = Scene.from_config(cfg, model=model)
+    det = registry.select("contours", "unet", {"task": task})
+    assert det.weights_path == shipped_weights(task) and det.spec.task == task
+    rng = np.random.default_rng(2027)
+    for _ in range(2):
+        shape = model.instance(rng.standard_normal(model.rank))
+        rendered = scene.with_mesh("scapula", shape).render("mesh", rng=rng)
+        c = det.detect(rendered[source].masks["scapula"].astype(float), rendered[target].view)
+        assert dice(c.mask, rendered[target].masks["scapula"]) >= 0.90
