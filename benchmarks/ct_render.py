@@ -71,14 +71,49 @@ def main(argv=None) -> int:
     print(f"CT {hu.shape} at {spacing} mm written in {time.perf_counter() - t:.1f} s", flush=True)
     px = 0.8 * 512 / args.image  # a 410 mm detector whatever its pixel count
     views = [
-        {"name": "AP", "angle_deg": 0.0, "image_shape": [args.image, args.image], "pixel_spacing": px, "isocenter": [0.0, 0.0, 0.0]},
-        {"name": "LAT", "angle_deg": 90.0, "image_shape": [args.image, args.image], "pixel_spacing": px, "isocenter": [0.0, 0.0, 0.0]},
-        {"name": "OBL30", "angle_deg": 30.0, "image_shape": [args.image, args.image], "pixel_spacing": px, "isocenter": [0.0, 0.0, 0.0]},
-        {"name": "PERSP", "angle_deg": 0.0, "kind": "perspective", "image_shape": [args.image, args.image], "pixel_spacing": px, "isocenter": [0.0, 0.0, 0.0]},
+        {
+            "name": "AP",
+            "angle_deg": 0.0,
+            "image_shape": [args.image, args.image],
+            "pixel_spacing": px,
+            "isocenter": [0.0, 0.0, 0.0],
+        },
+        {
+            "name": "LAT",
+            "angle_deg": 90.0,
+            "image_shape": [args.image, args.image],
+            "pixel_spacing": px,
+            "isocenter": [0.0, 0.0, 0.0],
+        },
+        {
+            "name": "OBL30",
+            "angle_deg": 30.0,
+            "image_shape": [args.image, args.image],
+            "pixel_spacing": px,
+            "isocenter": [0.0, 0.0, 0.0],
+        },
+        {
+            "name": "PERSP",
+            "angle_deg": 0.0,
+            "kind": "perspective",
+            "image_shape": [args.image, args.image],
+            "pixel_spacing": px,
+            "isocenter": [0.0, 0.0, 0.0],
+        },
     ]
     rows = []
     for rname in args.renderers.split(","):
-        settings = build(SceneSettings, {"ct": str(tmp / "ct.nii.gz"), "labels": str(tmp / "labels.nii.gz"), "target_label": 13, "objects": [], "effects": [], "views": views})
+        settings = build(
+            SceneSettings,
+            {
+                "ct": str(tmp / "ct.nii.gz"),
+                "labels": str(tmp / "labels.nii.gz"),
+                "target_label": 13,
+                "objects": [],
+                "effects": [],
+                "views": views,
+            },
+        )
         t = time.perf_counter()
         scene = Scene.from_settings(settings)
         load = time.perf_counter() - t
@@ -93,16 +128,34 @@ def main(argv=None) -> int:
                     first = dt
                 else:
                     again.append(dt)
-            rows.append({"renderer": rname, "view": v["name"], "kind": v.get("kind", "parallel"), "load_s": load, "first_s": first, "again_s": float(np.median(again))})
-            print(f"{rname:7s} {v['name']:6s} first {first:7.2f} s, again {np.median(again):6.3f} s (mask and cached CT render)", flush=True)
+            rows.append(
+                {
+                    "renderer": rname,
+                    "view": v["name"],
+                    "kind": v.get("kind", "parallel"),
+                    "load_s": load,
+                    "first_s": first,
+                    "again_s": float(np.median(again)),
+                }
+            )
+            print(
+                f"{rname:7s} {v['name']:6s} first {first:7.2f} s, again {np.median(again):6.3f} s (mask and cached "
+                f"CT render)",
+                flush=True,
+            )
     print()
-    print(f"CT {args.size} x {args.size} x {args.slices}, detector {args.image} x {args.image} px; {platform.processor() or platform.machine()}")
+    print(
+        f"CT {args.size} x {args.size} x {args.slices}, detector {args.image} x {args.image} px; "
+        f"{platform.processor() or platform.machine()}"
+    )
     print("| renderer | view | first render (s) | next samples (s) |")
     print("|---|---|---:|---:|")
     for r in rows:
         print(f"| {r['renderer']} | {r['view']} ({r['kind']}) | {r['first_s']:.2f} | {r['again_s']:.3f} |")
     if args.json:
-        write_json(args.json, {"rows": rows, "shape": list(hu.shape), "spacing": list(spacing), "machine": platform.platform()})
+        write_json(
+            args.json, {"rows": rows, "shape": list(hu.shape), "spacing": list(spacing), "machine": platform.platform()}
+        )
     return 0
 
 

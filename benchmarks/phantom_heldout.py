@@ -6,7 +6,8 @@ a field of view and a collimator, scatter, blur and noise), which no
 training ever saw::
 
     probscap simulate --config examples/scene_phantom_heldout.toml --seed 1 --n 60 --out data-sets/phantom-heldout
-    python benchmarks/phantom_heldout.py --data data-sets/phantom-heldout --out runs/phantom-heldout [--weights W] [--n 30]
+    python benchmarks/phantom_heldout.py --data data-sets/phantom-heldout --out runs/phantom-heldout [--weights W] [--n
+    30]
 
 For every sample: the detector's mask in AP and LAT against the exact
 silhouette (Dice, equation 3.26 of the dissertation, and the contour's mean
@@ -48,7 +49,12 @@ def _case(sample, detector, cfg, model) -> dict:
             pred = detector.detect(images[name], view)
         exact = Contours.from_mask(sample.mask(name))
         d = float(np.mean(exact.distance_to(pred.points))) if not pred.is_empty else None
-        out["views"][name] = {"dice": dice(pred.mask, sample.mask(name)), "contour_px": d, "ms": 1000 * (time.perf_counter() - t), "problems": (pred.checks or {}).get("problems", [])}
+        out["views"][name] = {
+            "dice": dice(pred.mask, sample.mask(name)),
+            "contour_px": d,
+            "ms": 1000 * (time.perf_counter() - t),
+            "problems": (pred.checks or {}).get("problems", []),
+        }
     t = time.perf_counter()
     try:
         with warnings.catch_warnings():
@@ -56,7 +62,15 @@ def _case(sample, detector, cfg, model) -> dict:
             warnings.simplefilter("ignore", NoContourWarning)
             rec = reconstruct(images, views, cfg, model=model)
         m = surface_metrics(rec.mean_mesh, sample.mesh())
-        out.update({"ok": True, "asd_mm": m.average_surface_distance, "hausdorff_mm": m.hausdorff, "reliable": rec.reliable, "reasons": rec.diagnostics["reasons"]})
+        out.update(
+            {
+                "ok": True,
+                "asd_mm": m.average_surface_distance,
+                "hausdorff_mm": m.hausdorff,
+                "reliable": rec.reliable,
+                "reasons": rec.diagnostics["reasons"],
+            }
+        )
     except ProbscapError as exc:
         out.update({"ok": False, "error": str(exc)})
     out["reconstruct_s"] = time.perf_counter() - t
@@ -78,7 +92,11 @@ def main(argv=None) -> int:
     parser.add_argument("--n", type=int, help="only the first N samples")
     parser.add_argument("--no-reconstruct", action="store_true", help="Dice only")
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the U-Net (default 1)")
-    parser.add_argument("--no-flip-average", action="store_true", help="the U-Net's probability of the image alone (default: averaged with its mirror image's)")
+    parser.add_argument(
+        "--no-flip-average",
+        action="store_true",
+        help="the U-Net's probability of the image alone (default: averaged with its mirror image's)",
+    )
     parser.add_argument("--json", help="write the summary here")
     args = parser.parse_args(argv)
 
@@ -93,7 +111,9 @@ def main(argv=None) -> int:
         contours["flip_average"] = False
     if args.weights:
         contours["weights"] = str(Path(args.weights).resolve())
-    cfg = load_config({"contours": contours, "correspondence": {"method": "epipolar"}, "reconstruct": {"measure_memory": False}})
+    cfg = load_config(
+        {"contours": contours, "correspondence": {"method": "epipolar"}, "reconstruct": {"measure_memory": False}}
+    )
     detector = registry.select("contours", "unet", {k: v for k, v in contours.items() if k != "method"})
     model = load_model(cfg.model.name, rank=cfg.model.rank)
     samples = list(open_dataset(args.data))[: args.n]
@@ -109,7 +129,11 @@ def main(argv=None) -> int:
         write_json(f, rec)
         cases.append(rec)
         v = rec["views"]
-        print(f"sample {s.index}: Dice AP {v['AP']['dice']:.3f}, LAT {v['LAT']['dice']:.3f}" + (f", ASD {rec['asd_mm']:.2f} mm" if rec.get("ok") else ""), flush=True)
+        print(
+            f"sample {s.index}: Dice AP {v['AP']['dice']:.3f}, LAT {v['LAT']['dice']:.3f}"
+            + (f", ASD {rec['asd_mm']:.2f} mm" if rec.get("ok") else ""),
+            flush=True,
+        )
     summary = {
         "data": str(Path(args.data).resolve()),
         "weights": contours.get("weights", "shipped"),

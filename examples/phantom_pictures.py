@@ -29,7 +29,17 @@ def main() -> int:
     views = [{"name": "AP", "angle_deg": 0}, {"name": "LAT", "angle_deg": 90}]
     rows = []
     for family, effects, seed in (("train", ["chest"], 3), ("heldout", ["chest", "scatter", "blur", "noise"], 3)):
-        cfg = load_config({"scene": {"effects": effects, "views": views, "chest": {"family": family}, "noise": {"photons_per_pixel": 1e8}, "scatter": {"fraction": 0.08}}})
+        cfg = load_config(
+            {
+                "scene": {
+                    "effects": effects,
+                    "views": views,
+                    "chest": {"family": family},
+                    "noise": {"photons_per_pixel": 1e8},
+                    "scatter": {"fraction": 0.08},
+                }
+            }
+        )
         scene = Scene.from_settings(cfg.scene, model=model)
         out = scene.with_chest(draw_member(family, seed)).render("mesh", rng=seed)
         tiles = []
@@ -37,7 +47,9 @@ def main() -> int:
             lo, hi = np.percentile(rv.image, [1, 99])
             gray = (np.clip((rv.image - lo) / (hi - lo), 0, 1) * 255).astype(np.uint8)
             pic = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
-            contours, _ = cv2.findContours(rv.masks["scapula"].astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            contours, _ = cv2.findContours(
+                rv.masks["scapula"].astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+            )
             marked = pic.copy()
             cv2.drawContours(marked, contours, -1, (0, 0, 255), 1)
             tiles += [pic, marked]

@@ -68,7 +68,8 @@ class ConvergenceError(ProbscapError, RuntimeError):
 
 
 class ProbscapWarning(UserWarning):
-    """Base class of every warning probscap issues on purpose (``warnings.simplefilter("error", ProbscapWarning)`` makes them errors)."""
+    """Base class of every warning probscap issues on purpose (``warnings.simplefilter("error", ProbscapWarning)``
+    makes them errors)."""
 
 
 class IllConditionedWarning(ProbscapWarning):
@@ -80,7 +81,8 @@ class NoContourWarning(ProbscapWarning):
 
 
 class SuspectContourWarning(NoContourWarning):
-    """A detector found a contour that fails its checks: fragmented, cut by the image border, or far from the expected area or shape."""
+    """A detector found a contour that fails its checks: fragmented, cut by the image border, or far from the
+    expected area or shape."""
 
 
 class UnreliableReconstructionWarning(ProbscapWarning):

@@ -12,15 +12,37 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--data", required=True, nargs="+", metavar="DIR", help="data set directories (held-out samples; several are joined)")
-    parser.add_argument("--model", required=True, metavar="M", help="contour plugin name, or a U-Net weights file (model.pt)")
-    parser.add_argument("--task", choices=["segment", "ap2lat", "lat2ap"], help="default: the task of the weights (segment for canny/sobel)")
+    parser.add_argument(
+        "--data",
+        required=True,
+        nargs="+",
+        metavar="DIR",
+        help="data set directories (held-out samples; several are joined)",
+    )
+    parser.add_argument(
+        "--model", required=True, metavar="M", help="contour plugin name, or a U-Net weights file (model.pt)"
+    )
+    parser.add_argument(
+        "--task",
+        choices=["segment", "ap2lat", "lat2ap"],
+        help="default: the task of the weights (segment for canny/sobel)",
+    )
     parser.add_argument("--views", default="AP,LAT", help="views evaluated by the segment task (default AP,LAT)")
     parser.add_argument("--limit", type=int, help="only the first N samples")
-    parser.add_argument("--device", choices=["cpu", "cuda", "auto"], default="cpu", help="where a U-Net runs (default cpu)")
-    parser.add_argument("--threads", type=int, help="torch CPU threads of a U-Net (default torch's choice; 1 is fastest on a busy machine)")
+    parser.add_argument(
+        "--device", choices=["cpu", "cuda", "auto"], default="cpu", help="where a U-Net runs (default cpu)"
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        help="torch CPU threads of a U-Net (default torch's choice; 1 is fastest on a busy machine)",
+    )
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
-    parser.add_argument("--overlays", metavar="DIR", help="also draw the best, median and worst image of each view pair (exact green, predicted red) as PNGs in DIR")
+    parser.add_argument(
+        "--overlays",
+        metavar="DIR",
+        help="also draw the best, median and worst image of each view pair (exact green, predicted red) as PNGs in DIR",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -44,10 +66,14 @@ def run(args) -> int:
     if getattr(detector, "name", "") == "unet":
         own = detector.spec.task
         if task is not None and task != own:
-            raise InputError(f"--task {task} does not match the weights {detector.weights_path}, which were trained for {own}")
+            raise InputError(
+                f"--task {task} does not match the weights {detector.weights_path}, which were trained for {own}"
+            )
         task = own
     elif task not in (None, "segment"):
-        raise InputError(f"--task {task} needs a cross-view U-Net (a model.pt trained with --task {task}); {model!r} only segments")
+        raise InputError(
+            f"--task {task} needs a cross-view U-Net (a model.pt trained with --task {task}); {model!r} only segments"
+        )
     task = task or "segment"
     views = tuple(v.strip() for v in args.views.split(",") if v.strip())
     results = evaluate(detector, args.data, task=task, views=views, limit=args.limit, progress=not args.quiet)
@@ -58,5 +84,8 @@ def run(args) -> int:
         for path in write_overlays(detector, results, args.overlays):
             print(f"wrote {path}")
     if args.json:
-        write_json(args.json, {"model": model, "task": task, "data": list(args.data), "results": [r.summary() for r in results]})
+        write_json(
+            args.json,
+            {"model": model, "task": task, "data": list(args.data), "results": [r.summary() for r in results]},
+        )
     return 0

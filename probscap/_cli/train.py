@@ -7,35 +7,107 @@ DESCRIPTION = (
     "Train a U-Net (dissertation chapter 5) on a data set made by `probscap simulate`. "
     "Tasks: segment (image -> mask of the same view), ap2lat (AP mask -> LAT mask), lat2ap (LAT mask -> AP mask). "
     "Every epoch prints the validation Dice and writes OUT/checkpoint.pt atomically; rerunning the same command "
-    "continues from the last checkpoint. The best weights go to OUT/model.pt (use them with method = \"unet\", weights = \"OUT/model.pt\")."
+    "continues from the last checkpoint. The best weights go to OUT/model.pt (use them with method = \"unet\", "
+    "weights = \"OUT/model.pt\")."
 )
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--task", required=True, choices=["segment", "ap2lat", "lat2ap"], help="what the network learns")
-    parser.add_argument("--data", required=True, nargs="+", metavar="DIR", help="data set directories from `probscap simulate` (several are joined)")
-    parser.add_argument("--out", required=True, metavar="DIR", help="output directory (checkpoint.pt, model.pt, history.json)")
-    parser.add_argument("--val-data", nargs="+", metavar="DIR", help="separate validation data sets (default: --val-fraction of --data)")
+    parser.add_argument(
+        "--task", required=True, choices=["segment", "ap2lat", "lat2ap"], help="what the network learns"
+    )
+    parser.add_argument(
+        "--data",
+        required=True,
+        nargs="+",
+        metavar="DIR",
+        help="data set directories from `probscap simulate` (several are joined)",
+    )
+    parser.add_argument(
+        "--out", required=True, metavar="DIR", help="output directory (checkpoint.pt, model.pt, history.json)"
+    )
+    parser.add_argument(
+        "--val-data", nargs="+", metavar="DIR", help="separate validation data sets (default: --val-fraction of --data)"
+    )
     parser.add_argument("--epochs", type=int, default=30, help="most epochs (default 30)")
-    parser.add_argument("--batch-size", type=int, default=8, help="images per step (default 8; the dissertation used 1)")
+    parser.add_argument(
+        "--batch-size", type=int, default=8, help="images per step (default 8; the dissertation used 1)"
+    )
     parser.add_argument("--lr", type=float, default=4e-4, help="Adam learning rate (default 4e-4, as the dissertation)")
     parser.add_argument("--depth", type=int, default=4, help="encoder/decoder levels (default 4, as the dissertation)")
-    parser.add_argument("--base-width", type=int, default=16, help="channels of the first level (default 16; the dissertation's U-Net has 64)")
-    parser.add_argument("--input-size", type=int, default=128, help="network input side, px, a multiple of 2**depth (default 128; the dissertation used 256)")
-    parser.add_argument("--local-contrast", action="store_true", help="segment: the image's local contrast as a second input channel (faint edges stand out)")
-    parser.add_argument("--batch-norm", action="store_true", help="batch normalisation after every 3x3 convolution (not in the dissertation; trains in fewer epochs)")
-    parser.add_argument("--patience", type=int, default=6, help="early stopping: epochs without validation Dice gain (default 6)")
-    parser.add_argument("--lr-patience", type=int, default=2, help="halve the learning rate after every N epochs without validation Dice gain (default 2; 0 = never)")
-    parser.add_argument("--val-fraction", type=float, default=0.2, help="validation share of --data when --val-data is not given (default 0.2)")
-    parser.add_argument("--views", default="AP,LAT", help="views used by the segment task, comma separated (default AP,LAT)")
+    parser.add_argument(
+        "--base-width",
+        type=int,
+        default=16,
+        help="channels of the first level (default 16; the dissertation's U-Net has 64)",
+    )
+    parser.add_argument(
+        "--input-size",
+        type=int,
+        default=128,
+        help="network input side, px, a multiple of 2**depth (default 128; the dissertation used 256)",
+    )
+    parser.add_argument(
+        "--local-contrast",
+        action="store_true",
+        help="segment: the image's local contrast as a second input channel (faint edges stand out)",
+    )
+    parser.add_argument(
+        "--batch-norm",
+        action="store_true",
+        help="batch normalisation after every 3x3 convolution (not in the dissertation; trains in fewer epochs)",
+    )
+    parser.add_argument(
+        "--patience", type=int, default=6, help="early stopping: epochs without validation Dice gain (default 6)"
+    )
+    parser.add_argument(
+        "--lr-patience",
+        type=int,
+        default=2,
+        help="halve the learning rate after every N epochs without validation Dice gain (default 2; 0 = never)",
+    )
+    parser.add_argument(
+        "--val-fraction",
+        type=float,
+        default=0.2,
+        help="validation share of --data when --val-data is not given (default 0.2)",
+    )
+    parser.add_argument(
+        "--views", default="AP,LAT", help="views used by the segment task, comma separated (default AP,LAT)"
+    )
     parser.add_argument("--limit", type=int, help="use only the first N samples of --data")
-    parser.add_argument("--loss", choices=["bce+dice", "bce"], default="bce+dice", help="binary cross-entropy plus soft Dice (default), or BCE alone as the dissertation")
+    parser.add_argument(
+        "--loss",
+        choices=["bce+dice", "bce"],
+        default="bce+dice",
+        help="binary cross-entropy plus soft Dice (default), or BCE alone as the dissertation",
+    )
     parser.add_argument("--no-augment", action="store_true", help="train without random augmentation")
-    parser.add_argument("--no-randomize", action="store_true", help="segment: train without domain randomisation (bone density, scatter, blur, noise, slice blur, collimator, field-of-view cuts, occluders, window/level/gamma)")
-    parser.add_argument("--randomize-set", action="append", default=[], metavar="KEY=VALUE", help="change one domain-randomisation range, e.g. density=0.3,1.2 or p_occluders=0.5 (repeatable; docs/contours.md)")
+    parser.add_argument(
+        "--no-randomize",
+        action="store_true",
+        help="segment: train without domain randomisation "
+        "(bone density, scatter, blur, noise, slice blur, collimator, field-of-view cuts, occluders, "
+        "window/level/gamma)",
+    )
+    parser.add_argument(
+        "--randomize-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="change one "
+        "domain-randomisation range, e.g. density=0.3,1.2 or p_occluders=0.5 (repeatable; docs/contours.md)",
+    )
     parser.add_argument("--half", action="store_true", help="store model.pt with float16 parameters (half the size)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of initialisation, split, shuffling and augmentation (default 0)")
-    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="where to train (default auto: cuda when available)")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of initialisation, split, shuffling and augmentation (default 0)"
+    )
+    parser.add_argument(
+        "--device",
+        choices=["auto", "cpu", "cuda"],
+        default="auto",
+        help="where to train (default auto: cuda when available)",
+    )
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--restart", action="store_true", help="ignore an existing checkpoint in --out and start over")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")

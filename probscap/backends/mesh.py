@@ -44,12 +44,18 @@ __all__ = ["MeshRenderer", "MeshParams", "chord_lengths"]
 
 @dataclass(frozen=True)
 class MeshParams:
-    merge_tolerance: float = option(1e-4, help="hits of one ray on one mesh closer than this (mm) with the same sign count once (edge and vertex hits)", check=lambda v: None if v >= 0 else "must be >= 0")
+    merge_tolerance: float = option(
+        1e-4,
+        help="hits of one ray on one mesh closer than this (mm) with the same sign count once (edge and vertex hits)",
+        check=lambda v: None if v >= 0 else "must be >= 0",
+    )
     check_closed: bool = option(True, help="refuse meshes that are not closed (their chord lengths are undefined)")
-    threads: int = option(0, help="Embree threads; 0 lets Open3D choose", check=lambda v: None if v >= 0 else "must be >= 0")
+    threads: int = option(
+        0, help="Embree threads; 0 lets Open3D choose", check=lambda v: None if v >= 0 else "must be >= 0"
+    )
 
 
-_CLOSED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_CLOSED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _is_closed(mesh) -> bool:
@@ -73,7 +79,8 @@ def _check_closed(meshes: list[WeightedMesh]) -> None:
         label = wm.name or f"mesh {k}"
         raise InputError(
             f"the `mesh` renderer needs closed meshes, but {label!r} is not closed "
-            f"({boundary} boundary edge(s), {nonmanifold} edge(s) shared by more than two faces, or edges not used once each way); "
+            f"({boundary} boundary edge(s), {nonmanifold} edge(s) shared by more than two faces, or edges not used "
+            f"once each way); "
             "use the `numpy` or `opencl` renderer, which voxelize it, or repair it first "
             "(probscap.core.scene.anatomy.close_holes)"
         )
@@ -213,14 +220,16 @@ def chord_lengths(
         g, k = divmod(int(c), K)
         tri = cache.triangles(g)
         out[c] = _exact_chord(tri, start[k], directions[k], merge_tolerance)
-    out = np.maximum(out.reshape(M, K), 0.0)  # a perspective ray starting inside a mesh: its entry lies behind the origin
+    # a perspective ray starting inside a mesh: its entry lies behind the origin
+    out = np.maximum(out.reshape(M, K), 0.0)
     if not want_shell:
         return out
     return out, np.minimum(_shell_lengths(cell, t, sign, cosine, thick[cell // K], M * K).reshape(M, K), out)
 
 
 def _shell_lengths(cell, t, sign, cosine, thickness, n_cells: int) -> np.ndarray:
-    """Per cell (mesh x ray): the summed shell stretch of its intervals (entry followed by exit), ``min(L, t/c_in + t/c_out)``."""
+    """Per cell (mesh x ray): the summed shell stretch of its intervals (entry followed by exit), ``min(L, t/c_in +
+    t/c_out)``."""
     order = np.lexsort((t, cell))
     c, tt, ss = cell[order], t[order], sign[order]
     w = thickness[order] / np.maximum(np.abs(cosine[order]), 1e-3)
@@ -251,7 +260,8 @@ def _exact_chord(tri: np.ndarray, origin: np.ndarray, direction: np.ndarray, tol
     order = np.lexsort((th, sign))
     sign, th = sign[order], th[order]
     keep = np.ones(len(th), dtype=bool)
-    keep[1:] = ~((sign[1:] == sign[:-1]) & (np.abs(th[1:] - th[:-1]) < max(tol, 1e-9)))  # an edge hit counted by both faces
+    # an edge hit counted by both faces
+    keep[1:] = ~((sign[1:] == sign[:-1]) & (np.abs(th[1:] - th[:-1]) < max(tol, 1e-9)))
     return float(np.sum(sign[keep] * th[keep]))
 
 

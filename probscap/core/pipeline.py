@@ -41,7 +41,14 @@ from probscap.core.mesh import Mesh
 from probscap.core.observations import Observations
 from probscap.errors import DegenerateGeometryError, InputError, ProbscapError, UnreliableReconstructionWarning
 
-__all__ = ["Reconstruction", "reconstruct", "UnreliableReconstructionWarning", "check_inputs", "initial_pose", "pose_step"]
+__all__ = [
+    "Reconstruction",
+    "reconstruct",
+    "UnreliableReconstructionWarning",
+    "check_inputs",
+    "initial_pose",
+    "pose_step",
+]
 
 
 # UnreliableReconstructionWarning lives in probscap.errors with the other warnings; it stays importable from here.
@@ -107,7 +114,12 @@ class Reconstruction:
             "reasons": list(self.diagnostics.get("reasons", [])),
             "diagnostics": self.diagnostics,
             "pose": self.pose.tolist(),
-            "posterior_std_mm": {"mean": float(std.mean()), "median": float(np.median(std)), "max": float(std.max()), "min": float(std.min())},
+            "posterior_std_mm": {
+                "mean": float(std.mean()),
+                "median": float(np.median(std)),
+                "max": float(std.max()),
+                "min": float(std.min()),
+            },
             "observations": self.observations.summary(),
             "timings_s": dict(self.timings),
             "peak_memory_mb": None if self.peak_memory_bytes is None else self.peak_memory_bytes / 2**20,
@@ -138,10 +150,14 @@ def check_inputs(images: Mapping, views) -> tuple[dict[str, np.ndarray], dict[st
         )
     missing = [k for k in views if k not in images]
     if missing:
-        raise InputError(f"view {missing[0]!r} has no image; supply one (--image {missing[0]}=FILE) or remove the view from the views file")
+        raise InputError(
+            f"view {missing[0]!r} has no image; supply one (--image {missing[0]}=FILE) or remove the "
+            f"view from the views file"
+        )
     if len(views) < 2:
         raise InputError(
-            f"a reconstruction needs two views (AP and LAT), got {len(views)} ({', '.join(views) or 'none'}); supply the second view and its image"
+            f"a reconstruction needs two views (AP and LAT), got {len(views)} ({', '.join(views) or 'none'}); supply "
+            f"the second view and its image"
         )
     out = {name: check_image(images[name], name=f"image of view {name!r}", view=views[name]) for name in views}
     return out, views
@@ -167,7 +183,9 @@ def _kabsch(source, target, *, scale: bool) -> np.ndarray:
     return similarity_matrix(R, t, s)
 
 
-def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, method: str = "auto", scale: bool = False) -> tuple[np.ndarray, str]:
+def initial_pose(
+    model, views, contours, *, landmarks2d=None, landmarks3d=None, method: str = "auto", scale: bool = False
+) -> tuple[np.ndarray, str]:
     """The initial model -> world transform (4, 4) and how it was found.
 
     ``landmarks``: Kabsch (Umeyama with ``scale``) of the model mean's
@@ -189,11 +207,13 @@ def initial_pose(model, views, contours, *, landmarks2d=None, landmarks3d=None, 
             return _kabsch(src, dst, scale=scale), f"landmarks ({', '.join(ids)})"
         except DegenerateGeometryError as exc:
             raise DegenerateGeometryError(
-                f"the landmarks {ids} cannot fix the pose ({exc}); supply at least 3 non-collinear landmarks seen in two views"
+                f"the landmarks {ids} cannot fix the pose ({exc}); supply at least 3 non-collinear landmarks seen in "
+                f"two views"
             ) from exc
     if method == "landmarks":
         raise DegenerateGeometryError(
-            f"too few landmarks to fix the pose: {len(pts)} usable ({', '.join(pts) or 'none'}); supply at least 3 landmarks "
+            f"too few landmarks to fix the pose: {len(pts)} usable ({', '.join(pts) or 'none'}); supply at least 3 "
+            f"landmarks "
             "the model knows, each seen in two views (or set [reconstruct] initial_pose = 'silhouettes')"
         )
     return _silhouette_pose(model, views, contours, scale=scale), "silhouettes"
@@ -233,7 +253,10 @@ def _silhouette_pose(model, views, contours, *, scale: bool) -> np.ndarray:
             continue
         mask, s = silhouette_mask(mesh, view, supersample=1)
         if not mask.any():
-            raise InputError(f"the model's mean does not project into view {name!r} at the initial pose; check the view's calibration (isocentre, angle)")
+            raise InputError(
+                f"the model's mean does not project into view {name!r} at the initial pose; check the "
+                f"view's calibration (isocentre, angle)"
+            )
         m_c, m_a = _centroid(mask), float(mask.sum())
         d_c, d_a = _centroid(det.mask), float(det.mask.sum())
         _, J, _ = projection_jacobians([view], c[None])
@@ -290,7 +313,8 @@ def _check_pose_information(obs: Observations, where: str) -> None:
     if not ev[0] > 1e-10 * max(ev[-1], 1e-300):
         raise DegenerateGeometryError(
             f"{where}: too few correspondences to fix the pose ({len(obs)} observation(s): {obs.count()}): "
-            "they leave a rotation or translation undetermined; supply at least 3 non-collinear landmarks in two views, "
+            "they leave a rotation or translation undetermined; supply at least 3 non-collinear landmarks in two "
+            "views, "
             "or use the epipolar correspondence on both views' contours"
         )
 
@@ -322,8 +346,9 @@ def _shape_probability(prior, posterior_mean) -> float:
 
 
 # ---------------------------------------------------------------------- the pipeline
-def reconstruct(images, views, config=None, *, landmarks2d=None, landmarks3d=None, model=None, contours=None,
-                progress: bool = False) -> Reconstruction:
+def reconstruct(
+    images, views, config=None, *, landmarks2d=None, landmarks3d=None, model=None, contours=None, progress: bool = False
+) -> Reconstruction:
     """Reconstruct a scapula from calibrated images: the shape posterior, its mean mesh and uncertainty.
 
     Parameters
@@ -374,7 +399,9 @@ def _blas_threads(n: int):
     return threadpool_limits(limits=int(n), user_api="blas")
 
 
-def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, contours, progress, t_start) -> "Reconstruction":
+def _reconstruct(
+    cfg, settings, images, views, landmarks2d, landmarks3d, model, contours, progress, t_start
+) -> Reconstruction:
     tracing = _start_memory(settings.measure_memory)
     timings: dict[str, float] = {}
     try:
@@ -405,7 +432,9 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
 
         t = time.perf_counter()
         scale = settings.pose == "similarity"
-        T, how = initial_pose(model, views, contours, landmarks2d=lm2, landmarks3d=lm3, method=settings.initial_pose, scale=scale)
+        T, how = initial_pose(
+            model, views, contours, landmarks2d=lm2, landmarks3d=lm3, method=settings.initial_pose, scale=scale
+        )
         timings["initial_pose"] = time.perf_counter() - t
 
         result = _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, timings)
@@ -413,7 +442,19 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
         t = time.perf_counter()
         mean = Mesh(np.asarray(post.mean), model.reference.faces)
         std = post.vertex_std()
-        diag = _diagnose(prior, post, obs, mean, views, contours, history, converged, settings, how, check_silhouettes=plugin.needs_contours)
+        diag = _diagnose(
+            prior,
+            post,
+            obs,
+            mean,
+            views,
+            contours,
+            history,
+            converged,
+            settings,
+            how,
+            check_silhouettes=plugin.needs_contours,
+        )
         diag["contour_method"] = cfg.contours.method
         if contour_errors:
             diag["contour_errors"] = contour_errors
@@ -426,7 +467,11 @@ def _reconstruct(cfg, settings, images, views, landmarks2d, landmarks3d, model, 
     finally:
         peak = _stop_memory(tracing)
     if not diag["reliable"]:
-        warnings.warn("the reconstruction is unreliable: " + "; ".join(diag["reasons"]), UnreliableReconstructionWarning, stacklevel=3)
+        warnings.warn(
+            "the reconstruction is unreliable: " + "; ".join(diag["reasons"]),
+            UnreliableReconstructionWarning,
+            stacklevel=3,
+        )
     return Reconstruction(post, prior, mean, std, obs, contours, views, T, diag, timings, peak, cfg)
 
 
@@ -486,7 +531,9 @@ def _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, ti
         if obs is None or plugin.iterative:
             t = time.perf_counter()
             try:
-                new = plugin.observe(contours, views, current, landmarks2d=lm2 or None, landmarks3d=lm3 or None, pose=T, state=state)
+                new = plugin.observe(
+                    contours, views, current, landmarks2d=lm2 or None, landmarks3d=lm3 or None, pose=T, state=state
+                )
             except ProbscapError as exc:
                 if obs is None:
                     raise
@@ -516,7 +563,12 @@ def _iterate(plugin, model, views, contours, lm2, lm3, T, settings, progress, ti
         if progress:
             import sys
 
-            print(f"[reconstruct] round {it}: mean moved {change:.3f} mm (pose step {step:.3f} mm), {len(obs)} observations {obs.count()}", file=sys.stderr, flush=True)
+            print(
+                f"[reconstruct] round {it}: mean moved {change:.3f} mm (pose step {step:.3f} mm), {len(obs)} "
+                f"observations {obs.count()}",
+                file=sys.stderr,
+                flush=True,
+            )
         if change < settings.tolerance_mm or (not plugin.iterative and settings.pose == "fixed"):
             converged = True
             break
@@ -603,13 +655,19 @@ def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return vecs[:, keep] @ ((vecs[:, keep].T @ b) / vals[keep])
 
 
-def _diagnose(prior, post, obs, mean, views, contours, history, converged, settings, how, *, check_silhouettes: bool) -> dict:
-    """Diagnostics and the reliability verdict; the silhouette distance is judged only when the correspondence used the contours."""
+def _diagnose(
+    prior, post, obs, mean, views, contours, history, converged, settings, how, *, check_silhouettes: bool
+) -> dict:
+    """Diagnostics and the reliability verdict; the silhouette distance is judged only when the correspondence used
+    the contours."""
     reasons = []
     failed = [h for h in history if "error" in h]
     rounds = [h for h in history if "change_mm" in h]
     if failed:
-        reasons.append(f"round {failed[0]['iteration']} found no usable correspondences ({failed[0]['error']}); the result is that of round {len(rounds)}")
+        reasons.append(
+            f"round {failed[0]['iteration']} found no usable correspondences ({failed[0]['error']}); the "
+            f"result is that of round {len(rounds)}"
+        )
     elif not converged:
         reasons.append(
             f"not converged: the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} "
@@ -618,14 +676,23 @@ def _diagnose(prior, post, obs, mean, views, contours, history, converged, setti
     sil = _silhouette_residuals(mean, views, contours)
     for name, d in sil.items():
         if check_silhouettes and not d["mean"] <= settings.max_silhouette_px:
-            reasons.append(f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} px (mean) from the detected contour (limit {settings.max_silhouette_px:g} px)")
+            reasons.append(
+                f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} px (mean) from the detected "
+                f"contour (limit {settings.max_silhouette_px:g} px)"
+            )
     resid = obs.mahalanobis(post.mean[obs.point_ids])
     med = float(np.median(resid)) if len(resid) else 0.0
     if med > settings.max_residual_sd:
-        reasons.append(f"the posterior misses its observations by a median {med:.2f} noise SDs (limit {settings.max_residual_sd:g}): the observations and the model disagree")
+        reasons.append(
+            f"the posterior misses its observations by a median {med:.2f} noise SDs (limit "
+            f"{settings.max_residual_sd:g}): the observations and the model disagree"
+        )
     p = _shape_probability(prior, post.mean)
     if p < settings.min_shape_probability:
-        reasons.append(f"the shape is implausible under the prior (chi-square tail probability {p:.2g} < {settings.min_shape_probability:g}): the fit forced the model far from its training shapes")
+        reasons.append(
+            f"the shape is implausible under the prior (chi-square tail probability {p:.2g} < "
+            f"{settings.min_shape_probability:g}): the fit forced the model far from its training shapes"
+        )
     return {
         "reliable": not reasons,
         "reasons": reasons,

@@ -3,10 +3,10 @@
 import json
 import warnings
 
+import _reconstruction_cases as rc
 import numpy as np
 import pytest
 
-import _reconstruction_cases as rc
 from probscap._reconstruction_files import json_safe
 from probscap.config import load_config
 from probscap.core.mesh import surface_metrics
@@ -27,7 +27,8 @@ def landmark_config(ids="ABCDEF", sd=1.0):
 
 
 def test_exact_2d_landmarks_give_the_3d_landmark_posterior():
-    """With exact 2D landmarks the triangulation adds no error: the reconstruction equals the one from the 3D landmarks."""
+    """With exact 2D landmarks the triangulation adds no error: the reconstruction equals the one from the 3D
+    landmarks."""
     model, truth, vs, images, lm2, lm3 = rc.case(1)
     a = reconstruct(images, vs, landmark_config(), model=model, landmarks2d=lm2)
     b = reconstruct(images, vs, landmark_config(), model=model, landmarks3d=lm3)
@@ -35,7 +36,8 @@ def test_exact_2d_landmarks_give_the_3d_landmark_posterior():
     assert np.abs(a.posterior.mean - b.posterior.mean).max() < 1e-6
     assert np.abs(a.vertex_std - b.vertex_std).max() < 1e-6
     assert np.abs(a.pose - b.pose).max() < 1e-9
-    # and the final posterior is exactly the prior at the final pose conditioned on the landmarks with the DLT covariance
+    # and the final posterior is exactly the prior at the final pose conditioned on the landmarks with the DLT
+    # covariance
     ids = [model.landmark_ids[k] for k in "ABCDEF"]
     obs = a.observations
     assert np.abs(obs.targets - np.stack([lm3[k] for k in "ABCDEF"])).max() < 1e-8
@@ -57,7 +59,9 @@ def test_automatic_contour_matching_recovers_the_shape():
     for name, chk in rec.diagnostics["contour_checks"].items():
         assert chk["problems"] == [] and chk["pieces"] == 1 and chk["border_px"] == 0, name
         assert 0.5 < chk["area_ratio"] < 2.0 and chk["shape_distance"] < 1.5, name
-    assert rec.vertex_std.shape == (model.n_vertices,) and np.all(rec.vertex_std < np.sqrt(model.vertex_std() ** 2 + 1e-9))
+    assert rec.vertex_std.shape == (model.n_vertices,) and np.all(
+        rec.vertex_std < np.sqrt(model.vertex_std() ** 2 + 1e-9)
+    )
     json.dumps(json_safe(rec.report()))  # the report is plain JSON
 
 
@@ -70,11 +74,23 @@ def unet_table(tmp_path_factory):
     """
     pytest.importorskip("torch")
     from _contour_dataset import write_dataset
+
     from probscap.plugins.contours.unet.train import TrainSettings, train
 
     d = tmp_path_factory.mktemp("unet")
     data = write_dataset(d / "data", n=16, size=32, seed=0, clutter=False)
-    settings = TrainSettings(task="segment", data=str(data), epochs=10, patience=10, depth=2, base_width=8, input_size=32, batch_size=4, lr=3e-3, randomize=False)
+    settings = TrainSettings(
+        task="segment",
+        data=str(data),
+        epochs=10,
+        patience=10,
+        depth=2,
+        base_width=8,
+        input_size=32,
+        batch_size=4,
+        lr=3e-3,
+        randomize=False,
+    )
     train(settings, d / "run", device="cpu", threads=1, progress=False, log=lambda line: None)
     return {"method": "unet", "weights": str(d / "run" / "model.pt")}
 
@@ -84,7 +100,11 @@ def unet_table(tmp_path_factory):
 def test_every_plugin_combination_runs_from_config_alone(contours, correspondence, request):
     table = request.getfixturevalue("unet_table") if contours == "unet" else {"method": contours}
     model, truth, vs, images, lm2, _ = rc.case(3)
-    config = cfg(contours=table, correspondence={"method": correspondence}, reconstruct={"max_iterations": 6, "measure_memory": False})
+    config = cfg(
+        contours=table,
+        correspondence={"method": correspondence},
+        reconstruct={"max_iterations": 6, "measure_memory": False},
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnreliableReconstructionWarning)
         rec = reconstruct(images, vs, config, model=model, landmarks2d=lm2)
@@ -145,7 +165,11 @@ def test_a_missing_view_or_foreign_image_is_named():
 
 def test_an_image_of_the_wrong_shape_names_its_view():
     model, _, vs, images, _, _ = rc.case()
-    with pytest.raises(InputError, match=r"image of view 'LAT'.*has shape \(100, 128\) but view 'LAT' has image_shape \(128, 128\)"):
+    with pytest.raises(
+        InputError,
+        match=r"image of view 'LAT'.*has shape \(100, 128\) but view 'LAT' has image_shape "
+        r"\(128, 128\)",
+    ):
         reconstruct({"AP": images["AP"], "LAT": images["LAT"][:100]}, vs, cfg(), model=model)
 
 
@@ -169,7 +193,13 @@ def test_too_few_correspondences_to_fix_the_pose():
     model, _, vs, images, lm2, _ = rc.case()
     with pytest.raises(DegenerateGeometryError, match="too few correspondences to fix the pose"):
         reconstruct(images, vs, landmark_config("AC"), model=model, landmarks2d=lm2)
-    config = load_config({**FAST, "correspondence": {"method": "landmarks", "ids": ["A", "C"]}, "reconstruct": {"initial_pose": "landmarks", "measure_memory": False}})
+    config = load_config(
+        {
+            **FAST,
+            "correspondence": {"method": "landmarks", "ids": ["A", "C"]},
+            "reconstruct": {"initial_pose": "landmarks", "measure_memory": False},
+        }
+    )
     two = {v: {k: p for k, p in d.items() if k in "AC"} for v, d in lm2.items()}
     with pytest.raises(DegenerateGeometryError, match=r"too few landmarks to fix the pose: 2 usable \(A, C\)"):
         reconstruct(images, vs, config, model=model, landmarks2d=two)
@@ -186,7 +216,9 @@ def test_a_badly_converged_reconstruction_says_so():
 
 def test_peak_memory_and_timings_are_reported():
     model, _, vs, images, lm2, _ = rc.case()
-    rec = reconstruct(images, vs, load_config({"correspondence": {"method": "landmarks"}}), model=model, landmarks2d=lm2)
+    rec = reconstruct(
+        images, vs, load_config({"correspondence": {"method": "landmarks"}}), model=model, landmarks2d=lm2
+    )
     assert rec.peak_memory_bytes is not None and rec.peak_memory_bytes > 0
     assert {"contours", "initial_pose", "observe", "condition", "total"} <= set(rec.timings)
 

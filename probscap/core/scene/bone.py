@@ -79,7 +79,14 @@ class LayeredBone:
         check_positive(self.thickness_mm, "thickness_mm")
 
     @classmethod
-    def from_hu(cls, *, cortical_hu: float = CORTICAL_HU, trabecular_hu: float = 250.0, thickness_mm: float = 1.0, density_scale: float = 1.0) -> "LayeredBone":
+    def from_hu(
+        cls,
+        *,
+        cortical_hu: float = CORTICAL_HU,
+        trabecular_hu: float = 250.0,
+        thickness_mm: float = 1.0,
+        density_scale: float = 1.0,
+    ) -> LayeredBone:
         """The model from CT numbers (at 60 keV), their excess over water scaled by ``density_scale``."""
         k = check_positive(density_scale, "density_scale")
         for name, h in (("cortical_hu", cortical_hu), ("trabecular_hu", trabecular_hu)):
@@ -92,10 +99,15 @@ class LayeredBone:
         )
 
     @classmethod
-    def from_params(cls, params, *, density_scale: float | None = None) -> "LayeredBone":
+    def from_params(cls, params, *, density_scale: float | None = None) -> LayeredBone:
         """From a :class:`~probscap.core.scene.settings.BoneParams` (``density_scale`` overrides its own)."""
         k = params.density_scale if density_scale is None else density_scale
-        return cls.from_hu(cortical_hu=params.cortical_hu, trabecular_hu=params.trabecular_hu, thickness_mm=params.cortical_mm, density_scale=k)
+        return cls.from_hu(
+            cortical_hu=params.cortical_hu,
+            trabecular_hu=params.trabecular_hu,
+            thickness_mm=params.cortical_mm,
+            density_scale=k,
+        )
 
     @property
     def bases(self) -> list[str]:
@@ -138,7 +150,8 @@ class LayeredBone:
 
 
 def _sub_grid(mesh, origin, shape, spacing, margin: int = 1):
-    """Index ranges (3 slices) of the voxels of a grid that can meet ``mesh``, grown by ``margin`` voxels; None when none."""
+    """Index ranges (3 slices) of the voxels of a grid that can meet ``mesh``, grown by ``margin`` voxels; None when
+    none."""
     lo, hi = mesh.bounds()
     i0 = np.floor((lo - origin) / spacing + 0.5).astype(int) - margin
     i1 = np.ceil((hi - origin) / spacing - 0.5).astype(int) + margin + 1
@@ -155,7 +168,9 @@ def _surface_samples(mesh, origin, shape, spacing) -> np.ndarray:
 
     centre = 0.5 * (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0))
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor((mesh.vertices - centre).astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor((mesh.vertices - centre).astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32))
+    )
     out = []
     for a in range(3):
         b, c = [k for k in range(3) if k != a]
@@ -174,7 +189,9 @@ def _surface_samples(mesh, origin, shape, spacing) -> np.ndarray:
     return np.concatenate(out)
 
 
-def shell_fractions(mesh, *, origin, shape, spacing, thickness_mm: float, fine_mm: float = 0.5, memory_limit_bytes: int | None = None):
+def shell_fractions(
+    mesh, *, origin, shape, spacing, thickness_mm: float, fine_mm: float = 0.5, memory_limit_bytes: int | None = None
+):
     """Fractions of every voxel of a grid inside a closed mesh and inside its cortical shell.
 
     Each voxel is split into ``ceil(spacing / fine_mm)`` parts per axis; a
@@ -220,7 +237,9 @@ def shell_fractions(mesh, *, origin, shape, spacing, thickness_mm: float, fine_m
     s = np.maximum(1, np.ceil(spacing / fine - 1e-9)).astype(int)
     fsp = spacing / s
     fshape = tuple(int(n * k) for n, k in zip(sub_shape, s))
-    check_volume_memory(fshape, itemsize=14 + 8, limit_bytes=memory_limit_bytes, what="fine grid of the bone's cortical shell")
+    check_volume_memory(
+        fshape, itemsize=14 + 8, limit_bytes=memory_limit_bytes, what="fine grid of the bone's cortical shell"
+    )
     forigin = sub_origin - 0.5 * spacing + 0.5 * fsp
     fin = voxelize_mesh(mesh, origin=forigin, shape=fshape, spacing=fsp) > 0.5
     fshell = np.zeros(fshape, dtype=bool)
@@ -232,7 +251,9 @@ def shell_fractions(mesh, *, origin, shape, spacing, thickness_mm: float, fine_m
         # along each axis: the points that k erosions (3x3x3) remove hold the shell; their depth is the
         # distance to the nearest exact surface point (grid-line crossings, a fine voxel apart or less)
         k = int(np.ceil((t + float(np.linalg.norm(fsp))) / float(fsp.min())))
-        core = ndimage.binary_erosion(np.pad(fin, 1), structure=np.ones((3, 3, 3), dtype=bool), iterations=k)[1:-1, 1:-1, 1:-1]
+        core = ndimage.binary_erosion(np.pad(fin, 1), structure=np.ones((3, 3, 3), dtype=bool), iterations=k)[
+            1:-1, 1:-1, 1:-1
+        ]
         band = np.argwhere(fin & ~core)
         if len(band):
             tree = cKDTree(_surface_samples(mesh, forigin, fshape, fsp))
@@ -245,7 +266,15 @@ def shell_fractions(mesh, *, origin, shape, spacing, thickness_mm: float, fine_m
     return inside, shell
 
 
-def layered_volume(mesh, bone: LayeredBone, volume, *, fine_mm: float = 0.5, energy_kev: float = 60.0, memory_limit_bytes: int | None = None):
+def layered_volume(
+    mesh,
+    bone: LayeredBone,
+    volume,
+    *,
+    fine_mm: float = 0.5,
+    energy_kev: float = 60.0,
+    memory_limit_bytes: int | None = None,
+):
     """A HU volume with ``mesh`` made of ``bone`` put into it: each voxel keeps the share of it outside the bone.
 
     Parameters
@@ -266,10 +295,22 @@ def layered_volume(mesh, bone: LayeredBone, volume, *, fine_mm: float = 0.5, ene
     if volume.unit != "HU":
         raise InputError(f"parameter `volume` must hold HU, got unit {volume.unit!r}")
     if not np.allclose(volume.direction, np.eye(3), atol=1e-9):
-        raise InputError("layered_volume needs a volume with axes along x, y, z (identity direction); resample it first")
-    inside, shell = shell_fractions(mesh, origin=volume.origin, shape=volume.shape, spacing=volume.spacing, thickness_mm=bone.thickness_mm, fine_mm=fine_mm, memory_limit_bytes=memory_limit_bytes)
+        raise InputError(
+            "layered_volume needs a volume with axes along x, y, z (identity direction); resample it first"
+        )
+    inside, shell = shell_fractions(
+        mesh,
+        origin=volume.origin,
+        shape=volume.shape,
+        spacing=volume.spacing,
+        thickness_mm=bone.thickness_mm,
+        fine_mm=fine_mm,
+        memory_limit_bytes=memory_limit_bytes,
+    )
     box = _sub_grid(mesh, volume.origin, volume.shape, volume.spacing)
     data = volume.data.astype(np.float32, copy=True)
     if box is not None:
-        data[box] = bone.hu(inside[box], shell[box], outside_hu=volume.data[box], energy_kev=energy_kev).astype(np.float32)
+        data[box] = bone.hu(inside[box], shell[box], outside_hu=volume.data[box], energy_kev=energy_kev).astype(
+            np.float32
+        )
     return volume.with_data(data)

@@ -120,7 +120,9 @@ class ChestMember:
         """The :class:`~probscap.core.scene.bone.LayeredBone` of bone ``part``."""
         from probscap.core.scene.bone import LayeredBone
 
-        return LayeredBone.from_hu(trabecular_hu=self.trabecular_hu, thickness_mm=self.cortical_mm, density_scale=self.density.get(part, 1.0))
+        return LayeredBone.from_hu(
+            trabecular_hu=self.trabecular_hu, thickness_mm=self.cortical_mm, density_scale=self.density.get(part, 1.0)
+        )
 
 
 def draw_member(family: str, rng) -> ChestMember:
@@ -166,7 +168,9 @@ def _m3d():
     try:
         import manifold3d as m3d
     except ImportError as exc:  # pragma: no cover - a dependency
-        raise MissingDependencyError("the phantom needs manifold3d; install it with: pip install 'manifold3d>=2.3'") from exc
+        raise MissingDependencyError(
+            "the phantom needs manifold3d; install it with: pip install 'manifold3d>=2.3'"
+        ) from exc
     return m3d
 
 
@@ -192,7 +196,9 @@ def _ellipsoid(center, semi_axes, segments: int = 48):
 def _elliptic_cylinder(center_xy, semi_axes, z0, z1, segments: int = 128):
     m3d = _m3d()
     c = m3d.Manifold.cylinder(float(z1 - z0), 1.0, -1.0, segments)
-    return c.scale((float(semi_axes[0]), float(semi_axes[1]), 1.0)).translate((float(center_xy[0]), float(center_xy[1]), float(z0)))
+    return c.scale((float(semi_axes[0]), float(semi_axes[1]), 1.0)).translate(
+        (float(center_xy[0]), float(center_xy[1]), float(z0))
+    )
 
 
 def _box(lo, hi):
@@ -208,7 +214,9 @@ def _capsule(a, b, radius, segments: int = 32):
     axis = b - a
     length = float(np.linalg.norm(axis))
     body = m3d.Manifold.cylinder(length, float(radius), -1.0, segments)
-    caps = m3d.Manifold.sphere(float(radius), segments) + m3d.Manifold.sphere(float(radius), segments).translate((0.0, 0.0, length))
+    caps = m3d.Manifold.sphere(float(radius), segments) + m3d.Manifold.sphere(float(radius), segments).translate(
+        (0.0, 0.0, length)
+    )
     cap = body + caps
     R = _rotation_from_z(axis / length)
     M = np.zeros((3, 4))
@@ -311,9 +319,13 @@ def chest_parts(member: ChestMember, *, target_bounds=None, transform=None) -> l
     end_r = _humerus_end(parts["humerus"])
     end_l = end_r.copy()
     end_l[0] = 2 * x_mid - end_r[0]
-    for centre, end, R in ((gh, end_r, _rot_y(member.abduction_deg[0])), (gh_l, end_l, _rot_y(-member.abduction_deg[1]))):
+    for centre, end, R in (
+        (gh, end_r, _rot_y(member.abduction_deg[0])),
+        (gh_l, end_l, _rot_y(-member.abduction_deg[1])),
+    ):
         body = body + _capsule(centre, (end - centre) @ R.T + centre, member.arm_radius_mm)
-    # ------------------------------------------------ lungs: the rib cage's hull, shrunk, less mediastinum, heart, spine, abdomen
+    # ------------------------------------------------ lungs: the rib cage's hull, shrunk, less mediastinum, heart,
+    # spine, abdomen
     c = hull.vertices.mean(axis=0)
     ext = hull.vertices.max(axis=0) - hull.vertices.min(axis=0)
     shrink = np.clip(1.0 - 2.0 * member.lung_inset_mm / ext, 0.5, 1.0)
@@ -326,8 +338,12 @@ def chest_parts(member: ChestMember, *, target_bounds=None, transform=None) -> l
     heart = _ellipsoid(heart_c, np.array([62.0, 48.0, 58.0]) * member.heart_scale)
     mediastinum = _box((x_mid - 28.0, lo[1] - 50.0, lo[2] - 100.0), (x_mid + 28.0, hi[1] + 50.0, hi[2] + 100.0))
     lungs = []
-    for name, side_lo, side_hi, xc in (("lung_r", lo[0] - 100.0, x_mid, 0.5 * (lo[0] + x_mid)), ("lung_l", x_mid, hi[0] + 100.0, 0.5 * (hi[0] + x_mid))):
-        dome = _ellipsoid((xc, cy, z_dia - 40.0), (90.0, 110.0, 80.0))  # the diaphragm bulges 40 mm into the lung's base
+    for name, side_lo, side_hi, xc in (
+        ("lung_r", lo[0] - 100.0, x_mid, 0.5 * (lo[0] + x_mid)),
+        ("lung_l", x_mid, hi[0] + 100.0, 0.5 * (hi[0] + x_mid)),
+    ):
+        # the diaphragm bulges 40 mm into the lung's base
+        dome = _ellipsoid((xc, cy, z_dia - 40.0), (90.0, 110.0, 80.0))
         below = _box((side_lo, lo[1] - 100.0, lo[2] - 200.0), (side_hi, hi[1] + 100.0, z_dia - 40.0))
         side = _box((side_lo, lo[1] - 100.0, lo[2] - 200.0), (side_hi, hi[1] + 100.0, hi[2] + 200.0))
         lung = (cavity ^ side) - mediastinum - heart - spine_cut - dome - below

@@ -40,7 +40,9 @@ def label_mask(labels: Volume, label: int) -> np.ndarray:
     if not m.any():
         present = np.unique(np.rint(labels.data).astype(np.int64))
         shown = ", ".join(str(v) for v in present[:20]) + (" ..." if len(present) > 20 else "")
-        raise InputError(f"no voxel of the label map holds label {label}; it holds {shown}; set target_label to one of them")
+        raise InputError(
+            f"no voxel of the label map holds label {label}; it holds {shown}; set target_label to one of them"
+        )
     return m
 
 
@@ -91,7 +93,8 @@ def labels_on_grid(labels: Volume, ct: Volume, *, atol_mm: float = 1e-3) -> Volu
 
 
 def surrounding_hu(ct: Volume, mask: np.ndarray, *, distance_mm: float = 5.0, tissue_hu=(-200.0, 150.0)) -> float:
-    """Median CT number of the soft tissue within ``distance_mm`` of ``mask`` (voxels in ``tissue_hu``, not in the mask)."""
+    """Median CT number of the soft tissue within ``distance_mm`` of ``mask`` (voxels in ``tissue_hu``, not in the
+    mask)."""
     from scipy import ndimage
 
     dist = ndimage.distance_transform_edt(~mask, sampling=ct.spacing)
@@ -100,12 +103,15 @@ def surrounding_hu(ct: Volume, mask: np.ndarray, *, distance_mm: float = 5.0, ti
     vals = vals[(vals >= tissue_hu[0]) & (vals <= tissue_hu[1])]
     if vals.size == 0:
         raise InputError(
-            f"no soft tissue ({tissue_hu[0]:g} to {tissue_hu[1]:g} HU) lies within {distance_mm:g} mm of the target; give fill_hu explicitly"
+            f"no soft tissue ({tissue_hu[0]:g} to {tissue_hu[1]:g} HU) lies within {distance_mm:g} mm of the target; "
+            f"give fill_hu explicitly"
         )
     return float(np.median(vals))
 
 
-def remove_label(ct: Volume, labels: Volume, label: int, *, fill_hu: float | None = None, grow_voxels: int = 1) -> tuple[Volume, float]:
+def remove_label(
+    ct: Volume, labels: Volume, label: int, *, fill_hu: float | None = None, grow_voxels: int = 1
+) -> tuple[Volume, float]:
     """The CT with the voxels of ``label`` (grown by ``grow_voxels``, where partial volume brightens the tissue) set to ``fill_hu``.
 
     Returns the new CT and the CT number used (by default :func:`surrounding_hu` of the target).

@@ -124,7 +124,8 @@ def _context(mapping: dict, base_dir: str | None) -> _Context:
     ct_target = cfg.scene.ct is not None and cfg.scene.target_label is not None and not cfg.scene.remove_target
     if len(specs) > 1 or (not specs and not ct_target):
         raise ConfigError(
-            f"probscap simulate samples one shape-model object per image (or images a CT's labelled target: [scene] ct, labels, "
+            f"probscap simulate samples one shape-model object per image (or images a CT's labelled target: [scene] "
+            f"ct, labels, "
             f"target_label); the [scene] lists {len(specs)} objects with source = 'model'",
             key="scene.objects",
         )
@@ -187,7 +188,11 @@ def _faulty_faces(report) -> np.ndarray:
     parts = [report.bad_aspect_faces, report.degenerate_faces, report.duplicate_faces]
     if report.intersecting_faces is not None:
         parts.append(report.intersecting_faces)
-    return np.unique(np.concatenate([np.asarray(p, dtype=np.int64).ravel() for p in parts])) if parts else np.zeros(0, np.int64)
+    return (
+        np.unique(np.concatenate([np.asarray(p, dtype=np.int64).ravel() for p in parts]))
+        if parts
+        else np.zeros(0, np.int64)
+    )
 
 
 def _draw_shape(ctx: _Context, rng: np.random.Generator):
@@ -211,7 +216,14 @@ def _draw_shape(ctx: _Context, rng: np.random.Generator):
                 report = check_mesh(fixed, thresholds=sim.quality)
                 if report.passed:
                     shift = float(np.linalg.norm(fixed.vertices - mesh.vertices, axis=1).max())
-                    return fixed, c, "repaired", report, rejected + [{"attempt": attempt + 1, "repaired_max_shift_mm": shift}], attempt + 1
+                    return (
+                        fixed,
+                        c,
+                        "repaired",
+                        report,
+                        rejected + [{"attempt": attempt + 1, "repaired_max_shift_mm": shift}],
+                        attempt + 1,
+                    )
         rejected.append({"attempt": attempt + 1, "reasons": list(report.reasons)})
     return None, None, "failed", report, rejected, sim.max_attempts
 
@@ -344,7 +356,8 @@ def make_sample(mapping: dict, base_dir: str | None, out: str, index: int) -> di
 
 
 def _write_hu_volume(ctx: _Context, mesh, folder: Path) -> str:
-    """The sample's HU volume on the common grid (the dissertation's NIfTI volumes): air outside, the material inside."""
+    """The sample's HU volume on the common grid (the dissertation's NIfTI volumes): air outside, the material
+    inside."""
     from probscap.core.scene.volume_io import write_volume
     from probscap.core.scene.voxelize import occupancy_to_hu, voxelize_meshes
 
@@ -393,7 +406,19 @@ def _versions() -> dict:
     import importlib.metadata as md
 
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
-    for dist in ("probscap", "numpy", "scipy", "open3d", "trimesh", "pyopencl", "opencv-contrib-python-headless", "myo-sim", "nibabel", "dask", "distributed"):
+    for dist in (
+        "probscap",
+        "numpy",
+        "scipy",
+        "open3d",
+        "trimesh",
+        "pyopencl",
+        "opencv-contrib-python-headless",
+        "myo-sim",
+        "nibabel",
+        "dask",
+        "distributed",
+    ):
         try:
             out[dist] = md.version(dist)
         except md.PackageNotFoundError:
@@ -421,7 +446,9 @@ def _prepare(config, out: Path):
         try:
             old = json.loads(manifest_path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as exc:
-            raise InputError(f"{manifest_path}: not a readable manifest ({exc}); remove it or use another --out") from exc
+            raise InputError(
+                f"{manifest_path}: not a readable manifest ({exc}); remove it or use another --out"
+            ) from exc
         if json.loads(_canonical(old.get("config", {}))) != json.loads(_canonical(mapping)):
             raise InputError(
                 f"{out} holds a data set made with another config (see {out / 'scene.toml'}); "
@@ -440,7 +467,9 @@ def _calibration(ctx: _Context) -> dict:
         "box_mm": ctx.scene.box.tolist(),
         "corners_mm": corners.tolist(),
         "corner_order": "corner k takes max x if k & 1, max y if k & 2, max z if k & 4",
-        "views": {v.name: {"view": v.to_dict(), "corners_px": project_points(v, corners).tolist()} for v in ctx.scene.views},
+        "views": {
+            v.name: {"view": v.to_dict(), "corners_px": project_points(v, corners).tolist()} for v in ctx.scene.views
+        },
     }
 
 
@@ -489,7 +518,10 @@ def _manifest(out: Path, mapping: dict, n: int, statuses: dict, *, state: str, s
             "started": started,
             "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "executor": executor,
-            "seeds": {"seed": mapping["simulate"]["seed"], "per_sample": "numpy SeedSequence([seed, index]).spawn(2): shape, noise"},
+            "seeds": {
+                "seed": mapping["simulate"]["seed"],
+                "per_sample": "numpy SeedSequence([seed, index]).spawn(2): shape, noise",
+            },
             "versions": _versions(),
             "config": mapping,
             "counts": counts,
@@ -500,7 +532,11 @@ def _manifest(out: Path, mapping: dict, n: int, statuses: dict, *, state: str, s
                 "reasons": reasons,
                 "policy": mapping["simulate"]["on_faulty"],
             },
-            "samples": {f"{i:0{SAMPLE_DIGITS}d}": {k: rec.get(k) for k in ("status", "attempts", "rejected")} | {"passed": (rec.get("quality") or {}).get("passed")} for i, rec in sorted(statuses.items())},
+            "samples": {
+                f"{i:0{SAMPLE_DIGITS}d}": {k: rec.get(k) for k in ("status", "attempts", "rejected")}
+                | {"passed": (rec.get("quality") or {}).get("passed")}
+                for i, rec in sorted(statuses.items())
+            },
         },
     )
 
@@ -583,7 +619,9 @@ def simulate(
 
         bar = tqdm(total=int(n), initial=len(statuses), unit="sample", desc="simulate", dynamic_ncols=True)
     try:
-        for rec in _execute(jobs, workers=workers, executor=executor, scheduler=scheduler, preload=(key, _CONTEXTS.get(key))):
+        for rec in _execute(
+            jobs, workers=workers, executor=executor, scheduler=scheduler, preload=(key, _CONTEXTS.get(key))
+        ):
             statuses[rec["index"]] = rec
             summary.made += 1
             if rec["status"] == "failed":
@@ -629,7 +667,10 @@ def _execute(jobs, *, workers, executor, scheduler, preload=None):
     if preload is not None and preload[1] is not None:
         import pickle
 
-        init = {"initializer": _init_worker, "initargs": (preload[0], pickle.dumps(preload[1].model, protocol=pickle.HIGHEST_PROTOCOL))}
+        init = {
+            "initializer": _init_worker,
+            "initargs": (preload[0], pickle.dumps(preload[1].model, protocol=pickle.HIGHEST_PROTOCOL)),
+        }
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, **init) as pool:
         running = set()
         while pending or running:
@@ -646,7 +687,9 @@ def _execute_dask(jobs, scheduler):
     except ImportError as exc:
         from probscap.errors import MissingDependencyError
 
-        raise MissingDependencyError("the dask executor needs dask.distributed; install it with: pip install 'probscap[dask]'") from exc
+        raise MissingDependencyError(
+            "the dask executor needs dask.distributed; install it with: pip install 'probscap[dask]'"
+        ) from exc
     client = scheduler if hasattr(scheduler, "submit") else Client(scheduler)
     try:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})))
@@ -683,7 +726,8 @@ class Sample:
         return [v for v in npy if not any(v.endswith(f"_{c}") and v[: -len(c) - 1] in npy for c in COMPONENTS)]
 
     def component(self, view: str, name: str = "bone") -> np.ndarray:
-        """The float32 line integral (rows, cols) of one part of the image of ``view`` (``[simulate] components``), e.g. the bones'."""
+        """The float32 line integral (rows, cols) of one part of the image of ``view`` (``[simulate] components``),
+        e.g. the bones'."""
         return np.load(self._file(f"{view}_{name}.npy"), allow_pickle=False)
 
     def has_component(self, view: str, name: str = "bone") -> bool:
@@ -734,7 +778,9 @@ class Sample:
     def _file(self, name: str) -> Path:
         p = self.folder / name
         if not p.is_file():
-            raise InputError(f"{p}: missing in sample {self.index} (status {self.status!r}); it holds {self.record.get('files', [])}")
+            raise InputError(
+                f"{p}: missing in sample {self.index} (status {self.status!r}); it holds {self.record.get('files', [])}"
+            )
         return p
 
 
@@ -745,7 +791,9 @@ class Dataset:
         self.path = Path(path)
         mp = self.path / "manifest.json"
         if not mp.is_file():
-            raise InputError(f"{self.path}: no manifest.json; not a probscap data set (make one with probscap simulate)")
+            raise InputError(
+                f"{self.path}: no manifest.json; not a probscap data set (make one with probscap simulate)"
+            )
         self.manifest = json.loads(mp.read_text(encoding="utf-8"))
         found = []
         samples = self.path / "samples"

@@ -64,7 +64,8 @@ __all__ = [
 
 # ---------------------------------------------------------------- anatomy
 def anatomy(params, *, transform=None) -> list:
-    """The ``anatomy`` effect's structures: a list of :class:`~probscap.core.scene.anatomy.AnatomyPart` (closed meshes, mm)."""
+    """The ``anatomy`` effect's structures: a list of :class:`~probscap.core.scene.anatomy.AnatomyPart` (closed
+    meshes, mm)."""
     from probscap.core.scene.anatomy import anatomy_meshes
 
     return anatomy_meshes(tuple(params.parts), transform=transform)
@@ -138,7 +139,8 @@ def soft_tissue_chords(view: View, body: EllipticBody) -> np.ndarray:
 
 # ---------------------------------------------------------------- attenuation
 def monoenergetic(paths: dict, energy_kev: float) -> np.ndarray:
-    """Line integral ``sum_b (mu/rho)_b(E) / 10 * B_b`` of basis density line integrals ``paths`` (basis -> (rows, cols), g/cm^3 x mm)."""
+    """Line integral ``sum_b (mu/rho)_b(E) / 10 * B_b`` of basis density line integrals ``paths`` (basis -> (rows,
+    cols), g/cm^3 x mm)."""
     from probscap.core.scene.materials import mass_attenuation
 
     total = None
@@ -149,10 +151,13 @@ def monoenergetic(paths: dict, energy_kev: float) -> np.ndarray:
 
 
 def polyenergetic(paths: dict, params) -> np.ndarray:
-    """Relative intensity ``I / I0`` (rows, cols) behind basis density line integrals ``paths`` for the kVp spectrum of ``params``."""
+    """Relative intensity ``I / I0`` (rows, cols) behind basis density line integrals ``paths`` for the kVp spectrum
+    of ``params``."""
     from probscap.core.scene.materials import kvp_spectrum, mass_attenuation
 
-    spec = kvp_spectrum(params.kvp, filtration_mm_al=params.filtration_mm_al, bin_kev=params.bin_kev, detector=params.detector)
+    spec = kvp_spectrum(
+        params.kvp, filtration_mm_al=params.filtration_mm_al, bin_kev=params.bin_kev, detector=params.detector
+    )
     shape = next(iter(paths.values())).shape
     coeff = {b: mass_attenuation(b, spec.energies_kev) / 10.0 for b in paths}
     out = np.zeros(shape)
@@ -204,7 +209,9 @@ def noise(intensity: np.ndarray, params, rng) -> np.ndarray:
     return np.maximum(counts, 0.5) / n0
 
 
-def collimation_window(shape, keep, rng, *, margin_px: float, transmission=(0.03, 0.3)) -> tuple[int, int, int, int, float]:
+def collimation_window(
+    shape, keep, rng, *, margin_px: float, transmission=(0.03, 0.3)
+) -> tuple[int, int, int, int, float]:
     """A random collimator window (row0, row1, col0, col1, transmission) clear of the pixels ``keep``.
 
     Each of the four blades is in the image with probability 1/2, at a
@@ -233,7 +240,8 @@ def collimation_window(shape, keep, rng, *, margin_px: float, transmission=(0.03
 
 
 def collimate(intensity: np.ndarray, window) -> np.ndarray:
-    """The intensity with everything outside the window (row0, row1, col0, col1, transmission) times the transmission."""
+    """The intensity with everything outside the window (row0, row1, col0, col1, transmission) times the
+    transmission."""
     r0, r1, c0, c1, t = window
     out = np.asarray(intensity, dtype=np.float64) * t
     out[r0:r1, c0:c1] = intensity[r0:r1, c0:c1]

@@ -27,7 +27,6 @@ pixel centres (ray casting), whichever renderer makes the image.
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +37,8 @@ from probscap.core.geometry.view import View
 from probscap.core.mesh.mesh import Mesh
 from probscap.core.scene import effects as fx
 from probscap.core.scene import voxelize as vox
-from probscap.core.scene.materials import Material, material as named_material
+from probscap.core.scene.materials import Material
+from probscap.core.scene.materials import material as named_material
 from probscap.core.scene.projection import check_view_sees, fiducial_line_integrals, project_landmarks
 from probscap.core.scene.settings import EFFECTS, SceneSettings, _effects
 from probscap.core.scene.volume import Volume, check_volume_memory
@@ -80,7 +80,9 @@ class SceneObject:
 
     def __post_init__(self):
         if self.role not in ("object", "anatomy", "mask", "ct"):
-            raise InputError(f"object {self.name!r}: role must be 'object', 'anatomy', 'mask' or 'ct', got {self.role!r}")
+            raise InputError(
+                f"object {self.name!r}: role must be 'object', 'anatomy', 'mask' or 'ct', got {self.role!r}"
+            )
         if self.role == "mask" and not (isinstance(self.geometry, Mesh) and self.mask):
             raise InputError(f"object {self.name!r}: a mask-only object must be a mesh with mask = true")
         if isinstance(self.geometry, Mesh):
@@ -88,11 +90,16 @@ class SceneObject:
                 raise InputError(f"object {self.name!r}: a mesh object needs a material")
         elif isinstance(self.geometry, Volume):
             if self.geometry.unit != "HU":
-                raise InputError(f"object {self.name!r}: a volume object must hold Hounsfield units (unit 'HU'), got unit {self.geometry.unit!r}")
+                raise InputError(
+                    f"object {self.name!r}: a volume object must hold Hounsfield units (unit 'HU'), got "
+                    f"unit {self.geometry.unit!r}"
+                )
             if self.mask:
                 raise InputError(f"object {self.name!r}: silhouettes are made for mesh objects only; set mask = false")
         else:
-            raise InputError(f"object {self.name!r}: geometry must be a Mesh or a Volume, got {type(self.geometry).__name__}")
+            raise InputError(
+                f"object {self.name!r}: geometry must be a Mesh or a Volume, got {type(self.geometry).__name__}"
+            )
 
     def bounds(self) -> np.ndarray:
         g = self.geometry
@@ -130,7 +137,10 @@ def object_material(spec, *, energy_kev: float) -> Material:
     """The Material of an ObjectSpec: a named material, a HU value or a linear attenuation (at most one)."""
     given = [k for k in ("material", "hu", "mu_per_mm") if getattr(spec, k) is not None]
     if len(given) > 1:
-        raise ConfigError(f"object {spec.name!r} gives {' and '.join(given)}; give only one of material, hu, mu_per_mm", key=f"scene.objects.{spec.name}")
+        raise ConfigError(
+            f"object {spec.name!r} gives {' and '.join(given)}; give only one of material, hu, mu_per_mm",
+            key=f"scene.objects.{spec.name}",
+        )
     if spec.hu is not None:
         return Material.from_hu(spec.hu, name=f"{spec.name} ({spec.hu:g} HU)")
     if spec.mu_per_mm is not None:
@@ -176,7 +186,10 @@ def _effect_params(effects, settings: SceneSettings) -> dict:
         elif isinstance(given, type(default)):
             out[name] = given
         else:
-            raise InputError(f"parameters of effect {name!r} must be a {type(default).__name__} or a dict, got {type(given).__name__}")
+            raise InputError(
+                f"parameters of effect {name!r} must be a {type(default).__name__} or a dict, got "
+                f"{type(given).__name__}"
+            )
     return {k: out[k] for k in EFFECTS if k in out}
 
 
@@ -250,7 +263,9 @@ class Scene:
             raise InputError(f"object names must be distinct, got {names}")
         self.views = list(views)
         if not self.views or len({v.name for v in self.views}) != len(self.views):
-            raise InputError(f"a scene needs at least one view, each with its own name; got {[v.name for v in self.views]}")
+            raise InputError(
+                f"a scene needs at least one view, each with its own name; got {[v.name for v in self.views]}"
+            )
         for v in self.views:
             if not isinstance(v, View):
                 raise InputError(f"views must be probscap View objects, got {type(v).__name__}")
@@ -291,8 +306,10 @@ class Scene:
         hosts = [o for o in self.objects if o.role == "ct"]
         if len(hosts) > 1:
             raise InputError(f"a scene holds at most one CT (role 'ct'), got {[o.name for o in hosts]}")
-        self._ct_renders: dict = {}  # (renderer, view) -> the CT's basis line integrals; kept by with_mesh (the CT does not change)
-        self._member = None  # the chest phantom's member imaged (the 'chest' effect), drawn per render unless set by with_chest
+        # (renderer, view) -> the CT's basis line integrals; kept by with_mesh (the CT does not change)
+        self._ct_renders: dict = {}
+        # the chest phantom's member imaged (the 'chest' effect), drawn per render unless set by with_chest
+        self._member = None
         self._body_mesh = None
         if "soft_tissue" in self.effects:
             params = self.effects["soft_tissue"]
@@ -313,8 +330,11 @@ class Scene:
 
     # ------------------------------------------------------------------ construction from config
     @classmethod
-    def from_settings(cls, settings: SceneSettings, *, model=None, base_dir=None, anatomy_transform=None, memory_limit_bytes=None) -> "Scene":
-        """A scene from the ``[scene]`` table (``model`` supplies ``source = "model"`` objects; paths are relative to ``base_dir``)."""
+    def from_settings(
+        cls, settings: SceneSettings, *, model=None, base_dir=None, anatomy_transform=None, memory_limit_bytes=None
+    ) -> Scene:
+        """A scene from the ``[scene]`` table (``model`` supplies ``source = "model"`` objects; paths are relative to
+        ``base_dir``)."""
         from probscap.core.mesh.mesh import read_mesh
 
         base = Path(base_dir) if base_dir is not None else Path.cwd()
@@ -324,11 +344,16 @@ class Scene:
             mask = spec.mask if spec.mask is not None else spec.source == "model"
             if spec.source == "model":
                 if model is None:
-                    raise ConfigError(f"object {spec.name!r} is an instance of the shape model, but no model was given", key="scene.objects")
+                    raise ConfigError(
+                        f"object {spec.name!r} is an instance of the shape model, but no model was given",
+                        key="scene.objects",
+                    )
                 geom = model.reference.copy(vertices=np.asarray(model.mean))
             else:
                 if not spec.path:
-                    raise ConfigError(f"object {spec.name!r} (source = {spec.source!r}) needs `path`", key="scene.objects")
+                    raise ConfigError(
+                        f"object {spec.name!r} (source = {spec.source!r}) needs `path`", key="scene.objects"
+                    )
                 path = Path(spec.path)
                 path = path if path.is_absolute() else base / path
                 if spec.source == "mesh":
@@ -344,7 +369,8 @@ class Scene:
         insertion = None
         if settings.ct is not None:
             ct_objects, insertion = _ct_objects(settings, objects, base, memory_limit_bytes, model)
-            if insertion is not None:  # the model objects where they are imaged (each sample's instance is placed alike)
+            # the model objects where they are imaged (each sample's instance is placed alike)
+            if insertion is not None:
                 objects = [dataclasses.replace(o, geometry=o.geometry.transformed(insertion["transform"])) if spec.source == "model" else o
                            for o, spec in zip(objects, settings.objects)]  # fmt: skip
             objects = ct_objects + objects
@@ -396,8 +422,9 @@ class Scene:
         )
 
     @classmethod
-    def from_config(cls, config, *, model=None, **kwargs) -> "Scene":
-        """A scene from a :class:`~probscap.config.Config`, a TOML path or a mapping; loads the ``[model]`` when an object needs it."""
+    def from_config(cls, config, *, model=None, **kwargs) -> Scene:
+        """A scene from a :class:`~probscap.config.Config`, a TOML path or a mapping; loads the ``[model]`` when an
+        object needs it."""
         from probscap.config import Config, load_config
 
         cfg = config if isinstance(config, Config) else load_config(config)
@@ -409,8 +436,9 @@ class Scene:
         base = Path(cfg.source).parent if cfg.source else None
         return cls.from_settings(settings, model=model, base_dir=base, **kwargs)
 
-    def with_mesh(self, name: str, mesh: Mesh) -> "Scene":
-        """The same scene with object ``name``'s mesh replaced (a new shape-model instance, say); nothing is recomputed."""
+    def with_mesh(self, name: str, mesh: Mesh) -> Scene:
+        """The same scene with object ``name``'s mesh replaced (a new shape-model instance, say); nothing is
+        recomputed."""
         idx = [k for k, o in enumerate(self.objects) if o.name == name]
         if not idx:
             raise InputError(f"no object named {name!r}; objects: {[o.name for o in self.objects]}")
@@ -424,7 +452,7 @@ class Scene:
         new._voxel_cache = {}
         return new
 
-    def with_chest(self, member) -> "Scene":
+    def with_chest(self, member) -> Scene:
         """The same scene with the phantom ``member`` (a :class:`~probscap.core.scene.chest.ChestMember`) around its objects.
 
         Its bones (layered, each with the member's density) and lungs join
@@ -452,10 +480,17 @@ class Scene:
             if p.kind == "body":
                 new._body_mesh = SceneObject(p.name, p.mesh, named_material("soft_tissue"), role="anatomy")
             elif p.kind == "lung":
-                new._anatomy.append(SceneObject(p.name, p.mesh, Material.from_hu(member.lung_hu, name="lung"), role="anatomy"))
+                new._anatomy.append(
+                    SceneObject(p.name, p.mesh, Material.from_hu(member.lung_hu, name="lung"), role="anatomy")
+                )
             else:
                 new._anatomy.append(SceneObject(p.name, p.mesh, bone, role="anatomy", layers=member.bone(p.kind)))
-        new.objects = [dataclasses.replace(o, layers=member.bone("scapula")) if (o.material is not None and o.material.name == "bone" and isinstance(o.geometry, Mesh)) else o for o in self.objects]
+        new.objects = [
+            dataclasses.replace(o, layers=member.bone("scapula"))
+            if (o.material is not None and o.material.name == "bone" and isinstance(o.geometry, Mesh))
+            else o
+            for o in self.objects
+        ]
         return new
 
     @property
@@ -517,7 +552,8 @@ class Scene:
         accepts = getattr(r, "accepts", ())
         if volumes and "volume" not in accepts:
             raise InputError(
-                f"object {volumes[0].name!r} is a voxel volume, which renderer {getattr(r, 'name', r)!r} cannot integrate; "
+                f"object {volumes[0].name!r} is a voxel volume, which renderer {getattr(r, 'name', r)!r} cannot "
+                f"integrate; "
                 "use the `numpy` or `opencl` renderer"
             )
         if meshes and "mesh" not in accepts and "volume" not in accepts:
@@ -537,14 +573,22 @@ class Scene:
         return vox.grid_for_box(box, self.spacing)
 
     def check(self, renderer="mesh") -> None:
-        """Fail now, before any work, when ``renderer`` cannot render this scene or its voxel grid would not fit in memory."""
+        """Fail now, before any work, when ``renderer`` cannot render this scene or its voxel grid would not fit in
+        memory."""
         r = self._renderer(renderer)
         if self._mode(r) == "voxel" and self._gridded():
             _, shape, _ = self.voxel_grid()
             bases = len(self._bases()) + 1
-            check_volume_memory(shape, itemsize=4, copies=bases + 1, limit_bytes=self.memory_limit_bytes, what="scene's voxel grid")
+            check_volume_memory(
+                shape, itemsize=4, copies=bases + 1, limit_bytes=self.memory_limit_bytes, what="scene's voxel grid"
+            )
             if self.supersample > 1:
-                check_volume_memory(tuple(s * self.supersample for s in shape), itemsize=14, limit_bytes=self.memory_limit_bytes, what="supersampled voxelization grid")
+                check_volume_memory(
+                    tuple(s * self.supersample for s in shape),
+                    itemsize=14,
+                    limit_bytes=self.memory_limit_bytes,
+                    what="supersampled voxelization grid",
+                )
 
     def _bases(self) -> list[str]:
         out: list[str] = []
@@ -565,7 +609,15 @@ class Scene:
         return out
 
     # ------------------------------------------------------------------ rendering
-    def render(self, renderer="mesh", *, views: Sequence[str] | None = None, rng=None, landmarks: Mapping | None = None, components=()) -> dict[str, RenderedView]:
+    def render(
+        self,
+        renderer="mesh",
+        *,
+        views: Sequence[str] | None = None,
+        rng=None,
+        landmarks: Mapping | None = None,
+        components=(),
+    ) -> dict[str, RenderedView]:
         """Render the views of this scene.
 
         Parameters
@@ -598,7 +650,9 @@ class Scene:
         selected = [self.view(n) for n in views] if views is not None else list(self.views)
         mode = self._mode(r)
         if self._body_mesh is not None and mode != "mesh":
-            raise InputError("the 'chest' effect is made of meshes for the `mesh` renderer; use [renderer] method = \"mesh\"")
+            raise InputError(
+                "the 'chest' effect is made of meshes for the `mesh` renderer; use [renderer] method = \"mesh\""
+            )
         self.check(r)
         for v in selected:
             for o in self.objects:
@@ -658,7 +712,8 @@ class Scene:
         else:
             line = fx.monoenergetic(paths, self.energy_kev)
             if not intensity_effects:
-                if window is not None:  # the collimator multiplies the intensity: adds -ln(transmission) outside its window
+                # the collimator multiplies the intensity: adds -ln(transmission) outside its window
+                if window is not None:
                     line = fx.to_line_integral(fx.collimate(fx.to_intensity(line), window))
                 return line
             intensity = fx.to_intensity(line)
@@ -704,7 +759,11 @@ class Scene:
                 if o is self._body_mesh:
                     body = c
                     continue
-                comp = o.layers.paths(c, shells[k]) if o.layers is not None else {b: rho * c for b, rho in o.material.composition.items()}
+                comp = (
+                    o.layers.paths(c, shells[k])
+                    if o.layers is not None
+                    else {b: rho * c for b, rho in o.material.composition.items()}
+                )
                 for b, B in comp.items():
                     paths[b] = paths.get(b, 0.0) + B
                     if bone_paths is not None and (o.layers is not None or o.material.name == "bone"):
@@ -717,7 +776,8 @@ class Scene:
         return paths, occupied, masks
 
     def _voxel_volumes(self):
-        """Basis density volumes (g/cm^3) and total occupancy of the mesh items on the common grid (cached per scene)."""
+        """Basis density volumes (g/cm^3) and total occupancy of the mesh items on the common grid (cached per
+        scene)."""
         if "grid" in self._voxel_cache:
             return self._voxel_cache["grid"]
         origin, shape, sp = self.voxel_grid()
@@ -734,21 +794,34 @@ class Scene:
                 comp = o.layers.paths(inside, shell)
                 frac = inside
             else:
-                frac = vox.voxelize_meshes([o.geometry], spacing=sp, box=_grid_box(origin, shape, sp), supersample=self.supersample, memory_limit_bytes=self.memory_limit_bytes).data
+                frac = vox.voxelize_meshes(
+                    [o.geometry],
+                    spacing=sp,
+                    box=_grid_box(origin, shape, sp),
+                    supersample=self.supersample,
+                    memory_limit_bytes=self.memory_limit_bytes,
+                ).data
                 comp = {b: np.float32(rho) * frac for b, rho in o.material.composition.items()}
             for b, d in comp.items():
                 if b not in bases:
                     bases[b] = np.zeros(shape, dtype=np.float32)
                 bases[b] += d.astype(np.float32)
             occupancy += frac
-        result = ({b: Volume(d, sp, origin, unit="g/cm^3") for b, d in bases.items()}, Volume(np.clip(occupancy, 0, 1), sp, origin, unit="fraction"))
+        result = (
+            {b: Volume(d, sp, origin, unit="g/cm^3") for b, d in bases.items()},
+            Volume(np.clip(occupancy, 0, 1), sp, origin, unit="fraction"),
+        )
         self._voxel_cache["grid"] = result
         return result
 
     def _gridded(self) -> list[SceneObject]:
         """The mesh items voxelized on the common grid: all that attenuate, except those put into a CT."""
         inserted = self.host is not None
-        return [o for o in self.items if isinstance(o.geometry, Mesh) and o.role != "mask" and not (inserted and o.role == "object")]
+        return [
+            o
+            for o in self.items
+            if isinstance(o.geometry, Mesh) and o.role != "mask" and not (inserted and o.role == "object")
+        ]
 
     def _voxel_paths(self, r, view):
         paths: dict = {}
@@ -771,7 +844,11 @@ class Scene:
         for o in self.items:
             if not isinstance(o.geometry, Volume):
                 continue
-            parts = self._ct_paths(r, view, o) if o.role == "ct" else {b: r.render(vol, view) for b, vol in _hu_bases(o.geometry).items()}
+            parts = (
+                self._ct_paths(r, view, o)
+                if o.role == "ct"
+                else {b: r.render(vol, view) for b, vol in _hu_bases(o.geometry).items()}
+            )
             for b, img in parts.items():
                 paths[b] = paths.get(b, 0.0) + img
         host = self.host
@@ -781,23 +858,36 @@ class Scene:
         return paths, occupied, masks
 
     def _ct_paths(self, r, view, host: SceneObject) -> dict:
-        """The CT's basis line integrals in ``view``, rendered once per renderer and view (the CT is the same for every sample)."""
-        key = (type(r).__name__, repr(getattr(r, "params", None)), view.name, view.kind, tuple(view.image_shape), np.asarray(view.P).tobytes())
+        """The CT's basis line integrals in ``view``, rendered once per renderer and view (the CT is the same for
+        every sample)."""
+        key = (
+            type(r).__name__,
+            repr(getattr(r, "params", None)),
+            view.name,
+            view.kind,
+            tuple(view.image_shape),
+            np.asarray(view.P).tobytes(),
+        )
         if key not in self._ct_renders:
             bases = self._ct_bases(host)
             self._ct_renders[key] = {b: r.render(vol, view) for b, vol in bases.items()}
         return self._ct_renders[key]
 
     def _ct_bases(self, host: SceneObject) -> dict:
-        """The CT's basis densities; without ``polyenergetic`` one water-equivalent volume, exact at ``energy_kev`` (half the work)."""
+        """The CT's basis densities; without ``polyenergetic`` one water-equivalent volume, exact at ``energy_kev``
+        (half the work)."""
         if "ct_bases" not in self._ct_renders:
             bases = _hu_bases(host.geometry)
             if "polyenergetic" not in self.effects:
                 from probscap.core.scene.materials import mass_attenuation
 
-                w = {b: float(mass_attenuation(b, self.energy_kev) / mass_attenuation("water", self.energy_kev)) for b in bases}
+                w = {
+                    b: float(mass_attenuation(b, self.energy_kev) / mass_attenuation("water", self.energy_kev))
+                    for b in bases
+                }
                 eq = bases["water"].data
-                eq += np.float32(w["bone_cortical"]) * bases["bone_cortical"].data  # in place: the water volume becomes the sum
+                # in place: the water volume becomes the sum
+                eq += np.float32(w["bone_cortical"]) * bases["bone_cortical"].data
                 bases = {"water": bases["water"].with_data(eq, unit="g/cm^3")}
             self._ct_renders["ct_bases"] = bases
         return self._ct_renders["ct_bases"]
@@ -820,8 +910,10 @@ class Scene:
             clo, chi = ct.bounds()
             if np.any(lo < clo) or np.any(hi > chi):
                 raise InputError(
-                    f"object {o.name!r} reaches outside the CT it is put into (its box {np.round(lo, 1).tolist()}..{np.round(hi, 1).tolist()} mm, "
-                    f"the CT's {np.round(clo, 1).tolist()}..{np.round(chi, 1).tolist()} mm); its part outside would not be imaged: "
+                    f"object {o.name!r} reaches outside the CT it is put into (its box "
+                    f"{np.round(lo, 1).tolist()}..{np.round(hi, 1).tolist()} mm, "
+                    f"the CT's {np.round(clo, 1).tolist()}..{np.round(chi, 1).tolist()} mm); its part outside would "
+                    f"not be imaged: "
                     "move it (insert_shift_mm, ct_transform) or use a CT that holds it"
                 )
             box = _sub_grid(o.geometry, ct.origin, ct.shape, ct.spacing)
@@ -829,7 +921,10 @@ class Scene:
             delta = self._voxel_cache.get(key)
             if delta is None:
                 if not np.allclose(ct.direction, np.eye(3), atol=1e-9):
-                    raise InputError(f"object {o.name!r} is put into the CT, whose axes are turned; resample the CT onto axes along x, y, z first")
+                    raise InputError(
+                        f"object {o.name!r} is put into the CT, whose axes are turned; resample the CT "
+                        f"onto axes along x, y, z first"
+                    )
                 sub_origin = ct.origin + ct.spacing * np.array([b.start for b in box])
                 sub_shape = tuple(b.stop - b.start for b in box)
                 old = ct.data[box].astype(np.float64)
@@ -839,7 +934,13 @@ class Scene:
                                                     memory_limit_bytes=self.memory_limit_bytes)  # fmt: skip
                     new = o.layers.hu(inside, shell, outside_hu=old)
                 else:
-                    inside = vox.voxelize_mesh(o.geometry, origin=sub_origin, shape=sub_shape, spacing=ct.spacing, supersample=max(self.supersample, 2))
+                    inside = vox.voxelize_mesh(
+                        o.geometry,
+                        origin=sub_origin,
+                        shape=sub_shape,
+                        spacing=ct.spacing,
+                        supersample=max(self.supersample, 2),
+                    )
                     new = (1.0 - inside) * old + inside * o.material.hu(60.0)
                 sub = Volume(old.astype(np.float32), ct.spacing, sub_origin, unit="HU")
                 before, after = _hu_bases(sub), _hu_bases(sub.with_data(new.astype(np.float32)))
@@ -858,7 +959,12 @@ class Scene:
 
 def _layer(o: SceneObject, layered) -> SceneObject:
     """``o`` imaged as layered bone when it is a bone mesh (material ``bone``)."""
-    if isinstance(o.geometry, Mesh) and o.role in ("object", "anatomy") and o.material is not None and o.material.name == "bone":
+    if (
+        isinstance(o.geometry, Mesh)
+        and o.role in ("object", "anatomy")
+        and o.material is not None
+        and o.material.name == "bone"
+    ):
         return dataclasses.replace(o, layers=layered)
     return o
 
@@ -885,14 +991,18 @@ def _hu_bases(volume: Volume, *, reference_kev: float = 60.0, chunk_voxels: int 
         target = mw * (1.0 + h / 1000.0)
         f = np.clip((target - mw) / (mb - mw), 0.0, None)
         water[i : i + step] = np.where(h <= 0, np.clip(1.0 + h / 1000.0, 0.0, None), np.clip(1.0 - f, 0.0, None))
-        bone[i : i + step] = np.where(h <= 0, 0.0, np.where(f <= 1.0, DENSITY["bone_cortical"] * f, DENSITY["bone_cortical"] * target / mb))
+        bone[i : i + step] = np.where(
+            h <= 0, 0.0, np.where(f <= 1.0, DENSITY["bone_cortical"] * f, DENSITY["bone_cortical"] * target / mb)
+        )
     return {
         "water": volume.with_data(water, unit="g/cm^3"),
         "bone_cortical": volume.with_data(bone, unit="g/cm^3"),
     }
 
 
-def _ct_objects(settings: SceneSettings, objects: list, base: Path, memory_limit_bytes, model) -> tuple[list, dict | None]:
+def _ct_objects(
+    settings: SceneSettings, objects: list, base: Path, memory_limit_bytes, model
+) -> tuple[list, dict | None]:
     """The objects of ``[scene] ct``: the CT (role ``"ct"``) and its target's mask, and where model objects go in it."""
     from probscap.core.scene import ct as ctmod
     from probscap.core.scene.volume_io import read_ct, read_volume
@@ -904,13 +1014,18 @@ def _ct_objects(settings: SceneSettings, objects: list, base: Path, memory_limit
     ct = read_ct(resolve(settings.ct), memory_limit_bytes=memory_limit_bytes)
     labels = None
     if settings.labels is not None:
-        labels = ctmod.labels_on_grid(read_volume(resolve(settings.labels), unit="label", memory_limit_bytes=memory_limit_bytes), ct)
+        labels = ctmod.labels_on_grid(
+            read_volume(resolve(settings.labels), unit="label", memory_limit_bytes=memory_limit_bytes), ct
+        )
     if settings.ct_transform:
         T = np.asarray(settings.ct_transform, dtype=float).reshape(4, 4)
         ct = _move_volume(ct, T, "ct")
         labels = _move_volume(labels, T, "labels") if labels is not None else None
     if (settings.target_label is None) != (labels is None):
-        raise ConfigError("give both `labels` and `target_label` (the label map and the target's label in it), or neither", key="scene")
+        raise ConfigError(
+            "give both `labels` and `target_label` (the label map and the target's label in it), or neither",
+            key="scene",
+        )
     if settings.remove_target and labels is None:
         raise ConfigError("remove_target needs the CT's `labels` and `target_label`", key="scene")
     out = []
@@ -923,7 +1038,8 @@ def _ct_objects(settings: SceneSettings, objects: list, base: Path, memory_limit
         else:
             if any(o.name == settings.target for o in objects):
                 raise ConfigError(
-                    f"the CT's target is named {settings.target!r}, like another object; set objects = [] to image the CT alone, "
+                    f"the CT's target is named {settings.target!r}, like another object; set objects = [] to image "
+                    f"the CT alone, "
                     "[scene] target to another name, or remove_target = true to image a model bone in its place",
                     key="scene",
                 )
@@ -934,7 +1050,8 @@ def _ct_objects(settings: SceneSettings, objects: list, base: Path, memory_limit
     if models:
         T = np.eye(4)
         if target_centre is not None and settings.remove_target:
-            T[:3, 3] = target_centre - np.asarray(model.mean).mean(axis=0)  # the model's mean centred where the target was
+            # the model's mean centred where the target was
+            T[:3, 3] = target_centre - np.asarray(model.mean).mean(axis=0)
         insertion = {"transform": T, "rotation_deg": settings.insert_rotation_deg, "shift_mm": settings.insert_shift_mm}
     return out, insertion
 
@@ -942,5 +1059,8 @@ def _ct_objects(settings: SceneSettings, objects: list, base: Path, memory_limit
 def _move_volume(volume: Volume, T: np.ndarray, name: str) -> Volume:
     R, t = T[:3, :3], T[:3, 3]
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
-        raise ConfigError(f"object {name!r}: a volume can only be moved rigidly (rotation + translation), not scaled or mirrored", key="scene.objects")
+        raise ConfigError(
+            f"object {name!r}: a volume can only be moved rigidly (rotation + translation), not scaled or mirrored",
+            key="scene.objects",
+        )
     return Volume(volume.data, volume.spacing, R @ volume.origin + t, R @ volume.direction, volume.unit)

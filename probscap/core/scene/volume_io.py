@@ -63,7 +63,7 @@ def read_volume(path: str | os.PathLike, *, unit: str | None = None, memory_limi
         raise InputError(f"{path}: no such NIfTI file")
     try:
         img = nib.load(str(path))
-    except Exception as exc:  # noqa: BLE001 - nibabel raises many types for bad files
+    except Exception as exc:
         raise InputError(f"{path}: not a readable NIfTI volume: {exc}") from exc
     shape = img.shape
     if len(shape) == 4 and shape[3] == 1:
@@ -79,7 +79,9 @@ def read_volume(path: str | os.PathLike, *, unit: str | None = None, memory_limi
         raise InputError(f"{path}: the affine has a zero-length voxel axis: {img.affine.tolist()}")
     direction = lin / spacing
     if not np.allclose(direction.T @ direction, np.eye(3), atol=1e-5):
-        raise InputError(f"{path}: the voxel axes are sheared (not orthogonal); resample the volume onto an orthogonal grid first")
+        raise InputError(
+            f"{path}: the voxel axes are sheared (not orthogonal); resample the volume onto an orthogonal grid first"
+        )
     # re-orthonormalise tiny rounding away
     u, _, vt = np.linalg.svd(direction)
     direction = u @ vt
@@ -111,7 +113,10 @@ def write_volume(volume: Volume, path: str | os.PathLike, *, dtype=np.float32) -
     if np.issubdtype(np.dtype(dtype), np.integer):
         info = np.iinfo(dtype)
         if data.min() < info.min or data.max() > info.max:
-            raise InputError(f"volume values {data.min():g}..{data.max():g} do not fit in {np.dtype(dtype).name}; write float32 instead")
+            raise InputError(
+                f"volume values {data.min():g}..{data.max():g} do not fit in {np.dtype(dtype).name}; "
+                f"write float32 instead"
+            )
         data = np.rint(data)
     img = nib.Nifti1Image(np.asarray(data, dtype=dtype), LPS_FROM_RAS @ volume.affine)
     img.header.set_xyzt_units("mm")
@@ -131,7 +136,9 @@ def _dicom_files(path: Path) -> list[Path]:
     raise InputError(f"{path}: no such DICOM file or folder")
 
 
-def read_dicom_series(path: str | os.PathLike, *, series_uid: str | None = None, memory_limit_bytes: int | None = None) -> Volume:
+def read_dicom_series(
+    path: str | os.PathLike, *, series_uid: str | None = None, memory_limit_bytes: int | None = None
+) -> Volume:
     """Read a DICOM CT series (one slice per file) into a HU :class:`Volume` in LPS.
 
     Parameters
@@ -155,38 +162,51 @@ def read_dicom_series(path: str | os.PathLike, *, series_uid: str | None = None,
     except ImportError as exc:  # pragma: no cover - pydicom is a dependency
         from probscap.errors import MissingDependencyError
 
-        raise MissingDependencyError("reading DICOM needs pydicom; install it with: pip install 'pydicom>=3,<4'") from exc
+        raise MissingDependencyError(
+            "reading DICOM needs pydicom; install it with: pip install 'pydicom>=3,<4'"
+        ) from exc
     path = Path(path)
     if path.is_file() and series_uid is None:  # one file names its series; its folder may hold others
         try:
             series_uid = str(pydicom.dcmread(str(path), stop_before_pixels=True).get("SeriesInstanceUID", "")) or None
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             raise InputError(f"{path}: not a readable DICOM file: {exc}") from exc
     headers = []
     for f in _dicom_files(path):
         try:
             ds = pydicom.dcmread(str(f), stop_before_pixels=True)
-        except Exception:  # noqa: BLE001 - not a DICOM file (a DICOMDIR's neighbours, notes): skipped
+        except Exception:
             continue
         if "ImagePositionPatient" in ds and "ImageOrientationPatient" in ds and "PixelSpacing" in ds:
             headers.append((f, ds))
     if not headers:
-        raise InputError(f"{path}: no DICOM image slices with ImagePositionPatient, ImageOrientationPatient and PixelSpacing found")
+        raise InputError(
+            f"{path}: no DICOM image slices with ImagePositionPatient, ImageOrientationPatient and PixelSpacing found"
+        )
     uids = sorted({str(ds.get("SeriesInstanceUID", "")) for _, ds in headers})
     if series_uid is not None:
         headers = [(f, ds) for f, ds in headers if str(ds.get("SeriesInstanceUID", "")) == series_uid]
         if not headers:
             raise InputError(f"{path}: no slices of series {series_uid!r}; the folder holds {', '.join(uids)}")
     elif len(uids) > 1:
-        raise InputError(f"{path} holds {len(uids)} DICOM series ({', '.join(uids)}); pass the one to read as series_uid")
+        raise InputError(
+            f"{path} holds {len(uids)} DICOM series ({', '.join(uids)}); pass the one to read as series_uid"
+        )
     iop = np.array([float(x) for x in headers[0][1].ImageOrientationPatient])
     row_dir, col_dir = iop[:3], iop[3:]
     normal = np.cross(row_dir, col_dir)
-    if not (abs(np.linalg.norm(row_dir) - 1) < 1e-3 and abs(np.linalg.norm(col_dir) - 1) < 1e-3 and abs(row_dir @ col_dir) < 1e-3):
+    if not (
+        abs(np.linalg.norm(row_dir) - 1) < 1e-3
+        and abs(np.linalg.norm(col_dir) - 1) < 1e-3
+        and abs(row_dir @ col_dir) < 1e-3
+    ):
         raise InputError(f"{path}: ImageOrientationPatient {iop.tolist()} is not two orthonormal directions")
     for f, ds in headers:
         if not np.allclose([float(x) for x in ds.ImageOrientationPatient], iop, atol=1e-4):
-            raise InputError(f"{f}: its ImageOrientationPatient differs from the series' first slice; a tilted or mixed series must be resampled first")
+            raise InputError(
+                f"{f}: its ImageOrientationPatient differs from the series' first slice; a tilted or "
+                f"mixed series must be resampled first"
+            )
     pos = np.array([[float(x) for x in ds.ImagePositionPatient] for _, ds in headers])
     depth = pos @ normal
     order = np.argsort(depth)
@@ -195,10 +215,14 @@ def read_dicom_series(path: str | os.PathLike, *, series_uid: str | None = None,
     if len(headers) > 1:
         gaps = np.diff(depth)
         if np.any(gaps <= 1e-6):
-            raise InputError(f"{path}: two slices lie at the same position ({depth[np.argmin(gaps)]:.3f} mm along the normal); remove duplicates")
+            raise InputError(
+                f"{path}: two slices lie at the same position ({depth[np.argmin(gaps)]:.3f} mm along the "
+                f"normal); remove duplicates"
+            )
         if np.ptp(gaps) > 1e-2 * max(float(np.median(gaps)), 1e-6) + 1e-3:
             raise InputError(
-                f"{path}: the slices are not evenly spaced ({gaps.min():.3f}-{gaps.max():.3f} mm); resample the series onto a regular grid first"
+                f"{path}: the slices are not evenly spaced ({gaps.min():.3f}-{gaps.max():.3f} mm); resample the "
+                f"series onto a regular grid first"
             )
         dz = float(np.mean(gaps))
     else:
@@ -206,7 +230,9 @@ def read_dicom_series(path: str | os.PathLike, *, series_uid: str | None = None,
     first = headers[0][1]
     rows, cols = int(first.Rows), int(first.Columns)
     ps = [float(x) for x in first.PixelSpacing]  # (between rows, between columns), mm
-    check_volume_memory((cols, rows, len(headers)), itemsize=4, limit_bytes=memory_limit_bytes, what=f"CT series in {path}")
+    check_volume_memory(
+        (cols, rows, len(headers)), itemsize=4, limit_bytes=memory_limit_bytes, what=f"CT series in {path}"
+    )
     data = np.empty((cols, rows, len(headers)), dtype=np.float32)
     for k, (f, _) in enumerate(headers):
         ds = pydicom.dcmread(str(f))

@@ -31,7 +31,16 @@ from probscap._schema import option
 from probscap.plugins.contours import _polyline
 from probscap.plugins.contours.base import ContourDetector, Contours, normalize_image
 
-__all__ = ["EdgeParams", "EdgeDetector", "gradients", "auto_thresholds", "noise_sd", "border_edges", "contours_from_edges", "prepare"]
+__all__ = [
+    "EdgeParams",
+    "EdgeDetector",
+    "gradients",
+    "auto_thresholds",
+    "noise_sd",
+    "border_edges",
+    "contours_from_edges",
+    "prepare",
+]
 
 
 def _positive(v):
@@ -52,13 +61,23 @@ class EdgeParams:
 
     sigma: float = option(1.0, help="Gaussian smoothing before the gradient, px", check=_non_negative)
     low_threshold: float | None = option(
-        None, help="lower edge threshold: gradient magnitude of the [0, 1]-normalised image per px (automatic when absent)", check=_optional_positive
+        None,
+        help="lower edge threshold: gradient magnitude of the [0, 1]-normalised image per px (automatic when absent)",
+        check=_optional_positive,
     )
-    high_threshold: float | None = option(None, help="upper edge threshold, same unit (automatic when absent)", check=_optional_positive)
+    high_threshold: float | None = option(
+        None, help="upper edge threshold, same unit (automatic when absent)", check=_optional_positive
+    )
     close: int = option(1, help="bridge gaps in the edge map up to this many px before filling", check=_non_negative)
     min_area: float = option(30.0, help="drop regions enclosing fewer px²", check=_non_negative)
-    min_contrast: float = option(4.0, help="keep a region only if inside and outside differ by this many noise SDs", check=_non_negative)
-    search: float = option(2.0, help="sub-pixel refinement: search the gradient maximum this far along each normal, px (0 = off)", check=_non_negative)
+    min_contrast: float = option(
+        4.0, help="keep a region only if inside and outside differ by this many noise SDs", check=_non_negative
+    )
+    search: float = option(
+        2.0,
+        help="sub-pixel refinement: search the gradient maximum this far along each normal, px (0 = off)",
+        check=_non_negative,
+    )
     spacing: float = option(1.0, help="vertex spacing of the returned polylines, px", check=_positive)
 
 
@@ -192,7 +211,8 @@ def border_edges(image: np.ndarray, edges: np.ndarray, *, reach: int = 2) -> np.
 
     outer = np.zeros(image.shape, dtype=bool)
     outer[0, :] = outer[-1, :] = outer[:, 0] = outer[:, -1] = True
-    w = int(reach) + 1  # edges stop a pixel or two short of the border (smoothing, thinning): a band that wide meets them
+    # edges stop a pixel or two short of the border (smoothing, thinning): a band that wide meets them
+    w = int(reach) + 1
     ring = np.ones(image.shape, dtype=bool)
     ring[w:-w, w:-w] = False
     bright = image > _otsu(image)
@@ -223,7 +243,9 @@ def _region_contrast_ok(region: np.ndarray, image: np.ndarray, sigma_noise: floa
     return diff > max(min_contrast * sigma_noise, 1e-3)
 
 
-def contours_from_edges(image: np.ndarray, edges: np.ndarray, magnitude: np.ndarray, params: EdgeParams, *, method: str) -> Contours:
+def contours_from_edges(
+    image: np.ndarray, edges: np.ndarray, magnitude: np.ndarray, params: EdgeParams, *, method: str
+) -> Contours:
     """Steps 3 and 4 of the module docstring: filled edge regions to refined contours.
 
     Parameters
@@ -296,9 +318,12 @@ class EdgeDetector(ContourDetector):
     #: Upper automatic threshold as a fraction of the contrast step's peak gradient (see :func:`auto_thresholds`).
     auto_fraction: float = 0.1
 
-    def _edges(self, du: np.ndarray, dv: np.ndarray, magnitude: np.ndarray, low: float, high: float) -> np.ndarray:  # pragma: no cover
+    # pragma: no cover
+    def _edges(self, du: np.ndarray, dv: np.ndarray, magnitude: np.ndarray, low: float, high: float) -> np.ndarray:
         raise NotImplementedError
 
     def _detect(self, image: np.ndarray, view) -> Contours:
         norm, _, du, dv, magnitude, low, high = prepare(image, self.params, fraction=self.auto_fraction)
-        return contours_from_edges(norm, self._edges(du, dv, magnitude, low, high), magnitude, self.params, method=self.name)
+        return contours_from_edges(
+            norm, self._edges(du, dv, magnitude, low, high), magnitude, self.params, method=self.name
+        )

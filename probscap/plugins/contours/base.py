@@ -78,7 +78,9 @@ class Contours:
             raise InputError("Contours needs one (M_i, 2) array of normals per polyline, with one normal per vertex")
         mask = np.asarray(self.mask)
         if mask.ndim != 2 or mask.dtype != bool:
-            raise InputError(f"Contours.mask must be a 2-dimensional bool array, got {mask.dtype} of shape {mask.shape}")
+            raise InputError(
+                f"Contours.mask must be a 2-dimensional bool array, got {mask.dtype} of shape {mask.shape}"
+            )
         for a in (*polys, *normals, mask):
             a.setflags(write=False)
         object.__setattr__(self, "polylines", polys)
@@ -92,7 +94,7 @@ class Contours:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def empty(cls, image_shape: tuple[int, int], *, method: str = "") -> "Contours":
+    def empty(cls, image_shape: tuple[int, int], *, method: str = "") -> Contours:
         """No contour and an all-False mask of ``image_shape`` (rows, cols)."""
         return cls((), (), np.zeros(tuple(int(s) for s in image_shape), dtype=bool), None, method)
 
@@ -107,7 +109,7 @@ class Contours:
         spacing: float | None = None,
         min_area: float = 0.0,
         method: str = "",
-    ) -> "Contours":
+    ) -> Contours:
         """Contours from closed polylines of any orientation.
 
         Parameters
@@ -156,7 +158,7 @@ class Contours:
         keep_probability: bool = False,
         binary: bool | None = None,
         method: str = "",
-    ) -> "Contours":
+    ) -> Contours:
         """Sub-pixel outer contours of a binary mask or a probability map (marching squares).
 
         A binary mask is first smoothed with a Gaussian of ``sigma`` px, which
@@ -229,7 +231,9 @@ class Contours:
                 continue
             polys.append(uv)
         prob = values if (keep_probability and not binary) else None
-        return cls.from_polylines(polys, arr.shape, mask=region, probability=prob, spacing=spacing, min_area=min_area, method=method)
+        return cls.from_polylines(
+            polys, arr.shape, mask=region, probability=prob, spacing=spacing, min_area=min_area, method=method
+        )
 
     # ------------------------------------------------------------------ queries
     @property
@@ -315,7 +319,11 @@ def check_image(image, *, name: str = "image", view=None, min_side: int = MIN_SI
             "convert it with numpy.asarray(image, dtype=float)"
         )
     if arr.ndim != 2:
-        hint = " (a colour or multi-channel image: convert it to grayscale first, e.g. image.mean(axis=-1))" if arr.ndim == 3 else ""
+        hint = (
+            " (a colour or multi-channel image: convert it to grayscale first, e.g. image.mean(axis=-1))"
+            if arr.ndim == 3
+            else ""
+        )
         raise InputError(f"parameter `{name}` must be 2-dimensional (rows, cols), got shape {arr.shape}{hint}")
     if min(arr.shape) < min_side:
         raise InputError(f"parameter `{name}` must be at least {min_side}x{min_side} pixels, got shape {arr.shape}")
@@ -326,15 +334,20 @@ def check_image(image, *, name: str = "image", view=None, min_side: int = MIN_SI
         raise InputError(f"parameter `{name}` must be finite, got {bad} NaN or infinite pixels")
     lo, hi = float(out.min()), float(out.max())
     if hi - lo <= 1e-12 * max(1.0, abs(hi), abs(lo)):
-        raise InputError(f"parameter `{name}` is constant (every pixel is {lo:g}): there is nothing to detect; check how it was rendered or loaded")
+        raise InputError(
+            f"parameter `{name}` is constant (every pixel is {lo:g}): there is nothing to detect; check "
+            f"how it was rendered or loaded"
+        )
     return out
 
 
 def check_view_shape(image: np.ndarray, view, *, name: str = "image") -> None:
-    """Raise :class:`InputError` unless ``image`` (rows, cols) has ``view.image_shape`` (no check when ``view`` is None)."""
+    """Raise :class:`InputError` unless ``image`` (rows, cols) has ``view.image_shape`` (no check when ``view`` is
+    None)."""
     if view is not None and tuple(image.shape) != tuple(view.image_shape):
         raise InputError(
-            f"parameter `{name}` has shape {tuple(image.shape)} but view {view.name!r} has image_shape {tuple(view.image_shape)}; "
+            f"parameter `{name}` has shape {tuple(image.shape)} but view {view.name!r} has image_shape "
+            f"{tuple(view.image_shape)}; "
             "pass the image rendered for that view"
         )
 
@@ -404,7 +417,11 @@ class ContourDetector(Plugin):
         contours = self._detect(img, view)
         where = f" in view {view.name!r}" if view is not None else ""
         if contours.is_empty:
-            warnings.warn(f"{self.name}: no scapula contour found{where}; returning empty Contours", NoContourWarning, stacklevel=2)
+            warnings.warn(
+                f"{self.name}: no scapula contour found{where}; returning empty Contours",
+                NoContourWarning,
+                stacklevel=2,
+            )
             return contours
         from probscap.plugins.contours.checks import ExpectedSilhouette, check_silhouette
 
@@ -412,7 +429,11 @@ class ContourDetector(Plugin):
             expected = ExpectedSilhouette(np.asarray(expected, dtype=bool))
         result = check_silhouette(contours.mask, expected=expected, params=checks)
         if result.problems:
-            warnings.warn(f"{self.name}: the contour found{where} is suspect: " + "; ".join(result.problems), SuspectContourWarning, stacklevel=2)
+            warnings.warn(
+                f"{self.name}: the contour found{where} is suspect: " + "; ".join(result.problems),
+                SuspectContourWarning,
+                stacklevel=2,
+            )
         return dataclasses.replace(contours, checks=result.to_dict())
 
     def _detect(self, image: np.ndarray, view) -> Contours:  # pragma: no cover - abstract

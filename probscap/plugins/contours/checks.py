@@ -50,9 +50,21 @@ __all__ = ["CheckParams", "ExpectedSilhouette", "SilhouetteCheck", "check_silhou
 class CheckParams:
     """Thresholds of :func:`check_silhouette`."""
 
-    min_piece_fraction: float = option(0.02, help="a second piece of the mask counts (fragmented) from this fraction of the mask's area", check=lambda v: None if 0 < v < 1 else "must lie in (0, 1)")
-    area_ratio: float = option(2.0, help="accepted ratio of detected to expected area, either way (needs an expected silhouette)", check=lambda v: None if v > 1 else "must be > 1")
-    max_shape_distance: float = option(1.5, help="largest Hu-moment distance of the outline from the expected one (needs an expected silhouette)", check=lambda v: None if v > 0 else "must be > 0")
+    min_piece_fraction: float = option(
+        0.02,
+        help="a second piece of the mask counts (fragmented) from this fraction of the mask's area",
+        check=lambda v: None if 0 < v < 1 else "must lie in (0, 1)",
+    )
+    area_ratio: float = option(
+        2.0,
+        help="accepted ratio of detected to expected area, either way (needs an expected silhouette)",
+        check=lambda v: None if v > 1 else "must be > 1",
+    )
+    max_shape_distance: float = option(
+        1.5,
+        help="largest Hu-moment distance of the outline from the expected one (needs an expected silhouette)",
+        check=lambda v: None if v > 0 else "must be > 0",
+    )
 
 
 #: Floors of |h_1| ... |h_4|: a symmetric shape has h_3 = h_4 = 0 (h_2 = 0 for a disc), whose logarithm would
@@ -93,7 +105,10 @@ class ExpectedSilhouette:
     def __post_init__(self):
         m = np.asarray(self.mask)
         if m.ndim != 2 or m.dtype != bool or not m.any():
-            raise InputError(f"ExpectedSilhouette.mask must be a non-empty 2-dimensional bool array, got {m.dtype} of shape {m.shape}")
+            raise InputError(
+                f"ExpectedSilhouette.mask must be a non-empty 2-dimensional bool array, got {m.dtype} of "
+                f"shape {m.shape}"
+            )
         object.__setattr__(self, "mask", m)
 
     @property
@@ -102,7 +117,7 @@ class ExpectedSilhouette:
         return float(np.count_nonzero(self.mask))
 
     @classmethod
-    def from_mesh(cls, mesh, view) -> "ExpectedSilhouette":
+    def from_mesh(cls, mesh, view) -> ExpectedSilhouette:
         """The projection of a closed ``mesh`` (mm) in ``view`` (e.g. the model's mean shape in its anatomical pose)."""
         from probscap.core._silhouette import silhouette_contours
 
@@ -155,7 +170,9 @@ class SilhouetteCheck:
         }
 
 
-def check_silhouette(mask, *, expected: ExpectedSilhouette | None = None, params: CheckParams | None = None) -> SilhouetteCheck:
+def check_silhouette(
+    mask, *, expected: ExpectedSilhouette | None = None, params: CheckParams | None = None
+) -> SilhouetteCheck:
     """Check a detected mask (see the module text).
 
     Parameters
@@ -181,16 +198,20 @@ def check_silhouette(mask, *, expected: ExpectedSilhouette | None = None, params
     sizes = np.bincount(labels.ravel(), minlength=n + 1)[1:].astype(np.float64)
     big = sizes[sizes >= p.min_piece_fraction * area]
     largest = float(sizes.max() / area)
-    border = int(np.count_nonzero(m[0]) + np.count_nonzero(m[-1]) + np.count_nonzero(m[1:-1, 0]) + np.count_nonzero(m[1:-1, -1]))
+    border = int(
+        np.count_nonzero(m[0]) + np.count_nonzero(m[-1]) + np.count_nonzero(m[1:-1, 0]) + np.count_nonzero(m[1:-1, -1])
+    )
     problems = []
     if len(big) > 1:
         problems.append(
-            f"the mask is fragmented: {len(big)} pieces of at least {100 * p.min_piece_fraction:g} % of its {area:.0f} px², "
+            f"the mask is fragmented: {len(big)} pieces of at least {100 * p.min_piece_fraction:g} % of its "
+            f"{area:.0f} px², "
             f"the largest holding {100 * largest:.0f} %"
         )
     if border:
         problems.append(
-            f"the mask touches the image border along {border} px: the bone is cropped (part of it may lie outside the image, "
+            f"the mask touches the image border along {border} px: the bone is cropped (part of it may lie outside "
+            f"the image, "
             "and the outline there is the border's); widen the image or move the bone into it"
         )
     exp_area = ratio = dist = None
@@ -206,6 +227,7 @@ def check_silhouette(mask, *, expected: ExpectedSilhouette | None = None, params
         dist = shape_distance(ndimage.binary_fill_holes(keep), ndimage.binary_fill_holes(expected.mask))
         if dist > p.max_shape_distance:
             problems.append(
-                f"the outline's shape differs from the expected projection (Hu-moment distance {dist:.2f}, accepted up to {p.max_shape_distance:g})"
+                f"the outline's shape differs from the expected projection (Hu-moment distance {dist:.2f}, accepted "
+                f"up to {p.max_shape_distance:g})"
             )
     return SilhouetteCheck(area, int(max(len(big), 1)), largest, border, exp_area, ratio, dist, tuple(problems))

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from _scene_helpers import box_chords, box_mesh, sphere_chords, sphere_mesh
+
 from probscap.core.geometry import View
 from probscap.core.scene import Scene, SceneObject
 from probscap.core.scene.bone import CORTICAL_HU, LayeredBone, layered_volume, shell_fractions
@@ -15,7 +15,9 @@ from probscap.plugins import registry
 def test_cortical_hu_is_icru_cortical_bone_at_60_kev():
     assert float(mu_to_hu(MATERIALS["bone"].mu(60.0), 60.0)) == pytest.approx(CORTICAL_HU, abs=1.0)
     b = LayeredBone.from_hu(density_scale=0.5)
-    assert b.cortical.hu(60.0) == pytest.approx(0.5 * CORTICAL_HU, rel=1e-9) and b.trabecular.hu(60.0) == pytest.approx(125.0, rel=1e-9)
+    assert b.cortical.hu(60.0) == pytest.approx(0.5 * CORTICAL_HU, rel=1e-9) and b.trabecular.hu(60.0) == pytest.approx(
+        125.0, rel=1e-9
+    )
 
 
 @pytest.mark.parametrize("angle", [0.0, 35.0])
@@ -45,17 +47,28 @@ def test_shell_along_rays_of_a_sphere_integrates_to_its_closed_form():
 
 def test_shell_fractions_of_a_grid_aligned_box_are_exact():
     b = box_mesh((-10.0, -10.0, -10.0), (10.0, 10.0, 10.0))  # faces on voxel boundaries
-    inside, shell = shell_fractions(b, origin=np.full(3, -11.5), shape=(24, 24, 24), spacing=(1.0, 1.0, 1.0), thickness_mm=1.0, fine_mm=0.5)
+    inside, shell = shell_fractions(
+        b, origin=np.full(3, -11.5), shape=(24, 24, 24), spacing=(1.0, 1.0, 1.0), thickness_mm=1.0, fine_mm=0.5
+    )
     assert inside.sum() == 20**3 and shell.sum() == 20**3 - 18**3
     assert set(np.unique(shell)) == {0.0, 1.0} and np.all(shell <= inside)
     thin = box_mesh((-10.0, -0.75, -10.0), (10.0, 0.75, 10.0))  # 1.5 mm: cortical through and through
-    inside, shell = shell_fractions(thin, origin=(-11.5, -2.875, -11.5), shape=(24, 24, 24), spacing=(1.0, 0.25, 1.0), thickness_mm=1.0)
+    inside, shell = shell_fractions(
+        thin, origin=(-11.5, -2.875, -11.5), shape=(24, 24, 24), spacing=(1.0, 0.25, 1.0), thickness_mm=1.0
+    )
     assert np.array_equal(inside, shell) and inside.sum() * 0.25 == pytest.approx(20 * 20 * 1.5)
 
 
 def test_shell_fractions_of_a_sphere_hold_its_shell_volume():
     R, t = 20.0, 1.0
-    inside, shell = shell_fractions(sphere_mesh((0.1, 0.2, 0.3), R, 6), origin=np.full(3, -22.5), shape=(46, 46, 46), spacing=(1.0, 1.0, 1.0), thickness_mm=t, fine_mm=0.25)
+    inside, shell = shell_fractions(
+        sphere_mesh((0.1, 0.2, 0.3), R, 6),
+        origin=np.full(3, -22.5),
+        shape=(46, 46, 46),
+        spacing=(1.0, 1.0, 1.0),
+        thickness_mm=t,
+        fine_mm=0.25,
+    )
     assert inside.sum() == pytest.approx(4 / 3 * np.pi * R**3, rel=1e-3)  # parity voxelization at 0.25 mm
     # depths to the nearest exact surface point; shell membership sampled every 0.25 mm across a 1 mm shell: ~1 %
     assert shell.sum() == pytest.approx(4 * np.pi * (t * R**2 - t**2 * R + t**3 / 3), rel=0.02)
@@ -94,7 +107,9 @@ def test_a_bone_put_into_a_ct_takes_the_place_of_its_tissue():
     assert rv.image.sum() * sp**2 == pytest.approx(water + (mb - mw) * vol, rel=0.01 * (mb - mw) * vol / water)
     # the mask is the inserted mesh's exact silhouette, whichever renderer made the image
     assert np.array_equal(rv.masks["ball"], registry.select("renderers", "mesh").chords([ball.geometry], view)[0] > 0)
-    assert np.count_nonzero(rv.masks["ball"]) == pytest.approx(np.count_nonzero(sphere_chords(view, (0.3, -0.2, 0.1), R) > 0), abs=4)
+    assert np.count_nonzero(rv.masks["ball"]) == pytest.approx(
+        np.count_nonzero(sphere_chords(view, (0.3, -0.2, 0.1), R) > 0), abs=4
+    )
 
 
 def test_layered_volume_mixes_bone_and_tissue_by_partial_volume():
@@ -103,7 +118,9 @@ def test_layered_volume_mixes_bone_and_tissue_by_partial_volume():
     out = layered_volume(box_mesh((-10.0, -10.0, -10.0), (10.0, 10.0, 10.0)), bone, ct)
     hc, ht = bone.cortical.hu(60.0), bone.trabecular.hu(60.0)
     # voxel volumes: 18^3 trabecular, 20^3 - 18^3 cortical, the rest tissue
-    assert out.data.astype(np.float64).sum() == pytest.approx(18**3 * ht + (20**3 - 18**3) * hc + (24**3 - 20**3) * 40.0, rel=1e-5)
+    assert out.data.astype(np.float64).sum() == pytest.approx(
+        18**3 * ht + (20**3 - 18**3) * hc + (24**3 - 20**3) * 40.0, rel=1e-5
+    )
     assert out.data[0, 0, 0] == 40.0 and out.data[12, 12, 12] == pytest.approx(ht, rel=1e-5)
 
 

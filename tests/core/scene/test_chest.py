@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from probscap.core.scene import Scene
-from probscap.core.scene.chest import FAMILIES, _rot_y, draw_member, chest_parts
+from probscap.core.scene.chest import FAMILIES, _rot_y, chest_parts, draw_member
 from probscap.core.scene.repair import is_closed
 from probscap.errors import ConfigError, InputError
 
@@ -15,7 +15,8 @@ def test_the_held_out_family_never_overlaps_the_training_family():
     for key in RANGED:
         a, b = FAMILIES["train"][key], FAMILIES["heldout"][key]
         if key in ("density", "fov_diameter_mm"):
-            continue  # density: held-out bones vary one by one (train: all together); the field of view: always cut there
+            # density: held-out bones vary one by one (train: all together); the field of view: always cut there
+            continue
         assert a[1] < b[0] or b[1] < a[0], key
     assert FAMILIES["heldout"]["density_per_bone"] and not FAMILIES["train"]["density_per_bone"]
 
@@ -46,13 +47,27 @@ def parts():
 
 def test_parts_are_closed_and_lungs_lie_in_the_body(parts):
     member, p = parts
-    assert {"body", "lung_r", "lung_l", "thorax", "spine", "clavicle", "humerus", "clavicle_l", "humerus_l", "scapula_l"} <= set(p)
+    assert {
+        "body",
+        "lung_r",
+        "lung_l",
+        "thorax",
+        "spine",
+        "clavicle",
+        "humerus",
+        "clavicle_l",
+        "humerus_l",
+        "scapula_l",
+    } <= set(p)
     for part in p.values():
         assert is_closed(part.mesh) and part.mesh.volume() > 0, part.name
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(p["body"].mesh.vertices.astype(np.float32)), o3d.core.Tensor(p["body"].mesh.faces.astype(np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(p["body"].mesh.vertices.astype(np.float32)),
+        o3d.core.Tensor(p["body"].mesh.faces.astype(np.uint32)),
+    )
     for lung in ("lung_r", "lung_l"):
         inside = scene.compute_occupancy(o3d.core.Tensor(p[lung].mesh.vertices.astype(np.float32))).numpy()
         assert np.all(inside > 0.5), lung
@@ -69,7 +84,10 @@ def test_arms_turn_about_the_glenohumeral_centre(parts):
     assert np.allclose(p["humerus"].mesh.vertices, (hanging.vertices - gh) @ _rot_y(30.0).T + gh)
     # the distal end moves laterally (to -x on the right) and up
     low = hanging.vertices[:, 2].argmin()
-    assert p["humerus"].mesh.vertices[low, 0] < hanging.vertices[low, 0] and p["humerus"].mesh.vertices[low, 2] > hanging.vertices[low, 2]
+    assert (
+        p["humerus"].mesh.vertices[low, 0] < hanging.vertices[low, 0]
+        and p["humerus"].mesh.vertices[low, 2] > hanging.vertices[low, 2]
+    )
 
 
 def test_the_left_shoulder_mirrors_the_right(parts):
@@ -106,7 +124,14 @@ def test_a_field_of_view_is_widened_to_hold_the_target():
 def test_a_phantom_scene_images_its_parts_and_returns_the_bones():
     from probscap.plugins import registry
 
-    scene = Scene.from_config({"scene": {"effects": ["chest"], "views": [{"name": "AP", "angle_deg": 0, "image_shape": [64, 64], "pixel_spacing": 3.0}]}})
+    scene = Scene.from_config(
+        {
+            "scene": {
+                "effects": ["chest"],
+                "views": [{"name": "AP", "angle_deg": 0, "image_shape": [64, 64], "pixel_spacing": 3.0}],
+            }
+        }
+    )
     a = scene.render("mesh", rng=5, components=("bone",))["AP"]
     b = scene.render("mesh", rng=5, components=("bone",))["AP"]
     assert np.array_equal(a.image, b.image) and not np.array_equal(a.image, scene.render("mesh", rng=6)["AP"].image)
@@ -124,4 +149,6 @@ def test_phantom_config_errors():
     with pytest.raises(ConfigError, match="brings its own skeleton"):
         Scene.from_config({"scene": {"effects": ["chest", "anatomy"]}})
     with pytest.raises(InputError, match="`mesh` renderer"):
-        Scene.from_config({"scene": {"effects": ["chest"], "views": [{"name": "AP", "image_shape": [16, 16], "pixel_spacing": 12.0}]}}).render("numpy", rng=0)
+        Scene.from_config(
+            {"scene": {"effects": ["chest"], "views": [{"name": "AP", "image_shape": [16, 16], "pixel_spacing": 12.0}]}}
+        ).render("numpy", rng=0)

@@ -1,12 +1,12 @@
-"""CT scenes: a HU volume with a label map, imaged by the voxel renderers; line integrals and masks known analytically."""
+"""CT scenes: a HU volume with a label map, imaged by the voxel renderers; line integrals and masks known
+analytically."""
 
 import numpy as np
 import pytest
+from _scene_helpers import box_chords, sphere_mesh
 from scipy import ndimage
 
-from _scene_helpers import box_chords, sphere_chords, sphere_mesh
 from probscap._schema import build
-from probscap.core.geometry import View
 from probscap.core.scene import Scene
 from probscap.core.scene.ct import label_surface, labels_on_grid, remove_label, surrounding_hu
 from probscap.core.scene.materials import Material, kvp_spectrum, mass_attenuation, mu_water
@@ -39,14 +39,22 @@ def ct_files(tmp_path_factory):
     hu = -1000.0 + 1000.0 * frac_box(*WATER) + BONE_HU * frac_box(*BONE)
     labels = 3.0 * (frac_box(*BONE) > 0.5) + 1.0 * ((frac_box(*WATER) > 0.5) & (frac_box(*BONE) < 0.5))
     write_volume(Volume(hu.astype(np.float32), np.full(3, SP), ORIGIN, unit="HU"), d / "ct.nii.gz")
-    write_volume(Volume(labels.astype(np.float32), np.full(3, SP), ORIGIN, unit="label"), d / "labels.nii.gz", dtype=np.int16)
+    write_volume(
+        Volume(labels.astype(np.float32), np.full(3, SP), ORIGIN, unit="label"), d / "labels.nii.gz", dtype=np.int16
+    )
     return d
 
 
 def ct_scene(ct_files, *, effects=(), views=None, **extra):
     views = views or [
         {"name": "AP", "angle_deg": 0.0, "image_shape": [70, 70], "isocenter": [0.3, 0.2, 0.1]},
-        {"name": "OBL", "angle_deg": 33.0, "kind": "perspective", "image_shape": [70, 70], "isocenter": [0.3, 0.2, 0.1]},
+        {
+            "name": "OBL",
+            "angle_deg": 33.0,
+            "kind": "perspective",
+            "image_shape": [70, 70],
+            "isocenter": [0.3, 0.2, 0.1],
+        },
     ]
     st = build(SceneSettings, {"ct": str(ct_files / "ct.nii.gz"), "labels": str(ct_files / "labels.nii.gz"), "target_label": 3,
                                "effects": list(effects), "objects": [], "views": views, **extra})  # fmt: skip
@@ -54,7 +62,8 @@ def ct_scene(ct_files, *, effects=(), views=None, **extra):
 
 
 def interior(view, *boxes, margin=2):
-    """Pixels at least ``margin`` px from where any box's projection begins or ends (the voxel interpolant is exact there)."""
+    """Pixels at least ``margin`` px from where any box's projection begins or ends (the voxel interpolant is exact
+    there)."""
     edge = np.zeros(view.image_shape, dtype=bool)
     for lo, hi in boxes:
         sup = box_chords(view, lo, hi) > 0
@@ -86,14 +95,24 @@ def test_ct_line_integrals_and_exact_target_mask(ct_files, renderer):
 
 
 def test_ct_polyenergetic_is_the_spectrum_through_the_same_materials(ct_files):
-    scene = ct_scene(ct_files, effects=["polyenergetic"], views=[{"name": "AP", "angle_deg": 0.0, "image_shape": [70, 70], "isocenter": [0.3, 0.2, 0.1]}])
+    scene = ct_scene(
+        ct_files,
+        effects=["polyenergetic"],
+        views=[{"name": "AP", "angle_deg": 0.0, "image_shape": [70, 70], "isocenter": [0.3, 0.2, 0.1]}],
+    )
     rv = scene.render("numpy")["AP"]
     v = rv.view
     cw, cb = box_chords(v, *WATER), box_chords(v, *BONE)
     spec = kvp_spectrum(80.0, filtration_mm_al=2.5, bin_kev=2.0)
     bone = Material.from_hu(BONE_HU)  # the same two-material split as the CT's voxels
-    B = {"water": cw - cb + bone.composition.get("water", 0.0) * cb, "bone_cortical": bone.composition.get("bone_cortical", 0.0) * cb}
-    I = sum(w * np.exp(-sum(mass_attenuation(b, E) / 10.0 * x for b, x in B.items())) for E, w in zip(spec.energies_kev, spec.weights))
+    B = {
+        "water": cw - cb + bone.composition.get("water", 0.0) * cb,
+        "bone_cortical": bone.composition.get("bone_cortical", 0.0) * cb,
+    }
+    I = sum(
+        w * np.exp(-sum(mass_attenuation(b, E) / 10.0 * x for b, x in B.items()))
+        for E, w in zip(spec.energies_kev, spec.weights)
+    )
     ok = interior(v, WATER, BONE)
     assert np.max(np.abs(rv.image - (-np.log(I)))[ok]) < 1e-5
 
@@ -147,7 +166,8 @@ def test_removing_the_target_fills_it_with_the_tissue_around_it():
 
 
 def _write_series(folder, hu, *, spacing=(0.7, 0.8, 2.5), origin=(-10.0, 20.0, -40.0), shuffle=True):
-    """A synthetic CT series, one file per slice (int16 stored values, intercept -1024), slices written in random order."""
+    """A synthetic CT series, one file per slice (int16 stored values, intercept -1024), slices written in random
+    order."""
     import pydicom
     from pydicom.dataset import FileMetaDataset
     from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
@@ -162,7 +182,12 @@ def _write_series(folder, hu, *, spacing=(0.7, 0.8, 2.5), origin=(-10.0, 20.0, -
         meta.TransferSyntaxUID = ExplicitVRLittleEndian
         ds = pydicom.Dataset()
         ds.file_meta = meta
-        ds.SOPClassUID, ds.SOPInstanceUID, ds.SeriesInstanceUID, ds.Modality = CTImageStorage, meta.MediaStorageSOPInstanceUID, series, "CT"
+        ds.SOPClassUID, ds.SOPInstanceUID, ds.SeriesInstanceUID, ds.Modality = (
+            CTImageStorage,
+            meta.MediaStorageSOPInstanceUID,
+            series,
+            "CT",
+        )
         ds.Rows, ds.Columns = rows, cols
         ds.PixelSpacing = [spacing[1], spacing[0]]
         ds.ImageOrientationPatient = [1, 0, 0, 0, 1, 0]
@@ -235,8 +260,18 @@ def test_ct_config_errors_name_what_to_do(ct_files, tmp_path):
     with pytest.raises(ConfigError, match="both `labels` and `target_label`"):
         Scene.from_settings(build(SceneSettings, {"ct": str(ct_files / "ct.nii.gz"), "target_label": 3, "objects": []}))
     with pytest.raises(ConfigError, match="objects = \\[\\] to image the CT alone"):
-        Scene.from_settings(build(SceneSettings, {"ct": str(ct_files / "ct.nii.gz"), "labels": str(ct_files / "labels.nii.gz"), "target_label": 3,
-                                                  "objects": [{"name": "scapula", "source": "mesh", "path": str(tmp_path / "x.ply")}]}))  # fmt: skip
+        Scene.from_settings(
+            build(
+                SceneSettings,
+                {
+                    "ct": str(ct_files / "ct.nii.gz"),
+                    "labels": str(ct_files / "labels.nii.gz"),
+                    "target_label": 3,
+                    # fmt: skip
+                    "objects": [{"name": "scapula", "source": "mesh", "path": str(tmp_path / "x.ply")}],
+                },
+            )
+        )
 
 
 def test_a_ct_needs_a_voxel_renderer(ct_files):
@@ -251,9 +286,12 @@ def test_the_ct_is_rendered_once_per_view_and_renderer(ct_files, monkeypatch):
     r = NumpyRenderer()
     calls = []
     real = NumpyRenderer._render_volume
-    monkeypatch.setattr(NumpyRenderer, "_render_volume", lambda self, vol, view: calls.append(view.name) or real(self, vol, view))
+    monkeypatch.setattr(
+        NumpyRenderer, "_render_volume", lambda self, vol, view: calls.append(view.name) or real(self, vol, view)
+    )
     a = scene.render(r)
-    again = scene.with_mesh("scapula", sphere_mesh((0, 0, 0), 3.0, 2)).render(r)  # the mask object's mesh: the CT is not rendered again
+    # the mask object's mesh: the CT is not rendered again
+    again = scene.with_mesh("scapula", sphere_mesh((0, 0, 0), 3.0, 2)).render(r)
     assert calls == ["AP", "OBL"]  # monoenergetic: one water-equivalent volume, once per view
     assert np.array_equal(a["AP"].image, again["AP"].image)
 
@@ -263,10 +301,12 @@ def _ct_config(tmp_path, ct_files, text):
 
     tiny_model(tmp_path / "tiny.h5")
     views = "".join(
-        f'[[scene.views]]\nname = "{n}"\nangle_deg = {a}\nimage_shape = [150, 110]\nisocenter = [0.0, 0.0, 0.0]\n\n' for n, a in (("AP", 0.0), ("LAT", 90.0))
+        f'[[scene.views]]\nname = "{n}"\nangle_deg = {a}\nimage_shape = [150, 110]\nisocenter = [0.0, 0.0, 0.0]\n\n'
+        for n, a in (("AP", 0.0), ("LAT", 90.0))
     )
     p = tmp_path / "sim.toml"
-    p.write_text(f'[model]\nname = "{tmp_path / "tiny.h5"}"\n\n[renderer]\nmethod = "numpy"\n\n{views}[scene]\nct = "{ct_files / "ct.nii.gz"}"\n'
+    p.write_text(f'[model]\nname = "{tmp_path / "tiny.h5"}"\n\n[renderer]\nmethod = "numpy"\n\n{views}[scene]\nct = '
+        f'"{ct_files / "ct.nii.gz"}"\n'
                  f'labels = "{ct_files / "labels.nii.gz"}"\ntarget_label = 3\neffects = []\n{text}')  # fmt: skip
     return p
 
@@ -287,7 +327,8 @@ def test_simulate_hybrid_pairs_put_a_model_bone_where_the_target_was(tmp_path):
     from probscap.core.scene.dataset import make_sample, open_dataset, sample_dir, simulate
     from probscap.plugins import registry
 
-    # a CT big enough for the test model (an ellipsoid of semi-axes 40, 12, 60 mm): water in [-48, 48] x [-20, 20] x [-70, 70]
+    # a CT big enough for the test model (an ellipsoid of semi-axes 40, 12, 60 mm): water in [-48, 48] x [-20, 20] x
+    # [-70, 70]
     shape, origin = (100, 44, 146), np.array([-49.5, -21.5, -72.5])
     water = frac_box((-48.0, -20.0, -70.0), (48.0, 20.0, 70.0), n=None, origin=origin, shape=shape)
     bone = frac_box(*BONE, n=None, origin=origin, shape=shape)
@@ -295,10 +336,20 @@ def test_simulate_hybrid_pairs_put_a_model_bone_where_the_target_was(tmp_path):
     d = tmp_path / "big"
     d.mkdir()
     write_volume(Volume(hu.astype(np.float32), np.ones(3), origin, unit="HU"), d / "ct.nii.gz")
-    write_volume(Volume((3.0 * (bone > 0.5)).astype(np.float32), np.ones(3), origin, unit="label"), d / "labels.nii.gz", dtype=np.int16)
+    write_volume(
+        Volume((3.0 * (bone > 0.5)).astype(np.float32), np.ones(3), origin, unit="label"),
+        d / "labels.nii.gz",
+        dtype=np.int16,
+    )
     ct_files = d
-    cfg = _ct_config(tmp_path, ct_files, 'remove_target = true\nbone_model = "layered"\ninsert_rotation_deg = 5.0\ninsert_shift_mm = 1.0\n'
-                     '[[scene.objects]]\nname = "scapula"\nsource = "model"\n\n[simulate]\ncoefficient_sd = 0.5\n')  # fmt: skip
+    cfg = _ct_config(
+        tmp_path,
+        ct_files,
+        'remove_target = true\nbone_model = "layered"\ninsert_rotation_deg = '
+        '5.0\ninsert_shift_mm = 1.0\n'
+        # fmt: skip
+        '[[scene.objects]]\nname = "scapula"\nsource = "model"\n\n[simulate]\ncoefficient_sd = 0.5\n',
+    )
     s = simulate(cfg, tmp_path / "out", 2, workers=1, progress=False)
     assert s.statuses == {"ok": 2}
     ds = open_dataset(tmp_path / "out")
@@ -315,10 +366,14 @@ def test_simulate_hybrid_pairs_put_a_model_bone_where_the_target_was(tmp_path):
             # silhouette) the image is the water column alone
             img = sample.image(name)
             water_only = float(mu_water(60.0)) * box_chords(view, (-48.0, -20.0, -70.0), (48.0, 20.0, 70.0))
-            away = ~ndimage.binary_dilation(sample.mask(name), iterations=2) & interior(view, ((-48.0, -20.0, -70.0), (48.0, 20.0, 70.0)))
+            away = ~ndimage.binary_dilation(sample.mask(name), iterations=2) & interior(
+                view, ((-48.0, -20.0, -70.0), (48.0, 20.0, 70.0))
+            )
             assert np.allclose(img[away], water_only[away], rtol=1e-5)
     assert not np.array_equal(ds[0].image("AP"), ds[1].image("AP"))
     from probscap.config import load_config
 
     make_sample(load_config(cfg).to_mapping(), str(tmp_path), str(tmp_path / "again"), 1)
-    assert (sample_dir(tmp_path / "again", 1) / "AP.npy").read_bytes() == (sample_dir(tmp_path / "out", 1) / "AP.npy").read_bytes()
+    assert (sample_dir(tmp_path / "again", 1) / "AP.npy").read_bytes() == (
+        sample_dir(tmp_path / "out", 1) / "AP.npy"
+    ).read_bytes()

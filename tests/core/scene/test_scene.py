@@ -27,7 +27,10 @@ def _objects():
 
 
 def _views():
-    return [View.from_angle(0, image_shape=(24, 28), pixel_spacing=2.5), View.from_angle(90, image_shape=(24, 28), pixel_spacing=2.5)]
+    return [
+        View.from_angle(0, image_shape=(24, 28), pixel_spacing=2.5),
+        View.from_angle(90, image_shape=(24, 28), pixel_spacing=2.5),
+    ]
 
 
 def _scene(effects=(), **kw):
@@ -95,7 +98,8 @@ def test_an_unlisted_view_is_never_rendered():
         _scene().render("mesh", views=["PA"])
 
 
-@pytest.mark.parametrize("effect", [e for e in EFFECTS if e not in ("anatomy", "chest")])  # those two: test_anatomy.py, test_chest.py
+# those two: test_anatomy.py, test_chest.py
+@pytest.mark.parametrize("effect", [e for e in EFFECTS if e not in ("anatomy", "chest")])
 def test_each_effect_changes_the_image_only_when_listed(effect, monkeypatch):
     params = {"soft_tissue": SOFT_BODY, "blur": {"sigma_mm": 3.0}}
     base = _scene().render("mesh", rng=1)["AP"].image
@@ -103,7 +107,14 @@ def test_each_effect_changes_the_image_only_when_listed(effect, monkeypatch):
     listed = _scene(effects).render("mesh", rng=1)["AP"].image
     assert not np.allclose(listed, base), effect
     # the effect's function is called only when listed
-    names = {"soft_tissue": "soft_tissue_chords", "polyenergetic": "polyenergetic", "scatter": "scatter", "blur": "blur", "noise": "noise", "binary": "binary"}
+    names = {
+        "soft_tissue": "soft_tissue_chords",
+        "polyenergetic": "polyenergetic",
+        "scatter": "scatter",
+        "blur": "blur",
+        "noise": "noise",
+        "binary": "binary",
+    }
     calls = []
     real = getattr(fx, names[effect])
     monkeypatch.setattr(fx, names[effect], lambda *a, **k: calls.append(1) or real(*a, **k))
@@ -242,20 +253,28 @@ def test_a_nifti_ct_object_renders_like_the_mesh_it_came_from(tmp_path):
         '[[scene.views]]\nname = "OBL"\nangle_deg = 30\nimage_shape = [20, 20]\npixel_spacing = 2.0\n'
     )
     (tmp_path / "ct.toml").write_text(text)
-    (tmp_path / "mesh.toml").write_text(text.replace('source = "volume"\npath = "ct.nii.gz"', 'source = "mesh"\npath = "block.stl"\nhu = 1000.0'))
+    (tmp_path / "mesh.toml").write_text(
+        text.replace('source = "volume"\npath = "ct.nii.gz"', 'source = "mesh"\npath = "block.stl"\nhu = 1000.0')
+    )
     from_ct = Scene.from_config(tmp_path / "ct.toml")
     with pytest.raises(InputError, match="voxel volume.*`numpy` or `opencl`"):
         from_ct.render("mesh")
     a = from_ct.render("numpy")["OBL"].image
-    # HU -> water/bone split -> line integrals: mu is linear in HU, so this is mu(1000 HU) times the occupancy's integral
+    # HU -> water/bone split -> line integrals: mu is linear in HU, so this is mu(1000 HU) times the occupancy's
+    # integral
     from probscap.core.scene.materials import Material
     from probscap.plugins import registry
 
     direct = Material.from_hu(1000.0).mu(60.0) * registry.select("renderers", "numpy").render(frac, from_ct.views[0])
     assert np.allclose(a, direct, rtol=1e-6, atol=1e-9)
     b = Scene.from_config(tmp_path / "mesh.toml").render("mesh")["OBL"].image
-    assert np.linalg.norm(a - b) / np.linalg.norm(b) < 0.05  # the block's edges smeared over a 0.5 mm voxel, on 2 mm pixels
+    # the block's edges smeared over a 0.5 mm voxel, on 2 mm pixels
+    assert np.linalg.norm(a - b) / np.linalg.norm(b) < 0.05
     poly = ["polyenergetic"]
     pa = Scene(from_ct.objects, from_ct.views, effects=poly).render("numpy")["OBL"].image
-    pb = Scene(Scene.from_config(tmp_path / "mesh.toml").objects, from_ct.views, effects=poly).render("mesh")["OBL"].image
+    pb = (
+        Scene(Scene.from_config(tmp_path / "mesh.toml").objects, from_ct.views, effects=poly)
+        .render("mesh")["OBL"]
+        .image
+    )
     assert np.linalg.norm(pa - pb) / np.linalg.norm(pb) < 0.05

@@ -2,15 +2,21 @@
 
 import warnings
 
+import _contour_synthetic as synth
 import numpy as np
 import pytest
 
-import _contour_synthetic as synth
 from probscap.errors import NoContourWarning, SuspectContourWarning
 from probscap.plugins import registry
 from probscap.plugins.contours import _polyline
 from probscap.plugins.contours.base import ContourDetector, Contours
-from probscap.plugins.contours.checks import CheckParams, ExpectedSilhouette, _hu_signature, check_silhouette, shape_distance
+from probscap.plugins.contours.checks import (
+    CheckParams,
+    ExpectedSilhouette,
+    _hu_signature,
+    check_silhouette,
+    shape_distance,
+)
 
 
 def ellipse_mask(shape, center, a, b, angle_deg=0.0):
@@ -25,7 +31,8 @@ def test_one_piece_inside_the_image_passes():
     m = ellipse_mask((120, 120), (60, 60), 30, 15, 20)
     r = check_silhouette(m, expected=ExpectedSilhouette(ellipse_mask((120, 120), (50, 70), 30, 15, -40)))
     assert r.problems == () and r.pieces == 1 and r.largest_fraction == 1.0 and r.border_px == 0
-    assert r.area_ratio == pytest.approx(1.0, abs=0.01)  # same ellipse, moved and turned: same pixel count to ~1/perimeter
+    # same ellipse, moved and turned: same pixel count to ~1/perimeter
+    assert r.area_ratio == pytest.approx(1.0, abs=0.01)
     assert r.shape_distance < 0.05
 
 
@@ -60,7 +67,10 @@ def test_area_ratio_and_its_threshold():
     r = check_silhouette(m, expected=ExpectedSilhouette(exp))
     assert r.area_ratio == pytest.approx(400 / 3600) and r.expected_area_px == 3600
     assert any("0.11 times the expected 3600" in p for p in r.problems)
-    assert not any("area" in p for p in check_silhouette(m, expected=ExpectedSilhouette(exp), params=CheckParams(area_ratio=10)).problems)
+    assert not any(
+        "area" in p
+        for p in check_silhouette(m, expected=ExpectedSilhouette(exp), params=CheckParams(area_ratio=10)).problems
+    )
 
 
 def test_hu_signature_of_an_ellipse_matches_its_closed_form():
@@ -78,6 +88,7 @@ def test_hu_signature_of_an_ellipse_matches_its_closed_form():
 
 def test_expected_silhouette_of_a_sphere_has_its_disc_area():
     from _scene_helpers import sphere_mesh
+
     from probscap.core.geometry import View
 
     R = 20.0
@@ -106,7 +117,11 @@ def test_detect_warns_with_the_numbers_and_keeps_them():
     m[10:30, 10:30] = True
     m[40:60, 35:55] = True
     det = _Fixed(m)
-    with pytest.warns(SuspectContourWarning, match=r"fixed: the contour found is suspect: the mask is fragmented: 2 pieces"):
+    with pytest.warns(
+        SuspectContourWarning,
+        match=r"fixed: the contour found is suspect: the mask is fragmented: 2 "
+        r"pieces",
+    ):
         c = det.detect(np.random.default_rng(0).random((64, 64)))
     assert isinstance(SuspectContourWarning("x"), NoContourWarning)
     assert c.checks["pieces"] == 2 and c.checks["area_px"] == 800 and len(c.polylines) == 2

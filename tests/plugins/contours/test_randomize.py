@@ -6,7 +6,9 @@ import pytest
 from probscap.core.scene import effects as fx
 from probscap.plugins.contours.unet.data import RandomizeParams, _clear_span, randomize_batch, randomize_line_integral
 
-OFF = dict(p_slice_blur=0.0, p_fov_cut=0.0, p_occluders=0.0, p_collimation=0.0, scatter_fraction=(0.0, 0.0), blur_px=(0.0, 0.0))
+OFF = dict(
+    p_slice_blur=0.0, p_fov_cut=0.0, p_occluders=0.0, p_collimation=0.0, scatter_fraction=(0.0, 0.0), blur_px=(0.0, 0.0)
+)
 
 
 def disc(size=64, r=12.0, c=(32.0, 30.0)):
@@ -29,7 +31,9 @@ def test_quantum_noise_has_the_variance_of_counting_statistics():
     rng = np.random.default_rng(1)
     p0, n0 = 2.0, 1e4
     P = RandomizeParams(photons=(n0, n0), electronic_sd=0.0, **OFF)
-    x = randomize_line_integral(np.full((128, 128), p0), np.zeros((128, 128)), False, True, np.zeros((128, 128)), rng, P)
+    x = randomize_line_integral(
+        np.full((128, 128), p0), np.zeros((128, 128)), False, True, np.zeros((128, 128)), rng, P
+    )
     var = np.exp(p0) / n0
     # 16384 samples: the sample variance's relative SD is sqrt(2 / 16384) = 1.1 %; the delta method's bias ~ var: 0.1 %
     assert x.var() == pytest.approx(var, rel=0.05)
@@ -55,7 +59,12 @@ def test_blades_and_cuts_stay_clear_of_the_target():
         m[r0 : r0 + rng.integers(1, 24), c0 : c0 + rng.integers(1, 24)] = True
         a, b, c, d, t = fx.collimation_window((size, size), m, rng, margin_px=4.0)
         rows, cols = np.nonzero(m.any(axis=1))[0], np.nonzero(m.any(axis=0))[0]
-        assert a <= max(0, rows[0] - 4) and b >= min(size, rows[-1] + 1 + 4) and c <= max(0, cols[0] - 4) and d >= min(size, cols[-1] + 1 + 4)
+        assert (
+            a <= max(0, rows[0] - 4)
+            and b >= min(size, rows[-1] + 1 + 4)
+            and c <= max(0, cols[0] - 4)
+            and d >= min(size, cols[-1] + 1 + 4)
+        )
         assert 0.03 <= t <= 0.3
         cut = _clear_span(cols[0], cols[-1], size, 4.0, rng)
         if cut is not None:

@@ -6,6 +6,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 import _contour_synthetic as synth  # noqa: E402
+
 from probscap.core.geometry.view import View  # noqa: E402
 from probscap.errors import InputError  # noqa: E402
 from probscap.plugins import registry  # noqa: E402

@@ -13,10 +13,12 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from _contour_dataset import write_dataset  # noqa: E402
+
 from probscap.errors import InputError  # noqa: E402
 from probscap.plugins.contours.unet.train import TrainSettings, dice_scores, train  # noqa: E402
 
-TINY = dict(depth=2, base_width=8, input_size=32, batch_size=4, lr=3e-3, randomize=False)  # the mechanics; randomisation: test_randomize.py
+# the mechanics; randomisation: test_randomize.py
+TINY = dict(depth=2, base_width=8, input_size=32, batch_size=4, lr=3e-3, randomize=False)
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +96,12 @@ def test_cross_view_task_trains(data, tmp_path):
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"task": "lat2lat"}, "--task"), ({"epochs": 0}, "--epochs"), ({"input_size": 30}, "multiple"), ({"loss": "l2"}, "--loss")],
+    [
+        ({"task": "lat2lat"}, "--task"),
+        ({"epochs": 0}, "--epochs"),
+        ({"input_size": 30}, "multiple"),
+        ({"loss": "l2"}, "--loss"),
+    ],
 )
 def test_bad_settings(data, kwargs, match):
     with pytest.raises(InputError, match=match):
@@ -143,7 +150,15 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
     # the same run without the kill ends with the same weights
     ref = tmp_path / "ref"
     settings = TrainSettings(
-        task="segment", data=str(data), epochs=8, patience=8, depth=2, base_width=8, input_size=64, batch_size=4, lr=3e-3
+        task="segment",
+        data=str(data),
+        epochs=8,
+        patience=8,
+        depth=2,
+        base_width=8,
+        input_size=64,
+        batch_size=4,
+        lr=3e-3,
     )
     run(settings, ref)
     a, b = checkpoint_state(out), checkpoint_state(ref)
@@ -152,9 +167,12 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
 
 
 def test_domain_randomised_training_with_a_local_contrast_channel_learns(tmp_path):
-    # the randomisation changes every batch (window, gamma, occluders, collimator, noise, ...): a harder task, still learnt
+    # the randomisation changes every batch (window, gamma, occluders, collimator, noise, ...): a harder task, still
+    # learnt
     data = write_dataset(tmp_path / "data", n=24, size=32, seed=1, clutter=True)
-    s = TrainSettings(task="segment", data=str(data), epochs=12, patience=12, **{**TINY, "randomize": True, "local_contrast": True})
+    s = TrainSettings(
+        task="segment", data=str(data), epochs=12, patience=12, **{**TINY, "randomize": True, "local_contrast": True}
+    )
     summary = run(s, tmp_path / "out")
     assert summary["best_dice"] > 0.7
     from probscap.plugins.contours.unet.model import load_weights

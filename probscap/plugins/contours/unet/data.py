@@ -72,7 +72,10 @@ def open_samples(path, *, limit: int | None = None) -> list:
     for p in paths:
         root = Path(p)
         if not root.is_dir():
-            raise InputError(f"{root}: no such data set directory; make one with `probscap simulate --config scene.toml --out {root}`")
+            raise InputError(
+                f"{root}: no such data set directory; make one with `probscap simulate --config "
+                f"scene.toml --out {root}`"
+            )
         found = list(open_dataset(root))
         if not found:
             raise InputError(f"{root}: no finished samples; run (or finish) `probscap simulate` for it")
@@ -158,7 +161,8 @@ def local_contrast(x: np.ndarray, *, sigma_fraction: float = 1.0 / 16.0) -> np.n
 
 
 def with_channels(x: np.ndarray, spec) -> np.ndarray:
-    """Network inputs (B, S, S) as the channels ``spec`` wants: as they are, or (B, 2, S, S) with their local contrast."""
+    """Network inputs (B, S, S) as the channels ``spec`` wants: as they are, or (B, 2, S, S) with their local
+    contrast."""
     if not getattr(spec, "local_contrast", False):
         return x
     return np.stack([np.asarray(x, dtype=np.float32), local_contrast(x)], axis=1)
@@ -193,7 +197,9 @@ def task_views(task: str, views: tuple[str, ...]) -> list[tuple[str, str]]:
     raise InputError(f"unknown task {task!r}; use segment, ap2lat or lat2ap")
 
 
-def load_arrays(samples, task: str, size: int, *, views=("AP", "LAT"), progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def load_arrays(
+    samples, task: str, size: int, *, views=("AP", "LAT"), progress: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Network inputs and soft targets for every (sample, view pair) of a task.
 
     Returns
@@ -210,7 +216,10 @@ def load_arrays(samples, task: str, size: int, *, views=("AP", "LAT"), progress:
     for s in tqdm(samples, desc="reading samples", disable=not progress, leave=False):
         for vin, vout in pairs:
             if vin not in s.view_names or vout not in s.view_names:
-                raise InputError(f"{s.folder}: the {task} task needs views {vin} and {vout}; this sample has {', '.join(s.view_names)}")
+                raise InputError(
+                    f"{s.folder}: the {task} task needs views {vin} and {vout}; this sample has "
+                    f"{', '.join(s.view_names)}"
+                )
             src = s.mask(vin).astype(np.float64) if cross else sample_image(s, vin)
             if not cross and float(src.max() - src.min()) <= 0:
                 raise InputError(f"{s.folder}: the {vin} image is constant; the data set sample is broken")
@@ -240,7 +249,9 @@ def _affine(size: int, angle_deg: float, scale: float, shift: tuple[float, float
     return M
 
 
-def augment_batch(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, *, task: str) -> tuple[np.ndarray, np.ndarray]:
+def augment_batch(
+    x: np.ndarray, y: np.ndarray, rng: np.random.Generator, *, task: str
+) -> tuple[np.ndarray, np.ndarray]:
     """Random geometric and intensity changes of a batch (same draws on input and target).
 
     ``segment``: rotation ±15°, scale 0.85 to 1.15, shift ±10 %, horizontal
@@ -265,13 +276,25 @@ def augment_batch(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, *, tas
     size = xb.shape[-1]
     for i in range(len(xb)):
         if task == "segment":
-            M = _affine(size, rng.uniform(-15, 15), rng.uniform(0.85, 1.15), tuple(rng.uniform(-0.1, 0.1, 2) * size), bool(rng.random() < 0.5))
+            M = _affine(
+                size,
+                rng.uniform(-15, 15),
+                rng.uniform(0.85, 1.15),
+                tuple(rng.uniform(-0.1, 0.1, 2) * size),
+                bool(rng.random() < 0.5),
+            )
             border = cv2.BORDER_REFLECT
         else:
             M = _affine(size, 0.0, rng.uniform(0.9, 1.1), (0.0, rng.uniform(-0.08, 0.08) * size), False)
             border = cv2.BORDER_CONSTANT
         xb[i] = cv2.warpAffine(xb[i], M, (size, size), flags=cv2.INTER_LINEAR, borderMode=border)
-        yb[i] = cv2.warpAffine(yb[i], M, (size, size), flags=cv2.INTER_LINEAR, borderMode=border if task == "segment" else cv2.BORDER_CONSTANT)
+        yb[i] = cv2.warpAffine(
+            yb[i],
+            M,
+            (size, size),
+            flags=cv2.INTER_LINEAR,
+            borderMode=border if task == "segment" else cv2.BORDER_CONSTANT,
+        )
         if task == "segment":
             xi = np.clip(xb[i], 0.0, 1.0) ** np.exp(rng.uniform(-0.4, 0.4))
             xi = (xi - 0.5) * rng.uniform(0.8, 1.2) + 0.5 + rng.uniform(-0.1, 0.1)
@@ -307,7 +330,7 @@ class RandomizeParams:
     margin_px: float = 4.0  #: collimator blades and cuts keep this clear of the target's box
 
     @classmethod
-    def from_dict(cls, d: dict | None) -> "RandomizeParams":
+    def from_dict(cls, d: dict | None) -> RandomizeParams:
         from dataclasses import fields
 
         d = dict(d or {})
@@ -352,14 +375,21 @@ def load_raw_arrays(samples, size: int, *, views=("AP", "LAT"), progress: bool =
         clean = not (effects_of[root] & {"scatter", "blur", "noise", "binary"})
         present = [v for v in views if v in s.view_names]
         if not present:
-            raise InputError(f"{s.folder}: the segment task needs one of the views {', '.join(views)}; this sample has {', '.join(s.view_names)}")
+            raise InputError(
+                f"{s.folder}: the segment task needs one of the views {', '.join(views)}; this sample "
+                f"has {', '.join(s.view_names)}"
+            )
         for v in present:  # data sets with other views can be joined: each gives the views it has
             img = sample_image(s, v)
             if float(img.max() - img.min()) <= 0:
                 raise InputError(f"{s.folder}: the {v} image is constant; the data set sample is broken")
             ps.append(to_network(img, size).astype(np.float32))
             has = bool(s.has_component(v)) if hasattr(s, "has_component") else False
-            bs.append(to_network(np.asarray(s.component(v), dtype=np.float64), size).astype(np.float32) if has else np.zeros((size, size), np.float32))
+            bs.append(
+                to_network(np.asarray(s.component(v), dtype=np.float64), size).astype(np.float32)
+                if has
+                else np.zeros((size, size), np.float32)
+            )
             hb.append(has)
             cl.append(clean)
             ys.append(np.clip(to_network(s.mask(v).astype(np.float32), size), 0, 1).astype(np.float16))
@@ -385,7 +415,9 @@ def _clear_span(lo: int, hi: int, n: int, margin: float, rng):
     return side, int(rng.integers(a, b + 1))
 
 
-def randomize_line_integral(p, bone, has_bone: bool, clean: bool, target, rng, params: RandomizeParams | None = None) -> np.ndarray:
+def randomize_line_integral(
+    p, bone, has_bone: bool, clean: bool, target, rng, params: RandomizeParams | None = None
+) -> np.ndarray:
     """The physical part of :func:`randomize_batch` for one image: a randomised line integral (S, S) float64.
 
     In this order: bone density (``p + (k - 1) bone``, where there is a bone
@@ -434,12 +466,16 @@ def randomize_line_integral(p, bone, has_bone: bool, clean: bool, target, rng, p
         intensity = np.exp(-x)
         f = rng.uniform(*P.scatter_fraction)
         if f > 0:
-            intensity = intensity + f * ndimage.gaussian_filter(intensity * x, rng.uniform(*P.scatter_sigma_px), mode="nearest")
+            intensity = intensity + f * ndimage.gaussian_filter(
+                intensity * x, rng.uniform(*P.scatter_sigma_px), mode="nearest"
+            )
         b = rng.uniform(*P.blur_px)
         if b > 0:
             intensity = ndimage.gaussian_filter(intensity, b, mode="nearest")
         n0 = _log_uniform(rng, *P.photons)
-        counts = rng.poisson(np.clip(intensity, 0, None) * n0).astype(np.float64) + rng.normal(0.0, P.electronic_sd, intensity.shape)
+        counts = rng.poisson(np.clip(intensity, 0, None) * n0).astype(np.float64) + rng.normal(
+            0.0, P.electronic_sd, intensity.shape
+        )
         intensity = np.maximum(counts, 0.5) / n0
     if rng.random() < P.p_collimation:
         window = fx.collimation_window((size, size), target, rng, margin_px=P.margin_px, transmission=P.transmission)

@@ -75,7 +75,8 @@ class UNetSpec:
             raise InputError(f"U-Net `depth` must be between 1 and 6, got {self.depth}")
         if self.input_size % (2**self.depth):
             raise InputError(
-                f"U-Net `input_size` {self.input_size} must be a multiple of 2**depth = {2**self.depth} (depth {self.depth}); "
+                f"U-Net `input_size` {self.input_size} must be a multiple of 2**depth = {2**self.depth} (depth "
+                f"{self.depth}); "
                 f"use e.g. {max(2**self.depth, self.input_size // 2**self.depth * 2**self.depth)}"
             )
         if self.task not in TASKS:
@@ -83,7 +84,10 @@ class UNetSpec:
         if not isinstance(self.batch_norm, bool):
             raise InputError(f"U-Net `batch_norm` must be true or false, got {self.batch_norm!r}")
         if not isinstance(self.local_contrast, bool) or (self.local_contrast and self.task != "segment"):
-            raise InputError(f"U-Net `local_contrast` must be true or false, and true only for the segment task; got {self.local_contrast!r} for {self.task!r}")
+            raise InputError(
+                f"U-Net `local_contrast` must be true or false, and true only for the segment task; got "
+                f"{self.local_contrast!r} for {self.task!r}"
+            )
 
     @property
     def channels(self) -> int:
@@ -99,7 +103,7 @@ class UNetSpec:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "UNetSpec":
+    def from_dict(cls, d: dict) -> UNetSpec:
         known = {"depth", "base_width", "input_size", "task", "batch_norm", "local_contrast"}
         return cls(**{k: d[k] for k in known if k in d})
 
@@ -189,7 +193,9 @@ WEIGHTS_FORMAT = "probscap-unet"
 WEIGHTS_VERSION = 1
 
 
-def save_weights(path, model, spec: UNetSpec, *, metrics: dict | None = None, training: dict | None = None, half: bool = False):
+def save_weights(
+    path, model, spec: UNetSpec, *, metrics: dict | None = None, training: dict | None = None, half: bool = False
+):
     """Write a weights file atomically: architecture, task, state dict, metrics and training settings.
 
     Parameters
@@ -209,7 +215,10 @@ def save_weights(path, model, spec: UNetSpec, *, metrics: dict | None = None, tr
 
     from probscap._atomic import atomic_path
 
-    state = {k: (v.detach().cpu().half() if half and v.is_floating_point() else v.detach().cpu()) for k, v in model.state_dict().items()}
+    state = {
+        k: (v.detach().cpu().half() if half and v.is_floating_point() else v.detach().cpu())
+        for k, v in model.state_dict().items()
+    }
     payload = {
         "format": WEIGHTS_FORMAT,
         "version": WEIGHTS_VERSION,
@@ -245,15 +254,26 @@ def load_weights(path, *, device: str = "cpu"):
 
     p = Path(path)
     if not p.is_file():
-        raise InputError(f"U-Net weights file {p} does not exist; train one with `probscap train --task segment --data DIR --out DIR` (it writes DIR/model.pt)")
+        raise InputError(
+            f"U-Net weights file {p} does not exist; train one with `probscap train --task segment "
+            f"--data DIR --out DIR` (it writes DIR/model.pt)"
+        )
     try:
         payload = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure means the file is not ours
-        raise InputError(f"{p} is not a probscap U-Net weights file (torch could not read it: {type(exc).__name__}: {exc})") from exc
+    except Exception as exc:
+        raise InputError(
+            f"{p} is not a probscap U-Net weights file (torch could not read it: {type(exc).__name__}: {exc})"
+        ) from exc
     if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
-        raise InputError(f"{p} is not a probscap U-Net weights file (no format tag {WEIGHTS_FORMAT!r}); pass a model.pt written by `probscap train`")
+        raise InputError(
+            f"{p} is not a probscap U-Net weights file (no format tag {WEIGHTS_FORMAT!r}); pass a "
+            f"model.pt written by `probscap train`"
+        )
     if payload.get("version") != WEIGHTS_VERSION:
-        raise InputError(f"{p} is a version {payload.get('version')!r} U-Net weights file; this probscap reads version {WEIGHTS_VERSION}")
+        raise InputError(
+            f"{p} is a version {payload.get('version')!r} U-Net weights file; this probscap reads "
+            f"version {WEIGHTS_VERSION}"
+        )
     try:
         spec = UNetSpec.from_dict(payload.get("spec") or {})
     except (InputError, TypeError) as exc:

@@ -36,20 +36,41 @@ def _open_unit(v):
 class UNetParams:
     """Parameters of the ``unet`` detector."""
 
-    weights: str | None = option(None, help="weights file written by `probscap train` (DIR/model.pt); when absent the shipped weights of `task` (segment, ap2lat, lat2ap; segment by default)")
+    weights: str | None = option(
+        None,
+        help="weights file written by `probscap train` (DIR/model.pt); when absent the "
+        "shipped weights of `task` (segment, ap2lat, lat2ap; segment by default)",
+    )
     task: Literal["segment", "cross_view", "ap2lat", "lat2ap"] | None = option(
         None, help="expected task of the weights (cross_view = ap2lat or lat2ap); checked when given"
     )
-    depth: int | None = option(None, help="expected U-Net depth; checked against the weights when given", check=_positive_or_none)
-    base_width: int | None = option(None, help="expected base width (channels of the first level); checked when given", check=_positive_or_none)
-    input_size: int | None = option(None, help="expected network input size, px; checked when given", check=_positive_or_none)
+    depth: int | None = option(
+        None, help="expected U-Net depth; checked against the weights when given", check=_positive_or_none
+    )
+    base_width: int | None = option(
+        None, help="expected base width (channels of the first level); checked when given", check=_positive_or_none
+    )
+    input_size: int | None = option(
+        None, help="expected network input size, px; checked when given", check=_positive_or_none
+    )
     threshold: float = option(0.5, help="probability above which a pixel is scapula", check=_open_unit)
-    flip_average: bool = option(True, help="segment: average the probability of the image and of its mirror image (networks are trained with flips; twice the time, and about 0.01 more Dice on held-out phantoms)")
-    min_area: float = option(30.0, help="drop predicted regions smaller than this, px²", check=lambda v: None if v >= 0 else "must be >= 0")
-    spacing: float = option(1.0, help="vertex spacing of the returned polylines, px", check=lambda v: None if v > 0 else "must be > 0")
+    flip_average: bool = option(
+        True,
+        help="segment: average the probability of the image and of its mirror image "
+        "(networks are trained with flips; twice the time, and about 0.01 more Dice on held-out phantoms)",
+    )
+    min_area: float = option(
+        30.0, help="drop predicted regions smaller than this, px²", check=lambda v: None if v >= 0 else "must be >= 0"
+    )
+    spacing: float = option(
+        1.0, help="vertex spacing of the returned polylines, px", check=lambda v: None if v > 0 else "must be > 0"
+    )
     device: Literal["cpu", "cuda", "auto"] = option("cpu", help="where the network runs (auto: cuda when available)")
     threads: int | None = option(
-        None, help="torch CPU threads while the network runs (restored after; default torch's own). 1 is fastest on a busy machine", check=_positive_or_none
+        None,
+        help="torch CPU threads while the network runs (restored after; default torch's own). 1 is fastest on a "
+        "busy machine",
+        check=_positive_or_none,
     )
 
 
@@ -60,7 +81,10 @@ SHIPPED = {"segment": "unet_segment.pt", "ap2lat": "unet_ap2lat.pt", "lat2ap": "
 def shipped_weights(task: str = "segment") -> Path:
     """Path of the shipped weights of ``task`` (probscap/data/unet_segment.pt, unet_ap2lat.pt, unet_lat2ap.pt)."""
     if task not in SHIPPED:
-        raise InputError(f"no weights ship for task {task!r}; shipped tasks: {', '.join(SHIPPED)} (for cross_view name ap2lat or lat2ap, or give weights)")
+        raise InputError(
+            f"no weights ship for task {task!r}; shipped tasks: {', '.join(SHIPPED)} (for cross_view "
+            f"name ap2lat or lat2ap, or give weights)"
+        )
     return Path(str(resources.files("probscap") / "data" / SHIPPED[task]))
 
 
@@ -125,7 +149,10 @@ class UNetContours(ContourDetector):
     """
 
     name = "unet"
-    description = "U-Net (torch) segmentation of the scapula silhouette, or cross-view AP<->LAT mask prediction; shipped segment weights"
+    description = (
+        "U-Net (torch) segmentation of the scapula silhouette, or cross-view AP<->LAT mask prediction; "
+        "shipped segment weights"
+    )
     url = "https://arxiv.org/abs/1505.04597"
     requires = ("torch", "cv2")
     install = "torch opencv-contrib-python-headless"
@@ -164,10 +191,14 @@ class UNetContours(ContourDetector):
             if want is not None and want != getattr(spec, key):
                 raise InputError(
                     f"U-Net weights {path} are for {key} = {getattr(spec, key)}, but {key} = {want} was asked for; "
-                    f"use weights trained with {key} {want} (`probscap train --{key.replace('_', '-')} {want} ...`) or drop the {key} setting"
+                    f"use weights trained with {key} {want} (`probscap train --{key.replace('_', '-')} {want} ...`) "
+                    f"or drop the {key} setting"
                 )
         if p.task is not None and not (p.task == spec.task or (p.task == "cross_view" and spec.cross_view)):
-            raise InputError(f"U-Net weights {path} were trained for task {spec.task!r}, but task = {p.task!r} was asked for; pass weights for that task")
+            raise InputError(
+                f"U-Net weights {path} were trained for task {spec.task!r}, but task = {p.task!r} was "
+                f"asked for; pass weights for that task"
+            )
         self._loaded = (spec, model, device, meta)
         return self._loaded
 
@@ -252,5 +283,7 @@ class UNetContours(ContourDetector):
         # contour the probability only where it belongs to a kept region (small blobs are removed from both)
         grown = ndimage.binary_dilation(region, iterations=2)
         field_ = np.where(grown, prob, 0.0)
-        found = Contours.from_mask(field_, level=p.threshold, sigma=0.0, min_area=p.min_area, spacing=p.spacing, binary=False, method=self.name)
+        found = Contours.from_mask(
+            field_, level=p.threshold, sigma=0.0, min_area=p.min_area, spacing=p.spacing, binary=False, method=self.name
+        )
         return Contours(found.polylines, found.normals, region, prob, self.name)

@@ -210,7 +210,9 @@ def _validate(model, x: np.ndarray, y: np.ndarray, batch_size: int, device: str,
     model.eval()
     scores = []
     for lo in range(0, len(x), batch_size):
-        prob = predict_probability(model, with_channels(x[lo : lo + batch_size].astype(np.float32), spec), device=device)
+        prob = predict_probability(
+            model, with_channels(x[lo : lo + batch_size].astype(np.float32), spec), device=device
+        )
         scores.append(dice_scores(prob, y[lo : lo + batch_size].astype(np.float32)))
     return np.concatenate(scores)
 
@@ -221,7 +223,14 @@ def _randomizing(settings: TrainSettings) -> bool:
 
 def _load_data(settings: TrainSettings, progress: bool):
     """Training inputs (normalised, or raw for domain randomisation), targets, and the validation inputs and targets."""
-    from probscap.plugins.contours.unet.data import RandomizeParams, load_arrays, load_raw_arrays, open_samples, randomize_batch, split_indices
+    from probscap.plugins.contours.unet.data import (
+        RandomizeParams,
+        load_arrays,
+        load_raw_arrays,
+        open_samples,
+        randomize_batch,
+        split_indices,
+    )
 
     samples = open_samples(settings.data, limit=settings.limit)
     if settings.val_data:
@@ -240,7 +249,16 @@ def _load_data(settings: TrainSettings, progress: bool):
     return raw, raw[4], xv, yv
 
 
-def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | None = None, progress: bool = True, restart: bool = False, log=None) -> dict:
+def train(
+    settings: TrainSettings,
+    out,
+    *,
+    device: str = "auto",
+    threads: int | None = None,
+    progress: bool = True,
+    restart: bool = False,
+    log=None,
+) -> dict:
     """Train (or resume training) a U-Net; see the module docstring for what is written.
 
     Parameters
@@ -286,14 +304,22 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
     if ckpt_path.exists() and not restart:
         try:
             ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001
-            raise InputError(f"{ckpt_path} cannot be read ({type(exc).__name__}: {exc}); pass --restart to start over") from exc
+        except Exception as exc:
+            raise InputError(
+                f"{ckpt_path} cannot be read ({type(exc).__name__}: {exc}); pass --restart to start over"
+            ) from exc
         if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-            raise InputError(f"{ckpt_path} is not a probscap training checkpoint; pass --restart to overwrite it or use another --out")
+            raise InputError(
+                f"{ckpt_path} is not a probscap training checkpoint; pass --restart to overwrite it or "
+                f"use another --out"
+            )
         _check_resumable(ckpt["settings"], settings, ckpt_path)
         done = int(ckpt["epoch"])
         if done >= settings.epochs or int(ckpt["bad_epochs"]) >= settings.patience:
-            say(f"training in {out} already finished after epoch {done} ({ckpt.get('reason', 'done')}); best val Dice {ckpt['best_dice']:.4f} at epoch {ckpt['best_epoch']}")
+            say(
+                f"training in {out} already finished after epoch {done} ({ckpt.get('reason', 'done')}); best val Dice "
+                f"{ckpt['best_dice']:.4f} at epoch {ckpt['best_epoch']}"
+            )
             return _summary(ckpt, model_path, resumed_from=done)
 
     spec = settings.spec()
@@ -315,7 +341,10 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
         best_dice, best_epoch, bad_epochs = float(ckpt["best_dice"]), int(ckpt["best_epoch"]), int(ckpt["bad_epochs"])
         start = resumed_from = int(ckpt["epoch"])
         start += 1
-        say(f"resuming {out} from the checkpoint of epoch {resumed_from} (best val Dice {best_dice:.4f} at epoch {best_epoch})")
+        say(
+            f"resuming {out} from the checkpoint of epoch {resumed_from} (best val Dice {best_dice:.4f} at epoch "
+            f"{best_epoch})"
+        )
 
     xt, yt, xv, yv = _load_data(settings, progress)
     randomizing = _randomizing(settings)
@@ -337,7 +366,14 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
         model.train()
         order = rng.permutation(len(xt))
         total, seen = 0.0, 0
-        bar = tqdm(total=n_batches, desc=f"epoch {epoch}/{settings.epochs}", disable=not progress, leave=False, file=sys.stderr, dynamic_ncols=True)
+        bar = tqdm(
+            total=n_batches,
+            desc=f"epoch {epoch}/{settings.epochs}",
+            disable=not progress,
+            leave=False,
+            file=sys.stderr,
+            dynamic_ncols=True,
+        )
         for b in range(n_batches):
             idx = order[b * settings.batch_size : (b + 1) * settings.batch_size]
             yb = yt[idx].astype(np.float32)
@@ -390,7 +426,12 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
                 model_path,
                 model,
                 spec,
-                metrics={"val_dice": val_dice, "val_dice_sd": float(scores.std()), "epoch": epoch, "train_seconds": train_seconds},
+                metrics={
+                    "val_dice": val_dice,
+                    "val_dice_sd": float(scores.std()),
+                    "epoch": epoch,
+                    "train_seconds": train_seconds,
+                },
                 training=settings.to_dict(),
                 half=settings.half,
             )
@@ -437,7 +478,10 @@ def train(settings: TrainSettings, out, *, device: str = "auto", threads: int | 
         "model": str(model_path),
         "resumed_from": resumed_from,
     }
-    say(f"best val Dice {best_dice:.4f} at epoch {best_epoch}; {summary['train_seconds']:.0f} s of training; weights: {model_path}")
+    say(
+        f"best val Dice {best_dice:.4f} at epoch {best_epoch}; {summary['train_seconds']:.0f} s of training; weights: "
+        f"{model_path}"
+    )
     return summary
 
 
