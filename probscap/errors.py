@@ -22,6 +22,7 @@ __all__ = [
     "InconsistentConstraintsWarning",
     "NoContourWarning",
     "UnknownLandmarkWarning",
+    "SuspectContourWarning",
     "UnreliableReconstructionWarning",
 ]
 
@@ -99,6 +100,11 @@ class NoContourWarning(ProbscapWarning):
 
 class UnknownLandmarkWarning(ProbscapWarning):
     """Given landmark ids the model does not have were dropped (``[reconstruct] unknown_landmarks = "warn"``)."""
+
+
+class SuspectContourWarning(NoContourWarning):
+    """A detector found a contour that fails its checks: fragmented, cut by the image border, or far from the
+    expected area or shape."""
 
 
 class UnreliableReconstructionWarning(ProbscapWarning):

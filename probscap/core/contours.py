@@ -62,6 +62,11 @@ class Contours:
         detector's measured error; :data:`DEFAULT_ERROR_SD_PX` otherwise).
     error_correlation_px : float, px
         Arc length over which that error stays correlated.
+    checks : dict, optional
+        What the detector found when it checked the mask
+        (:func:`probscap.plugins.contours.checks.check_silhouette`: pieces,
+        border contact, area and shape against the expected projection, and
+        the ``problems``); None when not checked.
     """
 
     polylines: tuple = ()
@@ -71,6 +76,7 @@ class Contours:
     method: str = ""
     error_sd_px: float = DEFAULT_ERROR_SD_PX
     error_correlation_px: float = DEFAULT_ERROR_CORRELATION_PX
+    checks: dict | None = None
 
     def __post_init__(self):
         if not (np.isfinite(self.error_sd_px) and self.error_sd_px > 0):

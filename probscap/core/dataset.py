@@ -34,10 +34,12 @@ import numpy as np
 
 from probscap.errors import InputError
 
-__all__ = ["open_dataset", "Dataset", "Sample", "sample_dir", "is_finished", "SAMPLE_DIGITS"]
+__all__ = ["open_dataset", "Dataset", "Sample", "sample_dir", "is_finished", "SAMPLE_DIGITS", "COMPONENTS"]
 
 #: Sample folders are named by their index with this many digits.
 SAMPLE_DIGITS = 6
+#: Parts of an image a data set may hold beside it ([simulate] components): NAME_<component>.npy.
+COMPONENTS = ("bone",)
 
 
 def sample_dir(out, index: int) -> Path:
@@ -71,9 +73,18 @@ class Sample:
 
     @property
     def view_names(self) -> list[str]:
-        return [
-            f[: -len(".npy")] for f in self.record.get("files", []) if f.endswith(".npy") and f != "coefficients.npy"
-        ]
+        files = self.record.get("files", [])
+        npy = [f[: -len(".npy")] for f in files if f.endswith(".npy") and f != "coefficients.npy"]
+        return [v for v in npy if not any(v.endswith(f"_{c}") and v[: -len(c) - 1] in npy for c in COMPONENTS)]
+
+    def component(self, view: str, name: str = "bone") -> np.ndarray:
+        """The float32 line integral (rows, cols) of one part of the image of ``view`` (``[simulate] components``),
+        e.g. the bones'."""
+        return np.load(self._file(f"{view}_{name}.npy"), allow_pickle=False)
+
+    def has_component(self, view: str, name: str = "bone") -> bool:
+        """Whether the sample holds that part of the image of ``view``."""
+        return f"{view}_{name}.npy" in self.record.get("files", [])
 
     def image(self, view: str) -> np.ndarray:
         """The float32 image (rows, cols) of ``view`` (``-ln I/I0`` or a 0/1 silhouette)."""

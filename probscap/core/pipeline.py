@@ -431,7 +431,9 @@ def fit(
         if contours is not None:
             contours = dict(contours)
         elif detector is not None:
-            contours, contour_errors = _detect(detector, imgs, views, required=correspondence.needs_contours)
+            contours, contour_errors = _detect(
+                detector, imgs, views, required=correspondence.needs_contours, model=model
+            )
         elif correspondence.needs_contours:
             raise InputError(
                 f"correspondence {correspondence.name!r} needs contours: give a contour detector or the "
@@ -503,6 +505,9 @@ def fit(
         diag["contour_method"] = method
         if contour_errors:
             diag["contour_errors"] = contour_errors
+        checked = {n: c.checks for n, c in contours.items() if getattr(c, "checks", None)}
+        if checked:
+            diag["contour_checks"] = checked
         diag["correspondence_method"] = correspondence.name
         diag["warnings"] = notes
         timings["diagnostics"] = time.perf_counter() - t
@@ -602,25 +607,54 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
     return kept, check
 
 
-def _detect(detector, images, views, *, required: bool) -> tuple[dict, dict]:
+def _detect(detector, images, views, *, required: bool, model: LowRankGP | None = None) -> tuple[dict, dict]:
     """Contours of every view by ``detector``, and the errors of views where it failed.
 
     When the correspondence does not need contours (given landmarks), a
     detector that fails (missing weights, say) leaves that view without
-    contours instead of stopping the reconstruction.
+    contours instead of stopping the reconstruction. With a ``model``, a
+    detector that checks its masks (``same_view`` and ``detect(image, view,
+    expected=mask)``, as :class:`~probscap.plugins.contours.base.ContourDetector`
+    does) checks each against the mean shape's projection in that view (area
+    and shape); a mask that fails a check is warned about
+    (:class:`~probscap.errors.SuspectContourWarning`), an empty one is reported
+    by the caller, by view.
     """
+    from probscap.core.geometry.silhouette import silhouette_contours, supersample_for
+
+    mean = Mesh(np.asarray(model.mean), model.reference.faces) if model is not None else None
+    checks = mean is not None and getattr(detector, "same_view", False) and _takes_expected(detector)
     contours, errors = {}, {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", NoContourWarning)  # an empty contour is reported by the caller, by view
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", NoContourWarning)
         for name, view in views.items():
+            extra = {}
+            if checks:
+                expected = silhouette_contours(mean, view, supersample=supersample_for(view)).mask
+                if expected.any():
+                    extra["expected"] = expected
             try:
-                contours[name] = detector.detect(images[name], view)
+                contours[name] = detector.detect(images[name], view, **extra)
             except ProbscapError as exc:
                 if required:
                     raise
                 contours[name] = Contours.empty(view.image_shape, method=detector.name)
                 errors[name] = str(exc)
+    for w in caught:  # an empty contour is reported by the caller, by view; the rest goes on
+        if w.category is not NoContourWarning:
+            warnings.warn(w.message, w.category, stacklevel=4)
     return contours, errors
+
+
+def _takes_expected(detector) -> bool:
+    """Whether ``detector.detect`` takes the ``expected`` silhouette keyword."""
+    import inspect
+
+    try:
+        params = inspect.signature(detector.detect).parameters
+    except (TypeError, ValueError):
+        return False
+    return "expected" in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
 
 
 def _noise_groups(obs: Observations) -> list[str]:

@@ -25,12 +25,14 @@ __all__ = [
     "NoiseParams",
     "BlurParams",
     "BinaryParams",
+    "BoneParams",
+    "ChestParams",
     "SceneSettings",
     "SimulateSettings",
 ]
 
 #: Effects a scene may list, in the order they act on the image.
-EFFECTS = ("anatomy", "soft_tissue", "polyenergetic", "scatter", "blur", "noise", "binary")
+EFFECTS = ("chest", "anatomy", "soft_tissue", "polyenergetic", "scatter", "blur", "noise", "binary")
 
 #: Named materials (probscap.core.scene.materials.MATERIALS).
 MATERIAL_NAMES = ("bone", "water", "soft_tissue", "air", "aluminium")
@@ -216,6 +218,57 @@ class BinaryParams(Params):
     )
 
 
+@dataclass(frozen=True)
+class BoneParams(Params):
+    """The layered bone model (``bone_model = "layered"``; probscap.core.scene.bone)."""
+
+    cortical_mm: float = option(
+        1.0,
+        help="thickness of the cortical shell, mm (where the bone is thinner than twice this it is cortical through)",
+        check=_positive,
+    )
+    cortical_hu: float = option(
+        1935.0,
+        help="CT number of the cortical shell at 60 keV, HU (ICRU-44 cortical bone, 1.92 g/cm^3: 1935)",
+        check=lambda v: None if v > 0 else "must be > 0 HU",
+    )
+    trabecular_hu: float = option(
+        250.0,
+        help="CT number of the trabecular interior at 60 keV, HU",
+        check=lambda v: None if v >= -1000 else "must be >= -1000 HU",
+    )
+    density_scale: float = option(
+        1.0, help="scale of both CT numbers' excess over water (0.2: osteoporotic, 1.5: dense)", check=_positive
+    )
+    fine_mm: float = option(
+        0.5,
+        help="voxel renderers and CT insertion: grid inside each voxel on which depths below the surface are found, mm",
+        check=_positive,
+    )
+
+
+@dataclass(frozen=True)
+class ChestParams(Params):
+    """The 'chest' effect: a chest phantom around the scapula, one member of a family per sample
+    (probscap.core.scene.chest)."""
+
+    family: Literal["train", "heldout"] = option(
+        "train",
+        help="the family members are drawn from: 'train', or "
+        "'heldout' (other body and lung shapes, bone densities, arm poses)",
+    )
+    collimation_transmission: tuple[float, ...] = option(
+        (0.03, 0.3),
+        help="range of the collimator's transmission outside its window (members with collimation)",
+        check=lambda v: None if len(v) == 2 and 0 < v[0] <= v[1] <= 1 else "give (low, high) in (0, 1]",
+    )
+    collimation_margin_mm: float = option(
+        10.0,
+        help="the collimator's window clears the target's silhouette by at least this, mm at the detector",
+        check=_non_negative,
+    )
+
+
 def _effects(v):
     unknown = [e for e in v if e not in EFFECTS]
     if unknown:
@@ -223,9 +276,13 @@ def _effects(v):
     if len(set(v)) != len(v):
         return "lists an effect twice"
     if "binary" in v:
-        clash = [e for e in v if e in ("polyenergetic", "scatter", "noise")]
+        clash = [e for e in v if e in ("polyenergetic", "scatter", "noise", "chest")]
         if clash:
             return f"'binary' makes silhouettes, which {clash} would not change; drop them or drop 'binary'"
+    if "chest" in v:
+        clash = [e for e in v if e in ("anatomy", "soft_tissue")]
+        if clash:
+            return f"'chest' brings its own skeleton and body; drop {clash}"
     return None
 
 
@@ -238,8 +295,8 @@ class SceneSettings(Params):
 
     objects: tuple[ObjectSpec, ...] = option(
         (ObjectSpec(name="scapula", source="model", material="bone"),),
-        help="imaged objects ([[scene.objects]] tables)",
-        check=lambda v: None if v else "list at least one object",
+        help="imaged objects ([[scene.objects]] tables); objects = [] with a `ct` images the CT alone",
+        check=lambda v: None if v is not None else "list the objects",
     )
     views: tuple[ViewSpec, ...] = option(
         _DEFAULT_VIEWS,
@@ -302,6 +359,7 @@ class SceneSettings(Params):
     phantom_mu_per_mm: float = option(
         0.9, help="linear attenuation of the phantom's beads, 1/mm (steel: about 0.9 at 60 keV)", check=_positive
     )
+    chest: ChestParams = option(default_factory=ChestParams, help="the 'chest' effect")
     anatomy: AnatomyParams = option(default_factory=AnatomyParams, help="the 'anatomy' effect")
     soft_tissue: SoftTissueParams = option(default_factory=SoftTissueParams, help="the 'soft_tissue' effect")
     polyenergetic: PolyenergeticParams = option(default_factory=PolyenergeticParams, help="the 'polyenergetic' effect")
@@ -309,6 +367,51 @@ class SceneSettings(Params):
     noise: NoiseParams = option(default_factory=NoiseParams, help="the 'noise' effect")
     blur: BlurParams = option(default_factory=BlurParams, help="the 'blur' effect")
     binary: BinaryParams = option(default_factory=BinaryParams, help="the 'binary' effect")
+    bone_model: Literal["solid", "layered"] = option(
+        "solid",
+        help="bone objects (material 'bone', the anatomy): "
+        "'solid' cortical bone, or 'layered': a cortical shell around trabecular bone, as in a CT ([scene.bone])",
+    )
+    bone: BoneParams = option(default_factory=BoneParams, help="the layered bone model")
+    ct: str | None = option(
+        None,
+        help="a CT volume imaged as it is: NIfTI (.nii, .nii.gz) or a DICOM series (its "
+        "folder); HU; relative to the config file",
+    )
+    labels: str | None = option(
+        None, help="label map of the CT on its grid (NIfTI, integer labels); the target's silhouette is made from it"
+    )
+    target_label: int | None = option(
+        None,
+        help="label of the target bone in `labels`; its silhouette is written as the mask of `target`",
+        check=lambda v: None if v is None or v > 0 else "must be a positive label",
+    )
+    target: str = option("scapula", help="name of the CT's target bone (its mask's name)")
+    remove_target: bool = option(
+        False,
+        help="replace the labelled target in the CT by the soft tissue around it "
+        "(fill_hu) before imaging: with a source = 'model' object, a model bone is imaged in its place (hybrid pairs)",
+    )
+    fill_hu: float | None = option(
+        None,
+        help="CT number the removed target is filled with, HU (default: the median "
+        "of the non-bone tissue within 5 mm of it)",
+        check=lambda v: None if v is None or v >= -1000 else "must be >= -1000 HU",
+    )
+    ct_transform: tuple[float, ...] = option(
+        (),
+        help="4x4 rigid matrix (16 numbers, row by row, mm) moving the CT (and its labels) in the world",
+        check=_matrix16,
+    )
+    insert_rotation_deg: float = option(
+        0.0,
+        help="hybrid pairs: SD of the random rotation of each inserted model "
+        "bone about its centre, degrees (drawn per sample)",
+        check=_non_negative,
+    )
+    insert_shift_mm: float = option(
+        0.0, help="hybrid pairs: SD of the random shift of each inserted model bone, mm, per axis", check=_non_negative
+    )
 
 
 @dataclass(frozen=True)
@@ -347,6 +450,12 @@ class SimulateSettings(Params):
         help="image value mapped to 65535 in the 16-bit PNGs (default: each image's "
         "own maximum, recorded in sample.json)",
         check=_optional_positive,
+    )
+    components: tuple[str, ...] = option(
+        (),
+        help="parts of each image written beside it (NAME_bone.npy: the bones' "
+        "monoenergetic line integral, for training with bone density varied; mesh renderer)",
+        check=lambda v: None if all(c == "bone" for c in v) else "the only component is 'bone'",
     )
     write_volume: bool = option(
         False,

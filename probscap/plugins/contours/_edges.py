@@ -16,10 +16,16 @@ pixel size. The steps:
 4. Gaps up to ``close_mm`` bridged, regions enclosed by edges filled, small
    regions (< ``min_area_mm2``) and regions whose intensity does not differ
    from their surroundings by ``min_contrast`` noise standard deviations
-   dropped; each region's outer boundary (marching squares).
+   dropped; each region's outer boundary (marching squares). The image
+   border counts as an edge where the object lies on it
+   (:func:`border_edges`), so a bone cut by the border is filled, not lost
+   (its interior holes were all that was left of it); the detector's checks
+   then warn that it is cropped.
 5. At full resolution, every vertex (resampled to ``spacing_mm``) moved along
    its normal, within ``search_mm``, to the maximum of the gradient magnitude
    (parabolic sub-sample peak), which is computed only around the contours.
+   Vertices on the image border stay where they are: no edge of the bone is
+   there to move to.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ __all__ = [
     "contours_from_edges",
     "prepare",
     "refine_full_resolution",
+    "border_edges",
 ]
 
 
@@ -219,6 +226,49 @@ def _refine(poly: np.ndarray, magnitude: np.ndarray, search: float) -> np.ndarra
     return poly + offset[:, None] * normals
 
 
+def border_edges(image: np.ndarray, edges: np.ndarray, *, reach: int = 2) -> np.ndarray:
+    """Pixels along the image border that close an object the border cuts (the border as an edge there).
+
+    The object is the side of the Otsu split of ``image`` that holds the
+    smaller share of the border (a background surrounds a bone, also when the
+    border cuts it). A run of pixels on that side within ``reach + 1`` px of
+    the border becomes edge where an edge of ``edges`` comes within ``reach``
+    px of it: it closes a region the border cuts open. Runs no edge reaches
+    (shading that meets the border) are left alone.
+
+    Parameters
+    ----------
+    image : ndarray of shape (rows, cols), float64 in [0, 1]
+    edges : ndarray of shape (rows, cols), bool
+    reach : int, px
+
+    Returns
+    -------
+    ndarray of shape (rows, cols), bool
+    """
+    from scipy import ndimage
+
+    outer = np.zeros(image.shape, dtype=bool)
+    outer[0, :] = outer[-1, :] = outer[:, 0] = outer[:, -1] = True
+    # edges stop a pixel or two short of the border (smoothing, thinning): a band that wide meets them
+    w = int(reach) + 1
+    ring = np.ones(image.shape, dtype=bool)
+    ring[w:-w, w:-w] = False
+    bright = image > _otsu(image)
+    out = np.zeros(image.shape, dtype=bool)
+    if not bright.any() or bright.all() or not edges.any():
+        return out
+    side = ring & (bright if np.mean(bright[outer]) <= 0.5 else ~bright)
+    runs, n = ndimage.label(side, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return out
+    near = ndimage.binary_dilation(edges & ~ring, structure=np.ones((3, 3), dtype=bool), iterations=int(reach))
+    touched = np.unique(runs[near & side])
+    keep = np.zeros(n + 1, dtype=bool)
+    keep[touched[touched > 0]] = True
+    return keep[runs]
+
+
 def _region_contrast_ok(region: np.ndarray, image: np.ndarray, sigma_noise: float, min_contrast: float) -> bool:
     from scipy import ndimage
 
@@ -294,6 +344,7 @@ def contours_from_edges(
     from scipy import ndimage
 
     shape = image.shape
+    edges = edges | border_edges(image, edges, reach=max(int(px.close), 1))
     grown = ndimage.binary_dilation(edges, iterations=px.close) if px.close else edges
     filled = ndimage.binary_fill_holes(grown)
     if px.close:
@@ -317,7 +368,7 @@ def contours_from_edges(
             p = p + (c0, r0)
             if refine and px.search > 0:
                 p = _polyline.resample_closed(p, px.spacing)
-                p = _refine(p, magnitude, px.search)
+                p = np.where(_on_border(p, shape)[:, None], p, _refine(p, magnitude, px.search))
             polys.append(p)
     if not polys:
         return Contours.empty(shape, method=method)
@@ -336,6 +387,13 @@ def prepare(image: np.ndarray, px: PixelSizes, *, fraction: float):
         low = px.low_threshold
     low = min(low, high)
     return norm, smooth, du, dv, magnitude, low, high
+
+
+def _on_border(p: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Which vertices (K,) of polyline ``p`` (K, 2) (u, v) px lie within a pixel of the border of an image of
+    ``shape``.
+    """
+    return (p[:, 0] < 1.0) | (p[:, 1] < 1.0) | (p[:, 0] > shape[1] - 2.0) | (p[:, 1] > shape[0] - 2.0)
 
 
 def refine_full_resolution(
@@ -360,7 +418,8 @@ def refine_full_resolution(
             c0, r0 = (max(int(np.floor(p[:, k].min())) - pad, 0) for k in (0, 1))
             c1, r1 = min(int(np.ceil(p[:, 0].max())) + pad + 1, cols), min(int(np.ceil(p[:, 1].max())) + pad + 1, rows)
             _, du, dv = gradients(image[r0:r1, c0:c1], px.sigma)  # the scale of the image does not move a maximum
-            p = _refine(p - (c0, r0), np.hypot(du, dv), px.search) + (c0, r0)
+            moved = _refine(p - (c0, r0), np.hypot(du, dv), px.search) + (c0, r0)
+            p = np.where(_on_border(p, image.shape)[:, None], p, moved)
         polys.append(p)
     if not polys:
         return Contours.empty(image.shape, method=method)

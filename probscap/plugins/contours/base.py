@@ -10,11 +10,16 @@ group, chosen by name in the ``[contours]`` table of the config.
 Bad images (wrong shape or dtype, empty, constant, not finite) raise
 :class:`~probscap.errors.InputError` from :func:`check_image` before any
 OpenCV or torch code runs. An image in which nothing is found gives
-:meth:`Contours.empty` and a :class:`NoContourWarning`.
+:meth:`Contours.empty` and a :class:`NoContourWarning`; so does a mask that
+fails the checks of :mod:`probscap.plugins.contours.checks` (fragmented,
+cut by the image border, or far from the expected area or shape), with its
+numbers, and the contours are returned with those numbers in
+``Contours.checks``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -26,7 +31,7 @@ from probscap.core.contours import (
     check_image,
     check_view_shape,
 )
-from probscap.errors import NoContourWarning
+from probscap.errors import NoContourWarning, SuspectContourWarning
 from probscap.plugins.base import Plugin
 
 __all__ = ["ContourDetector", "object_pixel_mm"]
@@ -57,7 +62,7 @@ class ContourDetector(Plugin):
     error_sd_px: float = DEFAULT_ERROR_SD_PX
     error_correlation_px: float = DEFAULT_ERROR_CORRELATION_PX
 
-    def detect(self, image, view=None) -> Contours:
+    def detect(self, image, view=None, *, expected=None, checks=None) -> Contours:
         """Find the outer silhouette of the bone.
 
         Parameters
@@ -69,24 +74,44 @@ class ContourDetector(Plugin):
             must match the image (for same-view detectors), and its pixel
             size at the isocentre converts the detector's sizes in mm to
             pixels (without one, a pixel is taken as 1 mm at the object).
+        expected : ExpectedSilhouette or ndarray of shape (rows, cols), bool, optional
+            The projection the bone should roughly have in this view (e.g. the
+            shape model's mean, :meth:`ExpectedSilhouette.from_mesh`); enables
+            the area and shape checks.
+        checks : CheckParams, optional
+            Thresholds of the checks (:mod:`probscap.plugins.contours.checks`).
 
         Returns
         -------
         Contours
             Carrying this detector's error model (``error_sd_px``,
-            ``error_correlation_px``); empty, with a :class:`NoContourWarning`,
-            when no bone is found.
+            ``error_correlation_px``) and what the checks found (``checks``);
+            empty, with a :class:`NoContourWarning`, when no bone is found; with
+            a :class:`SuspectContourWarning` that gives the numbers when the
+            mask fails a check.
         """
         img = check_image(image)
         if self.same_view:
             check_view_shape(img, view)
         contours = self._detect(img, view).with_error_model(self.error_sd_px, self.error_correlation_px)
+        where = f" in view {view.name!r}" if view is not None else ""
         if contours.is_empty:
-            where = f" in view {view.name!r}" if view is not None else ""
             warnings.warn(
                 f"{self.name}: no bone contour found{where}; returning empty Contours", NoContourWarning, stacklevel=2
             )
-        return contours
+            return contours
+        from probscap.plugins.contours.checks import ExpectedSilhouette, check_silhouette
+
+        if expected is not None and not isinstance(expected, ExpectedSilhouette):
+            expected = ExpectedSilhouette(np.asarray(expected, dtype=bool))
+        result = check_silhouette(contours.mask, expected=expected, params=checks)
+        if result.problems:
+            warnings.warn(
+                f"{self.name}: the contour found{where} is suspect: " + "; ".join(result.problems),
+                SuspectContourWarning,
+                stacklevel=2,
+            )
+        return dataclasses.replace(contours, checks=result.to_dict())
 
     def _detect(self, image: np.ndarray, view) -> Contours:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -153,3 +153,60 @@ def test_missing_cuda_is_a_clear_error(tiny_weights):
     det = registry.select("contours", "unet", {"weights": str(tiny_weights[0]), "device": "cuda"})
     with pytest.raises(InputError, match="no CUDA GPU"):
         det.detect(np.random.default_rng(0).random((32, 32)))
+
+
+def test_local_contrast_channel_weights_detect_end_to_end(tmp_path):
+    from probscap.plugins.contours.unet.data import local_contrast, with_channels
+    from probscap.plugins.contours.unet.plugin import UNetContours
+
+    spec = UNetSpec(depth=2, base_width=4, input_size=32, local_contrast=True)
+    assert spec.channels == 2 and UNetSpec.from_dict(spec.to_dict()) == spec
+    with pytest.raises(InputError, match="local_contrast"):
+        UNetSpec(task="ap2lat", local_contrast=True)
+    torch.manual_seed(0)
+    model = build_unet(spec)
+    save_weights(tmp_path / "lc.pt", model, spec)
+    x = np.random.default_rng(0).random((3, 32, 32)).astype(np.float32)
+    stacked = with_channels(x, spec)
+    assert stacked.shape == (3, 2, 32, 32) and np.array_equal(stacked[:, 0], x)
+    assert np.array_equal(with_channels(x, UNetSpec(depth=2, base_width=4, input_size=32)), x)
+    assert predict_probability(model, stacked).shape == (3, 32, 32)
+    c = UNetContours(weights=str(tmp_path / "lc.pt")).probability(np.random.default_rng(1).random((40, 40)))
+    assert c.shape == (40, 40)
+    # the local contrast of a step of 2 % of the range is at least 3/4 of that of a full step: 2 s + 0.005 against d,
+    # with s about half the step at the edge
+    step = np.zeros((64, 64), np.float32)
+    step[:, 32:] = 1.0
+    faint, strong = local_contrast(0.02 * step + 0.5)[:, 31:33] - 0.5, local_contrast(step)[:, 31:33] - 0.5
+    assert np.all(np.abs(faint) >= 0.75 * np.abs(strong)) and np.all(np.sign(faint) == np.sign(strong))
+    assert local_contrast(np.full((16, 16), 0.3)).max() == pytest.approx(0.5)
+
+
+def test_flip_average_is_the_mean_of_the_image_and_its_mirror(tmp_path):
+    from probscap.plugins.contours.unet.plugin import UNetContours
+
+    torch.manual_seed(1)
+    spec = UNetSpec(depth=2, base_width=4, input_size=32, local_contrast=True)
+    save_weights(tmp_path / "w.pt", build_unet(spec), spec)
+    img = np.random.default_rng(2).random((40, 48))
+    plain = UNetContours(weights=str(tmp_path / "w.pt"), flip_average=False)
+    both = UNetContours(weights=str(tmp_path / "w.pt"), flip_average=True)
+    mirrored = plain.probability(img[:, ::-1])[:, ::-1]
+    # the network input of the mirror image is the mirror of the input (padding, resizing, local contrast all symmetric)
+    assert np.allclose(both.probability(img), 0.5 * (plain.probability(img) + mirrored), atol=1e-5)
+
+
+def test_smooth_shading_is_a_quadratic_trend_within_one_percent_of_the_range():
+    """A plane or a quadratic has no residual; a disc of 5 % of the range over 2 % of the pixels leaves 5 %."""
+    from probscap.plugins.contours.unet.plugin import SMOOTH_SHADING_SHARE, smooth_shading
+
+    v, u = np.mgrid[0:128, 0:160].astype(float)
+    trend = 0.3 + 0.002 * u - 0.001 * v + 3e-5 * (u - 70) ** 2 + 1e-5 * u * v
+    disc = ((u - 90) ** 2 + (v - 50) ** 2 <= 12**2).astype(float)  # 452 px of 20,480: 2.2 %
+    span = np.ptp(trend)
+    assert smooth_shading(0.3 + 0.002 * u + 0.001 * v) and smooth_shading(trend)
+    assert SMOOTH_SHADING_SHARE == 0.01
+    assert not smooth_shading(trend + 0.05 * span * disc)  # the disc's residual: about 0.05 of the range
+    assert smooth_shading(trend + 0.002 * span * disc)  # an object fainter than 1 % counts as shading
+    big = np.kron(trend + 0.05 * span * disc, np.ones((4, 4)))  # 512 x 640: subsampled, the same verdict
+    assert not smooth_shading(big) and smooth_shading(np.kron(trend, np.ones((4, 4))))

@@ -17,7 +17,8 @@ from _contour_dataset import write_dataset  # noqa: E402
 from probscap.errors import InputError  # noqa: E402
 from probscap.plugins.contours.unet.train import TrainSettings, dice_scores, train  # noqa: E402
 
-TINY = dict(depth=2, base_width=8, input_size=32, batch_size=4, lr=3e-3)
+# the mechanics; randomisation: test_randomize.py
+TINY = dict(depth=2, base_width=8, input_size=32, batch_size=4, lr=3e-3, randomize=False)
 
 
 @pytest.fixture(scope="module")
@@ -200,3 +201,18 @@ def test_a_view_the_data_lacks_is_named_once(data, tmp_path):
         r"\(it has AP, LAT\); choose --views among those",
     ):
         run(settings, tmp_path / "o")
+
+
+def test_domain_randomised_training_with_a_local_contrast_channel_learns(tmp_path):
+    # the randomisation changes every batch (window, gamma, occluders, collimator, noise, ...): a harder task, still
+    # learnt
+    data = write_dataset(tmp_path / "data", n=24, size=32, seed=1, clutter=True)
+    s = TrainSettings(
+        task="segment", data=str(data), epochs=12, patience=12, **{**TINY, "randomize": True, "local_contrast": True}
+    )
+    summary = run(s, tmp_path / "out")
+    assert summary["best_dice"] > 0.7
+    from probscap.plugins.contours.unet.model import load_weights
+
+    spec, _, meta = load_weights(tmp_path / "out" / "model.pt")
+    assert spec.local_contrast and meta["training"]["randomize"] is True

@@ -22,7 +22,7 @@ from probscap.errors import InputError
 from probscap.params import Params, option
 from probscap.plugins.contours.base import ContourDetector
 
-__all__ = ["UNetContours", "UNetParams", "shipped_weights"]
+__all__ = ["UNetContours", "UNetParams", "shipped_weights", "smooth_shading"]
 
 
 def _positive_or_none(v):
@@ -38,7 +38,9 @@ class UNetParams(Params):
     """Parameters of the ``unet`` detector."""
 
     weights: str | None = option(
-        None, help="weights file written by `probscap train` (DIR/model.pt); the shipped segment weights when absent"
+        None,
+        help="weights file written by `probscap train` (DIR/model.pt); when absent the "
+        "shipped weights of `task` (segment, ap2lat, lat2ap; segment by default)",
     )
     task: Literal["segment", "cross_view", "ap2lat", "lat2ap"] | None = option(
         None, help="expected task of the weights (cross_view = ap2lat or lat2ap); checked when given"
@@ -53,6 +55,11 @@ class UNetParams(Params):
         None, help="expected network input size, px; checked when given", check=_positive_or_none
     )
     threshold: float = option(0.5, help="probability above which a pixel is bone", check=_open_unit)
+    flip_average: bool = option(
+        True,
+        help="segment: average the probability of the image and of its mirror image "
+        "(networks are trained with flips; twice the time, and about 0.01 more Dice on held-out phantoms)",
+    )
     min_area_mm2: float = option(
         30.0,
         help="drop predicted regions smaller than this, mm² at the object (converted by "
@@ -75,9 +82,56 @@ class UNetParams(Params):
     )
 
 
-def shipped_weights() -> Path:
-    """Path of the shipped ``segment`` weights, probscap/data/unet_segment.pt."""
-    return Path(str(resources.files("probscap") / "data" / "unet_segment.pt"))
+#: The shipped weights file of each task (probscap/data/README.md says how each was made).
+SHIPPED = {"segment": "unet_segment.pt", "ap2lat": "unet_ap2lat.pt", "lat2ap": "unet_lat2ap.pt"}
+
+
+def shipped_weights(task: str = "segment") -> Path:
+    """Path of the shipped weights of ``task`` (probscap/data/unet_segment.pt, unet_ap2lat.pt, unet_lat2ap.pt)."""
+    if task not in SHIPPED:
+        raise InputError(
+            f"no weights ship for task {task!r}; shipped tasks: {', '.join(SHIPPED)} (for cross_view "
+            f"name ap2lat or lat2ap, or give weights)"
+        )
+    return Path(str(resources.files("probscap") / "data" / SHIPPED[task]))
+
+
+#: An image that a quadratic trend in (u, v) explains to within this share of its intensity range holds no object
+#: (smooth shading). Images of the binary, cluttered and phantom families leave at least 0.18 of it (3,180 images,
+#: docs/contours.md); a U-Net, which has only seen images with a scapula, would still draw one in the shading.
+SMOOTH_SHADING_SHARE = 0.01
+
+
+def smooth_shading(image: np.ndarray, share: float = SMOOTH_SHADING_SHARE) -> bool:
+    """Whether ``image`` is smooth shading alone: a quadratic trend in (u, v) leaves almost nothing.
+
+    Parameters
+    ----------
+    image : ndarray of shape (rows, cols), float
+        One grayscale image (any intensity scale); larger images are
+        subsampled to about 256 px a side.
+    share : float
+        The 99.5th percentile of the absolute residual of the least-squares
+        quadratic, over the 0.5-99.5 % intensity range, below which the image
+        counts as smooth shading.
+
+    Returns
+    -------
+    bool
+    """
+    step = max(1, int(np.ceil(max(image.shape) / 256)))
+    x = np.asarray(image, dtype=np.float64)[::step, ::step]
+    lo, hi = np.percentile(x, [0.5, 99.5])
+    if not hi > lo:
+        return True
+    rows, cols = x.shape
+    v, u = np.mgrid[0:rows, 0:cols]
+    u = 2.0 * u / max(cols - 1, 1) - 1.0  # coordinates in [-1, 1]: a well-conditioned design matrix
+    v = 2.0 * v / max(rows - 1, 1) - 1.0
+    A = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1).reshape(-1, 6)
+    y = (x.ravel() - lo) / (hi - lo)
+    coef = np.linalg.lstsq(A, y, rcond=None)[0]
+    return bool(np.percentile(np.abs(y - A @ coef), 99.5) < share)
 
 
 def resolve_device(device: str) -> str:
@@ -124,7 +178,8 @@ class UNetContours(ContourDetector):
     # ------------------------------------------------------------------ weights
     @property
     def weights_path(self) -> Path:
-        return Path(self.params.weights) if self.params.weights else shipped_weights()
+        """The weights file: ``weights``, or the shipped file of ``task`` (segment when no task is given)."""
+        return Path(self.params.weights) if self.params.weights else shipped_weights(self.params.task or "segment")
 
     def _load(self):
         if self._loaded is not None:
@@ -184,7 +239,7 @@ class UNetContours(ContourDetector):
         return self._probability(img, view)
 
     def _probability(self, image: np.ndarray, view) -> np.ndarray:
-        from probscap.plugins.contours.unet.data import from_network, network_input
+        from probscap.plugins.contours.unet.data import from_network, network_input, with_channels
         from probscap.plugins.contours.unet.model import predict_probability
 
         spec, model, device, _ = self._load()
@@ -196,8 +251,13 @@ class UNetContours(ContourDetector):
                     f"view {view.name!r} was given: pass the {target} view and the {source} mask as image"
                 )
         out_shape = tuple(view.image_shape) if view is not None else image.shape
-        x = network_input(image, spec.input_size, cross_view=spec.cross_view)
-        prob = self._run(lambda: predict_probability(model, x[None], device=device)[0])
+        x = with_channels(network_input(image, spec.input_size, cross_view=spec.cross_view)[None], spec)
+        if self.params.flip_average and not spec.cross_view:
+            both = np.concatenate([x, x[..., ::-1]])
+            p2 = self._run(lambda: predict_probability(model, both, device=device))
+            prob = 0.5 * (p2[0] + p2[1][:, ::-1])
+        else:
+            prob = self._run(lambda: predict_probability(model, x, device=device)[0])
         return np.clip(from_network(prob, out_shape), 0.0, 1.0)
 
     def _run(self, fn):
@@ -217,20 +277,8 @@ class UNetContours(ContourDetector):
         from scipy import ndimage
 
         p = self.params
-        if not p.weights and not self.spec.cross_view and np.unique(image).size <= 2:
-            import warnings
-
-            from probscap.errors import ProbscapWarning
-
-            warnings.warn(
-                "unet: the image is binary (two values), but the shipped segment weights know radiograph-like images "
-                "only "
-                "(the cluttered scene family: anatomy, soft tissue, noise) and miss much of a silhouette; use "
-                "[contours] "
-                "method = 'canny' for binary silhouettes, or weights trained on them",
-                ProbscapWarning,
-                stacklevel=3,
-            )
+        if not self.spec.cross_view and smooth_shading(image):
+            return Contours.empty(tuple(view.image_shape) if view is not None else image.shape, method=self.name)
         from probscap.plugins.contours.base import object_pixel_mm
 
         mm = object_pixel_mm(view)
