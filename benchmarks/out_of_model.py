@@ -23,6 +23,9 @@ are made (rerun to resume); the table to ``OUT/table.md``::
 
     python benchmarks/out_of_model.py --n 8 --out runs/out-of-model
 
+``--set correspondence.outlier_k=4`` (repeatable; the value in TOML)
+overrides a config key for every case, e.g. to compare settings on the
+synthetic families (the held-out bone is never used to choose one).
 ``--quick`` runs one case of two families with the default model.
 """
 
@@ -32,6 +35,7 @@ import argparse
 import json
 import platform
 import time
+import tomllib
 import warnings
 from pathlib import Path
 
@@ -121,6 +125,8 @@ def main(argv=None) -> int:
     parser.add_argument("--models", default="default,previous")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="runs/out-of-model")
+    parser.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                        help="config override (TOML value), repeatable")
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args(argv)
 
@@ -135,7 +141,14 @@ def main(argv=None) -> int:
     path = out / "cases.jsonl"
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
     done = {(r["model"], r["family"], r["index"], r["seed"]) for r in rows}
-    cfg = load_config({"reconstruct": {"measure_memory": False}})
+    tables: dict = {"reconstruct": {"measure_memory": False}}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not (sep and dot and section and name):
+            parser.error(f"--set takes TABLE.KEY=VALUE, got {item!r}")
+        tables.setdefault(section, {})[name] = tomllib.loads(f"v = {value}")["v"]
+    cfg = load_config(tables)
     default = _model("default")
     for mname in models:
         model = default if mname == "default" else _model(mname)

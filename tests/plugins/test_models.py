@@ -82,6 +82,17 @@ def test_default_model_is_deterministic(scapula):
     assert np.array_equal(again.basis, scapula.basis) and np.array_equal(again.eigenvalues, scapula.eigenvalues)
 
 
+def test_default_model_unresolved_error_is_the_model_error_blocks_times_its_amplitude(scapula):
+    """Only the model-error block carries unresolved error: ``τ = MODEL_ERROR_UNRESOLVED_SD · a_error`` mm."""
+    from probscap.core.shape.scapula_model import BLOCKS, MODEL_ERROR_UNRESOLVED_SD
+
+    low = BLOCKS["model_error"][0][0]
+    assert scapula.amplitudes["model_error"] == pytest.approx(low)
+    assert scapula.unresolved_sd == pytest.approx(low * MODEL_ERROR_UNRESOLVED_SD, rel=1e-12)
+    wide = scapula.with_amplitudes({"shape": 2.0, "regions": 3.0, "model_error": 1.5})
+    assert wide.unresolved_sd == pytest.approx(1.5 * MODEL_ERROR_UNRESOLVED_SD, rel=1e-12)
+
+
 def test_default_model_conditions_on_its_landmarks(scapula):
     rng = np.random.default_rng(0)
     truth = scapula.sample(rng)

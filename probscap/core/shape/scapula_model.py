@@ -76,8 +76,10 @@ MODEL_ERROR_SCALE = (20.0, 1.0)
 MODEL_ERROR_RANK = 60
 #: Nyström inducing points of the regional and model-error blocks (their length scales need fewer than the shape's).
 BLOCK_INDUCING = 600
-#: SD (mm, at amplitude 1) of the model error finer than the model-error block resolves (along the normal, per vertex).
-MODEL_ERROR_UNRESOLVED_SD = 0.5
+#: SD (mm, at amplitude 1) of the model error finer than the model-error block resolves (along the normal, per vertex):
+#: chosen so that the in-model 95 % band along the normal holds 0.95 (0.953 at 0.8 mm; 0.939 at 0.5 mm;
+#: benchmarks/out_of_model.py, docs/shape_model.md), never on the held-out real bone.
+MODEL_ERROR_UNRESOLVED_SD = 0.8
 #: The blocks of the default model: name -> (bounds of the amplitude, SD of log amplitude under the hyperprior).
 BLOCKS = {"shape": ((1.0, 3.0), 1.0), "regions": ((1.0, 4.0), 1.0), "model_error": ((0.05, 4.0), 1.0)}
 
