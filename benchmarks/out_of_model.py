@@ -25,7 +25,10 @@ are made (rerun to resume); the table to ``OUT/table.md``::
 
 ``--set correspondence.outlier_k=4`` (repeatable; the value in TOML)
 overrides a config key for every case, e.g. to compare settings on the
-synthetic families (the held-out bone is never used to choose one).
+synthetic families (the held-out bone is never used to choose one);
+``--constant MODEL_ERROR_UNRESOLVED_SD=0.65`` (repeatable; TOML value) sets
+a constant of ``probscap.core.shape.scapula_model`` before the models are
+built, e.g. ``--constant 'REGIONS=[["C", 20.0, 12.0, 2.5]]'``.
 ``--quick`` runs one case of two families with the default model.
 """
 
@@ -127,6 +130,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="runs/out-of-model")
     parser.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                         help="config override (TOML value), repeatable")
+    parser.add_argument("--constant", action="append", default=[], metavar="NAME=VALUE",
+                        help="a constant of probscap.core.shape.scapula_model (TOML value), repeatable")
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args(argv)
 
@@ -149,6 +154,13 @@ def main(argv=None) -> int:
             parser.error(f"--set takes TABLE.KEY=VALUE, got {item!r}")
         tables.setdefault(section, {})[name] = tomllib.loads(f"v = {value}")["v"]
     cfg = load_config(tables)
+    from probscap.core.shape import scapula_model
+
+    for item in args.constant:
+        name, sep, value = item.partition("=")
+        if not sep or not hasattr(scapula_model, name.strip()):
+            parser.error(f"--constant takes NAME=VALUE with NAME a constant of scapula_model, got {item!r}")
+        setattr(scapula_model, name.strip(), tomllib.loads(f"v = {value}")["v"])
     default = _model("default")
     for mname in models:
         model = default if mname == "default" else _model(mname)
