@@ -674,7 +674,9 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
     if p < settings.min_shape_probability:
         reasons.append(f"the shape is implausible under the prior (chi-square tail probability {p:.2g} < {settings.min_shape_probability:g}): the fit forced the model far from its training shapes")
     if evidence is not None and evidence.at_upper_bound:
-        limits = ", ".join(f"{b} = {evidence.amplitudes[b]:.3g}" for b in evidence.at_upper_bound)
+        # blocks' amplitudes, and ``noise:GROUP`` for a noise scale
+        limits = ", ".join(f"the noise scale of {b[6:]} = {evidence.noise_scales[b[6:]]:.3g}" if b.startswith("noise:")
+                           else f"{b} = {evidence.amplitudes[b]:.3g}" for b in evidence.at_upper_bound)
         reasons.append(f"the evidence pushed {limits} to the upper bound: the observations disagree with anything "
                        "the model can express (the bone lies outside it, or the contours are not the bone's), so "
                        "neither the shape nor its SD can be trusted")
