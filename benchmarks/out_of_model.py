@@ -55,8 +55,8 @@ def _model(name: str):
 
 
 def run_case(cfg, model, truth_model, family: str, index: int, seed: int) -> dict:
-    from probscap.core.mesh import surface_metrics
     from probscap.core.inference.samples import surface_pit
+    from probscap.core.mesh import surface_metrics
     from probscap.errors import UnreliableReconstructionWarning
     from probscap.workflows.reconstruct import reconstruct
     from probscap.workflows.studies.uncertainty import simulate_case
@@ -128,10 +128,16 @@ def main(argv=None) -> int:
     parser.add_argument("--models", default="default,previous")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="runs/out-of-model")
-    parser.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
-                        help="config override (TOML value), repeatable")
-    parser.add_argument("--constant", action="append", default=[], metavar="NAME=VALUE",
-                        help="a constant of probscap.core.shape.scapula_model (TOML value), repeatable")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="TABLE.KEY=VALUE", help="config override (TOML value), repeatable"
+    )
+    parser.add_argument(
+        "--constant",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a constant of probscap.core.shape.scapula_model (TOML value), repeatable",
+    )
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args(argv)
 

@@ -44,18 +44,40 @@ import numpy as np
 
 from probscap._util.threads import blas_threads
 from probscap.core.contours import Contours, check_image
-from probscap.core.geometry.pose import StartPose, check_pose_information, pose_mode, pose_step, posed_start, search_options, start_pose
+from probscap.core.geometry.pose import (
+    StartPose,
+    check_pose_information,
+    pose_mode,
+    pose_step,
+    posed_start,
+    search_options,
+    start_pose,
+)
 from probscap.core.geometry.view import View, check_views
 from probscap.core.landmarks.image import landmark_pixels
 from probscap.core.mesh import Mesh
 from probscap.core.observations import Observations
 from probscap.core.pipeline_settings import ReconstructSettings
-from probscap.errors import InputError, NoContourWarning, ProbscapError, UnknownLandmarkWarning, UnreliableReconstructionWarning
+from probscap.errors import (
+    InputError,
+    NoContourWarning,
+    ProbscapError,
+    UnknownLandmarkWarning,
+    UnreliableReconstructionWarning,
+)
 
 if TYPE_CHECKING:
     from probscap.core.shape import LowRankGP
 
-__all__ = ["Reconstruction", "fit", "check_inputs", "check_view_names", "silhouette_verdict", "ContourDetectorLike", "CorrespondenceLike"]
+__all__ = [
+    "Reconstruction",
+    "fit",
+    "check_inputs",
+    "check_view_names",
+    "silhouette_verdict",
+    "ContourDetectorLike",
+    "CorrespondenceLike",
+]
 
 
 class ContourDetectorLike(Protocol):
@@ -73,7 +95,9 @@ class CorrespondenceLike(Protocol):
     iterative: bool
     needs_contours: bool
 
-    def observe(self, contours, views, model, *, landmarks2d=None, landmarks3d=None, pose=None, state=None) -> Observations: ...
+    def observe(
+        self, contours, views, model, *, landmarks2d=None, landmarks3d=None, pose=None, state=None
+    ) -> Observations: ...
 
 
 @dataclass(eq=False)
@@ -156,7 +180,12 @@ class Reconstruction:
             "reasons": list(self.diagnostics.get("reasons", [])),
             "diagnostics": self.diagnostics,
             "pose": self.pose.tolist(),
-            "posterior_std_mm": {"mean": float(std.mean()), "median": float(np.median(std)), "max": float(std.max()), "min": float(std.min())},
+            "posterior_std_mm": {
+                "mean": float(std.mean()),
+                "median": float(np.median(std)),
+                "max": float(std.max()),
+                "min": float(std.min()),
+            },
             "unresolved_sd_mm": self.unresolved_sd,
             "observations": self.observations.summary(),
             "timings_s": dict(self.timings),
@@ -183,10 +212,14 @@ def check_view_names(names, views) -> dict[str, View]:
         )
     missing = [k for k in views if k not in names]
     if missing:
-        raise InputError(f"view {missing[0]!r} has no image; supply one (--image {missing[0]}=FILE) or remove the view from the views file")
+        raise InputError(
+            f"view {missing[0]!r} has no image; supply one (--image {missing[0]}=FILE) or remove the "
+            f"view from the views file"
+        )
     if len(views) < 2:
         raise InputError(
-            f"a reconstruction needs two views (AP and LAT), got {len(views)} ({', '.join(views) or 'none'}); supply the second view and its image"
+            f"a reconstruction needs two views (AP and LAT), got {len(views)} ({', '.join(views) or 'none'}); supply "
+            f"the second view and its image"
         )
     return views
 
@@ -208,17 +241,22 @@ def _landmark_inputs(landmarks2d, landmarks3d, views) -> tuple[dict, dict]:
     lm2 = {}
     if landmarks2d:
         if not isinstance(landmarks2d, Mapping):
-            raise InputError("parameter `landmarks2d` must map view names to {landmark id: (u, v) px}, got "
-                             f"{type(landmarks2d).__name__}")
+            raise InputError(
+                "parameter `landmarks2d` must map view names to {landmark id: (u, v) px}, got "
+                f"{type(landmarks2d).__name__}"
+            )
         for vname, lms in landmarks2d.items():
             if not isinstance(lms, Mapping):
-                raise InputError(f"parameter `landmarks2d[{vname!r}]` must map landmark ids to (u, v) pixels, "
-                                 f"e.g. {{'A': (120.0, 88.5)}}, got {type(lms).__name__}")
+                raise InputError(
+                    f"parameter `landmarks2d[{vname!r}]` must map landmark ids to (u, v) pixels, "
+                    f"e.g. {{'A': (120.0, 88.5)}}, got {type(lms).__name__}"
+                )
         every = sorted({k for lms in landmarks2d.values() for k in lms}, key=str)
         lm2 = landmark_pixels(landmarks2d, views, every)
     if landmarks3d is not None and not isinstance(landmarks3d, Mapping):
-        raise InputError(f"parameter `landmarks3d` must map landmark ids to (x, y, z) mm, "
-                         f"got {type(landmarks3d).__name__}")
+        raise InputError(
+            f"parameter `landmarks3d` must map landmark ids to (x, y, z) mm, got {type(landmarks3d).__name__}"
+        )
     lm3 = {}
     for k, v in dict(landmarks3d or {}).items():
         try:
@@ -256,8 +294,10 @@ def _unknown_landmarks(model, landmarks2d, landmarks3d, policy: str) -> tuple[di
     head = f"{what} of the model, which has {has}"
     it = "it" if one else "them"
     if policy == "error":
-        raise InputError(f"{head}: rename {it} to the model's ids or remove {it} (or set [reconstruct] "
-                         "unknown_landmarks = 'warn' to drop them with a warning in the report)")
+        raise InputError(
+            f"{head}: rename {it} to the model's ids or remove {it} (or set [reconstruct] "
+            "unknown_landmarks = 'warn' to drop them with a warning in the report)"
+        )
     bad = {str(k) for k in where}
     lm2 = {v: {k: p for k, p in lms.items() if k not in bad} for v, lms in (landmarks2d or {}).items()}
     lm3 = {k: p for k, p in (landmarks3d or {}).items() if k not in bad}
@@ -286,8 +326,12 @@ def _silhouette_residuals(mesh: Mesh, views: dict[str, View], contours: dict[str
             out[name] = {"rms": float("inf"), "mean": float("inf"), "p95": float("inf"), "mm_per_px": mm}
             continue
         d = np.concatenate([det.distance_to(model.points), model.distance_to(det.points)]) * mm
-        out[name] = {"rms": float(np.sqrt(np.mean(d**2))), "mean": float(d.mean()), "p95": float(np.percentile(d, 95)),
-                     "mm_per_px": mm}
+        out[name] = {
+            "rms": float(np.sqrt(np.mean(d**2))),
+            "mean": float(d.mean()),
+            "p95": float(np.percentile(d, 95)),
+            "mm_per_px": mm,
+        }
     return out
 
 
@@ -301,12 +345,15 @@ def silhouette_verdict(residuals: Mapping[str, Mapping[str, float]], settings: R
     reasons = []
     for name, d in residuals.items():
         if not d["mean"] <= settings.max_silhouette_mm:
-            reasons.append(f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} mm (mean, at the object) from "
-                           f"the detected contour (limit {settings.max_silhouette_mm:g} mm)")
+            reasons.append(
+                f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} mm (mean, at the object) from "
+                f"the detected contour (limit {settings.max_silhouette_mm:g} mm)"
+            )
         elif not d["p95"] <= settings.max_silhouette_p95_mm:
             reasons.append(
                 f"part of the mean's silhouette in view {name!r} misses the detected contour: 95th percentile "
-                f"{d['p95']:.2f} mm at the object (limit {settings.max_silhouette_p95_mm:g} mm; mean {d['mean']:.2f} mm): "
+                f"{d['p95']:.2f} mm at the object (limit {settings.max_silhouette_p95_mm:g} mm; mean {d['mean']:.2f} "
+                f"mm): "
                 "check that the views show one bone and that its contour was matched all round"
             )
     return reasons
@@ -384,7 +431,10 @@ def fit(
         elif detector is not None:
             contours, contour_errors = _detect(detector, imgs, views, required=correspondence.needs_contours)
         elif correspondence.needs_contours:
-            raise InputError(f"correspondence {correspondence.name!r} needs contours: give a contour detector or the contours of every view")
+            raise InputError(
+                f"correspondence {correspondence.name!r} needs contours: give a contour detector or the "
+                f"contours of every view"
+            )
         else:
             contours = {n: Contours.empty(v.image_shape) for n, v in views.items()}
         method = getattr(detector, "name", None) or next((c.method for c in contours.values() if c.method), "given")
@@ -409,20 +459,45 @@ def fit(
         levels = _levels(views, contours, lm2, settings.pyramid_mm if correspondence.needs_contours else ())
         state: dict = {}  # the plugin's scratch space over the rounds of every level
         for k, (factors, lv_views, lv_contours, lv_lm2) in enumerate(levels):
-            rounds = _iterate(correspondence, model, lv_views, lv_contours, landmarks2d=lv_lm2, landmarks3d=lm3, pose=T,
-                              settings=settings, progress=progress, timings=timings, state=state, resume=rounds,
-                              level=(k, factors) if len(levels) > 1 else None, mode=mode["used"], start=first)
+            rounds = _iterate(
+                correspondence,
+                model,
+                lv_views,
+                lv_contours,
+                landmarks2d=lv_lm2,
+                landmarks3d=lm3,
+                pose=T,
+                settings=settings,
+                progress=progress,
+                timings=timings,
+                state=state,
+                resume=rounds,
+                level=(k, factors) if len(levels) > 1 else None,
+                mode=mode["used"],
+                start=first,
+            )
             if rounds.history and "error" in rounds.history[-1]:
                 break  # a round lost its correspondences: the finer levels would start from the same place
         t = time.perf_counter()
         mean = Mesh(np.asarray(rounds.posterior.mean), model.reference.faces)
         unresolved = float(getattr(rounds.prior, "unresolved_sd", 0.0))
         std = np.sqrt(rounds.posterior.vertex_std() ** 2 + unresolved**2)
-        diag = _diagnose(rounds, mean, views, contours, settings, initial_pose=start.how, check_silhouettes=True,
-                         search=search, pose_mode=mode)
+        diag = _diagnose(
+            rounds,
+            mean,
+            views,
+            contours,
+            settings,
+            initial_pose=start.how,
+            check_silhouettes=True,
+            search=search,
+            pose_mode=mode,
+        )
         if len(levels) > 1:
-            diag["pyramid"] = [{"binning": f, "rounds": sum(1 for h in rounds.history if h.get("level") == k)}
-                               for k, (f, *_rest) in enumerate(levels)]
+            diag["pyramid"] = [
+                {"binning": f, "rounds": sum(1 for h in rounds.history if h.get("level") == k)}
+                for k, (f, *_rest) in enumerate(levels)
+            ]
         diag["contour_method"] = method
         if contour_errors:
             diag["contour_errors"] = contour_errors
@@ -430,10 +505,26 @@ def fit(
         diag["warnings"] = notes
         timings["diagnostics"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t_start
-    rec = Reconstruction(rounds.posterior, rounds.prior, mean, std, rounds.observations, contours, views, rounds.pose, diag, timings,
-                         memory.peak, unresolved_sd=unresolved)
+    rec = Reconstruction(
+        rounds.posterior,
+        rounds.prior,
+        mean,
+        std,
+        rounds.observations,
+        contours,
+        views,
+        rounds.pose,
+        diag,
+        timings,
+        memory.peak,
+        unresolved_sd=unresolved,
+    )
     if not rec.reliable:
-        warnings.warn("the reconstruction is unreliable: " + "; ".join(diag["reasons"]), UnreliableReconstructionWarning, stacklevel=2)
+        warnings.warn(
+            "the reconstruction is unreliable: " + "; ".join(diag["reasons"]),
+            UnreliableReconstructionWarning,
+            stacklevel=2,
+        )
     return rec
 
 
@@ -445,7 +536,6 @@ def _begin(model, start: StartPose, settings):
     mode, info = pose_mode(model, start, settings)
     T = start.scaled if mode == "similarity" else start.rigid
     return model, T, (model.transformed(start.scaled) if start.sized else None), info
-
 
 
 ROUNDS_TO_SETTLE = 3
@@ -462,14 +552,28 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
     """
 
     found = start.search
-    other = posed_start(model, found.runner_up_pose, found, mirrored=found.runner_up_mirrored, what="pose search runner-up")
+    other = posed_start(
+        model, found.runner_up_pose, found, mirrored=found.runner_up_mirrored, what="pose search runner-up"
+    )
     short = dataclasses.replace(settings, max_iterations=ROUNDS_TO_SETTLE)
     ends = []
     for s in (start, other):
         m, T, first, info = _begin(model, s, settings)
         try:
-            rounds = _iterate(plugin, m, views, contours, landmarks2d=lm2, landmarks3d=lm3, pose=T, settings=short,
-                              progress=False, timings={}, mode=info["used"], start=first)
+            rounds = _iterate(
+                plugin,
+                m,
+                views,
+                contours,
+                landmarks2d=lm2,
+                landmarks3d=lm3,
+                pose=T,
+                settings=short,
+                progress=False,
+                timings={},
+                mode=info["used"],
+                start=first,
+            )
             post, T_end = rounds.posterior, rounds.pose
         except ProbscapError:  # no usable correspondences from this start: it loses
             ends.append((float("inf"), T[:3, :3]))
@@ -478,15 +582,22 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
         R_end = T_end[:3, :3] / np.cbrt(np.linalg.det(T_end[:3, :3]))
         ends.append((float(np.mean([d["mean"] for d in sil.values()])), R_end))
     (d_w, R_w), (d_r, R_r) = ends
-    apart = start.mirrored != other.mirrored or np.degrees(
-        np.arccos(np.clip((np.trace(R_w.T @ R_r) - 1.0) / 2.0, -1.0, 1.0))) >= 15.0
+    apart = (
+        start.mirrored != other.mirrored
+        or np.degrees(np.arccos(np.clip((np.trace(R_w.T @ R_r) - 1.0) / 2.0, -1.0, 1.0))) >= 15.0
+    )
     better, worse = min(d_w, d_r), max(d_w, d_r)
     ambiguous = bool(apart and worse <= max(1.25 * better, settings.max_silhouette_mm))
     kept = start if d_w <= d_r else other
-    check = {"rounds": ROUNDS_TO_SETTLE, "winner_mm": d_w, "runner_up_mm": d_r, "ended_apart": bool(apart),
-             "kept": "winner" if kept is start else "runner-up", "ambiguous": ambiguous}
+    check = {
+        "rounds": ROUNDS_TO_SETTLE,
+        "winner_mm": d_w,
+        "runner_up_mm": d_r,
+        "ended_apart": bool(apart),
+        "kept": "winner" if kept is start else "runner-up",
+        "ambiguous": ambiguous,
+    }
     return kept, check
-
 
 
 def _detect(detector, images, views, *, required: bool) -> tuple[dict, dict]:
@@ -512,8 +623,9 @@ def _detect(detector, images, views, *, required: bool) -> tuple[dict, dict]:
 
 def _noise_groups(obs: Observations) -> list[str]:
     """The group of each observation whose noise scale the evidence fits: the view of a rim match, else its kind."""
-    return [label.split(":", 1)[0] if kind == "rim" and ":" in label else kind
-            for kind, label in zip(obs.kinds, obs.labels)]
+    return [
+        label.split(":", 1)[0] if kind == "rim" and ":" in label else kind for kind, label in zip(obs.kinds, obs.labels)
+    ]
 
 
 @dataclass
@@ -547,16 +659,33 @@ def _levels(views: dict, contours: dict, landmarks2d: dict, levels_mm) -> list[t
         prev = f
         lv_views = {n: v.binned(f[n]) for n, v in views.items()}
         lv_contours = {n: c.binned(f[n]) if n in f else c for n, c in contours.items()}
-        lv_lm2 = {n: {k: (np.asarray(uv, dtype=float) - 0.5 * (f[n] - 1)) / f[n] for k, uv in lms.items()}
-                  for n, lms in landmarks2d.items()}
+        lv_lm2 = {
+            n: {k: (np.asarray(uv, dtype=float) - 0.5 * (f[n] - 1)) / f[n] for k, uv in lms.items()}
+            for n, lms in landmarks2d.items()
+        }
         out.append((f, lv_views, lv_contours, lv_lm2))
-    out.append(({n: 1 for n in views}, views, contours, landmarks2d))
+    out.append((dict.fromkeys(views, 1), views, contours, landmarks2d))
     return out
 
 
-def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, settings, progress, timings,
-             state: dict | None = None, resume: _Rounds | None = None, level: tuple | None = None, mode: str | None = None,
-             start=None) -> _Rounds:
+def _iterate(
+    plugin,
+    model,
+    views,
+    contours,
+    *,
+    landmarks2d,
+    landmarks3d,
+    pose,
+    settings,
+    progress,
+    timings,
+    state: dict | None = None,
+    resume: _Rounds | None = None,
+    level: tuple | None = None,
+    mode: str | None = None,
+    start=None,
+) -> _Rounds:
     """Rounds of observe -> pose -> condition at one level, from the model at ``pose`` or where ``resume`` ended.
 
     ``mode``: the pose estimated (``settings.pose`` by default); ``start``: the model round 1 observes (the prior at
@@ -568,11 +697,19 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
         prior = model.transformed(T)
         current, history, obs = (prior if start is None else start), [], None
     else:
-        prior, current, history, obs, T = resume.prior, resume.posterior, list(resume.history), resume.observations, resume.pose
+        prior, current, history, obs, T = (
+            resume.prior,
+            resume.posterior,
+            list(resume.history),
+            resume.observations,
+            resume.pose,
+        )
     prev = np.asarray(current.mean)
     first = obs is None
     converged = False
-    observe_s, pose_s, condition_s, evidence_s = (timings.get(k, 0.0) for k in ("observe", "pose", "condition", "evidence"))
+    observe_s, pose_s, condition_s, evidence_s = (
+        timings.get(k, 0.0) for k in ("observe", "pose", "condition", "evidence")
+    )
     state = {} if state is None else state
     refit = settings.hyperparameters == "evidence" and callable(getattr(model, "evidence_fit", None))
     fit = None if resume is None else resume.evidence
@@ -581,7 +718,9 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
         if obs is None or plugin.iterative:
             t = time.perf_counter()
             try:
-                new = plugin.observe(contours, views, current, landmarks2d=lm2 or None, landmarks3d=lm3 or None, pose=T, state=state)
+                new = plugin.observe(
+                    contours, views, current, landmarks2d=lm2 or None, landmarks3d=lm3 or None, pose=T, state=state
+                )
             except ProbscapError as exc:
                 if obs is None:
                     raise
@@ -608,8 +747,13 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
         if refit and not obs.exact.any():
             noise = {"precision": obs.precision} if obs.ray_degenerate.any() else {"noise": obs.covariance}
             groups = _noise_groups(obs)
-            fit = prior.evidence_fit(obs.point_ids, obs.targets, **noise, noise_groups=groups,
-                                     noise_scale_bounds=(1.0, settings.max_noise_scale))
+            fit = prior.evidence_fit(
+                obs.point_ids,
+                obs.targets,
+                **noise,
+                noise_groups=groups,
+                noise_scale_bounds=(1.0, settings.max_noise_scale),
+            )
             if max(abs(np.log(fit.amplitudes[k] / a)) for k, a in prior.amplitudes.items()) > 0.01:
                 prior = prior.with_amplitudes(fit.amplitudes)
             else:  # within 1 % of the last round's: keep those (and skip rebuilding the model)
@@ -630,8 +774,17 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
             entry["amplitudes"] = fit.amplitudes
         history.append(entry)
         if progress:
-            where = "" if level is None else f" (level {level[0]}: binned {', '.join(f'{n} x{f}' for n, f in level[1].items())})"
-            print(f"[reconstruct] round {it}{where}: mean moved {change:.3f} mm (pose step {step:.3f} mm), {len(obs)} observations {obs.count()}", file=sys.stderr, flush=True)
+            where = (
+                ""
+                if level is None
+                else (f" (level {level[0]}: binned {', '.join(f'{n} x{f}' for n, f in level[1].items())})")
+            )
+            print(
+                f"[reconstruct] round {it}{where}: mean moved {change:.3f} mm (pose step {step:.3f} mm), {len(obs)} "
+                f"observations {obs.count()}",
+                file=sys.stderr,
+                flush=True,
+            )
         if change < settings.tolerance_mm or (not plugin.iterative and mode == "fixed"):
             converged = True
             break
@@ -645,21 +798,40 @@ def _iterate(plugin, model, views, contours, *, landmarks2d, landmarks3d, pose, 
     return _Rounds(prior, current, obs, T, history, converged, fit)
 
 
-def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: ReconstructSettings, *, initial_pose: str,
-              check_silhouettes: bool, search: dict | None = None, pose_mode: dict | None = None) -> dict:
+def _diagnose(
+    rounds: _Rounds,
+    mean: Mesh,
+    views,
+    contours,
+    settings: ReconstructSettings,
+    *,
+    initial_pose: str,
+    check_silhouettes: bool,
+    search: dict | None = None,
+    pose_mode: dict | None = None,
+) -> dict:
     """Diagnostics and the reliability verdict.
 
     The silhouette distance is judged in every view with a detected contour, also when landmarks drove the fit: a
     reliable result means a good fit of what the images show, not only of the observations it was conditioned on.
     """
-    prior, post, obs, history, converged = rounds.prior, rounds.posterior, rounds.observations, rounds.history, rounds.converged
+    prior, post, obs, history, converged = (
+        rounds.prior,
+        rounds.posterior,
+        rounds.observations,
+        rounds.history,
+        rounds.converged,
+    )
     evidence = rounds.evidence
     reasons = []
     failed = [h for h in history if "error" in h]
     rounds = [h for h in history if "change_mm" in h]
     sil = _silhouette_residuals(mean, views, contours)
     if failed:
-        reasons.append(f"round {failed[0]['iteration']} found no usable correspondences ({failed[0]['error']}); the result is that of round {len(rounds)}")
+        reasons.append(
+            f"round {failed[0]['iteration']} found no usable correspondences ({failed[0]['error']}); the "
+            f"result is that of round {len(rounds)}"
+        )
     elif not converged:
         reasons.append(_not_converged(rounds, sil, settings, initial_pose, check_silhouettes=check_silhouettes))
     if search is not None and search["ambiguous"]:
@@ -669,17 +841,29 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
     resid = obs.mahalanobis(post.mean[obs.point_ids])
     med = float(np.median(resid)) if len(resid) else 0.0
     if med > settings.max_residual_sd:
-        reasons.append(f"the posterior misses its observations by a median {med:.2f} noise SDs (limit {settings.max_residual_sd:g}): the observations and the model disagree")
+        reasons.append(
+            f"the posterior misses its observations by a median {med:.2f} noise SDs (limit "
+            f"{settings.max_residual_sd:g}): the observations and the model disagree"
+        )
     p = _shape_probability(prior, post.mean)
     if p < settings.min_shape_probability:
-        reasons.append(f"the shape is implausible under the prior (chi-square tail probability {p:.2g} < {settings.min_shape_probability:g}): the fit forced the model far from its training shapes")
+        reasons.append(
+            f"the shape is implausible under the prior (chi-square tail probability {p:.2g} < "
+            f"{settings.min_shape_probability:g}): the fit forced the model far from its training shapes"
+        )
     if evidence is not None and evidence.at_upper_bound:
         # blocks' amplitudes, and ``noise:GROUP`` for a noise scale
-        limits = ", ".join(f"the noise scale of {b[6:]} = {evidence.noise_scales[b[6:]]:.3g}" if b.startswith("noise:")
-                           else f"{b} = {evidence.amplitudes[b]:.3g}" for b in evidence.at_upper_bound)
-        reasons.append(f"the evidence pushed {limits} to the upper bound: the observations disagree with anything "
-                       "the model can express (the bone lies outside it, or the contours are not the bone's), so "
-                       "neither the shape nor its SD can be trusted")
+        limits = ", ".join(
+            f"the noise scale of {b[6:]} = {evidence.noise_scales[b[6:]]:.3g}"
+            if b.startswith("noise:")
+            else f"{b} = {evidence.amplitudes[b]:.3g}"
+            for b in evidence.at_upper_bound
+        )
+        reasons.append(
+            f"the evidence pushed {limits} to the upper bound: the observations disagree with anything "
+            "the model can express (the bone lies outside it, or the contours are not the bone's), so "
+            "neither the shape nor its SD can be trusted"
+        )
     out = {
         "reliable": not reasons,
         "reasons": reasons,
@@ -702,13 +886,17 @@ def _diagnose(rounds: _Rounds, mean: Mesh, views, contours, settings: Reconstruc
 def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> str:
     """Why the rounds did not converge: a start pose the silhouettes do not fit (still far off), or too few rounds."""
     far = {n: d["mean"] for n, d in sil.items() if not d["mean"] <= 2.0 * settings.max_silhouette_mm}
-    moved = (f"the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} "
-             f"(tolerance {settings.tolerance_mm:g} mm)")
+    moved = (
+        f"the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} "
+        f"(tolerance {settings.tolerance_mm:g} mm)"
+    )
     if not (check_silhouettes and far):
         return f"not converged: {moved}; raise [reconstruct] max_iterations or check the correspondences"
     if how.startswith("pose search"):
-        fix = ("widen or narrow the pose search ([reconstruct] search_max_rotation_deg, search_rotations, "
-               "search_mirror), give 3 landmarks, or check the views' calibration")
+        fix = (
+            "widen or narrow the pose search ([reconstruct] search_max_rotation_deg, search_rotations, "
+            "search_mirror), give 3 landmarks, or check the views' calibration"
+        )
     elif how.startswith("landmarks"):
         fix = "check the landmarks (ids, views) or the views' calibration"
     else:
@@ -716,19 +904,28 @@ def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> st
     worst = max(far, key=far.get)
     return (
         f"not converged, the silhouettes fit no pose near the start: {moved}, and the mean's silhouette lies "
-        f"{far[worst]:.1f} mm (mean, at the object) from the detected contour in view {worst!r}; the start pose ({how}) is likely "
+        f"{far[worst]:.1f} mm (mean, at the object) from the detected contour in view {worst!r}; the start pose "
+        f"({how}) is likely "
         f"wrong: {fix}"
     )
-
 
 
 def _ambiguous(search: dict) -> str:
     """The reason for an ambiguous pose search."""
     settled = search.get("settled") or {}
-    after = (f", also after {settled['rounds']} rounds from each (mean silhouette distance {settled['winner_mm']:.2f} "
-             f"against {settled['runner_up_mm']:.2f} mm)") if settled else ""
-    other = "the mirrored model" if search.get("runner_up_mirrored") != search.get("mirrored") else \
-        f"a pose {search['separation_deg']:.0f} deg from the chosen one"
+    after = (
+        (
+            f", also after {settled['rounds']} rounds from each (mean silhouette distance {settled['winner_mm']:.2f} "
+            f"against {settled['runner_up_mm']:.2f} mm)"
+        )
+        if settled
+        else ""
+    )
+    other = (
+        "the mirrored model"
+        if search.get("runner_up_mirrored") != search.get("mirrored")
+        else f"a pose {search['separation_deg']:.0f} deg from the chosen one"
+    )
     return (
         f"the pose is ambiguous: {other} fits the silhouettes nearly as well (IoU {search['runner_up_score']:.3f} "
         f"against {search['score']:.3f}{after}), so the orientation may be wrong although the silhouettes fit; give 3 "

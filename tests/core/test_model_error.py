@@ -1,5 +1,5 @@
-"""A model with amplitude hyperparameters in the pipeline: the evidence widens the bands where the bone leaves the "
-"model."""
+"""A model with amplitude hyperparameters in the pipeline: the evidence widens the bands where the bone leaves the
+model."""
 
 import functools
 import warnings
@@ -19,8 +19,8 @@ from probscap.workflows.reconstruct import reconstruct
 
 @functools.lru_cache(maxsize=None)
 def hierarchical() -> HierarchicalGP:
-    """A smooth ``shape`` block (40 mm Gaussian, amplitude 1 to 3) plus a 10 mm ``model_error`` block (0.05 to 4) on "
-    "the test ellipsoid."""
+    """A smooth ``shape`` block (40 mm Gaussian, amplitude 1 to 3) plus a 10 mm ``model_error`` block (0.05 to 4) on
+    the test ellipsoid."""
     base = rc.small_model()
     shape = LowRankGP.from_kernel(
         base.reference, GaussianKernel(40.0, 3.0), rank=20, n_inducing=200, rng=0

@@ -4,9 +4,9 @@ import json
 
 import numpy as np
 import pytest
+from _shape_models import mixed_model
 
 import probscap
-from _shape_models import mixed_model
 from probscap.errors import InputError, PluginNotFoundError
 from probscap.plugins import registry
 from probscap.plugins.models import ScapulaModel, load_model

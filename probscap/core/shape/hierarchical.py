@@ -343,8 +343,8 @@ class HierarchicalGP(LowRankGP):
 
     # ------------------------------------------------------------------ amplitudes
     def with_amplitudes(self, amplitudes: dict) -> "HierarchicalGP":
-        """The same blocks at other amplitudes (names not given keep theirs); each must lie within its block's "
-        "bounds."""
+        """The same blocks at other amplitudes (names not given keep theirs); each must lie within its block's
+        bounds."""
         amps = self.amplitudes
         for name, a in dict(amplitudes).items():
             b = self._blocks[self._index(name)]

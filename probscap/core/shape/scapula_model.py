@@ -49,10 +49,26 @@ import numpy as np
 from probscap.core.mesh import Mesh
 from probscap.errors import InputError
 
-__all__ = ["SIZE_SD", "STRETCH_SD", "LOCAL_SCALES", "DEFAULT_RANK", "DEFAULT_INDUCING", "REGIONS", "REGION_RANK",
-           "MODEL_ERROR_SCALE", "MODEL_ERROR_RANK", "MODEL_ERROR_UNRESOLVED_SD", "BLOCKS", "principal_frame",
-           "scapula_kernel", "region_kernel", "model_error_kernel", "build_scapula_model", "size_sd",
-           "exact_pose_variance"]
+__all__ = [
+    "SIZE_SD",
+    "STRETCH_SD",
+    "LOCAL_SCALES",
+    "DEFAULT_RANK",
+    "DEFAULT_INDUCING",
+    "REGIONS",
+    "REGION_RANK",
+    "MODEL_ERROR_SCALE",
+    "MODEL_ERROR_RANK",
+    "MODEL_ERROR_UNRESOLVED_SD",
+    "BLOCKS",
+    "principal_frame",
+    "scapula_kernel",
+    "region_kernel",
+    "model_error_kernel",
+    "build_scapula_model",
+    "size_sd",
+    "exact_pose_variance",
+]
 
 #: SD of the isotropic size factor (relative).
 SIZE_SD = 0.06
@@ -117,11 +133,14 @@ def region_kernel(reference: Mesh, landmark_ids: dict):
 
     missing = [site for site, *_ in REGIONS if site not in landmark_ids]
     if missing:
-        raise InputError(f"the regional kernel needs landmarks {', '.join(s for s, *_ in REGIONS)}; "
-                         f"the reference lacks {', '.join(missing)}")
+        raise InputError(
+            f"the regional kernel needs landmarks {', '.join(s for s, *_ in REGIONS)}; "
+            f"the reference lacks {', '.join(missing)}"
+        )
     X = reference.vertices
-    return SumKernel([WindowedKernel(GaussianKernel(ls, sd), X[landmark_ids[site]], radius)
-                      for site, radius, ls, sd in REGIONS])
+    return SumKernel(
+        [WindowedKernel(GaussianKernel(ls, sd), X[landmark_ids[site]], radius) for site, radius, ls, sd in REGIONS]
+    )
 
 
 def model_error_kernel():
@@ -139,8 +158,14 @@ def size_sd(model) -> float:
     return float(np.sqrt(proj @ proj))
 
 
-def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_INDUCING, reference: Mesh | None = None,
-                        landmark_ids: dict | None = None, hierarchical: bool = True):
+def build_scapula_model(
+    *,
+    rank: int = DEFAULT_RANK,
+    n_inducing: int = DEFAULT_INDUCING,
+    reference: Mesh | None = None,
+    landmark_ids: dict | None = None,
+    hierarchical: bool = True,
+):
     """Build the default scapula model (a few seconds).
 
     Parameters
@@ -176,12 +201,15 @@ def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_I
     }
     most = 3 * reference.n_vertices - POSE_MARGIN
     if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or not 1 <= rank <= most:
-        raise InputError(f"parameter `rank` ([model] rank) must be an integer from 1 to {most}, the most components "
-                         f"the scapula model has ({reference.n_vertices} vertices x 3, less {POSE_MARGIN} set aside "
-                         f"for the pose it removes), got {rank!r}")
+        raise InputError(
+            f"parameter `rank` ([model] rank) must be an integer from 1 to {most}, the most components "
+            f"the scapula model has ({reference.n_vertices} vertices x 3, less {POSE_MARGIN} set aside "
+            f"for the pose it removes), got {rank!r}"
+        )
     kernel = scapula_kernel(reference)
-    full = LowRankGP.from_kernel(reference, kernel, rank=rank + POSE_MARGIN, n_inducing=m, landmark_ids=landmark_ids,
-                                 info=info, rng=0)
+    full = LowRankGP.from_kernel(
+        reference, kernel, rank=rank + POSE_MARGIN, n_inducing=m, landmark_ids=landmark_ids, info=info, rng=0
+    )
     model = full.without_pose().truncate(rank)
     # variance of the pose-free kernel: trace((I - QQᵀ) K (I - QQᵀ)) = trace(K) - trace(Qᵀ K Q). The pose term is
     # taken from the approximation K̃ <= K (it differs from the exact one by ~2e-6 relative; benchmarks/shape.py
@@ -190,31 +218,43 @@ def build_scapula_model(*, rank: int = DEFAULT_RANK, n_inducing: int = DEFAULT_I
     pose = float(np.sum((Q.T @ full.scaled_basis) ** 2))
     rep = full.approximation
     total = rep.total_variance - pose
-    approximation = dataclasses.replace(rep, rank=rank, total_variance=total,
-                                        retained_variance=model.total_variance() / total,
-                                        pose_removed_fraction=pose / rep.total_variance)
+    approximation = dataclasses.replace(
+        rep,
+        rank=rank,
+        total_variance=total,
+        retained_variance=model.total_variance() / total,
+        pose_removed_fraction=pose / rep.total_variance,
+    )
     if not hierarchical:
         model.approximation = approximation
         return model
     from probscap.core.shape.hierarchical import Block, HierarchicalGP
 
     factors = {"shape": model.scaled_basis}
-    extra = (("regions", region_kernel(reference, landmark_ids), REGION_RANK),
-             ("model_error", model_error_kernel(), MODEL_ERROR_RANK))
+    extra = (
+        ("regions", region_kernel(reference, landmark_ids), REGION_RANK),
+        ("model_error", model_error_kernel(), MODEL_ERROR_RANK),
+    )
     for name, k, r in extra:
         F = LowRankGP.from_kernel(reference, k, rank=r, n_inducing=min(BLOCK_INDUCING, m), rng=0).scaled_basis
         factors[name] = F - Q @ (Q.T @ F)  # pose removed, as from the shape block
-    info.update(regions="; ".join(f"{site}: window {rad:g} mm, {ls:g} mm at {sd:g} mm"
-                                  for site, rad, ls, sd in REGIONS),
-                model_error=f"{MODEL_ERROR_SCALE[0]:g} mm at {MODEL_ERROR_SCALE[1]:g} mm")
-    what = {"shape": "size, proportions and multi-scale shape", "regions": "processes and angles (windowed Gaussians)",
-            "model_error": "residual Gaussian field"}
-    blocks = [Block(name, bounds, sd, what[name],
-                    unresolved_sd=MODEL_ERROR_UNRESOLVED_SD if name == "model_error" else 0.0)
-              for name, (bounds, sd) in BLOCKS.items()]
+    info.update(
+        regions="; ".join(f"{site}: window {rad:g} mm, {ls:g} mm at {sd:g} mm" for site, rad, ls, sd in REGIONS),
+        model_error=f"{MODEL_ERROR_SCALE[0]:g} mm at {MODEL_ERROR_SCALE[1]:g} mm",
+    )
+    what = {
+        "shape": "size, proportions and multi-scale shape",
+        "regions": "processes and angles (windowed Gaussians)",
+        "model_error": "residual Gaussian field",
+    }
+    blocks = [
+        Block(name, bounds, sd, what[name], unresolved_sd=MODEL_ERROR_UNRESOLVED_SD if name == "model_error" else 0.0)
+        for name, (bounds, sd) in BLOCKS.items()
+    ]
     start = {"shape": 1.0, "regions": 1.0, "model_error": BLOCKS["model_error"][0][0]}
-    out = HierarchicalGP.from_factors(reference, None, factors, blocks, amplitudes=start, landmark_ids=landmark_ids,
-                                      info=info)
+    out = HierarchicalGP.from_factors(
+        reference, None, factors, blocks, amplitudes=start, landmark_ids=landmark_ids, info=info
+    )
     out.approximation = approximation
     return out
 

@@ -1,5 +1,5 @@
-"""HierarchicalGP: the model at any amplitudes, its exact evidence and gradient, and the evidence fit, against dense "
-"numpy."""
+"""HierarchicalGP: the model at any amplitudes, its exact evidence and gradient, and the evidence fit, against dense
+numpy."""
 
 import functools
 
@@ -88,8 +88,8 @@ def test_the_evidence_gradient_is_exact():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_the_evidence_fit_recovers_the_amplitudes_of_synthetic_data(seed):
-    """Every vertex observed with 0.1 mm noise: each amplitude is known to ~1/sqrt(2 r) in log (a chi-square with r "
-    "dof)."""
+    """Every vertex observed with 0.1 mm noise: each amplitude is known to ~1/sqrt(2 r) in log (a chi-square with r
+    dof)."""
     truth = model({"smooth": 2.0, "rough": 0.5})
     start = model({"smooth": 1.0, "rough": 1.0})
     rng = np.random.default_rng(seed)
