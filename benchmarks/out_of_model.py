@@ -23,6 +23,12 @@ are made (rerun to resume); the table to ``OUT/table.md``::
 
     python benchmarks/out_of_model.py --n 8 --out runs/out-of-model
 
+``--set correspondence.outlier_k=4`` (repeatable; the value in TOML)
+overrides a config key for every case, e.g. to compare settings on the
+synthetic families (the held-out bone is never used to choose one);
+``--constant MODEL_ERROR_UNRESOLVED_SD=0.65`` (repeatable; TOML value) sets
+a constant of ``probscap.core.shape.scapula_model`` before the models are
+built, e.g. ``--constant 'REGIONS=[["C", 20.0, 12.0, 2.5]]'``.
 ``--quick`` runs one case of two families with the default model.
 """
 
@@ -32,6 +38,7 @@ import argparse
 import json
 import platform
 import time
+import tomllib
 import warnings
 from pathlib import Path
 
@@ -121,6 +128,16 @@ def main(argv=None) -> int:
     parser.add_argument("--models", default="default,previous")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="runs/out-of-model")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="TABLE.KEY=VALUE", help="config override (TOML value), repeatable"
+    )
+    parser.add_argument(
+        "--constant",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a constant of probscap.core.shape.scapula_model (TOML value), repeatable",
+    )
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args(argv)
 
@@ -135,7 +152,21 @@ def main(argv=None) -> int:
     path = out / "cases.jsonl"
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
     done = {(r["model"], r["family"], r["index"], r["seed"]) for r in rows}
-    cfg = load_config({"reconstruct": {"measure_memory": False}})
+    tables: dict = {"reconstruct": {"measure_memory": False}}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not (sep and dot and section and name):
+            parser.error(f"--set takes TABLE.KEY=VALUE, got {item!r}")
+        tables.setdefault(section, {})[name] = tomllib.loads(f"v = {value}")["v"]
+    cfg = load_config(tables)
+    from probscap.core.shape import scapula_model
+
+    for item in args.constant:
+        name, sep, value = item.partition("=")
+        if not sep or not hasattr(scapula_model, name.strip()):
+            parser.error(f"--constant takes NAME=VALUE with NAME a constant of scapula_model, got {item!r}")
+        setattr(scapula_model, name.strip(), tomllib.loads(f"v = {value}")["v"])
     default = _model("default")
     for mname in models:
         model = default if mname == "default" else _model(mname)
