@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 HELP = "build a statismo shape model (.h5) from segmented bones: meshes or NIfTI label maps (resumable per bone)"
 DESCRIPTION = (
     "Register the reference to every bone (similarity pre-alignment, Gaussian-process registration coarse to fine), "
@@ -14,7 +16,7 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--bones", required=True, nargs="+", metavar="PATH", help="folders of bone files and/or bone files"
     )
@@ -82,7 +84,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from probscap._util.out import check_out_dir, check_out_file
     from probscap.workflows.build_model import build_model
 

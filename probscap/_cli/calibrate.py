@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 HELP = (
     "calibrate views from the radio-opaque beads of a phantom in the images: views.json with residuals, pictures, "
     "report"
@@ -17,7 +19,7 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--image",
         action="append",
@@ -91,7 +93,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-report", action="store_true", help="skip the 3D error report")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from probscap._cli.reconstruct import _angles, _pairs
     from probscap._util.out import check_out_dir, check_out_file
     from probscap.core.geometry.markers import load_phantom

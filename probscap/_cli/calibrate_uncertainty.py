@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 HELP = (
     "check that the uncertainty is calibrated: coverage of the credible bands over simulated cases, analytic vs emcee"
 )
@@ -21,7 +23,7 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n", type=int, default=50, help="number of simulated cases (default 50)")
     parser.add_argument(
         "--out",
@@ -64,7 +66,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from probscap._util.out import check_out_dir
     from probscap.errors import InputError
     from probscap.workflows.config import load_config

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 HELP = "calibrate views from a bounding-box frame by the DLT and report control/test-point 3D errors"
 
 DESCRIPTION = (
@@ -13,7 +15,7 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--kind",
         choices=["parallel", "perspective"],
@@ -84,7 +86,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", metavar="DIR", help="also write report.json and report.md there (atomically)")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     import numpy as np

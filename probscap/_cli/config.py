@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
+
 HELP = "show the effective config of a file, or the schema of every key"
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="config_command", metavar="ACTION", required=True)
     show = sub.add_parser("show", help="print the effective config (defaults filled in) as TOML")
     show.add_argument("file", nargs="?", help="a TOML config file (defaults when omitted)")
@@ -13,7 +15,7 @@ def add_arguments(parser) -> None:
     schema.add_argument("--markdown", action="store_true", help="as the markdown page docs/config.md")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from probscap.workflows import config
 
     if args.config_command == "show":

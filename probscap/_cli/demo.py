@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 HELP = (
     "sample a bone (the scapula by default), render and reconstruct it end to end, and report its errors against "
     "the truth"
@@ -15,7 +17,7 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampled bone and the noise (default: 0)")
     parser.add_argument(
@@ -29,7 +31,7 @@ def add_arguments(parser) -> None:
     )
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from probscap._util.out import check_result_dir
     from probscap.workflows.demo import run_demo
 

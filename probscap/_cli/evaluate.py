@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
+from collections.abc import Sequence
+
 HELP = "reconstruct simulated cases with landmarks and automatic contour matching and tabulate the surface errors"
 DESCRIPTION = (
     "Simulate N scapulae from the model in a binary and a cluttered scene (anatomy, soft tissue, noise), "
@@ -12,7 +15,7 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     from probscap.workflows.studies.evaluation import CONFIGURATIONS, SCENES
 
     parser.add_argument(
@@ -59,7 +62,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
-def _pairs(items, flag):
+def _pairs(items: Sequence[str], flag: str) -> dict[str, str]:
     from probscap.errors import InputError
 
     out = {}
@@ -71,7 +74,7 @@ def _pairs(items, flag):
     return out
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     import tomllib
     from pathlib import Path
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 HELP = "evaluate a contour detector (canny, sobel, unet or a model.pt) on a data set: Dice and landmark errors"
 DESCRIPTION = (
     "Run a contour detector over a data set made by `probscap simulate` and compare with the exact silhouettes: "
@@ -11,7 +13,7 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--data",
         required=True,
@@ -46,7 +48,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from probscap._util.atomic import write_json

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 
 HELP = "intra- and inter-observer precision and ICC of repeated landmark files"
 DESCRIPTION = (
@@ -14,7 +15,13 @@ DESCRIPTION = (
 
 
 class _Observer(argparse.Action):
-    def __call__(self, parser, namespace, values, option_string=None):
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Sequence[str],
+        option_string: str | None = None,
+    ) -> None:
         if len(values) < 2:
             parser.error(f"{option_string} needs a NAME and at least one FILE, got {' '.join(values) or 'nothing'}")
         items = list(getattr(namespace, self.dest, None) or [])
@@ -22,7 +29,7 @@ class _Observer(argparse.Action):
         setattr(namespace, self.dest, items)
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--observer",
         action=_Observer,
@@ -48,7 +55,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true", help="print JSON instead of markdown tables")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from probscap.errors import InputError
     from probscap.workflows.studies.landmark_reliability import (
         landmark_reliability,

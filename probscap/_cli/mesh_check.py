@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from probscap.core.mesh.quality import QualityThresholds
+
 HELP = "check mesh files for bad triangles, holes, non-manifold parts and self-intersections"
 DESCRIPTION = (
     "Check each mesh (STL, PLY, OBJ, OFF, VTK) for aspect ratio (default R/(2r), bad above 20 as in Amira), "
@@ -10,7 +16,7 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("files", nargs="+", metavar="FILE", help="mesh files to check")
     parser.add_argument(
         "--max-aspect-ratio", type=float, default=None, metavar="Q", help="largest acceptable aspect ratio (default 20)"
@@ -42,7 +48,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object (file -> summary) instead of tables")
 
 
-def _thresholds(args):
+def _thresholds(args: argparse.Namespace) -> QualityThresholds:
     from probscap.core.mesh.quality import QualityThresholds
 
     kwargs = {}
@@ -67,7 +73,7 @@ def _thresholds(args):
     return QualityThresholds(**kwargs)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     import json
 
     from probscap.core.mesh.mesh import read_mesh

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
+
 HELP = "list the installed plugins of every group and whether each works"
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     from probscap.plugins.registry import GROUPS
 
     parser.add_argument("--group", choices=list(GROUPS), help="only this group")
@@ -21,7 +23,7 @@ def _extra(group: str, name: str) -> str:
     return f" [contour error {cls.error_sd_px:g} px, correlated over {cls.error_correlation_px:g} px]"
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from probscap.plugins import registry
 
     groups = [args.group] if args.group else list(registry.GROUPS)

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
+import os
+from collections.abc import Sequence
+
 HELP = (
     "reconstruct a bone (the [model]; the scapula by default) from AP and LAT images (PNG, TIFF, .npy, DICOM) "
     "and their views (mesh, uncertainty map, overlays, report)"
@@ -21,7 +25,7 @@ DESCRIPTION = (
 UNRELIABLE_STATUS = 3
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config",
         metavar="FILE",
@@ -76,7 +80,7 @@ def add_arguments(parser) -> None:
     )
 
 
-def _pairs(items, flag: str) -> dict:
+def _pairs(items: Sequence[str], flag: str) -> dict:
     from probscap.errors import InputError
 
     out = {}
@@ -90,7 +94,7 @@ def _pairs(items, flag: str) -> dict:
     return out
 
 
-def _angles(items) -> dict:
+def _angles(items: Sequence[str]) -> dict:
     from probscap.errors import InputError
 
     out = {}
@@ -105,14 +109,14 @@ def _angles(items) -> dict:
     return out
 
 
-def read_landmarks_2d(path) -> dict:
+def read_landmarks_2d(path: str | os.PathLike) -> dict:
     """Landmark id -> (u, v) px from a Scalismo landmark JSON file with 2 coordinates."""
     from probscap.core.landmarks.io import read_landmarks
 
     return {lm.id: lm.point for lm in read_landmarks(path, dim=2)}
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     import sys
 
     from probscap._util.out import check_result_dir, result_folder

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 HELP = "make (or resume) a simulated data set: meshes, landmarks, DRRs, masks and views per sample"
 
 DESCRIPTION = (
@@ -11,7 +13,7 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config",
         default=None,
@@ -45,7 +47,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _indices(text: str | None):
+def _indices(text: str | None) -> list[int] | None:
     if text is None:
         return None
     from probscap.errors import InputError
@@ -66,7 +68,7 @@ def _indices(text: str | None):
     return sorted(out)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from probscap._util.out import check_out_dir
     from probscap.errors import InputError
     from probscap.workflows.config import load_config

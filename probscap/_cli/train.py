@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 HELP = "train a U-Net contour model on a simulated data set (resumable: rerun the same command after a kill)"
 DESCRIPTION = (
     "Train a U-Net (dissertation chapter 5) on a data set made by `probscap simulate`. "
@@ -12,7 +14,7 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--task", required=True, choices=["segment", "ap2lat", "lat2ap"], help="what the network learns"
     )
@@ -93,7 +95,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from dataclasses import fields
     from pathlib import Path
 
