@@ -16,22 +16,27 @@ and a ground truth):
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from probscap._util.validation import as_array
 
+if TYPE_CHECKING:
+    from probscap.core.mesh import Mesh
+
 __all__ = ["write_uncertainty_maps"]
 
 
 def write_uncertainty_maps(
-    out,
-    mesh,
-    std,
+    out: str | os.PathLike,
+    mesh: Mesh,
+    std: np.ndarray,
     *,
-    band=None,
-    truth=None,
+    band: np.ndarray | None = None,
+    truth: Mesh | np.ndarray | None = None,
     prefix: str = "posterior",
     title: str | None = None,
     vmax: float | None = None,

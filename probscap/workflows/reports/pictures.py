@@ -11,11 +11,20 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array
 from probscap.errors import InputError
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+
+    from probscap.core.mesh import Mesh
 
 __all__ = [
     "colorize",
@@ -30,7 +39,9 @@ __all__ = [
 DEFAULT_MAP_ANGLES: dict[str, float] = {"AP": 0.0, "LAT": 90.0, "oblique": 45.0, "posterior": 180.0}
 
 
-def colorize(values, *, cmap: str = "viridis", vmin: float | None = None, vmax: float | None = None) -> np.ndarray:
+def colorize(
+    values: npt.ArrayLike, *, cmap: str = "viridis", vmin: float | None = None, vmax: float | None = None
+) -> np.ndarray:
     """Map scalars (N,) to RGBA colours (N, 4) uint8 with a matplotlib colour map."""
     from matplotlib import colormaps
 
@@ -41,7 +52,7 @@ def colorize(values, *, cmap: str = "viridis", vmin: float | None = None, vmax: 
     return (colormaps[cmap](t) * 255).round().astype(np.uint8)
 
 
-def _draw_mesh(ax, mesh, values, angle_deg, norm, cmap_name):
+def _draw_mesh(ax: Axes, mesh: Mesh, values: np.ndarray, angle_deg: float, norm: Normalize, cmap_name: str) -> None:
     from matplotlib import colormaps
     from matplotlib.collections import PolyCollection
 
@@ -69,8 +80,8 @@ def _draw_mesh(ax, mesh, values, angle_deg, norm, cmap_name):
 
 
 def plot_vertex_map(
-    mesh,
-    values,
+    mesh: Mesh,
+    values: npt.ArrayLike,
     *,
     label: str = "posterior std (mm)",
     title: str | None = None,
@@ -78,7 +89,7 @@ def plot_vertex_map(
     cmap: str = "viridis",
     vmin: float | None = None,
     vmax: float | None = None,
-):
+) -> Figure:
     """A matplotlib figure of ``mesh`` coloured by per-vertex ``values``, one panel per viewpoint.
 
     Parameters
@@ -120,7 +131,7 @@ def plot_vertex_map(
     return fig
 
 
-def save_vertex_map(path: str | os.PathLike, mesh, values, **kwargs) -> Path:
+def save_vertex_map(path: str | os.PathLike, mesh: Mesh, values: npt.ArrayLike, **kwargs: Any) -> Path:
     """Write :func:`plot_vertex_map` as a PNG atomically (150 dpi)."""
     import matplotlib.pyplot as plt
 
@@ -136,7 +147,12 @@ def save_vertex_map(path: str | os.PathLike, mesh, values, **kwargs) -> Path:
 
 
 def save_contour_overlay(
-    path: str | os.PathLike, image, contours: dict, *, title: str | None = None, points: dict | None = None
+    path: str | os.PathLike,
+    image: npt.ArrayLike,
+    contours: dict,
+    *,
+    title: str | None = None,
+    points: dict | None = None,
 ) -> Path:
     """Write an image (rows, cols) with polylines drawn over it as a PNG.
 
@@ -193,7 +209,7 @@ def save_contour_overlay(
     return Path(path)
 
 
-def save_figure(fig, path: str | os.PathLike, *, dpi: int = 130, tight: bool = True) -> Path:
+def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: int = 130, tight: bool = True) -> Path:
     """Write a matplotlib figure as a PNG atomically, then close it."""
     import matplotlib.pyplot as plt
 

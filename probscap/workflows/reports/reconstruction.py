@@ -15,12 +15,19 @@ consumer takes it for a confident mesh.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from probscap._util.atomic import json_safe
+
+if TYPE_CHECKING:
+    from probscap._util.out import StagedFolder
+    from probscap.core.mesh import Mesh
+    from probscap.core.pipeline import Reconstruction
 
 __all__ = [
     "write_reconstruction",
@@ -35,7 +42,7 @@ __all__ = [
 OVERLAY_POINTS = 40
 
 
-def truth_errors(rec, truth) -> dict:
+def truth_errors(rec: Reconstruction, truth: Mesh) -> dict:
     """Errors of the mean mesh against a ground-truth mesh in correspondence: surface metrics and vertex distances
     (mm)."""
     from probscap.core.mesh import surface_metrics
@@ -52,7 +59,13 @@ def truth_errors(rec, truth) -> dict:
 
 
 def write_reconstruction(
-    rec, out, *, images: dict | None = None, truth=None, extra: dict | None = None, title: str = "Reconstruction"
+    rec: Reconstruction,
+    out: str | os.PathLike | StagedFolder,
+    *,
+    images: dict | None = None,
+    truth: Mesh | None = None,
+    extra: dict | None = None,
+    title: str = "Reconstruction",
 ) -> dict:
     """Write every file of ``rec`` (a Reconstruction) into folder ``out``; returns the report (also in report.json).
 
@@ -78,7 +91,15 @@ def write_reconstruction(
         return _write_reconstruction(rec, stage, images=images, truth=truth, extra=extra, title=title)
 
 
-def _write_reconstruction(rec, stage, *, images, truth, extra, title) -> dict:
+def _write_reconstruction(
+    rec: Reconstruction,
+    stage: StagedFolder,
+    *,
+    images: dict | None,
+    truth: Mesh | None,
+    extra: dict | None,
+    title: str,
+) -> dict:
     from probscap._util.atomic import write_json, write_text
     from probscap.core.mesh import write_mesh
     from probscap.workflows.reports.pictures import colorize, save_vertex_map
@@ -136,7 +157,7 @@ def _write_reconstruction(rec, stage, *, images, truth, extra, title) -> dict:
     return report
 
 
-def add_sampling(report: dict, sampled: dict, stage) -> dict:
+def add_sampling(report: dict, sampled: dict, stage: StagedFolder) -> dict:
     """Put the emcee chain's own verdict into ``report`` and rewrite report.json/.md in ``stage``; returns the report.
 
     A chain that stopped at its budget (``max_steps`` or ``max_seconds``)
@@ -198,14 +219,14 @@ class SavedReconstruction:
         """Every file of the result (relative name -> path), as its manifest lists them."""
         return {name: self.folder / name for name in self.manifest.get("files", {})}
 
-    def mean_mesh(self):
+    def mean_mesh(self) -> Mesh:
         """The posterior mean mesh (``mean_mesh.ply``, mm)."""
         from probscap.core.mesh import read_mesh
 
         return read_mesh(self.files["mean_mesh.ply"])
 
 
-def load_reconstruction(folder) -> SavedReconstruction:
+def load_reconstruction(folder: str | os.PathLike) -> SavedReconstruction:
     """Read the result folder of ``probscap reconstruct`` or ``probscap demo``, checked against its manifest.
 
     Raises
@@ -231,7 +252,7 @@ def load_reconstruction(folder) -> SavedReconstruction:
     return SavedReconstruction(folder, report, manifest)
 
 
-def _overlays(rec, images: dict, out: Path) -> dict:
+def _overlays(rec: Reconstruction, images: dict, out: Path) -> dict:
     from probscap.core.geometry.silhouette import silhouette_contours
     from probscap.workflows.reports.pictures import save_contour_overlay
 
@@ -272,7 +293,7 @@ def _overlays(rec, images: dict, out: Path) -> dict:
     return files
 
 
-def _fmt(v, digits: int = 2) -> str:
+def _fmt(v: object, digits: int = 2) -> str:
     if v is None:
         return "–"
     if isinstance(v, float):
