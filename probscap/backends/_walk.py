@@ -79,7 +79,16 @@ def support_box(data: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     return lo, hi
 
 
-def walk_ranges(o: np.ndarray, e: np.ndarray, shape, axis: int, step: float | None, *, forward_only: bool, box=None):
+def walk_ranges(
+    o: np.ndarray,
+    e: np.ndarray,
+    shape: tuple[int, int, int],
+    axis: int,
+    step: float | None,
+    *,
+    forward_only: bool,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per ray: the first and last plane index ``j`` (inclusive), the planes per slice ``m`` and the length per sample
     (mm).
 

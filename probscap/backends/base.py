@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, TypeAlias
 
 import numpy as np
 
@@ -35,6 +35,9 @@ from probscap.plugins.base import Plugin
 
 __all__ = ["Renderer", "WeightedMesh", "as_weighted_meshes", "RayGrid", "ray_grid", "slab_interval"]
 
+#: What :func:`as_weighted_meshes` accepts: a Mesh, a WeightedMesh, a (Mesh, weight) pair or a sequence of those.
+MeshesLike: TypeAlias = "Mesh | WeightedMesh | tuple[Mesh, float] | Sequence[Mesh | WeightedMesh | tuple[Mesh, float]]"
+
 
 @dataclass(frozen=True, eq=False)
 class WeightedMesh:
@@ -45,7 +48,7 @@ class WeightedMesh:
     name: str = ""
 
 
-def as_weighted_meshes(subject) -> list[WeightedMesh]:
+def as_weighted_meshes(subject: MeshesLike) -> list[WeightedMesh]:
     """Normalise a Mesh, a WeightedMesh, a (mesh, weight) pair or a sequence of those to a list of WeightedMesh."""
     if isinstance(subject, (Mesh, WeightedMesh)) or (
         isinstance(subject, tuple) and len(subject) == 2 and isinstance(subject[0], Mesh)
@@ -75,7 +78,7 @@ class Renderer(Plugin):
 
     accepts: ClassVar[tuple[str, ...]] = ()
 
-    def render(self, subject, view: View) -> np.ndarray:
+    def render(self, subject: Volume | MeshesLike, view: View) -> np.ndarray:
         """Line integrals through every pixel of ``view``.
 
         Parameters
@@ -108,7 +111,7 @@ class Renderer(Plugin):
             )
         return self._render_meshes(meshes, view)
 
-    def chords(self, meshes, view: View) -> np.ndarray:
+    def chords(self, meshes: MeshesLike, view: View) -> np.ndarray:
         """Chord length (M, rows, cols), mm, of every pixel ray through each of ``meshes`` separately (weights ignored).
 
         The scene uses it for per-material paths and silhouettes; this default
@@ -124,7 +127,7 @@ class Renderer(Plugin):
             raise InputError(f"parameter `view` must be a probscap View, got {type(view).__name__}")
         return np.stack([self._render_meshes([WeightedMesh(m.mesh, 1.0, m.name)], view) for m in meshes])
 
-    def render_views(self, subject, views: Sequence[View]) -> list[np.ndarray]:
+    def render_views(self, subject: Volume | MeshesLike, views: Sequence[View]) -> list[np.ndarray]:
         """:meth:`render` for several views of the same subject (renderers may reuse work between them)."""
         return [self.render(subject, v) for v in views]
 

@@ -30,14 +30,22 @@ from __future__ import annotations
 
 import threading
 import weakref
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from probscap.backends.base import Renderer, WeightedMesh, ray_grid
+from probscap.backends.base import MeshesLike, Renderer, WeightedMesh, ray_grid
 from probscap.core.scene.projection import detector_footprint
 from probscap.errors import InputError
 from probscap.params import Params, option
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+    from probscap.core.geometry.view import View
+    from probscap.core.mesh.mesh import Mesh
 
 __all__ = ["MeshRenderer", "MeshParams", "chord_lengths"]
 
@@ -58,7 +66,7 @@ class MeshParams(Params):
 _CLOSED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _is_closed(mesh) -> bool:
+def _is_closed(mesh: Mesh) -> bool:
     """:func:`probscap.core.scene.repair.is_closed`, remembered per mesh object (meshes are immutable)."""
     try:
         return _CLOSED[mesh]
@@ -90,13 +98,13 @@ def _check_closed(meshes: list[WeightedMesh]) -> None:
 class _SceneCache:
     """The last Open3D scene built, kept while the same mesh objects are rendered again."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.refs: tuple = ()
         self.scene = None
         self.normals: list[np.ndarray] = []
         self.lock = threading.Lock()
 
-    def get(self, meshes: list[WeightedMesh]):
+    def get(self, meshes: list[WeightedMesh]) -> tuple[o3d.t.geometry.RaycastingScene, list[np.ndarray], np.ndarray]:
         import open3d as o3d
 
         same = len(self.refs) == len(meshes) and all(r() is wm.mesh for r, wm in zip(self.refs, meshes))
@@ -249,11 +257,11 @@ class MeshRenderer(Renderer):
     accepts = ("mesh",)
     Params = MeshParams
 
-    def __init__(self, params=None, /, **kwargs):
+    def __init__(self, params: MeshParams | Mapping[str, Any] | None = None, /, **kwargs: Any) -> None:
         super().__init__(params, **kwargs)
         self._cache = _SceneCache()
 
-    def chords(self, meshes, view) -> np.ndarray:
+    def chords(self, meshes: MeshesLike, view: View) -> np.ndarray:
         """Chord length (M, rows, cols) mm of every pixel ray through each of M meshes, weights ignored."""
         from probscap.backends.base import as_weighted_meshes
 
@@ -283,7 +291,7 @@ class MeshRenderer(Renderer):
         out[:, rs, cs] = c.reshape(len(meshes), rs.stop - rs.start, cs.stop - cs.start)
         return out
 
-    def _render_meshes(self, meshes, view):
+    def _render_meshes(self, meshes: list[WeightedMesh], view: View) -> np.ndarray:
         c = self.chords(meshes, view)
         out = c[0] * float(meshes[0].weight)
         for wm, ck in zip(meshes[1:], c[1:]):

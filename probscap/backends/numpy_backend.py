@@ -23,18 +23,24 @@ walk gives the same numbers; ``exact_axis_aligned = false`` forces it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from probscap.backends._walk import aligned_axis, dominant_axis, support_box, walk_ranges
-from probscap.backends.base import Renderer, ray_grid
+from probscap.backends.base import RayGrid, Renderer, ray_grid
 from probscap.params import Params, option
+
+if TYPE_CHECKING:
+    from probscap.core.geometry.view import View
+    from probscap.core.scene.volume import Volume
 
 __all__ = ["NumpyRenderer", "NumpyParams"]
 
 
-def _positive_or_none(v):
+def _positive_or_none(v: float | None) -> str | None:
     return None if v is None or v > 0 else "must be > 0 (mm), or absent for one sample per slice"
 
 
@@ -66,7 +72,7 @@ class NumpyRenderer(Renderer):
     accepts = ("volume",)
     Params = NumpyParams
 
-    def _render_volume(self, volume, view):
+    def _render_volume(self, volume: Volume, view: View) -> np.ndarray:
         rows, cols = view.image_shape
         grid = ray_grid(view, volume)
         if self.params.exact_axis_aligned and grid.parallel:
@@ -78,7 +84,9 @@ class NumpyRenderer(Renderer):
         return _walk_image(volume.data, grid, axis, rows, cols, step, int(self.params.chunk_samples))
 
 
-def _walk_image(data: np.ndarray, grid, axis: int, rows: int, cols: int, step: float | None, chunk: int):
+def _walk_image(
+    data: np.ndarray, grid: RayGrid, axis: int, rows: int, cols: int, step: float | None, chunk: int
+) -> np.ndarray:
     """The walk of :mod:`probscap.backends._walk`, all rays of a chunk advancing one sample per iteration.
 
     Rays are sorted by their number of samples (longest first, pixel order
@@ -164,7 +172,7 @@ def _walk_image(data: np.ndarray, grid, axis: int, rows: int, cols: int, step: f
     return out.reshape(rows, cols)
 
 
-def _bilinear(corners, idx: np.ndarray, fc: np.ndarray, fb: np.ndarray) -> np.ndarray:
+def _bilinear(corners: Sequence[np.ndarray], idx: np.ndarray, fc: np.ndarray, fb: np.ndarray) -> np.ndarray:
     """Bilinear samples (K,) float64 from the four corner views at flat indices ``idx`` (K,).
 
     ``fc``, ``fb`` (K,) are the fractions along the slower and the faster in-slice axis.
@@ -175,7 +183,7 @@ def _bilinear(corners, idx: np.ndarray, fc: np.ndarray, fb: np.ndarray) -> np.nd
     return v0 + fc * (v1 - v0)
 
 
-def _axis_sum_image(volume, grid, axis: int, rows: int, cols: int) -> np.ndarray:
+def _axis_sum_image(volume: Volume, grid: RayGrid, axis: int, rows: int, cols: int) -> np.ndarray:
     from scipy.ndimage import map_coordinates
 
     # world mm per index unit along the axis is 1 / |e[axis]| (e is per world mm)

@@ -39,6 +39,8 @@ from __future__ import annotations
 import threading
 import weakref
 from dataclasses import dataclass
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -46,6 +48,12 @@ from probscap.backends._walk import aligned_axis, dominant_axis, support_box
 from probscap.backends.base import Renderer, ray_grid
 from probscap.errors import InputError, MissingDependencyError
 from probscap.params import Params, option
+
+if TYPE_CHECKING:
+    import pyopencl as cl
+
+    from probscap.core.geometry.view import View
+    from probscap.core.scene.volume import Volume
 
 __all__ = ["OpenCLRenderer", "OpenCLParams", "KERNEL_SOURCE"]
 
@@ -199,7 +207,7 @@ __kernel void sample_columns(__global const float* restrict sums, const int pc, 
 """
 
 
-def _positive_or_none(v):
+def _positive_or_none(v: float | None) -> str | None:
     return None if v is None or v > 0 else "must be > 0 (mm), or absent for one sample per slice"
 
 
@@ -235,7 +243,7 @@ _UNSET = object()  # a cached value not computed yet
 class _Device:
     """Context, queue and compiled program of one OpenCL device (built once)."""
 
-    def __init__(self, cl, device):
+    def __init__(self, cl: ModuleType, device: cl.Device) -> None:
         self.cl = cl
         self.device = device
         self.context = cl.Context([device])
@@ -259,7 +267,7 @@ _DEFAULT_LOCAL = (64, 1)
 _DEVICES_LOCK = threading.Lock()
 
 
-def _import_cl():
+def _import_cl() -> ModuleType:
     try:
         import pyopencl as cl
     except ImportError as exc:  # pragma: no cover - pyopencl is a dependency
@@ -314,7 +322,7 @@ class OpenCLRenderer(Renderer):
         """Name of the OpenCL device this renderer runs on."""
         return _get_device(self.params.device).device.name
 
-    def _upload(self, dev: _Device, volume):
+    def _upload(self, dev: _Device, volume: Volume) -> tuple[cl.Buffer, tuple[int, int, int]]:
         if dev.volume_ref is not None and dev.volume_ref() is volume:
             return dev.volume_buf, dev.padded_shape
         cl = dev.cl
@@ -329,7 +337,7 @@ class OpenCLRenderer(Renderer):
         return buf, padded.shape
 
     @staticmethod
-    def _support(dev: _Device, volume):
+    def _support(dev: _Device, volume: Volume) -> tuple[np.ndarray, np.ndarray] | None:
         """:func:`~probscap.backends._walk.support_box` of the uploaded volume.
 
         Computed once per upload, when the walk first needs it (the column sums do not).
@@ -338,7 +346,7 @@ class OpenCLRenderer(Renderer):
             dev.support = support_box(volume.data)
         return dev.support
 
-    def _render_volume(self, volume, view):
+    def _render_volume(self, volume: Volume, view: View) -> np.ndarray:
         dev = _get_device(self.params.device)
         cl = dev.cl
         rows, cols = view.image_shape
@@ -410,7 +418,15 @@ class OpenCLRenderer(Renderer):
             return self._launch(dev, dev.kernel, args, gsize, local, rows, cols)
 
     @staticmethod
-    def _column_sums(dev: _Device, vol_buf, pshape, strides, ax: int, c_ax: int, b_ax: int):
+    def _column_sums(
+        dev: _Device,
+        vol_buf: cl.Buffer,
+        pshape: tuple[int, int, int],
+        strides: tuple[int, int, int],
+        ax: int,
+        c_ax: int,
+        b_ax: int,
+    ) -> cl.Buffer:
         """Buffer of the padded volume's voxel-column sums along ``ax``, (pc, pb) float32; cached per uploaded volume
         and axis."""
         sums = dev.columns.get(ax)
@@ -433,7 +449,15 @@ class OpenCLRenderer(Renderer):
         return sums
 
     @staticmethod
-    def _launch(dev: _Device, kernel, args: tuple, gsize, local, rows: int, cols: int) -> np.ndarray:
+    def _launch(
+        dev: _Device,
+        kernel: cl.Kernel,
+        args: tuple,
+        gsize: tuple[int, int],
+        local: tuple[int, ...] | None,
+        rows: int,
+        cols: int,
+    ) -> np.ndarray:
         """Run a pixel kernel whose last argument is the (rows * cols) float32 output; the image (rows, cols)
         float64."""
         cl = dev.cl
