@@ -21,6 +21,7 @@ along-contour standard deviation says (``sqrt(sd_level / c2)`` with
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,9 +70,9 @@ def _point_at(poly: np.ndarray, a: np.ndarray, length: float, s: float) -> tuple
 
 
 def tangencies(
-    polylines,
-    normals,
-    level_fn,
+    polylines: Sequence[np.ndarray],
+    normals: Sequence[np.ndarray],
+    level_fn: Callable[[np.ndarray], np.ndarray],
     *,
     prominence_mm: float,
     window_px: float,
@@ -190,7 +191,20 @@ def _window_tables(y: np.ndarray, levels: int) -> tuple[np.ndarray, np.ndarray]:
     return highest, lowest
 
 
-def _refine(poly, nrm, s, a, length, k, kind, prom, window_px, level_sd_mm, normal_sd_px, max_sd_px) -> Tangency:
+def _refine(
+    poly: np.ndarray,
+    nrm: np.ndarray,
+    s: np.ndarray,
+    a: np.ndarray,
+    length: float,
+    k: int,
+    kind: int,
+    prom: float,
+    window_px: float,
+    level_sd_mm: float,
+    normal_sd_px: float,
+    max_sd_px: float,
+) -> Tangency:
     d = (a - a[k] + 0.5 * length) % length - 0.5 * length  # signed arc offset from vertex k
     near = np.abs(d) <= 0.5 * window_px
     x, y = d[near], s[near]
@@ -220,7 +234,11 @@ def _refine(poly, nrm, s, a, length, k, kind, prom, window_px, level_sd_mm, norm
 
 
 def pair_tangencies(
-    first: list[Tangency], second: list[Tangency], *, tolerance_mm: float, score
+    first: list[Tangency],
+    second: list[Tangency],
+    *,
+    tolerance_mm: float,
+    score: Callable[[int, int], float | None],
 ) -> list[tuple[int, int, float]]:
     """Pairs (i, j, score) of tangencies of the same kind whose levels differ by at most ``tolerance_mm``.
 

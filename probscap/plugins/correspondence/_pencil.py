@@ -21,9 +21,15 @@ needs.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+import numpy.typing as npt
 
 from probscap.errors import DegenerateGeometryError
+
+if TYPE_CHECKING:
+    from probscap.core.geometry.view import View
 
 __all__ = ["EpipolarPencil"]
 
@@ -38,7 +44,7 @@ class EpipolarPencil:
         A point near the object (sets the zero angle and the mm scale of perspective pencils).
     """
 
-    def __init__(self, view1, view2, center):
+    def __init__(self, view1: View, view2: View, center: npt.ArrayLike) -> None:
         self.views = (view1, view2)
         self.center = np.asarray(center, dtype=float).reshape(3)
         par = [v.kind == "parallel" for v in self.views]
@@ -79,7 +85,7 @@ class EpipolarPencil:
         self.e = w / self.radius
         self.f = np.cross(self.axis, self.e)
 
-    def level_of_points(self, points) -> np.ndarray:
+    def level_of_points(self, points: npt.ArrayLike) -> np.ndarray:
         """Levels (K,) mm of 3D points (K, 3) mm."""
         X = np.asarray(points, dtype=float).reshape(-1, 3)
         if self.kind == "parallel":
@@ -87,12 +93,12 @@ class EpipolarPencil:
         w = X - self.point
         return self.radius * np.arctan2(w @ self.f, w @ self.e)
 
-    def level_of_pixels(self, which: int, pixels) -> np.ndarray:
+    def level_of_pixels(self, which: int, pixels: npt.ArrayLike) -> np.ndarray:
         """Levels (K,) mm of pixels (K, 2) (u, v) of view ``which`` (0 or 1)."""
         origins, dirs = self.views[which].rays(np.asarray(pixels, dtype=float).reshape(-1, 2))
         return self.level_of_points(origins + dirs)
 
-    def gradient(self, points) -> np.ndarray:
+    def gradient(self, points: npt.ArrayLike) -> np.ndarray:
         """Unit directions (K, 3) in which the level grows fastest at 3D points (K, 3): the epipolar planes' normals."""
         X = np.asarray(points, dtype=float).reshape(-1, 3)
         if self.kind == "parallel":

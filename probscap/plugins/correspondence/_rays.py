@@ -11,14 +11,20 @@ coordinates across the ray.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+import numpy.typing as npt
 
 from probscap.core.geometry.triangulation import projection_jacobians
+
+if TYPE_CHECKING:
+    from probscap.core.geometry.view import View
 
 __all__ = ["ray_precision", "closest_on_rays", "pixel_covariance"]
 
 
-def pixel_covariance(normals, normal_sd, tangent_sd) -> np.ndarray:
+def pixel_covariance(normals: npt.ArrayLike, normal_sd: npt.ArrayLike, tangent_sd: npt.ArrayLike) -> np.ndarray:
     """Pixel covariances (K, 2, 2) px² with sd ``normal_sd`` along unit ``normals`` (K, 2) and ``tangent_sd`` across
     them.
 
@@ -33,7 +39,7 @@ def pixel_covariance(normals, normal_sd, tangent_sd) -> np.ndarray:
     )
 
 
-def ray_precision(view, points, pixel_cov) -> np.ndarray:
+def ray_precision(view: View, points: npt.ArrayLike, pixel_cov: npt.ArrayLike) -> np.ndarray:
     """Precisions (K, 3, 3) 1/mm² of points (K, 3) mm seen in ``view`` with pixel covariances (K, 2, 2) px².
 
     ``Jᵀ S⁻¹ J`` at each point: rank 2, zero along the ray through the point.
@@ -51,14 +57,14 @@ def ray_precision(view, points, pixel_cov) -> np.ndarray:
     return np.einsum("kia,kab,kbj->kij", Pi, P, Pi)
 
 
-def _ray_directions(view, X: np.ndarray) -> np.ndarray:
+def _ray_directions(view: View, X: np.ndarray) -> np.ndarray:
     if view.kind == "parallel":
         return np.broadcast_to(view.direction, X.shape).copy()
     d = X - view.source
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def closest_on_rays(view, pixels, points) -> np.ndarray:
+def closest_on_rays(view: View, pixels: npt.ArrayLike, points: npt.ArrayLike) -> np.ndarray:
     """For each pixel (K, 2) (u, v), the point (K, 3) mm on its ray nearest to ``points`` (K, 3) mm."""
     origins, dirs = view.rays(np.asarray(pixels, dtype=float).reshape(-1, 2))
     X = np.asarray(points, dtype=float).reshape(-1, 3)

@@ -9,13 +9,21 @@ detected contour, ``|t| <= search``, whose contour normal agrees with ``n``
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["match_along_normals", "robust_inliers", "contour_anchors", "spread_subset"]
 
 
 def match_along_normals(
-    points, normals, polylines, *, search_px: float, max_angle_deg: float
+    points: npt.ArrayLike,
+    normals: npt.ArrayLike,
+    polylines: Sequence[np.ndarray],
+    *,
+    search_px: float,
+    max_angle_deg: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where the line through each point along its normal first meets a contour of agreeing normal.
 
@@ -100,7 +108,7 @@ def robust_inliers(offset: np.ndarray, *, k: float, floor: float) -> np.ndarray:
     return out
 
 
-def contour_anchors(polylines, n: int) -> np.ndarray:
+def contour_anchors(polylines: Sequence[npt.ArrayLike], n: int) -> np.ndarray:
     """``n`` points (n, 2) at equal arc-length steps along the closed polylines (together), from the top of the
     first."""
     polys = [np.asarray(p, dtype=float) for p in polylines if len(p) >= 2]
@@ -119,7 +127,9 @@ def contour_anchors(polylines, n: int) -> np.ndarray:
     return a[k] + t[:, None] * (b[k] - a[k])
 
 
-def spread_subset(matched: np.ndarray, polylines, n: int, *, keep=()) -> np.ndarray:
+def spread_subset(
+    matched: np.ndarray, polylines: Sequence[npt.ArrayLike], n: int, *, keep: npt.ArrayLike = ()
+) -> np.ndarray:
     """Indices (sorted) of at most ``n`` of the matches (K, 2) px, one nearest each of ``n`` anchors evenly spaced
     along the contour.
 

@@ -16,10 +16,16 @@ after every update of the posterior and the pose; the others once.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from probscap.core.observations import Observations
 from probscap.errors import InputError
 from probscap.plugins.base import Plugin
+
+if TYPE_CHECKING:
+    from probscap.core.shape.gp import LowRankGP
 
 __all__ = ["Correspondence", "check_contours"]
 
@@ -52,11 +58,11 @@ class Correspondence(Plugin):
         self,
         contours: Mapping,
         views: Mapping,
-        model,
+        model: LowRankGP,
         *,
         landmarks2d: Mapping | None = None,
         landmarks3d: Mapping | None = None,
-        pose=None,
+        pose: np.ndarray | None = None,
         state: dict | None = None,
     ) -> Observations:
         """Observations of the model's vertices.

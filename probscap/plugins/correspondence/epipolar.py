@@ -38,7 +38,9 @@ in between, until the mean stops moving.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -49,14 +51,19 @@ from probscap.errors import InputError, ProbscapError
 from probscap.params import Params, option
 from probscap.plugins.correspondence.base import Correspondence, check_contours
 
+if TYPE_CHECKING:
+    from probscap.core.contours import Contours
+    from probscap.core.geometry.view import View
+    from probscap.core.shape.gp import LowRankGP
+
 __all__ = ["EpipolarCorrespondence", "EpipolarParams"]
 
 
-def _positive(v):
+def _positive(v: float) -> str | None:
     return None if v > 0 else "must be > 0"
 
 
-def _non_negative(v):
+def _non_negative(v: float) -> str | None:
     return None if v >= 0 else "must be >= 0"
 
 
@@ -163,7 +170,7 @@ class EpipolarCorrespondence(Correspondence):
     install = "opencv-contrib-python-headless scipy"
     Params = EpipolarParams
 
-    def __init__(self, params=None, /, **kwargs):
+    def __init__(self, params: EpipolarParams | Mapping[str, Any] | None = None, /, **kwargs: Any) -> None:
         super().__init__(params, **kwargs)
         if not (self.params.frontier or self.params.rim):
             raise InputError(
@@ -175,7 +182,15 @@ class EpipolarCorrespondence(Correspondence):
         return True
 
     def observe(
-        self, contours, views, model, *, landmarks2d=None, landmarks3d=None, pose=None, state=None
+        self,
+        contours: Mapping[str, Contours],
+        views: Mapping[str, View],
+        model: LowRankGP,
+        *,
+        landmarks2d: Mapping | None = None,
+        landmarks3d: Mapping | None = None,
+        pose: np.ndarray | None = None,
+        state: dict | None = None,
     ) -> Observations:
         views = check_views(views)
         check_contours(contours, views, plugin="epipolar")
@@ -213,7 +228,16 @@ class EpipolarCorrespondence(Correspondence):
         return obs
 
     # ------------------------------------------------------------------ (a) frontier points
-    def _frontier(self, mesh, center, v1, v2, c1, c2, names):
+    def _frontier(
+        self,
+        mesh: Mesh,
+        center: np.ndarray,
+        v1: View,
+        v2: View,
+        c1: Contours,
+        c2: Contours,
+        names: list[str],
+    ) -> tuple[Observations, dict]:
         from probscap.core.geometry.triangulation import triangulate
         from probscap.plugins.correspondence._frontier import pair_tangencies, tangencies
         from probscap.plugins.correspondence._pencil import EpipolarPencil
@@ -245,7 +269,7 @@ class EpipolarCorrespondence(Correspondence):
         compatible = {1: np.flatnonzero(ng > cos_ok), -1: np.flatnonzero(ng < -cos_ok)}
         cache: dict = {}
 
-        def triangulated(i, j):
+        def triangulated(i: int, j: int) -> tuple[np.ndarray, np.ndarray, int, float] | None:
             if (i, j) not in cache:
                 t1, t2 = found[0][i], found[1][j]
                 S = np.stack(
@@ -272,7 +296,7 @@ class EpipolarCorrespondence(Correspondence):
 
         tol = p.pairing_mm
 
-        def score(i, j):
+        def score(i: int, j: int) -> float | None:
             t = triangulated(i, j)
             if t is None or t[3] > p.max_frontier_distance_mm:
                 return None
@@ -313,7 +337,9 @@ class EpipolarCorrespondence(Correspondence):
         return obs, info
 
     # ------------------------------------------------------------------ (b) silhouette constraints
-    def _rim(self, mesh, view, contours, quota, names, memory):
+    def _rim(
+        self, mesh: Mesh, view: View, contours: Contours, quota: int | None, names: list[str], memory: dict
+    ) -> tuple[Observations, dict]:
         from probscap.core.geometry.silhouette import outer_rim, supersample_for
         from probscap.plugins.correspondence._rays import closest_on_rays, pixel_covariance, ray_precision
         from probscap.plugins.correspondence._rim import match_along_normals, robust_inliers, spread_subset

@@ -25,8 +25,9 @@ given ones when there are any.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -38,6 +39,11 @@ from probscap.errors import InputError
 from probscap.params import Params, option
 from probscap.plugins.correspondence.base import Correspondence, check_contours
 
+if TYPE_CHECKING:
+    from probscap.core.contours import Contours
+    from probscap.core.geometry.view import View
+    from probscap.core.shape.gp import LowRankGP
+
 __all__ = ["LandmarkCorrespondence", "LandmarkParams", "DEFAULT_IDS", "VISIBLE_IDS"]
 
 #: The six landmarks of the dissertation.
@@ -46,7 +52,7 @@ DEFAULT_IDS = ("A", "B", "C", "D", "E", "F")
 VISIBLE_IDS = ("A", "C", "D")
 
 
-def _ids_check(v):
+def _ids_check(v: Sequence[str]) -> str | None:
     if not v:
         return "list at least one landmark id"
     if len(set(v)) != len(v):
@@ -119,14 +125,22 @@ class LandmarkCorrespondence(Correspondence):
     def needs_landmarks(self) -> bool:
         return self.params.source == "given"
 
-    def _source(self, landmarks2d, landmarks3d) -> str:
+    def _source(self, landmarks2d: Mapping | None, landmarks3d: Mapping | None) -> str:
         src = self.params.source
         if src == "auto":
             return "given" if (landmarks2d or landmarks3d) else "detected"
         return src
 
     def observe(
-        self, contours, views, model, *, landmarks2d=None, landmarks3d=None, pose=None, state=None
+        self,
+        contours: Mapping[str, Contours],
+        views: Mapping[str, View],
+        model: LowRankGP,
+        *,
+        landmarks2d: Mapping | None = None,
+        landmarks3d: Mapping | None = None,
+        pose: np.ndarray | None = None,
+        state: dict | None = None,
     ) -> Observations:
         views = check_views(views)
         ids = tuple(self.params.ids)
@@ -152,7 +166,9 @@ class LandmarkCorrespondence(Correspondence):
         return self._observations(views, model, ids, pix, lm3d, source)
 
     # ------------------------------------------------------------------ detection
-    def _detect(self, contours, views, model, ids) -> dict:
+    def _detect(
+        self, contours: Mapping[str, Contours], views: Mapping[str, View], model: LowRankGP, ids: Sequence[str]
+    ) -> dict:
         out = {}
         vids = np.array([model.landmark_ids[i] for i in ids])
         X = model.mean[vids]
@@ -164,7 +180,15 @@ class LandmarkCorrespondence(Correspondence):
         return out
 
     # ------------------------------------------------------------------ observations
-    def _observations(self, views, model, ids, pix, lm3d, source) -> Observations:
+    def _observations(
+        self,
+        views: Mapping[str, View],
+        model: LowRankGP,
+        ids: Sequence[str],
+        pix: Mapping[str, Mapping[str, np.ndarray]],
+        lm3d: Mapping[str, np.ndarray],
+        source: str,
+    ) -> Observations:
         from probscap.core.geometry.triangulation import point_covariance, triangulate
         from probscap.plugins.correspondence._rays import closest_on_rays, pixel_covariance, ray_precision
 
@@ -242,7 +266,15 @@ class LandmarkCorrespondence(Correspondence):
             obs.point_ids, obs.targets, obs.axes, obs.variances, obs.kinds, obs.labels, obs.pixels, prov
         )
 
-    def _make(self, model, lids, X, cov, views, pixels) -> Observations:
+    def _make(
+        self,
+        model: LowRankGP,
+        lids: Sequence[str],
+        X: np.ndarray,
+        cov: np.ndarray,
+        views: Mapping[str, View],
+        pixels: Mapping[str, np.ndarray],
+    ) -> Observations:
         vids = [model.landmark_ids[i] for i in lids]
         K = len(lids)
         full = {v: pixels.get(v, np.full((K, 2), np.nan)) for v in views}
