@@ -19,6 +19,7 @@ What counts as an intersection depends on what the two faces share
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["candidate_pairs", "intersecting_pairs"]
 
@@ -113,11 +114,11 @@ def _weld_ids(vertices: np.ndarray) -> np.ndarray:
     return ids
 
 
-def _dot(x, y):
+def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.einsum("...j,...j->...", x, y)
 
 
-def _plane_distances(tri_from, tri_to, eps):
+def _plane_distances(tri_from: np.ndarray, tri_to: np.ndarray, eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Signed distances (P, 3) of the corners of ``tri_from`` to the plane of ``tri_to``, snapped to 0 within eps."""
     n = np.cross(tri_to[:, 1] - tri_to[:, 0], tri_to[:, 2] - tri_to[:, 0])
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
@@ -126,7 +127,7 @@ def _plane_distances(tri_from, tri_to, eps):
     return d, n
 
 
-def _interval_on_line(t, d):
+def _interval_on_line(t: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Interval (min, max) of a triangle's crossing of the other plane, as parameters t along the line.
 
     ``t`` (P, 3) are the corners projected on the line direction and ``d``
@@ -150,7 +151,7 @@ def _interval_on_line(t, d):
     return lo, hi
 
 
-def _coplanar_overlap(t1, t2, n, eps, closed):
+def _coplanar_overlap(t1: np.ndarray, t2: np.ndarray, n: np.ndarray, eps: np.ndarray, closed: np.ndarray) -> np.ndarray:
     """Separating-axis test in the common plane: True where the triangles overlap.
 
     ``closed`` (P,) True: touching counts as overlap; False: only a common
@@ -175,7 +176,9 @@ def _coplanar_overlap(t1, t2, n, eps, closed):
     return overlap
 
 
-def intersecting_pairs(vertices, faces, *, tolerance: float = 1e-10, exclude=None) -> np.ndarray:
+def intersecting_pairs(
+    vertices: npt.ArrayLike, faces: npt.ArrayLike, *, tolerance: float = 1e-10, exclude: npt.ArrayLike | None = None
+) -> np.ndarray:
     """Pairs of faces (P, 2), i < j, that intersect each other beyond what they share.
 
     Parameters

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from probscap.core.mesh.mesh import Mesh
 
 
-def write_ply(mesh, path, *, colors=None, scalars: dict | None = None) -> None:
+def write_ply(
+    mesh: Mesh, path: str | os.PathLike, *, colors: npt.ArrayLike | None = None, scalars: dict | None = None
+) -> None:
     """Write a binary little-endian PLY with optional uchar RGB(A) and float64 scalar properties."""
     n = mesh.n_vertices
     fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]

@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from probscap.errors import InputError
 
+if TYPE_CHECKING:
+    from probscap.core.mesh.mesh import Mesh
 
-def write_vtk(mesh, path, *, scalars: dict | None = None) -> None:
+
+def write_vtk(mesh: Mesh, path: str | os.PathLike, *, scalars: dict | None = None) -> None:
     """Write ``mesh`` with point-data ``scalars`` (name -> (N,) array) as legacy ASCII VTK."""
     lines = [
         "# vtk DataFile Version 3.0",
@@ -31,7 +36,7 @@ def write_vtk(mesh, path, *, scalars: dict | None = None) -> None:
     Path(path).write_text("\n".join(lines) + "\n", encoding="ascii")
 
 
-def read_vtk(path):
+def read_vtk(path: str | os.PathLike) -> Mesh:
     """Read a legacy ASCII VTK POLYDATA triangle mesh (with its SCALARS as point data)."""
     from probscap.core.mesh.mesh import Mesh
 

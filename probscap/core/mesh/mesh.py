@@ -10,11 +10,17 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array
 from probscap.errors import InputError
+
+if TYPE_CHECKING:
+    import open3d as o3d
+    import trimesh
 
 __all__ = ["Mesh", "read_mesh", "write_mesh", "MESH_SUFFIXES"]
 
@@ -40,7 +46,7 @@ class Mesh:
     faces: np.ndarray
     point_data: dict = field(default_factory=dict)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         v = as_array(self.vertices, "vertices", shape=(None, 3), copy=True)
         try:
             f = (
@@ -76,7 +82,7 @@ class Mesh:
     def n_faces(self) -> int:
         return len(self.faces)
 
-    def copy(self, *, vertices=None, point_data=None) -> Mesh:
+    def copy(self, *, vertices: npt.ArrayLike | None = None, point_data: dict | None = None) -> Mesh:
         """A mesh with the same faces and new vertices (N, 3) mm or point data."""
         return Mesh(
             self.vertices if vertices is None else vertices,
@@ -84,7 +90,7 @@ class Mesh:
             dict(self.point_data) if point_data is None else point_data,
         )
 
-    def transformed(self, matrix) -> Mesh:
+    def transformed(self, matrix: npt.ArrayLike) -> Mesh:
         """The mesh moved by a 4x4 homogeneous transform (mm)."""
         T = as_array(matrix, "matrix", shape=(4, 4))
         return self.copy(vertices=self.vertices @ T[:3, :3].T + T[:3, 3])
@@ -158,16 +164,16 @@ class Mesh:
         return self.vertices.mean(axis=0)
 
     # ------------------------------------------------------------------ conversion
-    def to_trimesh(self):
+    def to_trimesh(self) -> trimesh.Trimesh:
         import trimesh
 
         return trimesh.Trimesh(self.vertices.copy(), self.faces.copy(), process=False)
 
     @classmethod
-    def from_trimesh(cls, tm) -> Mesh:
+    def from_trimesh(cls, tm: trimesh.Trimesh) -> Mesh:
         return cls(np.asarray(tm.vertices, dtype=np.float64), np.asarray(tm.faces, dtype=np.int64))
 
-    def to_open3d(self):
+    def to_open3d(self) -> o3d.geometry.TriangleMesh:
         """An ``open3d.geometry.TriangleMesh`` (float64 vertices, int32 faces)."""
         import open3d as o3d
 
@@ -177,11 +183,11 @@ class Mesh:
         return m
 
     @classmethod
-    def from_open3d(cls, mesh) -> Mesh:
+    def from_open3d(cls, mesh: o3d.geometry.TriangleMesh) -> Mesh:
         """From an ``open3d.geometry.TriangleMesh``."""
         return cls(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.triangles, dtype=np.int64))
 
-    def to_open3d_tensor(self):
+    def to_open3d_tensor(self) -> o3d.t.geometry.TriangleMesh:
         """An ``open3d.t.geometry.TriangleMesh`` (float32 positions, int32 indices) for ray casting."""
         import open3d as o3d
 
@@ -189,11 +195,11 @@ class Mesh:
 
     # ------------------------------------------------------------------ I/O
     @classmethod
-    def read(cls, path) -> Mesh:
+    def read(cls, path: str | os.PathLike) -> Mesh:
         """Read a mesh file; see :func:`read_mesh`."""
         return read_mesh(path)
 
-    def write(self, path, **kwargs) -> Path:
+    def write(self, path: str | os.PathLike, **kwargs: Any) -> Path:
         """Write the mesh; see :func:`write_mesh`."""
         return write_mesh(self, path, **kwargs)
 
@@ -237,7 +243,7 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
     return mesh
 
 
-def _check_colors(colors, n: int):
+def _check_colors(colors: npt.ArrayLike | None, n: int) -> np.ndarray | None:
     if colors is None:
         return None
     c = np.asarray(colors)
@@ -251,7 +257,9 @@ def _weld_exact(mesh: Mesh) -> Mesh:
     return Mesh(uniq, inverse.reshape(-1)[mesh.faces])
 
 
-def write_mesh(mesh: Mesh, path: str | os.PathLike, *, colors=None, scalars: dict | None = None) -> Path:
+def write_mesh(
+    mesh: Mesh, path: str | os.PathLike, *, colors: npt.ArrayLike | None = None, scalars: dict | None = None
+) -> Path:
     """Write ``mesh`` atomically to STL, PLY, OBJ, OFF or legacy VTK (by suffix).
 
     Parameters

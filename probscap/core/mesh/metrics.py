@@ -35,6 +35,7 @@ from dataclasses import asdict, dataclass
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array, as_rng, check_in
 from probscap.core.mesh.mesh import Mesh
@@ -54,7 +55,7 @@ Sampling = Literal["vertices", "surface"]
 
 
 # ---------------------------------------------------------------- exact float64 geometry
-def closest_points_on_triangles(points, triangles) -> np.ndarray:
+def closest_points_on_triangles(points: npt.ArrayLike, triangles: npt.ArrayLike) -> np.ndarray:
     """Closest point of each triangle to each point, exactly, in float64.
 
     Row ``i`` pairs ``points[i]`` with ``triangles[i]`` (Ericson, *Real-Time
@@ -96,7 +97,7 @@ def closest_points_on_triangles(points, triangles) -> np.ndarray:
     degenerate = np.einsum("ij,ij->i", n, n) <= 1e-24 * np.einsum("ij,ij->i", ab, ab) * np.einsum("ij,ij->i", ac, ac)
     done = degenerate.copy()
 
-    def take(mask, value):
+    def take(mask: np.ndarray, value: np.ndarray) -> None:
         m = mask & ~done
         out[m] = value[m]
         done[m] = True
@@ -122,7 +123,7 @@ def closest_points_on_triangles(points, triangles) -> np.ndarray:
     return out
 
 
-def _closest_on_edges(p, t):
+def _closest_on_edges(p: np.ndarray, t: np.ndarray) -> np.ndarray:
     best = None
     best_d = None
     for i, j in ((0, 1), (1, 2), (2, 0)):
@@ -142,7 +143,7 @@ def _closest_on_edges(p, t):
 
 
 # ---------------------------------------------------------------- Open3D broad search
-def _check_mesh(mesh, name: str) -> Mesh:
+def _check_mesh(mesh: object, name: str) -> Mesh:
     if not isinstance(mesh, Mesh):
         raise InputError(f"parameter `{name}` must be a probscap Mesh, got {type(mesh).__name__}")
     if mesh.n_faces == 0:
@@ -150,7 +151,9 @@ def _check_mesh(mesh, name: str) -> Mesh:
     return mesh
 
 
-def point_to_surface_distance(points, mesh: Mesh, *, return_closest: bool = False, origin=None):
+def point_to_surface_distance(
+    points: npt.ArrayLike, mesh: Mesh, *, return_closest: bool = False, origin: npt.ArrayLike | None = None
+) -> np.ndarray | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Distance of each point to the closest point on the surface of ``mesh``.
 
     Open3D's ``RaycastingScene.compute_closest_points`` (float32, Embree)
@@ -198,7 +201,9 @@ def point_to_surface_distance(points, mesh: Mesh, *, return_closest: bool = Fals
     return dist
 
 
-def sample_surface(mesh: Mesh, n: int, *, rng=None, return_faces: bool = False):
+def sample_surface(
+    mesh: Mesh, n: int, *, rng: np.random.Generator | int | None = None, return_faces: bool = False
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """``n`` points uniformly distributed by area on the surface of ``mesh``.
 
     Parameters
@@ -312,7 +317,7 @@ class SurfaceMetrics:
         return asdict(self)
 
     @classmethod
-    def from_distances(cls, d_ab, d_ba, *, sampling: str = "vertices") -> SurfaceMetrics:
+    def from_distances(cls, d_ab: npt.ArrayLike, d_ba: npt.ArrayLike, *, sampling: str = "vertices") -> SurfaceMetrics:
         """Summaries of directed distances ``d_ab`` (n_a,) and ``d_ba`` (n_b,), mm."""
         d_ab = as_array(d_ab, "d_ab", ndim=1)
         d_ba = as_array(d_ba, "d_ba", ndim=1)
@@ -335,7 +340,12 @@ class SurfaceMetrics:
 
 
 def surface_metrics(
-    a: Mesh, b: Mesh, *, sampling: Sampling = "vertices", n_samples: int = 20000, rng=None
+    a: Mesh,
+    b: Mesh,
+    *,
+    sampling: Sampling = "vertices",
+    n_samples: int = 20000,
+    rng: np.random.Generator | int | None = None,
 ) -> SurfaceMetrics:
     """Hausdorff, average Hausdorff and average surface distance between two meshes.
 

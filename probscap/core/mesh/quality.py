@@ -28,9 +28,10 @@ edge ratio ``l_max / l_min`` (also 1 for an equilateral) is available as
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, TypeAlias
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap.core.mesh.mesh import Mesh
 from probscap.errors import InputError
@@ -57,15 +58,15 @@ __all__ = [
 ASPECT_RATIO_DEFINITIONS = ("radius_ratio", "edge_ratio")
 
 
-def _at_least_one(v):
+def _at_least_one(v: float) -> str | None:
     return None if v >= 1 else "must be >= 1 (an equilateral triangle has aspect ratio 1)"
 
 
-def _non_negative(v):
+def _non_negative(v: float) -> str | None:
     return None if v >= 0 else "must be >= 0"
 
 
-def _small_positive(v):
+def _small_positive(v: float) -> str | None:
     return None if 0 < v < 1e-3 else "must lie in (0, 1e-3)"
 
 
@@ -104,7 +105,7 @@ class QualityThresholds(Params):
 
 
 # ---------------------------------------------------------------- triangle shape
-def _check(mesh) -> Mesh:
+def _check(mesh: object) -> Mesh:
     if not isinstance(mesh, Mesh):
         raise InputError(f"parameter `mesh` must be a probscap Mesh, got {type(mesh).__name__}")
     return mesh
@@ -171,7 +172,11 @@ def duplicate_faces(mesh: Mesh) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- topology
-def _half_edges(mesh: Mesh):
+#: What :func:`_edge_groups` returns: edges (E, 2), the edge of every half-edge (3F,), face counts (E,).
+_EdgeGroups: TypeAlias = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _half_edges(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Half-edges of every face: start, end vertex (3F,), and the corner ids of start and end."""
     f = mesh.faces
     start = f.reshape(-1)
@@ -182,7 +187,7 @@ def _half_edges(mesh: Mesh):
     return start, end, corner, corner_end
 
 
-def _edge_groups(mesh: Mesh):
+def _edge_groups(mesh: Mesh) -> _EdgeGroups:
     """Unique undirected edges (E, 2), the edge id of every half-edge (3F,), and face counts (E,)."""
     start, end, _, _ = _half_edges(mesh)
     lo, hi = np.minimum(start, end), np.maximum(start, end)
@@ -192,14 +197,14 @@ def _edge_groups(mesh: Mesh):
     return edges, inverse.reshape(-1), counts
 
 
-def non_manifold_edges(mesh: Mesh, *, _groups=None) -> np.ndarray:
+def non_manifold_edges(mesh: Mesh, *, _groups: _EdgeGroups | None = None) -> np.ndarray:
     """Edges (E, 2) shared by more than two faces."""
     _check(mesh)
     edges, _, counts = _edge_groups(mesh) if _groups is None else _groups
     return edges[counts > 2]
 
 
-def boundary_edges(mesh: Mesh, *, _groups=None) -> np.ndarray:
+def boundary_edges(mesh: Mesh, *, _groups: _EdgeGroups | None = None) -> np.ndarray:
     """Edges (E, 2) of exactly one face: the rims of holes."""
     _check(mesh)
     edges, _, counts = _edge_groups(mesh) if _groups is None else _groups
@@ -214,7 +219,7 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return connected_components(g, directed=False)[1]
 
 
-def boundary_loops(mesh: Mesh, *, _groups=None) -> list[np.ndarray]:
+def boundary_loops(mesh: Mesh, *, _groups: _EdgeGroups | None = None) -> list[np.ndarray]:
     """The holes: vertex ids of each connected chain of boundary edges, one array per hole."""
     be = boundary_edges(mesh, _groups=_groups)
     if len(be) == 0:
@@ -268,7 +273,7 @@ def connected_components(mesh: Mesh) -> np.ndarray:
     return labels.reshape(-1).astype(np.int64)
 
 
-def orientation_defects(mesh: Mesh, *, _groups=None) -> np.ndarray:
+def orientation_defects(mesh: Mesh, *, _groups: _EdgeGroups | None = None) -> np.ndarray:
     """Edges (E, 2) of two faces that run along them in the same direction (inconsistent winding)."""
     _check(mesh)
     start, end, _, _ = _half_edges(mesh)
@@ -278,7 +283,7 @@ def orientation_defects(mesh: Mesh, *, _groups=None) -> np.ndarray:
     return edges[(counts == 2) & (total != 0)]
 
 
-def self_intersections(mesh: Mesh, *, tolerance: float = 1e-10, exclude=None) -> np.ndarray:
+def self_intersections(mesh: Mesh, *, tolerance: float = 1e-10, exclude: npt.ArrayLike | None = None) -> np.ndarray:
     """Pairs of faces (P, 2), i < j, whose triangles intersect beyond the vertices or edge they share.
 
     Faces that share no vertex intersect if they have any point in common;
@@ -311,11 +316,11 @@ def self_intersections(mesh: Mesh, *, tolerance: float = 1e-10, exclude=None) ->
 
 
 # ---------------------------------------------------------------- summary
-def _examples(ids, n: int = 10) -> list:
+def _examples(ids: npt.ArrayLike, n: int = 10) -> list:
     return np.asarray(ids)[:n].tolist()
 
 
-def _finite(x):
+def _finite(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
