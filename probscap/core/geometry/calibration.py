@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import check_in
 from probscap.core.geometry._normalize import apply, hartley_transform, homogeneous
@@ -122,8 +123,8 @@ class CalibrationResult:
 
 
 def dlt_calibrate(
-    points3d,
-    points2d,
+    points3d: npt.ArrayLike,
+    points2d: npt.ArrayLike,
     *,
     kind: Fit = "auto",
     refine: bool = False,
@@ -250,7 +251,7 @@ def _refine(Pn: np.ndarray, Xn: np.ndarray, uvn: np.ndarray) -> np.ndarray:
     """
     from scipy.optimize import least_squares
 
-    def residuals(L):
+    def residuals(L: np.ndarray) -> np.ndarray:
         P = np.append(L, 1.0).reshape(3, 4)
         h = Xn @ P.T
         return (h[:, :2] / h[:, 2:3] - uvn).ravel()

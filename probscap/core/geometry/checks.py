@@ -13,6 +13,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array
 from probscap.errors import DegenerateGeometryError, IllConditionedWarning
@@ -34,7 +35,7 @@ def _rows(index: np.ndarray, most: int = 8) -> str:
     return shown + (", ..." if len(index) > most else "")
 
 
-def finite_points(value, name: str, dim: int) -> np.ndarray:
+def finite_points(value: npt.ArrayLike, name: str, dim: int) -> np.ndarray:
     """Return ``value`` as a float64 array of shape (K, dim), rejecting NaN and inf rows.
 
     Parameters

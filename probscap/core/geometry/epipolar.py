@@ -21,11 +21,12 @@ sign: the first entry (row-major) of largest magnitude is positive.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array, check_in
 from probscap.core.geometry._normalize import apply, hartley_transform, homogeneous
 from probscap.core.geometry.checks import check_condition, check_count, check_distinct, check_spread, finite_points
-from probscap.core.geometry.view import as_view
+from probscap.core.geometry.view import View, as_view
 from probscap.errors import DegenerateGeometryError, InputError
 
 __all__ = [
@@ -55,7 +56,7 @@ def _canonical(F: np.ndarray) -> np.ndarray:
     return F if F.flat[first] > 0 else -F
 
 
-def fundamental_from_views(view1, view2) -> np.ndarray:
+def fundamental_from_views(view1: View | npt.ArrayLike, view2: View | npt.ArrayLike) -> np.ndarray:
     """The exact fundamental matrix of two calibrated views.
 
     ``F[j, i] = (-1)^(i + j) det([P1 without row i; P2 without row j])``
@@ -95,7 +96,7 @@ def fundamental_from_views(view1, view2) -> np.ndarray:
     return _canonical(F)
 
 
-def _pairs(uv1, uv2, minimum: int, needs: str) -> tuple[np.ndarray, np.ndarray]:
+def _pairs(uv1: npt.ArrayLike, uv2: npt.ArrayLike, minimum: int, needs: str) -> tuple[np.ndarray, np.ndarray]:
     a = finite_points(uv1, "uv1", 2)
     b = finite_points(uv2, "uv2", 2)
     if len(a) != len(b):
@@ -107,7 +108,7 @@ def _pairs(uv1, uv2, minimum: int, needs: str) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def fundamental_8point(uv1, uv2) -> np.ndarray:
+def fundamental_8point(uv1: npt.ArrayLike, uv2: npt.ArrayLike) -> np.ndarray:
     """The fundamental matrix from K >= 8 correspondences by the normalised 8-point algorithm.
 
     Both point sets are Hartley-normalised, F is the least-squares null
@@ -154,7 +155,7 @@ def fundamental_8point(uv1, uv2) -> np.ndarray:
     return _canonical(T2.T @ Fn @ T1)
 
 
-def fundamental_affine(uv1, uv2) -> np.ndarray:
+def fundamental_affine(uv1: npt.ArrayLike, uv2: npt.ArrayLike) -> np.ndarray:
     """The affine fundamental matrix of two parallel views from K >= 4 correspondences.
 
     ``a u2 + b v2 + c u1 + d v1 + e = 0``: (a, b, c, d) is the direction of
@@ -196,20 +197,20 @@ def fundamental_affine(uv1, uv2) -> np.ndarray:
     return _canonical(F)
 
 
-def is_affine_fundamental(F, *, rtol: float = 1e-9) -> bool:
+def is_affine_fundamental(F: npt.ArrayLike, *, rtol: float = 1e-9) -> bool:
     """Whether F (3, 3) has the affine form (its upper-left 2x2 block is zero to ``rtol`` of its norm)."""
     F = _as_F(F)
     return bool(np.abs(F[:2, :2]).max() <= rtol * np.linalg.norm(F))
 
 
-def _as_F(F) -> np.ndarray:
+def _as_F(F: npt.ArrayLike) -> np.ndarray:
     F = as_array(F, "F", shape=(3, 3))
     if not np.linalg.norm(F) > 0:
         raise InputError("parameter `F` is zero: not a fundamental matrix")
     return F
 
 
-def epipolar_lines(F, uv, *, image: int = 1) -> np.ndarray:
+def epipolar_lines(F: npt.ArrayLike, uv: npt.ArrayLike, *, image: int = 1) -> np.ndarray:
     """Epipolar lines of points in the other image.
 
     Parameters
@@ -248,7 +249,7 @@ def epipolar_lines(F, uv, *, image: int = 1) -> np.ndarray:
     return lines / norm[:, None]
 
 
-def point_line_distance(uv, lines) -> np.ndarray:
+def point_line_distance(uv: npt.ArrayLike, lines: npt.ArrayLike) -> np.ndarray:
     """Distance (K,) px of points (K, 2) px to lines (K, 3) ``a u + b v + c = 0`` (any scale)."""
     p = finite_points(uv, "uv", 2)
     L = as_array(lines, "lines", shape=(len(p), 3))
@@ -258,7 +259,7 @@ def point_line_distance(uv, lines) -> np.ndarray:
     return np.abs(p[:, 0] * L[:, 0] + p[:, 1] * L[:, 1] + L[:, 2]) / norm
 
 
-def epipolar_distances(F, uv1, uv2) -> tuple[np.ndarray, np.ndarray]:
+def epipolar_distances(F: npt.ArrayLike, uv1: npt.ArrayLike, uv2: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """How far corresponding points (K, 2) px lie from each other's epipolar lines.
 
     Returns
@@ -274,7 +275,7 @@ def epipolar_distances(F, uv1, uv2) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-def epipoles(F) -> tuple[np.ndarray, np.ndarray]:
+def epipoles(F: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """The epipoles of F in homogeneous form.
 
     Parameters
@@ -308,7 +309,7 @@ def epipoles(F) -> tuple[np.ndarray, np.ndarray]:
             "enforce rank 2 (fundamental_8point does)"
         )
 
-    def orient(e):
+    def orient(e: np.ndarray) -> np.ndarray:
         k = 2 if abs(e[2]) > 1e-12 else int(np.argmax(np.abs(e)))
         return e if e[k] >= 0 else -e
 

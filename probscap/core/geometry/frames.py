@@ -12,12 +12,15 @@ calibrated the way a user with a physical calibration object would.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array, as_rng, check_positive
 from probscap.core.geometry.calibration import CalibrationResult, dlt_calibrate
+from probscap.core.geometry.view import View
 from probscap.errors import DegenerateGeometryError, InputError
 
 __all__ = ["CalibrationFrame", "box_corners", "DEFAULT_BOX_SIZE"]
@@ -26,7 +29,7 @@ __all__ = ["CalibrationFrame", "box_corners", "DEFAULT_BOX_SIZE"]
 DEFAULT_BOX_SIZE = (207.0, 89.0, 135.0)
 
 
-def _box(lower, upper) -> tuple[np.ndarray, np.ndarray]:
+def _box(lower: npt.ArrayLike, upper: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     lo = as_array(lower, "lower", shape=(3,))
     hi = as_array(upper, "upper", shape=(3,))
     thin = [axis for axis, d in zip("xyz", hi - lo) if not d > 0]
@@ -38,7 +41,7 @@ def _box(lower, upper) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def box_corners(lower, upper) -> np.ndarray:
+def box_corners(lower: npt.ArrayLike, upper: npt.ArrayLike) -> np.ndarray:
     """The 8 corners of an axis-aligned box.
 
     Parameters
@@ -71,20 +74,24 @@ class CalibrationFrame:
     points: np.ndarray
     name: str = "frame"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         pts = as_array(self.points, "points", shape=(None, 3), copy=True)
         pts.setflags(write=False)
         object.__setattr__(self, "points", pts)
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def box(cls, lower, upper, *, name: str = "box corners") -> CalibrationFrame:
+    def box(cls, lower: npt.ArrayLike, upper: npt.ArrayLike, *, name: str = "box corners") -> CalibrationFrame:
         """The 8 corners of the box from ``lower`` to ``upper`` (mm), as in the dissertation."""
         return cls(box_corners(lower, upper), name)
 
     @classmethod
     def centred_box(
-        cls, size=DEFAULT_BOX_SIZE, center=(0.0, 0.0, 0.0), *, name: str = "box corners"
+        cls,
+        size: npt.ArrayLike = DEFAULT_BOX_SIZE,
+        center: npt.ArrayLike = (0.0, 0.0, 0.0),
+        *,
+        name: str = "box corners",
     ) -> CalibrationFrame:
         """The 8 corners of a box of ``size`` (x, y, z) mm centred on ``center`` (default: 207 x 89 x 135 mm at the
         origin)."""
@@ -93,7 +100,9 @@ class CalibrationFrame:
         return cls.box(c - half, c + half, name=name)
 
     @classmethod
-    def around(cls, points, *, margin: float = 0.0, name: str = "bounding box corners") -> CalibrationFrame:
+    def around(
+        cls, points: npt.ArrayLike, *, margin: float = 0.0, name: str = "bounding box corners"
+    ) -> CalibrationFrame:
         """The corners of the axis-aligned bounding box of ``points`` (K, 3) mm, grown by ``margin`` mm on every
         side."""
         pts = as_array(points, "points", shape=(None, 3))
@@ -103,7 +112,14 @@ class CalibrationFrame:
         return cls.box(pts.min(axis=0) - m, pts.max(axis=0) + m, name=name)
 
     @classmethod
-    def lattice(cls, lower, upper, shape=(3, 3, 3), *, name: str = "lattice") -> CalibrationFrame:
+    def lattice(
+        cls,
+        lower: npt.ArrayLike,
+        upper: npt.ArrayLike,
+        shape: tuple[int, int, int] = (3, 3, 3),
+        *,
+        name: str = "lattice",
+    ) -> CalibrationFrame:
         """A regular lattice of ``shape`` (nx, ny, nz) points through the box, corners included.
 
         Each count must be at least 2; ``(2, 2, 2)`` gives the 8 corners.
@@ -127,11 +143,18 @@ class CalibrationFrame:
         """Largest coordinates (3,) mm of the frame's points."""
         return self.points.max(axis=0)
 
-    def project(self, views) -> list[np.ndarray]:
+    def project(self, views: Sequence[View]) -> list[np.ndarray]:
         """Exact pixels of the frame in each view: a list of arrays (K, 2), (u, v) px."""
         return [view.project(self.points) for view in views]
 
-    def observe(self, views, *, noise_sd: float = 0.0, round_to_pixel: bool = False, rng=None) -> list[np.ndarray]:
+    def observe(
+        self,
+        views: Sequence[View],
+        *,
+        noise_sd: float = 0.0,
+        round_to_pixel: bool = False,
+        rng: np.random.Generator | int | None = None,
+    ) -> list[np.ndarray]:
         """Pixels of the frame as a measurement would give them.
 
         Parameters
@@ -160,14 +183,14 @@ class CalibrationFrame:
 
     def calibrate(
         self,
-        views,
+        views: Sequence[View],
         *,
         noise_sd: float = 0.0,
         round_to_pixel: bool = False,
-        rng=None,
+        rng: np.random.Generator | int | None = None,
         kind: str = "auto",
         refine: bool = False,
-        pixels=None,
+        pixels: Sequence[npt.ArrayLike] | None = None,
     ) -> list[CalibrationResult]:
         """Calibrate each view from the frame's pixels in it.
 

@@ -35,10 +35,12 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array, check_positive
 from probscap.core.geometry.calibration import CalibrationResult, dlt_calibrate
@@ -72,7 +74,7 @@ class Phantom:
     name: str = "phantom"
     description: str = ""
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         ids = tuple(str(i) for i in self.ids)
         pts = as_array(self.points, "points", shape=(None, 3), copy=True)
         radii = as_array(np.broadcast_to(np.asarray(self.radii, dtype=float), (len(pts),)), "radii", copy=True)
@@ -108,7 +110,7 @@ class Phantom:
         """Largest distance (mm) of a bead centre from the centroid."""
         return float(np.linalg.norm(self.points - self.center, axis=1).max())
 
-    def transformed(self, T) -> Phantom:
+    def transformed(self, T: npt.ArrayLike) -> Phantom:
         """The phantom moved by a rigid 4x4 transform (mm)."""
         T = as_array(T, "T", shape=(4, 4))
         R = T[:3, :3]
@@ -163,7 +165,7 @@ class Phantom:
         }
 
 
-def load_phantom(name_or_path, *, base_dir=None) -> Phantom:
+def load_phantom(name_or_path: str | os.PathLike, *, base_dir: str | os.PathLike | None = None) -> Phantom:
     """A shipped phantom by name (``"box"``: the dissertation's calibration box; ``"cylinder"``) or a phantom JSON
     file."""
     key = str(name_or_path)
@@ -345,7 +347,9 @@ def _assign(pred: np.ndarray, blobs: np.ndarray, gate: float) -> tuple[np.ndarra
     return r[keep], c[keep]
 
 
-def _fit(phantom: Phantom, blobs: np.ndarray, bi: np.ndarray, ki: np.ndarray, guess: View, kind: str, min_markers: int):
+def _fit(
+    phantom: Phantom, blobs: np.ndarray, bi: np.ndarray, ki: np.ndarray, guess: View, kind: str, min_markers: int
+) -> CalibrationResult | None:
     """DLT on the pairs, refitted once without pairs beyond 4 robust SDs; None when degenerate."""
     import warnings
 
@@ -376,7 +380,7 @@ def _refine(
     min_markers: int,
     final_gate: float,
     max_iter: int = 40,
-):
+) -> tuple[CalibrationResult, np.ndarray, np.ndarray] | None:
     """Pair, calibrate, reproject, with a gate that shrinks to ``final_gate`` px (or 4 residual SDs), until the pairing
     settles.
 
@@ -407,7 +411,7 @@ def _refine(
 
 
 def match_markers(
-    blobs,
+    blobs: npt.ArrayLike,
     phantom: Phantom,
     guess: View,
     *,

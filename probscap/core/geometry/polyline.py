@@ -9,6 +9,8 @@ the outward normal of tangent (t_u, t_v) is (t_v, -t_u).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 __all__ = [
@@ -83,7 +85,7 @@ def outward_normals(poly: np.ndarray) -> np.ndarray:
     return n / norm
 
 
-def _segments(polylines) -> tuple[np.ndarray, np.ndarray]:
+def _segments(polylines: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     starts = [p for p in polylines if len(p)]
     if not starts:
         return np.zeros((0, 2)), np.zeros((0, 2))
@@ -92,7 +94,7 @@ def _segments(polylines) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def _previous_segments(polylines) -> np.ndarray:
+def _previous_segments(polylines: Sequence[np.ndarray]) -> np.ndarray:
     """For the segments of :func:`_segments`, the index (S,) of the one ending where each starts (in its polyline)."""
     sizes = np.array([len(p) for p in polylines if len(p)], dtype=np.int64)
     first = np.repeat(np.cumsum(sizes) - sizes, sizes)
@@ -100,7 +102,7 @@ def _previous_segments(polylines) -> np.ndarray:
     return np.where(j == first, first + np.repeat(sizes, sizes) - 1, j - 1)
 
 
-def closest_points_on_polylines(points: np.ndarray, polylines) -> tuple[np.ndarray, np.ndarray]:
+def closest_points_on_polylines(points: np.ndarray, polylines: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """For each point, the nearest point on any closed polyline and its distance.
 
     Exact, without comparing every point with every segment. The nearest
@@ -159,7 +161,7 @@ def closest_points_on_polylines(points: np.ndarray, polylines) -> tuple[np.ndarr
     return nearest, dist
 
 
-def _project_on_segments(p, a, d, dd):
+def _project_on_segments(p: np.ndarray, a: np.ndarray, d: np.ndarray, dd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Nearest points (n, S, 2) on segments ``a + t d`` of points ``p`` (n, 2), and their squared distances (n, S), px².
 
     ``a``, ``d`` are (n or 1, S, 2) px, ``dd = |d|²`` (n or 1, S) with zeros replaced by 1.
@@ -171,12 +173,12 @@ def _project_on_segments(p, a, d, dd):
     return q, d2
 
 
-def distances_to_polylines(points: np.ndarray, polylines) -> np.ndarray:
+def distances_to_polylines(points: np.ndarray, polylines: Sequence[np.ndarray]) -> np.ndarray:
     """Distance (K,) px from each point (K, 2) to the nearest closed polyline (inf if none)."""
     return closest_points_on_polylines(points, polylines)[1]
 
 
-def fill_polygons(polylines, shape: tuple[int, int]) -> np.ndarray:
+def fill_polygons(polylines: Sequence[np.ndarray], shape: tuple[int, int]) -> np.ndarray:
     """Boolean mask (rows, cols) of the pixel centres inside any of the closed polylines.
 
     Scanline even-odd fill: every edge crossing row ``v`` (half-open in v,

@@ -19,12 +19,21 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap.core.mesh import Mesh
 from probscap.core.observations import Observations
 from probscap.errors import DegenerateGeometryError, InputError
+
+if TYPE_CHECKING:
+    from probscap.core.contours import Contours
+    from probscap.core.geometry.pose_search import PoseSearchResult
+    from probscap.core.geometry.view import View
+    from probscap.core.pipeline_settings import ReconstructSettings
+    from probscap.core.shape.gp import LowRankGP
 
 __all__ = [
     "initial_pose",
@@ -45,7 +54,7 @@ __all__ = [
 ]
 
 
-def kabsch_transform(source, target, *, scale: bool) -> np.ndarray:
+def kabsch_transform(source: npt.ArrayLike, target: npt.ArrayLike, *, scale: bool) -> np.ndarray:
     """The 4x4 rigid (similarity) transform taking points ``source`` (K, 3) onto ``target`` (K, 3), mm."""
     from probscap.core.shape.alignment import rigid_align, similarity_matrix
 
@@ -54,12 +63,12 @@ def kabsch_transform(source, target, *, scale: bool) -> np.ndarray:
 
 
 def initial_pose(
-    model,
-    views,
-    contours,
+    model: LowRankGP,
+    views: Mapping[str, View],
+    contours: Mapping[str, Contours],
     *,
-    landmarks2d=None,
-    landmarks3d=None,
+    landmarks2d: Mapping | None = None,
+    landmarks3d: Mapping | None = None,
     method: str = "auto",
     scale: bool = False,
     search: Mapping | None = None,
@@ -95,7 +104,15 @@ class StartPose:
     sized: bool = True  # round 1 observes the mean at the start's size (not for landmarks: Kabsch as it was)
 
 
-def start_pose(model, views, contours, landmarks2d, landmarks3d, method, search) -> StartPose:
+def start_pose(
+    model: LowRankGP,
+    views: Mapping[str, View],
+    contours: Mapping[str, Contours],
+    landmarks2d: Mapping | None,
+    landmarks3d: Mapping | None,
+    method: str,
+    search: Mapping | None,
+) -> StartPose:
     if method == "identity":
         return StartPose(np.eye(4), np.eye(4), "identity")
     pts = landmark_points(model, views, landmarks2d, landmarks3d)
@@ -122,7 +139,9 @@ def start_pose(model, views, contours, landmarks2d, landmarks3d, method, search)
     return searched_pose(model, views, contours, search)
 
 
-def landmark_points(model, views, landmarks2d, landmarks3d) -> dict[str, np.ndarray]:
+def landmark_points(
+    model: LowRankGP, views: Mapping[str, View], landmarks2d: Mapping | None, landmarks3d: Mapping | None
+) -> dict[str, np.ndarray]:
     from probscap.core.geometry.triangulation import triangulate
 
     known = model.landmark_ids
@@ -143,7 +162,9 @@ def landmark_points(model, views, landmarks2d, landmarks3d) -> dict[str, np.ndar
     return out
 
 
-def silhouette_pose(model, views, contours) -> tuple[np.ndarray, np.ndarray]:
+def silhouette_pose(
+    model: LowRankGP, views: Mapping[str, View], contours: Mapping[str, Contours]
+) -> tuple[np.ndarray, np.ndarray]:
     from probscap.core.geometry.silhouette import silhouette_mask
     from probscap.core.geometry.triangulation import projection_jacobians
 
@@ -183,7 +204,9 @@ def silhouette_pose(model, views, contours) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ---------------------------------------------------------------------- start pose from anywhere, and its size
-def searched_pose(model, views, contours, search) -> StartPose:
+def searched_pose(
+    model: LowRankGP, views: Mapping[str, View], contours: Mapping[str, Contours], search: Mapping | None
+) -> StartPose:
     """The global pose search's pose (rigid, and with its scale), on the detected silhouette masks."""
     from probscap.core.geometry.pose_search import search_pose
 
@@ -193,7 +216,9 @@ def searched_pose(model, views, contours, search) -> StartPose:
     return posed_start(model, found.pose, found, mirrored=found.mirrored)
 
 
-def posed_start(model, S: np.ndarray, found, *, mirrored: bool, what: str = "pose search") -> StartPose:
+def posed_start(
+    model: LowRankGP, S: np.ndarray, found: PoseSearchResult, *, mirrored: bool, what: str = "pose search"
+) -> StartPose:
     """The start at a searched pose ``S`` (4, 4, with scale): the same image of the mean's centroid at scale 1 too."""
     s = float(np.cbrt(np.linalg.det(S[:3, :3])))
     c = np.asarray(model.mean).mean(axis=0)  # the search's centre; the mirror plane passes through it
@@ -205,7 +230,7 @@ def posed_start(model, S: np.ndarray, found, *, mirrored: bool, what: str = "pos
     return StartPose(T, S, how, found, mirrored)
 
 
-def search_options(settings) -> dict:
+def search_options(settings: ReconstructSettings) -> dict:
     """The ``[reconstruct]`` search settings as :func:`~probscap.core.geometry.pose_search.search_pose` arguments."""
     return {
         "n_rotations": settings.search_rotations,
@@ -215,7 +240,7 @@ def search_options(settings) -> dict:
     }
 
 
-def pose_mode(model, start: StartPose, settings) -> tuple[str, dict]:
+def pose_mode(model: LowRankGP, start: StartPose, settings: ReconstructSettings) -> tuple[str, dict]:
     """The pose the rounds estimate (``rigid``, ``similarity`` or ``fixed``) and why: the report's ``pose_mode``.
 
     ``auto`` compares the start's size ``s`` (silhouette areas or Umeyama on
@@ -286,7 +311,9 @@ def check_pose_information(obs: Observations, where: str) -> None:
         )
 
 
-def pose_step(prior, current_mean, obs: Observations, *, scale: bool = False) -> tuple[np.ndarray, float]:
+def pose_step(
+    prior: LowRankGP, current_mean: np.ndarray, obs: Observations, *, scale: bool = False
+) -> tuple[np.ndarray, float]:
     """One Gauss-Newton step of the pose, jointly with the shape: the world transform (4, 4) to apply and its size (mm).
 
     The observations are modelled as ``y_k = mean_k + W_k α + J_k δ + noise``

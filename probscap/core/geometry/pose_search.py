@@ -42,10 +42,16 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap.errors import DegenerateGeometryError, InputError
+
+if TYPE_CHECKING:
+    from probscap.core.geometry.view import View
+    from probscap.core.mesh.mesh import Mesh
 
 __all__ = ["PoseSearchResult", "search_pose", "rotation_candidates", "mirror_matrix"]
 
@@ -171,7 +177,7 @@ def rotation_candidates(n: int, *, max_rotation_deg: float = 180.0, min_candidat
     return Rotation.from_quat(q[keep]).as_matrix()
 
 
-def mirror_matrix(center) -> np.ndarray:
+def mirror_matrix(center: npt.ArrayLike) -> np.ndarray:
     """The 4x4 reflection ``x -> x - 2 ((x - c) · e_x) e_x`` through the plane at ``center`` (3,) mm normal to x.
 
     x is left-right (LPS), so this turns a bone of one side into one of the other.
@@ -203,7 +209,7 @@ def _angles_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
 class _Raster:
     """One view at one cell size: the detected silhouette on the cells, and how a candidate's points land on them."""
 
-    def __init__(self, view, mask: np.ndarray, cell_px: float, J: np.ndarray):
+    def __init__(self, view: View, mask: np.ndarray, cell_px: float, J: np.ndarray) -> None:
         rows, cols = view.image_shape
         self.view = view
         self.cell = float(cell_px)
@@ -258,8 +264,15 @@ class _Scorer:
     """Scores poses ``(R, mirrored)`` of the mesh points at one cell size, translation and scale solved per pose."""
 
     def __init__(
-        self, points: np.ndarray, center: np.ndarray, views: list, masks: list, cell_mm: float, *, scale: bool
-    ):
+        self,
+        points: np.ndarray,
+        center: np.ndarray,
+        views: list[View],
+        masks: list[np.ndarray],
+        cell_mm: float,
+        *,
+        scale: bool,
+    ) -> None:
         from probscap.core.geometry.triangulation import projection_jacobians
 
         self.points = points - center  # (M, 3) about the centroid
@@ -292,7 +305,7 @@ class _Scorer:
             iou[sl], s_out[sl], t_out[sl] = self._evaluate(R[sl], mirrored[sl])
         return iou, s_out, t_out
 
-    def _evaluate(self, R, mirrored):
+    def _evaluate(self, R: np.ndarray, mirrored: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         C = len(R)
         R = np.where(mirrored[:, None, None], R * np.array([-1.0, 1.0, 1.0]), R)  # mirrored: reflect x first
         pts = self.points.T
@@ -340,7 +353,7 @@ class _Scorer:
         return T
 
 
-def _surface_points(mesh, spacing_mm: float) -> np.ndarray:
+def _surface_points(mesh: Mesh, spacing_mm: float) -> np.ndarray:
     """Points (K, 3) mm on the surface of ``mesh`` no farther apart than about ``spacing_mm``.
 
     The vertices, and on every face with an edge longer than the spacing a
@@ -369,7 +382,7 @@ def _voxel_subsample(points: np.ndarray, voxel_mm: float) -> np.ndarray:
 
 # ---------------------------------------------------------------------- the search
 def search_pose(
-    mesh,
+    mesh: Mesh,
     views: Mapping,
     masks: Mapping,
     *,

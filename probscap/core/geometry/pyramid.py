@@ -10,6 +10,7 @@ image it was binned from.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -35,7 +36,7 @@ def binning_factor(mm_per_px: float, target_mm: float) -> int:
     return max(1, int(math.floor(target_mm / mm_per_px * (1.0 + 1e-9))))
 
 
-def pyramid_factors(mm_per_px: float, levels_mm) -> list[int]:
+def pyramid_factors(mm_per_px: float, levels_mm: Iterable[float]) -> list[int]:
     """Binning factors (coarsest first, each > 1, strictly decreasing) for the pixel sizes ``levels_mm`` (mm).
 
     Levels at or finer than the image's own pixels, and levels that repeat a

@@ -15,7 +15,14 @@ Used by the pipeline (silhouette residuals, the initial pose) and the
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from probscap.core.contours import Contours
+    from probscap.core.geometry.view import View
+    from probscap.core.mesh.mesh import Mesh
 
 __all__ = [
     "Topology",
@@ -32,7 +39,7 @@ __all__ = [
 class Topology:
     """Edges of a closed triangle mesh with the two faces each one separates."""
 
-    def __init__(self, faces: np.ndarray):
+    def __init__(self, faces: np.ndarray) -> None:
         f = np.asarray(faces, dtype=np.int64)
         half = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
         face_of = np.repeat(np.arange(len(f)), 3)
@@ -61,7 +68,7 @@ def topology(faces: np.ndarray) -> Topology:
     return topo
 
 
-def _facing(mesh, view) -> np.ndarray:
+def _facing(mesh: Mesh, view: View) -> np.ndarray:
     """Whether each face faces the source (its normal points against the ray), (F,) bool."""
     n = mesh.face_normals()
     if view.kind == "parallel":
@@ -71,7 +78,7 @@ def _facing(mesh, view) -> np.ndarray:
     return np.einsum("ij,ij->i", n, d) < 0
 
 
-def rim_vertices(mesh, view) -> np.ndarray:
+def rim_vertices(mesh: Mesh, view: View) -> np.ndarray:
     """Ids (R,) of the vertices on silhouette edges of ``mesh`` (a closed Mesh) in ``view``."""
     topo = topology(mesh.faces)
     front = _facing(mesh, view)
@@ -79,7 +86,7 @@ def rim_vertices(mesh, view) -> np.ndarray:
     return np.unique(topo.edges[sil].reshape(-1))
 
 
-def _raster(mesh, view, s: int, *, margin: int = 8) -> tuple[np.ndarray, int, int]:
+def _raster(mesh: Mesh, view: View, s: int, *, margin: int = 8) -> tuple[np.ndarray, int, int]:
     """The mask of the projected front faces at ``s`` times the view's resolution, in the box they cover.
 
     Returns the box's mask (bool) and its first row and column in the
@@ -109,7 +116,7 @@ def _raster(mesh, view, s: int, *, margin: int = 8) -> tuple[np.ndarray, int, in
     return mask.astype(bool), r0, c0
 
 
-def silhouette_mask(mesh, view, *, supersample: int = 2) -> tuple[np.ndarray, int]:
+def silhouette_mask(mesh: Mesh, view: View, *, supersample: int = 2) -> tuple[np.ndarray, int]:
     """Mask of the projected mesh, at ``supersample`` times the view's resolution, and that factor.
 
     Pixel ``(r, c)`` of the mask is centred at image ``(u, v) = ((c + 0.5) / s - 0.5, (r + 0.5) / s - 0.5)``.
@@ -122,7 +129,7 @@ def silhouette_mask(mesh, view, *, supersample: int = 2) -> tuple[np.ndarray, in
     return mask, s
 
 
-def supersample_for(view, *, raster_mm: float = 0.5) -> int:
+def supersample_for(view: View, *, raster_mm: float = 0.5) -> int:
     """The supersampling that rasterises ``view`` at pixels of at most ``raster_mm`` at its isocentre (2 at 1 mm, 1
     at 0.5 mm or finer)."""
     return max(1, int(np.ceil(view.mm_per_pixel() / raster_mm * (1.0 - 1e-9))))
@@ -139,7 +146,9 @@ def _covered(mask: np.ndarray, s: int, uv: np.ndarray, r0: int = 0, c0: int = 0)
     return out
 
 
-def outer_rim(mesh, view, *, offset_px: float = 1.5, supersample: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def outer_rim(
+    mesh: Mesh, view: View, *, offset_px: float = 1.5, supersample: int = 2
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Outer rim vertices of ``mesh`` in ``view``: ids (R,), pixels (R, 2) and outward 2D unit normals (R, 2).
 
     A rim vertex is outer when the point ``offset_px`` outside it along its
@@ -165,7 +174,7 @@ def outer_rim(mesh, view, *, offset_px: float = 1.5, supersample: int = 2) -> tu
     return ids[outer], uv[outer], n2[outer]
 
 
-def silhouette_contours(mesh, view, *, supersample: int = 2):
+def silhouette_contours(mesh: Mesh, view: View, *, supersample: int = 2) -> Contours:
     """The outer silhouette of the projected mesh as :class:`~probscap.core.contours.Contours` in view pixels.
 
     Contoured in the box the projection covers (the same polylines as on the
@@ -196,7 +205,7 @@ def _downsample(mask: np.ndarray, s: int) -> np.ndarray:
     return mask[: r * s, : c * s].reshape(r, s, c, s).mean(axis=(1, 3)) >= 0.5
 
 
-def projected_mask(mesh, view, *, chunk: int = 4_000_000) -> np.ndarray:
+def projected_mask(mesh: Mesh, view: View, *, chunk: int = 4_000_000) -> np.ndarray:
     """Pixels (rows, cols) bool whose centre lies inside the projection of closed ``mesh``: exactly the rays that hit
     it.
 

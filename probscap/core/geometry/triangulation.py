@@ -19,9 +19,11 @@ maximum-likelihood point (``refine=True``) to first order in the noise.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array, check_positive
 from probscap.core.geometry.checks import check_condition, finite_points
@@ -93,12 +95,12 @@ class Triangulation:
 
 
 def triangulate(
-    views,
-    points2d,
+    views: Iterable[View | npt.ArrayLike],
+    points2d: npt.ArrayLike | Sequence[npt.ArrayLike],
     *,
     refine: bool = False,
     pixel_sd: float | None = None,
-    pixel_covariance=None,
+    pixel_covariance: npt.ArrayLike | None = None,
     max_iterations: int = 50,
 ) -> Triangulation:
     """Triangulate 3D points from their pixels in two or more views.
@@ -160,7 +162,9 @@ def triangulate(
     return Triangulation(X, proj - uv, cond, cov, tuple(v.name for v in views))
 
 
-def reprojection_errors(views, points3d, points2d) -> np.ndarray:
+def reprojection_errors(
+    views: Iterable[View | npt.ArrayLike], points3d: npt.ArrayLike, points2d: npt.ArrayLike | Sequence[npt.ArrayLike]
+) -> np.ndarray:
     """Distance (V, K) px between the projections of ``points3d`` (K, 3) mm and measured ``points2d`` (V, K, 2) px."""
     views, uv = _inputs(views, points2d)
     X = finite_points(points3d, "points3d", 3)
@@ -169,7 +173,13 @@ def reprojection_errors(views, points3d, points2d) -> np.ndarray:
     return np.stack([np.linalg.norm(v.project(X) - p, axis=1) for v, p in zip(views, uv)])
 
 
-def point_covariance(views, points3d, *, pixel_sd: float | None = 1.0, pixel_covariance=None) -> np.ndarray:
+def point_covariance(
+    views: Iterable[View | npt.ArrayLike],
+    points3d: npt.ArrayLike,
+    *,
+    pixel_sd: float | None = 1.0,
+    pixel_covariance: npt.ArrayLike | None = None,
+) -> np.ndarray:
     """First-order covariance (K, 3, 3) mm^2 of points triangulated from pixels with the given noise.
 
     This is how pixel error becomes 3D error: ``(sum_i J_i^T S_i^-1 J_i)^-1``
@@ -201,7 +211,7 @@ def point_covariance(views, points3d, *, pixel_sd: float | None = 1.0, pixel_cov
     return _spd_inverse(np.einsum("vkai,vkaj->kij", Jw, Jw))
 
 
-def projection_jacobians(views, points3d) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def projection_jacobians(views: Sequence[View], points3d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pixels, their Jacobians and depths of points in each view.
 
     Parameters
@@ -234,7 +244,7 @@ def projection_jacobians(views, points3d) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 # ---------------------------------------------------------------------- internals
-def _views(views) -> list[View]:
+def _views(views: Iterable[View | npt.ArrayLike]) -> list[View]:
     try:
         views = list(views)
     except TypeError as exc:
@@ -242,7 +252,9 @@ def _views(views) -> list[View]:
     return [as_view(v, f"views[{i}]") for i, v in enumerate(views)]
 
 
-def _inputs(views, points2d) -> tuple[list[View], np.ndarray]:
+def _inputs(
+    views: Iterable[View | npt.ArrayLike], points2d: npt.ArrayLike | Sequence[npt.ArrayLike]
+) -> tuple[list[View], np.ndarray]:
     views = _views(views)
     if len(views) < 2:
         raise DegenerateGeometryError(
@@ -269,7 +281,7 @@ def _inputs(views, points2d) -> tuple[list[View], np.ndarray]:
     return views, np.stack(uv)
 
 
-def _whitening(V: int, K: int, pixel_sd, pixel_covariance) -> np.ndarray | None:
+def _whitening(V: int, K: int, pixel_sd: float | None, pixel_covariance: npt.ArrayLike | None) -> np.ndarray | None:
     """Matrices (V, K, 2, 2) that turn pixel residuals into unit-variance ones (L^-1 of S = L L^T), or None."""
     if pixel_sd is not None and pixel_covariance is not None:
         raise InputError("give either `pixel_sd` or `pixel_covariance`, not both")
@@ -322,7 +334,9 @@ def _linear(views: list[View], uv: np.ndarray, w: np.ndarray | None, whiten: np.
     return np.einsum("kai,ka->ki", Vt, coef)
 
 
-def _cost(views, uv, X, whiten) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _cost(
+    views: Sequence[View], uv: np.ndarray, X: np.ndarray, whiten: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     proj, J, w = projection_jacobians(views, X)
     r = proj - uv
     if whiten is not None:
@@ -337,7 +351,9 @@ def _cost(views, uv, X, whiten) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     return cost, r, J, w
 
 
-def _levenberg_marquardt(views, uv, X, whiten, max_iterations: int) -> np.ndarray:
+def _levenberg_marquardt(
+    views: Sequence[View], uv: np.ndarray, X: np.ndarray, whiten: np.ndarray | None, max_iterations: int
+) -> np.ndarray:
     """Minimise each point's (whitened) reprojection error; vectorised over points."""
     X = X.copy()
     lam = np.full(len(X), 1e-3)

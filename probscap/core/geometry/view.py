@@ -14,11 +14,14 @@ from __future__ import annotations
 
 import json
 import math
+import os
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array, check_positive
 from probscap.errors import DegenerateGeometryError, InputError
@@ -74,7 +77,7 @@ class View:
     source_to_isocenter: float | None = None
     meta: dict = field(default_factory=dict, compare=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         P = as_array(self.P, "P", shape=(3, 4), copy=True)
         if self.kind not in ("parallel", "perspective"):
             raise InputError(f"parameter `kind` must be 'parallel' or 'perspective', got {self.kind!r}")
@@ -124,7 +127,7 @@ class View:
         kind: Kind = "parallel",
         image_shape: tuple[int, int] = (256, 256),
         pixel_spacing: float = 1.0,
-        isocenter=(0.0, 0.0, 0.0),
+        isocenter: npt.ArrayLike = (0.0, 0.0, 0.0),
         source_to_isocenter: float = 1000.0,
         source_to_detector: float = 1200.0,
         name: str | None = None,
@@ -166,12 +169,12 @@ class View:
     @classmethod
     def from_pose(
         cls,
-        rotation,
+        rotation: npt.ArrayLike,
         *,
         kind: Kind = "parallel",
         image_shape: tuple[int, int] = (256, 256),
         pixel_spacing: float = 1.0,
-        isocenter=(0.0, 0.0, 0.0),
+        isocenter: npt.ArrayLike = (0.0, 0.0, 0.0),
         source_to_isocenter: float = 1000.0,
         source_to_detector: float = 1200.0,
         name: str = "view",
@@ -258,7 +261,7 @@ class View:
             return o + self.source_to_isocenter * d
         return o - (o @ d) * d
 
-    def mm_per_pixel(self, point=None) -> float:
+    def mm_per_pixel(self, point: npt.ArrayLike | None = None) -> float:
         """Size (mm) at ``point`` of one pixel: the inverse RMS singular value of the projection's Jacobian there.
 
         Parameters
@@ -310,7 +313,7 @@ class View:
             dict(self.meta),
         )
 
-    def project(self, points) -> np.ndarray:
+    def project(self, points: npt.ArrayLike) -> np.ndarray:
         """Project 3D points to pixels.
 
         Parameters
@@ -331,7 +334,7 @@ class View:
             )
         return h[:, :2] / w
 
-    def depth(self, points) -> np.ndarray:
+    def depth(self, points: npt.ArrayLike) -> np.ndarray:
         """Distance (K,) mm along the beam: from the source (perspective) or along ``direction`` (parallel)."""
         X = as_array(points, "points", shape=(None, 3))
         if self.kind == "parallel":
@@ -339,7 +342,7 @@ class View:
         M = self.P[:, :3]
         return (X @ M[2] + self.P[2, 3]) / np.linalg.norm(M[2])
 
-    def rays(self, pixels=None) -> tuple[np.ndarray, np.ndarray]:
+    def rays(self, pixels: npt.ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Ray origins and unit directions through pixels.
 
         Parameters
@@ -374,7 +377,7 @@ class View:
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         return np.broadcast_to(src, dirs.shape).copy(), dirs
 
-    def contains(self, pixels, *, margin: float = 0.0) -> np.ndarray:
+    def contains(self, pixels: npt.ArrayLike, *, margin: float = 0.0) -> np.ndarray:
         """Whether (u, v) pixels (K, 2) lie on the detector, within ``margin`` pixels."""
         uv = as_array(pixels, "pixels", shape=(None, 2))
         return (
@@ -407,12 +410,12 @@ class View:
     @classmethod
     def from_dlt_parameters(
         cls,
-        L,
+        L: npt.ArrayLike,
         *,
         kind: Kind | None = None,
-        image_shape=(256, 256),
-        name="view",
-        pixel_spacing=1.0,
+        image_shape: tuple[int, int] = (256, 256),
+        name: str = "view",
+        pixel_spacing: float = 1.0,
         origin_in_front: bool = True,
     ) -> View:
         """A view from the 11 DLT parameters.
@@ -499,7 +502,7 @@ class View:
         except (TypeError, ValueError) as exc:
             raise InputError(f"{where}view {d.get('name', '?')!r} is malformed: {exc}") from exc
 
-    def __eq__(self, other):
+    def __eq__(self, other: object) -> bool:
         if not isinstance(other, View):
             return NotImplemented
         return (
@@ -513,14 +516,14 @@ class View:
     __hash__ = None
 
 
-def save_views(path, views) -> Path:
+def save_views(path: str | os.PathLike, views: Sequence[View]) -> Path:
     """Write views to a JSON file ``{"views": [...]}`` atomically."""
     from probscap._util.atomic import write_json
 
     return write_json(path, {"views": [v.to_dict() for v in views]})
 
 
-def load_views(path) -> list[View]:
+def load_views(path: str | os.PathLike) -> list[View]:
     """Read a views JSON file written by :func:`save_views` (or a single view's dict)."""
     path = Path(path)
     if path.is_dir():
@@ -541,7 +544,7 @@ def load_views(path) -> list[View]:
     return [View.from_dict(d, source=str(path), index=i) for i, d in enumerate(items)]
 
 
-def as_view(value, name: str = "view") -> View:
+def as_view(value: View | npt.ArrayLike, name: str = "view") -> View:
     """Return ``value`` as a :class:`View`: a View as it is, a (3, 4) matrix as a view of its kind.
 
     A matrix whose last row is ``(0, 0, 0, s)`` becomes a parallel view,
@@ -557,7 +560,7 @@ def as_view(value, name: str = "view") -> View:
 __all__ += ["save_views", "load_views", "as_view"]
 
 
-def check_views(views) -> dict[str, View]:
+def check_views(views: Mapping[str, View] | Iterable[View]) -> dict[str, View]:
     """Views as a name -> View dict (from a dict or a sequence), validated: View objects with distinct names."""
     from collections.abc import Mapping
 
