@@ -23,7 +23,10 @@ contour).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+import numpy.typing as npt
 
 from probscap.errors import InputError
 
@@ -48,7 +51,9 @@ class SignedDistanceField:
     #: Grid points nearer than this to a polyline (px) get the fine (0.05 px) resample's distance.
     NEAR_PX = 4.0
 
-    def __init__(self, polylines, image_shape, *, pad: int = 24, supersample: int = 2):
+    def __init__(
+        self, polylines: Sequence[npt.ArrayLike], image_shape: tuple[int, int], *, pad: int = 24, supersample: int = 2
+    ) -> None:
         from scipy.spatial import cKDTree
 
         from probscap.core.geometry import polyline as _polyline
@@ -86,7 +91,7 @@ class SignedDistanceField:
         gi, gj = np.gradient(self.values_grid, 1.0 / self.s)
         self._grids = (self.values_grid.ravel(), gj.ravel(), gi.ravel())
 
-    def _weights(self, uv):
+    def _weights(self, uv: npt.ArrayLike) -> tuple[tuple[int, ...], np.ndarray, np.ndarray, np.ndarray]:
         p = np.asarray(uv, dtype=np.float64)
         flat = p.reshape(-1, 2)
         x = np.clip((flat[:, 0] - self.origin[0]) * self.s, 0.0, self.shape[1] - 1.0)
@@ -97,18 +102,18 @@ class SignedDistanceField:
         i0 = np.minimum(y.astype(np.intp), self.shape[0] - 2)
         return p.shape[:-1], i0 * self.shape[1] + j0, x - j0, y - i0
 
-    def _interpolate(self, grid, idx, fx, fy):
+    def _interpolate(self, grid: np.ndarray, idx: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
         n = self.shape[1]
         top = grid[idx] * (1.0 - fx) + grid[idx + 1] * fx
         bottom = grid[idx + n] * (1.0 - fx) + grid[idx + n + 1] * fx
         return top * (1.0 - fy) + bottom * fy
 
-    def __call__(self, uv) -> np.ndarray:
+    def __call__(self, uv: npt.ArrayLike) -> np.ndarray:
         """Signed distance (...) px at points ``uv`` (..., 2) in (u, v) pixels."""
         shape, idx, fx, fy = self._weights(uv)
         return self._interpolate(self._grids[0], idx, fx, fy).reshape(shape)
 
-    def gradient(self, uv) -> np.ndarray:
+    def gradient(self, uv: npt.ArrayLike) -> np.ndarray:
         """Gradient (..., 2) of the signed distance at ``uv`` (..., 2): the contour's outward normal near it."""
         shape, idx, fx, fy = self._weights(uv)
         return np.stack([self._interpolate(g, idx, fx, fy).reshape(shape) for g in self._grids[1:]], axis=-1)

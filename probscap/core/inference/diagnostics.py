@@ -22,11 +22,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["ChainDiagnostics", "autocorrelation_time", "effective_sample_size", "converged", "burn_in_and_thin"]
 
 
-def autocorrelation_time(chain, *, c: float = 5.0) -> np.ndarray:
+def autocorrelation_time(chain: npt.ArrayLike, *, c: float = 5.0) -> np.ndarray:
     """Integrated autocorrelation time (D,) in steps of a chain (T, W, D) (no reliability check)."""
     from emcee.autocorr import integrated_time
 
@@ -36,7 +37,7 @@ def autocorrelation_time(chain, *, c: float = 5.0) -> np.ndarray:
     return integrated_time(x, c=c, tol=0, quiet=True)
 
 
-def effective_sample_size(chain, tau=None) -> np.ndarray:
+def effective_sample_size(chain: npt.ArrayLike, tau: npt.ArrayLike | None = None) -> np.ndarray:
     """Effective sample size (D,) of a chain (T, W, D): ``T W / τ``."""
     x = np.asarray(chain)
     t = autocorrelation_time(x) if tau is None else np.asarray(tau, dtype=np.float64)
@@ -44,7 +45,14 @@ def effective_sample_size(chain, tau=None) -> np.ndarray:
 
 
 def converged(
-    steps: int, tau, tau_previous, *, factor: float = 50.0, rtol: float = 0.01, ess=None, min_ess: float = 0.0
+    steps: int,
+    tau: npt.ArrayLike,
+    tau_previous: npt.ArrayLike | None,
+    *,
+    factor: float = 50.0,
+    rtol: float = 0.01,
+    ess: npt.ArrayLike | None = None,
+    min_ess: float = 0.0,
 ) -> tuple[bool, str]:
     """The stopping rule and why not: ``steps > factor x τ``, ``|Δτ| / τ < rtol``, ``ESS >= min_ess`` (each parameter).
 
@@ -77,7 +85,7 @@ def converged(
     return False, "; ".join(why)
 
 
-def burn_in_and_thin(tau, steps: int) -> tuple[int, int]:
+def burn_in_and_thin(tau: npt.ArrayLike, steps: int) -> tuple[int, int]:
     """Steps to discard (``2 max τ``, at most half the chain) and thinning (``max(1, min τ / 2)``)."""
     t = np.asarray(tau, dtype=np.float64)
     if not np.all(np.isfinite(t)):

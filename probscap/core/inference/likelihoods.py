@@ -27,11 +27,21 @@ Each term carries a ``weight`` (tempering) multiplying its log-likelihood.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array, check_positive
 from probscap.core.observations import Observations
 from probscap.errors import InputError
+
+if TYPE_CHECKING:
+    from probscap.core.contours import Contours
+    from probscap.core.geometry.view import View
+    from probscap.core.inference._distance import SignedDistanceField
+    from probscap.core.mesh.mesh import Mesh
 
 __all__ = [
     "robust_loss",
@@ -45,7 +55,7 @@ __all__ = [
 ]
 
 
-def robust_loss(r, kind: str = "student_t", *, df: float = 5.0, threshold: float = 2.0) -> np.ndarray:
+def robust_loss(r: npt.ArrayLike, kind: str = "student_t", *, df: float = 5.0, threshold: float = 2.0) -> np.ndarray:
     """The loss ``ρ(r)`` of residuals ``r`` in standard deviations: the negative log-likelihood up to a constant.
 
     ``gaussian``: ``r²/2``. ``huber``: ``r²/2`` for ``|r| <= threshold``,
@@ -65,7 +75,7 @@ def robust_loss(r, kind: str = "student_t", *, df: float = 5.0, threshold: float
     raise InputError(f"unknown loss {kind!r}; use 'student_t', 'huber' or 'gaussian'")
 
 
-def robust_weight(r, kind: str = "student_t", *, df: float = 5.0, threshold: float = 2.0) -> np.ndarray:
+def robust_weight(r: npt.ArrayLike, kind: str = "student_t", *, df: float = 5.0, threshold: float = 2.0) -> np.ndarray:
     """The IRLS weight ``ρ'(r) / r`` (> 0): the curvature a Gaussian approximation gives each residual."""
     r = np.asarray(r, dtype=np.float64)
     if kind == "gaussian":
@@ -78,7 +88,7 @@ def robust_weight(r, kind: str = "student_t", *, df: float = 5.0, threshold: flo
     raise InputError(f"unknown loss {kind!r}; use 'student_t', 'huber' or 'gaussian'")
 
 
-def project(view, points) -> np.ndarray:
+def project(view: View, points: npt.ArrayLike) -> np.ndarray:
     """Pixels (..., 2) of world points (..., 3) mm in ``view`` (parallel or perspective), vectorised."""
     P = view.P
     X = np.asarray(points, dtype=np.float64)
@@ -90,7 +100,7 @@ def project(view, points) -> np.ndarray:
 
 
 def outer_boundary_rim(
-    mesh, view, *, offset_px: float = 1.5, closing_px: float = 2.0, envelope_px: float = 0.3
+    mesh: Mesh, view: View, *, offset_px: float = 1.5, closing_px: float = 2.0, envelope_px: float = 0.3
 ) -> tuple[np.ndarray, np.ndarray]:
     """Rim vertices of ``mesh`` on the outer boundary of its projection in ``view``, as a detector sees it: ids (R,),
     pixels (R, 2).
@@ -138,26 +148,26 @@ class Term:
     weight: float = 1.0
     vertex_ids: np.ndarray
 
-    def log_likelihood(self, points) -> np.ndarray:  # pragma: no cover - abstract
+    def log_likelihood(self, points: npt.ArrayLike) -> np.ndarray:  # pragma: no cover - abstract
         """Log-likelihood (W,) of world positions ``points`` (W, K, 3) mm of :attr:`vertex_ids`."""
         raise NotImplementedError
 
-    def linearize(self, points) -> Observations:  # pragma: no cover - abstract
+    def linearize(self, points: npt.ArrayLike) -> Observations:  # pragma: no cover - abstract
         """The Gaussian approximation of ``weight x log-likelihood`` at positions ``points`` (K, 3) mm."""
         raise NotImplementedError
 
-    def at(self, mesh) -> Term:
+    def at(self, mesh: Mesh) -> Term:
         """The term re-derived at a base shape (world-frame Mesh); most terms do not depend on it."""
         return self
 
-    def restored(self, vertex_ids, density: float = 1.0) -> Term:
+    def restored(self, vertex_ids: npt.ArrayLike, density: float = 1.0) -> Term:
         """The term on stored vertex ids (a saved setup); only terms whose vertices depend on the shape change."""
         return self
 
     def summary(self) -> dict:
         return {"name": self.name, "weight": self.weight, "vertices": int(len(self.vertex_ids))}
 
-    def _points(self, points) -> np.ndarray:
+    def _points(self, points: npt.ArrayLike) -> np.ndarray:
         X = np.asarray(points, dtype=np.float64)
         if X.ndim == 2:
             X = X[None]
@@ -168,7 +178,7 @@ class Term:
         return X
 
 
-def _covariances(value, K: int, name: str) -> np.ndarray:
+def _covariances(value: float | npt.ArrayLike, K: int, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim == 0:
         sd = check_positive(arr, name)
@@ -204,7 +214,15 @@ class Landmarks3D(Term):
 
     name = "landmarks3d"
 
-    def __init__(self, vertex_ids, targets, noise=1.0, *, weight: float = 1.0, labels=None):
+    def __init__(
+        self,
+        vertex_ids: npt.ArrayLike,
+        targets: npt.ArrayLike,
+        noise: float | npt.ArrayLike = 1.0,
+        *,
+        weight: float = 1.0,
+        labels: Sequence[str] | None = None,
+    ) -> None:
         self.vertex_ids = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
         K = len(self.vertex_ids)
         if K == 0:
@@ -215,11 +233,11 @@ class Landmarks3D(Term):
         self.weight = check_positive(weight, "weight")
         self.labels = tuple(labels) if labels is not None else tuple(str(i) for i in self.vertex_ids)
 
-    def log_likelihood(self, points) -> np.ndarray:
+    def log_likelihood(self, points: npt.ArrayLike) -> np.ndarray:
         r = self._points(points) - self.targets
         return -0.5 * self.weight * np.einsum("wki,wki->w", (r[:, :, None, :] @ self.precision)[:, :, 0, :], r)
 
-    def linearize(self, points) -> Observations:
+    def linearize(self, points: npt.ArrayLike) -> Observations:
         return Observations.from_covariance(
             self.vertex_ids,
             self.targets,
@@ -245,7 +263,16 @@ class Landmarks2D(Term):
 
     name = "landmarks2d"
 
-    def __init__(self, view, vertex_ids, pixels, sd_px: float = 1.0, *, weight: float = 1.0, labels=None):
+    def __init__(
+        self,
+        view: View,
+        vertex_ids: npt.ArrayLike,
+        pixels: npt.ArrayLike,
+        sd_px: float = 1.0,
+        *,
+        weight: float = 1.0,
+        labels: Sequence[str] | None = None,
+    ) -> None:
         self.view = view
         self.vertex_ids = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
         K = len(self.vertex_ids)
@@ -256,12 +283,12 @@ class Landmarks2D(Term):
         self.weight = check_positive(weight, "weight")
         self.labels = tuple(labels) if labels is not None else tuple(str(i) for i in self.vertex_ids)
 
-    def log_likelihood(self, points) -> np.ndarray:
+    def log_likelihood(self, points: npt.ArrayLike) -> np.ndarray:
         r = project(self.view, self._points(points)) - self.pixels
         out = -0.5 * self.weight * np.einsum("wki,wki->w", r, r) / self.sd_px**2
         return np.where(np.isfinite(out), out, -np.inf)
 
-    def linearize(self, points) -> Observations:
+    def linearize(self, points: npt.ArrayLike) -> Observations:
         from probscap.core.geometry.triangulation import projection_jacobians
 
         X = as_array(points, "points", shape=(len(self.vertex_ids), 3))
@@ -308,8 +335,8 @@ class Silhouette(Term):
 
     def __init__(
         self,
-        view,
-        contours,
+        view: View,
+        contours: Contours | None,
         sd_px: float = 0.5,
         *,
         loss: str = "student_t",
@@ -317,9 +344,9 @@ class Silhouette(Term):
         threshold: float = 2.0,
         correlation_px: float = 3.0,
         weight: float = 1.0,
-        vertex_ids=None,
-        _field=None,
-    ):
+        vertex_ids: npt.ArrayLike | None = None,
+        _field: SignedDistanceField | None = None,
+    ) -> None:
         from probscap.core.inference._distance import SignedDistanceField
 
         if loss not in ("student_t", "huber", "gaussian"):
@@ -345,7 +372,7 @@ class Silhouette(Term):
         )
         self.density = 1.0
 
-    def at(self, mesh) -> Silhouette:
+    def at(self, mesh: Mesh) -> Silhouette:
         """The term on the outer rim vertices of ``mesh`` (world frame) in this view, thinned and weighted by their
         spacing.
 
@@ -373,7 +400,7 @@ class Silhouette(Term):
         spacing = float(np.median(cKDTree(uv).query(uv, k=2)[0][:, 1]))
         return self.restored(ids, 1.0 if self.correlation_px <= 0 else min(1.0, spacing / self.correlation_px))
 
-    def restored(self, vertex_ids, density: float = 1.0) -> Silhouette:
+    def restored(self, vertex_ids: npt.ArrayLike, density: float = 1.0) -> Silhouette:
         out = Silhouette(
             self.view,
             self.contours,
@@ -389,13 +416,13 @@ class Silhouette(Term):
         out.density = float(density)
         return out
 
-    def residuals(self, points) -> np.ndarray:
+    def residuals(self, points: npt.ArrayLike) -> np.ndarray:
         """Signed distances (W, K) of the projected vertices from the contour, in SDs (positive outside)."""
         uv = project(self.view, self._points(points))
         r = self.field(uv) / self.sd_px
         return np.where(np.all(np.isfinite(uv), axis=-1), r, np.inf)
 
-    def log_likelihood(self, points) -> np.ndarray:
+    def log_likelihood(self, points: npt.ArrayLike) -> np.ndarray:
         if len(self.vertex_ids) == 0:
             raise InputError(
                 f"the silhouette term of view {self.view.name!r} has no rim vertices yet; derive it at a "
@@ -405,7 +432,7 @@ class Silhouette(Term):
         out = -self.weight * self.density * robust_loss(r, self.loss, df=self.df, threshold=self.threshold).sum(axis=1)
         return np.where(np.isfinite(out), out, -np.inf)
 
-    def linearize(self, points) -> Observations:
+    def linearize(self, points: npt.ArrayLike) -> Observations:
         from probscap.core.geometry.triangulation import projection_jacobians
 
         X = as_array(points, "points", shape=(len(self.vertex_ids), 3))

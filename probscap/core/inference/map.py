@@ -17,9 +17,11 @@ the prior's, through an eigen-decomposition.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap.errors import InputError
 
@@ -61,7 +63,9 @@ class MapResult:
         }
 
 
-def finite_difference_gradient(log_prob, theta, scales, *, step: float = 1e-4) -> tuple[float, np.ndarray]:
+def finite_difference_gradient(
+    log_prob: Callable[[np.ndarray], np.ndarray], theta: npt.ArrayLike, scales: npt.ArrayLike, *, step: float = 1e-4
+) -> tuple[float, np.ndarray]:
     """Value and central-difference gradient (D,) of a vectorised ``log_prob`` at ``theta`` (D,), steps ``step x
     scales``."""
     th = np.asarray(theta, dtype=np.float64)
@@ -85,7 +89,13 @@ _CODES = {
 
 
 def find_map(
-    log_prob, theta0, *, scales=None, max_evaluations: int = 300, ftol_abs: float = 1e-6, xtol_rel: float = 1e-7
+    log_prob: Callable[[np.ndarray], np.ndarray],
+    theta0: npt.ArrayLike,
+    *,
+    scales: npt.ArrayLike | None = None,
+    max_evaluations: int = 300,
+    ftol_abs: float = 1e-6,
+    xtol_rel: float = 1e-7,
 ) -> MapResult:
     """Maximise a vectorised log-posterior from ``theta0`` with nlopt (L-BFGS, central differences; BOBYQA polish).
 
@@ -122,7 +132,7 @@ def find_map(
         )
     best = {"z": np.zeros(D), "f": -start, "n": 1}
 
-    def objective(z, grad):
+    def objective(z: np.ndarray, grad: np.ndarray) -> float:
         th = th0 + s * z
         if grad.size > 0:
             f, g = finite_difference_gradient(log_prob, th, s)
@@ -160,7 +170,9 @@ def find_map(
     return MapResult(th0 + s * z, -best["f"], start, best["n"], message, converged)
 
 
-def _hessian(log_prob, theta, scales, step: float) -> np.ndarray:
+def _hessian(
+    log_prob: Callable[[np.ndarray], np.ndarray], theta: np.ndarray, scales: np.ndarray, step: float
+) -> np.ndarray:
     """Central-difference Hessian (D, D) of ``log_prob`` at ``theta`` in coordinates ``θ / scales``, one vectorised
     call."""
     th = np.asarray(theta, dtype=np.float64)
@@ -187,7 +199,13 @@ def _hessian(log_prob, theta, scales, step: float) -> np.ndarray:
     return H
 
 
-def laplace_covariance(log_prob, theta, *, scales=None, prior_sd=None) -> np.ndarray:
+def laplace_covariance(
+    log_prob: Callable[[np.ndarray], np.ndarray],
+    theta: npt.ArrayLike,
+    *,
+    scales: npt.ArrayLike | None = None,
+    prior_sd: npt.ArrayLike | None = None,
+) -> np.ndarray:
     """The Laplace covariance (D, D) at a mode: ``(-∇² log π)⁻¹`` by central differences, in two passes.
 
     Parameters

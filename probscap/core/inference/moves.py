@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import emcee
 import numpy as np
+import numpy.typing as npt
 from scipy.special import gammaln
 
 from probscap._util.validation import as_array, check_positive
@@ -59,7 +60,7 @@ class LaplaceMove(emcee.moves.MHMove):
         The proposal's covariance is ``scale² x covariance``.
     """
 
-    def __init__(self, mean, covariance, *, df: float = 5.0, scale: float = 1.0):
+    def __init__(self, mean: npt.ArrayLike, covariance: npt.ArrayLike, *, df: float = 5.0, scale: float = 1.0) -> None:
         self.mean = as_array(mean, "mean", ndim=1, copy=True)
         D = len(self.mean)
         C = as_array(covariance, "covariance", shape=(D, D))
@@ -81,7 +82,7 @@ class LaplaceMove(emcee.moves.MHMove):
             return -0.5 * m2
         return -0.5 * (self.df + len(self.mean)) * np.log1p(m2 / self.df)
 
-    def _propose(self, coords, random):
+    def _propose(self, coords: np.ndarray, random: np.random.RandomState) -> tuple[np.ndarray, np.ndarray]:
         W, D = coords.shape
         z = random.standard_normal((W, D))
         if np.isfinite(self.df):
@@ -106,7 +107,7 @@ class FittedMove(LaplaceMove):
         Degrees of freedom of the t (> 0, finite).
     """
 
-    def __init__(self, mean, covariance, *, heavy: float = 0.1, df: float = 5.0):
+    def __init__(self, mean: npt.ArrayLike, covariance: npt.ArrayLike, *, heavy: float = 0.1, df: float = 5.0) -> None:
         super().__init__(mean, covariance, df=df)
         if not np.isfinite(self.df):
             raise InputError(f"parameter `df` of the fitted move must be finite (its heavy-tailed share), got {df!r}")
@@ -129,7 +130,7 @@ class FittedMove(LaplaceMove):
         D = len(self.mean)
         return np.logaddexp(self._log_gauss - 0.5 * m2, self._log_t - 0.5 * (self.df + D) * np.log1p(m2 / self.df))
 
-    def _propose(self, coords, random):
+    def _propose(self, coords: np.ndarray, random: np.random.RandomState) -> tuple[np.ndarray, np.ndarray]:
         W, D = coords.shape
         z = random.standard_normal((W, D))
         heavy = random.uniform(size=W) < self.heavy
@@ -139,7 +140,14 @@ class FittedMove(LaplaceMove):
         return q, self._log_density(coords) - self._log_density(q)
 
 
-def make_moves(spec: dict, *, laplace=None, fitted=None, df: float = 5.0, heavy: float = 0.1) -> list:
+def make_moves(
+    spec: dict,
+    *,
+    laplace: tuple[np.ndarray, np.ndarray] | None = None,
+    fitted: tuple[np.ndarray, np.ndarray] | None = None,
+    df: float = 5.0,
+    heavy: float = 0.1,
+) -> list:
     """emcee's move schedule ``[(move, weight), ...]`` from names and weights.
 
     Parameters

@@ -34,16 +34,21 @@ the base to a MAP) the prior is still centred where it was.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array, check_positive
 from probscap.errors import InputError
 
+if TYPE_CHECKING:
+    from probscap.core.shape.gp import LowRankGP
+
 __all__ = ["Parameterization", "RestConditional", "rotation_matrices", "rotation_vectors", "pose_matrix"]
 
 
-def rotation_matrices(omega) -> np.ndarray:
+def rotation_matrices(omega: npt.ArrayLike) -> np.ndarray:
     """Rotation matrices (W, 3, 3) of rotation vectors ``omega`` (W, 3), rad (Rodrigues, stable near 0)."""
     w = np.asarray(omega, dtype=np.float64).reshape(-1, 3)
     th2 = np.einsum("wi,wi->w", w, w)
@@ -58,14 +63,16 @@ def rotation_matrices(omega) -> np.ndarray:
     return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
-def rotation_vectors(R) -> np.ndarray:
+def rotation_vectors(R: npt.ArrayLike) -> np.ndarray:
     """Rotation vectors (W, 3), rad, of rotation matrices (W, 3, 3) (the inverse of :func:`rotation_matrices`)."""
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_matrix(np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)).as_rotvec()
 
 
-def pose_matrix(omega, t, log_s: float = 0.0, center=(0.0, 0.0, 0.0)) -> np.ndarray:
+def pose_matrix(
+    omega: npt.ArrayLike, t: npt.ArrayLike, log_s: float = 0.0, center: npt.ArrayLike = (0.0, 0.0, 0.0)
+) -> np.ndarray:
     """The 4x4 matrix of ``x -> s R(ω) (x - c) + c + t`` (mm)."""
     R = rotation_matrices(as_array(omega, "omega", shape=(3,)))[0]
     s = float(np.exp(log_s))
@@ -101,7 +108,7 @@ class RestConditional:
     held: np.ndarray
     mode: str = "conditional"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.mode not in ("conditional", "held"):
             raise InputError(f"parameter `mode` must be 'conditional' or 'held', got {self.mode!r}")
 
@@ -115,7 +122,9 @@ class RestConditional:
         return cls(int(n_lead), np.zeros(n_rest), np.zeros((n_rest, n_lead)), np.eye(n_rest), np.zeros(n_rest), mode)
 
     @classmethod
-    def from_gaussian(cls, mean, factor, n_lead: int, *, mode: str = "conditional") -> RestConditional:
+    def from_gaussian(
+        cls, mean: npt.ArrayLike, factor: npt.ArrayLike, n_lead: int, *, mode: str = "conditional"
+    ) -> RestConditional:
         """The conditional of ``N(mean, factor factorᵀ)`` given its first ``n_lead`` entries.
 
         With ``C = L Lᵀ`` (``L = Rᵀ`` from a QR factorisation of ``factorᵀ``,
@@ -157,14 +166,14 @@ class RestConditional:
         offset = m[k:] - gain @ m[:k]
         return cls(k, offset, gain, np.ascontiguousarray(L_rr), m[k:].copy(), mode)
 
-    def mean(self, lead) -> np.ndarray:
+    def mean(self, lead: npt.ArrayLike) -> np.ndarray:
         """Conditional mean (W, r - k) given lead vectors (W, n_lead); the held value in ``held`` mode."""
         a = np.asarray(lead, dtype=np.float64).reshape(-1, self.n_lead)
         if self.mode == "held":
             return np.broadcast_to(self.held, (len(a), self.n_rest)).copy()
         return self.offset + a @ self.gain.T
 
-    def draw(self, lead, z=None) -> np.ndarray:
+    def draw(self, lead: npt.ArrayLike, z: npt.ArrayLike | None = None) -> np.ndarray:
         """Rest coefficients (W, r - k): the conditional mean plus ``factor @ z`` (``z`` (W, r - k); never in
         ``held`` mode)."""
         mu = self.mean(lead)
@@ -172,7 +181,7 @@ class RestConditional:
             return mu
         return mu + np.asarray(z, dtype=np.float64).reshape(len(mu), self.n_rest) @ self.factor.T
 
-    def shifted(self, lead_origin) -> RestConditional:
+    def shifted(self, lead_origin: npt.ArrayLike) -> RestConditional:
         """The same conditional with the lead measured from ``lead_origin`` (n_lead,): ``mean(θ)`` becomes ``mean(θ +
         origin)``."""
         o = np.asarray(lead_origin, dtype=np.float64).reshape(self.n_lead)
@@ -186,7 +195,7 @@ class _Affine:
     ``x = μ + W_l α_l + W_r α_rest`` is affine in ``θ = (pose, α_l)``.
     """
 
-    def __init__(self, model, ids: np.ndarray, rest: RestConditional, n_pose: int):
+    def __init__(self, model: LowRankGP, ids: np.ndarray, rest: RestConditional, n_pose: int) -> None:
         W = model.scaled_basis.reshape(model.n_vertices, 3, model.rank)[ids].reshape(3 * len(ids), model.rank)
         k = model.rank - rest.n_rest
         Wl, Wr = W[:, :k], W[:, k:]
@@ -228,7 +237,7 @@ class Parameterization:
 
     def __init__(
         self,
-        model,
+        model: LowRankGP,
         *,
         k: int = 10,
         sample_pose: bool = True,
@@ -237,9 +246,9 @@ class Parameterization:
         translation_sd: float = 10.0,
         log_scale_sd: float = 0.05,
         rest: RestConditional | None = None,
-        center=None,
-        _accumulated=None,
-    ):
+        center: npt.ArrayLike | None = None,
+        _accumulated: tuple[np.ndarray, np.ndarray, float] | None = None,
+    ) -> None:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k <= model.rank:
             raise InputError(
                 f"parameter `k` (sampled shape coefficients) must be an integer in [0, {model.rank}] "
@@ -296,7 +305,7 @@ class Parameterization:
                 pose.append("log_scale")
         return tuple(pose + [f"alpha_{i + 1}" for i in range(self.k)])
 
-    def _theta(self, theta) -> np.ndarray:
+    def _theta(self, theta: npt.ArrayLike) -> np.ndarray:
         th = np.asarray(theta, dtype=np.float64)
         th = th.reshape(1, -1) if th.ndim == 1 else th
         if th.ndim != 2 or th.shape[1] != self.dim:
@@ -306,7 +315,7 @@ class Parameterization:
             )
         return th
 
-    def split(self, theta):
+    def split(self, theta: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(ω (W, 3), t (W, 3), log s (W,), α_lead (W, k))`` of parameter vectors (W, D) (zeros where not sampled)."""
         th = self._theta(theta)
         W = len(th)
@@ -317,14 +326,14 @@ class Parameterization:
             omega, t, log_s = np.zeros((W, 3)), np.zeros((W, 3)), np.zeros(W)
         return omega, t, log_s, th[:, self.n_pose :]
 
-    def theta_for(self, alpha) -> np.ndarray:
+    def theta_for(self, alpha: npt.ArrayLike) -> np.ndarray:
         """The parameter vector (D,) of the base pose and full coefficients ``alpha`` (r,) (only the first k are
         kept)."""
         a = as_array(alpha, "alpha", shape=(self.model.rank,))
         return np.concatenate([np.zeros(self.n_pose), a[: self.k]])
 
     # ------------------------------------------------------------------ priors
-    def log_prior(self, theta) -> np.ndarray:
+    def log_prior(self, theta: npt.ArrayLike) -> np.ndarray:
         """Log prior density (W,) up to a constant: pose about the original base, ``N(0, I)`` coefficients."""
         th = self._theta(theta)
         omega, t, log_s, a = self.split(th)
@@ -345,13 +354,13 @@ class Parameterization:
         return out
 
     # ------------------------------------------------------------------ positions
-    def coefficients(self, theta, z_rest=None) -> np.ndarray:
+    def coefficients(self, theta: npt.ArrayLike, z_rest: npt.ArrayLike | None = None) -> np.ndarray:
         """Full coefficients (W, r): the leading ones and the rest (its conditional mean, plus ``F z_rest`` when
         given)."""
         th = self._theta(theta)
         return np.hstack([self.split(th)[3], self.rest.draw(th, z_rest)])
 
-    def apply_pose(self, points, theta) -> np.ndarray:
+    def apply_pose(self, points: npt.ArrayLike, theta: npt.ArrayLike) -> np.ndarray:
         """Base-frame world points (W, K, 3) moved by the pose of each parameter vector (W, D)."""
         P = np.asarray(points, dtype=np.float64)
         if not self.sample_pose:
@@ -360,7 +369,7 @@ class Parameterization:
         R = rotation_matrices(omega) * np.exp(log_s)[:, None, None]
         return (P - self.center) @ np.swapaxes(R, 1, 2) + (self.center + t)[:, None, :]
 
-    def points(self, theta, ids=None) -> np.ndarray:
+    def points(self, theta: npt.ArrayLike, ids: npt.ArrayLike | None = None) -> np.ndarray:
         """World positions (W, K, 3) mm of vertices ``ids`` (all when None) at the rest's conditional mean."""
         th = self._theta(theta)
         if ids is None:
@@ -375,7 +384,9 @@ class Parameterization:
             self._affine[key] = aff
         return self.apply_pose(aff(th), th)
 
-    def points_of(self, theta, coefficients, ids=None) -> np.ndarray:
+    def points_of(
+        self, theta: npt.ArrayLike, coefficients: npt.ArrayLike, ids: npt.ArrayLike | None = None
+    ) -> np.ndarray:
         """World positions (W, K, 3) mm of vertices ``ids`` (all when None) for full coefficients (W, r) and poses
         (W, D)."""
         th = self._theta(theta)
@@ -388,7 +399,7 @@ class Parameterization:
             X = np.asarray(self.model.mean)[ids] + np.einsum("kar,wr->wka", W, c)
         return self.apply_pose(X.reshape(len(th), -1, 3), th)
 
-    def pose_matrices(self, theta) -> np.ndarray:
+    def pose_matrices(self, theta: npt.ArrayLike) -> np.ndarray:
         """The pose of each parameter vector as 4x4 matrices (W, 4, 4) acting on base-frame world points."""
         omega, t, log_s, _ = self.split(theta)
         W = len(omega)
@@ -415,7 +426,7 @@ class Parameterization:
             _accumulated=(self._acc_R, self._acc_t, self._acc_log_s),
         )
 
-    def rebased(self, theta) -> tuple[Parameterization, np.ndarray, np.ndarray]:
+    def rebased(self, theta: npt.ArrayLike) -> tuple[Parameterization, np.ndarray, np.ndarray]:
         """The parameterization whose base is the pose of ``theta`` (D,): the new one, ``θ`` there (zero pose) and the
         4x4 move.
 
@@ -462,7 +473,7 @@ class Parameterization:
             out.append([-self._acc_log_s])
         return np.concatenate(out)
 
-    def pose_jacobian(self, points) -> np.ndarray:
+    def pose_jacobian(self, points: npt.ArrayLike) -> np.ndarray:
         """d(position)/d(pose parameters) (K, 3, n_pose) at zero pose, at base-frame world points (K, 3) mm."""
         X = as_array(points, "points", shape=(None, 3))
         d = X - self.center

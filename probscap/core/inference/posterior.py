@@ -19,11 +19,18 @@ configuration.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap.core.observations import Observations
 from probscap.errors import InputError
+
+if TYPE_CHECKING:
+    from probscap.core.inference.likelihoods import Term
+    from probscap.core.inference.parameters import Parameterization
 
 __all__ = ["LogPosterior", "linearized_reference"]
 
@@ -38,7 +45,7 @@ class LogPosterior:
         Each already derived at the base shape (``term.at(mesh)``).
     """
 
-    def __init__(self, parameterization, terms):
+    def __init__(self, parameterization: Parameterization, terms: Iterable[Term]) -> None:
         self.parameterization = parameterization
         self.terms = list(terms)
         if not self.terms:
@@ -65,10 +72,10 @@ class LogPosterior:
     def dim(self) -> int:
         return self.parameterization.dim
 
-    def _points(self, theta) -> np.ndarray:
+    def _points(self, theta: npt.ArrayLike) -> np.ndarray:
         return self.parameterization.points(theta, self.ids)
 
-    def __call__(self, theta):
+    def __call__(self, theta: npt.ArrayLike) -> np.ndarray | float:
         """Log-posterior (W,) of parameter vectors (W, D), or a float for one vector (D,); ``-inf`` where undefined."""
         th = np.asarray(theta, dtype=np.float64)
         single = th.ndim == 1
@@ -82,7 +89,7 @@ class LogPosterior:
         self.n_evaluations += len(th)
         return float(out[0]) if single else out
 
-    def breakdown(self, theta) -> dict:
+    def breakdown(self, theta: npt.ArrayLike) -> dict:
         """The prior and each term's log-likelihood (W,) at parameter vectors (W, D), by name (views kept apart)."""
         th = np.atleast_2d(np.asarray(theta, dtype=np.float64))
         X = self._points(th)
@@ -93,13 +100,15 @@ class LogPosterior:
         return out
 
 
-def linearized_observations(terms, points) -> Observations:
+def linearized_observations(terms: Sequence[Term], points: npt.ArrayLike) -> Observations:
     """Every term's Gaussian linearisation at world positions ``points`` (N, 3) mm of all vertices, concatenated."""
     parts = [t.linearize(np.asarray(points)[t.vertex_ids]) for t in terms]
     return Observations.concatenate(parts, provenance={"linearized": [t.summary() for t in terms]})
 
 
-def linearized_reference(parameterization, terms, coefficients) -> tuple[np.ndarray, np.ndarray]:
+def linearized_reference(
+    parameterization: Parameterization, terms: Sequence[Term], coefficients: npt.ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """The reference Gaussian ``N(mean, factor factorᵀ)`` over the pose parameters and all coefficients, from the terms
     linearised at ``coefficients``.
 

@@ -39,13 +39,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap.core.inference.diagnostics import (
     ChainDiagnostics,
@@ -57,10 +59,15 @@ from probscap.core.inference.diagnostics import (
 from probscap.errors import InputError
 
 if TYPE_CHECKING:
+    import emcee
+
+    from probscap.core.inference.likelihoods import Term
     from probscap.core.inference.map import MapResult
+    from probscap.core.inference.parameters import Parameterization
     from probscap.core.inference.posterior import LogPosterior
     from probscap.core.inference.samples import PosteriorSamples
     from probscap.core.inference.settings import InferenceSettings
+    from probscap.core.shape.gp import LowRankGP
 
 __all__ = [
     "ChainResult",
@@ -117,7 +124,7 @@ def default_walkers(dim: int) -> int:
     return w + (w % 2)
 
 
-def _backend(path, walkers: int, dim: int):
+def _backend(path: str | os.PathLike | None, walkers: int, dim: int) -> tuple[emcee.backends.Backend, bool]:
     import emcee
 
     if path is None:
@@ -170,7 +177,7 @@ class Adaptation:
     rounds: int = 0
     round_steps: int = 0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.pilot_steps < 0 or self.rounds < 0 or self.round_steps < 0:
             raise InputError("the adaptation's `pilot_steps`, `rounds` and `round_steps` must be >= 0")
         if self.pilot_steps and not self.pilot_moves:
@@ -186,7 +193,7 @@ class Adaptation:
         return int(self.pilot_steps + self.rounds * self.round_steps)
 
 
-def fit_moments(draws, fallback) -> tuple[np.ndarray, np.ndarray]:
+def fit_moments(draws: npt.ArrayLike, fallback: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Mean (D,) and positive-definite covariance (D, D) of draws (..., D) for a proposal; else ``fallback``.
 
     The covariance's correlation matrix gets an eigenvalue floor of
@@ -213,12 +220,12 @@ def fit_moments(draws, fallback) -> tuple[np.ndarray, np.ndarray]:
 
 
 def run_ensemble(
-    log_prob,
-    initial,
+    log_prob: Callable[[np.ndarray], np.ndarray],
+    initial: npt.ArrayLike,
     *,
-    moves=None,
+    moves: list | None = None,
     seed: int = 0,
-    backend=None,
+    backend: str | os.PathLike | None = None,
     max_steps: int = 4000,
     max_seconds: float | None = None,
     check_every: int = 100,
@@ -226,7 +233,7 @@ def run_ensemble(
     autocorr_rtol: float = 0.01,
     min_ess: float = 0.0,
     adaptation: Adaptation | None = None,
-    names=None,
+    names: Sequence[str] | None = None,
     progress: bool = False,
     blas_threads: int = 1,
 ) -> ChainResult:
@@ -293,7 +300,14 @@ def run_ensemble(
         )
 
 
-def _advance(log_prob, backend, moves, state, steps: int, check: bool):
+def _advance(
+    log_prob: Callable[[np.ndarray], np.ndarray],
+    backend: emcee.backends.Backend,
+    moves: list | None,
+    state: emcee.State,
+    steps: int,
+    check: bool,
+) -> emcee.State:
     """``steps`` steps of ``moves`` from ``state`` (an emcee State carrying the random state), saved to ``backend``."""
     import emcee
 
@@ -303,21 +317,21 @@ def _advance(log_prob, backend, moves, state, steps: int, check: bool):
 
 
 def _run_ensemble(
-    log_prob,
-    initial,
+    log_prob: Callable[[np.ndarray], np.ndarray],
+    initial: npt.ArrayLike,
     *,
-    moves,
-    seed,
-    backend,
-    max_steps,
-    max_seconds,
-    check_every,
-    autocorr_factor,
-    autocorr_rtol,
-    min_ess,
-    adaptation,
-    names,
-    progress,
+    moves: list | None,
+    seed: int,
+    backend: str | os.PathLike | None,
+    max_steps: int,
+    max_seconds: float | None,
+    check_every: int,
+    autocorr_factor: float,
+    autocorr_rtol: float,
+    min_ess: float,
+    adaptation: Adaptation | None,
+    names: Sequence[str] | None,
+    progress: bool,
 ) -> ChainResult:
     import sys
 
@@ -448,7 +462,7 @@ def _run_ensemble(
     return ChainResult(chain, lp, diag)
 
 
-def _moved_fraction(chain, lo: int, hi: int, *, per_walker: bool = False):
+def _moved_fraction(chain: np.ndarray, lo: int, hi: int, *, per_walker: bool = False) -> float | np.ndarray:
     """Acceptance of steps ``lo .. hi - 1`` read off the chain (T, W, D): the fraction of steps that moved each walker.
 
     A proposal from a continuous distribution that is accepted moves the
@@ -495,7 +509,7 @@ class SamplingResult:
     settings: InferenceSettings | None = None
 
     @property
-    def parameterization(self):
+    def parameterization(self) -> Parameterization:
         return self.samples.parameterization
 
     def report(self) -> dict:
@@ -524,7 +538,9 @@ class SamplingResult:
         }
 
 
-def _fingerprint(model, pose, coefficients, terms, settings) -> str:
+def _fingerprint(
+    model: LowRankGP, pose: np.ndarray, coefficients: np.ndarray, terms: Sequence[Term], settings: InferenceSettings
+) -> str:
     from probscap.params import to_mapping
 
     h = hashlib.sha256()
@@ -556,7 +572,7 @@ def _fingerprint(model, pose, coefficients, terms, settings) -> str:
     return h.hexdigest()
 
 
-def _save_setup(path, fingerprint: str, setup: dict) -> None:
+def _save_setup(path: str | os.PathLike, fingerprint: str, setup: dict) -> None:
     import h5py
 
     with h5py.File(path, "a") as f:
@@ -575,7 +591,7 @@ def _save_setup(path, fingerprint: str, setup: dict) -> None:
                 g.create_dataset(k, data=np.asarray(v))
 
 
-def _load_setup(path, fingerprint: str) -> dict | None:
+def _load_setup(path: str | os.PathLike, fingerprint: str) -> dict | None:
     import h5py
 
     p = Path(path)
@@ -609,7 +625,7 @@ def _load_setup(path, fingerprint: str) -> dict | None:
         raise InputError(f"{p}: the chain file cannot be read ({exc}); delete it to start over") from exc
 
 
-def _lead_scales(param, factor) -> np.ndarray:
+def _lead_scales(param: Parameterization, factor: np.ndarray) -> np.ndarray:
     """A step per parameter for the MAP search and the Hessian: the reference Gaussian's SDs, within [1e-3, 1] x
     typical."""
     sd = np.sqrt(np.einsum("ij,ij->i", factor, factor))[: param.dim]
@@ -617,14 +633,14 @@ def _lead_scales(param, factor) -> np.ndarray:
     return np.clip(sd, 1e-3 * typical, typical)
 
 
-def sampler_adaptation(settings, theta_map, covariance) -> Adaptation:
+def sampler_adaptation(settings: InferenceSettings, theta_map: npt.ArrayLike, covariance: npt.ArrayLike) -> Adaptation:
     """The :class:`Adaptation` of ``[inference]`` settings, started from the MAP (D,) and Laplace covariance (D, D)."""
     from probscap.core.inference.moves import make_moves
 
     s = settings
     laplace = (np.asarray(theta_map, dtype=np.float64), np.asarray(covariance, dtype=np.float64))
 
-    def fitted_moves(mean, cov):
+    def fitted_moves(mean: np.ndarray, cov: np.ndarray) -> list:
         return make_moves(s.moves, laplace=laplace, fitted=(mean, cov), df=s.laplace_df, heavy=s.fitted_heavy)
 
     pilot = make_moves(s.pilot_moves, laplace=laplace, df=s.laplace_df, heavy=s.fitted_heavy) if s.pilot_steps else None
@@ -632,7 +648,13 @@ def sampler_adaptation(settings, theta_map, covariance) -> Adaptation:
 
 
 def sample_posterior(
-    model, terms, *, pose=None, coefficients=None, settings=None, progress: bool = False
+    model: LowRankGP,
+    terms: Sequence[Term],
+    *,
+    pose: npt.ArrayLike | None = None,
+    coefficients: npt.ArrayLike | None = None,
+    settings: InferenceSettings | Mapping | None = None,
+    progress: bool = False,
 ) -> SamplingResult:
     """Sample the posterior of pose and shape of ``model`` under likelihood ``terms``.
 
@@ -668,7 +690,14 @@ def sample_posterior(
         return _sample_posterior(model, terms, pose, coefficients, s, progress)
 
 
-def _sample_posterior(model, terms, pose, coefficients, s, progress) -> SamplingResult:
+def _sample_posterior(
+    model: LowRankGP,
+    terms: Sequence[Term],
+    pose: npt.ArrayLike | None,
+    coefficients: npt.ArrayLike | None,
+    s: InferenceSettings,
+    progress: bool,
+) -> SamplingResult:
     import sys
 
     from probscap.core.inference.map import find_map, laplace_covariance

@@ -36,13 +36,20 @@ vertex: ``τ² n nᵀ`` in the covariance, and in the band radii and PIT values
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from probscap._util.validation import as_array, as_rng, check_probability
 from probscap.core.mesh import Mesh
 from probscap.errors import InputError
+
+if TYPE_CHECKING:
+    from probscap.core.inference.parameters import Parameterization
+    from probscap.core.shape.gp import LowRankGP
 
 __all__ = ["LEVELS", "PosteriorSamples", "GaussianPosterior", "coverage_from_pit", "surface_pit"]
 
@@ -52,13 +59,13 @@ LEVELS = (0.5, 0.68, 0.8, 0.9, 0.95, 0.99)
 _CHUNK = 64
 
 
-def coverage_from_pit(pit, levels=LEVELS) -> dict[float, float]:
+def coverage_from_pit(pit: npt.ArrayLike, levels: Iterable[float] = LEVELS) -> dict[float, float]:
     """Coverage at each nominal level: the fraction of PIT values (N,) at or below it."""
     u = np.asarray(pit, dtype=np.float64)
     return {float(q): float(np.mean(u <= q)) for q in levels}
 
 
-def surface_pit(mean: Mesh, covariance, truth) -> np.ndarray:
+def surface_pit(mean: Mesh, covariance: npt.ArrayLike, truth: Mesh | npt.ArrayLike) -> np.ndarray:
     """Surface PIT values (M,) of the points of a true surface: ``erf(d / (√2 σ_n))`` (see the module text).
 
     Parameters
@@ -98,11 +105,11 @@ class _Summary:
         n = self.mean_mesh().vertex_normals()
         return self.unresolved_sd**2 * np.einsum("ka,kb->kab", n, n)
 
-    def surface_pit(self, truth) -> np.ndarray:
+    def surface_pit(self, truth: Mesh | npt.ArrayLike) -> np.ndarray:
         """Surface PIT values (M,) of the vertices of a true surface in any vertex layout (:func:`surface_pit`)."""
         return surface_pit(self.mean_mesh(), self.vertex_covariance(), truth)
 
-    def surface_coverage(self, truth, levels=LEVELS) -> dict[float, float]:
+    def surface_coverage(self, truth: Mesh | npt.ArrayLike, levels: Iterable[float] = LEVELS) -> dict[float, float]:
         """Fraction of the true surface's vertices within each level's band along the normal (1.96 σ_n at 0.95)."""
         return coverage_from_pit(self.surface_pit(truth), levels)
 
@@ -114,16 +121,16 @@ class _Summary:
         """``sqrt(trace)`` of each vertex's posterior covariance (N,), mm."""
         return np.sqrt(np.clip(np.einsum("kii->k", self.vertex_covariance()), 0.0, None))
 
-    def coverage(self, truth, levels=LEVELS) -> dict[float, float]:
+    def coverage(self, truth: Mesh | npt.ArrayLike, levels: Iterable[float] = LEVELS) -> dict[float, float]:
         """Fraction of vertices whose true position lies in the band, at each level; ``truth`` a Mesh or points (N,
         3) mm."""
         return coverage_from_pit(self.pit(truth), levels)
 
-    def _truth(self, truth) -> np.ndarray:
+    def _truth(self, truth: Mesh | npt.ArrayLike) -> np.ndarray:
         pts = truth.vertices if isinstance(truth, Mesh) else truth
         return as_array(pts, "truth", shape=(len(self.mean_points), 3))
 
-    def errors(self, truth) -> np.ndarray:
+    def errors(self, truth: Mesh | npt.ArrayLike) -> np.ndarray:
         """Distance (N,) mm of the posterior mean from a ground truth in correspondence."""
         return np.linalg.norm(self.mean_points - self._truth(truth), axis=1)
 
@@ -150,8 +157,15 @@ class PosteriorSamples(_Summary):
     """
 
     def __init__(
-        self, parameterization, theta, *, rest_noise=None, log_prob=None, unresolved_sd: float = 0.0, seed: int = 0
-    ):
+        self,
+        parameterization: Parameterization,
+        theta: npt.ArrayLike,
+        *,
+        rest_noise: npt.ArrayLike | None = None,
+        log_prob: npt.ArrayLike | None = None,
+        unresolved_sd: float = 0.0,
+        seed: int = 0,
+    ) -> None:
         self.parameterization = parameterization
         self.theta = as_array(theta, "theta", shape=(None, parameterization.dim), copy=True)
         S = len(self.theta)
@@ -188,18 +202,18 @@ class PosteriorSamples(_Summary):
         """Each sample's pose (S, 4, 4) acting on the base model's world frame."""
         return self.parameterization.pose_matrices(self.theta)
 
-    def points(self, index=None, ids=None) -> np.ndarray:
+    def points(self, index: int | slice | npt.ArrayLike | None = None, ids: npt.ArrayLike | None = None) -> np.ndarray:
         """World positions (s, K, 3) mm of vertices ``ids`` (all when None) of samples ``index`` (all when None)."""
         sel = np.arange(len(self)) if index is None else np.atleast_1d(np.arange(len(self))[index])
         th = self.theta[sel]
         coef = self.parameterization.coefficients(th, self.rest_noise[sel])
         return self.parameterization.points_of(th, coef, ids)
 
-    def _chunks(self):
+    def _chunks(self) -> Iterator[np.ndarray]:
         for a in range(0, len(self), _CHUNK):
             yield self.points(slice(a, a + _CHUNK))
 
-    def _moments(self):
+    def _moments(self) -> tuple[np.ndarray, np.ndarray]:
         if self._mean is None:
             n = len(self)
             s1 = np.zeros((self.parameterization.model.n_vertices, 3))
@@ -244,7 +258,7 @@ class PosteriorSamples(_Summary):
         q = check_probability(level, "level")
         return np.quantile(self.distances(), q, axis=0).astype(np.float64)
 
-    def pit(self, truth) -> np.ndarray:
+    def pit(self, truth: Mesh | npt.ArrayLike) -> np.ndarray:
         """Posterior probability (N,) of the ball about the mean through each true vertex (see the module doc)."""
         d_true = np.linalg.norm(self._truth(truth) - self.mean_points, axis=1)
         return np.mean(self.distances() <= d_true[None, :].astype(np.float32), axis=0)
@@ -255,7 +269,7 @@ class PosteriorSamples(_Summary):
             raise InputError(f"sample index {i} is out of range: there are {len(self)} samples")
         return Mesh(self.points(int(i))[0], self.faces)
 
-    def write_meshes(self, folder, n: int | None = None, *, suffix: str = ".ply") -> list[Path]:
+    def write_meshes(self, folder: str | os.PathLike, n: int | None = None, *, suffix: str = ".ply") -> list[Path]:
         """Write ``n`` samples (evenly spaced; all when None) as meshes ``sample_0000.ply``, ... into ``folder``
         (atomically)."""
         from probscap.core.mesh import write_mesh
@@ -293,7 +307,14 @@ class GaussianPosterior(_Summary):
         Unresolved model error along the normal (module text; a Reconstruction's ``unresolved_sd``), 0 by default.
     """
 
-    def __init__(self, model, *, n_draws: int = 4000, rng=0, unresolved_sd: float = 0.0):
+    def __init__(
+        self,
+        model: LowRankGP,
+        *,
+        n_draws: int = 4000,
+        rng: np.random.Generator | int | None = 0,
+        unresolved_sd: float = 0.0,
+    ) -> None:
         self.model = model
         self.faces = model.reference.faces
         self.unresolved_sd = float(unresolved_sd)
@@ -330,7 +351,7 @@ class GaussianPosterior(_Summary):
             out[a : a + 512] = np.sqrt(np.quantile(self._squared_draws(a, a + 512), q, axis=0))
         return out
 
-    def pit(self, truth) -> np.ndarray:
+    def pit(self, truth: Mesh | npt.ArrayLike) -> np.ndarray:
         d2 = np.sum((self._truth(truth) - self.mean_points) ** 2, axis=1)
         N = len(d2)
         out = np.empty(N)

@@ -6,6 +6,7 @@ Every key has its meaning and unit here; docs/inference.md explains them.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -30,15 +31,15 @@ MOVES = (*EMCEE_MOVES, "laplace", "fitted")
 LOSSES = ("student_t", "huber", "gaussian")
 
 
-def _positive(v):
+def _positive(v: float) -> str | None:
     return None if v > 0 else "must be > 0"
 
 
-def _non_negative(v):
+def _non_negative(v: float) -> str | None:
     return None if v >= 0 else "must be >= 0"
 
 
-def _terms(v):
+def _terms(v: Sequence[str]) -> str | None:
     unknown = [t for t in v if t not in TERMS]
     if unknown:
         return f"unknown term(s) {unknown}; known terms: {', '.join(TERMS)}"
@@ -47,7 +48,7 @@ def _terms(v):
     return None if v else f"list at least one term ({', '.join(TERMS)})"
 
 
-def _weights(v):
+def _weights(v: Mapping[str, float]) -> str | None:
     unknown = [t for t in v if t not in TERMS]
     if unknown:
         return f"weights for unknown term(s) {unknown}; known terms: {', '.join(TERMS)}"
@@ -55,7 +56,7 @@ def _weights(v):
     return f"weights must be > 0, got {bad[0]} = {v[bad[0]]!r}" if bad else None
 
 
-def _moves(v):
+def _moves(v: Mapping[str, float]) -> str | None:
     unknown = [m for m in v if m not in MOVES]
     if unknown:
         return f"unknown move(s) {unknown}; known moves: {', '.join(MOVES)}"

@@ -22,13 +22,15 @@ from probscap.errors import InputError
 from probscap.params import build
 
 if TYPE_CHECKING:
+    from probscap.core.geometry.view import View
     from probscap.core.inference.sampler import SamplingResult
     from probscap.core.pipeline import Reconstruction
+    from probscap.core.shape.gp import LowRankGP
 
 __all__ = ["build_terms", "silhouette_error", "sample_reconstruction", "inference_settings"]
 
 
-def inference_settings(config=None) -> InferenceSettings:
+def inference_settings(config: InferenceSettings | Mapping | object | None = None) -> InferenceSettings:
     """The ``[inference]`` settings from an InferenceSettings, a mapping of its keys, a mapping of config tables
     (its ``inference`` table, as :attr:`Reconstruction.config` holds them), a Config, or None (defaults)."""
     if config is None:
@@ -46,7 +48,7 @@ def inference_settings(config=None) -> InferenceSettings:
     )
 
 
-def silhouette_error(contours: Contours, settings: InferenceSettings, view) -> tuple[float, float]:
+def silhouette_error(contours: Contours, settings: InferenceSettings, view: View) -> tuple[float, float]:
     """The contour error model (SD px, correlation length px) of the silhouette term for ``contours`` seen in ``view``.
 
     ``[inference] silhouette_sd_mm`` and ``silhouette_correlation_mm`` in
@@ -64,7 +66,15 @@ def silhouette_error(contours: Contours, settings: InferenceSettings, view) -> t
     return float(sd), float(corr)
 
 
-def build_terms(model, views, contours=None, *, landmarks2d=None, landmarks3d=None, settings=None) -> list:
+def build_terms(
+    model: LowRankGP,
+    views: Mapping[str, View],
+    contours: Mapping[str, Contours] | None = None,
+    *,
+    landmarks2d: Mapping | None = None,
+    landmarks3d: Mapping | None = None,
+    settings: InferenceSettings | Mapping | object | None = None,
+) -> list:
     """The likelihood terms ``settings.terms`` asks for, for which there is data.
 
     Parameters
@@ -143,7 +153,12 @@ def build_terms(model, views, contours=None, *, landmarks2d=None, landmarks3d=No
 
 
 def sample_reconstruction(
-    rec: Reconstruction, config=None, *, landmarks2d=None, landmarks3d=None, progress: bool = False
+    rec: Reconstruction,
+    config: InferenceSettings | Mapping | object | None = None,
+    *,
+    landmarks2d: Mapping | None = None,
+    landmarks3d: Mapping | None = None,
+    progress: bool = False,
 ) -> SamplingResult:
     """Sample pose and shape starting from an analytic :class:`~probscap.core.pipeline.Reconstruction`.
 
