@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from typing import Any
 
 HELP = "intra- and inter-observer precision and ICC of repeated landmark files"
 DESCRIPTION = (
@@ -19,7 +20,7 @@ class _Observer(argparse.Action):
         self,
         parser: argparse.ArgumentParser,
         namespace: argparse.Namespace,
-        values: Sequence[str],
+        values: str | Sequence[Any] | None,
         option_string: str | None = None,
     ) -> None:
         if len(values) < 2:

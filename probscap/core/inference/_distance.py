@@ -52,7 +52,7 @@ class SignedDistanceField:
     NEAR_PX = 4.0
 
     def __init__(
-        self, polylines: Sequence[npt.ArrayLike], image_shape: tuple[int, int], *, pad: int = 24, supersample: int = 2
+        self, polylines: Sequence[np.ndarray], image_shape: tuple[int, int], *, pad: int = 24, supersample: int = 2
     ) -> None:
         from scipy.spatial import cKDTree
 

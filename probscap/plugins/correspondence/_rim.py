@@ -108,7 +108,7 @@ def robust_inliers(offset: np.ndarray, *, k: float, floor: float) -> np.ndarray:
     return out
 
 
-def contour_anchors(polylines: Sequence[npt.ArrayLike], n: int) -> np.ndarray:
+def contour_anchors(polylines: Sequence[np.ndarray], n: int) -> np.ndarray:
     """``n`` points (n, 2) at equal arc-length steps along the closed polylines (together), from the top of the
     first."""
     polys = [np.asarray(p, dtype=float) for p in polylines if len(p) >= 2]
@@ -128,7 +128,7 @@ def contour_anchors(polylines: Sequence[npt.ArrayLike], n: int) -> np.ndarray:
 
 
 def spread_subset(
-    matched: np.ndarray, polylines: Sequence[npt.ArrayLike], n: int, *, keep: npt.ArrayLike = ()
+    matched: np.ndarray, polylines: Sequence[np.ndarray], n: int, *, keep: npt.ArrayLike = ()
 ) -> np.ndarray:
     """Indices (sorted) of at most ``n`` of the matches (K, 2) px, one nearest each of ``n`` anchors evenly spaced
     along the contour.
