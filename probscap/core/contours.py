@@ -64,7 +64,7 @@ class Contours:
         Arc length over which that error stays correlated.
     checks : dict, optional
         What the detector found when it checked the mask
-        (:func:`probscap.plugins.contours.checks.check_silhouette`: pieces,
+        (:func:`probscap.core.contour_checks.check_silhouette`: pieces,
         border contact, area and shape against the expected projection, and
         the ``problems``); None when not checked.
     """

@@ -62,6 +62,7 @@ from probscap.errors import (
     InputError,
     NoContourWarning,
     ProbscapError,
+    SuspectContourWarning,
     UnknownLandmarkWarning,
     UnreliableReconstructionWarning,
 )
@@ -431,9 +432,7 @@ def fit(
         if contours is not None:
             contours = dict(contours)
         elif detector is not None:
-            contours, contour_errors = _detect(
-                detector, imgs, views, required=correspondence.needs_contours, model=model
-            )
+            contours, contour_errors = _detect(detector, imgs, views, required=correspondence.needs_contours)
         elif correspondence.needs_contours:
             raise InputError(
                 f"correspondence {correspondence.name!r} needs contours: give a contour detector or the "
@@ -457,6 +456,7 @@ def fit(
             start, search["settled"] = _settle(correspondence, model, views, contours, lm2, lm3, start, settings)
             search["ambiguous"] = search["settled"]["ambiguous"]
         model, T, first, mode = _begin(model, start, settings)
+        contours = _check_against_start(contours, model.transformed(T) if first is None else first, views)
         timings["initial_pose"] = time.perf_counter() - t
 
         rounds = None
@@ -607,54 +607,66 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
     return kept, check
 
 
-def _detect(detector, images, views, *, required: bool, model: LowRankGP | None = None) -> tuple[dict, dict]:
+def _detect(detector, images, views, *, required: bool) -> tuple[dict, dict]:
     """Contours of every view by ``detector``, and the errors of views where it failed.
 
     When the correspondence does not need contours (given landmarks), a
     detector that fails (missing weights, say) leaves that view without
-    contours instead of stopping the reconstruction. With a ``model``, a
-    detector that checks its masks (``same_view`` and ``detect(image, view,
-    expected=mask)``, as :class:`~probscap.plugins.contours.base.ContourDetector`
-    does) checks each against the mean shape's projection in that view (area
-    and shape); a mask that fails a check is warned about
-    (:class:`~probscap.errors.SuspectContourWarning`), an empty one is reported
-    by the caller, by view.
+    contours instead of stopping the reconstruction. An empty contour is
+    reported by the caller, by view; the detector's other warnings (a
+    fragmented or cropped mask) go on.
     """
-    from probscap.core.geometry.silhouette import silhouette_contours, supersample_for
-
-    mean = Mesh(np.asarray(model.mean), model.reference.faces) if model is not None else None
-    checks = mean is not None and getattr(detector, "same_view", False) and _takes_expected(detector)
     contours, errors = {}, {}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", NoContourWarning)
         for name, view in views.items():
-            extra = {}
-            if checks:
-                expected = silhouette_contours(mean, view, supersample=supersample_for(view)).mask
-                if expected.any():
-                    extra["expected"] = expected
             try:
-                contours[name] = detector.detect(images[name], view, **extra)
+                contours[name] = detector.detect(images[name], view)
             except ProbscapError as exc:
                 if required:
                     raise
                 contours[name] = Contours.empty(view.image_shape, method=detector.name)
                 errors[name] = str(exc)
-    for w in caught:  # an empty contour is reported by the caller, by view; the rest goes on
+    for w in caught:
         if w.category is not NoContourWarning:
             warnings.warn(w.message, w.category, stacklevel=4)
     return contours, errors
 
 
-def _takes_expected(detector) -> bool:
-    """Whether ``detector.detect`` takes the ``expected`` silhouette keyword."""
-    import inspect
+def _check_against_start(contours: dict, start: LowRankGP, views: Mapping[str, View]) -> dict:
+    """The detector-checked contours checked again against the start pose's mean: area and shape.
 
-    try:
-        params = inspect.signature(detector.detect).parameters
-    except (TypeError, ValueError):
-        return False
-    return "expected" in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    A detector that checks its masks (``Contours.checks`` set, as
+    :class:`~probscap.plugins.contours.base.ContourDetector` does) knows
+    fragments and the image border, not what the bone should look like; here,
+    once the pose search has placed the model, each mask is compared with the
+    mean's projection at that pose (:func:`~probscap.core.contour_checks.check_silhouette`),
+    so a rotated or resized bone is judged at its own pose. New problems raise a
+    :class:`~probscap.errors.SuspectContourWarning` naming the view.
+    """
+    from probscap.core.contour_checks import ExpectedSilhouette, check_silhouette
+    from probscap.core.geometry.silhouette import silhouette_contours, supersample_for
+
+    mean = Mesh(np.asarray(start.mean), start.reference.faces)
+    out = dict(contours)
+    for name, c in contours.items():
+        if c.is_empty or c.checks is None:
+            continue
+        view = views[name]
+        expected = silhouette_contours(mean, view, supersample=supersample_for(view)).mask
+        if not expected.any():
+            continue
+        result = check_silhouette(c.mask, expected=ExpectedSilhouette(expected))
+        new = [p for p in result.problems if p not in c.checks.get("problems", [])]
+        if new:
+            warnings.warn(
+                f"{c.method or 'contours'}: the contour found in view {name!r} is suspect against the model at its "
+                "start pose: " + "; ".join(new),
+                SuspectContourWarning,
+                stacklevel=4,
+            )
+        out[name] = dataclasses.replace(c, checks=result.to_dict())
+    return out
 
 
 def _noise_groups(obs: Observations) -> list[str]:

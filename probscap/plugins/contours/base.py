@@ -11,7 +11,7 @@ Bad images (wrong shape or dtype, empty, constant, not finite) raise
 :class:`~probscap.errors.InputError` from :func:`check_image` before any
 OpenCV or torch code runs. An image in which nothing is found gives
 :meth:`Contours.empty` and a :class:`NoContourWarning`; so does a mask that
-fails the checks of :mod:`probscap.plugins.contours.checks` (fragmented,
+fails the checks of :mod:`probscap.core.contour_checks` (fragmented,
 cut by the image border, or far from the expected area or shape), with its
 numbers, and the contours are returned with those numbers in
 ``Contours.checks``.
@@ -79,7 +79,7 @@ class ContourDetector(Plugin):
             shape model's mean, :meth:`ExpectedSilhouette.from_mesh`); enables
             the area and shape checks.
         checks : CheckParams, optional
-            Thresholds of the checks (:mod:`probscap.plugins.contours.checks`).
+            Thresholds of the checks (:mod:`probscap.core.contour_checks`).
 
         Returns
         -------
@@ -100,7 +100,7 @@ class ContourDetector(Plugin):
                 f"{self.name}: no bone contour found{where}; returning empty Contours", NoContourWarning, stacklevel=2
             )
             return contours
-        from probscap.plugins.contours.checks import ExpectedSilhouette, check_silhouette
+        from probscap.core.contour_checks import ExpectedSilhouette, check_silhouette
 
         if expected is not None and not isinstance(expected, ExpectedSilhouette):
             expected = ExpectedSilhouette(np.asarray(expected, dtype=bool))

@@ -11,7 +11,7 @@ from probscap.core.geometry import polyline as _polyline
 from probscap.errors import NoContourWarning, SuspectContourWarning
 from probscap.plugins import registry
 from probscap.plugins.contours.base import ContourDetector
-from probscap.plugins.contours.checks import (
+from probscap.core.contour_checks import (
     CheckParams,
     ExpectedSilhouette,
     _hu_signature,

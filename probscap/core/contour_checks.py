@@ -41,13 +41,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from probscap.errors import InputError
-from probscap.params import option
+from probscap.params import Params, option
 
 __all__ = ["CheckParams", "ExpectedSilhouette", "SilhouetteCheck", "check_silhouette", "shape_distance"]
 
 
 @dataclass(frozen=True)
-class CheckParams:
+class CheckParams(Params):
     """Thresholds of :func:`check_silhouette`."""
 
     min_piece_fraction: float = option(
