@@ -6,11 +6,6 @@ import _contour_synthetic as synth
 import numpy as np
 import pytest
 
-from probscap.core.contours import Contours
-from probscap.core.geometry import polyline as _polyline
-from probscap.errors import NoContourWarning, SuspectContourWarning
-from probscap.plugins import registry
-from probscap.plugins.contours.base import ContourDetector
 from probscap.core.contour_checks import (
     CheckParams,
     ExpectedSilhouette,
@@ -18,6 +13,11 @@ from probscap.core.contour_checks import (
     check_silhouette,
     shape_distance,
 )
+from probscap.core.contours import Contours
+from probscap.core.geometry import polyline as _polyline
+from probscap.errors import NoContourWarning, SuspectContourWarning
+from probscap.plugins import registry
+from probscap.plugins.contours.base import ContourDetector
 
 
 def ellipse_mask(shape, center, a, b, angle_deg=0.0):
