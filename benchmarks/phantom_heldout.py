@@ -97,6 +97,9 @@ def main(argv=None) -> int:
         action="store_true",
         help="the U-Net's probability of the image alone (default: averaged with its mirror image's)",
     )
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="TABLE.KEY=VALUE", help="config override (TOML value), repeatable"
+    )
     parser.add_argument("--json", help="write the summary here")
     args = parser.parse_args(argv)
 
@@ -111,9 +114,16 @@ def main(argv=None) -> int:
         contours["flip_average"] = False
     if args.weights:
         contours["weights"] = str(Path(args.weights).resolve())
-    cfg = load_config(
-        {"contours": contours, "correspondence": {"method": "epipolar"}, "reconstruct": {"measure_memory": False}}
-    )
+    import tomllib
+
+    tables = {"contours": contours, "correspondence": {"method": "epipolar"}, "reconstruct": {"measure_memory": False}}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot:
+            parser.error(f"--set takes TABLE.KEY=VALUE, got {item!r}")
+        tables.setdefault(section, {})[name] = tomllib.loads(f"v = {value}")["v"]
+    cfg = load_config(tables)
     detector = registry.select("contours", "unet", {k: v for k, v in contours.items() if k != "method"})
     model = load_model(cfg.model.name, rank=cfg.model.rank)
     samples = list(open_dataset(args.data))[: args.n]
