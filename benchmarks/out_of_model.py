@@ -152,14 +152,9 @@ def main(argv=None) -> int:
     path = out / "cases.jsonl"
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
     done = {(r["model"], r["family"], r["index"], r["seed"]) for r in rows}
-    tables: dict = {"reconstruct": {"measure_memory": False}}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        section, dot, name = key.strip().partition(".")
-        if not (sep and dot and section and name):
-            parser.error(f"--set takes TABLE.KEY=VALUE, got {item!r}")
-        tables.setdefault(section, {})[name] = tomllib.loads(f"v = {value}")["v"]
-    cfg = load_config(tables)
+    from _overrides import apply_sets
+
+    cfg = load_config(apply_sets({"reconstruct": {"measure_memory": False}}, args.set, parser))
     from probscap.core.shape import scapula_model
 
     for item in args.constant:

@@ -114,16 +114,10 @@ def main(argv=None) -> int:
         contours["flip_average"] = False
     if args.weights:
         contours["weights"] = str(Path(args.weights).resolve())
-    import tomllib
+    from _overrides import apply_sets
 
     tables = {"contours": contours, "correspondence": {"method": "epipolar"}, "reconstruct": {"measure_memory": False}}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        section, dot, name = key.strip().partition(".")
-        if not sep or not dot:
-            parser.error(f"--set takes TABLE.KEY=VALUE, got {item!r}")
-        tables.setdefault(section, {})[name] = tomllib.loads(f"v = {value}")["v"]
-    cfg = load_config(tables)
+    cfg = load_config(apply_sets(tables, args.set, parser))
     detector = registry.select("contours", "unet", {k: v for k, v in contours.items() if k != "method"})
     model = load_model(cfg.model.name, rank=cfg.model.rank)
     samples = list(open_dataset(args.data))[: args.n]
