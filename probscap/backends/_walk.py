@@ -30,11 +30,13 @@ and slices that can meet it.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from probscap.backends.base import RayGrid, slab_interval
 
-__all__ = ["aligned_axis", "dominant_axis", "support_box", "walk_ranges"]
+__all__ = ["aligned_axis", "dominant_axis", "support_box", "support_pixels", "walk_ranges"]
 
 
 def aligned_axis(e: np.ndarray) -> int | None:
@@ -77,6 +79,59 @@ def support_box(data: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
             return None
         lo[a], hi[a] = hit[0] - 1.0, hit[-1] + 1.0
     return lo, hi
+
+
+def support_pixels(
+    grid: RayGrid, box: tuple[np.ndarray, np.ndarray], rows: int, cols: int
+) -> tuple[int, int, int, int]:
+    """The detector rectangle whose pixel rays can meet the index-space box ``[lo, hi]``.
+
+    The box is convex and its image on the detector (parallel projection, or central projection with every
+    corner in front of the source) is the convex hull of its eight corners' images, so the corners' bounding
+    rectangle, grown by one pixel for rounding, holds every pixel whose ray meets the box. Pixels outside it
+    integrate to exactly zero and need no ray. Where that argument does not hold (a corner behind or level
+    with the source, rays that are neither parallel nor from one point, a degenerate grid) the whole detector
+    is returned.
+
+    Parameters
+    ----------
+    grid : RayGrid
+        The view's rays in the volume's index space.
+    box : tuple of two ndarray of shape (3,)
+        ``lo``, ``hi`` in voxel index units (:func:`support_box`).
+    rows, cols : int
+        Detector size, pixels.
+
+    Returns
+    -------
+    u0, u1, v0, v1 : int
+        Column range ``[u0, u1)`` and row range ``[v0, v1)``; empty (``u1 <= u0`` or ``v1 <= v0``) when no ray
+        meets the box.
+    """
+    whole = (0, cols, 0, rows)
+    corners = np.array(list(itertools.product(*zip(*(np.asarray(b, dtype=float) for b in box), strict=True))))
+    if grid.parallel:  # o0 + u ou + v ov + t e0 = X: one 3 x 3 system for all eight corners
+        A = np.column_stack([grid.ou, grid.ov, grid.e0])
+        if np.linalg.cond(A) > 1e12:
+            return whole
+        uv = np.linalg.solve(A, (corners - grid.o0).T)[:2].T
+    elif not (np.any(grid.ou) or np.any(grid.ov)):  # from the source o0: e0 + u eu + v ev = lam (X - o0), lam > 0
+        uv = np.empty((len(corners), 2))
+        for n, X in enumerate(corners):
+            M = np.column_stack([grid.eu, grid.ev, -(X - grid.o0)])
+            if np.linalg.cond(M) > 1e12:
+                return whole
+            u, v, lam = np.linalg.solve(M, -grid.e0)
+            if not lam > 0:  # the corner is not in front of the source: the hull argument fails
+                return whole
+            uv[n] = u, v
+    else:
+        return whole
+    u0 = max(0, int(np.floor(uv[:, 0].min())) - 1)
+    u1 = min(cols, int(np.ceil(uv[:, 0].max())) + 2)
+    v0 = max(0, int(np.floor(uv[:, 1].min())) - 1)
+    v1 = min(rows, int(np.ceil(uv[:, 1].max())) + 2)
+    return u0, u1, v0, v1
 
 
 def walk_ranges(

@@ -12,7 +12,9 @@ index (not accumulated), and with several samples per slice (a small
 ``step``) the sum is compensated (Kahan), so thousands of float32 samples
 add up like float64. Work items run along the detector axis that moves
 through the volume's fastest memory axis, so neighbours read neighbouring
-voxels. Arithmetic is float32 (one sample per slice: a few hundred
+voxels. Work items are launched only on the detector rectangle whose rays
+can meet that box (:func:`~probscap.backends._walk.support_pixels`); the
+other pixels are zero without a ray. Arithmetic is float32 (one sample per slice: a few hundred
 samples, relative rounding about 1e-6). The volume is uploaded
 zero-padded, so the kernel needs no bounds tests. The per-sample code uses
 operators rather than OpenCL built-ins, which pocl's CPU driver calls as
@@ -44,7 +46,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from probscap.backends._walk import aligned_axis, dominant_axis, support_box
+from probscap.backends._walk import aligned_axis, dominant_axis, support_box, support_pixels
 from probscap.backends.base import Renderer, ray_grid
 from probscap.errors import InputError, MissingDependencyError
 from probscap.params import Params, option
@@ -393,6 +395,11 @@ class OpenCLRenderer(Renderer):
                     np.int32(1 if u_fast else 0),
                 )
                 return self._launch(dev, dev.sample_columns, args, gsize, None, rows, cols)
+            # only the pixels whose rays can meet the support get a work item; the others are zero
+            u0, u1, v0, v1 = support_pixels(grid, box, rows, cols)
+            if u1 <= u0 or v1 <= v0:
+                return np.zeros((rows, cols))
+            gsize, offset = ((u1 - u0, v1 - v0), (u0, v0)) if u_fast else ((v1 - v0, u1 - u0), (v0, u0))
             local = tuple(self.params.work_group) or (_DEFAULT_LOCAL if dev.device.type & cl.device_type.CPU else None)
             if local is not None:
                 gsize = tuple(int(np.ceil(g / l) * l) for g, l in zip(gsize, local))
@@ -415,7 +422,8 @@ class OpenCLRenderer(Renderer):
                 step,
                 np.int32(1 if u_fast else 0),
             )
-            return self._launch(dev, dev.kernel, args, gsize, local, rows, cols)
+            whole = (u0, u1, v0, v1) == (0, cols, 0, rows)
+            return self._launch(dev, dev.kernel, args, gsize, local, rows, cols, offset=None if whole else offset)
 
     @staticmethod
     def _column_sums(
@@ -457,14 +465,21 @@ class OpenCLRenderer(Renderer):
         local: tuple[int, ...] | None,
         rows: int,
         cols: int,
+        offset: tuple[int, int] | None = None,
     ) -> np.ndarray:
         """Run a pixel kernel whose last argument is the (rows * cols) float32 output; the image (rows, cols)
-        float64."""
+        float64.
+
+        With ``offset`` the work items cover only ``gsize`` pixels from there (the kernel reads its pixel from
+        the global id, offset included) and every other pixel is zero.
+        """
         cl = dev.cl
         out = np.empty(rows * cols, dtype=np.float32)
         out_buf = cl.Buffer(dev.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        if offset is not None:
+            cl.enqueue_fill_buffer(dev.queue, out_buf, np.float32(0.0), 0, out.nbytes)
         kernel.set_args(*args, out_buf)
-        cl.enqueue_nd_range_kernel(dev.queue, kernel, gsize, local)
+        cl.enqueue_nd_range_kernel(dev.queue, kernel, gsize, local, global_work_offset=offset)
         cl.enqueue_copy(dev.queue, out, out_buf)
         dev.queue.finish()
         return out.reshape(rows, cols).astype(np.float64)

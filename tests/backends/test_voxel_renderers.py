@@ -1,5 +1,7 @@
 """The numpy and opencl renderers: the exact axis-aligned path, step convergence, the same algorithm twice, caching."""
 
+import itertools
+
 import numpy as np
 import pytest
 from _scene_helpers import sphere_volume, tilted_view
@@ -240,3 +242,44 @@ def test_scapula_voxel_defaults_against_the_exact_mesh_renderer():
         print(f"{name}: scapula rel. L2 vs mesh {coarse:.2f} % at {2 * d.spacing:g} mm, {fine:.2f} % at the default")
         assert err[d.spacing] <= 0.6 * err[2 * d.spacing], (name, err)
         assert err[d.spacing] <= 0.03, (name, err)
+
+
+@pytest.mark.parametrize("kind", ["parallel", "perspective"])
+def test_support_pixels_is_the_projected_box_rectangle(kind):
+    """The rectangle is the bounding box of the support box's corners projected by View.project (+1 px), and every
+    pixel ray outside it misses the box (its slab interval is empty)."""
+    from probscap.backends._walk import support_pixels
+    from probscap.backends.base import ray_grid, slab_interval
+
+    data = np.zeros((40, 36, 44), dtype=np.float32)
+    data[8:15, 20:27, 5:13] = 1.0
+    volume = Volume(data, [1.0, 0.8, 1.2], [-20.0, -14.0, -26.0])
+    view = tilted_view(kind, shape=(70, 64), spacing=0.9, sid=200.0, sdd=300.0)
+    grid = ray_grid(view, volume)
+    lo, hi = np.array([7.0, 19.0, 4.0]), np.array([15.0, 27.0, 13.0])
+    u0, u1, v0, v1 = support_pixels(grid, (lo, hi), view.rows, view.cols)
+    corners = np.array(list(itertools.product(*zip(lo, hi, strict=True))))
+    uv = view.project(volume.index_to_world(corners))
+    assert (u0, v0) == tuple(max(0, int(np.floor(uv[:, k].min())) - 1) for k in (0, 1))
+    assert (u1, v1) == tuple(min(n, int(np.ceil(uv[:, k].max())) + 2) for k, n in ((0, view.cols), (1, view.rows)))
+    assert u1 - u0 < view.cols or v1 - v0 < view.rows  # the rectangle culls some pixels
+    vv, uu = np.mgrid[0 : view.rows, 0 : view.cols]
+    outside = ~((uu >= u0) & (uu < u1) & (vv >= v0) & (vv < v1))
+    o, e = grid.rays(uu[outside].astype(float), vv[outside].astype(float))
+    t0, t1 = slab_interval(o, e, lo, hi, forward_only=kind == "perspective")
+    assert not np.any(t1 > t0)
+
+
+@pytest.mark.parametrize("kind", ["parallel", "perspective"])
+def test_opencl_walk_launched_on_the_support_rectangle_matches_numpy(kind):
+    """A small object far from the detector centre: the opencl walk, launched on the pixels that can meet it only,
+    gives the numpy walk's image (which walks every pixel) to float32 rounding, zeros included."""
+    data = np.zeros((40, 36, 44), dtype=np.float32)
+    data[3:11, 25:33, 30:40] = np.random.default_rng(2).random((8, 8, 10))
+    volume = Volume(data, [1.0, 0.8, 1.2], [-20.0, -14.0, -26.0])
+    view = tilted_view(kind, shape=(80, 72), spacing=0.9, sid=200.0, sdd=300.0)
+    a = NumpyRenderer(exact_axis_aligned=False).render(volume, view)
+    b = OpenCLRenderer().render(volume, view)
+    assert 0 < np.count_nonzero(a) < 0.5 * a.size  # the object covers part of the detector only
+    assert np.abs(b - a).max() < 1e-5 * a.max()
+    assert np.all(b[a == 0] == 0)
