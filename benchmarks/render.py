@@ -470,6 +470,11 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="few configurations, 64 x 64 detector, 2 repeats")
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--only", choices=["renderers", "scapula"], help="run one of the two tables")
+    ap.add_argument(
+        "--renderers",
+        help="comma-separated renderer names to run (as in the table: numpy, opencl, mesh, 'DiffDRR siddon', "
+        "'DiffDRR trilinear'); default all",
+    )
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.quick:
@@ -479,7 +484,10 @@ def main(argv=None) -> int:
         return 0
     rows, scapula_rows = [], []
     if args.only in (None, "renderers"):
+        keep = None if not args.renderers else {n.strip() for n in args.renderers.split(",")}
         for cfg in configurations(args.quick):
+            if keep is not None and cfg["name"] not in keep:
+                continue
             res = _run_child(cfg, args)
             rows.append({**cfg, **res})
             got = f"{res['ms']:9.1f} ms  err {res['rel_l2']:.2e}" if "ms" in res else res["error"]
