@@ -36,7 +36,7 @@ import numpy as np
 
 from probscap.backends.base import RayGrid, slab_interval
 
-__all__ = ["aligned_axis", "dominant_axis", "support_box", "support_pixels", "walk_ranges"]
+__all__ = ["aligned_axis", "dominant_axis", "slice_boxes", "support_box", "support_pixels", "walk_ranges"]
 
 
 def aligned_axis(e: np.ndarray) -> int | None:
@@ -79,6 +79,40 @@ def support_box(data: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
             return None
         lo[a], hi[a] = hit[0] - 1.0, hit[-1] + 1.0
     return lo, hi
+
+
+def slice_boxes(data: np.ndarray, axis: int, c_axis: int, b_axis: int) -> np.ndarray:
+    """Per slice of ``axis``: the in-slice box outside which a bilinear sample on that slice is zero.
+
+    A sample at in-slice position ``(c, b)`` reads the corners ``floor(c) .. floor(c) + 1`` (and the same in
+    ``b``), so it can be non-zero only when ``first - 1 <= c <= last + 1`` for the first and last non-zero voxel
+    of the slice along that axis. The coordinates are those of the volume zero-padded by one voxel in front
+    (the ``opencl`` kernel's): index ``i`` of ``data`` is ``i + 1``, and padded slice ``j + 1`` holds slice
+    ``j``; the padded slices (and all-zero slices) get an empty box.
+
+    Parameters
+    ----------
+    data : ndarray of shape (I, J, K)
+    axis, c_axis, b_axis : int
+        The walk axis and the two in-slice axes, a permutation of 0, 1, 2.
+
+    Returns
+    -------
+    ndarray of shape (n + 3, 4), float64, padded voxel index units
+        Per padded slice (``n = data.shape[axis]``, one in front and two behind as the kernel's padding):
+        ``c_lo, c_hi, b_lo, b_hi``; ``(1, -1, 1, -1)`` (empty) where the slice is all zero.
+    """
+    nz = np.moveaxis(data != 0, (axis, c_axis, b_axis), (0, 1, 2))  # (n, nc, nb)
+    n = nz.shape[0]
+    out = np.tile([1.0, -1.0, 1.0, -1.0], (n + 3, 1))
+    along_c, along_b = nz.any(axis=2), nz.any(axis=1)  # (n, nc), (n, nb)
+    full = along_c.any(axis=1)
+    for k, hits in ((0, along_c), (2, along_b)):
+        first = np.argmax(hits, axis=1)
+        last = hits.shape[1] - 1 - np.argmax(hits[:, ::-1], axis=1)
+        out[1 : n + 1, k] = np.where(full, first + 1 - 1.0, 1.0)  # padded first - 1
+        out[1 : n + 1, k + 1] = np.where(full, last + 1 + 1.0, -1.0)  # padded last + 1
+    return out
 
 
 def support_pixels(

@@ -14,7 +14,9 @@ add up like float64. Work items run along the detector axis that moves
 through the volume's fastest memory axis, so neighbours read neighbouring
 voxels. Work items are launched only on the detector rectangle whose rays
 can meet that box (:func:`~probscap.backends._walk.support_pixels`); the
-other pixels are zero without a ray. Arithmetic is float32 (one sample per slice: a few hundred
+other pixels are zero without a ray. With one sample per slice each ray's ends are also trimmed to
+the slices' own boxes of non-zero samples (:func:`~probscap.backends._walk.slice_boxes`,
+exactly zero samples dropped), so a round object skips the corners of its box. Arithmetic is float32 (one sample per slice: a few hundred
 samples, relative rounding about 1e-6). The volume is uploaded
 zero-padded, so the kernel needs no bounds tests. The per-sample code uses
 operators rather than OpenCL built-ins, which pocl's CPU driver calls as
@@ -46,7 +48,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from probscap.backends._walk import aligned_axis, dominant_axis, support_box, support_pixels
+from probscap.backends._walk import aligned_axis, dominant_axis, slice_boxes, support_box, support_pixels
 from probscap.backends.base import Renderer, ray_grid
 from probscap.errors import InputError, MissingDependencyError
 from probscap.params import Params, option
@@ -93,6 +95,7 @@ __kernel void walk(__global const float* restrict vol,
                    __constant const float* geo,
                    const int rows, const int cols, const int parallel,
                    const float step, const int u_fast,
+                   __global const float4* restrict slice_boxes,   // per padded slice of a: c lo, c hi, b lo, b hi
                    __global float* restrict out)
 {
     const int g0 = get_global_id(0), g1 = get_global_id(1);
@@ -129,13 +132,27 @@ __kernel void walk(__global const float* restrict vol,
         const float w = 1.0f / (ea < 0.0f ? -ea : ea);  // world mm between two slices
         const int m = step > 0.0f ? MAXF(1, ceil_int(w / step - 1e-6f)) : 1;
         const float sA = o[ax] + t0 * ea, sB = o[ax] + t1 * ea;
-        const int j0 = ceil_int(MINF(sA, sB) * (float)m);
-        const int j1 = floor_int(MAXF(sA, sB) * (float)m);
+        int j0 = ceil_int(MINF(sA, sB) * (float)m);
+        int j1 = floor_int(MAXF(sA, sB) * (float)m);
         const float rc = e[axc] / ea, rb = e[axb] / ea;
         const float ds = 1.0f / (float)m;
         if (m == 1) {
             // padded in-slice coordinates (+1) at slice 0: the sample on slice j is at cz + j rc, bz + j rb
             const float cz = o[axc] - rc * o[ax] + 1.0f, bz = o[axb] - rb * o[ax] + 1.0f;
+            // drop the samples at either end that lie outside their slice's box of non-zero bilinear samples:
+            // they are exactly zero, so the sum does not change, and a round object skips its box's corners
+            while (j0 <= j1) {
+                const float4 q = slice_boxes[j0 + 1];
+                const float c = MAD((float)j0, rc, cz), b = MAD((float)j0, rb, bz);
+                if (c >= q.x && c <= q.y && b >= q.z && b <= q.w) break;
+                ++j0;
+            }
+            while (j1 > j0) {
+                const float4 q = slice_boxes[j1 + 1];
+                const float c = MAD((float)j1, rc, cz), b = MAD((float)j1, rb, bz);
+                if (c >= q.x && c <= q.y && b >= q.z && b <= q.w) break;
+                --j1;
+            }
             __global const float* restrict slice = vol + (j0 + 1) * sa;
             float fj = (float)j0;  // exact: slice indices are far below 2^24
             if (sb == 1) {  // the usual case (the walk axis is not the last): corners b, b + 1 are neighbours
@@ -256,6 +273,7 @@ class _Device:
         self.axis_sum = cl.Kernel(self.program, "axis_sum")
         self.sample_columns = cl.Kernel(self.program, "sample_columns")
         self.columns = {}  # walk axis -> buffer of the column sums of the uploaded volume
+        self.slice_boxes = {}  # walk axis -> buffer of the per-slice boxes of the uploaded volume (float4 each)
         self.support = _UNSET  # index-space support box of the uploaded volume, None when it is all zero
         self.volume_ref = None
         self.volume_buf = None
@@ -334,9 +352,21 @@ class OpenCLRenderer(Renderer):
         dev.volume_ref = weakref.ref(volume)
         dev.volume_buf = buf
         dev.columns = {}
+        dev.slice_boxes = {}
         dev.support = _UNSET
         dev.padded_shape = padded.shape
         return buf, padded.shape
+
+    @staticmethod
+    def _slice_boxes(dev: _Device, volume: Volume, ax: int, c_ax: int, b_ax: int) -> cl.Buffer:
+        """Buffer of :func:`~probscap.backends._walk.slice_boxes` along ``ax`` (padded coordinates, float4 per
+        padded slice: c lo, c hi, b lo, b hi); cached per uploaded volume and axis."""
+        buf = dev.slice_boxes.get(ax)
+        if buf is None:
+            boxes = slice_boxes(volume.data, ax, c_ax, b_ax).astype(np.float32)
+            buf = dev.cl.Buffer(dev.context, dev.cl.mem_flags.READ_ONLY | dev.cl.mem_flags.COPY_HOST_PTR, hostbuf=boxes)
+            dev.slice_boxes[ax] = buf
+        return buf
 
     @staticmethod
     def _support(dev: _Device, volume: Volume) -> tuple[np.ndarray, np.ndarray] | None:
@@ -421,6 +451,7 @@ class OpenCLRenderer(Renderer):
                 np.int32(1 if grid.parallel else 0),
                 step,
                 np.int32(1 if u_fast else 0),
+                self._slice_boxes(dev, volume, ax, c_ax, b_ax),
             )
             whole = (u0, u1, v0, v1) == (0, cols, 0, rows)
             return self._launch(dev, dev.kernel, args, gsize, local, rows, cols, offset=None if whole else offset)

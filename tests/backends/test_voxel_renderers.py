@@ -283,3 +283,43 @@ def test_opencl_walk_launched_on_the_support_rectangle_matches_numpy(kind):
     assert 0 < np.count_nonzero(a) < 0.5 * a.size  # the object covers part of the detector only
     assert np.abs(b - a).max() < 1e-5 * a.max()
     assert np.all(b[a == 0] == 0)
+
+
+def test_slice_boxes_bound_the_nonzero_bilinear_samples():
+    """Bilinear samples (scipy, order 1) on a slice are zero outside its box and non-zero just inside its edges."""
+    from scipy.ndimage import map_coordinates
+
+    from probscap.backends._walk import slice_boxes
+
+    rng = np.random.default_rng(4)
+    data = np.zeros((9, 12, 14))
+    data[2, 3:6, 7:9] = rng.random((3, 2)) + 0.5
+    data[5, 9, 2] = 1.0
+    data[6, 0:2, 12:14] = 1.0
+    boxes = slice_boxes(data, 0, 1, 2)
+    assert boxes.shape == (12, 4)
+    assert np.array_equal(boxes[[0, 1, 2, 4, 5, 8, 9, 10, 11]], np.tile([1.0, -1.0, 1.0, -1.0], (9, 1)))
+    assert np.array_equal(boxes[3], [4.0 - 1, 6.0 + 1, 8.0 - 1, 9.0 + 1])  # voxels 3..5, 7..8, padded +1
+    assert np.array_equal(boxes[6], [10.0 - 1, 10.0 + 1, 3.0 - 1, 3.0 + 1])
+    for j in (2, 5, 6):
+        c_lo, c_hi, b_lo, b_hi = boxes[j + 1] - 1.0  # back to unpadded in-slice coordinates
+        c, b = np.meshgrid(np.linspace(-1.5, 12.5, 141), np.linspace(-1.5, 14.5, 161), indexing="ij")
+        vals = map_coordinates(data[j], [c.ravel(), b.ravel()], order=1, mode="grid-constant", cval=0.0)
+        outside = ~((c.ravel() >= c_lo) & (c.ravel() <= c_hi) & (b.ravel() >= b_lo) & (b.ravel() <= b_hi))
+        assert np.all(vals[outside] == 0)
+        b_mid = (b_lo + b_hi) / 2  # a column of non-zero voxels in these slices
+        inner = map_coordinates(data[j], [[c_lo + 0.05, c_hi - 0.05], [b_mid, b_mid]], order=1, mode="grid-constant")
+        assert np.all(inner > 0)  # the box is no larger than needed: just inside its c edges a sample sees bone
+
+
+@pytest.mark.parametrize("kind", ["parallel", "perspective"])
+def test_opencl_walk_on_a_ball_matches_numpy(kind):
+    """A ball in a larger box: the walk's ends trimmed to the per-slice boxes give the numpy walk's image."""
+    z, y, x = np.mgrid[0:30, 0:34, 0:38]
+    data = np.clip(8.5 - np.sqrt((z - 14.0) ** 2 + (y - 17.0) ** 2 + (x - 20.0) ** 2), 0.0, 1.0).astype(np.float32)
+    volume = Volume(data, [1.0, 0.9, 1.1], [-15.0, -15.0, -21.0])
+    view = tilted_view(kind, shape=(48, 44), spacing=0.8, sid=200.0, sdd=300.0)
+    a = NumpyRenderer(exact_axis_aligned=False).render(volume, view)
+    b = OpenCLRenderer().render(volume, view)
+    assert np.count_nonzero(a) > 100
+    assert np.abs(b - a).max() < 1e-5 * a.max()
