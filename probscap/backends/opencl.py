@@ -14,10 +14,12 @@ add up like float64. Work items run along the detector axis that moves
 through the volume's fastest memory axis, so neighbours read neighbouring
 voxels. Work items are launched only on the detector rectangle whose rays
 can meet that box (:func:`~probscap.backends._walk.support_pixels`); the
-other pixels are zero without a ray. With one sample per slice each ray's ends are also trimmed to
-the slices' own boxes of non-zero samples (:func:`~probscap.backends._walk.slice_boxes`,
-exactly zero samples dropped), so a round object skips the corners of its box. Arithmetic is float32 (one sample per slice: a few hundred
-samples, relative rounding about 1e-6). The volume is uploaded
+other pixels are zero without a ray. With one sample per slice each ray's
+ends are also trimmed to the slices' own boxes of non-zero samples
+(:func:`~probscap.backends._walk.slice_boxes`; the samples dropped are
+exactly zero), so a round object skips the corners of its box. Arithmetic
+is float32 (one sample per slice: a few hundred samples, relative rounding
+about 1e-6). The volume is uploaded
 zero-padded, so the kernel needs no bounds tests. The per-sample code uses
 operators rather than OpenCL built-ins, which pocl's CPU driver calls as
 functions (replacing them made the walk about 1.5x faster there); the same
@@ -93,15 +95,15 @@ __kernel void walk(__global const float* restrict vol,
                    const int pa, const int pc, const int pb,       // padded sizes along them
                    const int ax, const int axc, const int axb,     // which volume axis each is
                    __constant const float* geo,
-                   const int rows, const int cols, const int parallel,
-                   const float step, const int u_fast,
+                   const int v0, const int v1, const int u0, const int u1,  // the pixels [u0, u1) x [v0, v1)
+                   const int parallel, const float step, const int u_fast,
                    __global const float4* restrict slice_boxes,   // per padded slice of a: c lo, c hi, b lo, b hi
-                   __global float* restrict out)
+                   __global float* restrict out)                  // (v1 - v0) x (u1 - u0)
 {
-    const int g0 = get_global_id(0), g1 = get_global_id(1);
+    const int g0 = get_global_id(0), g1 = get_global_id(1);  // global ids start at (u0, v0): the launch's offset
     const int u = u_fast ? g0 : g1;
     const int v = u_fast ? g1 : g0;
-    if (u >= cols || v >= rows) return;
+    if (u >= u1 || v >= v1) return;
     const float fu_ = (float)u, fv_ = (float)v;
     float o[3], e[3];
     float fn = 0.0f;
@@ -187,7 +189,7 @@ __kernel void walk(__global const float* restrict vol,
         }
         acc *= w * ds;
     }
-    out[v * cols + u] = acc;
+    out[(v - v0) * (u1 - u0) + (u - u0)] = acc;
 }
 
 // Parallel rays along a volume axis: the sum of every padded voxel column along the walk axis a,
@@ -446,15 +448,21 @@ class OpenCLRenderer(Renderer):
                 np.int32(c_ax),
                 np.int32(b_ax),
                 geo_buf,
-                np.int32(rows),
-                np.int32(cols),
+                np.int32(v0),
+                np.int32(v1),
+                np.int32(u0),
+                np.int32(u1),
                 np.int32(1 if grid.parallel else 0),
                 step,
                 np.int32(1 if u_fast else 0),
                 self._slice_boxes(dev, volume, ax, c_ax, b_ax),
             )
-            whole = (u0, u1, v0, v1) == (0, cols, 0, rows)
-            return self._launch(dev, dev.kernel, args, gsize, local, rows, cols, offset=None if whole else offset)
+            part = self._launch(dev, dev.kernel, args, gsize, local, v1 - v0, u1 - u0, offset=offset)
+        if part.shape == (rows, cols):
+            return part
+        image = np.zeros((rows, cols))
+        image[v0:v1, u0:u1] = part
+        return image
 
     @staticmethod
     def _column_sums(
@@ -498,17 +506,14 @@ class OpenCLRenderer(Renderer):
         cols: int,
         offset: tuple[int, int] | None = None,
     ) -> np.ndarray:
-        """Run a pixel kernel whose last argument is the (rows * cols) float32 output; the image (rows, cols)
+        """Run a pixel kernel whose last argument is the (rows * cols) float32 output; that image (rows, cols) as
         float64.
 
-        With ``offset`` the work items cover only ``gsize`` pixels from there (the kernel reads its pixel from
-        the global id, offset included) and every other pixel is zero.
+        ``offset``: the global id of the first work item (the walk's first pixel of its rectangle).
         """
         cl = dev.cl
         out = np.empty(rows * cols, dtype=np.float32)
         out_buf = cl.Buffer(dev.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
-        if offset is not None:
-            cl.enqueue_fill_buffer(dev.queue, out_buf, np.float32(0.0), 0, out.nbytes)
         kernel.set_args(*args, out_buf)
         cl.enqueue_nd_range_kernel(dev.queue, kernel, gsize, local, global_work_offset=offset)
         cl.enqueue_copy(dev.queue, out, out_buf)
