@@ -10,8 +10,17 @@ the offsets along the contour (px: spacing x (1 + 2 x the sum of the
 autocorrelation up to its first zero)), the candidate for
 ``silhouette_correlation_px``.
 
+It also scores the *true* mesh the way the reconstruction's verdict scores
+its result (:func:`probscap.core.pipeline.silhouette_residuals`: the mean
+and 95th percentile of the distances between the projected silhouette and
+the detected contour, both ways), in px and in units of the detector's
+``error_sd_px``: what a perfect fit would show with this detector's
+errors, the scale of ``[reconstruct] max_silhouette_sd`` and
+``max_silhouette_p95_sd``.
+
     python benchmarks/contour_error.py --data data-sets/segment-test --model unet --n 25
     python benchmarks/contour_error.py --data data-sets/binary-test --model canny --n 25
+    python benchmarks/contour_error.py --data data-sets/phantom-check --model unet --n 40 --weights W --threads 1
 """
 
 from __future__ import annotations
@@ -54,12 +63,16 @@ def main(argv=None) -> int:
     ap.add_argument("--views", default="AP,LAT")
     ap.add_argument("--n", type=int, default=25, help="samples (default 25)")
     ap.add_argument("--json", help="also write the per-image numbers here")
+    ap.add_argument("--weights", help="the unet's weights file (default: the shipped ones)")
+    ap.add_argument("--threads", type=int, help="the unet's torch threads")
     args = ap.parse_args(argv)
 
     from probscap.core.dataset import open_dataset
+    from probscap.core.pipeline import silhouette_residuals
     from probscap.plugins import registry
 
-    det = registry.select("contours", args.model)
+    params = {k: v for k, v in (("weights", args.weights), ("threads", args.threads)) if v is not None}
+    det = registry.select("contours", args.model, params or None)
     rows = []
     for k, s in enumerate(open_dataset(args.data)):
         if k >= args.n:
@@ -70,6 +83,7 @@ def main(argv=None) -> int:
                 rows.append({"sample": k, "view": v, "empty": True})
                 continue
             r, spacing = offsets(c, s.mask(v))
+            at_truth = silhouette_residuals(s.mesh(), {v: s.views()[v]}, {v: c})[v]
             rows.append(
                 {
                     "sample": k,
@@ -77,6 +91,9 @@ def main(argv=None) -> int:
                     "rms_px": float(np.sqrt(np.mean(r**2))),
                     "mean_px": float(r.mean()),
                     "correlation_px": correlation_length(r, spacing),
+                    "truth_mean_px": at_truth["mean"] / at_truth["mm_per_px"],
+                    "truth_p95_px": at_truth["p95"] / at_truth["mm_per_px"],
+                    "error_sd_px": c.error_sd_px,
                 }
             )
     ok = [r for r in rows if not r.get("empty")]
@@ -88,6 +105,7 @@ def main(argv=None) -> int:
                 f"mean offset {np.mean([r['mean_px'] for r in sel]):+.2f} px, correlation length median "
                 f"{np.nanmedian([r['correlation_px'] for r in sel]):.1f} px"
             )
+    _at_truth(ok, args.views.split(","), args.model)
     print(
         f"{args.model} all: RMS offset median {np.median([r['rms_px'] for r in ok]):.2f} px, correlation length "
         f"median "
@@ -97,6 +115,22 @@ def main(argv=None) -> int:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
     return 0
+
+
+def _at_truth(rows: list[dict], views: list[str], model: str) -> None:
+    """Print the verdict's statistics at the true mesh: px, and in the detector's error SDs (median, 90th, 95th pct)."""
+    for v in [*views, "all"]:
+        sel = [r for r in rows if v == "all" or r["view"] == v]
+        if not sel:
+            continue
+        for key in ("truth_mean_px", "truth_p95_px"):
+            x = np.array([r[key] for r in sel])
+            z = x / np.array([r["error_sd_px"] for r in sel])
+            q = np.percentile(z, [50, 90, 95])
+            print(
+                f"{model} {v}: at the true mesh, {key[6:-3]} distance median {np.median(x):.2f} px, max "
+                f"{x.max():.2f} px; in error SDs median {q[0]:.2f}, 90 % {q[1]:.2f}, 95 % {q[2]:.2f}, max {z.max():.2f}"
+            )
 
 
 if __name__ == "__main__":

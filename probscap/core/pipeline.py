@@ -75,6 +75,8 @@ __all__ = [
     "fit",
     "check_inputs",
     "check_view_names",
+    "silhouette_residuals",
+    "silhouette_limits",
     "silhouette_verdict",
     "ContourDetectorLike",
     "CorrespondenceLike",
@@ -125,7 +127,8 @@ class Reconstruction:
     diagnostics : dict
         ``converged``, ``iterations``, ``history`` (per round), ``reliable``,
         ``reasons``, ``silhouette_mm`` (per view: mean, rms, p95 mm at the object,
-        ``mm_per_px``), ``pyramid`` (per level: binning factors, rounds), ``shape_probability``,
+        ``mm_per_px``, the verdict's ``limit_mean`` and ``limit_p95`` mm), ``pyramid``
+        (per level: binning factors, rounds), ``shape_probability``,
         ``residual_sd``, ``observations`` (counts), ``contour_method``,
         ``correspondence_method``.
     timings : dict of str to float, s
@@ -306,7 +309,7 @@ def _unknown_landmarks(model, landmarks2d, landmarks3d, policy: str) -> tuple[di
 
 
 # ---------------------------------------------------------------------- diagnostics
-def _silhouette_residuals(mesh: Mesh, views: dict[str, View], contours: dict[str, Contours]) -> dict:
+def silhouette_residuals(mesh: Mesh, views: dict[str, View], contours: dict[str, Contours]) -> dict:
     """Distances (mm at the object) between the mean's projected silhouette and the detected contour, both ways, per
     view.
 
@@ -337,26 +340,77 @@ def _silhouette_residuals(mesh: Mesh, views: dict[str, View], contours: dict[str
     return out
 
 
-def silhouette_verdict(residuals: Mapping[str, Mapping[str, float]], settings: ReconstructSettings) -> list[str]:
+def silhouette_limits(
+    settings: ReconstructSettings, error_sd_px: float | None = None, mm_per_px: float = 1.0
+) -> tuple[float, float]:
+    """The verdict's limits (mm at the object) on a view's silhouette misfit: its mean and its 95th percentile.
+
+    Each is the model's share (``max_silhouette_mm``, ``max_silhouette_p95_mm``: what a fit leaves with exact
+    contours) and the detector's (``max_silhouette_sd`` and ``max_silhouette_p95_sd`` times the contours' error SD
+    ``error_sd_px`` times ``mm_per_px``) added in quadrature, as independent errors add; without an error SD, the
+    model's share alone.
+
+    Parameters
+    ----------
+    settings : ReconstructSettings
+    error_sd_px : float, optional
+        The contours' error SD (:attr:`Contours.error_sd_px`), px of the view.
+    mm_per_px : float
+        The view's pixel size at the isocentre, mm.
+
+    Returns
+    -------
+    mean_mm, p95_mm : float
+    """
+    if error_sd_px is None:
+        return settings.max_silhouette_mm, settings.max_silhouette_p95_mm
+    e = float(error_sd_px) * float(mm_per_px)
+    return (
+        float(np.hypot(settings.max_silhouette_mm, settings.max_silhouette_sd * e)),
+        float(np.hypot(settings.max_silhouette_p95_mm, settings.max_silhouette_p95_sd * e)),
+    )
+
+
+def silhouette_verdict(
+    residuals: Mapping[str, Mapping[str, float]],
+    settings: ReconstructSettings,
+    error_sd_px: Mapping[str, float] | None = None,
+) -> list[str]:
     """Reasons to distrust a fit from its silhouette misfit per view (``mean`` and ``p95`` of the distances, mm at the
     object).
 
     The mean catches a silhouette that is off all round; the 95th
     percentile catches one that fits on average while a part of it misses
     the contour (mismatched views, a process matched to the wrong edge).
+    With ``error_sd_px`` (view -> the contours' error SD, px; the residuals
+    then need ``mm_per_px``) the limits grow with the detector's measured
+    error (:func:`silhouette_limits`): a fit is flagged when its misfit is
+    more than the model and the detector's errors explain.
     """
     reasons = []
     for name, d in residuals.items():
-        if not d["mean"] <= settings.max_silhouette_mm:
+        sd = (error_sd_px or {}).get(name)
+        lim, lim95 = silhouette_limits(settings, sd, d["mm_per_px"] if sd is not None else 1.0)
+        why = (
+            f" with the contours' error SD of {sd:.2g} px: {settings.max_silhouette_sd:g} SD"
+            if sd is not None and settings.max_silhouette_sd > 0
+            else ""
+        )
+        why95 = (
+            f" with the contours' error SD of {sd:.2g} px: {settings.max_silhouette_p95_sd:g} SD"
+            if sd is not None and settings.max_silhouette_p95_sd > 0
+            else ""
+        )
+        if not d["mean"] <= lim:
             reasons.append(
                 f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} mm (mean, at the object) from "
-                f"the detected contour (limit {settings.max_silhouette_mm:g} mm)"
+                f"the detected contour (limit {lim:.3g} mm{why}), more than the model and the detector's measured "
+                "error explain"
             )
-        elif not d["p95"] <= settings.max_silhouette_p95_mm:
+        elif not d["p95"] <= lim95:
             reasons.append(
                 f"part of the mean's silhouette in view {name!r} misses the detected contour: 95th percentile "
-                f"{d['p95']:.2f} mm at the object (limit {settings.max_silhouette_p95_mm:g} mm; mean {d['mean']:.2f} "
-                f"mm): "
+                f"{d['p95']:.2f} mm at the object (limit {lim95:.3g} mm{why95}; mean {d['mean']:.2f} mm): "
                 "check that the views show one bone and that its contour was matched all round"
             )
     return reasons
@@ -585,7 +639,7 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
         except ProbscapError:  # no usable correspondences from this start: it loses
             ends.append((float("inf"), T[:3, :3]))
             continue
-        sil = _silhouette_residuals(Mesh(np.asarray(post.mean), m.reference.faces), views, contours)
+        sil = silhouette_residuals(Mesh(np.asarray(post.mean), m.reference.faces), views, contours)
         R_end = T_end[:3, :3] / np.cbrt(np.linalg.det(T_end[:3, :3]))
         ends.append((float(np.mean([d["mean"] for d in sil.values()])), R_end))
     (d_w, R_w), (d_r, R_r) = ends
@@ -875,7 +929,10 @@ def _diagnose(
     reasons = []
     failed = [h for h in history if "error" in h]
     rounds = [h for h in history if "change_mm" in h]
-    sil = _silhouette_residuals(mean, views, contours)
+    sil = silhouette_residuals(mean, views, contours)
+    error_sd = {n: contours[n].error_sd_px for n in sil}
+    for n, d in sil.items():  # the verdict's limits, in the report
+        d["limit_mean"], d["limit_p95"] = silhouette_limits(settings, error_sd[n], d["mm_per_px"])
     if failed:
         reasons.append(
             f"round {failed[0]['iteration']} found no usable correspondences ({failed[0]['error']}); the "
@@ -886,7 +943,7 @@ def _diagnose(
     if search is not None and search["ambiguous"]:
         reasons.append(_ambiguous(search))
     if check_silhouettes:
-        reasons += silhouette_verdict(sil, settings)
+        reasons += silhouette_verdict(sil, settings, error_sd)
     resid = obs.mahalanobis(post.mean[obs.point_ids])
     med = float(np.median(resid)) if len(resid) else 0.0
     if med > settings.max_residual_sd:
@@ -934,7 +991,7 @@ def _diagnose(
 
 def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> str:
     """Why the rounds did not converge: a start pose the silhouettes do not fit (still far off), or too few rounds."""
-    far = {n: d["mean"] for n, d in sil.items() if not d["mean"] <= 2.0 * settings.max_silhouette_mm}
+    far = {n: d["mean"] for n, d in sil.items() if not d["mean"] <= 2.0 * d["limit_mean"]}
     moved = (
         f"the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} "
         f"(tolerance {settings.tolerance_mm:g} mm)"

@@ -80,14 +80,31 @@ class ReconstructSettings(Params):
         check=_positive,
         help="a result whose projected silhouette lies farther than this from the detected contour (mean distance both "
         "ways, mm at the object: each view's pixels times its pixel size at the isocentre) in any view is flagged "
-        "unreliable",
+        "unreliable; the part of the misfit the model leaves with exact contours: the limit is this and "
+        "max_silhouette_sd of the contours' own error SD added in quadrature",
     )
     max_silhouette_p95_mm: float = option(
         3.0,
         check=_positive,
         help="... and one whose 95th percentile of that distance exceeds this in any view (mm at the object): part of "
         "the silhouette misses the contour, as when the views do not show one bone (binary scenes at 1 mm pixels: "
-        "matched pairs stay below 1.2 mm, cluttered below 1.8)",
+        "matched pairs stay below 1.2 mm, cluttered below 1.8); added in quadrature to max_silhouette_p95_sd of the "
+        "contours' error SD",
+    )
+    max_silhouette_sd: float = option(
+        1.25,
+        check=lambda v: None if v >= 0 else "must be >= 0",
+        help="the detector's share of the mean silhouette limit, in its contours' error SDs (Contours.error_sd_px, "
+        "the detector's measured RMS contour error, times the view's mm per px), added in quadrature to "
+        "max_silhouette_mm: at the true shape, the shipped U-Net's contours of 95 % of unseen phantom images "
+        "(examples/scene_phantom_check.toml, seed 5) stay within 1.25 SDs (the mean of |N(0, SD²)| is 0.80 SD; "
+        "benchmarks/contour_error.py); 0: the mm limit alone",
+    )
+    max_silhouette_p95_sd: float = option(
+        3.25,
+        check=lambda v: None if v >= 0 else "must be >= 0",
+        help="the same for the 95th percentile limit, added in quadrature to max_silhouette_p95_mm: at the true "
+        "shape, 95 % of those images stay within 3.25 SDs (1.96 SD for N(0, SD²)); 0: the mm limit alone",
     )
     pyramid_mm: tuple[float, ...] = option(
         (),

@@ -365,12 +365,15 @@ def report_markdown(report: dict) -> str:
         "Distances between the mean's projected silhouette and the detected contour, both ways, in mm at the object "
         "(each view's pixels times its pixel size at the isocentre).",
         "",
-        "| view | RMS mm | mean mm | 95th percentile mm | mm per px |",
+        "| view | RMS mm | mean mm (limit) | 95th percentile mm (limit) | mm per px |",
         "|---|---|---|---|---|",
     ]
     for name, s in d["silhouette_mm"].items():
+        lim = f" ({_fmt(s['limit_mean'])})" if "limit_mean" in s else ""
+        lim95 = f" ({_fmt(s['limit_p95'])})" if "limit_p95" in s else ""
         lines.append(
-            f"| {name} | {_fmt(s['rms'])} | {_fmt(s['mean'])} | {_fmt(s['p95'])} | {_fmt(s['mm_per_px'], 3)} |"
+            f"| {name} | {_fmt(s['rms'])} | {_fmt(s['mean'])}{lim} | {_fmt(s['p95'])}{lim95} | "
+            f"{_fmt(s['mm_per_px'], 3)} |"
         )
     if "errors_mm" in report:
         e = report["errors_mm"]
