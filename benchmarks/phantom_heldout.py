@@ -69,6 +69,10 @@ def _case(sample, detector, cfg, model) -> dict:
                 "hausdorff_mm": m.hausdorff,
                 "reliable": rec.reliable,
                 "reasons": rec.diagnostics["reasons"],
+                "initial_pose": rec.diagnostics["initial_pose"],
+                "silhouette_mm": rec.diagnostics["silhouette_mm"],
+                "iterations": rec.diagnostics["iterations"],
+                "converged": rec.diagnostics["converged"],
             }
         )
     except ProbscapError as exc:

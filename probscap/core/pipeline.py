@@ -51,6 +51,7 @@ from probscap.core.geometry.pose import (
     pose_step,
     posed_start,
     search_options,
+    silhouette_pose,
     start_pose,
 )
 from probscap.core.geometry.view import View, check_views
@@ -504,38 +505,33 @@ def fit(
         timings["contours"] = time.perf_counter() - t
 
         t = time.perf_counter()
+        base_model = model
         start = start_pose(model, views, contours, lm2, lm3, settings.initial_pose, search_options(settings))
         search = start.search.to_dict() if start.search is not None else None
         if start.search is not None and start.search.ambiguous and start.search.runner_up_pose is not None:
             start, search["settled"] = _settle(correspondence, model, views, contours, lm2, lm3, start, settings)
             search["ambiguous"] = search["settled"]["ambiguous"]
-        model, T, first, mode = _begin(model, start, settings)
+        begun = _begin(model, start, settings)
+        model, T, first, mode = begun
         contours = _check_against_start(contours, model.transformed(T) if first is None else first, views)
         timings["initial_pose"] = time.perf_counter() - t
 
-        rounds = None
         levels = _levels(views, contours, lm2, settings.pyramid_mm if correspondence.needs_contours else ())
-        state: dict = {}  # the plugin's scratch space over the rounds of every level
-        for k, (factors, lv_views, lv_contours, lv_lm2) in enumerate(levels):
-            rounds = _iterate(
-                correspondence,
-                model,
-                lv_views,
-                lv_contours,
-                landmarks2d=lv_lm2,
-                landmarks3d=lm3,
-                pose=T,
-                settings=settings,
-                progress=progress,
-                timings=timings,
-                state=state,
-                resume=rounds,
-                level=(k, factors) if len(levels) > 1 else None,
-                mode=mode["used"],
-                start=first,
-            )
-            if rounds.history and "error" in rounds.history[-1]:
-                break  # a round lost its correspondences: the finer levels would start from the same place
+        rounds = _run_levels(correspondence, begun, levels, lm3, settings, progress=progress, timings=timings)
+        centroid = _centroid_candidate(base_model, views, contours, start, settings)
+        if centroid is not None:  # the pose search's upright start against the silhouettes' centroids: keep the fit
+            other = _begin(base_model, centroid, settings)
+            t = time.perf_counter()
+            try:
+                alt = _run_levels(correspondence, other, levels, lm3, settings, progress=progress, timings={})
+            except ProbscapError:
+                alt = None
+            timings["centroid_start"] = time.perf_counter() - t
+            race = _race_result(rounds, alt, model, other[0], views, contours)
+            if search is not None:
+                search["centroid_start"] = race
+            if race["kept"] == "silhouettes":
+                start, (model, T, first, mode), rounds = centroid, other, alt
         t = time.perf_counter()
         mean = Mesh(np.asarray(rounds.posterior.mean), model.reference.faces)
         unresolved = float(getattr(rounds.prior, "unresolved_sd", 0.0))
@@ -590,6 +586,78 @@ def fit(
 
 
 # ---------------------------------------------------------------------- the start
+def _run_levels(correspondence, begun, levels, lm3, settings, *, progress: bool, timings: dict) -> _Rounds:
+    """The rounds of every pyramid level from one start (``begun``: what :func:`_begin` returned)."""
+    model, T, first, mode = begun
+    rounds = None
+    state: dict = {}  # the plugin's scratch space over the rounds of every level
+    for k, (factors, lv_views, lv_contours, lv_lm2) in enumerate(levels):
+        rounds = _iterate(
+            correspondence,
+            model,
+            lv_views,
+            lv_contours,
+            landmarks2d=lv_lm2,
+            landmarks3d=lm3,
+            pose=T,
+            settings=settings,
+            progress=progress,
+            timings=timings,
+            state=state,
+            resume=rounds,
+            level=(k, factors) if len(levels) > 1 else None,
+            mode=mode["used"],
+            start=first,
+        )
+        if rounds.history and "error" in rounds.history[-1]:
+            break  # a round lost its correspondences: the finer levels would start from the same place
+    return rounds
+
+
+#: The pose search's pose is raced against the silhouettes' centroid start when it lies within this angle of the
+#: model's own orientation, degrees (the search's own separation of distinct optima).
+CENTROID_RACE_DEG = 30.0
+
+
+def _centroid_candidate(model, views, contours, start: StartPose, settings) -> StartPose | None:
+    """The silhouettes' centroid start, when the pose search chose a pose near the model's own orientation.
+
+    The search scores poses by the IoU of coarse silhouettes, so an imperfect
+    mask (a notch filled, a process cut) can tilt an upright bone by a few
+    degrees; the rounds from the model's own orientation, translated onto
+    the detected centroids, are then the other candidate, and the result
+    that fits the silhouettes better is kept (:func:`_race_result`). Far
+    from that orientation (a rotated bone) the centroid start is an optimum
+    the search already rejected, and it is not run.
+    """
+    found = start.search
+    if not settings.search_centroid_start or found is None or start.mirrored:
+        return None
+    if not found.rotation_deg < CENTROID_RACE_DEG:
+        return None
+    try:
+        return StartPose(*silhouette_pose(model, views, contours), "silhouettes (raced against the pose search)")
+    except ProbscapError:
+        return None
+
+
+def _race_result(rounds: _Rounds, alt: _Rounds | None, model, alt_model, views, contours) -> dict:
+    """Which of two finished fits matches the detected silhouettes better: mean distance (mm) over the views."""
+
+    def fit_mm(r: _Rounds | None, m) -> float:
+        if r is None or not r.history or "error" in r.history[-1]:
+            return float("inf")
+        sil = silhouette_residuals(Mesh(np.asarray(r.posterior.mean), m.reference.faces), views, contours)
+        return float(np.mean([d["mean"] for d in sil.values()])) if sil else float("inf")
+
+    search_mm, centroid_mm = fit_mm(rounds, model), fit_mm(alt, alt_model)
+    return {
+        "search_mm": search_mm,
+        "centroid_mm": centroid_mm,
+        "kept": "silhouettes" if centroid_mm < search_mm else "pose search",
+    }
+
+
 def _begin(model, start: StartPose, settings):
     """The model (mirrored when the start says so), the rounds' pose, the model round 1 observes, the pose mode."""
     if start.mirrored:

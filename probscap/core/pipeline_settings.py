@@ -68,6 +68,13 @@ class ReconstructSettings(Params):
         help="pose search: also try the model mirrored left-right (a model of one side, a bone of the other); the "
         "report says which was used",
     )
+    search_centroid_start: bool = option(
+        True,
+        help="pose search: when the searched pose lies within 30 degrees of the model's own orientation, also run the "
+        "rounds from the silhouettes' centroids at that orientation (initial_pose = 'silhouettes') and keep the "
+        "result whose mean fits the detected silhouettes better (mean distance over the views): the search's coarse "
+        "IoU can tilt an upright bone a few degrees toward an imperfect mask; twice the rounds",
+    )
     search_ambiguity: float = option(
         0.02,
         help="pose search: another optimum (at least 30 degrees away, or mirrored) within this much of the best "

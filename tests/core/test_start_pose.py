@@ -16,6 +16,7 @@ import pytest
 from probscap.core.geometry import View
 from probscap.core.inference.parameters import rotation_matrices
 from probscap.core.mesh import Mesh, surface_metrics
+from probscap.core.pipeline import CENTROID_RACE_DEG
 from probscap.errors import UnreliableReconstructionWarning
 from probscap.workflows.config import load_config
 from probscap.workflows.reconstruct import reconstruct
@@ -92,12 +93,40 @@ def test_rotated_scapulae_converge_from_the_default_config(scapula, angle, seed,
     assert rotation_error_deg(rec.pose, R) < 3.0  # the final pose, not only the surface
     d = rec.diagnostics
     assert d["initial_pose"].startswith("pose search") and not d["pose_search"]["ambiguous"]
+    if angle >= 2 * CENTROID_RACE_DEG:  # far from the model's orientation the centroid start is not even run
+        assert "centroid_start" not in d["pose_search"] and "centroid_start" not in rec.timings
     assert d["pose_mode"]["used"] == "rigid" and "model's size SDs" in d["pose_mode"]["why"]
     assert rec.timings["initial_pose"] > 0
     from probscap.workflows.reports.reconstruction import report_markdown
 
     md = report_markdown(rec.report())
     assert "| pose search | IoU " in md and "| pose | rigid: the start is " in md
+
+
+def test_an_upright_bone_keeps_whichever_start_fits_its_silhouettes_better(scapula):
+    """Near the model's orientation the pose search's start is raced against the silhouettes' centroids (issue 15):
+    both fits run to the end and the kept one is the one whose mean lies nearer the detected contours."""
+    from probscap.core.pipeline import silhouette_residuals
+
+    rng = np.random.default_rng(5)
+    vs = views()
+    truth = scapula.sample(rng)
+    images = rc.silhouettes(truth, vs)
+    rec = run(images, vs, config(), scapula)
+    d = rec.diagnostics
+    race = d["pose_search"]["centroid_start"]
+    assert d["pose_search"]["rotation_deg"] < CENTROID_RACE_DEG and rec.timings["centroid_start"] > 0
+    better = min(race["search_mm"], race["centroid_mm"])
+    assert race["kept"] == ("silhouettes" if race["centroid_mm"] < race["search_mm"] else "pose search")
+    assert d["initial_pose"].startswith("silhouettes" if race["kept"] == "silhouettes" else "pose search")
+    sil = silhouette_residuals(rec.mean_mesh, vs, rec.contours)  # the result is the kept fit
+    assert np.mean([x["mean"] for x in sil.values()]) == pytest.approx(better, rel=1e-9)
+    assert rec.reliable and surface_metrics(rec.mean_mesh, truth).average_surface_distance <= GOOD_MM
+    off = run(images, vs, config(search_centroid_start=False), scapula)
+    assert "centroid_start" not in off.diagnostics["pose_search"]
+    assert off.diagnostics["initial_pose"].startswith("pose search")
+    if race["kept"] == "pose search":  # the race changed nothing
+        assert np.abs(off.posterior.mean - rec.posterior.mean).max() < 1e-9
 
 
 def test_the_old_centroid_start_fails_there_and_says_the_pose_is_wrong(scapula):
