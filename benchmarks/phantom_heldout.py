@@ -70,6 +70,7 @@ def _case(sample, detector, cfg, model) -> dict:
                 "reliable": rec.reliable,
                 "reasons": rec.diagnostics["reasons"],
                 "initial_pose": rec.diagnostics["initial_pose"],
+                "centroid_start": rec.diagnostics.get("pose_search", {}).get("centroid_start"),
                 "silhouette_mm": rec.diagnostics["silhouette_mm"],
                 "iterations": rec.diagnostics["iterations"],
                 "converged": rec.diagnostics["converged"],

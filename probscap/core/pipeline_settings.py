@@ -108,10 +108,10 @@ class ReconstructSettings(Params):
         "benchmarks/contour_error.py); 0: the mm limit alone",
     )
     max_silhouette_p95_sd: float = option(
-        3.25,
+        3.5,
         check=lambda v: None if v >= 0 else "must be >= 0",
         help="the same for the 95th percentile limit, added in quadrature to max_silhouette_p95_mm: at the true "
-        "shape, 95 % of those images stay within 3.25 SDs (1.96 SD for N(0, SD²)); 0: the mm limit alone",
+        "shape, 95 % of those images stay within 3.5 SDs (1.96 SD for N(0, SD²)); 0: the mm limit alone",
     )
     pyramid_mm: tuple[float, ...] = option(
         (),

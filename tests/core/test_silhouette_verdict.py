@@ -31,7 +31,7 @@ def test_the_limits_add_the_detector_error_in_quadrature():
     assert silhouette_limits(s) == (s.max_silhouette_mm, s.max_silhouette_p95_mm)  # no error model: mm alone
     mean, p95 = silhouette_limits(s, 2.0, 0.5)  # 2 px of 0.5 mm: 1 mm
     assert mean == pytest.approx(np.sqrt(1.5**2 + (1.25 * 1.0) ** 2), rel=1e-12)
-    assert p95 == pytest.approx(np.sqrt(3.0**2 + (3.25 * 1.0) ** 2), rel=1e-12)
+    assert p95 == pytest.approx(np.sqrt(3.0**2 + (3.5 * 1.0) ** 2), rel=1e-12)
     off = ReconstructSettings(max_silhouette_sd=0.0, max_silhouette_p95_sd=0.0)
     assert silhouette_limits(off, 2.0, 0.5) == (1.5, 3.0)
 
@@ -50,7 +50,7 @@ def test_the_verdict_takes_each_views_error_sd_and_pixel_size():
     # the same misfit at 0.5 mm pixels: the detector's 2 px are 1 mm, the limit hypot(1.5, 1.25) = 1.95 mm
     half = {n: {**d, "mm_per_px": 0.5} for n, d in res.items()}
     assert len(silhouette_verdict(half, s, sd)) == 2
-    lim95 = np.hypot(3.0, 3.25 * 2.0)
+    lim95 = np.hypot(3.0, 3.5 * 2.0)
     tail = {"AP": {"mean": 1.0, "p95": lim95 + 0.01, "mm_per_px": 1.0}}
     (reason,) = silhouette_verdict(tail, s, {"AP": 2.0})
     assert "95th percentile" in reason and f"limit {lim95:.3g} mm" in reason
