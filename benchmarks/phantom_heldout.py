@@ -69,6 +69,11 @@ def _case(sample, detector, cfg, model) -> dict:
                 "hausdorff_mm": m.hausdorff,
                 "reliable": rec.reliable,
                 "reasons": rec.diagnostics["reasons"],
+                "initial_pose": rec.diagnostics["initial_pose"],
+                "centroid_start": rec.diagnostics.get("pose_search", {}).get("centroid_start"),
+                "silhouette_mm": rec.diagnostics["silhouette_mm"],
+                "iterations": rec.diagnostics["iterations"],
+                "converged": rec.diagnostics["converged"],
             }
         )
     except ProbscapError as exc:

@@ -51,6 +51,7 @@ from probscap.core.geometry.pose import (
     pose_step,
     posed_start,
     search_options,
+    silhouette_pose,
     start_pose,
 )
 from probscap.core.geometry.view import View, check_views
@@ -75,6 +76,8 @@ __all__ = [
     "fit",
     "check_inputs",
     "check_view_names",
+    "silhouette_residuals",
+    "silhouette_limits",
     "silhouette_verdict",
     "ContourDetectorLike",
     "CorrespondenceLike",
@@ -125,7 +128,8 @@ class Reconstruction:
     diagnostics : dict
         ``converged``, ``iterations``, ``history`` (per round), ``reliable``,
         ``reasons``, ``silhouette_mm`` (per view: mean, rms, p95 mm at the object,
-        ``mm_per_px``), ``pyramid`` (per level: binning factors, rounds), ``shape_probability``,
+        ``mm_per_px``, the verdict's ``limit_mean`` and ``limit_p95`` mm), ``pyramid``
+        (per level: binning factors, rounds), ``shape_probability``,
         ``residual_sd``, ``observations`` (counts), ``contour_method``,
         ``correspondence_method``.
     timings : dict of str to float, s
@@ -306,7 +310,7 @@ def _unknown_landmarks(model, landmarks2d, landmarks3d, policy: str) -> tuple[di
 
 
 # ---------------------------------------------------------------------- diagnostics
-def _silhouette_residuals(mesh: Mesh, views: dict[str, View], contours: dict[str, Contours]) -> dict:
+def silhouette_residuals(mesh: Mesh, views: dict[str, View], contours: dict[str, Contours]) -> dict:
     """Distances (mm at the object) between the mean's projected silhouette and the detected contour, both ways, per
     view.
 
@@ -337,26 +341,77 @@ def _silhouette_residuals(mesh: Mesh, views: dict[str, View], contours: dict[str
     return out
 
 
-def silhouette_verdict(residuals: Mapping[str, Mapping[str, float]], settings: ReconstructSettings) -> list[str]:
+def silhouette_limits(
+    settings: ReconstructSettings, error_sd_px: float | None = None, mm_per_px: float = 1.0
+) -> tuple[float, float]:
+    """The verdict's limits (mm at the object) on a view's silhouette misfit: its mean and its 95th percentile.
+
+    Each is the model's share (``max_silhouette_mm``, ``max_silhouette_p95_mm``: what a fit leaves with exact
+    contours) and the detector's (``max_silhouette_sd`` and ``max_silhouette_p95_sd`` times the contours' error SD
+    ``error_sd_px`` times ``mm_per_px``) added in quadrature, as independent errors add; without an error SD, the
+    model's share alone.
+
+    Parameters
+    ----------
+    settings : ReconstructSettings
+    error_sd_px : float, optional
+        The contours' error SD (:attr:`Contours.error_sd_px`), px of the view.
+    mm_per_px : float
+        The view's pixel size at the isocentre, mm.
+
+    Returns
+    -------
+    mean_mm, p95_mm : float
+    """
+    if error_sd_px is None:
+        return settings.max_silhouette_mm, settings.max_silhouette_p95_mm
+    e = float(error_sd_px) * float(mm_per_px)
+    return (
+        float(np.hypot(settings.max_silhouette_mm, settings.max_silhouette_sd * e)),
+        float(np.hypot(settings.max_silhouette_p95_mm, settings.max_silhouette_p95_sd * e)),
+    )
+
+
+def silhouette_verdict(
+    residuals: Mapping[str, Mapping[str, float]],
+    settings: ReconstructSettings,
+    error_sd_px: Mapping[str, float] | None = None,
+) -> list[str]:
     """Reasons to distrust a fit from its silhouette misfit per view (``mean`` and ``p95`` of the distances, mm at the
     object).
 
     The mean catches a silhouette that is off all round; the 95th
     percentile catches one that fits on average while a part of it misses
     the contour (mismatched views, a process matched to the wrong edge).
+    With ``error_sd_px`` (view -> the contours' error SD, px; the residuals
+    then need ``mm_per_px``) the limits grow with the detector's measured
+    error (:func:`silhouette_limits`): a fit is flagged when its misfit is
+    more than the model and the detector's errors explain.
     """
     reasons = []
     for name, d in residuals.items():
-        if not d["mean"] <= settings.max_silhouette_mm:
+        sd = (error_sd_px or {}).get(name)
+        lim, lim95 = silhouette_limits(settings, sd, d["mm_per_px"] if sd is not None else 1.0)
+        why = (
+            f" with the contours' error SD of {sd:.2g} px: {settings.max_silhouette_sd:g} SD"
+            if sd is not None and settings.max_silhouette_sd > 0
+            else ""
+        )
+        why95 = (
+            f" with the contours' error SD of {sd:.2g} px: {settings.max_silhouette_p95_sd:g} SD"
+            if sd is not None and settings.max_silhouette_p95_sd > 0
+            else ""
+        )
+        if not d["mean"] <= lim:
             reasons.append(
                 f"the mean's silhouette in view {name!r} lies {d['mean']:.2f} mm (mean, at the object) from "
-                f"the detected contour (limit {settings.max_silhouette_mm:g} mm)"
+                f"the detected contour (limit {lim:.3g} mm{why}), more than the model and the detector's measured "
+                "error explain"
             )
-        elif not d["p95"] <= settings.max_silhouette_p95_mm:
+        elif not d["p95"] <= lim95:
             reasons.append(
                 f"part of the mean's silhouette in view {name!r} misses the detected contour: 95th percentile "
-                f"{d['p95']:.2f} mm at the object (limit {settings.max_silhouette_p95_mm:g} mm; mean {d['mean']:.2f} "
-                f"mm): "
+                f"{d['p95']:.2f} mm at the object (limit {lim95:.3g} mm{why95}; mean {d['mean']:.2f} mm): "
                 "check that the views show one bone and that its contour was matched all round"
             )
     return reasons
@@ -450,38 +505,33 @@ def fit(
         timings["contours"] = time.perf_counter() - t
 
         t = time.perf_counter()
+        base_model = model
         start = start_pose(model, views, contours, lm2, lm3, settings.initial_pose, search_options(settings))
         search = start.search.to_dict() if start.search is not None else None
         if start.search is not None and start.search.ambiguous and start.search.runner_up_pose is not None:
             start, search["settled"] = _settle(correspondence, model, views, contours, lm2, lm3, start, settings)
             search["ambiguous"] = search["settled"]["ambiguous"]
-        model, T, first, mode = _begin(model, start, settings)
+        begun = _begin(model, start, settings)
+        model, T, first, mode = begun
         contours = _check_against_start(contours, model.transformed(T) if first is None else first, views)
         timings["initial_pose"] = time.perf_counter() - t
 
-        rounds = None
         levels = _levels(views, contours, lm2, settings.pyramid_mm if correspondence.needs_contours else ())
-        state: dict = {}  # the plugin's scratch space over the rounds of every level
-        for k, (factors, lv_views, lv_contours, lv_lm2) in enumerate(levels):
-            rounds = _iterate(
-                correspondence,
-                model,
-                lv_views,
-                lv_contours,
-                landmarks2d=lv_lm2,
-                landmarks3d=lm3,
-                pose=T,
-                settings=settings,
-                progress=progress,
-                timings=timings,
-                state=state,
-                resume=rounds,
-                level=(k, factors) if len(levels) > 1 else None,
-                mode=mode["used"],
-                start=first,
-            )
-            if rounds.history and "error" in rounds.history[-1]:
-                break  # a round lost its correspondences: the finer levels would start from the same place
+        rounds = _run_levels(correspondence, begun, levels, lm3, settings, progress=progress, timings=timings)
+        centroid = _centroid_candidate(base_model, views, contours, start, settings)
+        if centroid is not None:  # the pose search's upright start against the silhouettes' centroids: keep the fit
+            other = _begin(base_model, centroid, settings)
+            t = time.perf_counter()
+            try:
+                alt = _run_levels(correspondence, other, levels, lm3, settings, progress=progress, timings={})
+            except ProbscapError:
+                alt = None
+            timings["centroid_start"] = time.perf_counter() - t
+            race = _race_result(rounds, alt, model, other[0], views, contours)
+            if search is not None:
+                search["centroid_start"] = race
+            if race["kept"] == "silhouettes":
+                start, (model, T, first, mode), rounds = centroid, other, alt
         t = time.perf_counter()
         mean = Mesh(np.asarray(rounds.posterior.mean), model.reference.faces)
         unresolved = float(getattr(rounds.prior, "unresolved_sd", 0.0))
@@ -536,6 +586,78 @@ def fit(
 
 
 # ---------------------------------------------------------------------- the start
+def _run_levels(correspondence, begun, levels, lm3, settings, *, progress: bool, timings: dict) -> _Rounds:
+    """The rounds of every pyramid level from one start (``begun``: what :func:`_begin` returned)."""
+    model, T, first, mode = begun
+    rounds = None
+    state: dict = {}  # the plugin's scratch space over the rounds of every level
+    for k, (factors, lv_views, lv_contours, lv_lm2) in enumerate(levels):
+        rounds = _iterate(
+            correspondence,
+            model,
+            lv_views,
+            lv_contours,
+            landmarks2d=lv_lm2,
+            landmarks3d=lm3,
+            pose=T,
+            settings=settings,
+            progress=progress,
+            timings=timings,
+            state=state,
+            resume=rounds,
+            level=(k, factors) if len(levels) > 1 else None,
+            mode=mode["used"],
+            start=first,
+        )
+        if rounds.history and "error" in rounds.history[-1]:
+            break  # a round lost its correspondences: the finer levels would start from the same place
+    return rounds
+
+
+#: The pose search's pose is raced against the silhouettes' centroid start when it lies within this angle of the
+#: model's own orientation, degrees (the search's own separation of distinct optima).
+CENTROID_RACE_DEG = 30.0
+
+
+def _centroid_candidate(model, views, contours, start: StartPose, settings) -> StartPose | None:
+    """The silhouettes' centroid start, when the pose search chose a pose near the model's own orientation.
+
+    The search scores poses by the IoU of coarse silhouettes, so an imperfect
+    mask (a notch filled, a process cut) can tilt an upright bone by a few
+    degrees; the rounds from the model's own orientation, translated onto
+    the detected centroids, are then the other candidate, and the result
+    that fits the silhouettes better is kept (:func:`_race_result`). Far
+    from that orientation (a rotated bone) the centroid start is an optimum
+    the search already rejected, and it is not run.
+    """
+    found = start.search
+    if not settings.search_centroid_start or found is None or start.mirrored:
+        return None
+    if not found.rotation_deg < CENTROID_RACE_DEG:
+        return None
+    try:
+        return StartPose(*silhouette_pose(model, views, contours), "silhouettes (raced against the pose search)")
+    except ProbscapError:
+        return None
+
+
+def _race_result(rounds: _Rounds, alt: _Rounds | None, model, alt_model, views, contours) -> dict:
+    """Which of two finished fits matches the detected silhouettes better: mean distance (mm) over the views."""
+
+    def fit_mm(r: _Rounds | None, m) -> float:
+        if r is None or not r.history or "error" in r.history[-1]:
+            return float("inf")
+        sil = silhouette_residuals(Mesh(np.asarray(r.posterior.mean), m.reference.faces), views, contours)
+        return float(np.mean([d["mean"] for d in sil.values()])) if sil else float("inf")
+
+    search_mm, centroid_mm = fit_mm(rounds, model), fit_mm(alt, alt_model)
+    return {
+        "search_mm": search_mm,
+        "centroid_mm": centroid_mm,
+        "kept": "silhouettes" if centroid_mm < search_mm else "pose search",
+    }
+
+
 def _begin(model, start: StartPose, settings):
     """The model (mirrored when the start says so), the rounds' pose, the model round 1 observes, the pose mode."""
     if start.mirrored:
@@ -585,7 +707,7 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
         except ProbscapError:  # no usable correspondences from this start: it loses
             ends.append((float("inf"), T[:3, :3]))
             continue
-        sil = _silhouette_residuals(Mesh(np.asarray(post.mean), m.reference.faces), views, contours)
+        sil = silhouette_residuals(Mesh(np.asarray(post.mean), m.reference.faces), views, contours)
         R_end = T_end[:3, :3] / np.cbrt(np.linalg.det(T_end[:3, :3]))
         ends.append((float(np.mean([d["mean"] for d in sil.values()])), R_end))
     (d_w, R_w), (d_r, R_r) = ends
@@ -875,7 +997,10 @@ def _diagnose(
     reasons = []
     failed = [h for h in history if "error" in h]
     rounds = [h for h in history if "change_mm" in h]
-    sil = _silhouette_residuals(mean, views, contours)
+    sil = silhouette_residuals(mean, views, contours)
+    error_sd = {n: contours[n].error_sd_px for n in sil}
+    for n, d in sil.items():  # the verdict's limits, in the report
+        d["limit_mean"], d["limit_p95"] = silhouette_limits(settings, error_sd[n], d["mm_per_px"])
     if failed:
         reasons.append(
             f"round {failed[0]['iteration']} found no usable correspondences ({failed[0]['error']}); the "
@@ -886,7 +1011,7 @@ def _diagnose(
     if search is not None and search["ambiguous"]:
         reasons.append(_ambiguous(search))
     if check_silhouettes:
-        reasons += silhouette_verdict(sil, settings)
+        reasons += silhouette_verdict(sil, settings, error_sd)
     resid = obs.mahalanobis(post.mean[obs.point_ids])
     med = float(np.median(resid)) if len(resid) else 0.0
     if med > settings.max_residual_sd:
@@ -934,7 +1059,7 @@ def _diagnose(
 
 def _not_converged(rounds, sil, settings, how, *, check_silhouettes: bool) -> str:
     """Why the rounds did not converge: a start pose the silhouettes do not fit (still far off), or too few rounds."""
-    far = {n: d["mean"] for n, d in sil.items() if not d["mean"] <= 2.0 * settings.max_silhouette_mm}
+    far = {n: d["mean"] for n, d in sil.items() if not d["mean"] <= 2.0 * d["limit_mean"]}
     moved = (
         f"the mean still moved {rounds[-1]['change_mm']:.3f} mm in round {len(rounds)} "
         f"(tolerance {settings.tolerance_mm:g} mm)"
