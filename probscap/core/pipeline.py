@@ -628,12 +628,18 @@ def _centroid_candidate(model, views, contours, start: StartPose, settings) -> S
     the detected centroids, are then the other candidate, and the result
     that fits the silhouettes better is kept (:func:`_race_result`). Far
     from that orientation (a rotated bone) the centroid start is an optimum
-    the search already rejected, and it is not run.
+    the search already rejected, and it is not run; nor where the contours'
+    own error SD (mm at the object) is below ``search_centroid_race_mm``.
     """
     found = start.search
     if not settings.search_centroid_start or found is None or start.mirrored:
         return None
     if not found.rotation_deg < CENTROID_RACE_DEG:
+        return None
+    error_mm = max(
+        (c.error_sd_px * views[name].mm_per_pixel() for name, c in contours.items() if name in views), default=0.0
+    )
+    if error_mm < settings.search_centroid_race_mm:  # masks this exact do not tilt the search: no race
         return None
     try:
         return StartPose(*silhouette_pose(model, views, contours), "silhouettes (raced against the pose search)")

@@ -75,6 +75,14 @@ class ReconstructSettings(Params):
         "result whose mean fits the detected silhouettes better (mean distance over the views): the search's coarse "
         "IoU can tilt an upright bone a few degrees toward an imperfect mask; twice the rounds",
     )
+    search_centroid_race_mm: float = option(
+        1.0,
+        help="the upright race (search_centroid_start) runs only where the contours' own error SD (their detector's "
+        "error model, mm at the object, the largest over the views) is at least this: imperfect masks (a learnt "
+        "detector on realistic images, 1.85 px for the shipped U-Net) tilt the coarse IoU search, clean edges "
+        "(canny, sobel: 0.5 px) do not, and the race doubles the rounds; 0 races always",
+        check=lambda v: None if v >= 0 else "must be >= 0 (mm)",
+    )
     search_ambiguity: float = option(
         0.02,
         help="pose search: another optimum (at least 30 degrees away, or mirrored) within this much of the best "

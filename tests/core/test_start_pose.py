@@ -112,7 +112,7 @@ def test_an_upright_bone_keeps_whichever_start_fits_its_silhouettes_better(scapu
     vs = views()
     truth = scapula.sample(rng)
     images = rc.silhouettes(truth, vs)
-    rec = run(images, vs, config(), scapula)
+    rec = run(images, vs, config(search_centroid_race_mm=0.0), scapula)  # race whatever the contours' error
     d = rec.diagnostics
     race = d["pose_search"]["centroid_start"]
     assert d["pose_search"]["rotation_deg"] < CENTROID_RACE_DEG and rec.timings["centroid_start"] > 0
@@ -127,6 +127,11 @@ def test_an_upright_bone_keeps_whichever_start_fits_its_silhouettes_better(scapu
     assert off.diagnostics["initial_pose"].startswith("pose search")
     if race["kept"] == "pose search":  # the race changed nothing
         assert np.abs(off.posterior.mean - rec.posterior.mean).max() < 1e-9
+    # by default only contours whose own error SD reaches search_centroid_race_mm race: canny's 0.5 px of 1 mm do not
+    assert max(c.error_sd_px for c in rec.contours.values()) * 1.0 < config().reconstruct.search_centroid_race_mm
+    default = run(images, vs, config(), scapula)
+    assert "centroid_start" not in default.diagnostics["pose_search"] and "centroid_start" not in default.timings
+    assert np.abs(default.posterior.mean - off.posterior.mean).max() < 1e-9
 
 
 def test_the_old_centroid_start_fails_there_and_says_the_pose_is_wrong(scapula):
