@@ -84,6 +84,7 @@ def run_case(cfg, model, truth_model, family: str, index: int, seed: int) -> dic
         "sd_normal_mm": float(sd_n.mean()),
         "vertex_std_mm": float(rec.vertex_std.mean()),
         "unresolved_sd_mm": rec.unresolved_sd,
+        "misfit_sd_mm": rec.diagnostics.get("misfit_sd_mm"),
         "reliable": rec.reliable,
         "reasons": rec.diagnostics["reasons"],
         "iterations": rec.diagnostics["iterations"],

@@ -140,6 +140,11 @@ class Reconstruction:
         amplitudes; 0 for other models): independent at every vertex, not in
         ``posterior`` (whose samples are smooth), in ``vertex_std`` and
         :meth:`vertex_covariance`.
+    misfit_sd : ndarray of shape (N,), float64, mm, or None
+        The model error the silhouettes show where the mean misses the
+        detected contour (:func:`probscap.core.misfit.misfit_sd`; ``[reconstruct]
+        misfit_error``), along the normal, independent at every vertex and
+        added as ``unresolved_sd`` is; None when not estimated.
     """
 
     posterior: LowRankGP
@@ -155,13 +160,22 @@ class Reconstruction:
     peak_memory_bytes: int | None = None
     config: dict[str, Any] | None = None
     unresolved_sd: float = 0.0
+    misfit_sd: np.ndarray | None = None
+
+    @property
+    def model_error_sd(self) -> np.ndarray:
+        """SD (N,) mm along the normal of the model error not in ``posterior``: ``√(unresolved_sd² + misfit_sd²)``."""
+        m = np.zeros(self.mean_mesh.n_vertices) if self.misfit_sd is None else np.asarray(self.misfit_sd)
+        return np.sqrt(self.unresolved_sd**2 + m**2)
 
     def vertex_covariance(self) -> np.ndarray:
-        """Posterior covariance (N, 3, 3) mm² of every vertex: the posterior's plus ``unresolved_sd² n nᵀ``."""
+        """Posterior covariance (N, 3, 3) mm² of every vertex: the posterior's plus ``τ_i² n nᵀ``
+        (``τ`` = :attr:`model_error_sd`)."""
         cov = self.posterior.vertex_covariance()
-        if self.unresolved_sd > 0:
+        tau = self.model_error_sd
+        if np.any(tau > 0):
             n = self.mean_mesh.vertex_normals()
-            cov = cov + self.unresolved_sd**2 * np.einsum("ka,kb->kab", n, n)
+            cov = cov + (tau**2)[:, None, None] * np.einsum("ka,kb->kab", n, n)
         return cov
 
     @property
@@ -485,7 +499,14 @@ def fit(
         t = time.perf_counter()
         mean = Mesh(np.asarray(rounds.posterior.mean), model.reference.faces)
         unresolved = float(getattr(rounds.prior, "unresolved_sd", 0.0))
-        std = np.sqrt(rounds.posterior.vertex_std() ** 2 + unresolved**2)
+        misfit = None
+        if settings.misfit_error and any(not c.is_empty for c in contours.values()):
+            from probscap.core.misfit import misfit_sd
+
+            misfit = misfit_sd(
+                mean, views, contours, noise_mm=settings.misfit_noise_mm, length_mm=settings.misfit_length_mm
+            )
+        std = np.sqrt(rounds.posterior.vertex_std() ** 2 + unresolved**2 + (0.0 if misfit is None else misfit**2))
         diag = _diagnose(
             rounds,
             mean,
@@ -525,7 +546,10 @@ def fit(
         timings,
         memory.peak,
         unresolved_sd=unresolved,
+        misfit_sd=misfit,
     )
+    if misfit is not None:
+        diag["misfit_sd_mm"] = {"mean": float(misfit.mean()), "max": float(misfit.max())}
     if not rec.reliable:
         warnings.warn(
             "the reconstruction is unreliable: " + "; ".join(diag["reasons"]),

@@ -109,6 +109,24 @@ class ReconstructSettings(Params):
         "silhouette misfit) with hyperparameters = 'evidence'; a fit that needs it is flagged unreliable",
         check=lambda v: None if v >= 1 else "must be >= 1",
     )
+    misfit_error: bool = option(
+        True,
+        help="widen the band where the fitted mean's silhouette misses the detected contour: a model error along the "
+        "normal whose variance at each vertex is the excess squared silhouette distance (over misfit_noise_mm²) "
+        "around it, Gaussian-weighted over misfit_length_mm (docs/shape_model.md); the mean is not changed",
+    )
+    misfit_noise_mm: float = option(
+        1.0,
+        help="misfit_error: the silhouette distance a fit that meets the contour leaves (contour noise, rim "
+        "discretisation), mm at the object; only what exceeds it counts as model error",
+        check=lambda v: None if v >= 0 else "must be >= 0",
+    )
+    misfit_length_mm: float = option(
+        20.0,
+        help="misfit_error: the length scale over which a silhouette misfit widens the band, mm (the default model's "
+        "model-error block's)",
+        check=_positive,
+    )
     max_residual_sd: float = option(
         4.0,
         help="a result whose median noise-whitened observation residual exceeds this "

@@ -96,5 +96,24 @@ def test_the_reconstruction_covariance_adds_the_unresolved_error_along_the_norma
     rec = runs["outside"]
     n = rec.mean_mesh.vertex_normals()
     extra = rec.vertex_covariance() - rec.posterior.vertex_covariance()
-    assert np.allclose(extra, rec.unresolved_sd**2 * np.einsum("ka,kb->kab", n, n), atol=1e-12)
-    assert np.allclose(rec.vertex_std**2, rec.posterior.vertex_std() ** 2 + rec.unresolved_sd**2, rtol=1e-12)
+    tau2 = rec.unresolved_sd**2 + rec.misfit_sd**2  # the silhouette misfit's model error, per vertex
+    assert np.allclose(rec.model_error_sd**2, tau2, rtol=1e-12)
+    assert np.allclose(extra, tau2[:, None, None] * np.einsum("ka,kb->kab", n, n), atol=1e-12)
+    assert np.allclose(rec.vertex_std**2, rec.posterior.vertex_std() ** 2 + tau2, rtol=1e-12)
+
+
+def test_the_misfit_error_is_the_silhouettes_and_can_be_turned_off(runs):
+    from probscap.core.misfit import misfit_sd
+
+    rec = runs["outside"]
+    expect = misfit_sd(rec.mean_mesh, rec.views, rec.contours, noise_mm=1.0, length_mm=20.0)
+    assert np.allclose(rec.misfit_sd, expect, rtol=1e-12)
+    assert rec.diagnostics["misfit_sd_mm"]["max"] == pytest.approx(float(expect.max()))
+    inside = runs["truths"][0]
+    vs = rc.views()
+    cfg = load_config({"reconstruct": {"measure_memory": False, "misfit_error": False}})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnreliableReconstructionWarning)
+        off = reconstruct(rc.silhouettes(inside, vs), vs, cfg, model=hierarchical())
+    assert off.misfit_sd is None and "misfit_sd_mm" not in off.diagnostics
+    assert np.allclose(off.model_error_sd, off.unresolved_sd)

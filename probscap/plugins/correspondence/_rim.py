@@ -5,16 +5,38 @@ is matched to the nearest crossing of the line ``p + t n`` with the
 detected contour, ``|t| <= search``, whose contour normal agrees with ``n``
 (within ``max_angle``); matches whose offset ``t`` is far from the others'
 (median ± k·1.4826·MAD) are rejected.
+
+The reverse direction (:func:`unexplained_contour`, :func:`match_reverse`)
+covers what the forward matches miss: where the model's silhouette lies
+farther from the contour than ``search`` (or meets it with a disagreeing
+normal), no rim vertex finds that stretch of contour, so nothing pulls the
+model toward it. The contour is sampled at equal arc-length steps; a
+sample farther than ``gap`` from every forward match's landing point is
+unexplained, and is matched back to the nearest outer rim vertex whose 2D
+normal agrees with the contour's (symmetric ICP).
+
+A gap of the model's silhouette that the detected mask fills (two
+processes apart in the model's projection, overlapping in the image) has
+rim vertices with no contour anywhere near: :func:`gap_widths` finds them,
+and how far across the gap the model's own silhouette resumes.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["match_along_normals", "robust_inliers", "contour_anchors", "spread_subset"]
+__all__ = [
+    "match_along_normals",
+    "robust_inliers",
+    "contour_anchors",
+    "spread_subset",
+    "unexplained_contour",
+    "match_reverse",
+    "gap_widths",
+]
 
 
 def match_along_normals(
@@ -162,3 +184,142 @@ def spread_subset(
         if d[a, j] <= reach and j not in out:
             out.append(j)
     return np.array(sorted(out), dtype=np.int64)
+
+
+def unexplained_contour(
+    polylines: Sequence[np.ndarray], explained: npt.ArrayLike, *, spacing_px: float, gap_px: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of the contour that no forward match explains: points (M, 2) px and their outward normals (M, 2).
+
+    Parameters
+    ----------
+    polylines : sequence of ndarray of shape (M_i, 2), float64, (u, v) px
+        Closed, positively oriented contours.
+    explained : ndarray of shape (K, 2), float64, (u, v) px
+        Where the forward matches landed on the contour.
+    spacing_px : float
+        Arc-length step of the samples, px (> 0).
+    gap_px : float
+        A sample farther than this from every point of ``explained`` is unexplained, px (> 0).
+
+    Returns
+    -------
+    points : ndarray of shape (M, 2), float64, px
+    normals : ndarray of shape (M, 2), float64, unit outward normals of the contour there
+    """
+    from scipy.spatial import cKDTree
+
+    from probscap.core.geometry.polyline import outward_normals, resample_closed
+
+    if not spacing_px > 0 or not gap_px > 0:
+        raise ValueError(f"`spacing_px` and `gap_px` must be > 0, got {spacing_px!r} and {gap_px!r}")
+    polys = [np.asarray(q, dtype=float) for q in polylines if len(q) >= 3]
+    if not polys:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    pts, nrm = [], []
+    for q in polys:
+        r = resample_closed(q, spacing_px)
+        pts.append(r)
+        nrm.append(outward_normals(r))
+    pts, nrm = np.vstack(pts), np.vstack(nrm)
+    e = np.asarray(explained, dtype=float).reshape(-1, 2)
+    e = e[np.all(np.isfinite(e), axis=1)]
+    if len(e):
+        d, _ = cKDTree(e).query(pts)
+        far = d > gap_px
+        pts, nrm = pts[far], nrm[far]
+    return pts, nrm
+
+
+def match_reverse(
+    points: npt.ArrayLike,
+    normals: npt.ArrayLike,
+    rim_points: npt.ArrayLike,
+    rim_normals: npt.ArrayLike,
+    *,
+    search_px: float,
+    max_angle_deg: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each contour point, the nearest rim point (2D) whose normal agrees with the contour's, within ``search``.
+
+    Parameters
+    ----------
+    points, normals : ndarray of shape (M, 2)
+        Contour points (u, v) px and their unit outward normals.
+    rim_points, rim_normals : ndarray of shape (R, 2)
+        Projected outer rim vertices (u, v) px and their unit outward 2D normals.
+    search_px : float
+        Largest distance of a match, px.
+    max_angle_deg : float
+        Largest angle between the two normals, degrees.
+
+    Returns
+    -------
+    index : ndarray of shape (M,), int64
+        Row of ``rim_points`` matched to each point (-1 where none).
+    distance : ndarray of shape (M,), float64, px (inf where none)
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    n = np.asarray(normals, dtype=float).reshape(-1, 2)
+    rp = np.asarray(rim_points, dtype=float).reshape(-1, 2)
+    rn = np.asarray(rim_normals, dtype=float).reshape(-1, 2)
+    index = np.full(len(p), -1, dtype=np.int64)
+    dist = np.full(len(p), np.inf)
+    if len(p) == 0 or len(rp) == 0:
+        return index, dist
+    pairs = cKDTree(p).sparse_distance_matrix(cKDTree(rp), search_px, output_type="ndarray")
+    if len(pairs) == 0:
+        return index, dist
+    i, j, d = pairs["i"], pairs["j"], pairs["v"]
+    agree = np.einsum("ij,ij->i", n[i], rn[j]) >= np.cos(np.radians(max_angle_deg))
+    i, j, d = i[agree], j[agree], d[agree]
+    order = np.lexsort((j, d, i))  # per point the nearest; on equal distance the rim point listed first
+    hit, first = np.unique(i[order], return_index=True)
+    index[hit] = j[order[first]]
+    dist[hit] = d[order[first]]
+    return index, dist
+
+
+def gap_widths(
+    points: npt.ArrayLike,
+    normals: npt.ArrayLike,
+    detected: Callable[[np.ndarray], np.ndarray],
+    model: Callable[[np.ndarray], np.ndarray],
+    *,
+    search_px: float,
+    start_px: float = 1.5,
+    step_px: float = 0.5,
+) -> np.ndarray:
+    """Width (K,) px of the gap of the model's silhouette in front of each rim point that the detected mask fills.
+
+    Walking from ``p + start n`` along the normal ``n`` in steps of ``step``: a point whose walk enters the model's
+    projection again (``model``) before it leaves the detected mask (``detected``), within ``search``, faces a gap
+    in the model's silhouette that the image does not show; its width is the distance walked. NaN for every other
+    point (the walk meets the detected contour first, or neither within ``search``).
+
+    Parameters
+    ----------
+    points, normals : ndarray of shape (K, 2)
+        Rim points (u, v) px and their unit outward 2D normals.
+    detected, model : callable
+        ``f(uv (M, 2) px) -> (M,) bool``: inside the detected silhouette; inside the model's projection.
+    search_px, start_px, step_px : float
+        Longest walk, where it starts, and its step, px.
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    n = np.asarray(normals, dtype=float).reshape(-1, 2)
+    out = np.full(len(p), np.nan)
+    if len(p) == 0 or search_px <= start_px:
+        return out
+    t = np.arange(start_px, search_px + 1e-9, step_px)
+    q = (p[:, None, :] + t[None, :, None] * n[:, None, :]).reshape(-1, 2)
+    det = np.asarray(detected(q), dtype=bool).reshape(len(p), len(t))
+    mod = np.asarray(model(q), dtype=bool).reshape(len(p), len(t))
+    T = len(t)
+    left = np.where((~det).any(axis=1), np.argmax(~det, axis=1), T)  # first step outside the detected mask
+    back = np.where(mod.any(axis=1), np.argmax(mod, axis=1), T)  # first step inside the model again
+    gap = (back < left) & (back < T)
+    out[gap] = t[back[gap]]
+    return out

@@ -26,6 +26,12 @@ observation do hold:
     ``tangent_sd_mm`` along the contour (a silhouette says little about
     sliding along itself), both inflated by ``correlation_mm / spacing``
     when matches are denser than the contour noise is independent.
+    Reverse matches (``reverse``) cover the contour they miss: where the
+    model's silhouette lies farther than ``search_mm`` from a stretch of
+    contour, no rim vertex finds it, so that stretch is sampled every
+    ``correlation_mm`` and each sample is matched back to the nearest outer
+    rim vertex of agreeing normal (within ``reverse_search_mm``), with the
+    same noise, so the fit is pulled toward all of the contour.
 
 Every size is in mm at the object and converted per view by its pixel
 size at the isocentre (:meth:`~probscap.core.geometry.view.View.mm_per_pixel`),
@@ -38,7 +44,7 @@ in between, until the mean stops moving.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -114,6 +120,30 @@ class EpipolarParams(Params):
         50.0,
         help="largest angle between the model's and the contour's normals for a match, degrees",
         check=lambda v: None if 0 < v <= 90 else "must lie in (0, 90]",
+    )
+    reverse: bool = option(
+        True,
+        help="also match the detected contour back to the model: contour stretches no rim match reaches (where the "
+        "model's silhouette misses the contour by more than search_mm, or with a disagreeing normal) are sampled "
+        "every correlation_mm and each sample is matched to the nearest outer rim vertex of agreeing normal, so the "
+        "fit is pulled toward the whole contour (symmetric ICP)",
+    )
+    reverse_gap_mm: float = option(
+        3.0,
+        check=_positive,
+        help="reverse matches: a contour sample farther than this from every rim match's landing point is "
+        "unexplained, mm at the object",
+    )
+    reverse_search_mm: float = option(
+        25.0,
+        check=_positive,
+        help="reverse matches: farthest an unexplained contour sample may lie from its rim vertex, mm at the object",
+    )
+    close_gaps: bool = option(
+        True,
+        help="rim vertices on a gap of the model's silhouette that the detected silhouette fills (two processes "
+        "apart in the model's projection, overlapping in the image) are matched to the middle of the gap, with the "
+        "gap's uniform spread (width / sqrt 12) added to their SD across it, so the gap closes",
     )
     outlier_k: float = option(
         3.0, help="reject matches whose offset is more than k robust SDs (1.4826 MAD) from the median", check=_positive
@@ -350,6 +380,7 @@ class EpipolarCorrespondence(Correspondence):
         # outer: 1.5 px outside the vertex is not covered by the mesh rasterised at <= 0.5 mm (2x at 1 mm pixels); the
         # offset is the raster's tolerance, so px: 1.5 mm at 1 mm pixels rejected more true outer vertices at 0.11 mm
         ids, uv, n2 = outer_rim(mesh, view, supersample=supersample_for(view))
+        ids_all = ids
         matched, offset, _ = match_along_normals(
             uv, n2, contours.polylines, search_px=search_px, max_angle_deg=p.max_angle_deg
         )
@@ -364,6 +395,14 @@ class EpipolarCorrespondence(Correspondence):
                 "median": float(np.median(offset[inl])),
                 "rms": float(np.sqrt(np.mean(offset[inl] ** 2))),
             }
+        gaps = None
+        if p.close_gaps and not np.all(np.isfinite(offset)):
+            gaps = self._gaps(mesh, view, uv, n2, ~np.isfinite(offset), contours, search_px)
+            info["gaps"] = int(len(gaps[0]))
+        reverse = None
+        if p.reverse and inl.any():
+            reverse = self._reverse(uv, n2, matched[inl], contours, mm)
+            info["reverse"] = int(len(reverse[0]))
         if quota is not None and inl.sum() > quota:
             keep = np.flatnonzero(inl)
             # the vertices chosen last round, if still matched
@@ -384,19 +423,87 @@ class EpipolarCorrespondence(Correspondence):
                 "[correspondence] "
                 "search_mm, or check the contour detection of that view"
             )
-        ids, q, nrm = ids[inl], matched[inl], n2[inl]
-        K = len(ids)
+        q, nrm = matched[inl], n2[inl]
         spacing = contour_spacing(q)
         inflate = max(1.0, p.correlation_mm / mm / spacing) if spacing > 0 else 1.0
         info["noise_inflation"] = float(inflate)
-        targets = closest_on_rays(view, q, mesh.vertices[ids])
         S = pixel_covariance(nrm, sd_px * np.sqrt(inflate), tangent_px * np.sqrt(inflate))
+        labels = (f"{view.name}:rim",) * int(inl.sum())
+        ids = ids[inl]
+        if gaps is not None and len(gaps[0]):
+            g_rows, g_q, g_w = gaps
+            across = np.sqrt(sd_px**2 + g_w**2 / 12.0)  # the sides meet somewhere across the gap: uniform
+            S_gap = pixel_covariance(n2[g_rows], across * np.sqrt(inflate), tangent_px * np.sqrt(inflate))
+            S = np.concatenate([S, S_gap])
+            ids, q = np.concatenate([ids, ids_all[g_rows]]), np.concatenate([q, g_q])
+            labels += (f"{view.name}:gap",) * len(g_rows)
+        if reverse is not None and len(reverse[0]):
+            # the contour samples are correlation_mm apart: their noise is not inflated
+            r_rows, r_q, r_n = reverse
+            S = np.concatenate([S, pixel_covariance(r_n, sd_px, tangent_px)])
+            ids, q = np.concatenate([ids, ids_all[r_rows]]), np.concatenate([q, r_q])
+            labels += (f"{view.name}:reverse",) * len(r_rows)
+        K = len(ids)
+        targets = closest_on_rays(view, q, mesh.vertices[ids])
         prec = ray_precision(view, targets, S)
         pixels = {name: (q if name == view.name else np.full((K, 2), np.nan)) for name in names}
-        obs = Observations.from_precision(
-            ids, targets, prec, kinds=("rim",) * K, labels=(f"{view.name}:rim",) * K, pixels=pixels
-        )
+        obs = Observations.from_precision(ids, targets, prec, kinds=("rim",) * K, labels=labels, pixels=pixels)
         return obs, info
+
+    def _gaps(
+        self,
+        mesh: Mesh,
+        view: View,
+        uv: np.ndarray,
+        n2: np.ndarray,
+        unmatched: np.ndarray,
+        contours: Contours,
+        search_px: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unmatched rim vertices facing a gap of the model's silhouette that the detected mask fills: rim rows
+        (G,), the middle of the gap in front of each (G, 2) px, and the gap's width (G,) px."""
+        from probscap.core.geometry.silhouette import silhouette_mask, supersample_for
+        from probscap.plugins.correspondence._rim import gap_widths
+
+        rows = np.flatnonzero(unmatched)
+        det = contours.mask
+        s = supersample_for(view)
+        own, _ = silhouette_mask(mesh, view, supersample=s)
+
+        def lookup(mask: np.ndarray, scale: int) -> Callable[[np.ndarray], np.ndarray]:
+            def inside(q: np.ndarray) -> np.ndarray:
+                c = np.floor((q[:, 0] + 0.5) * scale).astype(np.int64)
+                r = np.floor((q[:, 1] + 0.5) * scale).astype(np.int64)
+                ok = (r >= 0) & (r < mask.shape[0]) & (c >= 0) & (c < mask.shape[1])
+                out = np.zeros(len(q), dtype=bool)
+                out[ok] = mask[r[ok], c[ok]]
+                return out
+
+            return inside
+
+        w = gap_widths(uv[rows], n2[rows], lookup(det, 1), lookup(own, s), search_px=search_px)
+        ok = np.isfinite(w)
+        rows, w = rows[ok], w[ok]
+        return rows, uv[rows] + 0.5 * w[:, None] * n2[rows], w
+
+    def _reverse(
+        self, uv: np.ndarray, n2: np.ndarray, landed: np.ndarray, contours: Contours, mm: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reverse matches of the contour no forward match explains: rim rows (M,), contour points (M, 2) px and
+        their normals (M, 2).
+
+        ``uv``, ``n2``: the projected outer rim vertices and their 2D normals; ``landed``: where the forward inliers
+        met the contour (px); ``mm``: the view's pixel size at the isocentre.
+        """
+        from probscap.plugins.correspondence._rim import match_reverse, unexplained_contour
+
+        p = self.params
+        pts, nrm = unexplained_contour(
+            contours.polylines, landed, spacing_px=p.correlation_mm / mm, gap_px=p.reverse_gap_mm / mm
+        )
+        rows, _ = match_reverse(pts, nrm, uv, n2, search_px=p.reverse_search_mm / mm, max_angle_deg=p.max_angle_deg)
+        ok = rows >= 0
+        return rows[ok], pts[ok], nrm[ok]
 
 
 def contour_spacing(points: np.ndarray) -> float:

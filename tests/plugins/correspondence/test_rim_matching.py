@@ -7,7 +7,15 @@ import pytest
 
 from probscap.core.observations import Observations
 from probscap.plugins.correspondence._rays import closest_on_rays, pixel_covariance, ray_precision
-from probscap.plugins.correspondence._rim import contour_anchors, match_along_normals, robust_inliers, spread_subset
+from probscap.plugins.correspondence._rim import (
+    contour_anchors,
+    gap_widths,
+    match_along_normals,
+    match_reverse,
+    robust_inliers,
+    spread_subset,
+    unexplained_contour,
+)
 
 
 @pytest.mark.parametrize("kind", ["parallel", "perspective"])
@@ -149,3 +157,46 @@ def test_subsets_are_spread_along_the_contour_and_stable():
     anchors = contour_anchors([poly], 12)
     assert np.allclose(np.linalg.norm(anchors - 64, axis=1), 30, atol=1e-3)
     assert np.array_equal(spread_subset(matched[:5], [poly], 12), np.arange(5))
+
+
+def test_the_contour_no_forward_match_reaches_is_unexplained():
+    poly = circle(n=720, r=30.0)
+    landed = poly[:360]  # forward matches landed on the upper half (angles 0 to pi)
+    pts, nrm = unexplained_contour([poly], landed, spacing_px=3.0, gap_px=3.0)
+    ang = np.mod(np.arctan2(pts[:, 1] - 64.0, pts[:, 0] - 64.0), 2 * np.pi)
+    # arc length 3 px at radius 30 is 0.1 rad: samples farther than that from both ends of the explained half
+    assert len(pts) > 0
+    assert np.all((ang > np.pi + 0.1 - 1e-9) & (ang < 2 * np.pi - 0.1 + 1e-9))
+    assert len(pts) == pytest.approx((np.pi - 0.2) * 30.0 / 3.0, abs=2)
+    assert np.allclose(nrm, np.stack([np.cos(ang), np.sin(ang)], axis=1), atol=0.01)  # outward normals
+    # nothing is unexplained when the landings cover the contour
+    assert len(unexplained_contour([poly], poly, spacing_px=3.0, gap_px=3.0)[0]) == 0
+
+
+def test_a_reverse_match_lands_on_the_nearest_rim_point_of_agreeing_normal():
+    c = np.array([[100.0, 50.0]])
+    up = np.array([[0.0, -1.0]])
+    rim = np.array([[100.0, 52.0], [103.0, 54.0], [100.0, 60.0], [100.0, 90.0]])
+    rim_n = np.array([[0.0, 1.0], [0.0, -1.0], [np.sin(0.5), -np.cos(0.5)], [0.0, -1.0]])
+    # rim 0 is nearest but faces the other way; rim 1 (5 px) is the nearest that agrees; rim 3 is beyond the search
+    idx, d = match_reverse(c, up, rim, rim_n, search_px=20.0, max_angle_deg=50.0)
+    assert idx.tolist() == [1] and d[0] == pytest.approx(5.0)
+    # with a tighter angle rim 1 still agrees (0 deg); with a shorter search nothing is in reach
+    assert match_reverse(c, up, rim, rim_n, search_px=4.0, max_angle_deg=50.0)[0].tolist() == [-1]
+    idx, d = match_reverse(c, up, rim[2:], rim_n[2:], search_px=20.0, max_angle_deg=30.0)
+    assert idx.tolist() == [0] and d[0] == pytest.approx(10.0)  # 0.5 rad = 28.6 deg agrees
+    assert match_reverse(c, up, rim[2:], rim_n[2:], search_px=20.0, max_angle_deg=25.0)[0].tolist() == [-1]
+
+
+def test_a_gap_of_the_model_that_the_image_fills_is_found_with_its_width():
+    model = lambda q: (q[:, 0] < 10.0) | (q[:, 0] >= 20.0)  # noqa: E731  the model's projection: a 10 px gap
+    filled = lambda q: q[:, 0] < 40.0  # noqa: E731  the detected silhouette fills it
+    half = lambda q: q[:, 0] < 15.0  # noqa: E731  ... or ends inside it
+    pts = np.array([[10.0, 5.0], [40.0, 5.0], [10.0, 7.0]])
+    nrm = np.array([[1.0, 0.0], [1.0, 0.0], [np.cos(0.3), np.sin(0.3)]])
+    w = gap_widths(pts, nrm, filled, model, search_px=30.0)
+    assert w[0] == pytest.approx(10.0)  # the first step (0.5 px apart) inside the model again, at x = 20
+    assert np.isnan(w[1])  # the detected contour comes first: no gap
+    assert w[2] == pytest.approx(10.0 / np.cos(0.3), abs=0.5)  # slanted: the walk across is longer, to a step
+    assert np.isnan(gap_widths(pts, nrm, half, model, search_px=30.0)[0])  # the image shows the gap
+    assert np.isnan(gap_widths(pts, nrm, filled, model, search_px=8.0)[0])  # wider than the search
