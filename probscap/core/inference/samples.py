@@ -92,6 +92,23 @@ def surface_pit(mean: Mesh, covariance: npt.ArrayLike, truth: Mesh | npt.ArrayLi
         return np.where(sd > 0, erf(d / (np.sqrt(2.0) * np.where(sd > 0, sd, 1.0))), np.where(d > 0, 1.0, 0.0))
 
 
+def model_error_sd(value: float | npt.ArrayLike, n_vertices: int) -> float | np.ndarray:
+    """An unresolved model error SD checked: a float (every vertex) or a read-only (N,) array, mm, finite, >= 0."""
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        tau = float(a)
+    elif a.shape == (n_vertices,):
+        tau = a.copy()
+        tau.setflags(write=False)
+    else:
+        raise InputError(
+            f"parameter `unresolved_sd` must be a number or one per vertex ({n_vertices},), got shape {a.shape}"
+        )
+    if not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise InputError("parameter `unresolved_sd` must be finite and >= 0 (mm)")
+    return tau
+
+
 class _Summary:
     """Shared API of the two posteriors: needs ``mean_points``, ``vertex_covariance``, ``faces`` and ``pit``."""
 
@@ -100,10 +117,12 @@ class _Summary:
 
     def _unresolved_covariance(self) -> np.ndarray | float:
         """``τ² n nᵀ`` (N, 3, 3) along the mean's normals, or 0 without unresolved model error."""
-        if not self.unresolved_sd > 0:
+        tau = np.asarray(self.unresolved_sd)
+        if not np.any(tau > 0):
             return 0.0
         n = self.mean_mesh().vertex_normals()
-        return self.unresolved_sd**2 * np.einsum("ka,kb->kab", n, n)
+        t2 = tau**2 if tau.ndim == 0 else (tau**2)[:, None, None]
+        return t2 * np.einsum("ka,kb->kab", n, n)
 
     def surface_pit(self, truth: Mesh | npt.ArrayLike) -> np.ndarray:
         """Surface PIT values (M,) of the vertices of a true surface in any vertex layout (:func:`surface_pit`)."""
@@ -150,8 +169,9 @@ class PosteriorSamples(_Summary):
     rest_noise : ndarray of shape (S, r - k), optional
         Standard-normal draws for the rest (zeros when absent: the rest at its conditional mean).
     log_prob : ndarray of shape (S,), optional
-    unresolved_sd : float, mm
-        Unresolved model error along the normal (module text), 0 by default.
+    unresolved_sd : float or ndarray of shape (N,), float64, mm
+        Unresolved model error along the normal (module text), one for every vertex or one each
+        (a Reconstruction's ``model_error_sd``), 0 by default.
     seed : int
         Seed of the draws of the unresolved model error in the band radii and PIT values.
     """
@@ -163,7 +183,7 @@ class PosteriorSamples(_Summary):
         *,
         rest_noise: npt.ArrayLike | None = None,
         log_prob: npt.ArrayLike | None = None,
-        unresolved_sd: float = 0.0,
+        unresolved_sd: float | npt.ArrayLike = 0.0,
         seed: int = 0,
     ) -> None:
         self.parameterization = parameterization
@@ -181,7 +201,7 @@ class PosteriorSamples(_Summary):
             None if log_prob is None else as_array(log_prob, "log_prob", shape=(S,), finite=False, copy=True)
         )
         self.faces = parameterization.model.reference.faces
-        self.unresolved_sd = float(unresolved_sd)
+        self.unresolved_sd = model_error_sd(unresolved_sd, parameterization.model.n_vertices)
         self._seed = int(seed)
         self._mean = self._cov = self._dist = None
 
@@ -240,14 +260,14 @@ class PosteriorSamples(_Summary):
         """Distance (S, N) float32 mm of every sample's vertex from the posterior mean (unresolved error drawn)."""
         if self._dist is None:
             mean = self.mean_points
-            tau = self.unresolved_sd
-            n = self.mean_mesh().vertex_normals() if tau > 0 else None
+            tau = np.asarray(self.unresolved_sd)
+            n = self.mean_mesh().vertex_normals() if np.any(tau > 0) else None
             gen = np.random.default_rng([self._seed, 11])
             rows = []
             for X in self._chunks():
                 d = X - mean
-                if tau > 0:
-                    d = d + tau * gen.standard_normal(d.shape[:2])[:, :, None] * n
+                if n is not None:
+                    d = d + (tau * gen.standard_normal(d.shape[:2]))[:, :, None] * n
                 rows.append(np.linalg.norm(d, axis=2).astype(np.float32))
             self._dist = np.vstack(rows)
         return self._dist
@@ -303,8 +323,9 @@ class GaussianPosterior(_Summary):
     n_draws : int
         Standard-normal draws behind the band radii and PIT values (shared by every vertex).
     rng : Generator, int or None
-    unresolved_sd : float, mm
-        Unresolved model error along the normal (module text; a Reconstruction's ``unresolved_sd``), 0 by default.
+    unresolved_sd : float or ndarray of shape (N,), float64, mm
+        Unresolved model error along the normal (module text; a Reconstruction's ``model_error_sd``), one for
+        every vertex or one each, 0 by default.
     """
 
     def __init__(
@@ -313,11 +334,11 @@ class GaussianPosterior(_Summary):
         *,
         n_draws: int = 4000,
         rng: np.random.Generator | int | None = 0,
-        unresolved_sd: float = 0.0,
+        unresolved_sd: float | npt.ArrayLike = 0.0,
     ) -> None:
         self.model = model
         self.faces = model.reference.faces
-        self.unresolved_sd = float(unresolved_sd)
+        self.unresolved_sd = model_error_sd(unresolved_sd, model.n_vertices)
         self.mean_points = np.asarray(model.mean)
         self._cov = None
         z = as_rng(rng).standard_normal((int(n_draws), 3))

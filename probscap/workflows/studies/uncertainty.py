@@ -251,7 +251,7 @@ def run_case(
     g = res = None
     if "analytic" in methods:
         g = GaussianPosterior(
-            rec.posterior, rng=np.random.default_rng([int(seed), int(index), 7]), unresolved_sd=rec.unresolved_sd
+            rec.posterior, rng=np.random.default_rng([int(seed), int(index), 7]), unresolved_sd=rec.model_error_sd
         )
         record["methods"]["analytic"] = {**_summary_of(g, truth, levels, correspondence=paired), "time_s": analytic_s}
     if "emcee" in methods:

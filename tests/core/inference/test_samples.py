@@ -94,3 +94,28 @@ def test_meshes_and_maps_are_written(tmp_path):
     assert "property uchar red" in header and "std_mm" in header
     with pytest.raises(Exception, match="out of range"):
         S.mesh(40)
+
+
+def test_a_per_vertex_model_error_adds_along_each_normal():
+    from probscap.errors import InputError
+
+    model = mixed_model()
+    N = model.n_vertices
+    tau = np.linspace(0.0, 3.0, N)
+    g = GaussianPosterior(model, rng=8, unresolved_sd=tau)
+    n = g.mean_mesh().vertex_normals()
+    extra = g.vertex_covariance() - model.vertex_covariance()
+    assert np.allclose(extra, (tau**2)[:, None, None] * np.einsum("ka,kb->kab", n, n), atol=1e-12)
+    assert np.allclose(g.vertex_std() ** 2, model.vertex_std() ** 2 + tau**2, rtol=1e-12)
+    # samples draw it: the mean squared distance of a vertex from the mean grows by tau² (Monte Carlo, 2000 draws)
+    S0 = samples_of(model, n=2000)
+    S1 = samples_of(model, n=2000)
+    S1.unresolved_sd = tau
+    grow = np.mean(S1.distances().astype(float) ** 2, axis=0) - np.mean(S0.distances().astype(float) ** 2, axis=0)
+    far = tau > 1.5
+    # E[d1²] - E[d0²] = tau², the draws' cross term has mean 0: relative error ~ a few / sqrt(2000) over the vertices
+    assert np.mean(grow[far] / tau[far] ** 2) == pytest.approx(1.0, abs=0.05)
+    with pytest.raises(InputError, match="one per vertex"):
+        GaussianPosterior(model, unresolved_sd=np.ones(N + 1))
+    with pytest.raises(InputError, match=">= 0"):
+        GaussianPosterior(model, unresolved_sd=-tau)
