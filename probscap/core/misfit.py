@@ -9,9 +9,15 @@ reaches (rim vertices with no contour within the search radius, contour that
 no rim vertex matches). After the rounds, the fitted mean's projected
 silhouette is compared with the detected contour in every view, both ways:
 
-- every outer rim vertex ``k`` of the mean (3D position ``X_k``) has the
-  distance ``d_k`` (mm at the object) of its projection from the detected
-  contour;
+- every outer rim vertex ``k`` of the mean (3D position ``X_k``) whose
+  silhouette lies outside the detected one (the point 1.5 px outside it
+  along its 2D normal is not in the detected mask) has the distance ``d_k``
+  (mm at the object) of its projection from the detected contour. Rim
+  vertices inside the detected mask are left to the other direction: they
+  are either short of the contour (which the contour's samples measure) or
+  on a hole or a narrow slit of the mean's projection, which a detector
+  that fills holes and bridges gaps (``canny``, ``sobel``: ``close_mm``)
+  does not show, so their distance from the contour is no misfit;
 - every sample of the detected contour (every ``spacing_mm``) has its
   distance from the mean's projected silhouette, charged to the outer rim
   vertex nearest it in the image.
@@ -71,7 +77,8 @@ def silhouette_misfit(
     points : ndarray of shape (K, 3), float64, mm
         The outer rim vertex of each distance (its own, or the nearest in the image to a contour sample).
     distances : ndarray of shape (K,), float64, mm at the object
-        Outer rim vertices' distances from the contour, then the contour samples' distances from the silhouette.
+        The distances from the contour of the outer rim vertices outside the detected mask, then the contour
+        samples' distances from the silhouette, per view.
     """
     from scipy.spatial import cKDTree
 
@@ -87,11 +94,12 @@ def silhouette_misfit(
             continue
         mm = view.mm_per_pixel()
         s = supersample_for(view)
-        ids, uv, _ = outer_rim(mesh, view, supersample=s)
+        ids, uv, n2 = outer_rim(mesh, view, supersample=s)
         if len(ids) == 0:
             continue
-        pts.append(mesh.vertices[ids])
-        dist.append(det.distance_to(uv) * mm)
+        out = ~_inside(det.mask, uv + 1.5 * n2)
+        pts.append(mesh.vertices[ids[out]])
+        dist.append(det.distance_to(uv[out]) * mm)
         model = silhouette_contours(mesh, view, supersample=s)
         samples = [resample_closed(q, spacing_mm / mm) for q in det.polylines if len(q) >= 3]
         if model.is_empty or not samples:
@@ -101,6 +109,15 @@ def silhouette_misfit(
         pts.append(mesh.vertices[ids[nearest]])
         dist.append(model.distance_to(c) * mm)
     return np.vstack(pts), np.concatenate(dist)
+
+
+def _inside(mask: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Whether each point (K, 2) (u, v) px falls on a True pixel of ``mask`` (rows, cols) (False off the image)."""
+    c, r = np.rint(uv[:, 0]).astype(np.int64), np.rint(uv[:, 1]).astype(np.int64)
+    ok = (r >= 0) & (r < mask.shape[0]) & (c >= 0) & (c < mask.shape[1])
+    out = np.zeros(len(uv), dtype=bool)
+    out[ok] = mask[r[ok], c[ok]]
+    return out
 
 
 def local_misfit_variance(

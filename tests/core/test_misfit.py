@@ -44,14 +44,20 @@ def _sphere_case(radius_px: float):
 
 
 def test_silhouette_distances_both_ways_are_the_radial_offset():
-    for delta in (0.0, 4.0):
+    n_samples = {}
+    for delta in (-4.0, 0.0, 4.0):
         mesh, vs, contours = _sphere_case(30.0 + delta)
-        P, d = silhouette_misfit(mesh, vs, contours)
+        P, d = silhouette_misfit(mesh, vs, contours, spacing_mm=2.0)
         # rim vertices lie on the 30 mm circle up to the mesh's chords (< 0.1 mm) and the silhouette's 0.5 mm raster
-        assert len(d) > 100
-        assert np.allclose(d, delta, atol=0.5), (delta, d.min(), d.max())
+        assert np.allclose(d, abs(delta), atol=0.5), (delta, d.min(), d.max())
         # every point is an outer rim vertex: on the sphere's great circles across the views' rays
         assert np.allclose(np.linalg.norm(P, axis=1), 30.0, atol=1e-9)
+        n_samples[delta] = len(d)
+    # a contour outside the silhouette: its rim vertices lie inside the detected mask and are left to the contour's
+    # samples, 2 pi 34 / 2 = 107 per view
+    assert n_samples[4.0] == pytest.approx(2 * 2 * np.pi * 34.0 / 2.0, abs=4)
+    # a contour inside it: the rim vertices outside the mask count too
+    assert n_samples[-4.0] > n_samples[4.0] + 100
 
 
 def test_the_misfit_sd_is_the_excess_over_the_noise_near_the_rim_and_nothing_on_a_fit():

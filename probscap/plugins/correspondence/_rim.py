@@ -14,16 +14,11 @@ model toward it. The contour is sampled at equal arc-length steps; a
 sample farther than ``gap`` from every forward match's landing point is
 unexplained, and is matched back to the nearest outer rim vertex whose 2D
 normal agrees with the contour's (symmetric ICP).
-
-A gap of the model's silhouette that the detected mask fills (two
-processes apart in the model's projection, overlapping in the image) has
-rim vertices with no contour anywhere near: :func:`gap_widths` finds them,
-and how far across the gap the model's own silhouette resumes.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -35,7 +30,6 @@ __all__ = [
     "spread_subset",
     "unexplained_contour",
     "match_reverse",
-    "gap_widths",
 ]
 
 
@@ -280,46 +274,3 @@ def match_reverse(
     index[hit] = j[order[first]]
     dist[hit] = d[order[first]]
     return index, dist
-
-
-def gap_widths(
-    points: npt.ArrayLike,
-    normals: npt.ArrayLike,
-    detected: Callable[[np.ndarray], np.ndarray],
-    model: Callable[[np.ndarray], np.ndarray],
-    *,
-    search_px: float,
-    start_px: float = 1.5,
-    step_px: float = 0.5,
-) -> np.ndarray:
-    """Width (K,) px of the gap of the model's silhouette in front of each rim point that the detected mask fills.
-
-    Walking from ``p + start n`` along the normal ``n`` in steps of ``step``: a point whose walk enters the model's
-    projection again (``model``) before it leaves the detected mask (``detected``), within ``search``, faces a gap
-    in the model's silhouette that the image does not show; its width is the distance walked. NaN for every other
-    point (the walk meets the detected contour first, or neither within ``search``).
-
-    Parameters
-    ----------
-    points, normals : ndarray of shape (K, 2)
-        Rim points (u, v) px and their unit outward 2D normals.
-    detected, model : callable
-        ``f(uv (M, 2) px) -> (M,) bool``: inside the detected silhouette; inside the model's projection.
-    search_px, start_px, step_px : float
-        Longest walk, where it starts, and its step, px.
-    """
-    p = np.asarray(points, dtype=float).reshape(-1, 2)
-    n = np.asarray(normals, dtype=float).reshape(-1, 2)
-    out = np.full(len(p), np.nan)
-    if len(p) == 0 or search_px <= start_px:
-        return out
-    t = np.arange(start_px, search_px + 1e-9, step_px)
-    q = (p[:, None, :] + t[None, :, None] * n[:, None, :]).reshape(-1, 2)
-    det = np.asarray(detected(q), dtype=bool).reshape(len(p), len(t))
-    mod = np.asarray(model(q), dtype=bool).reshape(len(p), len(t))
-    T = len(t)
-    left = np.where((~det).any(axis=1), np.argmax(~det, axis=1), T)  # first step outside the detected mask
-    back = np.where(mod.any(axis=1), np.argmax(mod, axis=1), T)  # first step inside the model again
-    gap = (back < left) & (back < T)
-    out[gap] = t[back[gap]]
-    return out

@@ -44,7 +44,7 @@ in between, until the mean stops moving.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -138,12 +138,6 @@ class EpipolarParams(Params):
         25.0,
         check=_positive,
         help="reverse matches: farthest an unexplained contour sample may lie from its rim vertex, mm at the object",
-    )
-    close_gaps: bool = option(
-        True,
-        help="rim vertices on a gap of the model's silhouette that the detected silhouette fills (two processes "
-        "apart in the model's projection, overlapping in the image) are matched to the middle of the gap, with the "
-        "gap's uniform spread (width / sqrt 12) added to their SD across it, so the gap closes",
     )
     outlier_k: float = option(
         3.0, help="reject matches whose offset is more than k robust SDs (1.4826 MAD) from the median", check=_positive
@@ -395,10 +389,6 @@ class EpipolarCorrespondence(Correspondence):
                 "median": float(np.median(offset[inl])),
                 "rms": float(np.sqrt(np.mean(offset[inl] ** 2))),
             }
-        gaps = None
-        if p.close_gaps and not np.all(np.isfinite(offset)):
-            gaps = self._gaps(mesh, view, uv, n2, ~np.isfinite(offset), contours, search_px)
-            info["gaps"] = int(len(gaps[0]))
         reverse = None
         if p.reverse and inl.any():
             reverse = self._reverse(uv, n2, matched[inl], contours, mm)
@@ -423,6 +413,12 @@ class EpipolarCorrespondence(Correspondence):
                 "[correspondence] "
                 "search_mm, or check the contour detection of that view"
             )
+        if reverse is not None and quota is not None and inl.sum() + len(reverse[0]) > quota:
+            # max_points bounds all the view's matches: as many reverse ones as the quota leaves, spread along them
+            room = max(0, quota - int(inl.sum()))
+            pick = np.unique(np.linspace(0, len(reverse[0]) - 1, room).round().astype(np.int64)) if room else []
+            reverse = tuple(a[pick] for a in reverse)
+            info["reverse"] = int(len(reverse[0]))
         q, nrm = matched[inl], n2[inl]
         spacing = contour_spacing(q)
         inflate = max(1.0, p.correlation_mm / mm / spacing) if spacing > 0 else 1.0
@@ -430,13 +426,6 @@ class EpipolarCorrespondence(Correspondence):
         S = pixel_covariance(nrm, sd_px * np.sqrt(inflate), tangent_px * np.sqrt(inflate))
         labels = (f"{view.name}:rim",) * int(inl.sum())
         ids = ids[inl]
-        if gaps is not None and len(gaps[0]):
-            g_rows, g_q, g_w = gaps
-            across = np.sqrt(sd_px**2 + g_w**2 / 12.0)  # the sides meet somewhere across the gap: uniform
-            S_gap = pixel_covariance(n2[g_rows], across * np.sqrt(inflate), tangent_px * np.sqrt(inflate))
-            S = np.concatenate([S, S_gap])
-            ids, q = np.concatenate([ids, ids_all[g_rows]]), np.concatenate([q, g_q])
-            labels += (f"{view.name}:gap",) * len(g_rows)
         if reverse is not None and len(reverse[0]):
             # the contour samples are correlation_mm apart: their noise is not inflated
             r_rows, r_q, r_n = reverse
@@ -449,42 +438,6 @@ class EpipolarCorrespondence(Correspondence):
         pixels = {name: (q if name == view.name else np.full((K, 2), np.nan)) for name in names}
         obs = Observations.from_precision(ids, targets, prec, kinds=("rim",) * K, labels=labels, pixels=pixels)
         return obs, info
-
-    def _gaps(
-        self,
-        mesh: Mesh,
-        view: View,
-        uv: np.ndarray,
-        n2: np.ndarray,
-        unmatched: np.ndarray,
-        contours: Contours,
-        search_px: float,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Unmatched rim vertices facing a gap of the model's silhouette that the detected mask fills: rim rows
-        (G,), the middle of the gap in front of each (G, 2) px, and the gap's width (G,) px."""
-        from probscap.core.geometry.silhouette import silhouette_mask, supersample_for
-        from probscap.plugins.correspondence._rim import gap_widths
-
-        rows = np.flatnonzero(unmatched)
-        det = contours.mask
-        s = supersample_for(view)
-        own, _ = silhouette_mask(mesh, view, supersample=s)
-
-        def lookup(mask: np.ndarray, scale: int) -> Callable[[np.ndarray], np.ndarray]:
-            def inside(q: np.ndarray) -> np.ndarray:
-                c = np.floor((q[:, 0] + 0.5) * scale).astype(np.int64)
-                r = np.floor((q[:, 1] + 0.5) * scale).astype(np.int64)
-                ok = (r >= 0) & (r < mask.shape[0]) & (c >= 0) & (c < mask.shape[1])
-                out = np.zeros(len(q), dtype=bool)
-                out[ok] = mask[r[ok], c[ok]]
-                return out
-
-            return inside
-
-        w = gap_widths(uv[rows], n2[rows], lookup(det, 1), lookup(own, s), search_px=search_px)
-        ok = np.isfinite(w)
-        rows, w = rows[ok], w[ok]
-        return rows, uv[rows] + 0.5 * w[:, None] * n2[rows], w
 
     def _reverse(
         self, uv: np.ndarray, n2: np.ndarray, landed: np.ndarray, contours: Contours, mm: float

@@ -9,7 +9,6 @@ from probscap.core.observations import Observations
 from probscap.plugins.correspondence._rays import closest_on_rays, pixel_covariance, ray_precision
 from probscap.plugins.correspondence._rim import (
     contour_anchors,
-    gap_widths,
     match_along_normals,
     match_reverse,
     robust_inliers,
@@ -186,17 +185,3 @@ def test_a_reverse_match_lands_on_the_nearest_rim_point_of_agreeing_normal():
     idx, d = match_reverse(c, up, rim[2:], rim_n[2:], search_px=20.0, max_angle_deg=30.0)
     assert idx.tolist() == [0] and d[0] == pytest.approx(10.0)  # 0.5 rad = 28.6 deg agrees
     assert match_reverse(c, up, rim[2:], rim_n[2:], search_px=20.0, max_angle_deg=25.0)[0].tolist() == [-1]
-
-
-def test_a_gap_of_the_model_that_the_image_fills_is_found_with_its_width():
-    model = lambda q: (q[:, 0] < 10.0) | (q[:, 0] >= 20.0)  # noqa: E731  the model's projection: a 10 px gap
-    filled = lambda q: q[:, 0] < 40.0  # noqa: E731  the detected silhouette fills it
-    half = lambda q: q[:, 0] < 15.0  # noqa: E731  ... or ends inside it
-    pts = np.array([[10.0, 5.0], [40.0, 5.0], [10.0, 7.0]])
-    nrm = np.array([[1.0, 0.0], [1.0, 0.0], [np.cos(0.3), np.sin(0.3)]])
-    w = gap_widths(pts, nrm, filled, model, search_px=30.0)
-    assert w[0] == pytest.approx(10.0)  # the first step (0.5 px apart) inside the model again, at x = 20
-    assert np.isnan(w[1])  # the detected contour comes first: no gap
-    assert w[2] == pytest.approx(10.0 / np.cos(0.3), abs=0.5)  # slanted: the walk across is longer, to a step
-    assert np.isnan(gap_widths(pts, nrm, half, model, search_px=30.0)[0])  # the image shows the gap
-    assert np.isnan(gap_widths(pts, nrm, filled, model, search_px=8.0)[0])  # wider than the search
