@@ -180,7 +180,6 @@ def misfit_sd(
     *,
     noise_mm: float,
     length_mm: float,
-    max_mm: float = np.inf,
     prior_weight: float = 1.0,
 ) -> np.ndarray:
     """Per-vertex SD (N,) mm of the model error the silhouettes show (module text).
@@ -194,17 +193,11 @@ def misfit_sd(
         ``s``: the silhouette distance a fit that meets the contour leaves, mm at the object.
     length_mm : float
         ``ℓ``, mm.
-    max_mm : float
-        Distances are taken at most this, mm: beyond the correspondence's search radius a distance says only that
-        the silhouette misses the contour there (a rim vertex in a gap of the model's silhouette that the image
-        does not show lies far from the contour, though closing the gap may take less).
     prior_weight : float
         ``w_0``.
     """
     if not noise_mm >= 0:
         raise InputError(f"parameter `noise_mm` must be >= 0 (mm), got {noise_mm!r}")
-    if not max_mm > 0:
-        raise InputError(f"parameter `max_mm` must be > 0 (mm), got {max_mm!r}")
     P, d = silhouette_misfit(mesh, views, contours)
-    excess = np.clip(np.minimum(d, max_mm) ** 2 - noise_mm**2, 0.0, None)
+    excess = np.clip(d**2 - noise_mm**2, 0.0, None)
     return np.sqrt(local_misfit_variance(mesh.vertices, P, excess, length_mm=length_mm, prior_weight=prior_weight))

@@ -67,5 +67,3 @@ def test_the_misfit_sd_is_the_excess_over_the_noise_near_the_rim_and_nothing_on_
     sd = misfit_sd(mesh, vs, contours, noise_mm=1.0, length_mm=20.0, prior_weight=0.0)
     # every sample has d = 4 +- 0.5: the weighted mean of d² - 1 lies in [3.5² - 1, 4.5² - 1]
     assert np.all((sd >= np.sqrt(3.5**2 - 1)) & (sd <= np.sqrt(4.5**2 - 1)))
-    capped = misfit_sd(mesh, vs, contours, noise_mm=1.0, length_mm=20.0, max_mm=2.0, prior_weight=0.0)
-    assert np.allclose(capped, np.sqrt(3.0), rtol=1e-9)  # min(d, 2)² - 1 everywhere

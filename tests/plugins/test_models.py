@@ -111,3 +111,11 @@ def test_a_rank_beyond_the_scapula_model_names_the_rank_asked_and_the_most():
 
     with pytest.raises(InputError, match=r"from 1 to \d+, the most components the scapula model has .* got 100000$"):
         load_model("scapula", rank=100000)
+
+
+def test_default_model_regional_amplitude_follows_the_shape_amplitude(scapula):
+    from probscap.core.shape.scapula_model import REGIONS_COUPLING_SD
+
+    blocks = {b.name: b for b in scapula.blocks}
+    assert blocks["regions"].prior_mean_block == "shape" and blocks["regions"].prior_sd == REGIONS_COUPLING_SD
+    assert blocks["shape"].prior_mean_block is None and blocks["model_error"].prior_mean_block is None

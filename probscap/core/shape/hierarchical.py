@@ -69,6 +69,11 @@ class Block:
         the surface normal: it scales with the amplitude and is added to the
         posterior's variance (:attr:`HierarchicalGP.unresolved_sd`), not
         conditioned on.
+    prior_mean_block : str or None
+        The hyperprior is ``log a ~ N(log a_parent, prior_sd²)`` with the
+        amplitude of this other block (an exchangeable pair: where the
+        observations cannot tell this block's amplitude, it follows the
+        parent's) instead of ``N(0, prior_sd²)``; None (default) for the latter.
     """
 
     name: str
@@ -76,6 +81,7 @@ class Block:
     prior_sd: float = float("inf")
     description: str = ""
     unresolved_sd: float = 0.0
+    prior_mean_block: str | None = None
 
     def __post_init__(self):
         lo, hi = (float(b) for b in self.bounds)
@@ -85,6 +91,8 @@ class Block:
             raise InputError(
                 f"block {self.name!r}: `prior_sd` must be > 0 (inf for a flat hyperprior), got {self.prior_sd!r}"
             )
+        if self.prior_mean_block == self.name:
+            raise InputError(f"block {self.name!r}: `prior_mean_block` must name another block")
         if not 0 <= self.unresolved_sd < np.inf:
             raise InputError(
                 f"block {self.name!r}: `unresolved_sd` must be finite and >= 0 (mm), got {self.unresolved_sd!r}"
@@ -104,7 +112,8 @@ class EvidenceFit:
     log_evidence_start : float
         ``log p(y | amplitudes)`` at the amplitudes the fit started from.
     log_hyperprior : float
-        ``Σ log N(log a_j; 0, prior_sd_j²)`` up to its constant (0 for flat ones).
+        ``Σ log N(log a_j; c_j, prior_sd_j²)`` up to its constant (0 for flat ones), ``c_j`` 0 or the parent's
+        ``log a`` (:attr:`Block.prior_mean_block`).
     at_upper_bound : tuple of str
         Blocks whose amplitude (or ``noise:GROUP`` whose noise scale) ended at its upper bound (the data asked for
         more).
@@ -185,6 +194,13 @@ class HierarchicalGP(LowRankGP):
         self._c = [np.asarray(c) for c in coefficients]
         self._blocks = tuple(blocks)
         self._amps = np.array([float(amplitudes[b.name]) for b in self._blocks])
+        names = {b.name for b in self._blocks}
+        for b in self._blocks:
+            if b.prior_mean_block is not None and b.prior_mean_block not in names:
+                raise InputError(
+                    f"block {b.name!r}: `prior_mean_block` {b.prior_mean_block!r} is not a block of this model "
+                    f"({', '.join(sorted(names))})"
+                )
         basis, ev = _view(self._q, self._c, self._amps) if _view_cache is None else _view_cache
         meta = dict(info or {})
         meta["amplitudes"] = ", ".join(f"{b.name}={a:.4g}" for b, a in zip(self._blocks, self._amps))
@@ -528,13 +544,28 @@ class HierarchicalGP(LowRankGP):
         inv_var = np.array(
             [0.0 if not np.isfinite(b.prior_sd) else 1.0 / b.prior_sd**2 for b in self._blocks] + [0.0] * len(labels)
         )
+        # the hyperprior's centre: 0, or the log amplitude of the parent block (theta_j - theta_parent)
+        parent = np.array(
+            [-1 if b.prior_mean_block is None else self._index(b.prior_mean_block) for b in self._blocks]
+            + [-1] * len(labels)
+        )
+        coupled = np.flatnonzero(parent >= 0)
+
+        def hyper(theta: np.ndarray) -> tuple[float, np.ndarray]:
+            dev = theta.copy()
+            dev[coupled] -= theta[parent[coupled]]
+            grad = inv_var * dev
+            np.add.at(grad, parent[coupled], -grad[coupled])
+            return -0.5 * float(np.sum(inv_var * dev * dev)), -grad
+
         theta0 = np.clip(np.concatenate([np.log(self._amps), np.zeros(len(labels))]), lo, hi)
         count = [0]
 
         def objective(theta):
             count[0] += 1
             lp, g = f(theta)
-            return -(lp - 0.5 * float(np.sum(inv_var * theta * theta))), -(g - inv_var * theta)
+            lh, gh = hyper(theta)
+            return -(lp + lh), -(g + gh)
 
         start = f(theta0)[0]
         free = hi > lo
@@ -559,7 +590,7 @@ class HierarchicalGP(LowRankGP):
             amps,
             float(logp),
             float(start),
-            float(-0.5 * np.sum(inv_var * theta * theta)),
+            hyper(theta)[0],
             top,
             count[0],
             {g: float(np.exp(t)) for g, t in zip(labels, theta[m:])},

@@ -60,6 +60,8 @@ __all__ = [
     "MODEL_ERROR_SCALE",
     "MODEL_ERROR_RANK",
     "MODEL_ERROR_UNRESOLVED_SD",
+    "REGIONS_FOLLOW_SHAPE",
+    "REGIONS_COUPLING_SD",
     "BLOCKS",
     "principal_frame",
     "scapula_kernel",
@@ -96,6 +98,12 @@ BLOCK_INDUCING = 600
 #: chosen so that the in-model 95 % band along the normal holds 0.95 (0.953 at 0.8 mm; 0.939 at 0.5 mm;
 #: benchmarks/out_of_model.py, docs/shape_model.md), never on the held-out real bone.
 MODEL_ERROR_UNRESOLVED_SD = 0.8
+#: The regional amplitude's hyperprior is centred on the shape amplitude, ``log a_regions ~ N(log a_shape,
+#: REGIONS_COUPLING_SD²)``: the processes and angles vary with the whole bone, so a misfit that the shape amplitude
+#: absorbed alone (the whole prior widened by the data of a few places) goes to the model-error block, whose
+#: unresolved part widens the bands (docs/shape_model.md). False: ``log a_regions ~ N(0, sd²)`` with the SD of BLOCKS.
+REGIONS_FOLLOW_SHAPE = True
+REGIONS_COUPLING_SD = 0.1
 #: The blocks of the default model: name -> (bounds of the amplitude, SD of log amplitude under the hyperprior).
 BLOCKS = {"shape": ((1.0, 3.0), 1.0), "regions": ((1.0, 4.0), 1.0), "model_error": ((0.05, 4.0), 1.0)}
 
@@ -248,7 +256,14 @@ def build_scapula_model(
         "model_error": "residual Gaussian field",
     }
     blocks = [
-        Block(name, bounds, sd, what[name], unresolved_sd=MODEL_ERROR_UNRESOLVED_SD if name == "model_error" else 0.0)
+        Block(
+            name,
+            bounds,
+            REGIONS_COUPLING_SD if name == "regions" and REGIONS_FOLLOW_SHAPE else sd,
+            what[name],
+            unresolved_sd=MODEL_ERROR_UNRESOLVED_SD if name == "model_error" else 0.0,
+            prior_mean_block="shape" if name == "regions" and REGIONS_FOLLOW_SHAPE else None,
+        )
         for name, (bounds, sd) in BLOCKS.items()
     ]
     start = {"shape": 1.0, "regions": 1.0, "model_error": BLOCKS["model_error"][0][0]}

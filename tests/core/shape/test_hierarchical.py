@@ -163,3 +163,34 @@ def test_bad_blocks_and_amplitudes_are_refused():
     h = model()
     with pytest.raises(InputError, match="noise > 0"):
         h.evidence_fit([0, 1], h.mean[[0, 1]], 0.0)
+
+
+def test_an_amplitude_the_observations_cannot_see_follows_its_prior_mean_block():
+    m, F = factors()
+    rng = np.random.default_rng(11)
+    ids = rng.choice(m.n_vertices, 80, replace=False)
+    # the rough block moves no observed vertex: the evidence is flat in its amplitude
+    local = F["rough"].copy().reshape(m.n_vertices, 3, -1)
+    local[ids] = 0.0
+    local = local.reshape(3 * m.n_vertices, -1)
+    factors_ = {"smooth": F["smooth"], "local": local}
+
+    def fitted(parent):
+        blocks = [Block("smooth", (0.1, 10.0)), Block("local", (0.5, 10.0), 1.0, prior_mean_block=parent)]
+        h = HierarchicalGP.from_factors(m, None, factors_, blocks, amplitudes={"smooth": 1.0, "local": 1.0})
+        truth = h.with_amplitudes({"smooth": 2.5}).sample(np.random.default_rng(12))
+        return h.evidence_fit(ids, truth.vertices[ids], 0.2)
+
+    tied, free = fitted("smooth"), fitted(None)
+    assert tied.amplitudes["smooth"] == pytest.approx(free.amplitudes["smooth"], rel=1e-6)  # the same data
+    assert tied.amplitudes["smooth"] > 1.5
+    # the hyperprior N(log a_smooth, 1) alone decides: at its centre, where it is 0
+    assert tied.amplitudes["local"] == pytest.approx(tied.amplitudes["smooth"], rel=1e-4)
+    assert tied.log_hyperprior == pytest.approx(0.0, abs=1e-8)
+    assert free.amplitudes["local"] == pytest.approx(1.0, rel=1e-4)  # N(0, 1) on log a: at 1
+    with pytest.raises(InputError, match="another block"):
+        Block("local", prior_mean_block="local")
+    with pytest.raises(InputError, match="not a block"):
+        HierarchicalGP.from_factors(
+            m, None, factors_, [Block("smooth"), Block("local", prior_mean_block="shape")], amplitudes=None
+        )
