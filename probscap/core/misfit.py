@@ -2,12 +2,11 @@
 
 The prior's blocks fit one amplitude each over the whole bone
 (:class:`~probscap.core.shape.hierarchical.HierarchicalGP`), so a bone that
-leaves the model in one place (a process longer, or a gap between two
-processes that the image does not show) moves the whole-bone amplitudes a
-little and the band there not at all: the misfit sits where no observation
-reaches (rim vertices with no contour within the search radius, contour that
-no rim vertex matches). After the rounds, the fitted mean's projected
-silhouette is compared with the detected contour in every view, both ways:
+leaves the model in one place (a process longer than the model lets it
+be) moves the whole-bone amplitudes a little and the band there hardly at
+all, and where the fit cannot reach the contour the misfit is left in the
+silhouettes. After the rounds, the fitted mean's projected silhouette is
+compared with the detected contour in every view, both ways:
 
 - every outer rim vertex ``k`` of the mean (3D position ``X_k``) whose
   silhouette lies outside the detected one (the point 1.5 px outside it
