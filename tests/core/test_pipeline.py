@@ -47,7 +47,9 @@ def test_exact_2d_landmarks_give_the_3d_landmark_posterior():
     assert np.abs(obs.targets - np.stack([lm3[k] for k in "ABCDEF"])).max() < 1e-8
     direct = a.prior.posterior(ids, obs.targets, obs.covariance)
     assert np.abs(direct.mean - a.posterior.mean).max() < 1e-8
-    assert np.allclose(a.vertex_std, direct.vertex_std(), atol=1e-8)
+    # the images are given, so the silhouette misfit's model error (per vertex, along the normal) adds to it
+    assert a.misfit_sd is not None
+    assert np.allclose(a.vertex_std**2, direct.vertex_std() ** 2 + a.model_error_sd**2, atol=1e-8)
 
 
 def test_automatic_contour_matching_recovers_the_shape():
