@@ -73,3 +73,36 @@ def test_an_empty_contour_is_an_error_naming_the_view():
     contours["LAT"] = Contours.empty(vs["LAT"].image_shape)
     with pytest.raises(InputError, match=r"no contour of the bone was found in view 'LAT'"):
         EpipolarCorrespondence().observe(contours, vs, model)
+
+
+def test_contour_beyond_the_search_is_matched_back_to_the_rim():
+    """An ellipsoid 25 mm longer at each end than the model's mean: the ends of its outline lie beyond search_mm of
+    every rim vertex's normal, so only reverse matches reach them."""
+    model, _, vs, _, _, _ = rc.case()
+    long = rc.TILT @ np.diag(1.0 / np.array([75.0, 30.0, 20.0]) ** 2) @ rc.TILT.T
+    contours = rc.analytic_contours(vs, long)
+    plugin = EpipolarCorrespondence(frontier=False)
+    obs = plugin.observe(contours, vs, model)
+    off = EpipolarCorrespondence(frontier=False, reverse=False).observe(contours, vs, model)
+    mean = np.asarray(model.mean)
+    assert not any(lab.endswith(":reverse") for lab in off.labels)
+    # the long axis lies across the AP beam (nearly along the LAT one): the AP outline is the one that grows
+    assert sum(lab == "AP:reverse" for lab in obs.labels) >= 5, obs.provenance["rim"]
+    for name, view in vs.items():
+        rev = np.array([lab == f"{name}:reverse" for lab in obs.labels])
+        if not rev.any():
+            continue
+        px = obs.pixels[name][rev]
+        # each is a sample of the detected contour, on the ray of which the target lies
+        assert contours[name].distance_to(px).max() < 1e-6
+        assert np.allclose(view.project(obs.targets[rev]), px, atol=1e-9)
+        # ... farther than reverse_gap_mm (3 mm, 1 mm pixels) from every forward match's landing point
+        landed = obs.pixels[name][np.array([lab == f"{name}:rim" for lab in obs.labels])]
+        assert np.linalg.norm(px[:, None] - landed[None], axis=2).min() > 3.0
+        # most of them beyond search_mm (12 mm) of the mean's silhouette: the ends, 25 mm beyond it
+        from probscap.core.geometry.silhouette import silhouette_contours
+
+        sil = silhouette_contours(model.mean_instance(), view)
+        assert np.mean(sil.distance_to(px) > 12.0) > 0.5
+        # and matched to a rim vertex within reverse_search_mm (25 mm) of it in the image
+        assert np.linalg.norm(view.project(mean[obs.point_ids[rev]]) - px, axis=1).max() <= 25.0
