@@ -26,7 +26,7 @@ observation do hold:
     ``tangent_sd_mm`` along the contour (a silhouette says little about
     sliding along itself), both inflated by ``correlation_mm / spacing``
     when matches are denser than the contour noise is independent.
-    Reverse matches (``reverse``) cover the contour they miss: where the
+    Reverse matches (``reverse``, off by default) cover the contour they miss: where the
     model's silhouette lies farther than ``search_mm`` from a stretch of
     contour, no rim vertex finds it, so that stretch is sampled every
     ``correlation_mm`` and each sample is matched back to the nearest outer
@@ -122,11 +122,12 @@ class EpipolarParams(Params):
         check=lambda v: None if 0 < v <= 90 else "must lie in (0, 90]",
     )
     reverse: bool = option(
-        True,
+        False,
         help="also match the detected contour back to the model: contour stretches no rim match reaches (where the "
         "model's silhouette misses the contour by more than search_mm, or with a disagreeing normal) are sampled "
         "every correlation_mm and each sample is matched to the nearest outer rim vertex of agreeing normal, so the "
-        "fit is pulled toward the whole contour (symmetric ICP)",
+        "fit is pulled toward the whole contour (symmetric ICP); off by default: it did not change the accuracy "
+        "out of the model, and from a wrong pose it makes the silhouettes fit, which hides the wrong pose",
     )
     reverse_gap_mm: float = option(
         3.0,

@@ -39,8 +39,9 @@ def test_rim_matches_put_model_vertices_on_the_rays_of_contour_points():
 def test_max_points_bounds_the_silhouette_matches():
     model, _, vs, _, _, _ = rc.case()
     contours = rc.analytic_contours(vs, rc.ellipsoid_matrix())
-    obs = EpipolarCorrespondence(max_points=16).observe(contours, vs, model)
-    assert obs.count()["rim"] <= 16 and obs.count()["frontier"] == 2
+    for reverse in (False, True):  # reverse matches count in the bound
+        obs = EpipolarCorrespondence(max_points=16, reverse=reverse).observe(contours, vs, model)
+        assert obs.count()["rim"] <= 16 and obs.count()["frontier"] == 2
 
 
 def test_an_outlier_contour_blob_is_rejected():
@@ -81,9 +82,8 @@ def test_contour_beyond_the_search_is_matched_back_to_the_rim():
     model, _, vs, _, _, _ = rc.case()
     long = rc.TILT @ np.diag(1.0 / np.array([75.0, 30.0, 20.0]) ** 2) @ rc.TILT.T
     contours = rc.analytic_contours(vs, long)
-    plugin = EpipolarCorrespondence(frontier=False)
-    obs = plugin.observe(contours, vs, model)
-    off = EpipolarCorrespondence(frontier=False, reverse=False).observe(contours, vs, model)
+    obs = EpipolarCorrespondence(frontier=False, reverse=True).observe(contours, vs, model)
+    off = EpipolarCorrespondence(frontier=False).observe(contours, vs, model)  # off by default
     mean = np.asarray(model.mean)
     assert not any(lab.endswith(":reverse") for lab in off.labels)
     # the long axis lies across the AP beam (nearly along the LAT one): the AP outline is the one that grows
