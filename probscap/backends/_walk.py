@@ -150,15 +150,15 @@ def support_pixels(
             return whole
         uv = np.linalg.solve(A, (corners - grid.o0).T)[:2].T
     elif not (np.any(grid.ou) or np.any(grid.ov)):  # from the source o0: e0 + u eu + v ev = lam (X - o0), lam > 0
-        uv = np.empty((len(corners), 2))
-        for n, X in enumerate(corners):
-            M = np.column_stack([grid.eu, grid.ev, -(X - grid.o0)])
-            if np.linalg.cond(M) > 1e12:
-                return whole
-            u, v, lam = np.linalg.solve(M, -grid.e0)
-            if not lam > 0:  # the corner is not in front of the source: the hull argument fails
-                return whole
-            uv[n] = u, v
+        M = np.empty((len(corners), 3, 3))  # one system per corner, solved together
+        M[:, :, 0], M[:, :, 1], M[:, :, 2] = grid.eu, grid.ev, grid.o0 - corners
+        scale = np.prod(np.linalg.norm(M, axis=1), axis=1)  # product of the column lengths
+        if not np.all(np.abs(np.linalg.det(M)) > 1e-12 * scale):  # (near) singular: the rays do not pin the corner
+            return whole
+        sol = np.linalg.solve(M, np.broadcast_to(-grid.e0, (len(corners), 3))[..., None])[..., 0]
+        if not np.all(sol[:, 2] > 0):  # a corner not in front of the source: the hull argument fails
+            return whole
+        uv = sol[:, :2]
     else:
         return whole
     u0 = max(0, int(np.floor(uv[:, 0].min())) - 1)
