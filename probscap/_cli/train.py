@@ -40,7 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--init",
         metavar="WEIGHTS",
         help="fine-tune: start from this probscap-unet weights file (a model.pt), or 'shipped' for the packaged "
-        "weights of --task; the architecture is the file's (leave the architecture flags out)",
+        "weights of --task; the architecture is the file's (leave the architecture flags out; --input-size may "
+        "change, the network being convolutional)",
     )
     parser.add_argument(
         "--data-weights",

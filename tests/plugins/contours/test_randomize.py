@@ -100,3 +100,26 @@ def test_unknown_settings_are_refused():
     with pytest.raises(InputError, match="unknown domain-randomisation setting"):
         RandomizeParams.from_dict({"densty": (0.1, 1.0)})
     assert RandomizeParams.from_dict({"density": [0.3, 1.2]}).density == (0.3, 1.2)
+    with pytest.raises(InputError, match=r"must lie in \[0, 1\]: p_plain = 1.5"):
+        RandomizeParams.from_dict({"p_plain": 1.5})
+
+
+def test_plain_images_are_only_normalised_at_the_share_asked():
+    from probscap.core.contours import normalize_image
+
+    n = 400
+    p = np.stack([2.0 + disc() + 0.01 * k for k in range(n)])
+    bone, y = np.stack([disc()] * n), np.stack([disc()] * n)
+    has, clean = np.ones(n, bool), np.ones(n, bool)
+    out = randomize_batch(p, bone, has, clean, y, np.random.default_rng(3), RandomizeParams(p_plain=0.25))
+    plain = np.array([np.allclose(out[i], normalize_image(p[i]), atol=1e-6) for i in range(n)])
+    # the plain images are the normalised inputs; a randomised one (density, noise, window, gamma) never is
+    # binomial(400, 0.25): SD 8.7; 5 SD either side
+    assert abs(plain.sum() - 100) <= 44
+    every = randomize_batch(
+        p[:8], bone[:8], has[:8], clean[:8], y[:8], np.random.default_rng(4), RandomizeParams(p_plain=1)
+    )
+    assert all(np.allclose(every[i], normalize_image(p[i]), atol=1e-6) for i in range(8))
+    # off (the default): none
+    a = randomize_batch(p[:8], bone[:8], has[:8], clean[:8], y[:8], np.random.default_rng(4), RandomizeParams())
+    assert not any(np.allclose(a[i], normalize_image(p[i]), atol=1e-6) for i in range(8))

@@ -275,6 +275,24 @@ def test_an_architecture_or_task_that_contradicts_the_init_file_is_refused(data,
         TrainSettings(task="segment", data=str(data), init=str(trained.parent / "none.pt"))
 
 
+def test_a_fine_tune_may_change_the_input_size_and_keeps_the_parameters(data, trained, tmp_path):
+    from probscap.plugins.contours.unet.model import load_weights
+    from probscap.plugins.contours.unet.train import initial_model
+
+    arch = {k: v for k, v in TINY.items() if k not in ("depth", "base_width", "input_size")}
+    settings = TrainSettings(task="segment", data=str(data), init=str(trained), input_size=48, epochs=1, **arch)
+    assert (settings.depth, settings.base_width, settings.input_size) == (2, 8, 48)  # the size asked, the file's net
+    stored = torch.load(trained, weights_only=True)["state_dict"]
+    model, _ = initial_model(settings)
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, stored[k]), k
+    run(settings, tmp_path)
+    spec = load_weights(tmp_path / "model.pt")[0]
+    assert spec.input_size == 48  # the plugin then feeds it 48 px inputs
+    with pytest.raises(InputError, match="multiple"):
+        TrainSettings(task="segment", data=str(data), init=str(trained), input_size=30)
+
+
 def test_init_shipped_takes_the_packaged_architecture(data):
     from probscap.plugins.contours.unet.model import load_weights
     from probscap.plugins.contours.unet.plugin import shipped_weights

@@ -331,6 +331,14 @@ class RandomizeParams:
     window_high: tuple = (0.75, 1.0)
     gamma: tuple = (0.5, 2.0)  #: log-uniform
     margin_px: float = 4.0  #: collimator blades and cuts keep this clear of the target's box
+    #: share of the images left as their data set made them (normalised, no randomisation), so that a network
+    #: trained for the unseen also keeps the look of the simulated families it is trained on
+    p_plain: float = 0.0
+
+    def __post_init__(self):
+        bad = [f"{k} = {v}" for k, v in vars(self).items() if k.startswith("p_") and not 0.0 <= float(v) <= 1.0]
+        if bad:
+            raise InputError(f"domain-randomisation probabilities must lie in [0, 1]: {', '.join(bad)}")
 
     @classmethod
     def from_dict(cls, d: dict | None) -> RandomizeParams:
@@ -491,7 +499,9 @@ def randomize_batch(p, bone, has_bone, clean, y, rng, params: RandomizeParams | 
 
     Each image: :func:`randomize_line_integral`, then normalised by its
     robust range, a random window (its ends drawn from ``window_low`` and
-    ``window_high``, shares of that range) and gamma (log-uniform).
+    ``window_high``, shares of that range) and gamma (log-uniform); with
+    probability ``p_plain`` an image is only normalised, as the detector
+    normalises it (:func:`normalize_image`).
 
     Parameters
     ----------
@@ -506,6 +516,9 @@ def randomize_batch(p, bone, has_bone, clean, y, rng, params: RandomizeParams | 
     P = params or RandomizeParams()
     out = np.empty(np.shape(p), dtype=np.float32)
     for i in range(len(p)):
+        if P.p_plain > 0 and rng.random() < P.p_plain:  # no draw when off: the default sequence stays the same
+            out[i] = normalize_image(np.asarray(p[i], dtype=np.float64))
+            continue
         x = randomize_line_integral(p[i], bone[i], bool(has_bone[i]), bool(clean[i]), y[i], rng, P)
         z = normalize_image(x)
         lo, hi = rng.uniform(*P.window_low), rng.uniform(*P.window_high)

@@ -240,13 +240,14 @@ def _resolved_architecture(settings: TrainSettings) -> dict:
             f"--init {path} holds {spec.task} weights, not {settings.task}; pass --task {spec.task} or other weights"
         )
     stored = spec.to_dict()
-    clash = [k for k, v in given.items() if v is not None and v != stored[k]]
+    # the input size is no part of the parameters (the network is convolutional): a fine-tune may change it
+    clash = [k for k, v in given.items() if v is not None and v != stored[k] and k != "input_size"]
     if clash:
         flags = ", ".join(f"--{k.replace('_', '-')} {given[k]!r} (the file: {stored[k]!r})" for k in clash)
         raise InputError(
             f"--init {path} fixes the architecture; {flags} contradict it: leave those flags out to take the file's"
         )
-    return {k: stored[k] for k in given}
+    return {k: (given[k] if k == "input_size" and given[k] is not None else stored[k]) for k in given}
 
 
 def dice_scores(prob: np.ndarray, target: np.ndarray, *, threshold: float = 0.5) -> np.ndarray:
