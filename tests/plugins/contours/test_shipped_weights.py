@@ -39,7 +39,7 @@ def test_unet_without_weights_uses_the_shipped_file():
     det = registry.select("contours", "unet")
     assert det.weights_path == shipped_weights()
     spec = det.spec
-    assert (spec.task, spec.input_size) == ("segment", 128)
+    assert (spec.task, spec.input_size) == ("segment", 192)  # fine-tuned at 192 px (probscap/data/README.md)
 
 
 def test_shipped_weights_find_the_scapula_among_the_anatomy():
