@@ -754,7 +754,9 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
     fits the silhouettes better (mean distance, mm at the object, over the views) is kept.
     The pose stays ambiguous only when the two end apart (at least half the
     search's separation) and the worse fit is within 25 % of the better or
-    within ``max_silhouette_mm``: two different results the silhouettes accept.
+    within the verdict's mean limit (:func:`silhouette_limits`: ``max_silhouette_mm``
+    and the contours' own error in quadrature, mean over the views): two
+    different results the silhouettes accept.
     """
 
     found = start.search
@@ -762,7 +764,7 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
         model, found.runner_up_pose, found, mirrored=found.runner_up_mirrored, what="pose search runner-up"
     )
     short = dataclasses.replace(settings, max_iterations=ROUNDS_TO_SETTLE)
-    ends = []
+    ends, limits = [], [settings.max_silhouette_mm]
     for s in (start, other):
         m, T, first, info = _begin(model, s, settings)
         try:
@@ -787,13 +789,16 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
         sil = silhouette_residuals(Mesh(np.asarray(post.mean), m.reference.faces), views, contours)
         R_end = T_end[:3, :3] / np.cbrt(np.linalg.det(T_end[:3, :3]))
         ends.append((float(np.mean([d["mean"] for d in sil.values()])), R_end))
+        lims = [silhouette_limits(settings, contours[n].error_sd_px, d["mm_per_px"])[0] for n, d in sil.items()]
+        limits.append(float(np.mean(lims)))
     (d_w, R_w), (d_r, R_r) = ends
     apart = (
         start.mirrored != other.mirrored
         or np.degrees(np.arccos(np.clip((np.trace(R_w.T @ R_r) - 1.0) / 2.0, -1.0, 1.0))) >= 15.0
     )
     better, worse = min(d_w, d_r), max(d_w, d_r)
-    ambiguous = bool(apart and worse <= max(1.25 * better, settings.max_silhouette_mm))
+    accepted = max(limits)  # the verdict's mean limit; the mm share alone when neither start gave a fit
+    ambiguous = bool(apart and worse <= max(1.25 * better, accepted))
     kept = start if d_w <= d_r else other
     check = {
         "rounds": ROUNDS_TO_SETTLE,
@@ -801,6 +806,7 @@ def _settle(plugin, model, views, contours, lm2, lm3, start: StartPose, settings
         "runner_up_mm": d_r,
         "ended_apart": bool(apart),
         "kept": "winner" if kept is start else "runner-up",
+        "accepted_mm": accepted,
         "ambiguous": ambiguous,
     }
     return kept, check

@@ -169,6 +169,16 @@ def test_an_ambiguous_symmetric_shape_is_flagged_not_silently_wrong():
     assert any(r.startswith("the pose is ambiguous") for r in rec.diagnostics["reasons"])
     settled = rec.diagnostics["pose_search"]["settled"]
     assert settled["ambiguous"] and settled["ended_apart"]
+    # "the silhouettes accept both" is the verdict's own mean limit: the model's 1.5 mm and 1.25 contour-error SDs
+    # (mm at the object) in quadrature, averaged over the views
+    expected = np.mean(
+        [
+            np.hypot(1.5, 1.25 * rec.contours[n].error_sd_px * v.mm_per_pixel())
+            for n, v in rec.views.items()
+            if not rec.contours[n].is_empty
+        ]
+    )
+    assert settled["accepted_mm"] == pytest.approx(expected, rel=1e-12) and settled["accepted_mm"] > 1.5
 
 
 def test_landmarks_still_win_over_the_search(scapula):
