@@ -79,7 +79,7 @@ class ReconstructSettings(Params):
         1.0,
         help="the upright race (search_centroid_start) runs only where the contours' own error SD (their detector's "
         "error model, mm at the object, the largest over the views) is at least this: imperfect masks (a learnt "
-        "detector on realistic images, 1.72 px for the shipped U-Net) tilt the coarse IoU search, clean edges "
+        "detector on realistic images, 1.87 px for the shipped U-Net) tilt the coarse IoU search, clean edges "
         "(canny, sobel: 0.5 px) do not, and the race doubles the rounds; 0 races always",
         check=lambda v: None if v >= 0 else "must be >= 0 (mm)",
     )

@@ -4,12 +4,16 @@ Two shapes drawn from the default model (seeds unseen in training: the data
 sets used seeds 0 and 1 of ``probscap simulate``, whose shapes come from
 ``SeedSequence([seed, i])``; here the shapes come from ``default_rng(2026)``)
 in the cluttered scene of ``examples/scene_segment_training.toml``
-(anatomy, soft tissue, noise), AP and LAT. On the 60 held-out samples of
-probscap/data/README.md the per-image Dice was never below 0.935 (LAT) and
-0.967 (AP), mean 0.956 (LAT, SD 0.008) and 0.983 (AP); a per-image floor of
-0.92 and a mean of 0.95 leave room for two new draws, and fail if the
+(anatomy, soft tissue, noise), in all six of its views: AP, LAT and the
+turned AP (-12, +12 degrees) and LAT (75, 105 degrees). On the 60 test
+samples of seed 8 (probscap/data/README.md) the per-image Dice was never
+below 0.969 in the AP views and 0.909 in the lateral ones (means 0.985-0.989
+and 0.967, SD at most 0.012); a per-image floor of 0.95 (AP views) and 0.90
+(lateral) and a mean of 0.95 leave room for two new draws, and fail if the
 weights, their loading or the pre- and post-processing are broken (a wrong
-normalisation or flipped axes give Dice well under 0.9).
+normalisation or flipped axes give Dice well under 0.9), or if a view is not
+known (the weights shipped before, trained without the 75 and +12 degree
+views, reached 0.45 at 75 degrees).
 """
 
 from pathlib import Path
@@ -49,7 +53,7 @@ def test_shipped_weights_find_the_scapula_among_the_anatomy():
     from probscap.workflows.config import load_config, scene_from_config
 
     table = tomllib.loads(EXAMPLE.read_text())
-    table["scene"]["views"] = [v for v in table["scene"]["views"] if v["name"] in ("AP", "LAT")]
+    assert {v["name"] for v in table["scene"]["views"]} == {"AP", "LAT", "APm12", "APp12", "LAT75", "LAT105"}
     cfg = load_config(table)
     model = load_model("scapula")
     scene = scene_from_config(cfg, model=model)
@@ -62,7 +66,7 @@ def test_shipped_weights_find_the_scapula_among_the_anatomy():
         for name, r in rendered.items():
             c = det.detect(r.image, r.view)
             scores.append(dice(c.mask, r.masks["scapula"]))
-            assert scores[-1] >= 0.92, (name, scores)
+            assert scores[-1] >= (0.95 if name.startswith("AP") else 0.90), (name, scores)
     assert np.mean(scores) >= 0.95, scores
 
 

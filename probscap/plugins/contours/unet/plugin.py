@@ -167,11 +167,11 @@ class UNetContours(ContourDetector):
     install = "torch opencv-contrib-python-headless"
     Params = UNetParams
     #: Measured for the shipped segment weights on unseen radiograph-like phantoms (examples/scene_phantom_check.toml,
-    #: seed 5, 40 cases: RMS 1.72 px pooled over AP 0.95 and LAT 2.24, correlated over 22 px: a U-Net errs smoothly,
+    #: seed 5, 40 cases: RMS 1.87 px pooled over AP 0.95 and LAT 2.46, correlated over 22 px: a U-Net errs smoothly,
     #: by whole stretches; benchmarks/contour_error.py, docs/contours.md). On cluttered images it errs less (0.9 px,
-    #: 15 px), on binary silhouettes far less: set [inference] silhouette_sd_mm for those, and measure your own
+    #: 17 px), on binary silhouettes far less: set [inference] silhouette_sd_mm for those, and measure your own
     #: weights the same way.
-    error_sd_px = 1.72
+    error_sd_px = 1.87
     error_correlation_px = 22.0
 
     def __init__(self, params=None, /, **kwargs):
