@@ -21,6 +21,14 @@ errors, the scale of ``[reconstruct] max_silhouette_sd`` and
     python benchmarks/contour_error.py --data data-sets/segment-test --model unet --n 25
     python benchmarks/contour_error.py --data data-sets/binary-test --model canny --n 25
     python benchmarks/contour_error.py --data data-sets/phantom-check --model unet --n 40 --weights W --threads 1
+
+The error model a detector carries is the last line's pooled RMS (the
+root of the mean squared offset over every image and view) and median
+correlation length. ``--store`` (unet only) writes them into the
+``--weights`` file, whose contours then carry them
+(:func:`probscap.plugins.contours.unet.model.store_error_model`): measure
+on held-out images like those the weights will see, never on their
+training images.
 """
 
 from __future__ import annotations
@@ -65,7 +73,12 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="also write the per-image numbers here")
     ap.add_argument("--weights", help="the unet's weights file (default: the shipped ones)")
     ap.add_argument("--threads", type=int, help="the unet's torch threads")
+    ap.add_argument(
+        "--store", action="store_true", help="write the pooled RMS and median correlation into the --weights file"
+    )
     args = ap.parse_args(argv)
+    if args.store and (args.model != "unet" or not args.weights):
+        ap.error("--store writes into a unet weights file: pass --model unet and --weights FILE")
 
     from probscap.core.dataset import open_dataset
     from probscap.core.pipeline import silhouette_residuals
@@ -101,19 +114,33 @@ def main(argv=None) -> int:
         sel = [r for r in ok if r["view"] == v]
         if sel:
             print(
-                f"{args.model} {v}: n {len(sel)}, RMS offset median {np.median([r['rms_px'] for r in sel]):.2f} px, "
+                f"{args.model} {v}: n {len(sel)}, RMS offset median {np.median([r['rms_px'] for r in sel]):.2f} px "
+                f"(pooled {np.sqrt(np.mean([r['rms_px'] ** 2 for r in sel])):.2f}), "
                 f"mean offset {np.mean([r['mean_px'] for r in sel]):+.2f} px, correlation length median "
                 f"{np.nanmedian([r['correlation_px'] for r in sel]):.1f} px"
             )
     _at_truth(ok, args.views.split(","), args.model)
+    if not ok:
+        print(f"{args.model}: no contour in any of the {len(rows)} images; nothing to measure", file=sys.stderr)
+        return 1
+    pooled = float(np.sqrt(np.mean([r["rms_px"] ** 2 for r in ok])))
+    corr = float(np.nanmedian([r["correlation_px"] for r in ok]))
     print(
-        f"{args.model} all: RMS offset median {np.median([r['rms_px'] for r in ok]):.2f} px, correlation length "
-        f"median "
-        f"{np.nanmedian([r['correlation_px'] for r in ok]):.1f} px; {len(rows) - len(ok)} images without a contour"
+        f"{args.model} all: RMS offset median {np.median([r['rms_px'] for r in ok]):.2f} px, pooled {pooled:.2f} px; "
+        f"correlation length median {corr:.1f} px; {len(rows) - len(ok)} images without a contour"
     )
     if args.json:
-        with open(args.json, "w") as f:
+        from probscap._util.atomic import atomic_path
+
+        with atomic_path(args.json) as tmp, open(tmp, "w") as f:
             json.dump(rows, f, indent=1)
+    if args.store:
+        from probscap.plugins.contours.unet.model import store_error_model
+
+        em = store_error_model(
+            args.weights, pooled, corr, measured_on=f"benchmarks/contour_error.py --data {args.data} --n {args.n}"
+        )
+        print(f"stored in {args.weights}: error_sd_px {em['sd_px']:.3f}, correlation {em['correlation_px']:.1f} px")
     return 0
 
 

@@ -62,6 +62,14 @@ class ContourDetector(Plugin):
     error_sd_px: float = DEFAULT_ERROR_SD_PX
     error_correlation_px: float = DEFAULT_ERROR_CORRELATION_PX
 
+    def error_model(self) -> tuple[float, float]:
+        """The error model written onto every contour this detector returns: (SD, correlation length), px.
+
+        The class's ``error_sd_px`` and ``error_correlation_px``; a detector whose
+        error depends on its settings (the ``unet``'s weights file) says so here.
+        """
+        return float(self.error_sd_px), float(self.error_correlation_px)
+
     def detect(self, image, view=None, *, expected=None, checks=None) -> Contours:
         """Find the outer silhouette of the bone.
 
@@ -84,8 +92,8 @@ class ContourDetector(Plugin):
         Returns
         -------
         Contours
-            Carrying this detector's error model (``error_sd_px``,
-            ``error_correlation_px``) and what the checks found (``checks``);
+            Carrying this detector's error model (:meth:`error_model`) and
+            what the checks found (``checks``);
             empty, with a :class:`NoContourWarning`, when no bone is found; with
             a :class:`SuspectContourWarning` that gives the numbers when the
             mask fails a check.
@@ -93,7 +101,7 @@ class ContourDetector(Plugin):
         img = check_image(image)
         if self.same_view:
             check_view_shape(img, view)
-        contours = self._detect(img, view).with_error_model(self.error_sd_px, self.error_correlation_px)
+        contours = self._detect(img, view).with_error_model(*self.error_model())
         where = f" in view {view.name!r}" if view is not None else ""
         if contours.is_empty:
             warnings.warn(

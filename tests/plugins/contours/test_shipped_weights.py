@@ -44,6 +44,11 @@ def test_unet_without_weights_uses_the_shipped_file():
     assert det.weights_path == shipped_weights()
     spec = det.spec
     assert (spec.task, spec.input_size) == ("segment", 192)  # fine-tuned at 192 px (probscap/data/README.md)
+    # the file stores the error model measured for it, the same numbers the class falls back to
+    from probscap.plugins.contours.unet.plugin import UNetContours
+
+    assert det.metrics["error_model"]["sd_px"] == UNetContours.error_sd_px
+    assert det.error_model() == (UNetContours.error_sd_px, UNetContours.error_correlation_px)
 
 
 def test_shipped_weights_find_the_scapula_among_the_anatomy():

@@ -210,3 +210,55 @@ def test_smooth_shading_is_a_quadratic_trend_within_one_percent_of_the_range():
     assert smooth_shading(trend + 0.002 * span * disc)  # an object fainter than 1 % counts as shading
     big = np.kron(trend + 0.05 * span * disc, np.ones((4, 4)))  # 512 x 640: subsampled, the same verdict
     assert not smooth_shading(big) and smooth_shading(np.kron(trend, np.ones((4, 4))))
+
+
+def test_a_stored_error_model_is_what_the_contours_carry(tiny_weights, tmp_path):
+    """store_error_model writes (SD, correlation) into the file; the detector's contours carry exactly those."""
+    import warnings
+
+    from probscap.plugins.contours.unet.model import store_error_model
+
+    path, spec, model = tiny_weights
+    before = path.read_bytes()
+    em = store_error_model(path, 2.5, 10.0, measured_on="a test")
+    assert em == {"sd_px": 2.5, "correlation_px": 10.0, "measured_on": "a test"}
+    assert load_weights(path)[2]["error_model"] == em
+    _, again, _ = load_weights(path)
+    x = torch.rand(1, 1, 32, 32)
+    assert torch.equal(model(x), again(x)) and path.read_bytes() != before  # parameters untouched, file rewritten
+    det = registry.select("contours", "unet", {"weights": str(path)})
+    image = synth.render([synth.blob(0, center=(16, 16), radius=8)], (32, 32))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        c = det.detect(image)
+    assert (c.error_sd_px, c.error_correlation_px) == (2.5, 10.0)
+    assert not [w for w in caught if "stores no measured contour error" in str(w.message)]
+    # save_weights takes one too, checked the same way
+    other = tmp_path / "other.pt"
+    save_weights(other, model, spec, error_model={"sd_px": 1.5, "correlation_px": 4})
+    assert load_weights(other)[2]["error_model"]["sd_px"] == 1.5
+
+
+@pytest.mark.parametrize("sd, corr", [(0.0, 10.0), (float("nan"), 10.0), (1.0, -1.0), (1.0, float("inf"))])
+def test_an_error_model_that_is_not_a_positive_number_is_refused(tiny_weights, sd, corr):
+    from probscap.plugins.contours.unet.model import store_error_model
+
+    path = tiny_weights[0]
+    before = path.read_bytes()
+    with pytest.raises(InputError, match="must be finite and > 0 px"):
+        store_error_model(path, sd, corr)
+    assert path.read_bytes() == before
+
+
+def test_own_weights_without_an_error_model_warn_once_and_get_the_shipped_numbers(tiny_weights):
+    from probscap.errors import ProbscapWarning
+    from probscap.plugins.contours.unet.plugin import UNetContours
+
+    path = str(tiny_weights[0])
+    det = registry.select("contours", "unet", {"weights": path})
+    image = synth.render([synth.blob(0, center=(16, 16), radius=8)], (32, 32))
+    with pytest.warns(ProbscapWarning, match="stores no measured contour error") as record:
+        c = det.detect(image)
+        det.detect(image)
+    assert sum("stores no measured contour error" in str(w.message) for w in record) == 1
+    assert (c.error_sd_px, c.error_correlation_px) == (UNetContours.error_sd_px, UNetContours.error_correlation_px)

@@ -194,7 +194,14 @@ WEIGHTS_VERSION = 1
 
 
 def save_weights(
-    path, model, spec: UNetSpec, *, metrics: dict | None = None, training: dict | None = None, half: bool = False
+    path,
+    model,
+    spec: UNetSpec,
+    *,
+    metrics: dict | None = None,
+    training: dict | None = None,
+    half: bool = False,
+    error_model: dict | None = None,
 ):
     """Write a weights file atomically: architecture, task, state dict, metrics and training settings.
 
@@ -210,6 +217,8 @@ def save_weights(
         The training settings (JSON-able values).
     half : bool
         Store the parameters as float16 (half the size; they are cast back to float32 on loading).
+    error_model : dict, optional
+        The contours' measured error (:func:`store_error_model`).
     """
     import torch
 
@@ -227,8 +236,58 @@ def save_weights(
         "metrics": dict(metrics or {}),
         "training": dict(training or {}),
     }
+    if error_model:
+        payload["error_model"] = _checked_error_model(error_model, path)
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
+
+
+def _checked_error_model(em: dict, path) -> dict:
+    """``em`` as ``{"sd_px": float > 0, "correlation_px": float > 0, "measured_on": str}``, or an InputError."""
+    try:
+        sd, corr = float(em["sd_px"]), float(em["correlation_px"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{path}: an error model needs numbers sd_px and correlation_px (px), got {em!r}") from exc
+    if not (np.isfinite(sd) and sd > 0 and np.isfinite(corr) and corr > 0):
+        raise InputError(f"{path}: the error model's sd_px and correlation_px must be finite and > 0 px, got {em!r}")
+    return {"sd_px": sd, "correlation_px": corr, "measured_on": str(em.get("measured_on", ""))}
+
+
+def store_error_model(path, sd_px: float, correlation_px: float, *, measured_on: str = "") -> dict:
+    """Record the contours' measured error in a weights file (atomically; the parameters are untouched).
+
+    The ``unet`` detector gives every contour it finds with these weights
+    this error model (``Contours.error_sd_px``, ``error_correlation_px``),
+    which the verdict's limits and the sampler's silhouette term use.
+
+    Parameters
+    ----------
+    path : path
+        A weights file written by :func:`save_weights`.
+    sd_px : float
+        RMS signed offset of the detected contour from the true one, px (> 0).
+    correlation_px : float
+        Correlation length of those offsets along the contour, px (> 0).
+    measured_on : str
+        Which images it was measured on (a data set, the command).
+
+    Returns
+    -------
+    dict
+        The error model as stored.
+    """
+    import torch
+
+    from probscap._util.atomic import atomic_path
+
+    load_weights(path)  # a readable weights file, or the InputError that says why not
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    payload["error_model"] = _checked_error_model(
+        {"sd_px": sd_px, "correlation_px": correlation_px, "measured_on": measured_on}, path
+    )
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+    return payload["error_model"]
 
 
 def load_weights(path, *, device: str = "cpu"):
@@ -240,7 +299,7 @@ def load_weights(path, *, device: str = "cpu"):
     model : torch.nn.Module
         In eval mode on ``device``, float32.
     meta : dict
-        ``metrics`` and ``training`` of the file.
+        ``metrics``, ``training`` and ``error_model`` (empty when none was stored) of the file.
 
     Raises
     ------
@@ -289,5 +348,9 @@ def load_weights(path, *, device: str = "cpu"):
             f"{first[1].strip() if len(first) > 1 else first[0]}"
         ) from exc
     model.to(device).eval()
-    meta = {"metrics": dict(payload.get("metrics") or {}), "training": dict(payload.get("training") or {})}
+    meta = {
+        "metrics": dict(payload.get("metrics") or {}),
+        "training": dict(payload.get("training") or {}),
+        "error_model": dict(payload.get("error_model") or {}),
+    }
     return spec, model, meta

@@ -10,6 +10,7 @@ against it, so weights for another architecture or input size fail with
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -18,7 +19,7 @@ from typing import Literal
 import numpy as np
 
 from probscap.core.contours import Contours
-from probscap.errors import InputError
+from probscap.errors import InputError, ProbscapWarning
 from probscap.params import Params, option
 from probscap.plugins.contours.base import ContourDetector
 
@@ -166,17 +167,44 @@ class UNetContours(ContourDetector):
     requires = ("torch", "cv2")
     install = "torch opencv-contrib-python-headless"
     Params = UNetParams
-    #: Measured for the shipped segment weights on unseen radiograph-like phantoms (examples/scene_phantom_check.toml,
-    #: seed 5, 40 cases: RMS 1.87 px pooled over AP 0.95 and LAT 2.46, correlated over 22 px: a U-Net errs smoothly,
-    #: by whole stretches; benchmarks/contour_error.py, docs/contours.md). On cluttered images it errs less (0.9 px,
-    #: 17 px), on binary silhouettes far less: set [inference] silhouette_sd_mm for those, and measure your own
-    #: weights the same way.
+    #: The error model of a weights file that stores none (the shipped segment file stores these same numbers;
+    #: :meth:`error_model`). Measured for the shipped segment weights on unseen radiograph-like phantoms
+    #: (examples/scene_phantom_check.toml, seed 5, 40 cases: RMS 1.87 px pooled over AP 0.95 and LAT 2.46, correlated
+    #: over 22 px: a U-Net errs smoothly, by whole stretches; benchmarks/contour_error.py, docs/contours.md). On
+    #: cluttered images it errs less (0.9 px, 17 px), on binary silhouettes far less: set [inference]
+    #: silhouette_sd_mm for those, and measure your own weights the same way.
     error_sd_px = 1.87
     error_correlation_px = 22.0
 
     def __init__(self, params=None, /, **kwargs):
         super().__init__(params, **kwargs)
         self._loaded = None
+        self._warned_error_model = False
+
+    def error_model(self) -> tuple[float, float]:
+        """(SD, correlation length), px, of the contours found with the loaded weights.
+
+        The error model stored in the weights file (``python
+        benchmarks/contour_error.py --data DIR --weights FILE --store`` measures
+        and stores it); for a file without one, the class's (the shipped
+        segment weights' numbers), with a warning once when the file is
+        the user's own: the verdict's limits and the sampler's silhouette
+        term would then assume another network's error.
+        """
+        em = self.metrics.get("error_model") or {}
+        if em:
+            return float(em["sd_px"]), float(em["correlation_px"])
+        if self.params.weights and not self._warned_error_model:
+            self._warned_error_model = True
+            warnings.warn(
+                f"unet: the weights file {self.weights_path} stores no measured contour error; its contours are given "
+                f"the shipped weights' {self.error_sd_px:g} px over {self.error_correlation_px:g} px, which the "
+                "reliability verdict and the sampler use. Measure and store yours on held-out images: python "
+                f"benchmarks/contour_error.py --data DIR --model unet --weights {self.weights_path} --store",
+                ProbscapWarning,
+                stacklevel=3,
+            )
+        return float(self.error_sd_px), float(self.error_correlation_px)
 
     # ------------------------------------------------------------------ weights
     @property
