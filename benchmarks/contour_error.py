@@ -53,6 +53,11 @@ def offsets(detected, exact_mask) -> tuple[np.ndarray, float]:
     return sign * d, spacing
 
 
+def pooled_rms(rows: list[dict]) -> float:
+    """The RMS offset (px) over every image of ``rows``: the root of the mean of their squared per-image RMS."""
+    return float(np.sqrt(np.mean([r["rms_px"] ** 2 for r in rows])))
+
+
 def correlation_length(r: np.ndarray, spacing: float, max_lag: int = 200) -> float:
     """Integrated correlation length (px) of a closed sequence of offsets."""
     r0 = r - r.mean()
@@ -115,7 +120,7 @@ def main(argv=None) -> int:
         if sel:
             print(
                 f"{args.model} {v}: n {len(sel)}, RMS offset median {np.median([r['rms_px'] for r in sel]):.2f} px "
-                f"(pooled {np.sqrt(np.mean([r['rms_px'] ** 2 for r in sel])):.2f}), "
+                f"(pooled {pooled_rms(sel):.2f}), "
                 f"mean offset {np.mean([r['mean_px'] for r in sel]):+.2f} px, correlation length median "
                 f"{np.nanmedian([r['correlation_px'] for r in sel]):.1f} px"
             )
@@ -123,7 +128,7 @@ def main(argv=None) -> int:
     if not ok:
         print(f"{args.model}: no contour in any of the {len(rows)} images; nothing to measure", file=sys.stderr)
         return 1
-    pooled = float(np.sqrt(np.mean([r["rms_px"] ** 2 for r in ok])))
+    pooled = pooled_rms(ok)
     corr = float(np.nanmedian([r["correlation_px"] for r in ok]))
     print(
         f"{args.model} all: RMS offset median {np.median([r['rms_px'] for r in ok]):.2f} px, pooled {pooled:.2f} px; "
